@@ -1,0 +1,59 @@
+"""The ``resonance`` command: one entry point, one sub-command per job.
+
+Each sub-command lives in its own module under ``sim/commands/`` exposing
+``register(subparsers)``; heavy imports happen inside the command's run function so that
+``resonance --help`` stays instant. Any :class:`dynamics.errors.MotorResonanceError` (bad input,
+bad model file, ...) is reported as one line on stderr with exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from dynamics.errors import MotorResonanceError
+
+__all__ = ["main", "build_parser"]
+
+#: Modules under ``sim.commands`` that each register one sub-command, in ``--help`` order.
+COMMAND_MODULES = (
+    "demo",
+    "bench",
+)
+
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``resonance`` with every registered sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="resonance",
+        description="Handover intent recognition and coupled reaching with dynamical systems.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"sim.commands.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``resonance`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except MotorResonanceError as error:
+        print(f"resonance {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except FileNotFoundError as error:
+        print(f"resonance {args.command}: error: {error.filename}: no such file or directory",
+              file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"resonance {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

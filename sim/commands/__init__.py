@@ -1,0 +1,1 @@
+"""Sub-commands of ``resonance``; each module exposes ``register(subparsers)``."""
