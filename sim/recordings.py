@@ -1,0 +1,500 @@
+"""Recordings in the trial layout: typed, frozen records and their CSV/JSON files.
+
+The layout (specified in ``datasets/README.md``)::
+
+    DATASET/manifest.csv            trial_id,label,subject,file      label: handover | place
+    DATASET/trials/<trial_id>.csv   t,leader_x,leader_y,leader_z,follower_x,follower_y,follower_z
+    DATASET/dataset.json            optional: units, rate_hz, frame, source, licence, ...
+
+``t`` is in seconds on the recording's own clock (strictly increasing, any offset, not necessarily
+uniform); positions are in metres, z up, +y from the leader toward the follower. An empty cell or
+``nan`` is a missing sample and is kept as NaN: nothing is dropped or interpolated at load time.
+The follower columns may be absent or all empty (human-robot recordings). Extra columns and
+files are ignored, except columns named ``leader_*`` / ``follower_*`` that are not ours, which
+are almost always typos and are refused. Every other malformed input raises
+:class:`dynamics.errors.DataError` naming the file, the line and the field.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import re
+import types
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dynamics.errors import DataError
+
+__all__ = [
+    "LABELS",
+    "TRIAL_COLUMNS",
+    "Trial",
+    "Dataset",
+    "read_trial",
+    "read_dataset",
+    "write_dataset",
+    "dataset_hash",
+    "split_by_subject",
+]
+
+#: The action labels a trial may carry.
+LABELS = ("handover", "place")
+#: Columns of a trial file, in the order they are written.
+TRIAL_COLUMNS = ("t", "leader_x", "leader_y", "leader_z", "follower_x", "follower_y", "follower_z")
+MANIFEST_COLUMNS = ("trial_id", "label", "subject", "file")
+LEADER_COLUMNS = TRIAL_COLUMNS[1:4]
+FOLLOWER_COLUMNS = TRIAL_COLUMNS[4:7]
+#: A position coordinate beyond this many metres from the capture origin is taken as millimetres.
+MILLIMETRE_SUSPICION_M = 50.0
+TRIAL_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+MISSING_CELLS = ("", "nan", "NaN", "NAN")
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=np.float64, copy=True)
+    array.setflags(write=False)
+    return array
+
+
+def _frozen_mapping(mapping: Mapping | None) -> Mapping:
+    # A JSON round trip deep-copies and proves the metadata can be written back.
+    return types.MappingProxyType(json.loads(json.dumps(dict(mapping or {}))))
+
+
+@dataclass(frozen=True, eq=False)
+class Trial:
+    """One demonstration: the leader's (and optionally the follower's) right wrist over time.
+
+    Parameters
+    ----------
+    trial_id : str
+        Unique within its dataset; also the trial's file name stem.
+    label : {"handover", "place"}
+        The leader's action.
+    subject : str
+        Who performed it (a dyad or a person); the unit of subject-wise splitting.
+    t : ndarray, shape (n_steps,)
+        Sample times (s), strictly increasing, finite.
+    leader : ndarray, shape (n_steps, 3)
+        Leader wrist positions (m); NaN where the sample is missing.
+    follower : ndarray, shape (n_steps, 3), or None
+        Follower wrist positions (m), NaN where missing; None when not recorded.
+    """
+
+    trial_id: str
+    label: str
+    subject: str
+    t: np.ndarray
+    leader: np.ndarray
+    follower: np.ndarray | None = None
+
+    def __post_init__(self):
+        if not TRIAL_ID_PATTERN.match(self.trial_id):
+            raise DataError(f"invalid trial id {self.trial_id!r}: use letters, digits, _ . -",
+                            field="trial_id")
+        if self.label not in LABELS:
+            raise DataError(f"unknown label {self.label!r}; expected one of {', '.join(LABELS)}",
+                            field="label")
+        if not self.subject:
+            raise DataError(f"trial {self.trial_id}: empty subject", field="subject")
+        t = _read_only(self.t)
+        if t.ndim != 1 or t.size == 0:
+            raise DataError(f"trial {self.trial_id}: t must have shape (n_steps,) with "
+                            f"n_steps >= 1, got {t.shape}", field="t")
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise DataError(f"trial {self.trial_id}: t must be finite and strictly increasing",
+                            field="t")
+        leader = _read_only(self.leader)
+        if leader.shape != (t.size, 3):
+            raise DataError(f"trial {self.trial_id}: leader must have shape ({t.size}, 3), got "
+                            f"{leader.shape}", field="leader")
+        follower = None if self.follower is None else _read_only(self.follower)
+        if follower is not None and follower.shape != (t.size, 3):
+            raise DataError(f"trial {self.trial_id}: follower must have shape ({t.size}, 3), "
+                            f"got {follower.shape}", field="follower")
+        for name, positions in (("leader", leader), ("follower", follower)):
+            if positions is not None and np.any(np.isinf(positions)):
+                raise DataError(f"trial {self.trial_id}: infinite {name} position", field=name)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "leader", leader)
+        object.__setattr__(self, "follower", follower)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of samples."""
+        return int(self.t.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """Trials plus the dataset-level metadata of ``dataset.json``.
+
+    Parameters
+    ----------
+    trials : tuple of Trial
+        In manifest order; trial ids unique.
+    metadata : mapping
+        The content of ``dataset.json`` (empty when there is none).
+    root : Path or None
+        The folder it was read from.
+    """
+
+    trials: tuple[Trial, ...]
+    metadata: Mapping = field(default_factory=dict)
+    root: Path | None = None
+
+    def __post_init__(self):
+        trials = tuple(self.trials)
+        seen = set()
+        for trial in trials:
+            if trial.trial_id in seen:
+                raise DataError(f"duplicate trial id {trial.trial_id!r}", field="trial_id")
+            seen.add(trial.trial_id)
+        object.__setattr__(self, "trials", trials)
+        object.__setattr__(self, "metadata", _frozen_mapping(self.metadata))
+
+    def __len__(self) -> int:
+        return len(self.trials)
+
+    def with_label(self, label: str) -> tuple[Trial, ...]:
+        """The trials carrying ``label``."""
+        return tuple(trial for trial in self.trials if trial.label == label)
+
+    @property
+    def subjects(self) -> tuple[str, ...]:
+        """The distinct subjects, sorted."""
+        return tuple(sorted({trial.subject for trial in self.trials}))
+
+
+def _parse_number(cell: str, path: Path, line: int, column: str, allow_missing: bool) -> float:
+    text = cell.strip()
+    if text in MISSING_CELLS:
+        if allow_missing:
+            return math.nan
+        raise DataError("missing value (times may not be empty)", path, line, column)
+    try:
+        value = float(text)
+    except ValueError:
+        raise DataError(f"not a number: {text!r}", path, line, column) from None
+    if math.isinf(value):
+        raise DataError(f"infinite value {text!r}", path, line, column)
+    return value
+
+
+def _check_header(header: list[str], path: Path) -> dict[str, int]:
+    columns = [name.strip() for name in header]
+    index: dict[str, int] = {}
+    for position, name in enumerate(columns):
+        if name in index:
+            raise DataError(f"duplicate column {name!r}", path, 1, name)
+        index[name] = position
+    for name in columns:
+        ours = name.startswith(("leader_", "follower_")) or name == "t"
+        if ours and name not in TRIAL_COLUMNS:
+            raise DataError(f"unknown column {name!r}; the trial columns are "
+                            f"{','.join(TRIAL_COLUMNS)}", path, 1, name)
+    for name in ("t", *LEADER_COLUMNS):
+        if name not in index:
+            raise DataError(f"missing column {name!r} (header: {','.join(columns)})", path, 1,
+                            name)
+    present = [name for name in FOLLOWER_COLUMNS if name in index]
+    if present and len(present) != 3:
+        missing = [name for name in FOLLOWER_COLUMNS if name not in index]
+        raise DataError(f"missing column {missing[0]!r}: follower columns come as a triple",
+                        path, 1, missing[0])
+    return index
+
+
+def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
+                       path: Path) -> None:
+    magnitude = np.where(np.isnan(positions), 0.0, np.abs(positions))
+    if magnitude.size and magnitude.max() > MILLIMETRE_SUSPICION_M:
+        row, col = np.unravel_index(np.argmax(magnitude), magnitude.shape)
+        raise DataError(f"position {positions[row, col]:g} looks like millimetres; the trial "
+                        "layout is in metres (divide by 1000)", path, int(lines[row]),
+                        columns[col])
+
+
+def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Trial:
+    """Read one trial file.
+
+    Parameters
+    ----------
+    path : path-like
+        The trial CSV (header row, then one sample per line).
+    trial_id, label, subject : str
+        As listed in the manifest.
+
+    Returns
+    -------
+    Trial
+        With NaN wherever a position cell is empty or ``nan``; ``follower`` None when the
+        follower columns are absent or entirely empty.
+
+    Raises
+    ------
+    DataError
+        Naming the file, line and field: missing/unknown/duplicate columns, short rows,
+        non-numeric or infinite cells, empty times, non-increasing or duplicate timestamps,
+        an empty trial, millimetre-looking positions.
+    """
+    path = Path(path)
+    with path.open(newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    if not rows:
+        raise DataError("empty file: expected a header row", path, 1)
+    index = _check_header(rows[0], path)
+    has_follower = FOLLOWER_COLUMNS[0] in index
+    wanted = ("t", *LEADER_COLUMNS, *(FOLLOWER_COLUMNS if has_follower else ()))
+    values, lines = [], []
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if len(row) < len(rows[0]):
+            raise DataError(f"{len(row)} cells, the header has {len(rows[0])}", path, line,
+                            rows[0][len(row)].strip())
+        values.append([_parse_number(row[index[name]], path, line, name, name != "t")
+                       for name in wanted])
+        lines.append(line)
+    if not values:
+        raise DataError("empty trial: no samples after the header", path, 2)
+    data = np.array(values, dtype=np.float64)
+    lines = np.array(lines)
+    steps = np.diff(data[:, 0])
+    if np.any(steps <= 0):
+        first = int(np.flatnonzero(steps <= 0)[0])
+        kind = "duplicate" if steps[first] == 0 else "decreasing"
+        raise DataError(f"{kind} timestamp: t={data[first + 1, 0]:g} on line "
+                        f"{lines[first + 1]} after t={data[first, 0]:g} on line {lines[first]}",
+                        path, int(lines[first + 1]), "t")
+    _check_millimetres(data[:, 1:], lines, wanted[1:], path)
+    follower = data[:, 4:7] if has_follower else None
+    if follower is not None and np.all(np.isnan(follower)):
+        follower = None
+    if np.all(np.isnan(data[:, 1:4])):
+        raise DataError("no leader sample: every leader cell is missing", path, 2, "leader_x")
+    return Trial(trial_id, label, subject, data[:, 0], data[:, 1:4], follower)
+
+
+def _read_metadata(path: Path) -> dict:
+    try:
+        metadata = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as error:
+        raise DataError(f"invalid JSON: {error.msg}", path, error.lineno) from None
+    if not isinstance(metadata, dict):
+        raise DataError("expected a JSON object", path, 1)
+    units = metadata.get("units", "m")
+    if units != "m":
+        raise DataError(f"units {units!r}: the trial layout is in metres ('m')", path,
+                        field="units")
+    return metadata
+
+
+def read_dataset(root: Path | str) -> Dataset:
+    """Read a dataset folder in the trial layout.
+
+    Parameters
+    ----------
+    root : path-like
+        The folder holding ``manifest.csv``, ``trials/`` and optionally ``dataset.json``.
+
+    Returns
+    -------
+    Dataset
+        Trials in manifest order.
+
+    Raises
+    ------
+    DataError
+        A missing manifest, a missing or unknown manifest column, an unknown label, an empty
+        subject, a duplicate trial id, a manifest row whose file is missing, an empty manifest,
+        invalid ``dataset.json``, or any error of :func:`read_trial`.
+    """
+    root = Path(root)
+    manifest = root / "manifest.csv"
+    if not manifest.is_file():
+        raise DataError("no manifest.csv: not a dataset in the trial layout", root)
+    metadata_path = root / "dataset.json"
+    metadata = _read_metadata(metadata_path) if metadata_path.is_file() else {}
+    with manifest.open(newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    header = [name.strip() for name in rows[0]] if rows else []
+    for name in MANIFEST_COLUMNS:
+        if name not in header:
+            raise DataError(f"missing column {name!r} (header: {','.join(header)})", manifest,
+                            1, name)
+    column = {name: header.index(name) for name in MANIFEST_COLUMNS}
+    trials, seen = [], {}
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if len(row) < len(header):
+            raise DataError(f"{len(row)} cells, the header has {len(header)}", manifest, line,
+                            header[len(row)])
+        entry = {name: row[column[name]].strip() for name in MANIFEST_COLUMNS}
+        if not TRIAL_ID_PATTERN.match(entry["trial_id"]):
+            raise DataError(f"invalid trial id {entry['trial_id']!r}", manifest, line,
+                            "trial_id")
+        if entry["trial_id"] in seen:
+            raise DataError(f"duplicate trial id {entry['trial_id']!r} (first on line "
+                            f"{seen[entry['trial_id']]})", manifest, line, "trial_id")
+        seen[entry["trial_id"]] = line
+        if entry["label"] not in LABELS:
+            raise DataError(f"unknown label {entry['label']!r}; expected one of "
+                            f"{', '.join(LABELS)}", manifest, line, "label")
+        if not entry["subject"]:
+            raise DataError("empty subject", manifest, line, "subject")
+        trial_path = root / entry["file"]
+        if not entry["file"] or not trial_path.is_file():
+            raise DataError(f"trial file {entry['file']!r} not found in {root}", manifest, line,
+                            "file")
+        trials.append(read_trial(trial_path, entry["trial_id"], entry["label"],
+                                 entry["subject"]))
+    if not trials:
+        raise DataError("the manifest lists no trials", manifest, 2)
+    return Dataset(tuple(trials), metadata, root)
+
+
+def _format_cell(value: float, decimals: int) -> str:
+    if math.isnan(value):
+        return ""
+    text = f"{value:.{decimals}f}"
+    # "-0.00000" and "0.00000" are the same number: write one spelling.
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
+
+
+def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping | None = None,
+                  position_decimals: int = 5, time_decimals: int = 4) -> Path:
+    """Write trials in the trial layout, deterministically (same input, same bytes).
+
+    Parameters
+    ----------
+    root : path-like
+        Output folder; created if needed. Existing files of the same names are overwritten.
+    trials : iterable of Trial
+        Written in this order to ``manifest.csv`` and ``trials/<trial_id>.csv``.
+    metadata : mapping, optional
+        Written to ``dataset.json`` (sorted keys) with ``units`` set to ``"m"``.
+    position_decimals, time_decimals : int
+        Decimals written for positions (m) and times (s). NaN is written as an empty cell.
+
+    Returns
+    -------
+    Path
+        ``root``.
+
+    Raises
+    ------
+    DataError
+        When rounding to ``time_decimals`` would make timestamps non-increasing, or trial ids
+        repeat.
+    """
+    root = Path(root)
+    dataset = Dataset(tuple(trials), metadata or {})
+    for trial in dataset.trials:
+        if np.any(np.diff(np.round(trial.t, time_decimals)) <= 0):
+            raise DataError(f"trial {trial.trial_id}: times collide at {time_decimals} decimals",
+                            field="t")
+    (root / "trials").mkdir(parents=True, exist_ok=True)
+    manifest_lines = [",".join(MANIFEST_COLUMNS)]
+    for trial in dataset.trials:
+        relative = f"trials/{trial.trial_id}.csv"
+        columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
+        blocks = [trial.leader] if trial.follower is None else [trial.leader, trial.follower]
+        positions = np.hstack(blocks)
+        lines = [",".join(columns)]
+        for time, row in zip(trial.t, positions, strict=True):
+            cells = [_format_cell(time, time_decimals)]
+            cells += [_format_cell(value, position_decimals) for value in row]
+            lines.append(",".join(cells))
+        (root / relative).write_text("\n".join(lines) + "\n", encoding="utf-8")
+        manifest_lines.append(f"{trial.trial_id},{trial.label},{trial.subject},{relative}")
+    (root / "manifest.csv").write_text("\n".join(manifest_lines) + "\n", encoding="utf-8")
+    content = {**dict(dataset.metadata), "units": "m"}
+    (root / "dataset.json").write_text(json.dumps(content, indent=2, sort_keys=True) + "\n",
+                                       encoding="utf-8")
+    return root
+
+
+def dataset_hash(root: Path | str) -> str:
+    """SHA-256 over a dataset's files: manifest, ``dataset.json`` and every listed trial.
+
+    The digest covers each file's relative path and bytes, in manifest order, so that two
+    folders hash equal exactly when those files are byte for byte identical.
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+    """
+    root = Path(root)
+    # Validates the folder first: a hash of an unreadable dataset would be meaningless.
+    read_dataset(root)
+    files = ["manifest.csv"]
+    files += ["dataset.json"] if (root / "dataset.json").is_file() else []
+    with (root / "manifest.csv").open(newline="", encoding="utf-8") as handle:
+        reader = csv.DictReader(handle)
+        files += [row["file"].strip() for row in reader if row.get("file")]
+    digest = hashlib.sha256()
+    for relative in files:
+        digest.update(relative.encode() + b"\0" + (root / relative).read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = None,
+                     test_fraction: float = 0.25,
+                     rng: np.random.Generator | None = None) -> tuple[Dataset, Dataset]:
+    """Split trials so that no subject appears on both sides.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    test_subjects : sequence of str, optional
+        The subjects held out. When omitted, ``round(test_fraction * n_subjects)`` subjects
+        (at least 1, at most ``n_subjects - 1``) are drawn with ``rng``.
+    test_fraction : float
+        Fraction of subjects held out when ``test_subjects`` is not given, in (0, 1).
+    rng : numpy.random.Generator, optional
+        Required when ``test_subjects`` is not given.
+
+    Returns
+    -------
+    (Dataset, Dataset)
+        Train and test, each keeping the trials' order and the dataset metadata.
+
+    Raises
+    ------
+    DataError
+        Fewer than two subjects, an unknown test subject, or a split leaving a side empty.
+    ValueError
+        ``test_fraction`` outside (0, 1), or neither ``test_subjects`` nor ``rng`` given.
+    """
+    subjects = dataset.subjects
+    if len(subjects) < 2:
+        raise DataError(f"a subject-wise split needs at least 2 subjects, got {len(subjects)}",
+                        field="subject")
+    if test_subjects is None:
+        if not 0.0 < test_fraction < 1.0:
+            raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
+        if rng is None:
+            raise ValueError("pass rng (numpy.random.Generator) or test_subjects")
+        n_test = min(max(round(test_fraction * len(subjects)), 1), len(subjects) - 1)
+        test_subjects = rng.choice(np.array(subjects), size=n_test, replace=False).tolist()
+    held_out = set(test_subjects)
+    unknown = held_out.difference(subjects)
+    if unknown:
+        raise DataError(f"unknown test subject(s) {', '.join(sorted(unknown))}; the dataset has "
+                        f"{', '.join(subjects)}", field="subject")
+    if held_out == set(subjects):
+        raise DataError("every subject is in the test set: the training set would be empty",
+                        field="subject")
+    train = tuple(trial for trial in dataset.trials if trial.subject not in held_out)
+    test = tuple(trial for trial in dataset.trials if trial.subject in held_out)
+    return (Dataset(train, dataset.metadata, dataset.root),
+            Dataset(test, dataset.metadata, dataset.root))

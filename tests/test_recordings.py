@@ -1,0 +1,174 @@
+"""The trial layout: reading, writing, validation messages, subject-wise splitting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynamics.errors import DataError
+from sim.recordings import (
+    Dataset,
+    Trial,
+    dataset_hash,
+    read_dataset,
+    read_trial,
+    split_by_subject,
+    write_dataset,
+)
+
+HEADER = "t,leader_x,leader_y,leader_z,follower_x,follower_y,follower_z"
+
+
+def make_trial(trial_id="a1", label="handover", subject="s1", n_steps=5, follower=True):
+    t = 10.0 + np.arange(n_steps) / 120.0
+    leader = np.column_stack([np.linspace(0, 0.3, n_steps), np.full(n_steps, 0.1),
+                              np.full(n_steps, 0.9)])
+    return Trial(trial_id, label, subject, t, leader, leader + 0.5 if follower else None)
+
+
+def write_layout(root, trial_text, manifest=None, metadata=None):
+    (root / "trials").mkdir(parents=True, exist_ok=True)
+    (root / "trials" / "a1.csv").write_text(trial_text)
+    (root / "manifest.csv").write_text(
+        manifest or "trial_id,label,subject,file\na1,handover,s1,trials/a1.csv\n")
+    if metadata is not None:
+        (root / "dataset.json").write_text(metadata)
+    return root
+
+
+def test_round_trip_keeps_values_nan_and_missing_follower(tmp_path):
+    first = make_trial()
+    leader = np.array(first.leader)
+    leader[2] = np.nan
+    trials = [Trial("a1", "handover", "s1", first.t, leader, first.follower),
+              make_trial("b2", "place", "s2", follower=False)]
+    write_dataset(tmp_path, trials, {"rate_hz": 120.0, "source": "test"})
+    dataset = read_dataset(tmp_path)
+    assert [trial.trial_id for trial in dataset.trials] == ["a1", "b2"]
+    assert dataset.metadata["units"] == "m" and dataset.metadata["rate_hz"] == 120.0
+    loaded = dataset.trials[0]
+    np.testing.assert_allclose(loaded.t, first.t, atol=5e-5)
+    np.testing.assert_array_equal(np.isnan(loaded.leader), np.isnan(leader))
+    np.testing.assert_allclose(loaded.follower, first.follower, atol=5e-6)
+    assert dataset.trials[1].follower is None and dataset.trials[1].label == "place"
+    assert dataset.subjects == ("s1", "s2")
+    assert not loaded.leader.flags.writeable and loaded.leader.dtype == np.float64
+
+
+def test_writing_is_deterministic_and_hash_tracks_content(tmp_path):
+    write_dataset(tmp_path / "one", [make_trial()])
+    write_dataset(tmp_path / "two", [make_trial()])
+    assert dataset_hash(tmp_path / "one") == dataset_hash(tmp_path / "two")
+    shifted = make_trial()
+    write_dataset(tmp_path / "three", [Trial("a1", "handover", "s1", shifted.t,
+                                             shifted.leader + 1e-4, shifted.follower)])
+    assert dataset_hash(tmp_path / "three") != dataset_hash(tmp_path / "one")
+
+
+def test_empty_cells_and_nan_are_missing_samples_and_extra_columns_ignored(tmp_path):
+    text = f"{HEADER},note\n0.0,0.1,0.2,0.9,,,,x\n0.01,nan,0.2,0.9,,,,y\n0.02,0.1,0.2,0.9,,,,z\n"
+    trial = read_trial(write_layout(tmp_path, text) / "trials" / "a1.csv", "a1", "place", "s1")
+    assert trial.n_steps == 3 and np.isnan(trial.leader[1, 0])
+    assert trial.follower is None
+
+
+def test_follower_columns_absent(tmp_path):
+    text = "t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.9\n1,0.1,0.2,0.9\n"
+    assert read_dataset(write_layout(tmp_path, text)).trials[0].follower is None
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("", r"a1.csv, line 1: empty file"),
+    ("t,leader_x,leader_y\n0,1,2\n", r"line 1, field 'leader_z': missing column 'leader_z'"),
+    ("t,leader_x,leader_y,leader_z,leader_w\n0,1,2,3,4\n",
+     r"line 1, field 'leader_w': unknown column 'leader_w'"),
+    ("t,leader_x,leader_y,leader_z,follower_x\n0,1,2,3,4\n",
+     r"field 'follower_y': missing column 'follower_y'"),
+    ("t,t,leader_x,leader_y,leader_z\n0,0,1,2,3\n", r"line 1, field 't': duplicate column"),
+    (f"{HEADER}\n", r"line 2: empty trial"),
+    (f"{HEADER}\n0,0.1,abc,0.9,,,\n", r"line 2, field 'leader_y': not a number: 'abc'"),
+    (f"{HEADER}\n0,0.1,0.2,inf,,,\n", r"line 2, field 'leader_z': infinite value"),
+    (f"{HEADER}\n,0.1,0.2,0.9,,,\n", r"line 2, field 't': missing value"),
+    (f"{HEADER}\n0,0.1,0.2\n", r"line 2, field 'leader_z': 3 cells"),
+    (f"{HEADER}\n0,0.1,0.2,0.9,,,\n0,0.1,0.2,0.9,,,\n",
+     r"line 3, field 't': duplicate timestamp: t=0 on line 3 after t=0 on line 2"),
+    (f"{HEADER}\n1,0.1,0.2,0.9,,,\n0.5,0.1,0.2,0.9,,,\n",
+     r"line 3, field 't': decreasing timestamp"),
+    (f"{HEADER}\n0,120.0,250.0,900.0,,,\n", r"line 2, field 'leader_z': position 900 looks "
+                                            r"like millimetres.*divide by 1000"),
+    (f"{HEADER}\n0,,,,1,1,1\n", r"field 'leader_x': no leader sample"),
+])
+def test_trial_file_errors_name_file_line_and_field(tmp_path, text, message):
+    write_layout(tmp_path, text)
+    with pytest.raises(DataError, match=message):
+        read_dataset(tmp_path)
+
+
+@pytest.mark.parametrize(("manifest", "message"), [
+    ("trial_id,label,file\na1,handover,trials/a1.csv\n",
+     r"manifest.csv, line 1, field 'subject': missing column 'subject'"),
+    ("trial_id,label,subject,file\na1,giving,s1,trials/a1.csv\n",
+     r"manifest.csv, line 2, field 'label': unknown label 'giving'"),
+    ("trial_id,label,subject,file\na1,handover,s1,trials/zz.csv\n",
+     r"manifest.csv, line 2, field 'file': trial file 'trials/zz.csv' not found"),
+    ("trial_id,label,subject,file\na1,handover,,trials/a1.csv\n",
+     r"manifest.csv, line 2, field 'subject': empty subject"),
+    ("trial_id,label,subject,file\na1,handover,s1,trials/a1.csv\na1,place,s1,trials/a1.csv\n",
+     r"manifest.csv, line 3, field 'trial_id': duplicate trial id 'a1' \(first on line 2\)"),
+    ("trial_id,label,subject,file\na/1,handover,s1,trials/a1.csv\n",
+     r"line 2, field 'trial_id': invalid trial id"),
+    ("trial_id,label,subject,file\na1,handover\n", r"line 2, field 'subject': 2 cells"),
+    ("trial_id,label,subject,file\n", r"manifest.csv, line 2: the manifest lists no trials"),
+])
+def test_manifest_errors(tmp_path, manifest, message):
+    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", manifest=manifest)
+    with pytest.raises(DataError, match=message):
+        read_dataset(tmp_path)
+
+
+@pytest.mark.parametrize(("metadata", "message"), [
+    ('{"units": "m",\n "rate_hz": }', r"dataset.json, line 2: invalid JSON"),
+    ("[1, 2]", r"dataset.json, line 1: expected a JSON object"),
+    ('{"units": "mm"}', r"dataset.json, field 'units': units 'mm'"),
+])
+def test_dataset_json_errors(tmp_path, metadata, message):
+    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", metadata=metadata)
+    with pytest.raises(DataError, match=message):
+        read_dataset(tmp_path)
+
+
+def test_missing_manifest(tmp_path):
+    with pytest.raises(DataError, match=r"no manifest.csv"):
+        read_dataset(tmp_path)
+
+
+def test_record_validation():
+    trial = make_trial()
+    with pytest.raises(DataError, match=r"field 'label': unknown label 'give'"):
+        Trial("a", "give", "s", trial.t, trial.leader)
+    with pytest.raises(DataError, match=r"field 'leader': trial a: leader must have shape \(5, 3\)"):
+        Trial("a", "place", "s", trial.t, trial.leader[:, :2])
+    with pytest.raises(DataError, match=r"field 't': .*strictly increasing"):
+        Trial("a", "place", "s", trial.t[::-1], trial.leader)
+    with pytest.raises(DataError, match=r"field 'trial_id': duplicate trial id 'a1'"):
+        Dataset((trial, trial))
+    with pytest.raises(DataError, match=r"times collide at 4 decimals"):
+        dense = Trial("a", "place", "s", np.arange(5) * 1e-5, trial.leader)
+        write_dataset("never-created", [dense])
+
+
+def test_split_by_subject_never_shares_a_subject():
+    trials = [make_trial(f"t{i}", ("handover", "place")[i % 2], f"s{i % 4}") for i in range(16)]
+    dataset = Dataset(tuple(trials))
+    train, test = split_by_subject(dataset, test_fraction=0.25, rng=np.random.default_rng(3))
+    assert not set(train.subjects) & set(test.subjects)
+    assert len(train) + len(test) == 16 and len(test.subjects) == 1
+    train, test = split_by_subject(dataset, test_subjects=["s1", "s2"])
+    assert test.subjects == ("s1", "s2") and train.subjects == ("s0", "s3")
+    with pytest.raises(DataError, match=r"unknown test subject\(s\) s9"):
+        split_by_subject(dataset, test_subjects=["s9"])
+    with pytest.raises(DataError, match=r"training set would be empty"):
+        split_by_subject(dataset, test_subjects=["s0", "s1", "s2", "s3"])
+    with pytest.raises(DataError, match=r"at least 2 subjects, got 1"):
+        split_by_subject(Dataset((trials[0],)), rng=np.random.default_rng(0))
+
