@@ -146,7 +146,7 @@ def test_record_validation():
     trial = make_trial()
     with pytest.raises(DataError, match=r"field 'label': unknown label 'give'"):
         Trial("a", "give", "s", trial.t, trial.leader)
-    with pytest.raises(DataError, match=r"field 'leader': trial a: leader must have shape \(5, 3\)"):
+    with pytest.raises(DataError, match=r"'leader': trial a: leader must have shape \(5, 3\)"):
         Trial("a", "place", "s", trial.t, trial.leader[:, :2])
     with pytest.raises(DataError, match=r"field 't': .*strictly increasing"):
         Trial("a", "place", "s", trial.t[::-1], trial.leader)

@@ -1,0 +1,279 @@
+"""Descriptive statistics of recordings: motion segmentation, speeds, end points, capture quality,
+and the early-ambiguity check (how well a nearest-class-mean classifier separates handover from
+place on the first part of each motion).
+
+These are analysis helpers for datasets, not the run-time recognizer: gaps are bridged by linear
+interpolation and isolated outliers removed with a running median, here only, never at load time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import median_filter, uniform_filter1d
+
+from dynamics.errors import DataError
+from sim.recordings import LABELS, Dataset, Trial
+
+__all__ = [
+    "clean_positions",
+    "speed",
+    "detect_motion",
+    "MotionSegment",
+    "segment_trial",
+    "early_window_features",
+    "nearest_class_mean_accuracy",
+    "dataset_statistics",
+]
+
+#: Onset and arrival: the speed crosses this fraction of its peak (with a floor in m/s).
+THRESHOLD_FRACTION = 0.05
+THRESHOLD_FLOOR_M_S = 0.02
+#: A sample further than this (m) from the running median of its neighbours is an outlier.
+OUTLIER_DISTANCE_M = 0.02
+MEDIAN_WINDOW = 11
+SMOOTHING_WINDOW = 5
+
+
+def clean_positions(t: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, int]:
+    """Bridge NaN gaps linearly in time and replace outliers by the running median.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n_steps,)
+        Times (s).
+    positions : ndarray, shape (n_steps, 3)
+        Positions (m), NaN where missing.
+
+    Returns
+    -------
+    positions : ndarray, shape (n_steps, 3)
+        Finite positions (m).
+    n_outliers : int
+        Samples further than ``OUTLIER_DISTANCE_M`` from the running median.
+
+    Raises
+    ------
+    DataError
+        Fewer than two valid samples.
+    """
+    valid = ~np.isnan(positions).any(axis=1)
+    if valid.sum() < 2:
+        raise DataError(f"only {int(valid.sum())} valid samples: cannot analyse the motion")
+    filled = np.column_stack([np.interp(t, t[valid], positions[valid, axis])
+                              for axis in range(3)])
+    median = median_filter(filled, size=(MEDIAN_WINDOW, 1), mode="nearest")
+    outliers = np.linalg.norm(filled - median, axis=1) > OUTLIER_DISTANCE_M
+    filled[outliers] = median[outliers]
+    return filled, int(np.count_nonzero(outliers & valid))
+
+
+def speed(t: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Speed (m/s) from finite positions: central differences of a lightly smoothed path.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n_steps,)
+    positions : ndarray, shape (n_steps, 3)
+        Finite positions (m), e.g. from :func:`clean_positions`.
+
+    Returns
+    -------
+    ndarray, shape (n_steps,)
+    """
+    smoothed = uniform_filter1d(positions, SMOOTHING_WINDOW, axis=0, mode="nearest")
+    return np.linalg.norm(np.gradient(smoothed, t, axis=0), axis=1)
+
+
+def detect_motion(t: np.ndarray, speeds: np.ndarray) -> tuple[int, int]:
+    """Onset and arrival of the main motion: where the speed last rises above, and then first
+    falls below, the threshold around its peak.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n_steps,)
+        Times (s).
+    speeds : ndarray, shape (n_steps,)
+        Speeds (m/s).
+
+    Returns
+    -------
+    (int, int)
+        Sample indices of the onset and the arrival.
+    """
+    peak = int(np.argmax(speeds))
+    threshold = max(THRESHOLD_FRACTION * speeds[peak], THRESHOLD_FLOOR_M_S)
+    below = speeds < threshold
+    before = np.flatnonzero(below[:peak])
+    after = np.flatnonzero(below[peak:])
+    onset = int(before[-1]) + 1 if before.size else 0
+    arrival = peak + int(after[0]) if after.size else t.size - 1
+    return onset, arrival
+
+
+@dataclass(frozen=True, eq=False)
+class MotionSegment:
+    """The main motion of one wrist in one trial.
+
+    Parameters
+    ----------
+    onset_t, arrival_t : float
+        Times (s) on the trial's clock.
+    peak_speed : float
+        Largest speed (m/s) between them.
+    end_point : ndarray, shape (3,)
+        Position (m) at the arrival.
+    """
+
+    onset_t: float
+    arrival_t: float
+    peak_speed: float
+    end_point: np.ndarray
+
+
+def segment_trial(t: np.ndarray, positions: np.ndarray) -> tuple[MotionSegment, np.ndarray, int]:
+    """Clean one wrist's track and find its main motion.
+
+    Returns
+    -------
+    segment : MotionSegment
+        Onset and arrival times (s), peak speed (m/s), end point ``(3,)`` (m).
+    cleaned : ndarray, shape (n_steps, 3)
+        The cleaned positions (m).
+    n_outliers : int
+    """
+    cleaned, n_outliers = clean_positions(t, positions)
+    speeds = speed(t, cleaned)
+    onset, arrival = detect_motion(t, speeds)
+    segment = MotionSegment(float(t[onset]), float(t[arrival]),
+                            float(speeds[onset:arrival + 1].max()), cleaned[arrival].copy())
+    return segment, cleaned, n_outliers
+
+
+def early_window_features(trial: Trial, fraction: float, n_points: int = 10,
+                          relative: bool = True) -> np.ndarray:
+    """The leader's path over the first ``fraction`` of its motion, resampled in time.
+
+    Parameters
+    ----------
+    trial : Trial
+    fraction : float
+        Part of the motion (from onset to arrival, in time) in (0, 1].
+    n_points : int
+        Samples taken evenly in time from the onset to ``onset + fraction * duration``.
+    relative : bool
+        Subtract the position at the onset (the displacement, independent of where the hand
+        rests); otherwise world positions.
+
+    Returns
+    -------
+    ndarray, shape (3 * n_points,)
+        Positions (m), flattened point by point.
+    """
+    segment, cleaned, _ = segment_trial(trial.t, trial.leader)
+    end = segment.onset_t + fraction * (segment.arrival_t - segment.onset_t)
+    times = segment.onset_t + (end - segment.onset_t) * np.arange(1, n_points + 1) / n_points
+    path = np.column_stack([np.interp(times, trial.t, cleaned[:, axis]) for axis in range(3)])
+    if relative:
+        path -= np.array([np.interp(segment.onset_t, trial.t, cleaned[:, axis])
+                          for axis in range(3)])
+    return path.reshape(-1)
+
+
+def nearest_class_mean_accuracy(dataset: Dataset, fraction: float, relative: bool = True
+                                ) -> float:
+    """Leave-one-subject-out accuracy of a nearest-class-mean classifier (Euclidean) on
+    :func:`early_window_features`.
+
+    For each subject, the class means come from the other subjects' trials only.
+
+    Returns
+    -------
+    float
+        Fraction of trials classified correctly, in [0, 1].
+
+    Raises
+    ------
+    DataError
+        Fewer than two subjects, or a held-out subject whose complement lacks a label.
+    """
+    if len(dataset.subjects) < 2:
+        raise DataError("leave-one-subject-out needs at least 2 subjects")
+    features = np.array([early_window_features(trial, fraction, relative=relative)
+                         for trial in dataset.trials])
+    labels = np.array([trial.label for trial in dataset.trials])
+    subjects = np.array([trial.subject for trial in dataset.trials])
+    correct = 0
+    for subject in dataset.subjects:
+        train = subjects != subject
+        means = []
+        for label in LABELS:
+            members = train & (labels == label)
+            if not members.any():
+                raise DataError(f"no {label} trial outside subject {subject}")
+            means.append(features[members].mean(axis=0))
+        test = ~train
+        distances = np.linalg.norm(features[test][:, None, :] - np.array(means)[None], axis=2)
+        correct += int(np.count_nonzero(np.array(LABELS)[distances.argmin(axis=1)]
+                                        == labels[test]))
+    return correct / len(dataset.trials)
+
+
+def _mean_sd(values) -> list[float]:
+    values = np.asarray(values, dtype=np.float64)
+    return [float(values.mean()), float(values.std(ddof=1))] if values.size > 1 else \
+        [float(values.mean()), 0.0]
+
+
+def dataset_statistics(dataset: Dataset) -> dict:
+    """Per-label statistics of a dataset, JSON-compatible.
+
+    Per label: trial count; leader motion duration (s), peak speed (m/s) as ``[mean, sd]``;
+    end-point spread (m): the per-axis sd around each subject's mean end point, pooled, and the
+    mean distance to it; follower reaction delay (follower onset minus leader onset, s) where a
+    follower moved. Overall: subjects, samples, fraction of missing samples, outlier fraction.
+
+    Returns
+    -------
+    dict
+    """
+    stats: dict = {"subjects": len(dataset.subjects), "trials": len(dataset.trials),
+                   "labels": {}}
+    n_samples = n_missing = n_outliers = 0
+    for label in LABELS:
+        durations, peaks, delays, residuals = [], [], [], []
+        trials = dataset.with_label(label)
+        ends: dict[str, list] = {}
+        for trial in trials:
+            leader, _, outliers = segment_trial(trial.t, trial.leader)
+            durations.append(leader.arrival_t - leader.onset_t)
+            peaks.append(leader.peak_speed)
+            ends.setdefault(trial.subject, []).append(leader.end_point)
+            tracks = [trial.leader] if trial.follower is None else [trial.leader, trial.follower]
+            n_outliers += outliers
+            n_samples += sum(track.shape[0] for track in tracks)
+            n_missing += sum(int(np.isnan(track).any(axis=1).sum()) for track in tracks)
+            if trial.follower is not None:
+                follower, _, outliers = segment_trial(trial.t, trial.follower)
+                n_outliers += outliers
+                if follower.peak_speed > 0.2:
+                    delays.append(follower.onset_t - leader.onset_t)
+        for points in ends.values():
+            points = np.array(points)
+            residuals.extend(points - points.mean(axis=0))
+        residuals = np.array(residuals)
+        if not trials:
+            continue
+        stats["labels"][label] = {
+            "trials": len(trials),
+            "duration_s": _mean_sd(durations),
+            "peak_speed_m_s": _mean_sd(peaks),
+            "end_point_sd_m": residuals.std(axis=0).tolist(),
+            "end_point_mean_distance_m": float(np.linalg.norm(residuals, axis=1).mean()),
+            "reaction_delay_s": _mean_sd(delays) if delays else None,
+        }
+    stats["samples"] = n_samples
+    stats["missing_fraction"] = n_missing / n_samples
+    stats["outlier_fraction"] = n_outliers / n_samples
+    return stats
