@@ -20,6 +20,8 @@ __all__ = ["main", "build_parser"]
 COMMAND_MODULES = (
     "demo",
     "bench",
+    "dataset",
+    "plot",
 )
 
 EXIT_USAGE = 2

@@ -1,0 +1,118 @@
+"""Dataset figures as PNG files (matplotlib, Agg backend, imported here only).
+
+- ``demonstrations.png``: as the paper's Fig. 3(a), the leader's and the follower's wrists in
+  the proximity-height plane. Proximity is the horizontal distance (m) from the wrist to the
+  handover point, taken as the mean leader end point over the handover trials (the paper's
+  attractor); height is z (m). Handover and place trials in distinct colours.
+- ``speed_profiles.png``: wrist speed (m/s) against time since the leader's motion onset.
+- ``top_view.png``: the same trials seen from above (x, y), with both partners' sides.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sim.recordings import Dataset
+from sim.trial_stats import segment_trial, speed
+
+__all__ = ["LABEL_COLOURS", "handover_point", "plot_dataset"]
+
+LABEL_COLOURS = {"handover": "#1f77b4", "place": "#d95f02"}
+
+
+def handover_point(dataset: Dataset) -> np.ndarray:
+    """Mean leader end point (m) over the handover trials, ``(3,)``; over all trials if none."""
+    trials = dataset.with_label("handover") or dataset.trials
+    return np.mean([segment_trial(trial.t, trial.leader)[0].end_point for trial in trials],
+                   axis=0)
+
+
+def _proximity(positions: np.ndarray, point: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(positions[:, :2] - point[None, :2], axis=1)
+
+
+def plot_dataset(dataset: Dataset, out: Path | str, dpi: int = 120) -> list[Path]:
+    """Write the dataset figures into ``out`` (created if needed).
+
+    Parameters
+    ----------
+    dataset : Dataset
+    out : path-like
+        Output folder.
+    dpi : int
+        Resolution of the PNG files.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+    from matplotlib.lines import Line2D
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    point = handover_point(dataset)
+    legend = [Line2D([], [], color=colour, label=label) for label, colour in
+              LABEL_COLOURS.items() if dataset.with_label(label)]
+    written = []
+
+    figure, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True, constrained_layout=True)
+    for trial in dataset.trials:
+        colour = LABEL_COLOURS[trial.label]
+        axes[0].plot(_proximity(trial.leader, point), trial.leader[:, 2], color=colour,
+                     alpha=0.5, lw=0.8)
+        if trial.follower is not None:
+            axes[1].plot(_proximity(trial.follower, point), trial.follower[:, 2], color=colour,
+                         alpha=0.5, lw=0.8)
+    for axis, who in zip(axes, ("leader", "follower"), strict=True):
+        axis.plot(0.0, point[2], marker="*", color="k", ms=12, ls="none")
+        axis.set(title=f"{who} right wrist", xlabel="proximity to the handover point (m)")
+        axis.grid(alpha=0.3)
+    axes[0].set_ylabel("height z (m)")
+    axes[0].legend(handles=[*legend, Line2D([], [], marker="*", color="k", ls="none",
+                                            label="handover point")], loc="best")
+    written.append(out / "demonstrations.png")
+    figure.savefig(written[-1], dpi=dpi)
+    plt.close(figure)
+
+    figure, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True, constrained_layout=True)
+    for trial in dataset.trials:
+        segment, cleaned, _ = segment_trial(trial.t, trial.leader)
+        elapsed = trial.t - segment.onset_t
+        colour = LABEL_COLOURS[trial.label]
+        axes[0].plot(elapsed, speed(trial.t, cleaned), color=colour, alpha=0.5, lw=0.8)
+        if trial.follower is not None:
+            _, follower, _ = segment_trial(trial.t, trial.follower)
+            axes[1].plot(elapsed, speed(trial.t, follower), color=colour, alpha=0.5, lw=0.8)
+    for axis, who in zip(axes, ("leader", "follower"), strict=True):
+        axis.axvline(0.0, color="k", lw=0.8, ls=":")
+        axis.set(title=f"{who} wrist speed", xlabel="time since the leader's onset (s)")
+        axis.grid(alpha=0.3)
+    axes[0].set_ylabel("speed (m/s)")
+    axes[0].legend(handles=legend, loc="best")
+    written.append(out / "speed_profiles.png")
+    figure.savefig(written[-1], dpi=dpi)
+    plt.close(figure)
+
+    figure, axis = plt.subplots(figsize=(5.5, 5.5), constrained_layout=True)
+    for trial in dataset.trials:
+        colour = LABEL_COLOURS[trial.label]
+        axis.plot(trial.leader[:, 0], trial.leader[:, 1], color=colour, alpha=0.5, lw=0.8)
+        if trial.follower is not None:
+            axis.plot(trial.follower[:, 0], trial.follower[:, 1], color=colour, alpha=0.5,
+                      lw=0.8, ls="--")
+    axis.plot(point[0], point[1], marker="*", color="k", ms=12, ls="none")
+    axis.set(title="top view (leader solid, follower dashed)", xlabel="x (m)",
+             ylabel="y (m): leader toward follower", aspect="equal")
+    axis.grid(alpha=0.3)
+    axis.legend(handles=legend, loc="best")
+    written.append(out / "top_view.png")
+    figure.savefig(written[-1], dpi=dpi)
+    plt.close(figure)
+    return written

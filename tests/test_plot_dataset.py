@@ -1,0 +1,68 @@
+"""Dataset figures: PNG files written headless, and the ``resonance plot`` command's errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.cli import main
+from sim.plot_dataset import handover_point
+from sim.recordings import Dataset, write_dataset
+from sim.synthetic.generate import synthesize_dataset
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    trials, _, metadata = synthesize_dataset(11, n_dyads=2, trials_per_label=2)
+    return write_dataset(tmp_path_factory.mktemp("small"), trials, metadata)
+
+
+def test_plot_writes_the_dataset_figures(small_dataset, tmp_path, capsys):
+    assert main(["plot", "--dataset", str(small_dataset), "-o", str(tmp_path / "figs")]) == 0
+    names = {"demonstrations.png", "speed_profiles.png", "top_view.png"}
+    assert {path.name for path in (tmp_path / "figs").iterdir()} == names
+    for name in names:
+        data = (tmp_path / "figs" / name).read_bytes()
+        assert data.startswith(PNG_SIGNATURE) and len(data) > 20_000
+    assert len(capsys.readouterr().out.splitlines()) == 3
+
+
+def test_handover_point_is_the_mean_handover_end_point():
+    trials, truth, _ = synthesize_dataset(5, n_dyads=1, trials_per_label=3)
+    dataset = Dataset(tuple(trials))
+    ends = [row.leader_end for trial, row in zip(trials, truth, strict=True)
+            if trial.label == "handover"]
+    np.testing.assert_allclose(handover_point(dataset), np.mean(ends, axis=0), atol=0.01)
+
+
+def test_plot_with_a_model_says_model_figures_are_not_available(small_dataset, tmp_path,
+                                                                 capsys):
+    code = main(["plot", "model.npz", "--dataset", str(small_dataset), "-o", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "model figures are not available yet" in err
+
+
+def test_cli_reports_a_bad_dataset_in_one_line_with_exit_code_2(tmp_path, capsys):
+    (tmp_path / "bad" / "trials").mkdir(parents=True)
+    (tmp_path / "bad" / "trials" / "a.csv").write_text("t,leader_x,leader_y,leader_z\n"
+                                                       "0,0.1,oops,0.9\n")
+    (tmp_path / "bad" / "manifest.csv").write_text("trial_id,label,subject,file\n"
+                                                   "a,place,s1,trials/a.csv\n")
+    code = main(["plot", "--dataset", str(tmp_path / "bad"), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "a.csv, line 2, field 'leader_y': not a number: 'oops'" in err
+
+
+def test_matplotlib_is_loaded_only_by_the_plotting_module():
+    code = ("import sys, sim.recordings, sim.trial_stats, sim.synthetic, sim.cli; "
+            "print(any(name.startswith('matplotlib') for name in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.strip() == "False"
