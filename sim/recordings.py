@@ -33,6 +33,7 @@ from dynamics.errors import DataError
 
 __all__ = [
     "LABELS",
+    "MILLIMETRE_SUSPICION_M",
     "TRIAL_COLUMNS",
     "Trial",
     "Dataset",

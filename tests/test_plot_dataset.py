@@ -62,6 +62,7 @@ def test_cli_reports_a_bad_dataset_in_one_line_with_exit_code_2(tmp_path, capsys
 
 def test_matplotlib_is_loaded_only_by_the_plotting_module():
     code = ("import sys, sim.recordings, sim.trial_stats, sim.synthetic, sim.cli; "
+            "import sim.importers.kth, sim.importers.motive; "
             "print(any(name.startswith('matplotlib') for name in sys.modules))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)

@@ -3,6 +3,7 @@
     resonance dataset synth OUT [--seed N] [--dyads N] [--trials-per-label N]
     resonance dataset import motive SRC... -o OUT --leader NAME [--follower NAME]
                                     --label handover|place [--subject NAME] [--no-align]
+                                    [--up y|z] [--append]
     resonance dataset import kth SRC -o OUT [--subject NAME]
     resonance dataset stats DIR [--json FILE]
 """
@@ -44,6 +45,10 @@ def register(subparsers) -> None:
     motive.add_argument("--subject", help="subject name (default: each file's folder name)")
     motive.add_argument("--no-align", action="store_true",
                         help="keep Motive's horizontal axes (only convert Y up to z up)")
+    motive.add_argument("--up", choices=("y", "z"), default="y",
+                        help="the export's up axis (default y, Motive's default)")
+    motive.add_argument("--append", action="store_true",
+                        help="add to the dataset already in OUT, with its frame")
     motive.set_defaults(run=run_import_motive)
     kth = formats.add_parser("kth", help="KTH handovers dataset (Khanna et al.)")
     kth.add_argument("source", type=Path, metavar="SRC",
@@ -86,7 +91,7 @@ def run_import_motive(args) -> int:
     progress = Progress(len(files), "file")
     out = import_motive(files, args.out, leader=args.leader, follower=args.follower,
                         label=args.label, subject=args.subject, align=not args.no_align,
-                        on_file=progress.step)
+                        up_axis=args.up, append=args.append, on_file=progress.step)
     print(out)
     return 0
 

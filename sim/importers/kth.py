@@ -1,0 +1,206 @@
+"""Import the KTH-RPL human-human handovers dataset (Khanna et al., MIT licence).
+
+Each handover is a folder of 30 CSV files recorded at 120 Hz with one header row: 13
+upper-body frames per person (``giver_*_pose_saved.csv``, ``taker_*_pose_saved.csv``:
+``x,y,z,q0,q1,q2,q3``, metres, z up), the baton's pose and three wrenches. The importer maps the
+giver's right hand to the leader and the taker's right hand to the follower, labels every trial
+``handover``, and rotates about z so that +y points from the giver toward the taker: the
+direction between the two chests (or the two right hands when a chest file is absent), averaged
+over all imported handovers and recorded in ``dataset.json``.
+
+Note: the hand frames hold the baton by its ends, so at the exchange the two right-hand frames
+are about a baton's length (~0.4 m) apart, with the baton midway between them.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dynamics.errors import DataError
+from sim.importers.frames import frame_metadata, yaw_alignment
+from sim.recordings import Trial, write_dataset
+
+__all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
+           "import_kth"]
+
+RATE_HZ = 120.0
+LEADER_FILE = "giver_RHand_pose_saved.csv"
+FOLLOWER_FILE = "taker_RHand_pose_saved.csv"
+BATON_FILE = "baton_pose_saved.csv"
+CHEST_FILES = ("giver_chest_pose_saved.csv", "taker_chest_pose_saved.csv")
+POSE_COLUMNS = ("x", "y", "z")
+
+
+@dataclass(frozen=True, eq=False)
+class KthHandover:
+    """One KTH handover in the source frame (m, z up), ``(n_steps, 3)`` float64 arrays.
+
+    Parameters
+    ----------
+    folder : Path
+    giver_hand, taker_hand : ndarray, shape (n_steps, 3)
+        Right-hand frame positions.
+    baton : ndarray, shape (n_steps, 3) or None
+        The object's position.
+    direction : ndarray, shape (3,)
+        Giver-to-taker vector (m): chest to chest if available, else hand to hand, time-averaged.
+    """
+
+    folder: Path
+    giver_hand: np.ndarray
+    taker_hand: np.ndarray
+    baton: np.ndarray | None
+    direction: np.ndarray
+
+    def __post_init__(self):
+        n_steps = self.giver_hand.shape[0]
+        for name in ("giver_hand", "taker_hand", "baton"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (n_steps, 3):
+                raise DataError(f"{name} has {value.shape[0]} samples, the giver's hand "
+                                f"{n_steps}", self.folder, field=name)
+
+
+def read_pose(path: Path) -> np.ndarray:
+    """The positions of one ``*_pose_saved.csv`` file.
+
+    Returns
+    -------
+    ndarray, shape (n_steps, 3)
+        Metres; NaN for empty or ``nan`` cells.
+
+    Raises
+    ------
+    DataError
+        Missing file or columns, short rows, non-numeric cells, no samples.
+    """
+    if not path.is_file():
+        raise DataError("missing file of the handover", path)
+    with path.open(newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    header = [name.strip() for name in rows[0]] if rows else []
+    for name in POSE_COLUMNS:
+        if name not in header:
+            raise DataError(f"missing column {name!r} (header: {','.join(header)})", path, 1,
+                            name)
+    columns = [header.index(name) for name in POSE_COLUMNS]
+    values = []
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) <= max(columns):
+            raise DataError(f"{len(row)} cells, expected at least {max(columns) + 1}", path,
+                            line, header[len(row)])
+        sample = []
+        for name, column in zip(POSE_COLUMNS, columns, strict=True):
+            text = row[column].strip()
+            try:
+                sample.append(float(text) if text not in ("", "nan", "NaN") else np.nan)
+            except ValueError:
+                raise DataError(f"not a number: {text!r}", path, line, name) from None
+        values.append(sample)
+    if not values:
+        raise DataError("no samples after the header", path, 2)
+    return np.array(values, dtype=np.float64)
+
+
+def find_handovers(source: Path | str) -> list[Path]:
+    """The handover folders at or under ``source`` (those holding the giver's right hand file).
+
+    Raises
+    ------
+    DataError
+        ``source`` is missing or holds no handover folder.
+    """
+    source = Path(source)
+    if not source.is_dir():
+        raise DataError("not a folder", source)
+    if (source / LEADER_FILE).is_file():
+        return [source]
+    folders = sorted(path.parent for path in source.rglob(LEADER_FILE))
+    if not folders:
+        raise DataError(f"no KTH handover folder (with {LEADER_FILE}) found", source)
+    return folders
+
+
+def read_handover(folder: Path | str) -> KthHandover:
+    """Read one handover folder (source frame).
+
+    Raises
+    ------
+    DataError
+        Any missing or malformed file, or files of different lengths.
+    """
+    folder = Path(folder)
+    giver, taker = read_pose(folder / LEADER_FILE), read_pose(folder / FOLLOWER_FILE)
+    baton = read_pose(folder / BATON_FILE) if (folder / BATON_FILE).is_file() else None
+    if all((folder / name).is_file() for name in CHEST_FILES):
+        chests = [read_pose(folder / name) for name in CHEST_FILES]
+        direction = np.nanmean(chests[1] - chests[0], axis=0)
+    else:
+        direction = np.nanmean(taker - giver, axis=0)
+    if taker.shape != giver.shape:
+        raise DataError(f"{taker.shape[0]} samples, {LEADER_FILE} has {giver.shape[0]}",
+                        folder / FOLLOWER_FILE)
+    return KthHandover(folder, giver, taker, baton, direction)
+
+
+def _trial_id(folder: Path, source: Path) -> str:
+    relative = folder.relative_to(source).as_posix() if folder != source else folder.name
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", relative).strip("_.-") or "handover"
+
+
+def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
+               on_handover: Callable[[str], None] | None = None) -> Path:
+    """Convert one handover folder, or a folder of them, into the trial layout at ``out``.
+
+    Parameters
+    ----------
+    source : path-like
+        A handover folder or any folder containing handover folders (searched recursively).
+    out : path-like
+        Output dataset folder.
+    subject : str
+        Subject name written to the manifest for every trial.
+    on_handover : callable, optional
+        Called with each trial id once read (progress reporting).
+
+    Returns
+    -------
+    Path
+        ``out``. A ``LICENSE`` file found in ``source`` is copied beside the manifest.
+    """
+    source = Path(source)
+    handovers = []
+    for folder in find_handovers(source):
+        handovers.append(read_handover(folder))
+        if on_handover is not None:
+            on_handover(_trial_id(folder, source))
+    source2dataset = yaw_alignment(np.array([handover.direction for handover in handovers]))
+    trials = []
+    for handover in handovers:
+        t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
+        trials.append(Trial(_trial_id(handover.folder, source), "handover", subject, t,
+                            handover.giver_hand @ source2dataset.T,
+                            handover.taker_hand @ source2dataset.T))
+    estimated = ("mean horizontal giver-chest to taker-chest direction over "
+                 f"{len(handovers)} handover(s)")
+    metadata = {
+        "rate_hz": RATE_HZ,
+        "frame": frame_metadata(source2dataset, "KTH motion capture (metres, z up)", estimated),
+        "source": f"KTH-RPL human-human handovers dataset (Khanna et al.): {source.name}",
+        "licence": "MIT (see LICENSE)",
+        "mapping": {"leader": LEADER_FILE, "follower": FOLLOWER_FILE, "label": "handover"},
+        "importer": "resonance dataset import kth",
+    }
+    out = write_dataset(out, trials, metadata)
+    if (source / "LICENSE").is_file():
+        shutil.copyfile(source / "LICENSE", out / "LICENSE")
+    return out

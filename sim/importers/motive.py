@@ -1,0 +1,291 @@
+"""Import OptiTrack Motive CSV exports (format 1.2x), one file per trial.
+
+The layout Motive writes (OptiTrack documentation, "Data Export: CSV")::
+
+    Format Version,1.23,Take Name,...,Export Frame Rate,120.000000,...,Length Units,Meters,...
+    <blank>
+    ,Type,Rigid Body,Rigid Body,...,Marker,Marker,Marker
+    ,Name,wristL,wristL,...,Unlabeled 1000,Unlabeled 1000,Unlabeled 1000
+    ,ID,1,1,...,...
+    ,Parent,...                                      (some versions; optional)
+    ,,Rotation,Rotation,Rotation,Rotation,Position,Position,Position,Mean Marker Error,...
+    Frame,Time (Seconds),X,Y,Z,W,X,Y,Z,,...
+    0,0.000000,...
+
+An empty cell is an occlusion (kept as NaN). Rigid bodies, bones and markers are selected by
+their ``Name`` (a rigid body wins over a marker of the same name); only their ``Position``
+X, Y, Z columns are used. Lengths are converted from the declared ``Length Units``; Motive's
+Y-up frame becomes our z-up frame by ``(x, y, z) -> (x, -z, y)`` (a proper rotation), and then,
+when a follower is given, a rotation about z makes +y point from the leader toward the follower
+(their mean horizontal offset over all imported files). Both rotations are recorded in
+``dataset.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dynamics.errors import DataError
+from sim.importers.frames import frame_metadata, yaw_alignment
+from sim.recordings import MILLIMETRE_SUSPICION_M, Trial, read_dataset, write_dataset
+
+__all__ = ["LENGTH_UNITS", "UP_AXES", "MotiveTake", "read_motive", "import_motive"]
+
+#: Metres per declared ``Length Units``.
+LENGTH_UNITS = {"Meters": 1.0, "Centimeters": 0.01, "Millimeters": 0.001}
+#: Rotations from an export's frame to a z-up frame, by the export's up axis.
+UP_AXES = {
+    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+    "z": np.eye(3),
+}
+TYPE_PREFERENCE = ("Rigid Body", "Bone", "Marker", "Rigid Body Marker", "Bone Marker")
+TIME_COLUMNS = ("Time (Seconds)", "Time")
+MAX_HEADER_ROWS = 12
+
+
+@dataclass(frozen=True, eq=False)
+class MotiveTake:
+    """The selected tracks of one Motive export, in metres, still in the export's axes.
+
+    Parameters
+    ----------
+    path : Path
+    metadata : dict
+        The first row's key/value pairs.
+    t : ndarray, shape (n_steps,)
+        Seconds.
+    leader : ndarray, shape (n_steps, 3)
+        Metres, NaN where occluded.
+    follower : ndarray, shape (n_steps, 3) or None
+    """
+
+    path: Path
+    metadata: dict
+    t: np.ndarray
+    leader: np.ndarray
+    follower: np.ndarray | None
+
+
+def _metadata(row: list[str], path: Path) -> dict:
+    if not row or row[0].strip() != "Format Version":
+        raise DataError("not a Motive CSV export: the first row should start with "
+                        "'Format Version'", path, 1, row[0].strip() if row else None)
+    cells = [cell.strip() for cell in row]
+    return {cells[i]: cells[i + 1] for i in range(0, len(cells) - 1, 2) if cells[i]}
+
+
+def _header(rows: list[list[str]], path: Path) -> tuple[int, dict[str, list[str]]]:
+    frame_line = next((index for index, row in enumerate(rows[:MAX_HEADER_ROWS])
+                       if row and row[0].strip() == "Frame"), None)
+    if frame_line is None:
+        raise DataError(f"no 'Frame,Time,...' header row in the first {MAX_HEADER_ROWS} lines",
+                        path, field="Frame")
+    labelled = {row[1].strip(): row for row in rows[1:frame_line] if len(row) > 1}
+    for label in ("Type", "Name"):
+        if label not in labelled:
+            raise DataError(f"missing the '{label}' header row", path, frame_line + 1, label)
+    header = {"type": labelled["Type"], "name": labelled["Name"],
+              "component": rows[frame_line - 1], "axis": rows[frame_line]}
+    width = len(header["axis"])
+    return frame_line, {key: [cell.strip() for cell in row] + [""] * (width - len(row))
+                        for key, row in header.items()}
+
+
+def _position_columns(header: dict[str, list[str]], name: str, path: Path, name_line: int
+                      ) -> tuple[list[int], str]:
+    found: dict[str, dict[str, int]] = {}
+    for column, (kind, who, component, axis) in enumerate(zip(
+            header["type"], header["name"], header["component"], header["axis"], strict=False)):
+        if who == name and component == "Position" and axis in ("X", "Y", "Z"):
+            found.setdefault(kind, {})[axis] = column
+    complete = {kind: axes for kind, axes in found.items() if len(axes) == 3}
+    if not complete:
+        available = sorted({f"{who} ({kind})" for kind, who, component in zip(
+            header["type"], header["name"], header["component"], strict=False)
+            if component == "Position" and who})
+        raise DataError(f"no rigid body or marker named {name!r} with X, Y, Z positions; the "
+                        f"export has: {', '.join(available) or 'none'}", path, name_line, name)
+    kind = min(complete, key=lambda k: TYPE_PREFERENCE.index(k) if k in TYPE_PREFERENCE
+               else len(TYPE_PREFERENCE))
+    return [complete[kind][axis] for axis in ("X", "Y", "Z")], kind
+
+
+def read_motive(path: Path | str, leader: str, follower: str | None = None) -> MotiveTake:
+    """Read one Motive CSV export and select the leader's (and follower's) positions.
+
+    Parameters
+    ----------
+    path : path-like
+    leader, follower : str
+        ``Name`` of the rigid body, bone or marker; ``follower`` optional.
+
+    Returns
+    -------
+    MotiveTake
+        Positions converted to metres from the declared ``Length Units``.
+
+    Raises
+    ------
+    DataError
+        Not a Motive export, unknown length units, missing header rows or time column, a name
+        not in the export (the message lists the names that are), short rows, non-numeric
+        cells, empty or non-increasing times, no samples.
+    """
+    path = Path(path)
+    with path.open(newline="", encoding="utf-8-sig") as handle:
+        rows = list(csv.reader(handle))
+    metadata = _metadata(rows[0] if rows else [], path)
+    units = metadata.get("Length Units", "Meters")
+    if units not in LENGTH_UNITS:
+        raise DataError(f"unknown length units {units!r}; expected one of "
+                        f"{', '.join(LENGTH_UNITS)}", path, 1, "Length Units")
+    frame_line, header = _header(rows, path)
+    time_column = next((header["axis"].index(name) for name in TIME_COLUMNS
+                        if name in header["axis"]), None)
+    if time_column is None:
+        raise DataError("no 'Time (Seconds)' column", path, frame_line + 1, "Time (Seconds)")
+    name_line = 1 + next(index for index, row in enumerate(rows[:frame_line])
+                         if len(row) > 1 and row[1].strip() == "Name")
+    selected = {"leader": _position_columns(header, leader, path, name_line)[0]}
+    if follower is not None:
+        selected["follower"] = _position_columns(header, follower, path, name_line)[0]
+    names = {"leader": leader, "follower": follower}
+    times, tracks, lines = [], {who: [] for who in selected}, []
+    for line, row in enumerate(rows[frame_line + 1:], start=frame_line + 2):
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        needed = max(time_column, *(max(columns) for columns in selected.values()))
+        row = row + [""] * (needed + 1 - len(row))
+        text = row[time_column].strip()
+        try:
+            times.append(float(text))
+        except ValueError:
+            reason = "missing time" if not text else f"not a number: {text!r}"
+            raise DataError(reason, path, line, header["axis"][time_column]) from None
+        for who, columns in selected.items():
+            sample = []
+            for axis, column in zip("XYZ", columns, strict=True):
+                cell = row[column].strip()
+                try:
+                    sample.append(float(cell) if cell else np.nan)
+                except ValueError:
+                    raise DataError(f"not a number: {cell!r}", path, line,
+                                    f"{names[who]}:{axis}") from None
+            tracks[who].append(sample)
+        lines.append(line)
+    if not times:
+        raise DataError("no frames after the header", path, frame_line + 2)
+    t = np.array(times)
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        first = int(np.flatnonzero(steps <= 0)[0])
+        raise DataError(f"time {t[first + 1]:g} on line {lines[first + 1]} does not increase "
+                        f"from {t[first]:g} on line {lines[first]}", path, lines[first + 1],
+                        header["axis"][time_column])
+    scale = LENGTH_UNITS[units]
+    positions = {who: np.array(values) * scale for who, values in tracks.items()}
+    for who, values in positions.items():
+        largest = np.nanmax(np.abs(values)) if not np.all(np.isnan(values)) else 0.0
+        if largest > MILLIMETRE_SUSPICION_M:
+            declared = (f"declares Length Units {units!r}" if "Length Units" in metadata
+                        else "declares no Length Units")
+            raise DataError(f"positions up to {largest:g} m look like millimetres but the "
+                            f"export {declared}: re-export in metres, or fix 'Length Units'",
+                            path, 1, f"{names[who]}")
+    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"))
+
+
+def _trial_id(path: Path) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem).strip("_.-") or "take"
+
+
+def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
+                  follower: str | None, label: str, subject: str | None = None,
+                  align: bool = True, up_axis: str = "y", append: bool = False,
+                  on_file: Callable[[str], None] | None = None) -> Path:
+    """Convert Motive exports (one trial each, all with ``label``) into the trial layout.
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        Motive CSV exports.
+    out : path-like
+        Output dataset folder.
+    leader, follower : str
+        Names of the leader's and (optional) follower's rigid body or marker.
+    label : {"handover", "place"}
+    subject : str, optional
+        Subject of every trial; default each file's folder name.
+    align : bool
+        Rotate about z so that +y points from the leader toward the follower (needs a
+        follower, or an existing dataset's rotation when appending).
+    up_axis : {"y", "z"}
+        The export's up axis: ``"y"`` for Motive's default, ``"z"`` for a Z-up axis convention.
+    append : bool
+        Add to the dataset already in ``out`` (same rotation as recorded there) instead of
+        replacing it.
+    on_file : callable, optional
+        Called with each trial id once read.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    DataError
+        Any error of :func:`read_motive`, no file, an unknown up axis or label, a duplicate
+        trial id, or alignment without a follower.
+    """
+    if up_axis not in UP_AXES:
+        raise DataError(f"unknown up axis {up_axis!r}; expected y or z", field="up")
+    if not files:
+        raise DataError("no Motive CSV file to import")
+    out = Path(out)
+    takes = []
+    for path in files:
+        takes.append(read_motive(path, leader, follower))
+        if on_file is not None:
+            on_file(_trial_id(Path(path)))
+    existing = read_dataset(out) if append and (out / "manifest.csv").is_file() else None
+    to_zup = UP_AXES[up_axis]
+    rotation, estimated = np.eye(3), "not aligned: the export's horizontal axes are kept"
+    if existing is not None and "source2dataset" in existing.metadata.get("frame", {}):
+        rotation = np.array(existing.metadata["frame"]["source2dataset"]) @ to_zup.T
+        estimated = existing.metadata["frame"]["estimated_from"]
+    elif align:
+        if follower is None:
+            raise DataError("aligning +y from the leader to the follower needs --follower "
+                            "(or pass --no-align)", field="follower")
+        offsets = np.array([np.nanmean(take.follower - take.leader, axis=0) @ to_zup.T
+                            for take in takes])
+        rotation = yaw_alignment(offsets)
+        estimated = ("mean horizontal leader-to-follower offset over "
+                     f"{len(takes)} Motive file(s)")
+    source2dataset = rotation @ to_zup
+    trials = [] if existing is None else list(existing.trials)
+    for take in takes:
+        name = subject or take.path.resolve().parent.name or "subject"
+        trials.append(Trial(_trial_id(take.path), label, name, take.t,
+                            take.leader @ source2dataset.T,
+                            None if take.follower is None else take.follower @ source2dataset.T))
+    rate = takes[0].metadata.get("Export Frame Rate", takes[0].metadata.get("Capture Frame Rate"))
+    metadata = dict(existing.metadata) if existing is not None else {}
+    metadata.update({
+        "frame": frame_metadata(source2dataset, f"OptiTrack Motive export ({up_axis.upper()} "
+                                "up)", estimated),
+        "source": "OptiTrack Motive CSV export, format version "
+                  f"{takes[0].metadata.get('Format Version', '?')}",
+        "mapping": {"leader": leader, "follower": follower},
+        "importer": "resonance dataset import motive",
+    })
+    if rate is not None:
+        metadata["rate_hz"] = float(rate)
+    return write_dataset(out, trials, metadata)

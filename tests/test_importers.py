@@ -1,0 +1,279 @@
+"""Importers: the real KTH handover sample, and Motive exports written to the documented format."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dynamics.errors import DataError
+from sim.cli import main
+from sim.importers.kth import import_kth, read_handover
+from sim.importers.motive import import_motive, read_motive
+from sim.recordings import dataset_hash, read_dataset, write_dataset
+
+KTH_SOURCE = Path("/work/shared/data/kth-handover-sample")
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_KTH = ROOT / "datasets" / "kth-sample"
+KTH_FILES = ("giver_RHand_pose_saved.csv", "taker_RHand_pose_saved.csv", "baton_pose_saved.csv",
+             "giver_chest_pose_saved.csv", "taker_chest_pose_saved.csv")
+
+
+@pytest.fixture(scope="module")
+def kth_source():
+    """The real KTH sample (shared data of the development machine); skipped where absent."""
+    if not KTH_SOURCE.is_dir():
+        pytest.skip("the KTH sample is not available on this machine")
+    return KTH_SOURCE
+
+
+@pytest.fixture(scope="module")
+def kth_dataset(kth_source, tmp_path_factory):
+    out = import_kth(kth_source, tmp_path_factory.mktemp("kth") / "out")
+    return out, read_dataset(out)
+
+
+def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
+    _, dataset = kth_dataset
+    (trial,) = dataset.trials
+    assert trial.label == "handover" and trial.subject == "kth" and trial.n_steps == 801
+    assert trial.t[-1] == pytest.approx(800 / 120, abs=1e-4)
+    assert not np.isnan(trial.leader).any() and trial.follower is not None
+    rotation = np.array(dataset.metadata["frame"]["source2dataset"])
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-8)
+    assert np.linalg.det(rotation) == pytest.approx(1.0)
+    np.testing.assert_allclose(rotation[2], [0, 0, 1])
+    # +y from giver to taker, z up: the taker sits at larger y, wrists at table-top heights.
+    assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
+    assert 0.6 < np.median(trial.leader[:, 2]) < 1.3
+
+
+def test_kth_hands_meet_at_the_baton_and_the_baton_travels_with_them(kth_source, kth_dataset):
+    out, dataset = kth_dataset
+    (trial,) = dataset.trials
+    rotation = np.array(json.loads((out / "dataset.json").read_text())["frame"]["source2dataset"])
+    baton = read_handover(kth_source).baton @ rotation.T
+    distance = np.linalg.norm(trial.leader - trial.follower, axis=1)
+    exchange = int(np.argmin(distance))
+    # The hand frames hold the baton by its ends (a baton's length apart), the baton midway.
+    midpoint = (trial.leader[exchange] + trial.follower[exchange]) / 2
+    assert np.linalg.norm(midpoint - baton[exchange]) < 0.03
+    assert 0.3 < distance[exchange] < 0.45 and distance.max() > 0.9
+    to_giver = np.linalg.norm(baton - trial.leader, axis=1)
+    to_taker = np.linalg.norm(baton - trial.follower, axis=1)
+    assert to_giver[:120].std() < 0.02 and to_taker[-120:].std() < 0.02
+    assert to_giver[:120].mean() < 0.25 and to_taker[-120:].mean() < 0.25
+    assert to_taker[:120].mean() > 0.8 and to_giver[-120:].mean() > 0.8
+    assert baton[-1, 1] - baton[0, 1] > 0.4
+
+
+def test_shipped_kth_sample_is_the_conversion_and_round_trips(kth_dataset, tmp_path):
+    out, dataset = kth_dataset
+    assert dataset_hash(SHIPPED_KTH) == dataset_hash(out)
+    assert (SHIPPED_KTH / "LICENSE").read_bytes() == (KTH_SOURCE / "LICENSE").read_bytes()
+    write_dataset(tmp_path / "again", dataset.trials, dataset.metadata)
+    assert dataset_hash(tmp_path / "again") == dataset_hash(out)
+
+
+def test_kth_folder_of_handovers_with_progress(kth_source, tmp_path, capsys):
+    for name in ("pair1/h01", "pair1/h02", "pair2/h01"):
+        _copy_kth(kth_source, tmp_path / "src" / name)
+    code = main(["dataset", "import", "kth", str(tmp_path / "src"), "-o", str(tmp_path / "o")])
+    assert code == 0
+    dataset = read_dataset(tmp_path / "o")
+    assert [trial.trial_id for trial in dataset.trials] == ["pair1_h01", "pair1_h02",
+                                                           "pair2_h01"]
+    err = capsys.readouterr().err
+    assert "[3/3] handover pair2_h01" in err
+    assert "over 3 handover(s)" in dataset.metadata["frame"]["estimated_from"]
+
+
+def _copy_kth(kth_source, folder):
+    folder.mkdir(parents=True)
+    for file in KTH_FILES:
+        shutil.copyfile(kth_source / file, folder / file)
+    return folder
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda f: (f / "taker_RHand_pose_saved.csv").unlink(),
+     r"taker_RHand_pose_saved.csv: missing file"),
+    (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,q0\n1,2,3\n"),
+     r"giver_RHand_pose_saved.csv, line 1, field 'z': missing column 'z'"),
+    (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,z\n1,2,3\n1,two,3\n"),
+     r"line 3, field 'y': not a number: 'two'"),
+    (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,z\n1,2\n"),
+     r"line 2, field 'z': 2 cells"),
+    (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,z\n"),
+     r"line 2: no samples"),
+    (lambda f: (f / "taker_RHand_pose_saved.csv").write_text("x,y,z\n1,2,3\n"),
+     r"taker_RHand_pose_saved.csv: 1 samples, giver_RHand_pose_saved.csv has 801"),
+])
+def test_kth_errors(kth_source, tmp_path, edit, message):
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    edit(folder)
+    with pytest.raises(DataError, match=message):
+        import_kth(folder, tmp_path / "out")
+
+
+def test_kth_source_without_handovers(tmp_path):
+    with pytest.raises(DataError, match=r"no KTH handover folder"):
+        import_kth(tmp_path, tmp_path / "out")
+    with pytest.raises(DataError, match=r"not a folder"):
+        import_kth(tmp_path / "missing", tmp_path / "out")
+
+
+# --- Motive -------------------------------------------------------------------------------------
+
+METADATA_ROW = ("Format Version,1.23,Take Name,{take},Take Notes,,Capture Frame Rate,120.000000,"
+                "Export Frame Rate,120.000000,Capture Start Time,2019-03-01 10.00.00.000 AM,"
+                "Total Frames in Take,{n},Total Exported Frames,{n},Rotation Type,Quaternion,"
+                "Length Units,{units},Coordinate Space,Global")
+
+
+def motive_export(path: Path, leader_m: np.ndarray, follower_m: np.ndarray, units="Millimeters",
+                  occluded=(), metadata=None, time_step=1 / 120) -> Path:
+    """Write a Motive 1.23 export: the leader as a rigid body (rotation, position, mean marker
+    error), the follower as a labelled marker, plus an unlabelled marker; blank = occluded."""
+    scale = {"Meters": 1.0, "Centimeters": 100.0, "Millimeters": 1000.0}[units]
+    n = leader_m.shape[0]
+    columns = ([("Rigid Body", "LeaderWrist", "1", "Rotation", axis) for axis in "XYZW"]
+               + [("Rigid Body", "LeaderWrist", "1", "Position", axis) for axis in "XYZ"]
+               + [("Rigid Body", "LeaderWrist", "1", "Mean Marker Error", "")]
+               + [("Marker", "FollowerWrist", "2", "Position", axis) for axis in "XYZ"]
+               + [("Marker", "Unlabeled 1000", "3", "Position", axis) for axis in "XYZ"])
+    lines = [metadata or METADATA_ROW.format(take=path.stem, n=n, units=units), ""]
+    for label, index in (("Type", 0), ("Name", 1), ("ID", 2)):
+        lines.append(",".join(["", label, *(column[index] for column in columns)]))
+    lines.append(",".join(["", "", *(column[3] for column in columns)]))
+    lines.append(",".join(["Frame", "Time (Seconds)", *(column[4] for column in columns)]))
+    for k in range(n):
+        leader = "" if k in occluded else ",".join(f"{v * scale:.6f}" for v in leader_m[k])
+        leader = leader or ",,"
+        cells = [str(k), f"{k * time_step:.6f}", "0.0", "0.0", "0.0", "1.0", leader, "0.0003",
+                 ",".join(f"{v * scale:.6f}" for v in follower_m[k]), "1.0,2.0,3.0"]
+        lines.append(",".join(cells))
+    path.write_text("\r\n".join(lines) + "\r\n")
+    return path
+
+
+def motive_tracks(n=60):
+    """Leader from Motive X = -0.5 toward +0.1, follower resting at X = +0.5; Y is height."""
+    s = np.linspace(0.0, 1.0, n)
+    leader = np.column_stack([-0.5 + 0.6 * s, 0.80 + 0.15 * s, 0.10 + 0.02 * s])
+    follower = np.column_stack([np.full(n, 0.5), np.full(n, 0.78), np.full(n, -0.12)])
+    return leader, follower
+
+
+def test_motive_units_axes_and_occlusions(tmp_path):
+    leader, follower = motive_tracks()
+    path = motive_export(tmp_path / "take1.csv", leader, follower, occluded=(5, 6))
+    take = read_motive(path, "LeaderWrist", "FollowerWrist")
+    np.testing.assert_allclose(take.leader[0], leader[0], atol=1e-6)
+    assert np.isnan(take.leader[5:7]).all() and not np.isnan(take.leader[7]).any()
+    assert take.t[1] == pytest.approx(1 / 120, abs=1e-6)
+
+    import_motive([path], tmp_path / "raw", "LeaderWrist", "FollowerWrist", "handover",
+                  subject="p1", align=False)
+    (trial,) = read_dataset(tmp_path / "raw").trials
+    # Y up -> z up: (x, y, z) -> (x, -z, y), in metres from millimetres.
+    expected = np.column_stack([leader[:, 0], -leader[:, 2], leader[:, 1]])
+    np.testing.assert_allclose(trial.leader[~np.isnan(trial.leader[:, 0])],
+                               np.delete(expected, [5, 6], axis=0), atol=1e-5)
+    assert np.isnan(trial.leader[5:7]).all()
+
+
+def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
+    leader, follower = motive_tracks()
+    (tmp_path / "src").mkdir()
+    motive_export(tmp_path / "src" / "h1.csv", leader, follower)
+    motive_export(tmp_path / "src" / "h2.csv", leader + 0.01, follower, units="Millimeters")
+    code = main(["dataset", "import", "motive", str(tmp_path / "src"), "-o", str(tmp_path / "o"),
+                 "--leader", "LeaderWrist", "--follower", "FollowerWrist", "--label", "place"])
+    assert code == 0 and "[2/2] file h2" in capsys.readouterr().err
+    dataset = read_dataset(tmp_path / "o")
+    assert [t.trial_id for t in dataset.trials] == ["h1", "h2"]
+    assert {t.subject for t in dataset.trials} == {"src"} and dataset.metadata["rate_hz"] == 120
+    trial = dataset.trials[0]
+    offset = np.nanmean(trial.follower - trial.leader, axis=0)
+    assert offset[1] > 0.5 and abs(offset[0]) < 0.05
+    np.testing.assert_allclose(trial.leader[:, 2], leader[:, 1], atol=1e-5)
+    rotation = np.array(dataset.metadata["frame"]["source2dataset"])
+    assert np.linalg.det(rotation) == pytest.approx(1.0)
+    # Appending keeps the recorded frame and adds the new label.
+    motive_export(tmp_path / "h3.csv", leader, follower)
+    assert main(["dataset", "import", "motive", str(tmp_path / "h3.csv"), "-o",
+                 str(tmp_path / "o"), "--leader", "LeaderWrist", "--follower", "FollowerWrist",
+                 "--label", "handover", "--subject", "p2", "--append"]) == 0
+    merged = read_dataset(tmp_path / "o")
+    assert [t.label for t in merged.trials] == ["place", "place", "handover"]
+    np.testing.assert_allclose(merged.trials[2].leader, trial.leader, atol=1e-5)
+
+
+def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
+    leader, follower = motive_tracks()
+    a = read_motive(motive_export(tmp_path / "m.csv", leader, follower, units="Meters"),
+                    "LeaderWrist")
+    b = read_motive(motive_export(tmp_path / "c.csv", leader, follower, units="Centimeters"),
+                    "LeaderWrist")
+    np.testing.assert_allclose(a.leader, b.leader, atol=1e-6)
+    assert a.follower is None
+
+
+@pytest.mark.parametrize(("rewrite", "message"), [
+    (lambda text: text.replace("Format Version", "Frmat", 1),
+     r"take.csv, line 1, field 'Frmat': not a Motive CSV export"),
+    (lambda text: text.replace("Millimeters", "Furlongs", 1),
+     r"line 1, field 'Length Units': unknown length units 'Furlongs'"),
+    (lambda text: text.replace(",Length Units,Millimeters", "", 1),
+     r"line 1, field 'LeaderWrist': positions up to .* look like millimetres but the export "
+     r"declares no Length Units"),
+    (lambda text: text.replace("\r\n,Name,", "\r\n,Nome,", 1),
+     r"line 7, field 'Name': missing the 'Name' header row"),
+    (lambda text: text.replace("Frame,Time (Seconds)", "Frm,Time (Seconds)", 1),
+     r"field 'Frame': no 'Frame,Time,...' header row"),
+    (lambda text: text.replace("Frame,Time (Seconds)", "Frame,Clock", 1),
+     r"line 7, field 'Time \(Seconds\)': no 'Time \(Seconds\)' column"),
+    (lambda text: text.replace("\r\n3,0.025000,", "\r\n3,,", 1),
+     r"line 11, field 'Time \(Seconds\)': missing time"),
+    (lambda text: text.replace("\r\n3,0.025000,", "\r\n3,0.010000,", 1),
+     r"line 11, field 'Time \(Seconds\)': time 0.01 on line 11 does not increase"),
+    (lambda text: text.replace("\r\n3,0.025000,0.0,0.0,0.0,1.0,", "\r\n3,0.025000,0.0,0.0,0.0,"
+                               "1.0,oops,", 1),
+     r"line 11, field 'LeaderWrist:X': not a number: 'oops'"),
+    (lambda text: text.split("\r\n0,0.000000")[0],
+     r"line 8: no frames after the header"),
+])
+def test_motive_errors(tmp_path, rewrite, message):
+    leader, follower = motive_tracks()
+    path = motive_export(tmp_path / "take.csv", leader, follower)
+    path.write_bytes(rewrite(path.read_bytes().decode()).encode())
+    with pytest.raises(DataError, match=message):
+        read_motive(path, "LeaderWrist", "FollowerWrist")
+
+
+def test_motive_unknown_name_lists_what_the_export_has(tmp_path):
+    path = motive_export(tmp_path / "take.csv", *motive_tracks())
+    with pytest.raises(DataError, match=r"line 4, field 'Wrist': no rigid body or marker named "
+                                        r"'Wrist'.*FollowerWrist \(Marker\), LeaderWrist "
+                                        r"\(Rigid Body\), Unlabeled 1000 \(Marker\)"):
+        read_motive(path, "Wrist")
+
+
+def test_motive_alignment_needs_a_follower(tmp_path):
+    path = motive_export(tmp_path / "take.csv", *motive_tracks())
+    with pytest.raises(DataError, match=r"field 'follower': .*needs --follower"):
+        import_motive([path], tmp_path / "out", "LeaderWrist", None, "handover")
+
+
+def test_motive_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
+    path = motive_export(tmp_path / "take.csv", *motive_tracks())
+    path.write_bytes(path.read_bytes().replace(b"Millimeters", b"Inches", 1))
+    code = main(["dataset", "import", "motive", str(path), "-o", str(tmp_path / "out"),
+                 "--leader", "LeaderWrist", "--label", "place", "--no-align"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith("resonance dataset: error:") and "'Inches'" in err[0]
