@@ -2,8 +2,8 @@
 
 - ``demonstrations.png``: as the paper's Fig. 3(a), the leader's and the follower's wrists in
   the proximity-height plane. Proximity is the horizontal distance (m) from the wrist to the
-  handover point, taken as the mean leader end point over the handover trials (the paper's
-  attractor); height is z (m). Handover and place trials in distinct colours.
+  handover point (:func:`handover_point`), the norm of the horizontal offset the coupling
+  function Psi uses; height is z (m). Handover and place trials in distinct colours.
 - ``speed_profiles.png``: wrist speed (m/s) against time since the leader's motion onset.
 - ``top_view.png``: the same trials seen from above (x, y), with both partners' sides.
 """
@@ -23,10 +23,27 @@ LABEL_COLOURS = {"handover": "#1f77b4", "place": "#d95f02"}
 
 
 def handover_point(dataset: Dataset) -> np.ndarray:
-    """Mean leader end point (m) over the handover trials, ``(3,)``; over all trials if none."""
-    trials = dataset.with_label("handover") or dataset.trials
-    return np.mean([segment_trial(trial.t, trial.leader)[0].end_point for trial in trials],
-                   axis=0)
+    """Where the object changes hands (m), ``(3,)``.
+
+    The mean, over handover trials with a follower, of the midpoint between the two wrists at
+    their closest approach (robust to recordings that go on after the exchange, as the KTH
+    ones do); without such trials, the mean leader end point of the handover trials (of all
+    trials if there is none), the paper's attractor.
+    """
+    handovers = dataset.with_label("handover")
+    meetings = []
+    for trial in handovers:
+        if trial.follower is None:
+            continue
+        gap = np.linalg.norm(trial.leader - trial.follower, axis=1)
+        if np.isnan(gap).all():
+            continue
+        closest = int(np.nanargmin(gap))
+        meetings.append((trial.leader[closest] + trial.follower[closest]) / 2.0)
+    if meetings:
+        return np.mean(meetings, axis=0)
+    return np.mean([segment_trial(trial.t, trial.leader)[0].end_point
+                    for trial in handovers or dataset.trials], axis=0)
 
 
 def _proximity(positions: np.ndarray, point: np.ndarray) -> np.ndarray:

@@ -32,12 +32,18 @@ def test_plot_writes_the_dataset_figures(small_dataset, tmp_path, capsys):
     assert len(capsys.readouterr().out.splitlines()) == 3
 
 
-def test_handover_point_is_the_mean_handover_end_point():
+def test_handover_point_is_where_the_wrists_meet(tmp_path):
     trials, truth, _ = synthesize_dataset(5, n_dyads=1, trials_per_label=3)
-    dataset = Dataset(tuple(trials))
-    ends = [row.leader_end for trial, row in zip(trials, truth, strict=True)
-            if trial.label == "handover"]
-    np.testing.assert_allclose(handover_point(dataset), np.mean(ends, axis=0), atol=0.01)
+    point = handover_point(Dataset(tuple(trials)))
+    leader_end = np.mean([row.leader_end for trial, row in zip(trials, truth, strict=True)
+                          if trial.label == "handover"], axis=0)
+    # Midway between the wrists: one grip offset (about 6 cm) beyond the leader's wrist.
+    assert 0.03 < point[1] - leader_end[1] < 0.09
+    assert np.linalg.norm(point[[0, 2]] - leader_end[[0, 2]]) < 0.02
+    placements = Dataset(tuple(trial for trial in trials if trial.label == "place"))
+    place_end = np.mean([row.leader_end for trial, row in zip(trials, truth, strict=True)
+                         if trial.label == "place"], axis=0)
+    np.testing.assert_allclose(handover_point(placements), place_end, atol=0.01)
 
 
 def test_plot_with_a_model_says_model_figures_are_not_available(small_dataset, tmp_path,
