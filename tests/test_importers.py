@@ -277,3 +277,17 @@ def test_motive_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
     assert err[0].startswith("resonance dataset: error:") and "'Inches'" in err[0]
+
+
+def test_alignment_refuses_partners_on_both_sides(tmp_path):
+    from sim.importers.frames import yaw_alignment
+
+    np.testing.assert_allclose(yaw_alignment(np.array([[1.0, 0.0, 0.3]])) @ [1.0, 0.0, 0.3],
+                               [0.0, 1.0, 0.3], atol=1e-12)
+    with pytest.raises(DataError, match=r"field 'frame': cannot tell where the follower is"):
+        yaw_alignment(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]))
+    with pytest.raises(DataError, match=r"no Motive CSV file to import"):
+        import_motive([], tmp_path / "out", "LeaderWrist", None, "place")
+    with pytest.raises(DataError, match=r"field 'up': unknown up axis 'x'"):
+        import_motive([tmp_path / "a.csv"], tmp_path / "out", "LeaderWrist", None, "place",
+                      up_axis="x")

@@ -1,0 +1,42 @@
+"""Dataset analysis helpers: gap bridging, outlier removal, motion segmentation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynamics.errors import DataError
+from sim.synthetic.motion import reach
+from sim.trial_stats import clean_positions, segment_trial
+
+T = np.arange(240) / 120.0
+
+
+def test_segmentation_finds_onset_arrival_and_peak_of_a_minimum_jerk_reach():
+    path = reach(T, np.zeros(3), np.array([0.0, 0.4, 0.2]), 0.5, 1.0, 0.5, 0.0, 0.0)
+    segment, _, _ = segment_trial(T, path)
+    # The speed crosses 5% of its peak ~0.11 s after the true onset / before the true arrival.
+    assert 0.5 < segment.onset_t < 0.65 and 1.35 < segment.arrival_t < 1.5
+    assert segment.peak_speed == pytest.approx(1.875 * np.hypot(0.4, 0.2), rel=0.02)
+    np.testing.assert_allclose(segment.end_point, [0.0, 0.4, 0.2], atol=0.01)
+
+
+def test_cleaning_bridges_gaps_and_removes_a_swap_but_keeps_the_input():
+    path = reach(T, np.zeros(3), np.array([0.0, 0.4, 0.0]), 0.5, 1.0, 0.5, 0.0, 0.0)
+    corrupted = path.copy()
+    corrupted[60:70] = np.nan
+    corrupted[150:153] += 0.12
+    cleaned, n_outliers = clean_positions(T, corrupted)
+    assert n_outliers == 3 and np.isfinite(cleaned).all()
+    # The running median lags a little during fast motion: within 1.5 cm at the outliers.
+    np.testing.assert_allclose(cleaned[150:153], path[150:153], atol=0.015)
+    np.testing.assert_allclose(np.delete(cleaned, [150, 151, 152], axis=0),
+                               np.delete(path, [150, 151, 152], axis=0), atol=0.005)
+    assert np.isnan(corrupted[60:70]).all()
+
+
+def test_too_few_samples_to_analyse():
+    positions = np.full((240, 3), np.nan)
+    positions[3] = 0.0
+    with pytest.raises(DataError, match=r"only 1 valid samples"):
+        clean_positions(T, positions)
