@@ -1,0 +1,119 @@
+import numpy as np
+import pytest
+from _support import random_spd
+from scipy.stats import multivariate_normal
+
+from dynamics.errors import ConvergenceError, NotFittedError, ShapeError
+from dynamics.gmm import (
+    GaussianMixture,
+    GMMParams,
+    fit_gmm,
+    gmm_bic,
+    gmm_log_density,
+    gmm_log_responsibilities,
+    kmeans_plusplus,
+    select_n_components_bic,
+)
+
+
+def _random_gmm(rng, n_components, n_dims):
+    priors = rng.uniform(0.2, 1.0, n_components)
+    return GMMParams(priors / priors.sum(), rng.normal(0, 3, (n_components, n_dims)),
+                     np.stack([random_spd(rng, n_dims) for _ in range(n_components)]))
+
+
+def _sample(rng, params, n):
+    labels = rng.choice(params.n_components, size=n, p=params.priors)
+    return np.stack([rng.multivariate_normal(params.means[k], params.covariances[k])
+                     for k in labels])
+
+
+@pytest.mark.parametrize("n_dims", [1, 2, 3])
+def test_log_density_equals_scipy(rng, n_dims):
+    params = _random_gmm(rng, 3, n_dims)
+    X = rng.normal(0, 4, (50, n_dims))
+    expected = np.log(sum(w * multivariate_normal(m, c).pdf(X).reshape(-1) for w, m, c in
+                          zip(params.priors, params.means, params.covariances, strict=True)))
+    np.testing.assert_allclose(gmm_log_density(params, X), expected, rtol=1e-10)
+
+
+def test_responsibilities_are_normalised_posteriors(rng):
+    params = _random_gmm(rng, 4, 2)
+    X = rng.normal(0, 3, (30, 2))
+    log_resp = gmm_log_responsibilities(params, X)
+    np.testing.assert_allclose(np.exp(log_resp).sum(axis=1), 1.0, atol=1e-12)
+    k = 2
+    joint = params.priors[k] * multivariate_normal(params.means[k], params.covariances[k]).pdf(X)
+    np.testing.assert_allclose(np.exp(log_resp[:, k]),
+                               joint / np.exp(gmm_log_density(params, X)), rtol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_em_never_decreases_the_log_likelihood(seed):
+    rng = np.random.default_rng(seed)
+    truth = _random_gmm(rng, 3, 2)
+    X = _sample(rng, truth, 400)
+    _, history = fit_gmm(X, 4, rng, reg_covar=1e-9, tol=0.0, max_iter=60)
+    assert len(history) == 60
+    assert np.all(np.diff(history) >= -1e-9 * np.abs(history[:-1]))
+
+
+def test_em_recovers_well_separated_components(rng):
+    truth = GMMParams(np.array([0.3, 0.7]), np.array([[-5.0, 0.0], [5.0, 1.0]]),
+                      np.stack([np.eye(2), np.diag([2.0, 0.5])]))
+    X = _sample(rng, truth, 4000)
+    params, _ = fit_gmm(X, 2, rng)
+    order = np.argsort(params.means[:, 0])
+    np.testing.assert_allclose(params.priors[order], truth.priors, atol=0.03)
+    np.testing.assert_allclose(params.means[order], truth.means, atol=0.1)
+    np.testing.assert_allclose(params.covariances[order], truth.covariances, atol=0.15)
+
+
+def test_fit_is_deterministic_for_a_seed(rng):
+    X = rng.normal(size=(200, 2))
+    a, _ = fit_gmm(X, 3, np.random.default_rng(7))
+    b, _ = fit_gmm(X, 3, np.random.default_rng(7))
+    np.testing.assert_array_equal(a.means, b.means)
+
+
+def test_bic_selects_the_true_number_of_components(rng):
+    truth = GMMParams(np.full(3, 1 / 3), np.array([[-6.0, 0.0], [0.0, 6.0], [6.0, 0.0]]),
+                      np.stack([np.eye(2)] * 3))
+    X = _sample(rng, truth, 900)
+    best_k, params, _, bics = select_n_components_bic(X, range(1, 7), rng)
+    assert best_k == 3
+    assert bics[3] == pytest.approx(gmm_bic(params, X))
+
+
+def test_kmeans_plusplus_picks_data_points(rng):
+    X = rng.normal(size=(100, 3))
+    centers = kmeans_plusplus(X, 5, rng)
+    assert all(np.any(np.all(X == c, axis=1)) for c in centers)
+
+
+def test_params_validation():
+    good = dict(priors=[0.5, 0.5], means=np.zeros((2, 2)), covariances=np.stack([np.eye(2)] * 2))
+    with pytest.raises(ValueError, match="sum to 1"):
+        GMMParams(**{**good, "priors": [0.5, 0.6]})
+    with pytest.raises(ShapeError, match="means: expected shape"):
+        GMMParams(**{**good, "means": np.zeros((3, 2))})
+    with pytest.raises(ValueError, match=r"covariances\[1\] is not positive definite"):
+        GMMParams(**{**good, "covariances": np.stack([np.eye(2), -np.eye(2)])})
+    with pytest.raises(ValueError, match="symmetric"):
+        GMMParams(**{**good, "covariances": np.stack([np.eye(2), [[1.0, 0.5], [0.0, 1.0]]])})
+    params = GMMParams(**good)
+    with pytest.raises(ValueError, match="read-only"):
+        params.means[0, 0] = 1.0
+
+
+def test_estimator_conventions(rng):
+    model = GaussianMixture(n_components="bic", bic_candidates=range(1, 4), random_state=0)
+    with pytest.raises(NotFittedError, match="not fitted"):
+        model.score_samples(np.zeros((1, 2)))
+    X = rng.normal(size=(300, 2))
+    assert model.fit(X) is model
+    assert model.predict_proba(X).shape == (300, model.params_.n_components)
+    with pytest.raises(ConvergenceError, match="cannot fit 5 components to 3 samples"):
+        fit_gmm(X[:3], 5, rng)
+    with pytest.raises(ShapeError, match=r"X: expected shape \(n_samples, 2\)"):
+        model.score_samples(np.zeros(2))

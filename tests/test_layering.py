@@ -1,0 +1,26 @@
+"""Imports point down: dynamics and intent never load the simulation-side libraries."""
+
+import subprocess
+import sys
+
+SIM_SIDE = ("pybullet", "rerun", "pylsl", "matplotlib")
+
+
+def test_dynamics_and_intent_load_no_sim_side_module():
+    code = (
+        "import sys, dynamics, intent\n"
+        "import dynamics.gmm, dynamics.gmr, dynamics.seds, dynamics.ds, dynamics.cds\n"
+        "import dynamics.metrics, dynamics.modelfile\n"
+        f"bad = [m for m in sys.modules if m.split('.')[0] in {SIM_SIDE!r}]\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == ""
+
+
+def test_datasets_is_not_a_package():
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    assert not (root / "datasets" / "__init__.py").exists()
