@@ -1,8 +1,96 @@
-"""``resonance bench``: performance and accuracy benchmarks side by side with peers."""
+"""``resonance bench``: performance and accuracy benchmarks, side by side with peers."""
 
 from __future__ import annotations
+
+import json
+import statistics
+import sys
+from pathlib import Path
+
+from dynamics.errors import MotorResonanceError
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="benchmarks side by side with peers")
-    parser.add_subparsers(dest="target", metavar="TARGET", required=True)
+    targets = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
+
+    lasa = targets.add_parser("lasa", help="SEDS on the LASA handwriting set (ds-opt protocol)")
+    lasa.add_argument("--shapes", nargs="+", metavar="NAME",
+                      help="shapes to run (default: the 26 single-pattern shapes)")
+    lasa.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
+    lasa.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    lasa.set_defaults(run=run_lasa)
+
+    gmr = targets.add_parser("gmr", help="GMR speed against the gmr package")
+    gmr.add_argument("--queries", type=int, default=100_000, help="batched queries (100000)")
+    gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    gmr.set_defaults(run=run_gmr)
+
+
+def _write_json(path: Path | None, payload: dict) -> None:
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(payload, indent=2) + "\n")
+        print(f"wrote {path}", file=sys.stderr)
+
+
+def run_lasa(args) -> int:
+    from sim.bench_lasa import LASA_SHAPES, PUBLISHED, evaluate_shape, summarise
+    from sim.progress import Progress
+
+    shapes = args.shapes or list(LASA_SHAPES)
+    unknown = [s for s in shapes if s not in LASA_SHAPES]
+    if unknown:
+        raise MotorResonanceError(f"unknown LASA shape(s) {', '.join(unknown)}; choose from "
+                                  f"{', '.join(LASA_SHAPES)}")
+    progress = Progress(len(shapes), "shape")
+    records = []
+    for name in shapes:
+        records.append(evaluate_shape(name, seed=args.seed))
+        progress.step(name)
+    mean = summarise(records)
+    head = (f"{'shape':<17}{'K':>3}{'fit s':>7} | {'train RMSE':>10}{'edot':>7}{'DTWD':>8} | "
+            f"{'test RMSE':>10}{'edot':>7}{'DTWD':>8} | {'max eig':>8}  conv")
+    print(head)
+    print("-" * len(head))
+    for r in records:
+        tr, te = r["train"], r["test"]
+        print(f"{r['name']:<17}{r['K']:>3}{r['fit_s']:>7.2f} | {tr['rmse']:>10.2f}"
+              f"{tr['edot']:>7.3f}{tr['dtwd']:>8.0f} | {te['rmse']:>10.2f}{te['edot']:>7.3f}"
+              f"{te['dtwd']:>8.0f} | {r['max_sym_eig']:>8.3f}  {'yes' if r['converged'] else 'NO'}")
+    print("-" * len(head))
+    fit_times = [r["fit_s"] for r in records]
+    tr, te = mean["train"], mean["test"]
+    print(f"{'mean (ours)':<17}{'':>3}{statistics.median(fit_times):>7.2f} | {tr['rmse']:>10.2f}"
+          f"{tr['edot']:>7.3f}{tr['dtwd']:>8.0f} | {te['rmse']:>10.2f}{te['edot']:>7.3f}"
+          f"{te['dtwd']:>8.0f} | {max(r['max_sym_eig'] for r in records):>8.3f}  "
+          f"{sum(r['converged'] for r in records)}/{len(records)}")
+    for label, ref in PUBLISHED.items():
+        train = ref.get("train")
+        left = (f"{train['rmse']:>10.2f}{train['edot']:>7.3f}{train['dtwd']:>8.0f}" if train
+                else f"{'-':>10}{'-':>7}{'-':>8}")
+        t = ref["test"]
+        print(f"{label[:20]:<20}{'':>7} | {left} | {t['rmse']:>10.2f}{t['edot']:>7.3f}"
+              f"{t['dtwd']:>8.0f} |")
+    print("(fit s in the mean row is the median over shapes; published: Figueroa & Billard, "
+          "CoRL 2018)")
+    _write_json(args.json, {"shapes": records, "mean": mean,
+                            "median_fit_s": statistics.median(fit_times), "published": PUBLISHED})
+    return 0
+
+
+def run_gmr(args) -> int:
+    from sim.bench_gmr import run_gmr_benchmark
+
+    result = run_gmr_benchmark(n_batch=args.queries)
+    b, s = result["batch"], result["single"]
+    print(f"GMR, K = {result['model']['n_components']}, 2-D in, 2-D out")
+    print(f"{'':<28}{'ours':>12}{'gmr 2.0':>12}{'speedup':>10}")
+    batch_label = f"{b['n_queries']} queries, batched"
+    print(f"{batch_label:<28}{b['ours_s'] * 1e3:>10.1f}ms"
+          f"{b['gmr_s'] * 1e3:>10.1f}ms{b['speedup']:>9.1f}x")
+    print(f"{'one query':<28}{s['ours_us']:>10.1f}us{s['gmr_us']:>10.1f}us{s['speedup']:>9.1f}x")
+    print(f"max |ours - gmr| = {result['max_abs_difference']:.2e} "
+          f"({'agree' if result['agree'] else 'DISAGREE'} within 1e-9)")
+    _write_json(args.json, result)
+    return 0 if result["agree"] else 1
