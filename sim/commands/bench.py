@@ -23,6 +23,8 @@ def register(subparsers) -> None:
 
     gmr = targets.add_parser("gmr", help="GMR speed against the gmr package")
     gmr.add_argument("--queries", type=int, default=100_000, help="batched queries (100000)")
+    gmr.add_argument("--single-queries", type=int, default=2_000,
+                     help="single queries timed one by one (2000)")
     gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     gmr.set_defaults(run=run_gmr)
 
@@ -82,7 +84,7 @@ def run_lasa(args) -> int:
 def run_gmr(args) -> int:
     from sim.bench_gmr import run_gmr_benchmark
 
-    result = run_gmr_benchmark(n_batch=args.queries)
+    result = run_gmr_benchmark(n_batch=args.queries, n_single=args.single_queries)
     b, s = result["batch"], result["single"]
     print(f"GMR, K = {result['model']['n_components']}, 2-D in, 2-D out")
     print(f"{'':<28}{'ours':>12}{'gmr 2.0':>12}{'speedup':>10}")
