@@ -15,8 +15,9 @@ from sim.importers.kth import import_kth, read_handover
 from sim.importers.motive import import_motive, read_motive
 from sim.recordings import dataset_hash, read_dataset, write_dataset
 
-KTH_SOURCE = Path("/work/shared/data/kth-handover-sample")
 ROOT = Path(__file__).resolve().parents[1]
+#: The real KTH sample lives in the project's shared/ folder, beside the checkout.
+KTH_SOURCE = ROOT.parent / "shared" / "data" / "kth-handover-sample"
 SHIPPED_KTH = ROOT / "datasets" / "kth-sample"
 KTH_FILES = ("giver_RHand_pose_saved.csv", "taker_RHand_pose_saved.csv", "baton_pose_saved.csv",
              "giver_chest_pose_saved.csv", "taker_chest_pose_saved.csv")
