@@ -6,7 +6,7 @@ import numpy as np
 
 from .errors import ShapeError
 
-__all__ = ["as_matrix", "as_vector", "check_dim"]
+__all__ = ["as_matrix", "as_vector", "check_dim", "readonly"]
 
 
 def as_matrix(name: str, value, n_cols: int | None = None, expected: str | None = None):
@@ -36,3 +36,10 @@ def check_dim(name: str, indices, n_dims: int) -> np.ndarray:
     if idx.size == 0 or len(set(idx.tolist())) != idx.size or idx.min() < 0 or idx.max() >= n_dims:
         raise ValueError(f"{name}: expected unique indices in [0, {n_dims}), got {idx.tolist()}")
     return idx
+
+
+def readonly(value, dtype=np.float64) -> np.ndarray:
+    """A read-only copy of ``value`` as ``dtype``: what frozen parameter records hold."""
+    array = np.array(value, dtype=dtype, copy=True)
+    array.setflags(write=False)
+    return array

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from ._checks import as_matrix
+from ._checks import as_matrix, readonly
 from .errors import ConvergenceError, NotFittedError, ShapeError
 
 __all__ = [
@@ -43,12 +43,6 @@ __all__ = [
 _LOG_2PI = np.log(2.0 * np.pi)
 #: Relative tolerance on priors summing to one and on covariance symmetry.
 _PARAM_RTOL = 1e-8
-
-
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=np.float64, copy=True)
-    array.setflags(write=False)
-    return array
 
 
 def cholesky_stack(covariances: np.ndarray, name: str = "covariances") -> np.ndarray:
@@ -110,9 +104,9 @@ class GMMParams:
         if asym > _PARAM_RTOL * max(1.0, np.abs(covariances).max()):
             raise ValueError(f"covariances must be symmetric (max asymmetry {asym:.3g})")
         cholesky_stack(covariances)
-        object.__setattr__(self, "priors", _readonly(priors))
-        object.__setattr__(self, "means", _readonly(means))
-        object.__setattr__(self, "covariances", _readonly(covariances))
+        object.__setattr__(self, "priors", readonly(priors))
+        object.__setattr__(self, "means", readonly(means))
+        object.__setattr__(self, "covariances", readonly(covariances))
 
     @property
     def n_components(self) -> int:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from ._checks import as_matrix, as_vector, check_dim
+from ._checks import as_matrix, as_vector, check_dim, readonly
 from .errors import ShapeError
 from .gmm import GMMParams, cholesky_stack
 
@@ -39,11 +39,6 @@ __all__ = [
 
 _LOG_2PI = np.log(2.0 * np.pi)
 
-
-def _frozen(array) -> np.ndarray:
-    array = np.ascontiguousarray(array, dtype=np.float64)
-    array.setflags(write=False)
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,14 +136,15 @@ def gmr_conditioner(params: GMMParams, in_idx, out_idx) -> GMRConditioner:
     in_log_norm = log_priors - 0.5 * (n_in * _LOG_2PI + in_log_det)
     in_center = in_means.mean(axis=0)
     return GMRConditioner(
-        in_idx=_frozen(in_idx).astype(np.intp), out_idx=_frozen(out_idx).astype(np.intp),
-        log_priors=_frozen(log_priors), in_means=_frozen(in_means),
-        in_chol_inv=_frozen(in_chol_inv),
-        in_log_norm=_frozen(in_log_norm), in_center=_frozen(in_center),
-        in_quad_weights=_frozen(_quadratic_weights(s_ii_inv, in_means - in_center, in_log_norm)),
-        gains=_frozen(gains), offsets=_frozen(offsets), cond_covariances=_frozen(cond_cov),
-        cond_chol_inv=_frozen(np.linalg.inv(cond_chol)),
-        cond_log_norm=_frozen(-0.5 * (n_out * _LOG_2PI + cond_log_det)),
+        in_idx=readonly(in_idx, np.intp), out_idx=readonly(out_idx, np.intp),
+        log_priors=readonly(log_priors), in_means=readonly(in_means),
+        in_chol_inv=readonly(in_chol_inv),
+        in_log_norm=readonly(in_log_norm), in_center=readonly(in_center),
+        in_quad_weights=readonly(
+            _quadratic_weights(s_ii_inv, in_means - in_center, in_log_norm)),
+        gains=readonly(gains), offsets=readonly(offsets), cond_covariances=readonly(cond_cov),
+        cond_chol_inv=readonly(np.linalg.inv(cond_chol)),
+        cond_log_norm=readonly(-0.5 * (n_out * _LOG_2PI + cond_log_det)),
     )
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
-from ._checks import as_matrix, as_vector
+from ._checks import as_matrix, as_vector, readonly
 from .errors import ConvergenceError, NotFittedError, ShapeError, StabilityError
 from .gmm import GMMParams, cholesky_stack, fit_gmm, gaussian_log_pdf
 
@@ -53,11 +53,6 @@ __all__ = [
 
 OBJECTIVES = ("mse", "likelihood")
 
-
-def _frozen(array) -> np.ndarray:
-    array = np.array(array, dtype=np.float64, copy=True)
-    array.setflags(write=False)
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,13 +111,13 @@ class SEDSParams:
         object.__setattr__(self, "priors", gating.priors)
         object.__setattr__(self, "means", gating.means)
         object.__setattr__(self, "covariances", gating.covariances)
-        object.__setattr__(self, "A", _frozen(A))
-        object.__setattr__(self, "velocity_covariances", _frozen(velocity_covariances))
-        object.__setattr__(self, "attractor", _frozen(attractor))
+        object.__setattr__(self, "A", readonly(A))
+        object.__setattr__(self, "velocity_covariances", readonly(velocity_covariances))
+        object.__setattr__(self, "attractor", readonly(attractor))
         chol = np.linalg.cholesky(gating.covariances)
-        object.__setattr__(self, "gating_chol_inv", _frozen(np.linalg.inv(chol)))
+        object.__setattr__(self, "gating_chol_inv", readonly(np.linalg.inv(chol)))
         log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        object.__setattr__(self, "gating_log_norm", _frozen(
+        object.__setattr__(self, "gating_log_norm", readonly(
             np.log(gating.priors) - log_det - 0.5 * n_dims * np.log(2.0 * np.pi)))
 
     @property
