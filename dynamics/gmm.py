@@ -235,17 +235,23 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1
     if n_components < 1 or n_samples < n_components:
         raise ConvergenceError(
             f"cannot fit {n_components} components to {n_samples} samples")
+    if init_means is not None:
+        init_means = as_matrix("init_means", init_means, X.shape[1],
+                               expected=f"({n_components}, {X.shape[1]})")
+        if init_means.shape[0] != n_components or n_init != 1:
+            raise ValueError(f"init_means must have {n_components} rows and n_init must be 1")
     best = None
     for _ in range(n_init):
-        centers = (kmeans_plusplus(X, n_components, rng) if init_means is None
-                   else as_matrix("init_means", init_means, X.shape[1]))
+        centers = kmeans_plusplus(X, n_components, rng) if init_means is None else init_means
         params = _m_step(X, _hard_assignment(X, centers), reg_covar)
         history = []
-        for _ in range(max_iter):
+        # history[-1] is always the log-likelihood of the params this run returns.
+        for iteration in range(max_iter + 1):
             log_joint = gmm_log_joint(params, X)
             log_norm = logsumexp(log_joint, axis=1, keepdims=True)
             history.append(float(log_norm.mean()))
-            if len(history) > 1 and history[-1] - history[-2] < tol:
+            converged = len(history) > 1 and history[-1] - history[-2] < tol
+            if converged or iteration == max_iter:
                 break
             params = _m_step(X, np.exp(log_joint - log_norm), reg_covar)
         if best is None or history[-1] > best[1][-1]:

@@ -178,21 +178,26 @@ def _quadratic_features(U: np.ndarray) -> np.ndarray:
     return features
 
 
-def _unnormalised_weights(cond: GMRConditioner, X_in: np.ndarray):
-    """``exp(log h_k(x) + s(x))`` as ``(K, n)`` and the per-sample log shift ``(n,)``.
+def _log_joint(cond: GMRConditioner, X_in: np.ndarray) -> np.ndarray:
+    """``log pi_k N(x_in | mu_i, S_ii)`` as ``(K, n)``: one product with the quadratic features."""
+    return cond.in_quad_weights.T @ _quadratic_features((X_in - cond.in_center).T)
 
-    ``s(x)`` is chosen (the max over components) so that no exponent overflows; dividing by the
-    column sums gives ``h_k(x)``.
+
+def _unnormalised_weights(cond: GMRConditioner, X_in: np.ndarray) -> np.ndarray:
+    """``exp(log pi_k N(x | .) - max_j log pi_j N(x | .))`` as ``(K, n)``.
+
+    Shifting by the per-sample max keeps every exponent <= 0, so nothing overflows; dividing by
+    the column sums gives ``h_k(x)``.
     """
-    log_joint = cond.in_quad_weights.T @ _quadratic_features((X_in - cond.in_center).T)
-    peak = log_joint.max(axis=0)
-    return np.exp(log_joint - peak), peak
+    log_joint = _log_joint(cond, X_in)
+    return np.exp(log_joint - log_joint.max(axis=0))
 
 
 def _weights(cond: GMRConditioner, X_in: np.ndarray) -> np.ndarray:
-    """``log h_k(x_in)``, ``(n, K)``, for an already-checked ``X_in``."""
-    unnormalised, _ = _unnormalised_weights(cond, X_in)
-    return (np.log(unnormalised) - np.log(unnormalised.sum(axis=0))).T
+    """``log h_k(x_in)``, ``(n, K)``, for an already-checked ``X_in`` (exact even where a
+    weight underflows in linear space)."""
+    log_joint = _log_joint(cond, X_in)
+    return (log_joint - logsumexp(log_joint, axis=0)).T
 
 
 def _stacked_affine(X: np.ndarray, matrices: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -210,7 +215,7 @@ def gmr_log_weights(cond: GMRConditioner, X_in) -> np.ndarray:
 def gmr_mean(cond: GMRConditioner, X_in) -> np.ndarray:
     """Conditional mean ``E[x_out | x_in]``, shape ``(n_samples, D_out)``."""
     X_in = as_matrix("X_in", X_in, cond.n_in)
-    weights, _ = _unnormalised_weights(cond, X_in)
+    weights = _unnormalised_weights(cond, X_in)
     # sum_k h_k (c_k + W_k x) = (C^T e + sum_i x_i (W_:,:,i)^T e) / sum_k e_k, with e the
     # unnormalised weights: BLAS products over components, then elementwise rows over samples.
     mean = cond.offsets.T @ weights

@@ -61,7 +61,10 @@ def write_model(path, kind: str, arrays: dict, meta: dict | None = None) -> Path
         if array.dtype.kind not in "fiu" or name == HEADER_KEY:
             raise ValueError(f"array {name!r}: only numeric arrays can be saved")
         clean[name] = array
-    header = {"format_version": FORMAT_VERSION, "kind": kind, **(meta or {}),
+    reserved = {"format_version", "kind", "arrays"} & set(meta or {})
+    if reserved:
+        raise ValueError(f"meta may not set the reserved header keys {sorted(reserved)}")
+    header = {**(meta or {}), "format_version": FORMAT_VERSION, "kind": kind,
               "arrays": {name: {"shape": list(a.shape), "dtype": a.dtype.str}
                          for name, a in clean.items()}}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -110,6 +113,8 @@ def read_model(path, kinds) -> tuple[dict, dict]:
                 raise ModelFileError(path, "header has no 'arrays' table")
             arrays = {}
             for name, spec in listed.items():
+                if not isinstance(spec, dict):
+                    raise ModelFileError(path, f"header entry of array '{name}' is not a table")
                 if name not in archive.files:
                     raise ModelFileError(path, f"array '{name}' is listed but missing")
                 array = archive[name]
@@ -119,6 +124,8 @@ def read_model(path, kinds) -> tuple[dict, dict]:
                 if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
                     raise ModelFileError(path, f"array '{name}' has non-finite values")
                 arrays[name] = array
+        except ModelFileError:
+            raise
         except ValueError as error:
             # allow_pickle=False refuses object arrays with a ValueError.
             raise ModelFileError(path, f"unreadable entry ({error})") from None
@@ -137,7 +144,7 @@ def _rebuild(path, what: str, build):
         return build()
     except ModelFileError:
         raise
-    except (MotorResonanceError, ValueError) as error:
+    except (MotorResonanceError, ValueError, TypeError, IndexError) as error:
         raise ModelFileError(path, f"invalid {what}: {error}") from None
 
 

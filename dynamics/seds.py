@@ -227,7 +227,7 @@ def preprocess_demonstrations(trajectories, times, still_speed: float = 0.0) -> 
     if not trajectories:
         raise ValueError("no demonstrations given")
     n_dims = trajectories[0].shape[1]
-    pieces_x, pieces_v, ends, starts = [], [], [], []
+    pieces_x, pieces_v, ends = [], [], []
     for i, traj in enumerate(trajectories):
         if traj.shape[1] != n_dims:
             raise ShapeError(f"trajectories[{i}]", f"(n_steps, {n_dims})", traj.shape)
@@ -507,6 +507,9 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
         EM regularisation of the initial joint GMM (scaled units).
     max_iter, tol : int, float
         L-BFGS iteration limit and relative objective tolerance.
+    direction_weight : float
+        ``mse`` only: weight of the added term ``mean_n (1 - cos(f(x_n), v_n))`` (over samples
+        with non-zero velocity), which favours the right direction where speed is low.
 
     Returns
     -------
@@ -572,7 +575,7 @@ class SEDS:
     ----------
     n_components : int
     objective : {"mse", "likelihood"}
-    stability_margin, reg, reg_covar, max_iter, tol : see :func:`seds_fit`.
+    direction_weight, stability_margin, reg, reg_covar, max_iter, tol : see :func:`seds_fit`.
     random_state : int or None
         Seed of the ``numpy.random.Generator`` created at every ``fit``.
 
@@ -582,10 +585,12 @@ class SEDS:
     fit_info_ : dict
     """
 
-    def __init__(self, n_components=6, objective="mse", stability_margin=1e-2, reg=1e-4,
-                 reg_covar=1e-6, max_iter=500, tol=1e-9, random_state=None):
+    def __init__(self, n_components=6, objective="mse", direction_weight=0.0,
+                 stability_margin=1e-2, reg=1e-4, reg_covar=1e-6, max_iter=500, tol=1e-9,
+                 random_state=None):
         self.n_components = n_components
         self.objective = objective
+        self.direction_weight = direction_weight
         self.stability_margin = stability_margin
         self.reg = reg
         self.reg_covar = reg_covar
@@ -597,7 +602,7 @@ class SEDS:
         """Fit to positions ``X`` and velocities ``Xdot`` ``(n_samples, D)``; returns self."""
         self.params_, self.fit_info_ = seds_fit(
             X, Xdot, int(self.n_components), np.random.default_rng(self.random_state),
-            attractor=attractor, objective=self.objective,
+            attractor=attractor, objective=self.objective, direction_weight=self.direction_weight,
             stability_margin=self.stability_margin, reg=self.reg, reg_covar=self.reg_covar,
             max_iter=self.max_iter, tol=self.tol)
         return self

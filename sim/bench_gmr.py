@@ -65,6 +65,9 @@ def run_gmr_benchmark(n_batch: int = 100_000, n_single: int = 2_000, repeats: in
                             repeats)
     batch_theirs = _best_time(lambda: peer.predict(np.array(IN_IDX), queries), repeats)
     cond = gmr_conditioner(params, IN_IDX, OUT_IDX)
+    if not 0 < n_single <= n_batch:
+        raise MotorResonanceError(f"need 0 < single queries ({n_single}) <= batched queries "
+                                  f"({n_batch})")
     singles = queries[:n_single]
     one_ours = _best_time(lambda: [gmr_mean_one(cond, q) for q in singles], repeats)
     one_theirs = _best_time(lambda: [peer.predict(np.array(IN_IDX), q[None]) for q in singles],

@@ -127,13 +127,12 @@ def evaluate_fitted(params: SEDSParams, demos: LasaDemos, fit_s: float) -> dict:
     max_final_distance_mm, train {rmse, edot, dtwd}, test {...}``."""
     train = _split_metrics(params, demos, TRAIN_DEMOS)
     test = _split_metrics(params, demos, TEST_DEMOS)
+    converged = [split.pop("converged") for split in (train, test)]
+    final = [split.pop("max_final_distance_mm") for split in (train, test)]
     return {
         "name": demos.name, "K": params.n_components, "fit_s": fit_s,
-        "max_sym_eig": params.max_sym_eigenvalue,
-        "converged": train.pop("converged") and test.pop("converged"),
-        "max_final_distance_mm": max(train.pop("max_final_distance_mm"),
-                                     test.pop("max_final_distance_mm")),
-        "train": train, "test": test,
+        "max_sym_eig": params.max_sym_eigenvalue, "converged": all(converged),
+        "max_final_distance_mm": max(final), "train": train, "test": test,
     }
 
 

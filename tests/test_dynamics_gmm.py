@@ -54,7 +54,7 @@ def test_em_never_decreases_the_log_likelihood(seed):
     truth = _random_gmm(rng, 3, 2)
     X = _sample(rng, truth, 400)
     _, history = fit_gmm(X, 4, rng, reg_covar=1e-9, tol=0.0, max_iter=60)
-    assert len(history) == 60
+    assert len(history) == 61
     assert np.all(np.diff(history) >= -1e-9 * np.abs(history[:-1]))
 
 
@@ -117,3 +117,13 @@ def test_estimator_conventions(rng):
         fit_gmm(X[:3], 5, rng)
     with pytest.raises(ShapeError, match=r"X: expected shape \(n_samples, 2\)"):
         model.score_samples(np.zeros(2))
+
+
+def test_history_ends_with_the_returned_params(rng):
+    X = rng.normal(size=(300, 2))
+    for max_iter in (0, 1, 5):
+        params, history = fit_gmm(X, 3, np.random.default_rng(1), max_iter=max_iter, tol=0.0)
+        assert len(history) == max_iter + 1
+        assert history[-1] == pytest.approx(gmm_log_density(params, X).mean(), rel=1e-12)
+    with pytest.raises(ValueError, match="init_means must have 3 rows"):
+        fit_gmm(X, 3, rng, init_means=X[:2])

@@ -138,3 +138,14 @@ def test_argument_errors(rng):
         gmr_mean_one(cond, np.zeros(2))
     with pytest.raises(ShapeError, match="X_out"):
         gmr_log_density(cond, np.zeros((3, 1)), np.zeros((2, 2)))
+
+
+def test_batched_log_density_survives_weights_that_underflow():
+    """A component whose input weight is below e^-745 still carries its output likelihood."""
+    params = GMMParams(np.array([0.5, 0.5]), np.array([[0.0, 0.0], [-10.0, 50.0]]),
+                       np.stack([np.diag([0.01, 1.0]), np.diag([1.0, 1.0])]))
+    cond = gmr_conditioner(params, [0], [1])
+    x_in, x_out = np.array([[-3.0]]), np.array([[0.5]])
+    expected = gmr_log_density_one(cond, x_in[0], x_out[0])
+    assert gmr_log_density(cond, x_in, x_out)[0] == pytest.approx(expected, rel=1e-12)
+    assert np.all(np.isfinite(gmr_log_weights(cond, x_in)))

@@ -165,3 +165,16 @@ def test_cds_specific_errors(rng, tmp_path):
         load_seds(path)
     assert zipfile.is_zipfile(path)
     assert set(seds_to_arrays(cds.master, "m")) >= {"m/A", "m/attractor"}
+
+
+def test_header_problems_are_reported_once_and_precisely(rng, tmp_path):
+    header, arrays = _good(rng, tmp_path)
+    path = _write_raw(tmp_path / "noheader.npz", None, arrays)
+    with pytest.raises(ModelFileError) as caught:
+        load_seds(path)
+    assert str(caught.value) == f"{path}: missing '{HEADER_KEY}' entry"
+    bad = {**header, "arrays": {**header["arrays"], "seds/A": [3, 3]}}
+    with pytest.raises(ModelFileError, match="header entry of array 'seds/A' is not a table"):
+        load_seds(_write_raw(tmp_path / "spec.npz", bad, arrays))
+    with pytest.raises(ValueError, match="reserved header keys \\['kind'\\]"):
+        save_seds(tmp_path / "meta.npz", _seds(rng), {"kind": "gmm"})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
 import sys
@@ -22,11 +23,19 @@ def register(subparsers) -> None:
     lasa.set_defaults(run=run_lasa)
 
     gmr = targets.add_parser("gmr", help="GMR speed against the gmr package")
-    gmr.add_argument("--queries", type=int, default=100_000, help="batched queries (100000)")
-    gmr.add_argument("--single-queries", type=int, default=2_000,
+    gmr.add_argument("--queries", type=_positive, default=100_000,
+                     help="batched queries (100000)")
+    gmr.add_argument("--single-queries", type=_positive, default=2_000,
                      help="single queries timed one by one (2000)")
     gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     gmr.set_defaults(run=run_gmr)
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
 
 
 def _write_json(path: Path | None, payload: dict) -> None:
@@ -41,6 +50,7 @@ def run_lasa(args) -> int:
     from sim.progress import Progress
 
     shapes = args.shapes or list(LASA_SHAPES)
+    # Refuse every unknown name before spending minutes on the known ones.
     unknown = [s for s in shapes if s not in LASA_SHAPES]
     if unknown:
         raise MotorResonanceError(f"unknown LASA shape(s) {', '.join(unknown)}; choose from "

@@ -60,8 +60,8 @@ def run(args) -> int:
         m = record[split]
         print(f"  {split:<5} velocity RMSE {m['rmse']:.2f} mm/s, e-dot {m['edot']:.3f}, "
               f"DTWD {m['dtwd']:.0f}")
-    print(f"  reproductions from every demo's 20th sample converged: "
-          f"{bool(runs.converged.all())}")
+    print(f"  every reproduction from a demo's 20th sample ends within "
+          f"{lasa.CONVERGED_MM:g} mm of the target: {record['converged']}")
     print(f"wrote {model_path}")
     print(f"wrote {figure}")
     if args.dataset.is_dir():
