@@ -7,3 +7,12 @@ def random_spd(rng, n_dims, scale=1.0):
     """A well-conditioned SPD matrix ``(n_dims, n_dims)``."""
     M = rng.standard_normal((n_dims, n_dims))
     return scale * (M @ M.T / n_dims + 0.5 * np.eye(n_dims))
+
+
+def random_gmm(rng, n_components, n_dims, spread=2.0):
+    """A random well-conditioned ``GMMParams`` (means ~ N(0, spread^2))."""
+    from dynamics.gmm import GMMParams
+
+    priors = rng.uniform(0.2, 1.0, n_components)
+    return GMMParams(priors / priors.sum(), rng.normal(0, spread, (n_components, n_dims)),
+                     np.stack([random_spd(rng, n_dims) for _ in range(n_components)]))

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from _support import random_spd
+from _support import random_gmm
 from scipy.stats import multivariate_normal
 
 from dynamics.errors import ConvergenceError, NotFittedError, ShapeError
@@ -16,12 +16,6 @@ from dynamics.gmm import (
 )
 
 
-def _random_gmm(rng, n_components, n_dims):
-    priors = rng.uniform(0.2, 1.0, n_components)
-    return GMMParams(priors / priors.sum(), rng.normal(0, 3, (n_components, n_dims)),
-                     np.stack([random_spd(rng, n_dims) for _ in range(n_components)]))
-
-
 def _sample(rng, params, n):
     labels = rng.choice(params.n_components, size=n, p=params.priors)
     return np.stack([rng.multivariate_normal(params.means[k], params.covariances[k])
@@ -30,7 +24,7 @@ def _sample(rng, params, n):
 
 @pytest.mark.parametrize("n_dims", [1, 2, 3])
 def test_log_density_equals_scipy(rng, n_dims):
-    params = _random_gmm(rng, 3, n_dims)
+    params = random_gmm(rng, 3, n_dims, spread=3.0)
     X = rng.normal(0, 4, (50, n_dims))
     expected = np.log(sum(w * multivariate_normal(m, c).pdf(X).reshape(-1) for w, m, c in
                           zip(params.priors, params.means, params.covariances, strict=True)))
@@ -38,7 +32,7 @@ def test_log_density_equals_scipy(rng, n_dims):
 
 
 def test_responsibilities_are_normalised_posteriors(rng):
-    params = _random_gmm(rng, 4, 2)
+    params = random_gmm(rng, 4, 2, spread=3.0)
     X = rng.normal(0, 3, (30, 2))
     log_resp = gmm_log_responsibilities(params, X)
     np.testing.assert_allclose(np.exp(log_resp).sum(axis=1), 1.0, atol=1e-12)
@@ -51,7 +45,7 @@ def test_responsibilities_are_normalised_posteriors(rng):
 @pytest.mark.parametrize("seed", range(5))
 def test_em_never_decreases_the_log_likelihood(seed):
     rng = np.random.default_rng(seed)
-    truth = _random_gmm(rng, 3, 2)
+    truth = random_gmm(rng, 3, 2, spread=3.0)
     X = _sample(rng, truth, 400)
     _, history = fit_gmm(X, 4, rng, reg_covar=1e-9, tol=0.0, max_iter=60)
     assert len(history) == 61

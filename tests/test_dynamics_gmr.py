@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from _support import random_spd
+from _support import random_gmm, random_spd
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -16,12 +16,6 @@ from dynamics.gmr import (
     gmr_predict,
     gmr_predict_one,
 )
-
-
-def _random_gmm(rng, n_components, n_dims):
-    priors = rng.uniform(0.2, 1.0, n_components)
-    return GMMParams(priors / priors.sum(), rng.normal(0, 2, (n_components, n_dims)),
-                     np.stack([random_spd(rng, n_dims) for _ in range(n_components)]))
 
 
 def _marginal(params, idx):
@@ -50,7 +44,7 @@ def test_single_component_equals_closed_form_gaussian_conditioning(seed, n_in, n
 
 @pytest.mark.parametrize("n_in,n_out", [(1, 1), (2, 1), (1, 2), (2, 2), (3, 3)])
 def test_conditional_density_is_joint_over_marginal(rng, n_in, n_out):
-    params = _random_gmm(rng, 4, n_in + n_out)
+    params = random_gmm(rng, 4, n_in + n_out)
     in_idx, out_idx = list(range(n_in)), list(range(n_in, n_in + n_out))
     cond = gmr_conditioner(params, in_idx, out_idx)
     Z = rng.normal(0, 2, (40, n_in + n_out))
@@ -61,7 +55,7 @@ def test_conditional_density_is_joint_over_marginal(rng, n_in, n_out):
 
 
 def test_mixture_moments_match_quadrature_in_one_output_dimension(rng):
-    params = _random_gmm(rng, 5, 2)
+    params = random_gmm(rng, 5, 2)
     cond = gmr_conditioner(params, [0], [1])
     grid = np.linspace(-25, 25, 40001)
     for x in rng.normal(0, 2, 4):
@@ -94,7 +88,7 @@ def test_predicted_covariance_has_the_stated_coverage(rng, n_out):
 
 
 def test_fast_paths_equal_batched(rng):
-    params = _random_gmm(rng, 6, 4)
+    params = random_gmm(rng, 6, 4)
     cond = gmr_conditioner(params, [3, 0], [1, 2])
     X_in, X_out = rng.normal(size=(20, 2)), rng.normal(size=(20, 2))
     mean, cov = gmr_predict(cond, X_in)
@@ -109,7 +103,7 @@ def test_fast_paths_equal_batched(rng):
 
 
 def test_far_queries_stay_finite(rng):
-    params = _random_gmm(rng, 3, 2)
+    params = random_gmm(rng, 3, 2)
     cond = gmr_conditioner(params, [0], [1])
     mean = gmr_mean(cond, [[1e4], [-1e4]])
     assert np.all(np.isfinite(mean))
@@ -117,7 +111,7 @@ def test_far_queries_stay_finite(rng):
 
 def test_agrees_with_the_gmr_package(rng):
     gmr = pytest.importorskip("gmr")
-    params = _random_gmm(rng, 7, 4)
+    params = random_gmm(rng, 7, 4)
     peer = gmr.GMM(7, priors=np.array(params.priors), means=np.array(params.means),
                    covariances=np.array(params.covariances))
     X = rng.normal(0, 3, (500, 2))
@@ -126,7 +120,7 @@ def test_agrees_with_the_gmr_package(rng):
 
 
 def test_argument_errors(rng):
-    params = _random_gmm(rng, 2, 3)
+    params = random_gmm(rng, 2, 3)
     with pytest.raises(ValueError, match="overlap"):
         gmr_conditioner(params, [0, 1], [1, 2])
     with pytest.raises(ValueError, match=r"in_idx: expected unique indices in \[0, 3\)"):
