@@ -38,6 +38,7 @@ from .seds import SEDSParams, seds_velocity, seds_velocity_one
 __all__ = [
     "Proximity",
     "Height",
+    "ProximityHeight",
     "CoupledDS",
     "CDSStep",
     "CDSRollout",
@@ -89,6 +90,27 @@ class Height:
         if X.ndim != 2 or X.shape[1] <= self.dim:
             raise ShapeError("X", f"(n_samples, > {self.dim})", X.shape)
         return X[:, [self.dim]]
+
+
+@dataclass(frozen=True, eq=False)
+class ProximityHeight:
+    """Both of the paper's coupling functions at once: ``Psi(x) = [proximity, height]``.
+
+    Attributes
+    ----------
+    center : ndarray, shape (3,)
+        The handover point (m), world frame, z up.
+    """
+
+    center: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "proximity", Proximity(self.center))
+        object.__setattr__(self, "center", self.proximity.center)
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """``(n, 3) -> (n, 2)``: horizontal distance to the handover point and height (m)."""
+        return np.hstack([self.proximity(X), Height()(X)])
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cds import CoupledDS, Height, Proximity
+from .cds import CoupledDS, Height, Proximity, ProximityHeight
 from .errors import ModelFileError, MotorResonanceError
 from .gmm import GMMParams
 from .gmr import gmr_conditioner
@@ -179,16 +179,21 @@ def coupling_function_to_json(psi) -> dict:
         return {"type": "proximity", "center": psi.center.tolist(), "dims": list(psi.dims)}
     if isinstance(psi, Height):
         return {"type": "height", "dim": psi.dim}
-    raise ValueError(f"cannot save coupling function {psi!r}: only Proximity and Height are "
-                     "serialisable")
+    if isinstance(psi, ProximityHeight):
+        return {"type": "proximity_height", "center": psi.center.tolist()}
+    raise ValueError(f"cannot save coupling function {psi!r}: only Proximity, Height and "
+                     "ProximityHeight are serialisable")
 
 
 def coupling_function_from_json(spec, path="<memory>"):
-    if not isinstance(spec, dict) or spec.get("type") not in ("proximity", "height"):
+    if not isinstance(spec, dict) or spec.get("type") not in ("proximity", "height",
+                                                               "proximity_height"):
         raise ModelFileError(path, f"unknown coupling function {spec!r}")
     try:
         if spec["type"] == "proximity":
             return Proximity(np.asarray(spec["center"], dtype=float), tuple(spec["dims"]))
+        if spec["type"] == "proximity_height":
+            return ProximityHeight(np.asarray(spec["center"], dtype=float))
         return Height(int(spec["dim"]))
     except (KeyError, TypeError, ValueError) as error:
         raise ModelFileError(path, f"malformed coupling function {spec!r} ({error})") from None

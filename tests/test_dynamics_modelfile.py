@@ -4,7 +4,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from dynamics.cds import CoupledDS, Height, Proximity, cds_slave_velocity
+from dynamics.cds import CoupledDS, Height, Proximity, ProximityHeight, cds_slave_velocity
 from dynamics.errors import ModelFileError
 from dynamics.gmm import GMMParams, gmm_log_density
 from dynamics.gmr import gmr_conditioner
@@ -40,6 +40,12 @@ def _coupling_gmm():
                      np.stack([np.diag([0.01, 0.001, 0.002, 0.001])] * 2))
 
 
+def _coupling_gmm5():
+    means = np.array([[0.0, 0.25, 0.42, 0.0, 0.25], [0.4, 0.1, 0.75, 0.05, 0.1]])
+    return GMMParams(np.array([0.4, 0.6]), means,
+                     np.stack([np.diag([0.01, 0.01, 0.001, 0.002, 0.001])] * 2))
+
+
 def test_gmm_round_trip_gives_the_same_densities(rng, tmp_path):
     params = _coupling_gmm()
     path = save_gmm(tmp_path / "g.npz", params, {"provenance": {"seed": 3}})
@@ -57,20 +63,23 @@ def test_seds_round_trip_gives_the_same_velocities(rng, tmp_path):
     np.testing.assert_array_equal(seds_velocity(load_seds(path), X), seds_velocity(params, X))
 
 
-@pytest.mark.parametrize("psi", [Proximity(np.array([0.4, 0.0, 0.25])), Height()])
-def test_cds_round_trip_gives_the_same_commands(rng, tmp_path, psi):
-    gmm = _coupling_gmm()
-    cds = CoupledDS(_seds(rng, attractor=np.array([0.4, 0.0, 0.25])),
-                    gmr_conditioner(gmm, [0], [1, 2, 3]), _seds(rng), psi, 1.5, 0.8)
+@pytest.mark.parametrize("psi,n_in", [(Proximity(np.array([0.4, 0.0, 0.25])), 1),
+                                      (Height(), 1),
+                                      (ProximityHeight(np.array([0.4, 0.0, 0.25])), 2)])
+def test_cds_round_trip_gives_the_same_commands(rng, tmp_path, psi, n_in):
+    gmm = _coupling_gmm() if n_in == 1 else _coupling_gmm5()
+    cond = gmr_conditioner(gmm, list(range(n_in)), [n_in, n_in + 1, n_in + 2])
+    cds = CoupledDS(_seds(rng, attractor=np.array([0.4, 0.0, 0.25])), cond, _seds(rng), psi,
+                    1.5, 0.8)
     loaded, loaded_gmm = load_cds(save_cds(tmp_path / "c.npz", cds, gmm))
     X_m, X_s = rng.normal(size=(30, 3)), rng.normal(size=(30, 3))
     for a, b in zip(cds_slave_velocity(cds, X_m, X_s), cds_slave_velocity(loaded, X_m, X_s),
                     strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12)
     assert (loaded.alpha, loaded.beta) == (1.5, 0.8)
-    with pytest.raises(ValueError, match="only Proximity and Height are serialisable"):
+    with pytest.raises(ValueError, match="ProximityHeight are serialisable"):
         save_cds(tmp_path / "x.npz", CoupledDS(cds.master, cds.coupling, cds.slave,
-                                               lambda X: X[:, :1]), gmm)
+                                               lambda X: X[:, :n_in]), gmm)
 
 
 def _write_raw(path, header, arrays):
