@@ -1,0 +1,627 @@
+"""A 3-D kinematic Kalman filter for a streamed wrist marker, with outlier gating, re-initialisation
+and gap handling, its offline Rauch-Tung-Striebel smoother, and noise parameters fitted from data.
+
+Model (per axis, the three axes independent): a constant-acceleration state ``x = [p, v, a]``
+(m, m/s, m/s^2) driven by continuous white-noise jerk of spectral density ``q = accel_sd**2``
+(m^2/s^5), i.e. a Wiener-process acceleration. Over a step of ``dt`` seconds, taken from each
+sample's own timestamp,
+
+    F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]],
+    Q = q [[dt^5/20, dt^4/8, dt^3/6], [dt^4/8, dt^3/3, dt^2/2], [dt^3/6, dt^2/2, dt]],
+
+and a sample measures the position with white noise of sd ``measurement_sd`` (m) per axis,
+``z = H x + r``, ``H = [I, 0, 0]``, ``R = measurement_sd**2 I`` (Bar-Shalom, Li & Kirubarajan
+2001, sec. 6.2.3). The state is stored by derivative: ``x = [p (3), v (3), a (3)]``.
+
+Constant acceleration was chosen over constant velocity by measurement: on the noise-free truth
+of the shipped synthetic dataset, with each model's noise fitted by :func:`fit_kalman_config`,
+its causal velocity error during motion is lower (median over trials of the RMSE, 0.046 vs
+0.057 m/s; 95th percentile 0.106 vs 0.113 m/s), its smoothed one much lower (0.014 vs
+0.022 m/s), and over whole trials they are on a par (0.042 vs 0.045 m/s).
+
+Notation (only inside the functions implementing the equations): ``F, Q, H, R, P, S`` as above,
+``y = z - H x_pred`` the innovation, ``S = H P_pred H^T + R`` its covariance and
+``d2 = y^T S^-1 y`` its squared Mahalanobis distance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from filterpy.kalman import predict, rts_smoother, update
+from scipy.optimize import minimize_scalar
+
+from dynamics._checks import as_matrix, as_vector, readonly
+from dynamics.errors import DataError, ShapeError
+
+__all__ = [
+    "EVENTS",
+    "KalmanConfig",
+    "KalmanState",
+    "KalmanOutput",
+    "FilteredTrack",
+    "kalman_initial_state",
+    "kalman_step",
+    "filter_track",
+    "rts_smooth",
+    "estimate_measurement_sd",
+    "fit_kalman_config",
+]
+
+#: What one :func:`kalman_step` did with its sample.
+EVENTS = ("init", "update", "predict", "outlier", "reinit", "reset", "duplicate")
+N_DIMS = 3
+N_STATE = 3 * N_DIMS
+_I3 = readonly(np.eye(N_DIMS))
+_H = readonly(np.hstack([_I3, np.zeros((N_DIMS, N_STATE - N_DIMS))]))
+_VELOCITY = slice(N_DIMS, 2 * N_DIMS)
+#: Sum of squared coefficients of the third difference ``z[k+3] - 3 z[k+2] + 3 z[k+1] - z[k]``.
+_THIRD_DIFFERENCE_GAIN = 20.0
+#: Consecutive samples count as uniformly spaced when their intervals agree within this fraction.
+_UNIFORM_TOLERANCE = 0.1
+#: Percentile over tracks of their measurement-sd estimates that the filter is sized for.
+_MEASUREMENT_SD_PERCENTILE = 90.0
+#: Search interval of ``log10(accel_sd)`` (accel_sd in m/s^3 sqrt(s)) for the likelihood fit.
+_LOG10_ACCEL_SD_BOUNDS = (-1.0, 3.0)
+
+
+def _positive(name: str, value) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanConfig:
+    """Noise model and robustness settings of the wrist filter.
+
+    Parameters
+    ----------
+    accel_sd : float
+        Process-noise scale of the acceleration state: the square root of the spectral density
+        of the white-noise jerk that drives it, ``sqrt(q)`` (m/s^3 sqrt(s)); the acceleration
+        random-walks by ``accel_sd * sqrt(dt)`` (m/s^2) in ``dt`` seconds. Fitted by
+        :func:`fit_kalman_config`.
+    measurement_sd : float
+        Marker noise sd per axis (m); fitted by :func:`fit_kalman_config`.
+    gate_chi2 : float
+        Gate on the squared Mahalanobis distance of the innovation; the default is the 0.999
+        quantile of chi-square with 3 degrees of freedom.
+    max_rejections : int
+        Consecutive gated-out samples tolerated (a marker swap or a ghost); the next one
+        re-initialises the filter at its measurement (the marker really moved).
+    max_gap_s : float
+        A measurement more than this (s) after the last accepted one resets the filter at it.
+    init_velocity_sd : float
+        Velocity sd (m/s) per axis of a state initialised from a single measurement.
+    init_accel_sd : float
+        Acceleration sd (m/s^2) per axis of a freshly initialised state; human reaches peak
+        at a few m/s^2.
+
+    Raises
+    ------
+    ValueError
+        A value that is not positive and finite, or a ``max_rejections`` below 1.
+    """
+
+    accel_sd: float
+    measurement_sd: float
+    gate_chi2: float = 16.27
+    max_rejections: int = 6
+    max_gap_s: float = 0.5
+    init_velocity_sd: float = 1.0
+    init_accel_sd: float = 10.0
+
+    def __post_init__(self):
+        for name in ("accel_sd", "measurement_sd", "gate_chi2", "max_gap_s", "init_velocity_sd",
+                     "init_accel_sd"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        count = self.max_rejections
+        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+            raise ValueError(f"max_rejections must be an integer >= 1, got "
+                             f"{self.max_rejections!r}")
+        object.__setattr__(self, "max_rejections", int(self.max_rejections))
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanState:
+    """The filter's complete streaming state; :func:`kalman_step` returns a new one.
+
+    Parameters
+    ----------
+    x : ndarray, shape (9,)
+        ``[p (3), v (3), a (3)]``: position (m), velocity (m/s), acceleration (m/s^2); NaN
+        before initialisation. Read it through :meth:`position`, :meth:`velocity`,
+        :meth:`acceleration`.
+    P : ndarray, shape (9, 9)
+        State covariance in the same order (SI units), symmetric positive definite once
+        initialised; NaN before.
+    t : float
+        Time (s) of the state, the latest sample not dropped; NaN before initialisation.
+    initialised : bool
+    rejections_in_row : int
+        Consecutive gated-out measurements up to ``t``.
+    t_accepted : float
+        Time (s) of the last measurement that was used; NaN before initialisation.
+    z_rejected : ndarray, shape (3,), or None
+        The latest gated-out measurement (m) while ``rejections_in_row > 0``, else None.
+    t_rejected : float
+        Its time (s); NaN when there is none.
+    n_duplicates, n_outliers, n_resets, n_reinits, n_missing : int
+        Running counts of dropped duplicate or out-of-order samples, gated-out samples, resets
+        after a long gap, re-initialisations after too many rejections, and missing samples.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    t: float
+    initialised: bool
+    rejections_in_row: int = 0
+    t_accepted: float = math.nan
+    z_rejected: np.ndarray | None = None
+    t_rejected: float = math.nan
+    n_duplicates: int = 0
+    n_outliers: int = 0
+    n_resets: int = 0
+    n_reinits: int = 0
+    n_missing: int = 0
+
+    def __post_init__(self):
+        x, P = readonly(self.x), readonly(self.P)
+        if x.shape != (N_STATE,):
+            raise ShapeError("x", f"({N_STATE},)", x.shape)
+        if P.shape != (N_STATE, N_STATE):
+            raise ShapeError("P", f"({N_STATE}, {N_STATE})", P.shape)
+        object.__setattr__(self, "x", x)
+        object.__setattr__(self, "P", P)
+        object.__setattr__(self, "t", float(self.t))
+        object.__setattr__(self, "t_accepted", float(self.t_accepted))
+        object.__setattr__(self, "t_rejected", float(self.t_rejected))
+        if self.z_rejected is not None:
+            z_rejected = readonly(self.z_rejected)
+            if z_rejected.shape != (N_DIMS,):
+                raise ShapeError("z_rejected", f"({N_DIMS},)", z_rejected.shape)
+            object.__setattr__(self, "z_rejected", z_rejected)
+
+    def position(self) -> np.ndarray:
+        """Filtered position (m), shape (3,)."""
+        return self.x[:N_DIMS]
+
+    def velocity(self) -> np.ndarray:
+        """Filtered velocity (m/s), shape (3,)."""
+        return self.x[_VELOCITY]
+
+    def acceleration(self) -> np.ndarray:
+        """Filtered acceleration (m/s^2), shape (3,)."""
+        return self.x[2 * N_DIMS:]
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanOutput:
+    """What one :func:`kalman_step` did, for the pipeline and the tracer.
+
+    Parameters
+    ----------
+    event : str
+        One of :data:`EVENTS`: ``"init"`` (first measurement), ``"update"`` (measurement used),
+        ``"predict"`` (missing sample: prediction only; before initialisation nothing changes),
+        ``"outlier"`` (gated out: prediction only), ``"reinit"`` (re-initialised after
+        ``max_rejections`` rejections), ``"reset"`` (re-initialised after a gap longer than
+        ``max_gap_s``), ``"duplicate"`` (timestamp not after the state's: dropped, state unchanged
+        but for the counter).
+    innovation : ndarray, shape (3,), or None
+        ``z - H x_pred`` (m) when a measurement was compared with a prediction.
+    mahalanobis2 : float
+        ``y^T S^-1 y`` of that innovation; NaN when there is none.
+    log_likelihood : float
+        ``log N(y; 0, S)`` of that innovation (``y`` in m); NaN when there is none.
+    predicted_position : ndarray, shape (3,), or None
+        ``H x_pred`` (m) at the sample's time, when there was a state to predict from.
+    """
+
+    event: str
+    innovation: np.ndarray | None = None
+    mahalanobis2: float = math.nan
+    log_likelihood: float = math.nan
+    predicted_position: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.event not in EVENTS:
+            raise ValueError(f"unknown event {self.event!r}; expected one of {EVENTS}")
+        for name in ("innovation", "predicted_position"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, readonly(getattr(self, name)))
+        object.__setattr__(self, "mahalanobis2", float(self.mahalanobis2))
+        object.__setattr__(self, "log_likelihood", float(self.log_likelihood))
+
+
+def kalman_initial_state() -> KalmanState:
+    """The uninitialised state: the first measurement will initialise it."""
+    return KalmanState(np.full(N_STATE, np.nan), np.full((N_STATE, N_STATE), np.nan), math.nan,
+                       False)
+
+
+def _transition(config: KalmanConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``F`` and ``Q`` of the constant-acceleration model over ``dt`` (s), both (9, 9)."""
+    F = np.array([[1.0, dt, dt**2 / 2.0], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    Q = config.accel_sd**2 * np.array([[dt**5 / 20.0, dt**4 / 8.0, dt**3 / 6.0],
+                                       [dt**4 / 8.0, dt**3 / 3.0, dt**2 / 2.0],
+                                       [dt**3 / 6.0, dt**2 / 2.0, dt]])
+    return _per_axis(F), _per_axis(Q)
+
+
+def _per_axis(block: np.ndarray) -> np.ndarray:
+    """``kron(block, I_3)``: the (3, 3) per-axis ``block`` applied to each axis alike, (9, 9)."""
+    return (block[:, None, :, None] * _I3[None, :, None, :]).reshape(N_STATE, N_STATE)
+
+
+def _initialised_at(config: KalmanConfig, state: KalmanState, t: float, z: np.ndarray,
+                    **counts) -> KalmanState:
+    """A state at the measurement ``z`` (m), at rest, with the prior uncertainty."""
+    P = _per_axis(np.diag([config.measurement_sd**2, config.init_velocity_sd**2,
+                           config.init_accel_sd**2]))
+    return replace(state, x=np.r_[z, np.zeros(N_STATE - N_DIMS)], P=P, t=t, initialised=True,
+                   rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
+                   **counts)
+
+
+def _initialised_from_two(config: KalmanConfig, state: KalmanState, t: float,
+                          z: np.ndarray) -> KalmanState:
+    """Two-point initialisation from the previous gated-out measurement and ``z``.
+
+    ``p = z``, ``v = (z - z_prev) / dt``, hence per axis ``var p = R``, ``cov(p, v) = R / dt``,
+    ``var v = 2 R / dt^2`` (Bar-Shalom, Li & Kirubarajan 2001, sec. 5.5.3); the acceleration
+    starts at zero with the prior sd ``init_accel_sd``.
+    """
+    dt = t - state.t_rejected
+    r = config.measurement_sd**2
+    P = _per_axis(np.array([[r, r / dt, 0.0], [r / dt, 2.0 * r / dt**2, 0.0],
+                            [0.0, 0.0, config.init_accel_sd**2]]))
+    x = np.r_[z, (z - state.z_rejected) / dt, np.zeros(N_DIMS)]
+    return replace(state, x=x, P=P, t=t,
+                   rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
+                   n_reinits=state.n_reinits + 1)
+
+
+def _measurement(z) -> np.ndarray | None:
+    if z is None:
+        return None
+    z = as_vector("z", z, N_DIMS)
+    if np.any(np.isnan(z)):
+        return None
+    if not np.all(np.isfinite(z)):
+        raise ValueError(f"z must be finite or NaN (missing), got {z.tolist()}")
+    return z
+
+
+def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
+                ) -> tuple[KalmanState, KalmanOutput]:
+    """Advance the filter to the sample at time ``t``.
+
+    The step length is ``t - state.t``, from the sample's own timestamp. In order of precedence:
+    a sample not after ``state.t`` is dropped (``"duplicate"``); before initialisation the first
+    measurement initialises (``"init"``); a measurement more than ``max_gap_s`` after the last
+    accepted one re-initialises at it (``"reset"``); a missing sample is a prediction to ``t``
+    (``"predict"``); a measurement whose innovation has ``d2 > gate_chi2`` is gated out and only
+    predicted over (``"outlier"``), unless ``max_rejections`` were gated out just before it, when
+    the filter re-initialises at it (``"reinit"``); otherwise it is used (``"update"``).
+    Initialisation and resets put the state at rest at the measurement, with ``P`` at
+    ``diag(measurement_sd^2, init_velocity_sd^2, init_accel_sd^2)`` per axis; re-initialisation
+    after rejections starts from the last two measurements (position and velocity, see
+    :func:`_initialised_from_two`), since they are where the marker now is.
+
+    Prediction and update are filterpy's, the update in Joseph form
+    ``P = (I - K H) P (I - K H)^T + K R K^T``; after each, ``P`` is symmetrised against rounding.
+
+    Parameters
+    ----------
+    config : KalmanConfig
+    state : KalmanState
+    t : float
+        Sample time (s), finite.
+    z : array_like, shape (3,), or None
+        Measured position (m); None, or any NaN coordinate, is a missing sample.
+
+    Returns
+    -------
+    state : KalmanState
+    output : KalmanOutput
+
+    Raises
+    ------
+    ShapeError
+        ``z`` not of shape (3,).
+    ValueError
+        A non-finite ``t`` or an infinite coordinate in ``z``.
+    """
+    t = float(t)
+    if not math.isfinite(t):
+        raise ValueError(f"t must be finite, got {t!r}")
+    z = _measurement(z)
+    if state.initialised and t <= state.t:
+        return replace(state, n_duplicates=state.n_duplicates + 1), KalmanOutput("duplicate")
+    n_missing = state.n_missing + (z is None)
+    if not state.initialised:
+        if z is None:
+            return replace(state, n_missing=n_missing), KalmanOutput("predict")
+        return _initialised_at(config, state, t, z), KalmanOutput("init")
+    if z is not None and t - state.t_accepted > config.max_gap_s:
+        reset = _initialised_at(config, state, t, z, n_resets=state.n_resets + 1)
+        return reset, KalmanOutput("reset")
+    F, Q = _transition(config, t - state.t)
+    x, P = predict(state.x, state.P, F, Q)
+    P = 0.5 * (P + P.T)
+    predicted = _H @ x
+    if z is None:
+        return (replace(state, x=x, P=P, t=t, n_missing=n_missing),
+                KalmanOutput("predict", predicted_position=predicted))
+    R = config.measurement_sd**2 * _I3
+    y = z - predicted
+    S = _H @ P @ _H.T + R
+    # With S = L L^T: d2 = |L^-1 y|^2 and log det S = 2 sum log diag(L).
+    L = np.linalg.cholesky(S)
+    w = np.linalg.solve(L, y)
+    d2 = float(w @ w)
+    log_likelihood = -0.5 * (d2 + 2.0 * np.log(np.diag(L)).sum()
+                             + N_DIMS * math.log(2.0 * math.pi))
+    if d2 > config.gate_chi2:
+        if state.rejections_in_row >= config.max_rejections:
+            reinit = _initialised_from_two(config, state, t, z)
+            return reinit, KalmanOutput("reinit", y, d2, log_likelihood, predicted)
+        rejected = replace(state, x=x, P=P, t=t, rejections_in_row=state.rejections_in_row + 1,
+                           z_rejected=z, t_rejected=t, n_outliers=state.n_outliers + 1)
+        return rejected, KalmanOutput("outlier", y, d2, log_likelihood, predicted)
+    x, P = update(x, P, z, R, _H)
+    updated = replace(state, x=x, P=0.5 * (P + P.T), t=t, rejections_in_row=0, t_accepted=t,
+                      z_rejected=None, t_rejected=math.nan)
+    return updated, KalmanOutput("update", y, d2, log_likelihood, predicted)
+
+
+@dataclass(frozen=True, eq=False)
+class FilteredTrack:
+    """The causal filter run over a whole track (see :func:`filter_track`).
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n_steps, 3)
+        Filtered positions (m) after each sample; NaN before initialisation.
+    velocities : ndarray, shape (n_steps, 3)
+        Filtered velocities (m/s); NaN before initialisation.
+    covariances : ndarray, shape (n_steps, 9, 9)
+        State covariances after each sample; NaN before initialisation.
+    events : tuple of str
+        The :class:`KalmanOutput` event of each sample.
+    mahalanobis2 : ndarray, shape (n_steps,)
+        Squared Mahalanobis distance of each sample's innovation; NaN where there is none.
+    final_state : KalmanState
+        Carries the counts (``n_outliers``, ``n_duplicates``, ...).
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    covariances: np.ndarray
+    events: tuple[str, ...]
+    mahalanobis2: np.ndarray
+    final_state: KalmanState = field(repr=False)
+
+    def __post_init__(self):
+        for name in ("positions", "velocities", "covariances", "mahalanobis2"):
+            object.__setattr__(self, name, readonly(getattr(self, name)))
+        object.__setattr__(self, "events", tuple(self.events))
+
+    def count(self, event: str) -> int:
+        """Number of samples with ``event``."""
+        return self.events.count(event)
+
+
+def _track(t, positions) -> tuple[np.ndarray, np.ndarray]:
+    t = as_vector("t", t, expected="(n_steps,)")
+    positions = as_matrix("positions", positions, N_DIMS, expected="(n_steps, 3)")
+    if positions.shape[0] != t.size:
+        raise ShapeError("positions", f"({t.size}, 3)", positions.shape)
+    return t, positions
+
+
+def _run(config: KalmanConfig, t: np.ndarray, positions: np.ndarray):
+    """The filter over a track: per-sample states and outputs."""
+    state, states, outputs = kalman_initial_state(), [], []
+    for t_k, z_k in zip(t, positions, strict=True):
+        state, output = kalman_step(config, state, t_k, z_k)
+        states.append(state)
+        outputs.append(output)
+    return states, outputs
+
+
+def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
+    """Run :func:`kalman_step` over a track, in the order given.
+
+    Parameters
+    ----------
+    config : KalmanConfig
+    t : array_like, shape (n_steps,)
+        Sample times (s), finite; need not be increasing (late samples are dropped).
+    positions : array_like, shape (n_steps, 3)
+        Measured positions (m); NaN rows are missing samples.
+
+    Returns
+    -------
+    FilteredTrack
+    """
+    t, positions = _track(t, positions)
+    states, outputs = _run(config, t, positions)
+    x = np.array([s.x for s in states]).reshape(t.size, N_STATE)
+    return FilteredTrack(x[:, :N_DIMS], x[:, _VELOCITY],
+                         np.array([s.P for s in states]).reshape(t.size, N_STATE, N_STATE),
+                         tuple(o.event for o in outputs),
+                         np.array([o.mahalanobis2 for o in outputs]),
+                         states[-1] if states else kalman_initial_state())
+
+
+def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarray]:
+    """Offline Rauch-Tung-Striebel smoothing of a whole track (Rauch, Tung & Striebel 1965).
+
+    The causal filter runs first, with its gating, resets and re-initialisations; each stretch
+    between two (re-)initialisations is then smoothed backwards with filterpy's
+    ``rts_smoother``, using the ``F`` and ``Q`` of every step's own ``dt``. Gated-out and
+    missing samples are predicted over, so they are smoothed like any other sample; dropped
+    duplicates take the value of the sample before them.
+
+    Parameters
+    ----------
+    config : KalmanConfig
+    t : array_like, shape (n_steps,)
+        Sample times (s).
+    positions : array_like, shape (n_steps, 3)
+        Measured positions (m); NaN rows are missing samples.
+
+    Returns
+    -------
+    positions : ndarray, shape (n_steps, 3)
+        Smoothed positions (m); NaN before the first measurement.
+    velocities : ndarray, shape (n_steps, 3)
+        Smoothed velocities (m/s); NaN before the first measurement.
+    """
+    t, positions = _track(t, positions)
+    states, outputs = _run(config, t, positions)
+    smoothed = np.full((t.size, N_STATE), np.nan)
+    kept = [k for k, o in enumerate(outputs) if o.event != "duplicate" and states[k].initialised]
+    starts = [i for i, k in enumerate(kept)
+              if outputs[k].event in ("init", "reinit", "reset")] + [len(kept)]
+    for begin, end in zip(starts[:-1], starts[1:], strict=True):
+        chain = kept[begin:end]
+        xs = np.array([states[k].x for k in chain])
+        Ps = np.array([states[k].P for k in chain])
+        # rts_smoother's Fs[i], Qs[i] carry step i to step i + 1.
+        steps = [_transition(config, states[b].t - states[a].t)
+                 for a, b in zip(chain[:-1], chain[1:], strict=True)]
+        steps.append((np.eye(N_STATE), np.zeros((N_STATE, N_STATE))))
+        xs, _, _, _ = rts_smoother(xs, Ps, [F for F, _ in steps], [Q for _, Q in steps])
+        smoothed[chain] = xs
+    # A dropped duplicate keeps the state of the sample before it.
+    for k, output in enumerate(outputs):
+        if output.event == "duplicate" and k > 0:
+            smoothed[k] = smoothed[k - 1]
+    return smoothed[:, :N_DIMS].copy(), smoothed[:, _VELOCITY].copy()
+
+
+def estimate_measurement_sd(t, positions) -> tuple[float, int]:
+    """Robust marker-noise sd (m) of one track from its third differences.
+
+    On a stretch of four consecutive valid samples at uniform spacing, the third difference
+    ``z[k+3] - 3 z[k+2] + 3 z[k+1] - z[k]`` of white noise of sd ``sigma`` has sd
+    ``sqrt(20) sigma``, while that of a smooth hand motion (jerk ``j``) is about ``j dt^3``:
+    0.02 mm for 30 m/s^3 at 120 Hz, far below sub-millimetre marker noise. The sd is read off
+    robustly as ``1.4826 MAD / sqrt(20)`` over all stretches and axes, so that outliers and
+    jumps do not inflate it.
+
+    Parameters
+    ----------
+    t : array_like, shape (n_steps,)
+        Sample times (s), increasing.
+    positions : array_like, shape (n_steps, 3)
+        Measured positions (m); NaN rows are missing samples.
+
+    Returns
+    -------
+    sd : float
+        Estimated measurement sd (m); NaN when there are no usable stretches.
+    n_differences : int
+        Number of third differences (per axis) it rests on.
+    """
+    t, positions = _track(t, positions)
+    valid = np.all(np.isfinite(positions), axis=1)
+    dt = np.diff(t)
+    if t.size < 4:
+        return math.nan, 0
+    # Four samples k..k+3, all valid, with their three intervals within tolerance of each other.
+    window = np.lib.stride_tricks.sliding_window_view
+    intervals = window(dt, 3)
+    uniform = (np.all(window(valid, 4), axis=1) & (intervals.min(axis=1) > 0)
+               & (intervals.max(axis=1) <= (1 + _UNIFORM_TOLERANCE) * intervals.min(axis=1)))
+    third = np.diff(np.nan_to_num(positions), n=3, axis=0)[uniform]
+    if third.shape[0] == 0:
+        return math.nan, 0
+    mad = np.median(np.abs(third - np.median(third, axis=0)))
+    return float(1.4826 * mad / math.sqrt(_THIRD_DIFFERENCE_GAIN)), int(third.shape[0])
+
+
+def _negative_log_likelihood(config: KalmanConfig, tracks) -> float:
+    """Gate-truncated innovation negative log-likelihood of ``config`` over ``tracks``."""
+    total = 0.0
+    for t, positions in tracks:
+        _, outputs = _run(config, t, positions)
+        for output in outputs:
+            if output.event in ("update", "outlier"):
+                # A gated-out sample costs what one on the gate would: robust to outliers.
+                excess = max(output.mahalanobis2 - config.gate_chi2, 0.0)
+                total -= output.log_likelihood + 0.5 * excess
+    return total
+
+
+def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], **settings
+                      ) -> KalmanConfig:
+    """Fit the filter's two noise parameters to training tracks.
+
+    1. ``measurement_sd``: per track, the robust third-difference estimate of
+       :func:`estimate_measurement_sd`; then their 90th percentile over tracks. Marker noise
+       differs from session to session and one filter serves them all: sized for the noisier
+       ones, the gate does not reject good samples of a noisy session (on the shipped dataset,
+       the pooled root mean square instead triples the gated-out samples).
+    2. ``accel_sd``: with ``measurement_sd`` fixed, the maximiser of the innovation
+       (prediction-error decomposition) log-likelihood of the causal filter over all tracks,
+       ``-1/2 sum (min(d2, gate_chi2) + log det S + 3 log 2 pi)``, a bounded scalar search over
+       ``log10(accel_sd)`` in [-1, 3]. Truncating ``d2`` at the gate keeps marker swaps and
+       ghosts from inflating the fitted process noise.
+
+    Parameters
+    ----------
+    tracks : sequence of (t, positions)
+        ``t`` shape (n_steps,) in s, ``positions`` shape (n_steps, 3) in m with NaN rows for
+        missing samples; each track on its own clock.
+    **settings
+        The other :class:`KalmanConfig` fields (``gate_chi2``, ``max_rejections``, ...), used
+        during the fit and in the result.
+
+    Returns
+    -------
+    KalmanConfig
+
+    Raises
+    ------
+    DataError
+        No track has four consecutive, evenly spaced valid samples, or the tracks show no noise.
+    ShapeError
+        A track of the wrong shape.
+
+    Notes
+    -----
+    The search runs the filter over all the tracks about 15 times (some 30 s for the 25 000
+    samples of the shipped dataset); a third of the tracks gives the same fit within 10%.
+    """
+    tracks = [_track(t, positions) for t, positions in tracks]
+    estimates = [estimate_measurement_sd(t, positions) for t, positions in tracks]
+    usable = [sd for sd, n in estimates if n > 0]
+    if not usable:
+        raise DataError("cannot fit the Kalman filter: no track has four consecutive, evenly "
+                        "spaced valid samples")
+    measurement_sd = float(np.percentile(usable, _MEASUREMENT_SD_PERCENTILE))
+    if measurement_sd == 0.0:
+        raise DataError("cannot fit the Kalman filter: the positions show no measurement noise "
+                        "(noise-free or coarsely quantised data)")
+    return _fit_accel_sd(tracks, measurement_sd, settings)
+
+
+def _fit_accel_sd(tracks, measurement_sd: float, settings: dict) -> KalmanConfig:
+    """The likelihood-maximising ``accel_sd`` for a given ``measurement_sd`` (step 2 above)."""
+
+    def objective(log10_accel_sd: float) -> float:
+        config = KalmanConfig(10.0**log10_accel_sd, measurement_sd, **settings)
+        return _negative_log_likelihood(config, tracks)
+
+    best = minimize_scalar(objective, bounds=_LOG10_ACCEL_SD_BOUNDS, method="bounded",
+                           options={"xatol": 0.02})
+    return KalmanConfig(10.0**best.x, measurement_sd, **settings)
