@@ -6,7 +6,7 @@ import numpy as np
 
 from .errors import ShapeError
 
-__all__ = ["as_matrix", "as_vector", "check_dim", "readonly"]
+__all__ = ["as_matrix", "as_vector", "check_dim", "readonly", "log_sum_exp"]
 
 
 def as_matrix(name: str, value, n_cols: int | None = None, expected: str | None = None):
@@ -43,3 +43,15 @@ def readonly(value, dtype=np.float64) -> np.ndarray:
     array = np.array(value, dtype=dtype, copy=True)
     array.setflags(write=False)
     return array
+
+
+def log_sum_exp(values: np.ndarray) -> float:
+    """``log sum exp(values)`` of a 1-D array, shifted by its max (``-inf`` if all are).
+
+    The single-query paths use this instead of ``scipy.special.logsumexp``, whose per-call
+    overhead (about 100 us) dominated a 30 us GMR query.
+    """
+    peak = values.max()
+    if not np.isfinite(peak):
+        return float(peak)
+    return float(peak + np.log(np.exp(values - peak).sum()))

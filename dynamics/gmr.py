@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from ._checks import as_matrix, as_vector, check_dim, readonly
+from ._checks import as_matrix, as_vector, check_dim, log_sum_exp, readonly
 from .errors import ShapeError
 from .gmm import GMMParams, cholesky_stack
 
@@ -290,4 +290,4 @@ def gmr_log_density_one(cond: GMRConditioner, x_in, x_out) -> float:
     z = (cond.cond_chol_inv @ residual[:, :, None])[:, :, 0]
     log_joint = _features_one(cond, x_in) @ cond.in_quad_weights
     log_comp = cond.cond_log_norm - 0.5 * (z * z).sum(axis=1)
-    return float(logsumexp(log_joint + log_comp) - logsumexp(log_joint))
+    return log_sum_exp(log_joint + log_comp) - log_sum_exp(log_joint)

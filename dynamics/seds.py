@@ -36,7 +36,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
-from ._checks import as_matrix, as_vector, readonly
+from ._checks import as_matrix, as_vector, log_sum_exp, readonly
 from .errors import ConvergenceError, NotFittedError, ShapeError, StabilityError
 from .gmm import GMMParams, cholesky_stack, fit_gmm, gaussian_log_pdf
 
@@ -170,7 +170,7 @@ def seds_velocity_one(params: SEDSParams, x) -> np.ndarray:
     x = as_vector("x", x, params.n_dims) - params.attractor
     z = (params.gating_chol_inv @ (x[None, :] - params.means)[:, :, None])[:, :, 0]
     log_gate = params.gating_log_norm - 0.5 * (z * z).sum(axis=1)
-    gate = np.exp(log_gate - logsumexp(log_gate))
+    gate = np.exp(log_gate - log_sum_exp(log_gate))
     return gate @ (params.A @ x)
 
 
