@@ -1,0 +1,188 @@
+"""The trained handover model: everything the follower needs, in one validated file.
+
+A :class:`HandoverModel` holds the Kalman filter's noise model, the two leader DS (handover and
+place) with their calibrated likelihood readouts, the coupled DS (leader-handover DS, coupling
+GMM over ``Psi = [proximity, height]`` read out by GMR, follower DS), the recognizer and gate
+settings, the command limit and the provenance. It is saved as one model file of kind
+``handover-model`` (see :mod:`dynamics.modelfile`), and exported to the text layout of EPFL's
+C++ ``coupled-dynamical-systems`` package by :func:`cds_text_files`.
+"""
+
+from __future__ import annotations
+
+import json
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dynamics.cds import CoupledDS
+from dynamics.errors import ModelFileError
+from dynamics.gmm import GMMParams
+from dynamics.gmr import gmr_conditioner
+from dynamics.modelfile import (
+    coupling_function_from_json,
+    coupling_function_to_json,
+    gmm_from_arrays,
+    gmm_to_arrays,
+    read_model,
+    seds_from_arrays,
+    seds_to_arrays,
+    write_model,
+)
+
+from .gate import GateConfig
+from .kalman import KalmanConfig
+from .recognizer import LeaderModel, RecognizerConfig
+
+__all__ = ["KIND", "HandoverModel", "save_handover_model", "load_handover_model",
+           "cds_text_files"]
+
+KIND = "handover-model"
+
+
+@dataclass(frozen=True, eq=False)
+class HandoverModel:
+    """The model bundle.
+
+    Attributes
+    ----------
+    kalman : KalmanConfig
+    leader_handover, leader_place : LeaderModel
+        Leader DS of each action (world frame, m and m/s) with their likelihood readouts.
+    cds : CoupledDS
+        Master = ``leader_handover.ds``; coupling ``E[x_follower | Psi(x_leader)]``; slave =
+        the follower DS.
+    coupling_gmm : GMMParams
+        The joint coupling GMM over ``[Psi (2), x_follower (3)]`` that ``cds.coupling``
+        conditions.
+    recognizer : RecognizerConfig
+    gate : GateConfig
+    max_command_speed : float
+        Bound on the follower velocity command (m/s).
+    provenance : mapping
+        Dataset path and content hash, seed, package version, training summary.
+    """
+
+    kalman: KalmanConfig
+    leader_handover: LeaderModel
+    leader_place: LeaderModel
+    cds: CoupledDS
+    coupling_gmm: GMMParams
+    recognizer: RecognizerConfig
+    gate: GateConfig
+    max_command_speed: float = 1.5
+    provenance: types.MappingProxyType = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.cds.master is not self.leader_handover.ds:
+            raise ValueError("the coupled DS's master must be the leader-handover DS")
+        if not self.max_command_speed > 0:
+            raise ValueError(f"max_command_speed must be > 0, got {self.max_command_speed}")
+        object.__setattr__(self, "provenance", types.MappingProxyType(
+            json.loads(json.dumps(dict(self.provenance)))))
+
+    @property
+    def handover_point(self) -> np.ndarray:
+        """The leader-handover attractor (m)."""
+        return self.leader_handover.ds.attractor
+
+    @property
+    def place_point(self) -> np.ndarray:
+        """The leader-place attractor (m)."""
+        return self.leader_place.ds.attractor
+
+
+def _config_dict(config) -> dict:
+    return {name: getattr(config, name) for name in config.__dataclass_fields__}
+
+
+def save_handover_model(path, model: HandoverModel) -> Path:
+    """Write the bundle as one ``.npz`` model file of kind ``handover-model``."""
+    arrays = {**seds_to_arrays(model.leader_handover.ds, "leader_handover"),
+              **seds_to_arrays(model.leader_place.ds, "leader_place"),
+              **seds_to_arrays(model.cds.slave, "follower"),
+              **gmm_to_arrays(model.coupling_gmm, "coupling")}
+    meta = {
+        "kalman": _config_dict(model.kalman),
+        "recognizer": _config_dict(model.recognizer),
+        "gate": _config_dict(model.gate),
+        "likelihood": {"handover_covariance_inflation": model.leader_handover.covariance_inflation,
+                       "place_covariance_inflation": model.leader_place.covariance_inflation},
+        "coupling": {"function": coupling_function_to_json(model.cds.psi),
+                     "in_idx": model.cds.coupling.in_idx.tolist(),
+                     "out_idx": model.cds.coupling.out_idx.tolist(),
+                     "alpha": model.cds.alpha, "beta": model.cds.beta},
+        "max_command_speed": model.max_command_speed,
+        "frames": {"world": "the dataset's capture frame: z up, +y from leader toward follower",
+                   "ds": "each DS works on x - x* of its own attractor"},
+        "provenance": dict(model.provenance),
+    }
+    return write_model(path, KIND, arrays, meta)
+
+
+def _table(header: dict, name: str, path) -> dict:
+    table = header.get(name)
+    if not isinstance(table, dict):
+        raise ModelFileError(path, f"header has no '{name}' table")
+    return table
+
+
+def load_handover_model(path) -> HandoverModel:
+    """Read and validate a bundle; any problem raises :class:`ModelFileError`."""
+    header, arrays = read_model(path, {KIND})
+    leader_h = seds_from_arrays(arrays, "leader_handover", path)
+    leader_p = seds_from_arrays(arrays, "leader_place", path)
+    follower = seds_from_arrays(arrays, "follower", path)
+    coupling_gmm = gmm_from_arrays(arrays, "coupling", path)
+    coupling = _table(header, "coupling", path)
+    likelihood = _table(header, "likelihood", path)
+    psi = coupling_function_from_json(coupling.get("function"), path)
+    try:
+        handover = LeaderModel(leader_h, float(likelihood["handover_covariance_inflation"]))
+        cds = CoupledDS(handover.ds, gmr_conditioner(coupling_gmm, coupling["in_idx"],
+                                                     coupling["out_idx"]),
+                        follower, psi, float(coupling["alpha"]), float(coupling["beta"]))
+        return HandoverModel(
+            kalman=KalmanConfig(**_table(header, "kalman", path)),
+            leader_handover=handover,
+            leader_place=LeaderModel(leader_p, float(likelihood["place_covariance_inflation"])),
+            cds=cds, coupling_gmm=coupling_gmm,
+            recognizer=RecognizerConfig(**_table(header, "recognizer", path)),
+            gate=GateConfig(**_table(header, "gate", path)),
+            max_command_speed=float(header.get("max_command_speed", np.nan)),
+            provenance=header.get("provenance", {}))
+    except ModelFileError:
+        raise
+    except (KeyError, TypeError, ValueError) as error:
+        raise ModelFileError(path, f"invalid handover model: {error!r}") from None
+
+
+def _gmm_text(params: GMMParams) -> str:
+    """EPFL text layout: K, D, the priors, Mu as D rows of K, then K blocks of D x D."""
+    rows = [str(params.n_components), str(params.n_dims),
+            " ".join(f"{p:.12g}" for p in params.priors)]
+    rows += [" ".join(f"{v:.12g}" for v in row) for row in params.means.T]
+    for cov in params.covariances:
+        rows += [" ".join(f"{v:.12g}" for v in row) for row in cov]
+    return "\n".join(rows) + "\n"
+
+
+def cds_text_files(model: HandoverModel) -> dict[str, str]:
+    """The EPFL ``coupled-dynamical-systems`` files as ``{name: text}`` (the caller writes them).
+
+    ``masterGMM.txt`` and ``slaveGMM.txt`` are the joint GMMs over ``[x - x*, xdot]`` (6-D) of
+    the leader-handover and follower DS; ``cplGMM.txt`` is the coupling GMM over ``[proximity,
+    height, x_follower]`` (world frame, m); ``frames.json`` gives the attractors, the coupling
+    function and alpha/beta.
+    """
+    frames = {"master_attractor_m": model.handover_point.tolist(),
+              "slave_attractor_m": model.cds.slave.attractor.tolist(),
+              "coupling_function": coupling_function_to_json(model.cds.psi),
+              "alpha": model.cds.alpha, "beta": model.cds.beta,
+              "units": "m, m/s; master and slave GMMs in their attractor frames"}
+    return {"masterGMM.txt": _gmm_text(model.leader_handover.ds.joint_gmm()),
+            "cplGMM.txt": _gmm_text(model.coupling_gmm),
+            "slaveGMM.txt": _gmm_text(model.cds.slave.joint_gmm()),
+            "frames.json": json.dumps(frames, indent=2) + "\n"}

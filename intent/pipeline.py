@@ -1,0 +1,193 @@
+"""The follower pipeline: one pure streaming step from a wrist sample to a velocity command.
+
+``pipeline_step(model, state, t, sample, follower_position)`` runs, in order: the Kalman filter
+(:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the gate
+(:mod:`intent.gate`), the coupling GMR (the desired follower position, computed every step for
+tracing) and, only while the gate is engaged, the follower DS of the coupled system,
+``xd_F = alpha f_F(beta (x_F - E[x_F | Psi(x_L)]))``, bounded to ``max_command_speed``. It returns
+the new state and a frozen :class:`StepRecord` of every intermediate value. Evidence is added only
+for samples the filter accepted while the hand moves. :func:`run_trial` runs the same step over a
+recorded trial and integrates the follower's hand with the commands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamics.gmr import gmr_mean_one
+from dynamics.seds import seds_velocity_one
+
+from .bundle import HandoverModel
+from .gate import GateState, gate_initial_state, gate_step
+from .kalman import KalmanState, kalman_initial_state, kalman_step
+from .recognizer import (
+    RecognizerState,
+    leader_log_likelihood,
+    recognizer_initial_state,
+    recognizer_step,
+)
+
+__all__ = ["PipelineState", "StepRecord", "pipeline_initial_state", "pipeline_step",
+           "TrialRun", "run_trial", "RECORD_FIELDS"]
+
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+_ACCEPTED = ("init", "update", "reinit", "reset")
+
+
+@dataclass(frozen=True, eq=False)
+class PipelineState:
+    """Explicit streaming state: the filter's, the recognizer's, the gate's, and the time (s)
+    of the last accepted measurement (NaN before the first)."""
+
+    kalman: KalmanState
+    recognizer: RecognizerState
+    gate: GateState
+    last_measurement_t: float = float("nan")
+
+
+def pipeline_initial_state() -> PipelineState:
+    return PipelineState(kalman_initial_state(), recognizer_initial_state(), gate_initial_state())
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """Every intermediate value of one step (m, m/s, nats; NaN where it does not apply).
+
+    Attributes
+    ----------
+    t : float
+    raw : ndarray (3,)            the sample as received (NaN when missing)
+    position, velocity : (3,)     filtered leader state
+    kalman_event : str            init / update / predict / outlier / reinit / reset / duplicate
+    innovation : (3,)             measurement minus prediction
+    mahalanobis2 : float          squared Mahalanobis distance of the innovation
+    log_lik_handover, log_lik_place : float   per-sample log p(v | x) under each leader DS
+    llr_increment, llr : float    evidence added this step, accumulated evidence S
+    decision : str                undecided / handover / place
+    gate_phase : str              idle / observing / handover / place
+    engaged : bool
+    psi : (2,)                    coupling inputs [proximity, height]
+    desired : (3,)                E[x_F | Psi(x_L)]
+    command : (3,)                follower velocity command (zero unless engaged)
+    """
+
+    t: float
+    raw: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    kalman_event: str
+    innovation: np.ndarray
+    mahalanobis2: float
+    log_lik_handover: float
+    log_lik_place: float
+    llr_increment: float
+    llr: float
+    decision: str
+    gate_phase: str
+    engaged: bool
+    psi: np.ndarray
+    desired: np.ndarray
+    command: np.ndarray
+
+
+RECORD_FIELDS = tuple(StepRecord.__dataclass_fields__)
+
+
+def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
+                  follower_position) -> tuple[PipelineState, StepRecord]:
+    """Advance the follower pipeline to time ``t`` (s).
+
+    Parameters
+    ----------
+    sample : array_like (3,) or None
+        The streamed leader wrist position (m), or None / NaN for a missing sample.
+    follower_position : array_like (3,)
+        The follower's (robot's) current hand position (m), world frame.
+    """
+    raw = _NAN3 if sample is None else np.asarray(sample, dtype=float)
+    kalman, kout = kalman_step(model.kalman, state.kalman, t, None if sample is None else raw)
+    last_t = t if kout.event in _ACCEPTED else state.last_measurement_t
+    innovation = _NAN3 if kout.innovation is None else kout.innovation
+    if not kalman.initialised:
+        record = StepRecord(t, raw, _NAN3, _NAN3, kout.event, innovation, kout.mahalanobis2,
+                            np.nan, np.nan, 0.0, 0.0, "undecided", "idle", False,
+                            np.full(2, np.nan), _NAN3, _ZERO3)
+        return PipelineState(kalman, recognizer_initial_state(), gate_initial_state(),
+                             last_t), record
+    position, velocity = kalman.position(), kalman.velocity()
+    speed = float(np.linalg.norm(velocity))
+    ll_h = leader_log_likelihood(model.leader_handover, position, velocity)
+    ll_p = leader_log_likelihood(model.leader_place, position, velocity)
+    moving = kout.event == "update" and speed > model.recognizer.moving_speed
+    # The movement has ended once the observed hand is still again away from where it began:
+    # truncate the test there.
+    arrived = (state.gate.phase == "observing" and speed < model.gate.rest_speed
+               and np.linalg.norm(position - state.gate.origin) > model.gate.rest_radius_m)
+    recognizer, increment = recognizer_step(model.recognizer, state.recognizer, ll_h, ll_p,
+                                            moving, truncate=arrived)
+    time_since = t - last_t if np.isfinite(last_t) else np.inf
+    gate, reset = gate_step(model.gate, state.gate, t, position, speed, recognizer.decision,
+                            time_since)
+    if reset or gate.phase == "idle":
+        recognizer = recognizer_initial_state()
+    cds = model.cds
+    psi = cds.psi(position[None, :])[0]
+    desired = gmr_mean_one(cds.coupling, psi)
+    if gate.engaged:
+        follower = np.asarray(follower_position, dtype=float)
+        error = cds.beta * (follower - desired) + cds.slave.attractor
+        command = cds.alpha * seds_velocity_one(cds.slave, error)
+        norm = float(np.linalg.norm(command))
+        if not np.isfinite(norm):
+            command = _ZERO3
+        elif norm > model.max_command_speed:
+            command = command * (model.max_command_speed / norm)
+    else:
+        command = _ZERO3
+    record = StepRecord(t, raw, position, velocity, kout.event, innovation, kout.mahalanobis2,
+                        ll_h, ll_p, increment, recognizer.llr, recognizer.decision, gate.phase,
+                        gate.engaged, psi, desired, command)
+    return PipelineState(kalman, recognizer, gate, last_t), record
+
+
+@dataclass(frozen=True, eq=False)
+class TrialRun:
+    """The pipeline over one trial: ``records`` (one per sample) and the follower's hand
+    integrated with the commands (``follower (n, 3)`` m; None when no start was given)."""
+
+    records: tuple
+    follower: np.ndarray | None
+
+    def column(self, name: str) -> np.ndarray:
+        """One record field stacked over the trial, e.g. ``column("llr")`` -> ``(n,)``."""
+        return np.array([getattr(r, name) for r in self.records])
+
+
+def run_trial(model: HandoverModel, t, leader, follower_start=None) -> TrialRun:
+    """Stream a recorded leader track ``t (n,)``, ``leader (n, 3)`` through the pipeline.
+
+    With ``follower_start (3,)`` the follower's hand starts there and moves by explicit Euler
+    with each step's command over the time to the next sample (a perfect velocity-controlled
+    hand); otherwise the follower is held at the handover DS's attractor and not integrated.
+    """
+    t = np.asarray(t, dtype=float)
+    leader = np.asarray(leader, dtype=float)
+    state = pipeline_initial_state()
+    x_f = (np.array(follower_start, dtype=float) if follower_start is not None
+           else np.array(model.cds.slave.attractor))
+    follower = np.empty((t.size, 3)) if follower_start is not None else None
+    records = []
+    for i in range(t.size):
+        sample = leader[i] if np.all(np.isfinite(leader[i])) else None
+        state, record = pipeline_step(model, state, t[i], sample, x_f)
+        records.append(record)
+        if follower is not None:
+            follower[i] = x_f
+            if i + 1 < t.size and t[i + 1] > t[i]:
+                x_f = x_f + (t[i + 1] - t[i]) * record.command
+    return TrialRun(tuple(records), follower)

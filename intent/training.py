@@ -1,0 +1,295 @@
+"""Learning the handover model from demonstrations, as the paper does, plus calibration.
+
+From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, ``label`` and
+``subject`` attributes, e.g. :class:`sim.recordings.Trial`):
+
+1. the Kalman filter's noise model, fitted to every raw wrist track (:mod:`intent.kalman`);
+2. every track smoothed offline (RTS) into positions and velocities;
+3. each wrist's main motion segmented by speed: from the last sample below ``MOTION_FRACTION``
+   of the trial's peak speed before the peak to the first one after it;
+4. attractors: the mean end point of the leader's handover motions (the handover point) and of
+   its place motions (the place point), and of the follower's handover motions;
+5. the leader-handover, leader-place and follower SEDS models (each demonstration translated to
+   end on its attractor, as the SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
+6. the coupling GMM over ``[proximity, height]`` of the leader (the paper's two coupling
+   functions, about the handover point) and the follower's position, over the whole of each
+   handover trial, K by BIC;
+7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
+   each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
+   tracks through the causal filter, as the live recognizer will see them. The covariance
+   inflation of each readout is the grid value maximising the held-out log-likelihood of its
+   own action's samples; the evidence scale is ``1 / tau`` of the held-out evidence; the SPRT
+   thresholds follow from ``alpha`` and ``beta``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamics.cds import CoupledDS, ProximityHeight
+from dynamics.gmm import fit_gmm, select_n_components_bic
+from dynamics.gmr import gmr_conditioner
+from dynamics.seds import seds_fit
+
+from .bundle import HandoverModel
+from .gate import GateConfig
+from .kalman import KalmanConfig, filter_track, fit_kalman_config, rts_smooth
+from .recognizer import (
+    LeaderModel,
+    RecognizerConfig,
+    integrated_autocorrelation_time,
+    leader_log_likelihood_batch,
+    sprt_thresholds,
+)
+
+__all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span",
+           "train_handover_model"]
+
+#: Onset/arrival threshold, as a fraction of the trial's peak speed.
+MOTION_FRACTION = 0.05
+#: Candidate covariance inflations of the likelihood readouts.
+INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
+
+
+@dataclass(frozen=True)
+class TrainingOptions:
+    """Hyperparameters of :func:`train_handover_model` (defaults documented in the README).
+
+    Attributes
+    ----------
+    n_components : int or None
+        K of every SEDS model (None: BIC over ``bic_candidates``).
+    coupling_components : int or None
+        K of the coupling GMM (None: BIC).
+    bic_candidates : tuple of int
+    direction_weight, reg : float
+        SEDS objective settings (see :func:`dynamics.seds.seds_fit`).
+    alpha, beta : float
+        Target rates of placements taken for handovers and of handovers taken for placements.
+    clip : float
+        Bound on one sample's raw evidence (nats).
+    calibration_folds : int
+        Subject-wise folds for the calibration (capped by the number of subjects).
+    moving_fraction, rest_fraction : float
+        Gate speeds as fractions of the median peak leader speed.
+    max_command_speed : float
+        m/s.
+    """
+
+    n_components: int | None = None
+    coupling_components: int | None = None
+    bic_candidates: tuple = (2, 3, 4, 5, 6)
+    direction_weight: float = 0.5
+    reg: float = 3e-3
+    alpha: float = 0.01
+    beta: float = 0.02
+    clip: float = 5.0
+    calibration_folds: int = 4
+    moving_fraction: float = 0.15
+    rest_fraction: float = 0.06
+    max_command_speed: float = 1.5
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothedTrack:
+    """One wrist of one trial after RTS smoothing: ``t (n,)``, ``positions (n, 3)`` (m),
+    ``velocities (n, 3)`` (m/s), and the main motion ``onset``/``arrival`` sample indices."""
+
+    t: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    onset: int
+    arrival: int
+
+
+def motion_span(speeds: np.ndarray, fraction: float = MOTION_FRACTION) -> tuple[int, int]:
+    """Indices of the main motion's onset and arrival from a speed profile ``(n,)`` (m/s)."""
+    peak = int(np.nanargmax(speeds))
+    below = speeds < fraction * speeds[peak]
+    before = np.flatnonzero(below[:peak])
+    after = np.flatnonzero(below[peak:])
+    onset = int(before[-1]) + 1 if before.size else 0
+    arrival = peak + int(after[0]) if after.size else speeds.size - 1
+    return onset, arrival
+
+
+def _smooth(config: KalmanConfig, t, positions) -> SmoothedTrack:
+    pos, vel = rts_smooth(config, t, positions)
+    onset, arrival = motion_span(np.linalg.norm(vel, axis=1))
+    return SmoothedTrack(np.asarray(t, float), pos, vel, onset, arrival)
+
+
+def smooth_trials(config: KalmanConfig, trials, wrist: str = "leader") -> list[SmoothedTrack]:
+    """RTS-smooth one wrist (``"leader"`` or ``"follower"``) of every trial."""
+    return [_smooth(config, tr.t, getattr(tr, wrist)) for tr in trials]
+
+
+def _demonstrations(tracks: list[SmoothedTrack]):
+    """Main motions translated to end on their mean end point: ``X, Xdot, attractor``."""
+    ends = np.array([tr.positions[tr.arrival] for tr in tracks])
+    attractor = ends.mean(axis=0)
+    X = np.vstack([tr.positions[tr.onset:tr.arrival + 1] - tr.positions[tr.arrival] + attractor
+                   for tr in tracks])
+    V = np.vstack([tr.velocities[tr.onset:tr.arrival + 1] for tr in tracks])
+    return X, V, attractor
+
+
+def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None):
+    X, V, attractor = _demonstrations(tracks)
+    start = time.perf_counter()
+    if n_components is None:
+        n_components = options.n_components
+    if n_components is None:
+        n_components, _, _, _ = select_n_components_bic(
+            np.hstack([X - attractor, V]), options.bic_candidates, rng)
+    params, info = seds_fit(X, V, n_components, rng, attractor=attractor,
+                            direction_weight=options.direction_weight, reg=options.reg)
+    summary = {"K": params.n_components, "samples": int(X.shape[0]),
+               "objective": info["objective"], "max_sym_eig": params.max_sym_eigenvalue,
+               "fit_s": time.perf_counter() - start}
+    return params, summary
+
+
+def _coupling_data(leader: list[SmoothedTrack], follower: list[SmoothedTrack], psi, step=3):
+    rows = []
+    for lead, fol in zip(leader, follower, strict=True):
+        ok = np.all(np.isfinite(lead.positions), axis=1) & np.all(np.isfinite(fol.positions),
+                                                                  axis=1)
+        idx = np.flatnonzero(ok)[::step]
+        rows.append(np.hstack([psi(lead.positions[idx]), fol.positions[idx]]))
+    return np.vstack(rows)
+
+
+def _calibrate(trials, kalman: KalmanConfig, smoothed: list[SmoothedTrack], handover_k: int,
+               place_k: int, options: TrainingOptions, rng, moving_speed: float):
+    """Held-out covariance inflations and evidence scale (see the module docstring)."""
+    subjects = np.array(sorted({tr.subject for tr in trials}))
+    n_folds = min(options.calibration_folds, subjects.size)
+    if n_folds < 2:
+        return 1.0, 1.0, 1.0, [], {"folds": 0}
+    folds = np.array_split(rng.permutation(subjects), n_folds)
+    held_out = {"handover": [], "place": []}
+    for fold in folds:
+        train_idx = [i for i, tr in enumerate(trials) if tr.subject not in fold]
+        test_idx = [i for i, tr in enumerate(trials) if tr.subject in fold]
+        models = {}
+        for label, k in (("handover", handover_k), ("place", place_k)):
+            tracks = [smoothed[i] for i in train_idx if trials[i].label == label]
+            models[label], _ = _fit_ds(tracks, options, rng, n_components=k)
+        for i in test_idx:
+            filtered = filter_track(kalman, trials[i].t, trials[i].leader)
+            moving = (np.linalg.norm(filtered.velocities, axis=1) > moving_speed) & np.array(
+                [event == "update" for event in filtered.events])
+            held_out[trials[i].label].append((filtered.positions[moving],
+                                               filtered.velocities[moving], models))
+    best = {}
+    for label in ("handover", "place"):
+        scores = []
+        for c in INFLATIONS:
+            total = 0.0
+            for pos, vel, models in held_out[label]:
+                if pos.shape[0]:
+                    ll = leader_log_likelihood_batch(LeaderModel(models[label], c), pos, vel)
+                    total += np.sum(np.maximum(ll, -1e6))
+            scores.append(total)
+        best[label] = INFLATIONS[int(np.argmax(scores))]
+    evidence = []
+    for label in ("handover", "place"):
+        for pos, vel, models in held_out[label]:
+            if pos.shape[0] > 2:
+                d = (leader_log_likelihood_batch(LeaderModel(models["handover"], best["handover"]),
+                                                 pos, vel)
+                     - leader_log_likelihood_batch(LeaderModel(models["place"], best["place"]),
+                                                   pos, vel))
+                evidence.append((label, np.clip(np.nan_to_num(d), -options.clip, options.clip)))
+    tau = max(integrated_autocorrelation_time([d for _, d in evidence]), 1.0)
+    return best["handover"], best["place"], tau, evidence, {"folds": n_folds,
+                                                           "held_out_trials": len(trials)}
+
+
+def train_handover_model(trials, rng: np.random.Generator,
+                         options: TrainingOptions | None = None, provenance=None,
+                         progress=None) -> tuple[HandoverModel, dict]:
+    """Fit every part of the handover model; returns it and a training summary.
+
+    Parameters
+    ----------
+    trials : sequence of trial records
+        Both labels needed; handover trials need follower data.
+    rng : numpy.random.Generator
+    options : TrainingOptions, optional
+    provenance : mapping, optional
+        Stored in the bundle (dataset hash, seed, version, ...), with the training summary
+        under ``training_summary``.
+    progress : callable, optional
+        Called with a short label after each stage (the command prints it).
+    """
+    options = options or TrainingOptions()
+    trials = list(trials)
+    report = progress or (lambda label: None)
+    handover = [tr for tr in trials if tr.label == "handover"]
+    place = [tr for tr in trials if tr.label == "place"]
+    with_follower = [tr for tr in handover if tr.follower is not None
+                     and np.isfinite(tr.follower).any()]
+    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
+        raise ValueError(f"training needs >= 2 handover trials with follower data and >= 2 "
+                         f"place trials; got {len(with_follower)} and {len(place)}")
+    start = time.perf_counter()
+    tracks = [(tr.t, tr.leader) for tr in trials]
+    tracks += [(tr.t, tr.follower) for tr in with_follower]
+    kalman = fit_kalman_config(tracks)
+    report("Kalman noise model")
+    smoothed = smooth_trials(kalman, trials)
+    by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
+    follower_tracks = smooth_trials(kalman, with_follower, "follower")
+    report("RTS smoothing")
+    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
+    leader_h, summary["models"]["leader_handover"] = _fit_ds(
+        [by_id[tr.trial_id] for tr in handover], options, rng)
+    report("leader-handover DS")
+    leader_p, summary["models"]["leader_place"] = _fit_ds(
+        [by_id[tr.trial_id] for tr in place], options, rng)
+    report("leader-place DS")
+    follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
+    report("follower DS")
+    psi = ProximityHeight(leader_h.attractor)
+    data = _coupling_data([by_id[tr.trial_id] for tr in with_follower], follower_tracks, psi)
+    cstart = time.perf_counter()
+    if options.coupling_components is None:
+        _, coupling_gmm, history, _ = select_n_components_bic(
+            data, range(2, 9), rng, reg_covar=1e-5)
+    else:
+        coupling_gmm, history = fit_gmm(data, options.coupling_components, rng, reg_covar=1e-5)
+    summary["models"]["coupling"] = {
+        "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
+        "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
+        "fit_s": time.perf_counter() - cstart}
+    report("coupling GMM")
+    peaks = [np.linalg.norm(s.velocities, axis=1).max() for s in smoothed]
+    moving_speed = options.moving_fraction * float(np.median(peaks))
+    inflate_h, inflate_p, tau, evidence, calib = _calibrate(
+        trials, kalman, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
+        moving_speed)
+    report("calibration on held-out subjects")
+    upper, lower = sprt_thresholds(options.alpha, options.beta)
+    recognizer = RecognizerConfig(evidence_scale=1.0 / tau, clip=options.clip, upper=upper,
+                                  lower=lower, moving_speed=moving_speed)
+    gate = GateConfig(moving_speed=moving_speed,
+                      rest_speed=options.rest_fraction * float(np.median(peaks)))
+    summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
+    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": 1.0 / tau,
+                              "handover_covariance_inflation": inflate_h,
+                              "place_covariance_inflation": inflate_p,
+                              "upper": upper, "lower": lower, "moving_speed": moving_speed}
+    summary["total_s"] = time.perf_counter() - start
+    model = HandoverModel(
+        kalman=kalman, leader_handover=LeaderModel(leader_h, inflate_h),
+        leader_place=LeaderModel(leader_p, inflate_p),
+        cds=CoupledDS(leader_h, gmr_conditioner(coupling_gmm, [0, 1], [2, 3, 4]), follower, psi),
+        coupling_gmm=coupling_gmm, recognizer=recognizer, gate=gate,
+        max_command_speed=options.max_command_speed,
+        provenance={**dict(provenance or {}), "training_summary": summary})
+    return model, summary
