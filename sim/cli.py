@@ -19,6 +19,8 @@ __all__ = ["main", "build_parser"]
 #: Modules under ``sim.commands`` that each register one sub-command, in ``--help`` order.
 COMMAND_MODULES = (
     "demo",
+    "train",
+    "evaluate",
     "bench",
     "dataset",
     "plot",

@@ -30,6 +30,14 @@ def register(subparsers) -> None:
     gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     gmr.set_defaults(run=run_gmr)
 
+    pipeline = targets.add_parser("pipeline", help="latency of one follower-pipeline step")
+    pipeline.add_argument("--model", type=Path, required=True, metavar="MODEL",
+                          help="a trained model file")
+    pipeline.add_argument("--dataset", type=Path, default=None, metavar="DIR",
+                          help="trials to stream (default: the shipped datasets/hhi)")
+    pipeline.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    pipeline.set_defaults(run=run_pipeline)
+
 
 def _positive(text: str) -> int:
     value = int(text)
@@ -106,3 +114,36 @@ def run_gmr(args) -> int:
           f"({'agree' if result['agree'] else 'DISAGREE'} within 1e-9)")
     _write_json(args.json, result)
     return 0 if result["agree"] else 1
+
+
+def run_pipeline(args) -> int:
+    import time
+
+    import numpy as np
+
+    from intent.bundle import load_handover_model
+    from intent.pipeline import pipeline_initial_state, pipeline_step
+    from sim.commands.demo import SHIPPED_DATASET
+    from sim.recordings import read_dataset
+
+    model = load_handover_model(args.model)
+    dataset = read_dataset(args.dataset or SHIPPED_DATASET)
+    times_ns = []
+    for trial in dataset.trials:
+        state = pipeline_initial_state()
+        follower = model.cds.slave.attractor
+        for t, sample in zip(trial.t, trial.leader, strict=True):
+            sample = sample if np.all(np.isfinite(sample)) else None
+            start = time.perf_counter_ns()
+            state, record = pipeline_step(model, state, float(t), sample, follower)
+            times_ns.append(time.perf_counter_ns() - start)
+    us = np.array(times_ns) / 1e3
+    result = {"steps": int(us.size), "trials": len(dataset), "median_us": float(np.median(us)),
+              "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()),
+              "budget_us": 1000.0}
+    print(f"pipeline step over {result['trials']} trials ({result['steps']} samples): median "
+          f"{result['median_us']:.0f} us, p99 {result['p99_us']:.0f} us, max "
+          f"{result['max_us']:.0f} us (budget: well under 1000 us; a 120 Hz stream gives "
+          f"8333 us per sample)")
+    _write_json(args.json, result)
+    return 0

@@ -1,0 +1,70 @@
+"""``resonance evaluate MODEL DATASET [--json FILE]``: stream every trial through the pipeline."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("evaluate", help="stream every trial through the pipeline")
+    parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
+    parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
+    parser.add_argument("--subjects", nargs="+", metavar="SUBJECT",
+                        help="only these subjects' trials (e.g. those held out of training)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    parser.set_defaults(run=run)
+
+
+def _fmt(value, spec=".2f", none="-"):
+    return none if value is None else format(value, spec)
+
+
+def run(args) -> int:
+    from dynamics.errors import DataError
+    from intent.bundle import load_handover_model
+    from sim.evaluation import FRACTIONS, evaluate_trial, summarise_evaluation
+    from sim.progress import Progress
+    from sim.recordings import read_dataset, split_by_subject
+
+    model = load_handover_model(args.model)
+    dataset = read_dataset(args.dataset)
+    if args.subjects:
+        _, dataset = split_by_subject(dataset, list(args.subjects))
+    if not len(dataset):
+        raise DataError("no trials to evaluate", path=args.dataset)
+    progress = Progress(len(dataset), "trial")
+    results = []
+    for trial in dataset.trials:
+        results.append(evaluate_trial(model, trial))
+        progress.step(trial.trial_id)
+    summary = summarise_evaluation(results)
+    print(f"{'trial':<16}{'label':<10}{'decision':<11}{'t (s)':>9}{'fraction':>9}"
+          f"{'RMSE m':>8}{'coupling-only':>14}{'arrival s':>10}")
+    for r in (result.json for result in results):
+        print(f"{r['trial_id']:<16}{r['label']:<10}{r['decision']:<11}"
+              f"{_fmt(r['decision_time'], '.3f'):>9}{_fmt(r['decision_fraction']):>9}"
+              f"{_fmt(r['coupling_rmse_m'], '.3f'):>8}{_fmt(r['coupling_only_rmse_m'], '.3f'):>14}"
+              f"{_fmt(r['arrival_time_difference_s']):>10}")
+    s = summary
+    q = s["decision_fraction_quartiles"]
+    print(f"\naccuracy {s['accuracy']:.3f} ({s['undecided']} undecided); placements taken for "
+          f"handovers {_fmt(s['false_handover_rate'], '.3f')} (coupling engaged on "
+          f"{s['engaged_on_place']} placements); missed handovers "
+          f"{_fmt(s['missed_handover_rate'], '.3f')}")
+    if q:
+        print(f"decision at fraction of the motion: quartiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}")
+    if s["coupling_rmse_m"]:
+        print(f"coupling RMSE median {s['coupling_rmse_m']['median']:.3f} m (gated), "
+              f"{s['coupling_only_rmse_m']['median']:.3f} m (coupling engaged throughout); "
+              f"arrival-time difference median {s['arrival_time_difference_s']['median']:+.2f} s")
+    print(f"\n{'observed':<22}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
+    for name, row in s["accuracy_by_fraction"].items():
+        print(f"{name:<22}" + "".join(f"{row[str(f)]:>6.2f}" for f in FRACTIONS))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"trials": [r.json for r in results],
+                                         "summary": summary}, indent=2) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0

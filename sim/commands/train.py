@@ -1,0 +1,78 @@
+"""``resonance train DATASET -o MODEL``: fit the handover model bundle, and ``export-cds``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("train", help="fit the handover model bundle to a dataset")
+    parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
+    parser.add_argument("-o", "--out", type=Path, required=True, metavar="MODEL",
+                        help="the model file to write (.npz)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
+    parser.add_argument("--holdout", nargs="+", default=(), metavar="SUBJECT",
+                        help="subjects left out of training (for a held-out evaluation)")
+    parser.add_argument("--components", type=int, default=None, metavar="K",
+                        help="K of every SEDS model (default: BIC)")
+    parser.set_defaults(run=run_train)
+
+    export = subparsers.add_parser(
+        "export-cds", help="write a model in EPFL's coupled-dynamical-systems text layout")
+    export.add_argument("model", type=Path, metavar="MODEL")
+    export.add_argument("-o", "--out", type=Path, required=True, metavar="DIR")
+    export.set_defaults(run=run_export)
+
+
+def _print_summary(summary: dict) -> None:
+    print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'fit s':>8}")
+    for name, m in summary["models"].items():
+        objective = m.get("objective", m.get("log_likelihood"))
+        eig = "-" if m["max_sym_eig"] is None else f"{m['max_sym_eig']:.3f}"
+        print(f"{name:<17}{m['K']:>3}{m['samples']:>9}{objective:>12.4g}{eig:>10}"
+              f"{m['fit_s']:>8.2f}")
+    k, c = summary["kalman"], summary["calibration"]
+    print(f"Kalman: accel_sd {k['accel_sd']:.3g} m/s^2/sqrt(s), measurement_sd "
+          f"{1e3 * k['measurement_sd']:.2f} mm")
+    print(f"recognizer: tau {c['tau']:.1f} samples, evidence scale {c['evidence_scale']:.3f}, "
+          f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
+          f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
+          f"moving above {c['moving_speed']:.3f} m/s")
+    print(f"(objective: SEDS objective value in scaled units, or the coupling GMM's total "
+          f"log-likelihood; trained in {summary['total_s']:.0f} s)")
+
+
+def run_train(args) -> int:
+    import numpy as np
+
+    from intent.bundle import save_handover_model
+    from intent.training import TrainingOptions, train_handover_model
+    from sim.recordings import dataset_hash, read_dataset, split_by_subject
+    from sim.version import package_version
+
+    dataset = read_dataset(args.dataset)
+    if args.holdout:
+        dataset, _ = split_by_subject(dataset, list(args.holdout))
+    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
+                  "holdout_subjects": list(args.holdout), "trials": len(dataset),
+                  "seed": args.seed, "version": package_version()}
+    model, summary = train_handover_model(
+        dataset.trials, np.random.default_rng(args.seed),
+        TrainingOptions(n_components=args.components), provenance,
+        progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
+    path = save_handover_model(args.out, model)
+    _print_summary(summary)
+    print(f"wrote {path}")
+    return 0
+
+
+def run_export(args) -> int:
+    from intent.bundle import cds_text_files, load_handover_model
+
+    files = cds_text_files(load_handover_model(args.model))
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (args.out / name).write_text(text)
+        print(args.out / name)
+    return 0

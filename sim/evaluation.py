@@ -1,0 +1,155 @@
+"""Offline evaluation of a handover model on recorded trials (``resonance evaluate``).
+
+Every trial's leader samples are streamed through :func:`intent.pipeline.run_trial` in
+timestamp order, using only the leader columns. Per trial: the decision the robot acted on (the
+first one the recognizer reached), its time on the trial's clock and as a fraction of the
+leader's motion (onset to arrival, found by :func:`sim.trial_stats.segment_trial`), and, for
+handovers with follower data, the follower hand generated from the recorded follower's start
+(integrating the pipeline's commands: it moves only once the gate engages) against the recorded
+follower: RMSE (m) and the difference of arrival times (s). The same RMSE with the coupling
+engaged from the first sample (``coupling_only_rmse_m``) isolates the coupling model from the
+recognition delay.
+
+Forced decisions at 10 %, 20 %, ..., 100 % of the motion (the decision if one was reached, else
+the sign of the evidence) are compared with a baseline that knows no dynamics: the attractor
+nearest to the filtered hand position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamics.cds import cds_step
+from intent.bundle import HandoverModel
+from intent.pipeline import TrialRun, run_trial
+from sim.trial_stats import segment_trial
+
+__all__ = ["FRACTIONS", "evaluate_trial", "summarise_evaluation", "TrialResult"]
+
+FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
+#: A follower counts as arrived once within this distance (m) of where it ends.
+ARRIVAL_RADIUS_M = 0.02
+
+
+@dataclass(frozen=True, eq=False)
+class TrialResult:
+    """One trial's evaluation; ``json`` is the documented ``--json`` record."""
+
+    json: dict
+    forced: dict
+    baseline: dict
+    run: TrialRun
+
+
+def _first_finite(positions: np.ndarray):
+    rows = np.flatnonzero(np.all(np.isfinite(positions), axis=1))
+    return positions[rows[0]] if rows.size else None
+
+
+def _arrival_time(t: np.ndarray, positions: np.ndarray) -> float:
+    """First time the track is within ``ARRIVAL_RADIUS_M`` of its last finite point and stays."""
+    ok = np.all(np.isfinite(positions), axis=1)
+    final = positions[np.flatnonzero(ok)[-1]]
+    far = ok & (np.linalg.norm(positions - final, axis=1) > ARRIVAL_RADIUS_M)
+    last_far = np.flatnonzero(far)
+    if not last_far.size:
+        return float(t[0])
+    return float(t[min(last_far[-1] + 1, t.size - 1)])
+
+
+def _coupling_only(model: HandoverModel, t, positions, start) -> np.ndarray:
+    """Follower driven by the coupled DS from the first sample on (gate ignored)."""
+    x = np.array(start, dtype=float)
+    out = np.empty((t.size, 3))
+    for i in range(t.size):
+        out[i] = x
+        if i + 1 < t.size and np.all(np.isfinite(positions[i])):
+            x = cds_step(model.cds, positions[i], x, t[i + 1] - t[i]).slave_next
+    return out
+
+
+def _rmse(a: np.ndarray, b: np.ndarray) -> float:
+    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
+
+
+def evaluate_trial(model: HandoverModel, trial) -> TrialResult:
+    """Stream one trial's leader through the pipeline and score it (see the module docstring)."""
+    t = trial.t
+    follower = trial.follower
+    start = None if follower is None else _first_finite(follower)
+    run = run_trial(model, t, trial.leader, start)
+    decisions = run.column("decision")
+    llr = run.column("llr")
+    positions = run.column("position")
+    decided = np.flatnonzero(decisions != "undecided")
+    decision = str(decisions[decided[0]]) if decided.size else "undecided"
+    decision_time = float(t[decided[0]]) if decided.size else None
+    segment, _, _ = segment_trial(t, trial.leader)
+    span = max(segment.arrival_t - segment.onset_t, 1e-9)
+    fraction = None if decision_time is None else (decision_time - segment.onset_t) / span
+    record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
+              "decision": decision, "decision_time": decision_time,
+              "decision_fraction": fraction, "engaged": bool(run.column("engaged").any()),
+              "coupling_rmse_m": None, "coupling_only_rmse_m": None,
+              "arrival_time_difference_s": None}
+    if trial.label == "handover" and start is not None:
+        record["coupling_rmse_m"] = _rmse(run.follower, follower)
+        record["coupling_only_rmse_m"] = _rmse(
+            _coupling_only(model, t, positions, start), follower)
+        record["arrival_time_difference_s"] = (_arrival_time(t, run.follower)
+                                               - _arrival_time(t, follower))
+    forced, baseline = {}, {}
+    for f in FRACTIONS:
+        i = min(int(np.searchsorted(t, segment.onset_t + f * span)), t.size - 1)
+        if decisions[i] != "undecided":
+            forced[f] = str(decisions[i])
+        else:
+            forced[f] = "handover" if llr[i] > 0 else "place"
+        p = positions[i]
+        near_handover = (np.linalg.norm(p - model.handover_point)
+                         < np.linalg.norm(p - model.place_point))
+        baseline[f] = "handover" if near_handover else "place"
+    return TrialResult(record, forced, baseline, run)
+
+
+def _quartiles(values) -> list | None:
+    values = [v for v in values if v is not None]
+    return [float(q) for q in np.percentile(values, [25, 50, 75])] if values else None
+
+
+def summarise_evaluation(results: list[TrialResult]) -> dict:
+    """The ``--json`` ``summary``: accuracy, false handovers, decision-fraction quartiles,
+    coupling RMSE, and accuracy by observed fraction for ours and the baseline."""
+    records = [r.json for r in results]
+    place = [r for r in records if r["label"] == "place"]
+    handover = [r for r in records if r["label"] == "handover"]
+    rmse = [r["coupling_rmse_m"] for r in handover if r["coupling_rmse_m"] is not None]
+    only = [r["coupling_only_rmse_m"] for r in handover if r["coupling_only_rmse_m"] is not None]
+    arrival = [r["arrival_time_difference_s"] for r in handover
+               if r["arrival_time_difference_s"] is not None]
+
+    def accuracy(key):
+        return {str(f): float(np.mean([getattr(r, key)[f] == r.json["label"] for r in results]))
+                for f in FRACTIONS}
+
+    return {
+        "trials": len(records), "handover": len(handover), "place": len(place),
+        "accuracy": float(np.mean([r["decision"] == r["label"] for r in records])),
+        "false_handover_rate": (float(np.mean([r["decision"] == "handover" for r in place]))
+                                if place else None),
+        "engaged_on_place": int(sum(r["engaged"] for r in place)),
+        "missed_handover_rate": (float(np.mean([r["decision"] != "handover" for r in handover]))
+                                 if handover else None),
+        "undecided": int(sum(r["decision"] == "undecided" for r in records)),
+        "decision_fraction_quartiles": _quartiles([r["decision_fraction"] for r in records]),
+        "coupling_rmse_m": {"median": float(np.median(rmse)), "mean": float(np.mean(rmse))}
+        if rmse else None,
+        "coupling_only_rmse_m": {"median": float(np.median(only)), "mean": float(np.mean(only))}
+        if only else None,
+        "arrival_time_difference_s": {"median": float(np.median(arrival))} if arrival else None,
+        "accuracy_by_fraction": {"ours": accuracy("forced"), "nearest_end_point": accuracy(
+            "baseline")},
+    }
