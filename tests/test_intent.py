@@ -1,0 +1,208 @@
+"""intent: recognizer, gate, model bundle and the follower pipeline (on a small trained model)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dynamics.errors import ModelFileError
+from intent.bundle import cds_text_files, load_handover_model, save_handover_model
+from intent.gate import GateConfig, GateState, gate_step
+from intent.pipeline import pipeline_initial_state, pipeline_step, run_trial
+from intent.recognizer import (
+    RecognizerConfig,
+    RecognizerState,
+    integrated_autocorrelation_time,
+    recognizer_step,
+    sprt_thresholds,
+)
+from intent.training import TrainingOptions, motion_span, train_handover_model
+from sim.commands.demo import SHIPPED_DATASET
+from sim.recordings import read_dataset, split_by_subject
+
+TEST_SUBJECTS = ["dyad07", "dyad08"]
+SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return read_dataset(SHIPPED_DATASET)
+
+
+@pytest.fixture(scope="module")
+def small_model(dataset):
+    """Trained on 4 training dyads (the test dyads held out), small K: a few seconds."""
+    train, _ = split_by_subject(dataset, TEST_SUBJECTS)
+    subset = [tr for tr in train.trials if tr.subject in ("dyad01", "dyad02", "dyad03", "dyad04")]
+    model, summary = train_handover_model(subset, np.random.default_rng(0), SMALL,
+                                          provenance={"seed": 0})
+    return model
+
+
+def test_sprt_thresholds_are_walds():
+    upper, lower = sprt_thresholds(0.01, 0.02)
+    assert upper == pytest.approx(np.log(0.98 / 0.01))
+    assert lower == pytest.approx(np.log(0.02 / 0.99))
+    with pytest.raises(ValueError, match="alpha and beta must be in"):
+        sprt_thresholds(0.6, 0.1)
+
+
+def test_autocorrelation_time_of_an_ar1_process(rng):
+    rho = 0.8
+    x = np.zeros(200_000)
+    noise = rng.standard_normal(x.size)
+    for i in range(1, x.size):
+        x[i] = rho * x[i - 1] + noise[i]
+    assert integrated_autocorrelation_time([x]) == pytest.approx((1 + rho) / (1 - rho), rel=0.1)
+    assert integrated_autocorrelation_time([rng.standard_normal(50_000)]) == pytest.approx(
+        1.0, abs=0.05)
+
+
+def test_recognizer_accumulates_clips_decides_and_truncates():
+    config = RecognizerConfig(evidence_scale=0.5, clip=2.0, upper=3.0, lower=-3.0,
+                              moving_speed=0.1)
+    state = RecognizerState()
+    state, inc = recognizer_step(config, state, -1.0, -11.0, moving=True)
+    assert inc == 1.0 and state.decision == "undecided"  # 10 nats clipped to 2, halved
+    state, inc = recognizer_step(config, state, 0.0, -1.0, moving=False)
+    assert inc == 0.0 and state.llr == 1.0
+    for _ in range(2):
+        state, _ = recognizer_step(config, state, 5.0, 0.0, moving=True)
+    assert state.decision == "handover" and state.llr == 3.0
+    # Hysteresis: back below zero is not enough; crossing the lower threshold is.
+    for _ in range(5):
+        state, _ = recognizer_step(config, state, 0.0, 5.0, moving=True)
+    assert state.decision == "handover" and state.llr == -2.0
+    state, _ = recognizer_step(config, state, 0.0, 5.0, moving=True)
+    assert state.decision == "place"
+    undecided = RecognizerState(llr=2.5)
+    truncated, _ = recognizer_step(config, undecided, 0.0, 0.0, moving=False, truncate=True)
+    assert truncated.decision == "place"
+
+
+def test_gate_phases_and_resets():
+    config = GateConfig(moving_speed=0.1, rest_speed=0.04, rest_time_s=0.3, rest_radius_m=0.1)
+    origin, far = np.zeros(3), np.array([0.0, 0.4, 0.2])
+    state, reset = gate_step(config, GateState(), 0.0, origin, 0.05, "undecided", 0.0)
+    assert state.phase == "idle" and not reset
+    state, _ = gate_step(config, state, 0.1, origin, 0.5, "undecided", 0.0)
+    assert state.phase == "observing"
+    state, _ = gate_step(config, state, 0.2, far, 0.5, "handover", 0.0)
+    assert state.engaged
+    # Still at the handover point: stays engaged however long it waits.
+    for k in range(20):
+        state, reset = gate_step(config, state, 0.3 + 0.1 * k, far, 0.0, "handover", 0.0)
+    assert state.engaged and not reset
+    # Back at rest where the movement began, still for rest_time_s: reset to idle.
+    state, _ = gate_step(config, state, 2.9, 0.5 * far, 0.5, "handover", 0.0)
+    state, reset = gate_step(config, state, 3.0, origin, 0.0, "handover", 0.0)
+    assert state.engaged and not reset
+    state, reset = gate_step(config, state, 3.35, origin, 0.0, "handover", 0.0)
+    assert state.phase == "idle" and reset
+    lost, reset = gate_step(config, GateState("handover", far), 4.0, far, 0.0, "handover", 0.6)
+    assert lost.phase == "idle" and reset
+    with pytest.raises(ValueError, match="rest_speed < moving_speed"):
+        GateConfig(moving_speed=0.1, rest_speed=0.2)
+
+
+def test_motion_span():
+    speeds = np.array([0.0, 0.01, 0.2, 1.0, 0.5, 0.02, 0.0])
+    assert motion_span(speeds) == (2, 5)
+
+
+def test_trial_llr_is_the_sum_of_its_increments(small_model, dataset):
+    trial = dataset.with_label("handover")[0]
+    run = run_trial(small_model, trial.t, trial.leader)
+    phases = run.column("gate_phase")
+    llr, inc = run.column("llr"), run.column("llr_increment")
+    since_reset = np.flatnonzero(phases == "idle")[-1] + 1 if (phases == "idle").any() else 0
+    active = slice(since_reset, None)
+    np.testing.assert_allclose(llr[-1], inc[active].sum(), rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(run.column("log_lik_handover")[active]))
+
+
+def test_gate_never_engages_on_held_out_placements(small_model, dataset):
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    for trial in test.with_label("place"):
+        run = run_trial(small_model, trial.t, trial.leader)
+        assert not run.column("engaged").any(), trial.trial_id
+
+
+def test_engaged_handover_commands_move_the_follower_toward_the_leader(small_model, dataset):
+    engaged_runs = 0
+    for trial in dataset.with_label("handover")[:12]:
+        start = trial.follower[np.flatnonzero(np.all(np.isfinite(trial.follower), axis=1))[0]]
+        run = run_trial(small_model, trial.t, trial.leader, start)
+        engaged = run.column("engaged")
+        assert np.all(run.column("command")[~engaged] == 0.0)
+        if engaged.any():
+            engaged_runs += 1
+            meet = small_model.handover_point
+            assert np.linalg.norm(run.follower[-1] - meet) < np.linalg.norm(start - meet)
+    assert engaged_runs >= 3
+
+
+@settings(max_examples=25)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_pipeline_never_emits_a_non_finite_or_unbounded_command(small_model, seed):
+    rng = np.random.default_rng(seed)
+    state = pipeline_initial_state()
+    t = 0.0
+    follower = rng.uniform(-1, 1, 3)
+    position = rng.uniform(-0.5, 0.5, 3) + np.array([0.0, 0.0, 0.9])
+    for _ in range(150):
+        t += rng.choice([1 / 120, 1 / 120, 0.0, -0.01, 0.3])
+        position = position + rng.normal(0, 0.03, 3)
+        roll = rng.random()
+        sample = None if roll < 0.1 else (position + rng.normal(0, 0.3, 3) if roll < 0.15
+                                          else position)
+        state, record = pipeline_step(small_model, state, t, sample, follower)
+        assert np.all(np.isfinite(record.command))
+        assert np.linalg.norm(record.command) <= small_model.max_command_speed * (1 + 1e-12)
+        follower = follower + record.command / 120
+
+
+def test_bundle_round_trip_gives_the_same_pipeline(small_model, dataset, tmp_path):
+    path = save_handover_model(tmp_path / "model.npz", small_model)
+    loaded = load_handover_model(path)
+    trial = dataset.with_label("place")[0]
+    a = run_trial(small_model, trial.t, trial.leader)
+    b = run_trial(loaded, trial.t, trial.leader)
+    np.testing.assert_array_equal(a.column("llr"), b.column("llr"))
+    np.testing.assert_array_equal(a.column("desired"), b.column("desired"))
+    assert loaded.provenance["seed"] == 0 and "training_summary" in loaded.provenance
+
+
+def test_bundle_loader_refuses_bad_files(small_model, tmp_path):
+    from dynamics.modelfile import read_model, write_model
+
+    path = save_handover_model(tmp_path / "model.npz", small_model)
+    header, arrays = read_model(path, {"handover-model"})
+    meta = {k: v for k, v in header.items()
+            if k not in ("format_version", "kind", "arrays", "likelihood")}
+    write_model(tmp_path / "nolik.npz", "handover-model", arrays, meta)
+    with pytest.raises(ModelFileError, match="header has no 'likelihood' table"):
+        load_handover_model(tmp_path / "nolik.npz")
+    bad = {**meta, "likelihood": header["likelihood"],
+           "gate": {**header["gate"], "rest_speed": 99.0}}
+    write_model(tmp_path / "gate.npz", "handover-model", arrays, bad)
+    with pytest.raises(ModelFileError, match="invalid handover model.*rest_speed"):
+        load_handover_model(tmp_path / "gate.npz")
+    write_model(tmp_path / "seds.npz", "seds", arrays, {})
+    with pytest.raises(ModelFileError, match="kind 'seds' is not one of"):
+        load_handover_model(tmp_path / "seds.npz")
+
+
+def test_cds_text_export_layout(small_model):
+    files = cds_text_files(small_model)
+    assert set(files) == {"masterGMM.txt", "cplGMM.txt", "slaveGMM.txt", "frames.json"}
+    lines = files["cplGMM.txt"].splitlines()
+    K, D = int(lines[0]), int(lines[1])
+    assert (K, D) == (small_model.coupling_gmm.n_components, 5)
+    priors = np.array(lines[2].split(), dtype=float)
+    np.testing.assert_allclose(priors, small_model.coupling_gmm.priors, rtol=1e-10)
+    mu = np.array([row.split() for row in lines[3:3 + D]], dtype=float)
+    np.testing.assert_allclose(mu, small_model.coupling_gmm.means.T, rtol=1e-10)
+    assert len(lines) == 3 + D + K * D
+    master = files["masterGMM.txt"].splitlines()
+    assert int(master[1]) == 6
