@@ -46,12 +46,15 @@ def test_handover_point_is_where_the_wrists_meet(tmp_path):
     np.testing.assert_allclose(handover_point(placements), place_end, atol=0.01)
 
 
-def test_plot_with_a_model_says_model_figures_are_not_available(small_dataset, tmp_path,
-                                                                 capsys):
-    code = main(["plot", "model.npz", "--dataset", str(small_dataset), "-o", str(tmp_path)])
+def test_plot_with_a_missing_model_fails_in_one_line_before_drawing(small_dataset, tmp_path,
+                                                                    capsys):
+    missing = tmp_path / "model.npz"
+    code = main(["plot", str(missing), "--dataset", str(small_dataset), "-o",
+                 str(tmp_path / "figs")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
-    assert "model figures are not available yet" in err
+    assert f"{missing}: no such model file" in err
+    assert not (tmp_path / "figs").exists()
 
 
 def test_cli_reports_a_bad_dataset_in_one_line_with_exit_code_2(tmp_path, capsys):

@@ -1,24 +1,21 @@
 """``resonance plot [MODEL] --dataset DIR -o OUTDIR``: figures as PNG files.
 
 Without MODEL it draws the dataset figures (demonstrations in the proximity-height plane as in
-the paper's Fig. 3(a), and speed profiles). Figures of a trained model are not available yet.
+the paper's Fig. 3(a), speed profiles, top view). With MODEL, a trained handover model bundle,
+it also draws the model figures over the same dataset: the DS GMMs and GMR means (Fig. 3 b-d),
+the coupling GMM (Fig. 4) and the evidence over time of one handover and one placement (see
+:mod:`sim.plot_model`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from dynamics.errors import MotorResonanceError
-
-
-class ModelFiguresUnavailable(MotorResonanceError):
-    """``resonance plot MODEL``: model figures are not implemented yet."""
-
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("plot", help="draw figures as PNG files")
     parser.add_argument("model", type=Path, nargs="?", metavar="MODEL",
-                        help="a trained model bundle (model figures: not available yet)")
+                        help="a trained model bundle: also draw the model figures")
     parser.add_argument("--dataset", type=Path, required=True, metavar="DIR",
                         help="a dataset in the trial layout")
     parser.add_argument("-o", "--out", type=Path, required=True, metavar="OUTDIR",
@@ -27,13 +24,21 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    if args.model is not None:
-        raise ModelFiguresUnavailable(
-            f"{args.model}: model figures are not available yet; run without MODEL to draw "
-            "the dataset figures")
     from sim.plot_dataset import plot_dataset
     from sim.recordings import read_dataset
 
-    for path in plot_dataset(read_dataset(args.dataset), args.out):
+    # Load the model first: a bad model file fails before any figure is written.
+    model = None
+    if args.model is not None:
+        from intent.bundle import load_handover_model
+
+        model = load_handover_model(args.model)
+    dataset = read_dataset(args.dataset)
+    written = plot_dataset(dataset, args.out)
+    if model is not None:
+        from sim.plot_model import plot_model
+
+        written += plot_model(model, dataset, args.out)
+    for path in written:
         print(path)
     return 0
