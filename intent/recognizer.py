@@ -19,7 +19,10 @@ tau``, measured on held-out training trials, turns ``S`` back into an honest log
 ratio. Wald's thresholds for a target rate ``alpha`` of placements taken for handovers and
 ``beta`` of handovers taken for placements are ``upper = log((1 - beta) / alpha)`` and ``lower =
 log(beta / (1 - alpha))``; the decision moves to ``handover`` when ``S >= upper`` and to
-``place`` when ``S <= lower`` (the gap between them is the hysteresis).
+``place`` when ``S <= lower``. ``S`` is kept within ``[lower, upper]`` (reflecting boundaries, as
+in Page's CUSUM): evidence beyond a threshold adds nothing, so reversing a decision always takes
+exactly the evidence of the gap between the thresholds (the hysteresis), however long the hand
+moved before.
 
 Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Statist. 16(2),
 1945.
@@ -175,7 +178,8 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
                     ) -> tuple[RecognizerState, float]:
     """Add one sample's evidence; returns the new state and the increment added to ``S``.
 
-    The increment is ``evidence_scale * clip(l_h - l_p)`` while ``moving`` and 0 otherwise.
+    The increment is ``evidence_scale * clip(l_h - l_p)`` while ``moving`` and 0 otherwise,
+    less whatever would take ``S`` beyond ``[lower, upper]``.
     Non-finite likelihoods (e.g. both underflowing far from every demonstration) add nothing.
     ``truncate`` (the caller's signal that the movement has ended) turns an ``undecided`` state
     into ``place``: a truncated test that is deliberately one-sided, because a robot reaching out
@@ -186,8 +190,9 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
         return RecognizerState(state.llr, "place", state.n_evidence), 0.0
     if not moving or not np.isfinite(raw):
         return state, 0.0
-    increment = config.evidence_scale * float(np.clip(raw, -config.clip, config.clip))
-    llr = state.llr + increment
+    step = config.evidence_scale * float(np.clip(raw, -config.clip, config.clip))
+    llr = min(max(state.llr + step, config.lower), config.upper)
+    increment = llr - state.llr
     decision = state.decision
     if llr >= config.upper:
         decision = "handover"

@@ -3,7 +3,8 @@
 From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, ``label`` and
 ``subject`` attributes, e.g. :class:`sim.recordings.Trial`):
 
-1. the Kalman filter's noise model, fitted to every raw wrist track (:mod:`intent.kalman`);
+1. the Kalman filter's noise model, fitted to the raw wrist tracks (every third one when there
+   are 30 or more; :mod:`intent.kalman`);
 2. every track smoothed offline (RTS) into positions and velocities;
 3. each wrist's main motion segmented by speed: from the last sample below ``MOTION_FRACTION``
    of the trial's peak speed before the peak to the first one after it;
@@ -19,7 +20,9 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    tracks through the causal filter, as the live recognizer will see them. The covariance
    inflation of each readout is the grid value maximising the held-out log-likelihood of its
    own action's samples; the evidence scale is ``1 / tau`` of the held-out evidence; the SPRT
-   thresholds follow from ``alpha`` and ``beta``.
+   thresholds follow from ``alpha`` and ``beta``; the evidence scale is chosen among
+   ``2^k / tau`` by replaying the SPRT on the held-out evidence (:func:`choose_evidence_scale`):
+   the fastest one whose held-out rate of placements taken for handovers stays at ``alpha``.
 """
 
 from __future__ import annotations
@@ -46,12 +49,12 @@ from .recognizer import (
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span",
-           "train_handover_model"]
+           "held_out_sprt", "choose_evidence_scale", "train_handover_model"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
 #: Candidate covariance inflations of the likelihood readouts.
-INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
+INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 
 
 @dataclass(frozen=True)
@@ -65,8 +68,10 @@ class TrainingOptions:
     coupling_components : int or None
         K of the coupling GMM (None: BIC).
     bic_candidates : tuple of int
+    objective : {"mse", "likelihood"}
     direction_weight, reg : float
-        SEDS objective settings (see :func:`dynamics.seds.seds_fit`).
+        SEDS objective settings (see :func:`dynamics.seds.seds_fit`; the direction term is
+        used by the MSE objective only).
     alpha, beta : float
         Target rates of placements taken for handovers and of handovers taken for placements.
     clip : float
@@ -74,7 +79,10 @@ class TrainingOptions:
     calibration_folds : int
         Subject-wise folds for the calibration (capped by the number of subjects).
     moving_fraction, rest_fraction : float
-        Gate speeds as fractions of the median peak leader speed.
+        Speeds above which the hand counts as moving (evidence accumulates, the gate starts
+        observing) and below which it counts as still, as fractions of the median peak leader
+        speed. Evidence from the slow start and end of a reach is left out: there the velocity
+        direction depends most on where exactly this dyad's targets are.
     max_command_speed : float
         m/s.
     """
@@ -82,13 +90,14 @@ class TrainingOptions:
     n_components: int | None = None
     coupling_components: int | None = None
     bic_candidates: tuple = (2, 3, 4, 5, 6)
+    objective: str = "likelihood"
     direction_weight: float = 0.5
     reg: float = 3e-3
     alpha: float = 0.01
     beta: float = 0.02
     clip: float = 5.0
     calibration_folds: int = 4
-    moving_fraction: float = 0.15
+    moving_fraction: float = 0.3
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5
 
@@ -146,7 +155,10 @@ def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None):
         n_components, _, _, _ = select_n_components_bic(
             np.hstack([X - attractor, V]), options.bic_candidates, rng)
     params, info = seds_fit(X, V, n_components, rng, attractor=attractor,
-                            direction_weight=options.direction_weight, reg=options.reg)
+                            objective=options.objective,
+                            direction_weight=(options.direction_weight
+                                              if options.objective == "mse" else 0.0),
+                            reg=options.reg)
     summary = {"K": params.n_components, "samples": int(X.shape[0]),
                "objective": info["objective"], "max_sym_eig": params.max_sym_eigenvalue,
                "fit_s": time.perf_counter() - start}
@@ -210,6 +222,52 @@ def _calibrate(trials, kalman: KalmanConfig, smoothed: list[SmoothedTrack], hand
                                                            "held_out_trials": len(trials)}
 
 
+def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
+    """Replay the live recognizer on held-out evidence sequences (``[(label, d (n,))]``, raw
+    clipped nats of the moving samples in time order): ``S`` accumulates ``scale * d`` within
+    ``[lower, upper]``; a trial counts as a handover if ``S`` ever reaches ``upper`` (the robot
+    would have engaged), else as a placement.
+
+    Returns the rates of placements taken for handovers and of missed handovers, and the median
+    fraction of the moving samples seen when a handover was recognised.
+    """
+    false, missed, fractions = [], [], []
+    for label, d in evidence:
+        S, reached = 0.0, None
+        for i, value in enumerate(scale * d):
+            S = min(max(S + value, lower), upper)
+            if S >= upper:
+                reached = i
+                break
+        if label == "place":
+            false.append(reached is not None)
+        else:
+            missed.append(reached is None)
+            if reached is not None:
+                fractions.append((reached + 1) / d.size)
+    return {"scale": scale, "false_handover": float(np.mean(false)) if false else 0.0,
+            "missed_handover": float(np.mean(missed)) if missed else 0.0,
+            "median_fraction": float(np.median(fractions)) if fractions else 1.0}
+
+
+def choose_evidence_scale(evidence, tau: float, upper: float, lower: float, alpha: float,
+                          steps: int = 5) -> tuple[float, list[dict]]:
+    """The evidence scale, from the candidates ``2^k / tau`` (``k = 0 .. steps-1``, at most 1).
+
+    ``1 / tau`` makes ``S`` an honest log-likelihood ratio for correlated samples but decides
+    late; larger scales decide earlier and risk more errors. The chosen scale is, among the
+    candidates whose held-out rate of placements taken for handovers is at most ``alpha``, the
+    one with the fewest missed handovers, the largest on ties; ``1 / tau`` when none is.
+    """
+    trials = [held_out_sprt(evidence, min(2.0 ** k / tau, 1.0), upper, lower)
+              for k in range(steps)]
+    feasible = [t for t in trials if t["false_handover"] <= alpha]
+    if not feasible:
+        return 1.0 / tau, trials
+    best = min(feasible, key=lambda t: (t["missed_handover"], -t["scale"]))
+    return best["scale"], trials
+
+
 def train_handover_model(trials, rng: np.random.Generator,
                          options: TrainingOptions | None = None, provenance=None,
                          progress=None) -> tuple[HandoverModel, dict]:
@@ -240,7 +298,8 @@ def train_handover_model(trials, rng: np.random.Generator,
     start = time.perf_counter()
     tracks = [(tr.t, tr.leader) for tr in trials]
     tracks += [(tr.t, tr.follower) for tr in with_follower]
-    kalman = fit_kalman_config(tracks)
+    # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
+    kalman = fit_kalman_config(tracks[::3] if len(tracks) >= 30 else tracks)
     report("Kalman noise model")
     smoothed = smooth_trials(kalman, trials)
     by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
@@ -275,12 +334,15 @@ def train_handover_model(trials, rng: np.random.Generator,
         moving_speed)
     report("calibration on held-out subjects")
     upper, lower = sprt_thresholds(options.alpha, options.beta)
-    recognizer = RecognizerConfig(evidence_scale=1.0 / tau, clip=options.clip, upper=upper,
+    scale, replays = (choose_evidence_scale(evidence, tau, upper, lower, options.alpha)
+                      if evidence else (1.0 / tau, []))
+    recognizer = RecognizerConfig(evidence_scale=scale, clip=options.clip, upper=upper,
                                   lower=lower, moving_speed=moving_speed)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
-    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": 1.0 / tau,
+    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": scale,
+                              "held_out_replays": replays,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
                               "upper": upper, "lower": lower, "moving_speed": moving_speed}

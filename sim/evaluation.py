@@ -1,8 +1,9 @@
 """Offline evaluation of a handover model on recorded trials (``resonance evaluate``).
 
 Every trial's leader samples are streamed through :func:`intent.pipeline.run_trial` in
-timestamp order, using only the leader columns. Per trial: the decision the robot acted on (the
-first one the recognizer reached), its time on the trial's clock and as a fraction of the
+timestamp order, using only the leader columns. Per trial: what the robot did (``handover`` if
+the recognizer ever reached it, i.e. the coupling engaged, else the decision standing at the
+end), when that decision was first reached, on the trial's clock and as a fraction of the
 leader's motion (onset to arrival, found by :func:`sim.trial_stats.segment_trial`), and, for
 handovers with follower data, the follower hand generated from the recorded follower's start
 (integrating the pipeline's commands: it moves only once the gate engages) against the recorded
@@ -84,9 +85,11 @@ def evaluate_trial(model: HandoverModel, trial) -> TrialResult:
     decisions = run.column("decision")
     llr = run.column("llr")
     positions = run.column("position")
-    decided = np.flatnonzero(decisions != "undecided")
-    decision = str(decisions[decided[0]]) if decided.size else "undecided"
-    decision_time = float(t[decided[0]]) if decided.size else None
+    # What the robot did: a trial is a handover as soon as the coupling engaged; otherwise the
+    # decision standing at its end. Its time is when that decision was first reached.
+    decision = "handover" if (decisions == "handover").any() else str(decisions[-1])
+    reached = np.flatnonzero(decisions == decision)
+    decision_time = float(t[reached[0]]) if decision != "undecided" else None
     segment, _, _ = segment_trial(t, trial.leader)
     span = max(segment.arrival_t - segment.onset_t, 1e-9)
     fraction = None if decision_time is None else (decision_time - segment.onset_t) / span
