@@ -37,7 +37,7 @@ def test_bench_gmr_agrees_with_the_peer(capsys):
 
 
 def test_demo_writes_model_and_figures(tmp_path, capsys):
-    assert main(["demo", "--shape", "Line", "-o", str(tmp_path)]) == 0
+    assert main(["demo", "--shape", "Line", "-o", str(tmp_path), "--skip-handover"]) == 0
     assert (tmp_path / "seds_Line.npz").is_file()
     assert (tmp_path / "seds_Line.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "dataset" / "demonstrations.png").is_file()

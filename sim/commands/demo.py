@@ -1,8 +1,10 @@
 """``resonance demo``: the main job on the shipped defaults, headless.
 
-For now (the dynamics core): fit SEDS to one LASA handwriting shape with the benchmark's
-settings, save the model file, draw demonstrations, streamlines and reproductions, and draw the
-shipped human-human dataset; later stages of the stack extend this command.
+1. The dynamics core: SEDS fitted to one LASA handwriting shape with the benchmark's settings,
+   its model file and a figure of demonstrations, streamlines and reproductions.
+2. The handover stack on the shipped human-human dataset: the model bundle trained without two
+   held-out dyads, those dyads' trials streamed through the follower pipeline (the evaluation
+   summary), the dataset and model figures, and the EPFL text export.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from pathlib import Path
 
 #: The shipped synthetic human-human dataset, beside the packages in a source checkout.
 SHIPPED_DATASET = Path(__file__).resolve().parents[2] / "datasets" / "hhi"
+#: Subjects of the shipped dataset held out of the demo's training.
+DEMO_HOLDOUT = ("dyad07", "dyad08")
 
 
 def register(subparsers) -> None:
@@ -22,7 +26,9 @@ def register(subparsers) -> None:
                         help="human-human dataset to draw (default: the shipped datasets/hhi)")
     parser.add_argument("-o", "--out", type=Path, default=Path("out/demo"), metavar="DIR",
                         help="output folder (default out/demo)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the fit (default 0)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
+    parser.add_argument("--skip-handover", action="store_true",
+                        help="only the LASA part (the handover model takes about 2 minutes)")
     parser.set_defaults(run=run)
 
 
@@ -64,9 +70,54 @@ def run(args) -> int:
           f"{lasa.CONVERGED_MM:g} mm of the target: {record['converged']}")
     print(f"wrote {model_path}")
     print(f"wrote {figure}")
-    if args.dataset.is_dir():
-        for path in plot_dataset(read_dataset(args.dataset), args.out / "dataset"):
-            print(f"wrote {path}")
-    else:
-        print(f"no dataset at {args.dataset}: skipped its figures", file=sys.stderr)
+    if not args.dataset.is_dir():
+        print(f"no dataset at {args.dataset}: skipped the handover stack", file=sys.stderr)
+        return 0
+    dataset = read_dataset(args.dataset)
+    for path in plot_dataset(dataset, args.out / "dataset"):
+        print(f"wrote {path}")
+    if not args.skip_handover:
+        _handover_stack(args, dataset)
     return 0
+
+
+def _handover_stack(args, dataset) -> None:
+    import json
+
+    import numpy as np
+
+    from intent.bundle import cds_text_files, save_handover_model
+    from intent.training import train_handover_model
+    from sim.commands.evaluate import print_summary as print_evaluation
+    from sim.commands.train import print_summary as print_training
+    from sim.evaluation import evaluate_trial, summarise_evaluation
+    from sim.plot_model import plot_model
+    from sim.recordings import dataset_hash, split_by_subject
+    from sim.version import package_version
+
+    train, test = split_by_subject(dataset, list(DEMO_HOLDOUT))
+    print(f"\nhandover model: training on {len(train)} trials "
+          f"(held out: {', '.join(DEMO_HOLDOUT)})", flush=True)
+    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
+                  "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
+                  "version": package_version()}
+    model, summary = train_handover_model(
+        train.trials, np.random.default_rng(args.seed), provenance=provenance,
+        progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
+    print_training(summary)
+    print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
+    results = [evaluate_trial(model, trial) for trial in test.trials]
+    evaluation = summarise_evaluation(results)
+    print(f"\nheld-out evaluation ({len(results)} trials of {', '.join(DEMO_HOLDOUT)}):")
+    print_evaluation(evaluation)
+    report = args.out / "handover_evaluation.json"
+    report.write_text(json.dumps({"trials": [r.json for r in results],
+                                  "summary": evaluation}, indent=2) + "\n")
+    print(f"wrote {report}")
+    for path in plot_model(model, test, args.out / "model"):
+        print(f"wrote {path}")
+    export = args.out / "cds"
+    export.mkdir(parents=True, exist_ok=True)
+    for name, text in cds_text_files(model).items():
+        (export / name).write_text(text)
+    print(f"wrote {export}/ (EPFL coupled-dynamical-systems text layout)")

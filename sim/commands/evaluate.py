@@ -21,10 +21,30 @@ def _fmt(value, spec=".2f", none="-"):
     return none if value is None else format(value, spec)
 
 
+def print_summary(s: dict) -> None:
+    """The evaluation summary as text (what ``resonance evaluate`` and the demo print)."""
+    from sim.evaluation import FRACTIONS
+
+    q = s["decision_fraction_quartiles"]
+    print(f"\naccuracy {s['accuracy']:.3f} ({s['undecided']} undecided); placements taken for "
+          f"handovers {_fmt(s['false_handover_rate'], '.3f')} (coupling engaged on "
+          f"{s['engaged_on_place']} placements); missed handovers "
+          f"{_fmt(s['missed_handover_rate'], '.3f')}")
+    if q:
+        print(f"decision at fraction of the motion: quartiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}")
+    if s["coupling_rmse_m"]:
+        print(f"coupling RMSE median {s['coupling_rmse_m']['median']:.3f} m (gated), "
+              f"{s['coupling_only_rmse_m']['median']:.3f} m (coupling engaged throughout); "
+              f"arrival-time difference median {s['arrival_time_difference_s']['median']:+.2f} s")
+    print(f"\n{'observed':<22}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
+    for name, row in s["accuracy_by_fraction"].items():
+        print(f"{name:<22}" + "".join(f"{row[str(f)]:>6.2f}" for f in FRACTIONS))
+
+
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
-    from sim.evaluation import FRACTIONS, evaluate_trial, summarise_evaluation
+    from sim.evaluation import evaluate_trial, summarise_evaluation
     from sim.progress import Progress
     from sim.recordings import read_dataset, split_by_subject
 
@@ -47,21 +67,7 @@ def run(args) -> int:
               f"{_fmt(r['decision_time'], '.3f'):>9}{_fmt(r['decision_fraction']):>9}"
               f"{_fmt(r['coupling_rmse_m'], '.3f'):>8}{_fmt(r['coupling_only_rmse_m'], '.3f'):>14}"
               f"{_fmt(r['arrival_time_difference_s']):>10}")
-    s = summary
-    q = s["decision_fraction_quartiles"]
-    print(f"\naccuracy {s['accuracy']:.3f} ({s['undecided']} undecided); placements taken for "
-          f"handovers {_fmt(s['false_handover_rate'], '.3f')} (coupling engaged on "
-          f"{s['engaged_on_place']} placements); missed handovers "
-          f"{_fmt(s['missed_handover_rate'], '.3f')}")
-    if q:
-        print(f"decision at fraction of the motion: quartiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}")
-    if s["coupling_rmse_m"]:
-        print(f"coupling RMSE median {s['coupling_rmse_m']['median']:.3f} m (gated), "
-              f"{s['coupling_only_rmse_m']['median']:.3f} m (coupling engaged throughout); "
-              f"arrival-time difference median {s['arrival_time_difference_s']['median']:+.2f} s")
-    print(f"\n{'observed':<22}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
-    for name, row in s["accuracy_by_fraction"].items():
-        print(f"{name:<22}" + "".join(f"{row[str(f)]:>6.2f}" for f in FRACTIONS))
+    print_summary(summary)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"trials": [r.json for r in results],

@@ -25,7 +25,8 @@ def register(subparsers) -> None:
     export.set_defaults(run=run_export)
 
 
-def _print_summary(summary: dict) -> None:
+def print_summary(summary: dict) -> None:
+    """The training summary as a table (what ``resonance train`` and the demo print)."""
     print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'fit s':>8}")
     for name, m in summary["models"].items():
         objective = m.get("objective", m.get("log_likelihood"))
@@ -62,7 +63,7 @@ def run_train(args) -> int:
         TrainingOptions(n_components=args.components), provenance,
         progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
     path = save_handover_model(args.out, model)
-    _print_summary(summary)
+    print_summary(summary)
     print(f"wrote {path}")
     return 0
 
