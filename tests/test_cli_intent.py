@@ -1,4 +1,4 @@
-"""train / evaluate / export-cds / bench pipeline end to end on a small slice of the shipped data."""
+"""train, evaluate, export-cds and bench pipeline end to end on a small slice of the data."""
 
 import json
 

@@ -30,6 +30,14 @@ def dataset():
 
 
 @pytest.fixture(scope="module")
+def trained_model(dataset):
+    """The default training on the shipped training split (test dyads held out): ~1-2 min."""
+    train, _ = split_by_subject(dataset, TEST_SUBJECTS)
+    model, _ = train_handover_model(train.trials, np.random.default_rng(0))
+    return model
+
+
+@pytest.fixture(scope="module")
 def small_model(dataset):
     """Trained on 4 training dyads (the test dyads held out), small K: a few seconds."""
     train, _ = split_by_subject(dataset, TEST_SUBJECTS)
@@ -121,23 +129,27 @@ def test_trial_llr_is_the_sum_of_its_increments(small_model, dataset):
     assert np.all(np.isfinite(run.column("log_lik_handover")[active]))
 
 
-def test_gate_never_engages_on_held_out_placements(small_model, dataset):
+def test_gate_never_engages_on_held_out_placements(trained_model, dataset):
     _, test = split_by_subject(dataset, TEST_SUBJECTS)
     for trial in test.with_label("place"):
-        run = run_trial(small_model, trial.t, trial.leader)
+        run = run_trial(trained_model, trial.t, trial.leader)
         assert not run.column("engaged").any(), trial.trial_id
+    engaged = [run_trial(trained_model, trial.t, trial.leader).column("engaged").any()
+               for trial in test.with_label("handover")]
+    assert np.mean(engaged) >= 0.9
 
 
-def test_engaged_handover_commands_move_the_follower_toward_the_leader(small_model, dataset):
+def test_engaged_handover_commands_move_the_follower_toward_the_leader(trained_model, dataset):
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
     engaged_runs = 0
-    for trial in dataset.with_label("handover")[:12]:
+    for trial in test.with_label("handover"):
         start = trial.follower[np.flatnonzero(np.all(np.isfinite(trial.follower), axis=1))[0]]
-        run = run_trial(small_model, trial.t, trial.leader, start)
+        run = run_trial(trained_model, trial.t, trial.leader, start)
         engaged = run.column("engaged")
         assert np.all(run.column("command")[~engaged] == 0.0)
         if engaged.any():
             engaged_runs += 1
-            meet = small_model.handover_point
+            meet = trained_model.handover_point
             assert np.linalg.norm(run.follower[-1] - meet) < np.linalg.norm(start - meet)
     assert engaged_runs >= 3
 
