@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-SIM_SIDE = ("pybullet", "rerun", "pylsl", "matplotlib")
+SIM_SIDE = ("pybullet", "rerun", "pylsl", "matplotlib", "sim")
 
 
 def test_dynamics_and_intent_load_no_sim_side_module():
@@ -11,6 +11,8 @@ def test_dynamics_and_intent_load_no_sim_side_module():
         "import sys, dynamics, intent\n"
         "import dynamics.gmm, dynamics.gmr, dynamics.seds, dynamics.ds, dynamics.cds\n"
         "import dynamics.metrics, dynamics.modelfile\n"
+        "import intent.kalman, intent.recognizer, intent.gate, intent.bundle, intent.pipeline\n"
+        "import intent.training\n"
         f"bad = [m for m in sys.modules if m.split('.')[0] in {SIM_SIDE!r}]\n"
         "print(','.join(bad))\n"
     )
