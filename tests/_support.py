@@ -16,3 +16,13 @@ def random_gmm(rng, n_components, n_dims, spread=2.0):
     priors = rng.uniform(0.2, 1.0, n_components)
     return GMMParams(priors / priors.sum(), rng.normal(0, spread, (n_components, n_dims)),
                      np.stack([random_spd(rng, n_dims) for _ in range(n_components)]))
+
+
+def linear_seds(attractor, n_dims=3, rate=2.0):
+    """A one-component SEDS model ``xdot = -rate (x - attractor)``."""
+    from dynamics.seds import SEDSParams
+
+    eye = np.eye(n_dims)
+    return SEDSParams(priors=np.ones(1), means=np.zeros((1, n_dims)),
+                      covariances=0.1 * eye[None], A=-rate * eye[None],
+                      velocity_covariances=0.01 * eye[None], attractor=attractor)

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from _support import linear_seds
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -10,13 +11,6 @@ from dynamics.gmr import gmr_conditioner, gmr_mean
 from dynamics.seds import SEDSParams, stable_matrix
 
 HANDOVER = np.array([0.4, 0.0, 0.25])
-
-
-def _linear_seds(attractor, n_dims=3, rate=2.0):
-    eye = np.eye(n_dims)
-    return SEDSParams(priors=np.ones(1), means=np.zeros((1, n_dims)),
-                      covariances=0.1 * eye[None], A=-rate * eye[None],
-                      velocity_covariances=0.01 * eye[None], attractor=attractor)
 
 
 def _curved_seds(rng, attractor):
@@ -40,8 +34,8 @@ def _coupling():
 
 def _cds(rng=None):
     _, cond = _coupling()
-    master = _linear_seds(HANDOVER) if rng is None else _curved_seds(rng, HANDOVER)
-    return CoupledDS(master, cond, _linear_seds(np.array([0.45, 0.0, 0.25])),
+    master = linear_seds(HANDOVER) if rng is None else _curved_seds(rng, HANDOVER)
+    return CoupledDS(master, cond, linear_seds(np.array([0.45, 0.0, 0.25])),
                      Proximity(HANDOVER))
 
 
@@ -99,10 +93,10 @@ def test_rollout_can_follow_a_recorded_master(rng):
 def test_mismatched_parts_are_refused():
     _, cond = _coupling()
     with pytest.raises(ValueError, match="coupling outputs 3 dimensions, the slave DS has 2"):
-        CoupledDS(_linear_seds(HANDOVER), cond, _linear_seds(np.zeros(2), 2), Proximity(HANDOVER))
+        CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(2), 2), Proximity(HANDOVER))
     with pytest.raises(ValueError, match="alpha and beta must be > 0"):
-        CoupledDS(_linear_seds(HANDOVER), cond, _linear_seds(np.zeros(3)), Proximity(HANDOVER),
+        CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(3)), Proximity(HANDOVER),
                   alpha=0.0)
     with pytest.raises(ShapeError, match=r"psi\(x_master\)"):
-        CoupledDS(_linear_seds(HANDOVER), cond, _linear_seds(np.zeros(3)),
+        CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(3)),
                   lambda X: np.hstack([X[:, :1], X[:, :1]]))
