@@ -50,7 +50,8 @@ class HandoverModel:
     ----------
     kalman : KalmanConfig
     leader_handover, leader_place : LeaderModel
-        Leader DS of each action (world frame, m and m/s) with their likelihood readouts.
+        Leader DS of each action (m and m/s) with their likelihood readouts, both in the onset
+        frame of the same ``onset_reference`` (or both in the world frame).
     cds : CoupledDS
         Master = ``leader_handover.ds``; coupling ``E[x_follower | Psi(x_leader)]``; slave =
         the follower DS.
@@ -78,6 +79,10 @@ class HandoverModel:
     def __post_init__(self):
         if self.cds.master is not self.leader_handover.ds:
             raise ValueError("the coupled DS's master must be the leader-handover DS")
+        references = [m.onset_reference for m in (self.leader_handover, self.leader_place)]
+        if (references[0] is None) != (references[1] is None) or (
+                references[0] is not None and not np.array_equal(*references)):
+            raise ValueError("both leader models must read positions in the same frame")
         if not self.max_command_speed > 0:
             raise ValueError(f"max_command_speed must be > 0, got {self.max_command_speed}")
         object.__setattr__(self, "provenance", types.MappingProxyType(
@@ -92,6 +97,10 @@ class HandoverModel:
     def place_point(self) -> np.ndarray:
         """The leader-place attractor (m)."""
         return self.leader_place.ds.attractor
+
+
+def _optional_list(array) -> list | None:
+    return None if array is None else np.asarray(array).tolist()
 
 
 def _config_dict(config) -> dict:
@@ -109,14 +118,19 @@ def save_handover_model(path, model: HandoverModel) -> Path:
         "recognizer": _config_dict(model.recognizer),
         "gate": _config_dict(model.gate),
         "likelihood": {"handover_covariance_inflation": model.leader_handover.covariance_inflation,
-                       "place_covariance_inflation": model.leader_place.covariance_inflation},
+                       "place_covariance_inflation": model.leader_place.covariance_inflation,
+                       "onset_reference": _optional_list(model.leader_handover.onset_reference),
+                       "handover_reach_m": model.leader_handover.reach_m,
+                       "place_reach_m": model.leader_place.reach_m},
         "coupling": {"function": coupling_function_to_json(model.cds.psi),
                      "in_idx": model.cds.coupling.in_idx.tolist(),
                      "out_idx": model.cds.coupling.out_idx.tolist(),
                      "alpha": model.cds.alpha, "beta": model.cds.beta},
         "max_command_speed": model.max_command_speed,
         "frames": {"world": "the dataset's capture frame: z up, +y from leader toward follower",
-                   "ds": "each DS works on x - x* of its own attractor"},
+                   "ds": "each DS works on x - x* of its own attractor",
+                   "onset": "leader DS read x - origin + onset_reference, origin = where the "
+                            "movement began"},
         "provenance": dict(model.provenance),
     }
     return write_model(path, KIND, arrays, meta)
@@ -140,14 +154,17 @@ def load_handover_model(path) -> HandoverModel:
     likelihood = _table(header, "likelihood", path)
     psi = coupling_function_from_json(coupling.get("function"), path)
     try:
-        handover = LeaderModel(leader_h, float(likelihood["handover_covariance_inflation"]))
+        reference = likelihood.get("onset_reference")
+        handover = LeaderModel(leader_h, float(likelihood["handover_covariance_inflation"]),
+                               reference, float(likelihood.get("handover_reach_m", np.nan)))
         cds = CoupledDS(handover.ds, gmr_conditioner(coupling_gmm, coupling["in_idx"],
                                                      coupling["out_idx"]),
                         follower, psi, float(coupling["alpha"]), float(coupling["beta"]))
         return HandoverModel(
             kalman=KalmanConfig(**_table(header, "kalman", path)),
             leader_handover=handover,
-            leader_place=LeaderModel(leader_p, float(likelihood["place_covariance_inflation"])),
+            leader_place=LeaderModel(leader_p, float(likelihood["place_covariance_inflation"]),
+                                     reference, float(likelihood.get("place_reach_m", np.nan))),
             cds=cds, coupling_gmm=coupling_gmm,
             recognizer=RecognizerConfig(**_table(header, "recognizer", path)),
             gate=GateConfig(**_table(header, "gate", path)),

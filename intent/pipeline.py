@@ -66,7 +66,8 @@ class StepRecord:
     kalman_event : str            init / update / predict / outlier / reinit / reset / duplicate
     innovation : (3,)             measurement minus prediction
     mahalanobis2 : float          squared Mahalanobis distance of the innovation
-    log_lik_handover, log_lik_place : float   per-sample log p(v | x) under each leader DS
+    log_lik_handover, log_lik_place : float   per-sample log p(v | x') under each leader DS
+                                  (onset frame: x' = x - origin + o_ref)
     llr_increment, llr : float    evidence added this step, accumulated evidence S
     decision : str                undecided / handover / place
     gate_phase : str              idle / observing / handover / place
@@ -121,8 +122,10 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                              last_t), record
     position, velocity = kalman.position(), kalman.velocity()
     speed = float(np.linalg.norm(velocity))
-    ll_h = leader_log_likelihood(model.leader_handover, position, velocity)
-    ll_p = leader_log_likelihood(model.leader_place, position, velocity)
+    # Where this movement began: the gate's origin, or here if the movement starts now.
+    origin = state.gate.origin if state.gate.phase != "idle" else position
+    ll_h = leader_log_likelihood(model.leader_handover, position, velocity, origin)
+    ll_p = leader_log_likelihood(model.leader_place, position, velocity, origin)
     moving = kout.event == "update" and speed > model.recognizer.moving_speed
     # The movement has ended once the observed hand is still again away from where it began:
     # truncate the test there.

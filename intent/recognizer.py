@@ -4,13 +4,27 @@ Each leader action has a SEDS model; its joint GMM over ``[x - x*, xdot]`` read 
 the per-sample likelihood of the filtered velocity given the filtered position, in the frame of
 that action's own attractor,
 
-    l_a(x, v) = log p_a(v | x - x*_a) = log sum_k h_k(x) N(v | A_k (x - x*_a), c_a E_k),
+    l_a(x, v) = log p_a(v | x' - x*_a) = log sum_k h_k(x') N(v | A_k (x' - x*_a), c_a E_k),
 
 with ``c_a`` a covariance inflation calibrated on held-out trials (see :mod:`intent.training`).
-The evidence of one sample is the clipped difference ``d = clip(l_h - l_p, -clip, clip)``; it is
-accumulated only while the hand moves, after multiplication by ``evidence_scale``:
+The position is read in the *onset frame* ``x' = x - (1 - w) (o - o_ref)``, with ``o`` where
+this movement began (the gate's origin), ``o_ref`` the mean origin of the training movements and
+``w = min(|x - o| / r_a, 1)`` the part of the action's mean reach ``r_a`` travelled so far: at the
+start the hand is judged relative to where it began (a partner who sits 10 cm further right than
+any training partner starts where the models expect a movement to start), and by the end of a
+reach in the world frame, where the goals are (the handover point between the partners, the
+place on the table). (A model without ``o_ref`` reads world positions, ``x' = x``.)
+The evidence of one sample is the clipped difference ``d = clip(l_h - l_p, -clip, clip)``
+corrected by an offset ``b``; it is accumulated only while the hand moves, after multiplication
+by ``evidence_scale``:
 
-    S_n = S_{n-1} + evidence_scale * d_n.
+    S_n = S_{n-1} + evidence_scale * (d_n + b).
+
+The offset is the logistic-regression calibration of a likelihood ratio (as in forensic speaker
+recognition, Brummer & du Preez 2006): two models that are both wrong for a new partner give
+ratios that are biased, e.g. strongly positive on handovers but only weakly negative on
+placements. Fitting ``P(handover | d) = sigmoid(a (d + b))`` on held-out trials (classes and
+trials weighted equally) centres the evidence where the held-out actions separate.
 
 Successive 120 Hz samples are strongly correlated, so the sum of raw per-sample terms is
 overconfident by about the integrated autocorrelation time ``tau`` of ``d`` (the variance of a sum
@@ -43,6 +57,7 @@ __all__ = [
     "RecognizerConfig",
     "RecognizerState",
     "leader_log_likelihood",
+    "onset_frame",
     "leader_log_likelihood_batch",
     "sprt_thresholds",
     "integrated_autocorrelation_time",
@@ -60,21 +75,38 @@ class LeaderModel:
     Attributes
     ----------
     ds : SEDSParams
-        The action's DS (world frame, attractor = the action's mean end point).
+        The action's DS (onset frame, or world frame without ``onset_reference``; attractor =
+        the action's mean end point).
     covariance_inflation : float
         ``c_a`` multiplying every velocity covariance ``E_k`` of the joint GMM (>= 1 after
         calibration; 1 = the training residuals).
+    onset_reference : ndarray (3,) or None
+        ``o_ref`` (m, world): where the training movements began on average; None reads
+        positions in the world frame.
+    reach_m : float
+        ``r_a`` (m): the action's mean distance from origin to end point, over which the onset
+        frame blends into the world frame (onset-frame models only).
     readout : GMRConditioner
-        Derived: ``p(v | x - x*)`` of the inflated joint GMM.
+        Derived: ``p(v | x' - x*)`` of the inflated joint GMM.
     """
 
     ds: SEDSParams
     covariance_inflation: float = 1.0
+    onset_reference: np.ndarray | None = None
+    reach_m: float = float("nan")
     readout: GMRConditioner = field(init=False, repr=False)
 
     def __post_init__(self):
         if not (np.isfinite(self.covariance_inflation) and self.covariance_inflation > 0):
             raise ValueError(f"covariance_inflation must be > 0, got {self.covariance_inflation}")
+        if self.onset_reference is not None:
+            reference = np.array(self.onset_reference, dtype=float)
+            if reference.shape != (self.ds.n_dims,) or not np.all(np.isfinite(reference)):
+                raise ValueError(f"onset_reference must be finite with shape ({self.ds.n_dims},)")
+            reference.setflags(write=False)
+            if not (np.isfinite(self.reach_m) and self.reach_m > 0):
+                raise ValueError(f"reach_m must be > 0, got {self.reach_m}")
+            object.__setattr__(self, "onset_reference", reference)
         inflated = SEDSParams(self.ds.priors, self.ds.means, self.ds.covariances, self.ds.A,
                               self.covariance_inflation * self.ds.velocity_covariances,
                               self.ds.attractor)
@@ -83,15 +115,36 @@ class LeaderModel:
             inflated.joint_gmm(), list(range(n)), list(range(n, 2 * n))))
 
 
-def leader_log_likelihood(model: LeaderModel, position, velocity) -> float:
-    """``log p_a(v | x)`` for one sample: position (m, world) and velocity (m/s), each ``(3,)``."""
-    return gmr_log_density_one(model.readout, np.asarray(position) - model.ds.attractor,
-                               velocity)
+def _offset(model: LeaderModel, positions, origin) -> np.ndarray:
+    """``x' - x*``: positions ``(..., 3)`` (m, world) in the readout's frame."""
+    positions = np.asarray(positions, dtype=float)
+    if model.onset_reference is None:
+        return positions - model.ds.attractor
+    if origin is None:
+        raise ValueError("an onset-frame leader model needs the movement's origin")
+    return onset_frame(positions, origin, model.onset_reference, model.reach_m) - model.ds.attractor
 
 
-def leader_log_likelihood_batch(model: LeaderModel, positions, velocities) -> np.ndarray:
-    """:func:`leader_log_likelihood` for rows ``(n, 3)``; returns ``(n,)``."""
-    return gmr_log_density(model.readout, np.asarray(positions) - model.ds.attractor, velocities)
+def onset_frame(positions, origin, onset_reference, reach_m: float) -> np.ndarray:
+    """``x' = x - (1 - w) (o - o_ref)`` with ``w = min(|x - o| / r, 1)``: positions ``(..., 3)``
+    of a movement that began at ``origin (3,)``, all m (see the module docstring)."""
+    positions = np.asarray(positions, dtype=float)
+    shift = np.asarray(origin, dtype=float) - onset_reference
+    travelled = np.linalg.norm(positions - np.asarray(origin, dtype=float), axis=-1)
+    w = np.minimum(travelled / reach_m, 1.0)
+    return positions - (1.0 - w)[..., None] * shift
+
+
+def leader_log_likelihood(model: LeaderModel, position, velocity, origin=None) -> float:
+    """``log p_a(v | x')`` for one sample: position (m, world), velocity (m/s) and the movement's
+    origin (m, world; needed by an onset-frame model), each ``(3,)``."""
+    return gmr_log_density_one(model.readout, _offset(model, position, origin), velocity)
+
+
+def leader_log_likelihood_batch(model: LeaderModel, positions, velocities,
+                                origin=None) -> np.ndarray:
+    """:func:`leader_log_likelihood` for rows ``(n, 3)`` of one movement; returns ``(n,)``."""
+    return gmr_log_density(model.readout, _offset(model, positions, origin), velocities)
 
 
 def sprt_thresholds(alpha: float, beta: float) -> tuple[float, float]:
@@ -141,6 +194,8 @@ class RecognizerConfig:
         ``1 / tau`` (dimensionless, in (0, 1]).
     clip : float
         Largest magnitude of one sample's raw evidence (nats).
+    evidence_offset : float
+        ``b`` (nats), added to the clipped evidence; ``|b| < clip``.
     upper, lower : float
         SPRT thresholds on ``S`` (nats); ``lower < 0 < upper``.
     moving_speed : float
@@ -152,12 +207,15 @@ class RecognizerConfig:
     upper: float
     lower: float
     moving_speed: float
+    evidence_offset: float = 0.0
 
     def __post_init__(self):
         if not 0.0 < self.evidence_scale <= 1.0:
             raise ValueError(f"evidence_scale must be in (0, 1], got {self.evidence_scale}")
         if not (self.clip > 0 and self.lower < 0.0 < self.upper and self.moving_speed > 0):
             raise ValueError("need clip > 0, lower < 0 < upper and moving_speed > 0")
+        if not abs(self.evidence_offset) < self.clip:
+            raise ValueError(f"need |evidence_offset| < clip, got {self.evidence_offset}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,7 +236,8 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
                     ) -> tuple[RecognizerState, float]:
     """Add one sample's evidence; returns the new state and the increment added to ``S``.
 
-    The increment is ``evidence_scale * clip(l_h - l_p)`` while ``moving`` and 0 otherwise,
+    The increment is ``evidence_scale * (clip(l_h - l_p) + evidence_offset)`` while ``moving``
+    and 0 otherwise,
     less whatever would take ``S`` beyond ``[lower, upper]``.
     Non-finite likelihoods (e.g. both underflowing far from every demonstration) add nothing.
     ``truncate`` (the caller's signal that the movement has ended) turns an ``undecided`` state
@@ -190,7 +249,8 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
         return RecognizerState(state.llr, "place", state.n_evidence), 0.0
     if not moving or not np.isfinite(raw):
         return state, 0.0
-    step = config.evidence_scale * float(np.clip(raw, -config.clip, config.clip))
+    step = config.evidence_scale * (float(np.clip(raw, -config.clip, config.clip))
+                                    + config.evidence_offset)
     llr = min(max(state.llr + step, config.lower), config.upper)
     increment = llr - state.llr
     decision = state.decision

@@ -10,8 +10,11 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    of the trial's peak speed before the peak to the first one after it;
 4. attractors: the mean end point of the leader's handover motions (the handover point) and of
    its place motions (the place point), and of the follower's handover motions;
-5. the leader-handover, leader-place and follower SEDS models (each demonstration translated to
-   end on its attractor, as the SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
+5. the leader-handover and leader-place SEDS models in the onset frame (each demonstration
+   translated to begin at the mean movement origin ``o_ref``: where the leader's hand first
+   moves faster than the moving speed, as the live gate sees it; see :mod:`intent.recognizer`)
+   and the follower SEDS model (each demonstration translated to end on its attractor, as the
+   SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
 6. the coupling GMM over ``[proximity, height]`` of the leader (the paper's two coupling
    functions, about the handover point) and the follower's position, over the whole of each
    handover trial, K by BIC;
@@ -27,12 +30,14 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
 import numpy as np
+from sklearn.linear_model import LogisticRegression
 
-from dynamics.cds import CoupledDS, ProximityHeight
+from dynamics.cds import CoupledDS, ProximityHeight, cds_step
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
 from dynamics.seds import seds_fit
@@ -45,16 +50,20 @@ from .recognizer import (
     RecognizerConfig,
     integrated_autocorrelation_time,
     leader_log_likelihood_batch,
+    onset_frame,
     sprt_thresholds,
 )
 
-__all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span",
-           "held_out_sprt", "choose_evidence_scale", "train_handover_model"]
+__all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
+           "evidence_offset", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
+           "choose_coupling_gain", "train_handover_model"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
 #: Candidate covariance inflations of the likelihood readouts.
 INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
+#: Candidate speed gains ``alpha`` of the coupled DS (the paper uses 1).
+COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 
 
 @dataclass(frozen=True)
@@ -136,18 +145,42 @@ def smooth_trials(config: KalmanConfig, trials, wrist: str = "leader") -> list[S
     return [_smooth(config, tr.t, getattr(tr, wrist)) for tr in trials]
 
 
-def _demonstrations(tracks: list[SmoothedTrack]):
-    """Main motions translated to end on their mean end point: ``X, Xdot, attractor``."""
-    ends = np.array([tr.positions[tr.arrival] for tr in tracks])
-    attractor = ends.mean(axis=0)
-    X = np.vstack([tr.positions[tr.onset:tr.arrival + 1] - tr.positions[tr.arrival] + attractor
-                   for tr in tracks])
+def movement_origin(positions: np.ndarray, velocities: np.ndarray, moving_speed: float
+                    ) -> np.ndarray:
+    """Where a movement begins as the gate sees it: the position ``(3,)`` (m) at the first
+    sample of ``positions, velocities (n, 3)`` moving faster than ``moving_speed`` (m/s); the
+    first finite position if none does."""
+    speeds = np.linalg.norm(velocities, axis=1)
+    moving = np.flatnonzero(np.nan_to_num(speeds) > moving_speed)
+    finite = np.flatnonzero(np.all(np.isfinite(positions), axis=1))
+    return positions[moving[0] if moving.size else finite[0]]
+
+
+def _demonstrations(tracks: list[SmoothedTrack], onset_reference=None, moving_speed=None):
+    """Main motions as ``X, Xdot, attractor, reach``: translated to end on their mean end point
+    (``reach`` NaN), or, with ``onset_reference (3,)``, read in the onset frame of
+    :func:`intent.recognizer.onset_frame` (``reach``: the mean distance (m) from origin to end
+    point); the attractor is the mean of the end points so read."""
+    if onset_reference is None:
+        attractor = np.mean([tr.positions[tr.arrival] for tr in tracks], axis=0)
+        X = np.vstack([tr.positions[tr.onset:tr.arrival + 1] - tr.positions[tr.arrival]
+                       + attractor for tr in tracks])
+        reach = float("nan")
+    else:
+        origins = [movement_origin(tr.positions, tr.velocities, moving_speed) for tr in tracks]
+        reach = float(np.mean([np.linalg.norm(tr.positions[tr.arrival] - o)
+                               for tr, o in zip(tracks, origins, strict=True)]))
+        X = np.vstack([onset_frame(tr.positions[tr.onset:tr.arrival + 1], o, onset_reference,
+                                   reach) for tr, o in zip(tracks, origins, strict=True)])
+        attractor = np.mean([onset_frame(tr.positions[tr.arrival], o, onset_reference, reach)
+                             for tr, o in zip(tracks, origins, strict=True)], axis=0)
     V = np.vstack([tr.velocities[tr.onset:tr.arrival + 1] for tr in tracks])
-    return X, V, attractor
+    return X, V, attractor, reach
 
 
-def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None):
-    X, V, attractor = _demonstrations(tracks)
+def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None, onset_reference=None,
+            moving_speed=None):
+    X, V, attractor, reach = _demonstrations(tracks, onset_reference, moving_speed)
     start = time.perf_counter()
     if n_components is None:
         n_components = options.n_components
@@ -159,7 +192,7 @@ def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None):
                             direction_weight=(options.direction_weight
                                               if options.objective == "mse" else 0.0),
                             reg=options.reg)
-    summary = {"K": params.n_components, "samples": int(X.shape[0]),
+    summary = {"K": params.n_components, "samples": int(X.shape[0]), "reach_m": reach,
                "objective": info["objective"], "max_sym_eig": params.max_sym_eigenvalue,
                "fit_s": time.perf_counter() - start}
     return params, summary
@@ -175,8 +208,34 @@ def _coupling_data(leader: list[SmoothedTrack], follower: list[SmoothedTrack], p
     return np.vstack(rows)
 
 
+def coupled_rollout_rmse(cds: CoupledDS, t, leader, follower) -> float:
+    """RMSE (m) between the follower driven by ``cds`` along a leader track and the recorded
+    follower: ``t (n,)`` s, ``leader, follower (n, 3)`` m (finite), the rollout starting at
+    ``follower[0]`` and stepping by explicit Euler."""
+    x = np.array(follower[0], dtype=float)
+    squared = 0.0
+    for i in range(t.size):
+        squared += float(np.sum((x - follower[i]) ** 2))
+        if i + 1 < t.size:
+            x = cds_step(cds, leader[i], x, t[i + 1] - t[i]).slave_next
+    return float(np.sqrt(squared / t.size))
+
+
+def choose_coupling_gain(cds: CoupledDS, tracks, gains=COUPLING_GAINS) -> tuple[float, dict]:
+    """The speed gain ``alpha`` of the coupled DS, from ``gains``, minimising the mean
+    :func:`coupled_rollout_rmse` over ``tracks`` (``[(t, leader, follower)]``, smoothed
+    training handovers); returns it and ``{alpha: mean RMSE (m)}``."""
+    scores = {}
+    for gain in gains:
+        candidate = dataclasses.replace(cds, alpha=float(gain))
+        scores[float(gain)] = float(np.mean([coupled_rollout_rmse(candidate, *track)
+                                             for track in tracks]))
+    return min(scores, key=scores.get), scores
+
+
 def _calibrate(trials, kalman: KalmanConfig, smoothed: list[SmoothedTrack], handover_k: int,
-               place_k: int, options: TrainingOptions, rng, moving_speed: float):
+               place_k: int, options: TrainingOptions, rng, moving_speed: float,
+               onset_reference: np.ndarray):
     """Held-out covariance inflations and evidence scale (see the module docstring)."""
     subjects = np.array(sorted({tr.subject for tr in trials}))
     n_folds = min(options.calibration_folds, subjects.size)
@@ -190,36 +249,60 @@ def _calibrate(trials, kalman: KalmanConfig, smoothed: list[SmoothedTrack], hand
         models = {}
         for label, k in (("handover", handover_k), ("place", place_k)):
             tracks = [smoothed[i] for i in train_idx if trials[i].label == label]
-            models[label], _ = _fit_ds(tracks, options, rng, n_components=k)
+            params, fit = _fit_ds(tracks, options, rng, n_components=k,
+                                  onset_reference=onset_reference, moving_speed=moving_speed)
+            models[label] = (params, fit["reach_m"])
         for i in test_idx:
             filtered = filter_track(kalman, trials[i].t, trials[i].leader)
+            origin = movement_origin(filtered.positions, filtered.velocities, moving_speed)
             moving = (np.linalg.norm(filtered.velocities, axis=1) > moving_speed) & np.array(
                 [event == "update" for event in filtered.events])
             held_out[trials[i].label].append((filtered.positions[moving],
-                                               filtered.velocities[moving], models))
+                                               filtered.velocities[moving], origin, models))
     best = {}
     for label in ("handover", "place"):
         scores = []
         for c in INFLATIONS:
             total = 0.0
-            for pos, vel, models in held_out[label]:
+            for pos, vel, origin, models in held_out[label]:
                 if pos.shape[0]:
-                    ll = leader_log_likelihood_batch(LeaderModel(models[label], c), pos, vel)
+                    ll = leader_log_likelihood_batch(
+                        LeaderModel(models[label][0], c, onset_reference, models[label][1]),
+                        pos, vel, origin)
                     total += np.sum(np.maximum(ll, -1e6))
             scores.append(total)
         best[label] = INFLATIONS[int(np.argmax(scores))]
     evidence = []
     for label in ("handover", "place"):
-        for pos, vel, models in held_out[label]:
+        for pos, vel, origin, models in held_out[label]:
             if pos.shape[0] > 2:
-                d = (leader_log_likelihood_batch(LeaderModel(models["handover"], best["handover"]),
-                                                 pos, vel)
-                     - leader_log_likelihood_batch(LeaderModel(models["place"], best["place"]),
-                                                   pos, vel))
+                readouts = {name: LeaderModel(models[name][0], best[name], onset_reference,
+                                              models[name][1])
+                            for name in ("handover", "place")}
+                d = (leader_log_likelihood_batch(readouts["handover"], pos, vel, origin)
+                     - leader_log_likelihood_batch(readouts["place"], pos, vel, origin))
                 evidence.append((label, np.clip(np.nan_to_num(d), -options.clip, options.clip)))
     tau = max(integrated_autocorrelation_time([d for _, d in evidence]), 1.0)
     return best["handover"], best["place"], tau, evidence, {"folds": n_folds,
                                                            "held_out_trials": len(trials)}
+
+
+def evidence_offset(evidence, clip: float) -> float:
+    """The offset ``b`` (nats) of the logistic calibration ``P(handover | d) = sigmoid(a (d +
+    b))`` of held-out evidence ``[(label, d (n,))]``, every trial and both actions weighted
+    equally; bounded to ``0.9 clip``. 0 without evidence of both actions."""
+    labels = [label for label, d in evidence if d.size]
+    if len(set(labels)) < 2:
+        return 0.0
+    d = np.concatenate([d for _, d in evidence if d.size])
+    y = np.concatenate([np.full(d.size, label == "handover") for label, d in evidence if d.size])
+    weight = np.concatenate([np.full(d.size, 1.0 / (d.size * labels.count(label)))
+                             for label, d in evidence if d.size])
+    fit = LogisticRegression(C=1e6).fit(d[:, None], y, sample_weight=weight / weight.mean())
+    a, c = float(fit.coef_[0, 0]), float(fit.intercept_[0])
+    if not a > 0.0:
+        return 0.0
+    return float(np.clip(c / a, -0.9 * clip, 0.9 * clip))
 
 
 def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
@@ -305,12 +388,18 @@ def train_handover_model(trials, rng: np.random.Generator,
     by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
     follower_tracks = smooth_trials(kalman, with_follower, "follower")
     report("RTS smoothing")
+    peaks = [np.linalg.norm(s.velocities, axis=1).max() for s in smoothed]
+    moving_speed = options.moving_fraction * float(np.median(peaks))
+    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
+                               for s in smoothed], axis=0)
     summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
     leader_h, summary["models"]["leader_handover"] = _fit_ds(
-        [by_id[tr.trial_id] for tr in handover], options, rng)
+        [by_id[tr.trial_id] for tr in handover], options, rng, onset_reference=onset_reference,
+        moving_speed=moving_speed)
     report("leader-handover DS")
     leader_p, summary["models"]["leader_place"] = _fit_ds(
-        [by_id[tr.trial_id] for tr in place], options, rng)
+        [by_id[tr.trial_id] for tr in place], options, rng, onset_reference=onset_reference,
+        moving_speed=moving_speed)
     report("leader-place DS")
     follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
     report("follower DS")
@@ -327,30 +416,44 @@ def train_handover_model(trials, rng: np.random.Generator,
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
         "fit_s": time.perf_counter() - cstart}
     report("coupling GMM")
-    peaks = [np.linalg.norm(s.velocities, axis=1).max() for s in smoothed]
-    moving_speed = options.moving_fraction * float(np.median(peaks))
+    cds = CoupledDS(leader_h, gmr_conditioner(coupling_gmm, [0, 1], [2, 3, 4]), follower, psi)
+    gain, gain_scores = choose_coupling_gain(cds, [
+        (lead.t, lead.positions, fol.positions) for lead, fol in zip(
+            [by_id[tr.trial_id] for tr in with_follower], follower_tracks, strict=True)])
+    cds = dataclasses.replace(cds, alpha=gain)
+    summary["models"]["coupling"]["alpha"] = gain
+    summary["models"]["coupling"]["training_rmse_by_alpha"] = {
+        f"{g:g}": rmse for g, rmse in gain_scores.items()}
+    report("coupling gain")
     inflate_h, inflate_p, tau, evidence, calib = _calibrate(
         trials, kalman, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
-        moving_speed)
+        moving_speed, onset_reference)
     report("calibration on held-out subjects")
     upper, lower = sprt_thresholds(options.alpha, options.beta)
+    offset = evidence_offset(evidence, options.clip)
+    evidence = [(label, d + offset) for label, d in evidence]
     scale, replays = (choose_evidence_scale(evidence, tau, upper, lower, options.alpha)
                       if evidence else (1.0 / tau, []))
     recognizer = RecognizerConfig(evidence_scale=scale, clip=options.clip, upper=upper,
-                                  lower=lower, moving_speed=moving_speed)
+                                  lower=lower, moving_speed=moving_speed,
+                                  evidence_offset=offset)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
     summary["calibration"] = {**calib, "tau": tau, "evidence_scale": scale,
+                              "evidence_offset": offset,
                               "held_out_replays": replays,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
                               "upper": upper, "lower": lower, "moving_speed": moving_speed}
     summary["total_s"] = time.perf_counter() - start
     model = HandoverModel(
-        kalman=kalman, leader_handover=LeaderModel(leader_h, inflate_h),
-        leader_place=LeaderModel(leader_p, inflate_p),
-        cds=CoupledDS(leader_h, gmr_conditioner(coupling_gmm, [0, 1], [2, 3, 4]), follower, psi),
+        kalman=kalman,
+        leader_handover=LeaderModel(leader_h, inflate_h, onset_reference,
+                                    summary["models"]["leader_handover"]["reach_m"]),
+        leader_place=LeaderModel(leader_p, inflate_p, onset_reference,
+                                 summary["models"]["leader_place"]["reach_m"]),
+        cds=cds,
         coupling_gmm=coupling_gmm, recognizer=recognizer, gate=gate,
         max_command_speed=options.max_command_speed,
         provenance={**dict(provenance or {}), "training_summary": summary})

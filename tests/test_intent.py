@@ -1,5 +1,7 @@
 """intent: recognizer, gate, model bundle and the follower pipeline (on a small trained model)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -10,6 +12,7 @@ from intent.bundle import cds_text_files, load_handover_model, save_handover_mod
 from intent.gate import GateConfig, GateState, gate_step
 from intent.pipeline import pipeline_initial_state, pipeline_step, run_trial
 from intent.recognizer import (
+    LeaderModel,
     RecognizerConfig,
     RecognizerState,
     integrated_autocorrelation_time,
@@ -200,9 +203,20 @@ def test_bundle_loader_refuses_bad_files(small_model, tmp_path):
     write_model(tmp_path / "gate.npz", "handover-model", arrays, bad)
     with pytest.raises(ModelFileError, match="invalid handover model.*rest_speed"):
         load_handover_model(tmp_path / "gate.npz")
+    reach = {**header["likelihood"], "place_reach_m": -1.0}
+    write_model(tmp_path / "reach.npz", "handover-model", arrays, {**meta, "likelihood": reach})
+    with pytest.raises(ModelFileError, match="invalid handover model.*reach_m must be > 0"):
+        load_handover_model(tmp_path / "reach.npz")
     write_model(tmp_path / "seds.npz", "seds", arrays, {})
     with pytest.raises(ModelFileError, match="kind 'seds' is not one of"):
         load_handover_model(tmp_path / "seds.npz")
+
+
+def test_both_leader_models_must_share_the_frame(small_model):
+    world_place = LeaderModel(small_model.leader_place.ds)
+    assert small_model.leader_handover.onset_reference is not None
+    with pytest.raises(ValueError, match="same frame"):
+        dataclasses.replace(small_model, leader_place=world_place)
 
 
 def test_cds_text_export_layout(small_model):

@@ -1,0 +1,105 @@
+"""intent: the onset frame of the leader readouts, the evidence offset, the coupling gain."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from _support import linear_seds
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from dynamics.cds import CoupledDS, Proximity, cds_step
+from dynamics.gmm import GMMParams
+from dynamics.gmr import gmr_conditioner
+from intent.recognizer import (
+    LeaderModel,
+    RecognizerConfig,
+    RecognizerState,
+    leader_log_likelihood,
+    onset_frame,
+    recognizer_step,
+)
+from intent.training import choose_coupling_gain, coupled_rollout_rmse, evidence_offset
+
+points = arrays(np.float64, 3, elements=st.floats(-1.0, 1.0))
+
+
+@given(points, points, points, points, st.floats(0.05, 1.0))
+def test_onset_frame_blends_from_the_origin_into_the_world(x, origin, reference, shift, reach):
+    travelled = np.linalg.norm(x - origin)
+    w = min(travelled / reach, 1.0)
+    # Moving the partner (hand and origin) by c moves the reading by w c: not at all at the
+    # start of the movement, fully once the hand has travelled the action's reach.
+    np.testing.assert_allclose(onset_frame(x + shift, origin + shift, reference, reach),
+                               onset_frame(x, origin, reference, reach) + w * shift, atol=1e-9)
+    np.testing.assert_allclose(onset_frame(origin, origin, reference, reach), reference,
+                               atol=1e-12)
+    if travelled >= reach:
+        np.testing.assert_allclose(onset_frame(x, origin, reference, reach), x, atol=1e-12)
+
+
+def test_onset_frame_readout_needs_the_origin_and_ignores_where_the_partner_sits():
+    ds = linear_seds(np.array([0.0, 0.3, 1.0]))
+    onset = LeaderModel(ds, 1.0, onset_reference=np.array([0.15, -0.3, 0.8]), reach_m=0.4)
+    world = LeaderModel(ds)
+    start, velocity, seat = np.array([0.15, -0.3, 0.8]), np.array([-0.1, 0.3, 0.2]), np.array(
+        [0.1, -0.05, 0.0])
+    # At the start of a movement the onset-frame likelihood is the same wherever it began.
+    assert leader_log_likelihood(onset, start + seat, velocity, start + seat) == pytest.approx(
+        leader_log_likelihood(onset, start, velocity, start))
+    assert leader_log_likelihood(world, start + seat, velocity) != pytest.approx(
+        leader_log_likelihood(world, start, velocity))
+    with pytest.raises(ValueError, match="needs the movement's origin"):
+        leader_log_likelihood(onset, start, velocity)
+    with pytest.raises(ValueError, match="reach_m must be > 0"):
+        LeaderModel(ds, 1.0, onset_reference=start)
+
+
+def test_evidence_offset_centres_the_evidence_between_the_actions(rng):
+    # Handover evidence ~ N(3, 1), placement evidence ~ N(-1, 1): the classes separate at d = 1,
+    # so b = -1, however many and however long the trials of each action are.
+    evidence = [("handover", np.clip(rng.normal(3.0, 1.0, 200), -5, 5)) for _ in range(3)]
+    evidence += [("place", np.clip(rng.normal(-1.0, 1.0, 40), -5, 5)) for _ in range(12)]
+    assert evidence_offset(evidence, clip=5.0) == pytest.approx(-1.0, abs=0.15)
+    symmetric = [("handover", rng.normal(2.0, 1.0, 300)), ("place", rng.normal(-2.0, 1.0, 300))]
+    assert evidence_offset(symmetric, clip=5.0) == pytest.approx(0.0, abs=0.15)
+    assert evidence_offset([("place", rng.normal(-1.0, 1.0, 50))], clip=5.0) == 0.0
+    assert abs(evidence_offset([("handover", np.full(50, 4.9)), ("place", np.full(50, 4.8))],
+                               clip=5.0)) <= 4.5
+
+
+def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
+    handover = np.array([0.0, 0.0, 1.0])
+    # Coupling: the farther the leader's hand from the handover point, the farther back the
+    # follower waits (joint over [proximity, follower x, y, z]).
+    means = np.array([[0.0, 0.0, 0.12, 1.0], [0.4, -0.15, 0.35, 0.8]])
+    cov = np.stack([np.diag([0.01, 0.001, 0.001, 0.001])] * 2)
+    cov[:, 0, 2] = cov[:, 2, 0] = 0.002
+    coupling = gmr_conditioner(GMMParams(np.array([0.5, 0.5]), means, cov), [0], [1, 2, 3])
+    cds = CoupledDS(linear_seds(handover), coupling, linear_seds(np.array([0.0, 0.12, 1.0])),
+                    Proximity(handover), alpha=1.0)
+    t = np.arange(240) / 120.0
+    s = np.clip(t / 1.5, 0.0, 1.0)[:, None]
+    leader = (1 - s) * np.array([0.2, -0.35, 0.8]) + s * handover
+    generating = dataclasses.replace(cds, alpha=3.0)
+    tracks = []
+    for start in ([-0.15, 0.35, 0.8], [-0.1, 0.4, 0.78]):
+        follower = np.empty((t.size, 3))
+        follower[0] = start
+        for i in range(t.size - 1):
+            follower[i + 1] = cds_step(generating, leader[i], follower[i], t[i + 1] - t[i]
+                                       ).slave_next
+        tracks.append((t, leader, follower))
+    assert coupled_rollout_rmse(generating, *tracks[0]) == pytest.approx(0.0, abs=1e-12)
+    gain, scores = choose_coupling_gain(cds, tracks, gains=(1.0, 2.0, 3.0, 4.0))
+    assert gain == 3.0 and scores[1.0] > scores[2.0] > scores[3.0] < scores[4.0]
+
+
+def test_recognizer_adds_the_offset_to_the_clipped_evidence():
+    config = RecognizerConfig(evidence_scale=0.5, clip=2.0, upper=3.0, lower=-3.0,
+                              moving_speed=0.1, evidence_offset=-1.0)
+    _, increment = recognizer_step(config, RecognizerState(), 0.0, -11.0, moving=True)
+    assert increment == pytest.approx(0.5 * (2.0 - 1.0))
+    with pytest.raises(ValueError, match="evidence_offset"):
+        RecognizerConfig(0.5, 2.0, 3.0, -3.0, 0.1, evidence_offset=2.5)
