@@ -1,9 +1,10 @@
 """The trained handover model: everything the follower needs, in one validated file.
 
 A :class:`HandoverModel` holds the Kalman filter's noise model, the two leader DS (handover and
-place) with their calibrated likelihood readouts, the coupled DS (leader-handover DS, coupling
-GMM over ``Psi = [proximity, height]`` read out by GMR, follower DS), the recognizer and gate
-settings, the command limit and the provenance. It is saved as one model file of kind
+place) with their calibrated likelihood readouts, the meeting coupling (:mod:`dynamics.meeting`:
+coupling GMM over ``[Psi, lambda]`` with ``Psi = [progress, speed]`` of the leader's reach, read
+out by GMR, and the follower DS), the recognizer and gate settings, the command limit and the
+provenance. It is saved as one model file of kind
 ``handover-model`` (see :mod:`dynamics.modelfile`), and exported to the text layout of EPFL's
 C++ ``coupled-dynamical-systems`` package by :func:`cds_text_files`.
 """
@@ -17,13 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dynamics.cds import CoupledDS
 from dynamics.errors import ModelFileError
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner
+from dynamics.meeting import LeaderPhase, MeetingDS
 from dynamics.modelfile import (
-    coupling_function_from_json,
-    coupling_function_to_json,
     gmm_from_arrays,
     gmm_to_arrays,
     read_model,
@@ -52,11 +51,10 @@ class HandoverModel:
     leader_handover, leader_place : LeaderModel
         Leader DS of each action (m and m/s) with their likelihood readouts, both in the onset
         frame of the same ``onset_reference`` (or both in the world frame).
-    cds : CoupledDS
-        Master = ``leader_handover.ds``; coupling ``E[x_follower | Psi(x_leader)]``; slave =
-        the follower DS.
+    cds : MeetingDS
+        The meeting coupling about the handover point, with the follower DS.
     coupling_gmm : GMMParams
-        The joint coupling GMM over ``[Psi (2), x_follower (3)]`` that ``cds.coupling``
+        The joint coupling GMM over ``[progress, speed, lambda]`` that ``cds.coupling``
         conditions.
     recognizer : RecognizerConfig
     gate : GateConfig
@@ -69,7 +67,7 @@ class HandoverModel:
     kalman: KalmanConfig
     leader_handover: LeaderModel
     leader_place: LeaderModel
-    cds: CoupledDS
+    cds: MeetingDS
     coupling_gmm: GMMParams
     recognizer: RecognizerConfig
     gate: GateConfig
@@ -77,8 +75,6 @@ class HandoverModel:
     provenance: types.MappingProxyType = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.cds.master is not self.leader_handover.ds:
-            raise ValueError("the coupled DS's master must be the leader-handover DS")
         references = [m.onset_reference for m in (self.leader_handover, self.leader_place)]
         if (references[0] is None) != (references[1] is None) or (
                 references[0] is not None and not np.array_equal(*references)):
@@ -122,7 +118,8 @@ def save_handover_model(path, model: HandoverModel) -> Path:
                        "onset_reference": _optional_list(model.leader_handover.onset_reference),
                        "handover_reach_m": model.leader_handover.reach_m,
                        "place_reach_m": model.leader_place.reach_m},
-        "coupling": {"function": coupling_function_to_json(model.cds.psi),
+        "coupling": {"kind": "meeting", "handover_point": model.cds.phase.center.tolist(),
+                     "offset": model.cds.offset.tolist(),
                      "in_idx": model.cds.coupling.in_idx.tolist(),
                      "out_idx": model.cds.coupling.out_idx.tolist(),
                      "alpha": model.cds.alpha, "beta": model.cds.beta},
@@ -152,14 +149,17 @@ def load_handover_model(path) -> HandoverModel:
     coupling_gmm = gmm_from_arrays(arrays, "coupling", path)
     coupling = _table(header, "coupling", path)
     likelihood = _table(header, "likelihood", path)
-    psi = coupling_function_from_json(coupling.get("function"), path)
+    if coupling.get("kind") != "meeting":
+        raise ModelFileError(path, "its coupling is not the meeting coupling (a model from an "
+                                   "earlier motor-resonance): retrain it with resonance train")
     try:
         reference = likelihood.get("onset_reference")
         handover = LeaderModel(leader_h, float(likelihood["handover_covariance_inflation"]),
                                reference, float(likelihood.get("handover_reach_m", np.nan)))
-        cds = CoupledDS(handover.ds, gmr_conditioner(coupling_gmm, coupling["in_idx"],
-                                                     coupling["out_idx"]),
-                        follower, psi, float(coupling["alpha"]), float(coupling["beta"]))
+        cds = MeetingDS(LeaderPhase(coupling["handover_point"]),
+                        gmr_conditioner(coupling_gmm, coupling["in_idx"], coupling["out_idx"]),
+                        follower, coupling["offset"], float(coupling["alpha"]),
+                        float(coupling["beta"]))
         return HandoverModel(
             kalman=KalmanConfig(**_table(header, "kalman", path)),
             leader_handover=handover,
@@ -190,13 +190,18 @@ def cds_text_files(model: HandoverModel) -> dict[str, str]:
     """The EPFL ``coupled-dynamical-systems`` files as ``{name: text}`` (the caller writes them).
 
     ``masterGMM.txt`` and ``slaveGMM.txt`` are the joint GMMs over ``[x - x*, xdot]`` (6-D) of
-    the leader-handover and follower DS; ``cplGMM.txt`` is the coupling GMM over ``[proximity,
-    height, x_follower]`` (world frame, m); ``frames.json`` gives the attractors, the coupling
-    function and alpha/beta.
+    the leader-handover and follower DS; ``cplGMM.txt`` is the meeting coupling's GMM over
+    ``[progress, speed, lambda]`` (see :mod:`dynamics.meeting`: EPFL's code reads it as a
+    2-input coupling whose output is the follower's fraction of the way to the leader's hand,
+    not a position); ``frames.json`` gives the attractors, the coupling and alpha/beta.
     """
     frames = {"master_attractor_m": model.handover_point.tolist(),
               "slave_attractor_m": model.cds.slave.attractor.tolist(),
-              "coupling_function": coupling_function_to_json(model.cds.psi),
+              "coupling": {"kind": "meeting", "inputs": ["progress", "speed_m_s"],
+                           "output": "lambda",
+                           "handover_point_m": model.cds.phase.center.tolist(),
+                           "offset_m": model.cds.offset.tolist(),
+                           "desired": "x_F0 + lambda (x_L + offset - x_F0)"},
               "alpha": model.cds.alpha, "beta": model.cds.beta,
               "units": "m, m/s; master and slave GMMs in their attractor frames"}
     return {"masterGMM.txt": _gmm_text(model.leader_handover.ds.joint_gmm()),

@@ -2,9 +2,11 @@
 
 ``pipeline_step(model, state, t, sample, follower_position)`` runs, in order: the Kalman filter
 (:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the gate
-(:mod:`intent.gate`), the coupling GMR (the desired follower position, computed every step for
-tracing) and, only while the gate is engaged, the follower DS of the coupled system,
-``xd_F = alpha f_F(beta (x_F - E[x_F | Psi(x_L)]))``, bounded to ``max_command_speed``. It returns
+(:mod:`intent.gate`), the meeting coupling of :mod:`dynamics.meeting` (the desired follower
+position ``x_F0 + E[lambda | Psi] (x_L + delta - x_F0)``, computed every step for tracing, with
+``x_F0`` where the follower's hand was when the leader's movement began) and, only while the
+gate is engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
+``max_command_speed``. It returns
 the new state and a frozen :class:`StepRecord` of every intermediate value. Evidence is added only
 for samples the filter accepted while the hand moves. :func:`run_trial` runs the same step over a
 recorded trial and integrates the follower's hand with the commands.
@@ -12,12 +14,11 @@ recorded trial and integrates the follower's hand with the commands.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynamics.gmr import gmr_mean_one
-from dynamics.seds import seds_velocity_one
+from dynamics.meeting import meeting_step
 
 from .bundle import HandoverModel
 from .gate import GateState, gate_initial_state, gate_step
@@ -41,13 +42,15 @@ _ACCEPTED = ("init", "update", "reinit", "reset")
 
 @dataclass(frozen=True, eq=False)
 class PipelineState:
-    """Explicit streaming state: the filter's, the recognizer's, the gate's, and the time (s)
-    of the last accepted measurement (NaN before the first)."""
+    """Explicit streaming state: the filter's, the recognizer's, the gate's, the time (s) of the
+    last accepted measurement (NaN before the first) and where the follower's hand was when the
+    leader's movement began (m; NaN before the first step)."""
 
     kalman: KalmanState
     recognizer: RecognizerState
     gate: GateState
     last_measurement_t: float = float("nan")
+    follower_start: np.ndarray = field(default_factory=lambda: _NAN3)
 
 
 def pipeline_initial_state() -> PipelineState:
@@ -72,8 +75,8 @@ class StepRecord:
     decision : str                undecided / handover / place
     gate_phase : str              idle / observing / handover / place
     engaged : bool
-    psi : (2,)                    coupling inputs [proximity, height]
-    desired : (3,)                E[x_F | Psi(x_L)]
+    psi : (2,)                    coupling inputs [progress, speed] of the leader's reach
+    desired : (3,)                x_F^d of the meeting coupling
     command : (3,)                follower velocity command (zero unless engaged)
     """
 
@@ -111,6 +114,9 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
         The follower's (robot's) current hand position (m), world frame.
     """
     raw = _NAN3 if sample is None else np.asarray(sample, dtype=float)
+    follower = np.asarray(follower_position, dtype=float)
+    # The follower's hand when the movement began: wherever it is while the gate is idle.
+    follower_start = follower if state.gate.phase == "idle" else state.follower_start
     kalman, kout = kalman_step(model.kalman, state.kalman, t, None if sample is None else raw)
     last_t = t if kout.event in _ACCEPTED else state.last_measurement_t
     innovation = _NAN3 if kout.innovation is None else kout.innovation
@@ -119,7 +125,7 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                             np.nan, np.nan, 0.0, 0.0, "undecided", "idle", False,
                             np.full(2, np.nan), _NAN3, _ZERO3)
         return PipelineState(kalman, recognizer_initial_state(), gate_initial_state(),
-                             last_t), record
+                             last_t, follower_start), record
     position, velocity = kalman.position(), kalman.velocity()
     speed = float(np.linalg.norm(velocity))
     # Where this movement began: the gate's origin, or here if the movement starts now.
@@ -138,13 +144,11 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                             time_since)
     if reset or gate.phase == "idle":
         recognizer = recognizer_initial_state()
-    cds = model.cds
-    psi = cds.psi(position[None, :])[0]
-    desired = gmr_mean_one(cds.coupling, psi)
+    coupled = meeting_step(model.cds, position, velocity,
+                           gate.origin if gate.phase != "idle" else position, follower_start,
+                           follower, 0.0)
     if gate.engaged:
-        follower = np.asarray(follower_position, dtype=float)
-        error = cds.beta * (follower - desired) + cds.slave.attractor
-        command = cds.alpha * seds_velocity_one(cds.slave, error)
+        command = coupled.velocity
         norm = float(np.linalg.norm(command))
         if not np.isfinite(norm):
             command = _ZERO3
@@ -154,8 +158,8 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
         command = _ZERO3
     record = StepRecord(t, raw, position, velocity, kout.event, innovation, kout.mahalanobis2,
                         ll_h, ll_p, increment, recognizer.llr, recognizer.decision, gate.phase,
-                        gate.engaged, psi, desired, command)
-    return PipelineState(kalman, recognizer, gate, last_t), record
+                        gate.engaged, coupled.psi, coupled.desired, command)
+    return PipelineState(kalman, recognizer, gate, last_t, follower_start), record
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,14 +10,16 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    of the trial's peak speed before the peak to the first one after it;
 4. attractors: the mean end point of the leader's handover motions (the handover point) and of
    its place motions (the place point), and of the follower's handover motions;
-5. the leader-handover and leader-place SEDS models in the onset frame (each demonstration
-   translated to begin at the mean movement origin ``o_ref``: where the leader's hand first
-   moves faster than the moving speed, as the live gate sees it; see :mod:`intent.recognizer`)
-   and the follower SEDS model (each demonstration translated to end on its attractor, as the
+5. the leader-handover and leader-place SEDS models in the blended onset frame of
+   :func:`intent.recognizer.onset_frame` (``o_ref``: the mean movement origin, where the
+   leader's hand first moves faster than the moving speed, as the live gate sees it) and the
+   follower SEDS model (each demonstration translated to end on its attractor, as the
    SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
-6. the coupling GMM over ``[proximity, height]`` of the leader (the paper's two coupling
-   functions, about the handover point) and the follower's position, over the whole of each
-   handover trial, K by BIC;
+6. the meeting coupling (:mod:`dynamics.meeting`): the grip offset ``delta`` (mean follower
+   minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach
+   and the follower's fraction ``lambda`` of the way to the leader's hand, over the whole of
+   each handover trial, K by BIC, and the speed gain ``alpha`` from ``COUPLING_GAINS`` by the
+   RMSE of the coupled rollout against the recorded follower on the training handovers;
 7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
    each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
    tracks through the causal filter, as the live recognizer will see them. The covariance
@@ -37,9 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.linear_model import LogisticRegression
 
-from dynamics.cds import CoupledDS, ProximityHeight, cds_step
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
+from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions, meeting_rollout
 from dynamics.seds import seds_fit
 
 from .bundle import HandoverModel
@@ -56,14 +58,14 @@ from .recognizer import (
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "evidence_offset", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
-           "choose_coupling_gain", "train_handover_model"]
+           "choose_coupling_gain", "coupling_tracks", "coupling_rows", "train_handover_model"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
 #: Candidate covariance inflations of the likelihood readouts.
 INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 #: Candidate speed gains ``alpha`` of the coupled DS (the paper uses 1).
-COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
 
 
 @dataclass(frozen=True)
@@ -198,36 +200,43 @@ def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None, onset_refe
     return params, summary
 
 
-def _coupling_data(leader: list[SmoothedTrack], follower: list[SmoothedTrack], psi, step=3):
-    rows = []
+def coupling_tracks(leader: list[SmoothedTrack], follower: list[SmoothedTrack],
+                    moving_speed: float) -> list[tuple]:
+    """``[(t, leader positions, leader velocities, origin, follower positions)]`` of smoothed
+    handovers (finite rows only), the origin found as the gate finds it."""
+    tracks = []
     for lead, fol in zip(leader, follower, strict=True):
         ok = np.all(np.isfinite(lead.positions), axis=1) & np.all(np.isfinite(fol.positions),
                                                                   axis=1)
-        idx = np.flatnonzero(ok)[::step]
-        rows.append(np.hstack([psi(lead.positions[idx]), fol.positions[idx]]))
-    return np.vstack(rows)
+        origin = movement_origin(lead.positions, lead.velocities, moving_speed)
+        tracks.append((lead.t[ok], lead.positions[ok], lead.velocities[ok], origin,
+                       fol.positions[ok]))
+    return tracks
 
 
-def coupled_rollout_rmse(cds: CoupledDS, t, leader, follower) -> float:
-    """RMSE (m) between the follower driven by ``cds`` along a leader track and the recorded
-    follower: ``t (n,)`` s, ``leader, follower (n, 3)`` m (finite), the rollout starting at
-    ``follower[0]`` and stepping by explicit Euler."""
-    x = np.array(follower[0], dtype=float)
-    squared = 0.0
-    for i in range(t.size):
-        squared += float(np.sum((x - follower[i]) ** 2))
-        if i + 1 < t.size:
-            x = cds_step(cds, leader[i], x, t[i + 1] - t[i]).slave_next
-    return float(np.sqrt(squared / t.size))
+def coupling_rows(track, phase: LeaderPhase, offset) -> np.ndarray:
+    """Rows ``[progress, speed, lambda]`` ``(n, 3)`` of one :func:`coupling_tracks` track: the
+    meeting coupling's training data (:mod:`dynamics.meeting`)."""
+    _, positions, velocities, origin, follower = track
+    fractions = meeting_fractions(positions, follower, follower[0], offset)
+    return np.column_stack([phase(positions, velocities, origin), fractions])
 
 
-def choose_coupling_gain(cds: CoupledDS, tracks, gains=COUPLING_GAINS) -> tuple[float, dict]:
-    """The speed gain ``alpha`` of the coupled DS, from ``gains``, minimising the mean
-    :func:`coupled_rollout_rmse` over ``tracks`` (``[(t, leader, follower)]``, smoothed
-    training handovers); returns it and ``{alpha: mean RMSE (m)}``."""
+def coupled_rollout_rmse(mds: MeetingDS, t, positions, velocities, origin, follower) -> float:
+    """RMSE (m) between the follower driven by ``mds`` along a leader movement (``t (n,)`` s,
+    ``positions, velocities (n, 3)`` begun at ``origin``) from ``follower[0]`` and the recorded
+    ``follower (n, 3)``."""
+    rollout = meeting_rollout(mds, t, positions, velocities, origin, follower[0])
+    return float(np.sqrt(np.mean(np.sum((rollout - follower) ** 2, axis=1))))
+
+
+def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS) -> tuple[float, dict]:
+    """The speed gain ``alpha`` of the meeting coupling, from ``gains``, minimising the mean
+    :func:`coupled_rollout_rmse` over ``tracks`` (``[(t, positions, velocities, origin,
+    follower)]``, smoothed training handovers); returns it and ``{alpha: mean RMSE (m)}``."""
     scores = {}
     for gain in gains:
-        candidate = dataclasses.replace(cds, alpha=float(gain))
+        candidate = dataclasses.replace(mds, alpha=float(gain))
         scores[float(gain)] = float(np.mean([coupled_rollout_rmse(candidate, *track)
                                              for track in tracks]))
     return min(scores, key=scores.get), scores
@@ -403,8 +412,12 @@ def train_handover_model(trials, rng: np.random.Generator,
     report("leader-place DS")
     follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
     report("follower DS")
-    psi = ProximityHeight(leader_h.attractor)
-    data = _coupling_data([by_id[tr.trial_id] for tr in with_follower], follower_tracks, psi)
+    phase = LeaderPhase(leader_h.attractor)
+    leaders = [by_id[tr.trial_id] for tr in with_follower]
+    handover_tracks = coupling_tracks(leaders, follower_tracks, moving_speed)
+    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
+                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
+    data = np.vstack([coupling_rows(track, phase, offset)[::3] for track in handover_tracks])
     cstart = time.perf_counter()
     if options.coupling_components is None:
         _, coupling_gmm, history, _ = select_n_components_bic(
@@ -414,12 +427,10 @@ def train_handover_model(trials, rng: np.random.Generator,
     summary["models"]["coupling"] = {
         "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
-        "fit_s": time.perf_counter() - cstart}
+        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
     report("coupling GMM")
-    cds = CoupledDS(leader_h, gmr_conditioner(coupling_gmm, [0, 1], [2, 3, 4]), follower, psi)
-    gain, gain_scores = choose_coupling_gain(cds, [
-        (lead.t, lead.positions, fol.positions) for lead, fol in zip(
-            [by_id[tr.trial_id] for tr in with_follower], follower_tracks, strict=True)])
+    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2]), follower, offset)
+    gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
     cds = dataclasses.replace(cds, alpha=gain)
     summary["models"]["coupling"]["alpha"] = gain
     summary["models"]["coupling"]["training_rmse_by_alpha"] = {

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamics.cds import cds_step
+from dynamics.meeting import meeting_rollout
 from intent.bundle import HandoverModel
 from intent.pipeline import TrialRun, run_trial
+from intent.training import movement_origin
 from sim.trial_stats import segment_trial
 
 __all__ = ["FRACTIONS", "evaluate_trial", "summarise_evaluation", "TrialResult"]
@@ -60,15 +61,11 @@ def _arrival_time(t: np.ndarray, positions: np.ndarray) -> float:
     return float(t[min(last_far[-1] + 1, t.size - 1)])
 
 
-def _coupling_only(model: HandoverModel, t, positions, start) -> np.ndarray:
-    """Follower driven by the coupled DS from the first sample on (gate ignored)."""
-    x = np.array(start, dtype=float)
-    out = np.empty((t.size, 3))
-    for i in range(t.size):
-        out[i] = x
-        if i + 1 < t.size and np.all(np.isfinite(positions[i])):
-            x = cds_step(model.cds, positions[i], x, t[i + 1] - t[i]).slave_next
-    return out
+def _coupling_only(model: HandoverModel, t, positions, velocities, start) -> np.ndarray:
+    """Follower driven by the coupling from the first sample on (gate ignored), along the
+    filtered leader, the movement's origin found as the gate finds it."""
+    origin = movement_origin(positions, velocities, model.gate.moving_speed)
+    return meeting_rollout(model.cds, t, positions, velocities, origin, start)
 
 
 def _rmse(a: np.ndarray, b: np.ndarray) -> float:
@@ -101,7 +98,7 @@ def evaluate_trial(model: HandoverModel, trial) -> TrialResult:
     if trial.label == "handover" and start is not None:
         record["coupling_rmse_m"] = _rmse(run.follower, follower)
         record["coupling_only_rmse_m"] = _rmse(
-            _coupling_only(model, t, positions, start), follower)
+            _coupling_only(model, t, positions, run.column("velocity"), start), follower)
         record["arrival_time_difference_s"] = (_arrival_time(t, run.follower)
                                                - _arrival_time(t, follower))
     forced, baseline = {}, {}

@@ -6,11 +6,11 @@
   for ``[z, zdot]``. The y-z plane, not the proximity-height plane, because a linear marginal of
   a Gaussian is Gaussian and the proximity is not linear in x, y; in this capture frame the y
   axis (leader toward follower) carries the main displacement, as in the paper.
-- ``coupling.png``: as the paper's Fig. 4, the coupling GMM over ``[Psi, x_follower]`` in the
-  planes (a) leader proximity vs follower y and (b) leader height vs follower z, over the
-  handover demonstrations, with the coupled DS's GMR ``E[x_follower | Psi]`` +- 2 sd along the
-  demonstrations' mean Psi path. The paper plots the follower's proximity, a nonlinear function
-  of its x and y; its y coordinate is the linear stand-in.
+- ``coupling.png``: as the paper's Fig. 4, for the meeting coupling (:mod:`dynamics.meeting`):
+  the coupling GMM over ``[progress, speed, lambda]`` over the handover demonstrations, in the
+  planes (a) leader progress vs leader speed (the phase of the leader's reach, ``Psi``) and (b)
+  leader progress vs the follower's fraction ``lambda`` of the way to the leader's hand, with
+  the GMR ``E[lambda | Psi]`` +- 2 sd along the demonstrations' mean Psi path.
 - ``llr.png``: the accumulated evidence ``S`` (nats) of the first handover and the first place
   trial streamed through the pipeline, with the SPRT thresholds, the decided stretches shaded
   and their starts marked, and the filtered leader speed (samples the filter's gate rejected
@@ -18,7 +18,9 @@
 
 Every GMM is drawn as its components' 1 and 2 sd ellipses (Mahalanobis distance 1 and 2 of the
 2-D marginal). Demonstrations are the RTS-smoothed tracks the training uses; for the DS panels,
-their main motions (onset to arrival) translated to end on the model's attractor, as fitted.
+their main motions (onset to arrival) in the frame the model was fitted in: the leader models'
+blended onset frame (:func:`intent.recognizer.onset_frame`), the follower's translated to end on
+its attractor.
 """
 
 from __future__ import annotations
@@ -38,7 +40,13 @@ from dynamics.gmr import gmr_conditioner, gmr_mean, gmr_predict  # noqa: E402
 from dynamics.seds import SEDSParams, seds_velocity  # noqa: E402
 from intent.bundle import HandoverModel  # noqa: E402
 from intent.pipeline import run_trial  # noqa: E402
-from intent.training import smooth_trials  # noqa: E402
+from intent.recognizer import LeaderModel, onset_frame  # noqa: E402
+from intent.training import (  # noqa: E402
+    coupling_rows,
+    coupling_tracks,
+    movement_origin,
+    smooth_trials,
+)
 from sim.plot_dataset import LABEL_COLOURS  # noqa: E402
 from sim.recordings import Dataset  # noqa: E402
 
@@ -54,10 +62,7 @@ DS_PANELS = (((1, 2), "y (m)", "z (m)", "(b) z given y"),
              ((1, 4), "y (m)", "ydot (m/s)", "(c) ydot given y"),
              ((2, 5), "z (m)", "zdot (m/s)", "(d) zdot given z"))
 #: Coupling-GMM dimensions ``[proximity, height, x_F, y_F, z_F]`` of panels (a) and (b).
-COUPLING_PANELS = (((0, 3), "leader proximity to the handover point (m)", "follower y (m)",
-                    "(a) proximity: E[follower y | Psi]"),
-                   ((1, 4), "leader height z (m)", "follower z (m)",
-                    "(b) height: E[follower z | Psi]"))
+PROGRESS_LABEL = "leader progress to the handover point"
 #: Samples of the mean Psi path (onset to arrival, common phase).
 N_PHASE = 100
 #: Margin around the demonstrations, as a fraction of their range, in the axis limits.
@@ -151,13 +156,20 @@ def _mean_path(pieces) -> np.ndarray:
                               for column in piece.T], axis=1) for piece in pieces], axis=0)
 
 
-def _main_motions(model: HandoverModel, trials, wrist: str, attractor) -> list[np.ndarray]:
-    """Smoothed main motions as ``[x, xdot]`` rows ``(n_steps, 6)`` (m, m/s), each translated to
-    end on ``attractor (3,)``, as :func:`intent.training.train_handover_model` fits them."""
+def _main_motions(model: HandoverModel, trials, wrist: str, ds: SEDSParams,
+                  leader: LeaderModel | None = None) -> list[np.ndarray]:
+    """Smoothed main motions as ``[x, xdot]`` rows ``(n_steps, 6)`` (m, m/s) as
+    :func:`intent.training.train_handover_model` fits them: in ``leader``'s onset frame, or
+    translated to end on ``ds``'s attractor."""
     demos = []
     for track in smooth_trials(model.kalman, trials, wrist):
         span = slice(track.onset, track.arrival + 1)
-        positions = track.positions[span] - track.positions[track.arrival] + attractor
+        if leader is not None and leader.onset_reference is not None:
+            origin = movement_origin(track.positions, track.velocities, model.gate.moving_speed)
+            positions = onset_frame(track.positions[span], origin, leader.onset_reference,
+                                    leader.reach_m)
+        else:
+            positions = track.positions[span] - track.positions[track.arrival] + ds.attractor
         demos.append(np.hstack([positions, track.velocities[span]]))
     return demos
 
@@ -195,15 +207,17 @@ def _draw_ds_row(axes, ds: SEDSParams, demos, colour, who: str) -> None:
 
 def _leader_models_figure(model: HandoverModel, dataset: Dataset):
     handover = dataset.with_label("handover")
-    rows = [("leader handover", model.leader_handover.ds, handover, "leader", "handover"),
-            ("leader place", model.leader_place.ds, dataset.with_label("place"), "leader",
+    rows = [("leader handover", model.leader_handover, handover, "leader", "handover"),
+            ("leader place", model.leader_place, dataset.with_label("place"), "leader",
              "place"),
-            ("follower", model.cds.slave, _with_follower(handover), "follower", "handover")]
+            ("follower", LeaderModel(model.cds.slave), _with_follower(handover), "follower",
+             "handover")]
     rows = [row for row in rows if row[2]]
     figure, axes = plt.subplots(len(rows), 3, figsize=(14, 4.0 * len(rows)), squeeze=False,
                                 constrained_layout=True)
-    for row_axes, (who, ds, trials, wrist, label) in zip(axes, rows, strict=True):
-        demos = _main_motions(model, trials, wrist, ds.attractor)
+    for row_axes, (who, readout, trials, wrist, label) in zip(axes, rows, strict=True):
+        ds = readout.ds
+        demos = _main_motions(model, trials, wrist, ds, readout)
         _draw_ds_row(row_axes, ds, demos, LABEL_COLOURS[label], who)
     handles = [*_gmm_legend_handles("1-D GMR mean"),
                Line2D([], [], color=MEAN_COLOUR, lw=1.4, ls="-.",
@@ -218,44 +232,50 @@ def _coupling_rows(model: HandoverModel, trials) -> tuple[list[np.ndarray], np.n
 
     Returns
     -------
-    demos : list of ndarray, each (n_steps, 5)
-        ``[Psi(x_leader), x_follower]`` over each whole smoothed trial (m), as trained.
+    demos : list of ndarray, each (n_steps, 3)
+        ``[progress, speed, lambda]`` over each whole smoothed trial, as trained.
     psi_path : ndarray, shape (N_PHASE, 2)
         The leader's Psi from motion onset to arrival, resampled on a common phase and averaged
-        over the trials (m).
+        over the trials.
     """
     leaders = smooth_trials(model.kalman, trials, "leader")
-    followers = smooth_trials(model.kalman, trials, "follower")
-    demos, motions = [], []
-    for lead, fol in zip(leaders, followers, strict=True):
-        rows = np.hstack([model.cds.psi(lead.positions), fol.positions])
-        demos.append(rows[np.all(np.isfinite(rows), axis=1)])
-        motions.append(model.cds.psi(lead.positions[lead.onset:lead.arrival + 1]))
+    tracks = coupling_tracks(leaders, smooth_trials(model.kalman, trials, "follower"),
+                             model.gate.moving_speed)
+    demos = [coupling_rows(track, model.cds.phase, model.cds.offset) for track in tracks]
+    motions = [model.cds.phase(lead.positions, lead.velocities, track[3])[
+        lead.onset:lead.arrival + 1] for lead, track in zip(leaders, tracks, strict=True)]
     return demos, _mean_path(motions)
 
 
 def _coupling_figure(model: HandoverModel, dataset: Dataset):
     trials = _with_follower(dataset.with_label("handover"))
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4.6), constrained_layout=True)
+    figure, (phase_axis, fraction_axis) = plt.subplots(1, 2, figsize=(11, 4.6),
+                                                       constrained_layout=True)
     demos, psi_path = _coupling_rows(model, trials)
+    colour = LABEL_COLOURS["handover"]
+    _draw_demonstrations(phase_axis, demos, (0, 1), colour)
+    _draw_gmm(phase_axis, marginal_gmm(model.coupling_gmm, (0, 1)))
+    phase_axis.plot(psi_path[:, 0], psi_path[:, 1], color=MEAN_COLOUR, lw=1.4, ls="-.")
+    phase_axis.set(title="(a) Psi: the phase of the leader's reach", xlabel=PROGRESS_LABEL,
+                   ylabel="leader speed (m/s)")
+    _draw_demonstrations(fraction_axis, demos, (0, 2), colour)
+    _draw_gmm(fraction_axis, marginal_gmm(model.coupling_gmm, (0, 2)))
     mean, cov = gmr_predict(model.cds.coupling, psi_path)
-    out_idx = model.cds.coupling.out_idx.tolist()
-    for axis, (dims, xlabel, ylabel, title) in zip(axes, COUPLING_PANELS, strict=True):
-        _draw_demonstrations(axis, demos, dims, LABEL_COLOURS["handover"])
-        _draw_gmm(axis, marginal_gmm(model.coupling_gmm, dims))
-        out = out_idx.index(dims[1])
-        sd = np.sqrt(cov[:, out, out])
-        x = psi_path[:, dims[0]]
-        axis.fill_between(x, mean[:, out] - 2.0 * sd, mean[:, out] + 2.0 * sd,
-                          color=MEAN_COLOUR, alpha=0.12, lw=0)
-        axis.plot(x, mean[:, out], color=MEAN_COLOUR, lw=2.0)
-        axis.plot(x[0], mean[0, out], "o", color=MEAN_COLOUR, ms=5)
-        axis.set(title=f"{title} along the mean Psi path", xlabel=xlabel, ylabel=ylabel)
+    sd = np.sqrt(cov[:, 0, 0])
+    x = psi_path[:, 0]
+    fraction_axis.fill_between(x, mean[:, 0] - 2.0 * sd, mean[:, 0] + 2.0 * sd,
+                               color=MEAN_COLOUR, alpha=0.12, lw=0)
+    fraction_axis.plot(x, mean[:, 0], color=MEAN_COLOUR, lw=2.0)
+    fraction_axis.plot(x[0], mean[0, 0], "o", color=MEAN_COLOUR, ms=5)
+    fraction_axis.set(title="(b) E[lambda | Psi] along the mean Psi path", xlabel=PROGRESS_LABEL,
+                      ylabel="follower's fraction of the way to the leader's hand")
+    for axis in (phase_axis, fraction_axis):
         axis.grid(alpha=0.3)
-    handles = _gmm_legend_handles("GMR mean +- 2 sd (o: leader onset)")
+    handles = [*_gmm_legend_handles("GMR mean +- 2 sd (o: leader onset)"),
+               Line2D([], [], color=MEAN_COLOUR, lw=1.4, ls="-.", label="mean Psi path")]
     figure.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9)
-    figure.suptitle(f"coupling GMM (K={model.coupling_gmm.n_components}) over "
-                    f"{len(trials)} handover demonstrations")
+    figure.suptitle(f"meeting coupling GMM (K={model.coupling_gmm.n_components}) over "
+                    f"{len(trials)} handover demonstrations, alpha = {model.cds.alpha:g}")
     return figure
 
 

@@ -9,9 +9,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dynamics.cds import CoupledDS, Proximity, cds_step
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner
+from dynamics.meeting import LeaderPhase, MeetingDS, meeting_rollout
 from intent.recognizer import (
     LeaderModel,
     RecognizerConfig,
@@ -70,29 +70,25 @@ def test_evidence_offset_centres_the_evidence_between_the_actions(rng):
 
 
 def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
-    handover = np.array([0.0, 0.0, 1.0])
-    # Coupling: the farther the leader's hand from the handover point, the farther back the
-    # follower waits (joint over [proximity, follower x, y, z]).
-    means = np.array([[0.0, 0.0, 0.12, 1.0], [0.4, -0.15, 0.35, 0.8]])
-    cov = np.stack([np.diag([0.01, 0.001, 0.001, 0.001])] * 2)
-    cov[:, 0, 2] = cov[:, 2, 0] = 0.002
-    coupling = gmr_conditioner(GMMParams(np.array([0.5, 0.5]), means, cov), [0], [1, 2, 3])
-    cds = CoupledDS(linear_seds(handover), coupling, linear_seds(np.array([0.0, 0.12, 1.0])),
-                    Proximity(handover), alpha=1.0)
+    handover, offset = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.12, 0.0])
+    # Coupling: the follower's fraction of the way to the leader's hand grows with the leader's
+    # progress (joint over [progress, speed, lambda]).
+    cov = np.diag([0.1, 0.1, 0.1])
+    cov[0, 2] = cov[2, 0] = 0.09
+    coupling = gmr_conditioner(GMMParams(np.ones(1), np.array([[0.5, 0.3, 0.5]]), cov[None]),
+                               [0, 1], [2])
+    mds = MeetingDS(LeaderPhase(handover), coupling, linear_seds(np.zeros(3)), offset)
     t = np.arange(240) / 120.0
     s = np.clip(t / 1.5, 0.0, 1.0)[:, None]
-    leader = (1 - s) * np.array([0.2, -0.35, 0.8]) + s * handover
-    generating = dataclasses.replace(cds, alpha=3.0)
-    tracks = []
-    for start in ([-0.15, 0.35, 0.8], [-0.1, 0.4, 0.78]):
-        follower = np.empty((t.size, 3))
-        follower[0] = start
-        for i in range(t.size - 1):
-            follower[i + 1] = cds_step(generating, leader[i], follower[i], t[i + 1] - t[i]
-                                       ).slave_next
-        tracks.append((t, leader, follower))
+    origin = np.array([0.2, -0.35, 0.8])
+    leader = (1 - s) * origin + s * handover
+    velocities = np.gradient(leader, t, axis=0)
+    generating = dataclasses.replace(mds, alpha=3.0)
+    tracks = [(t, leader, velocities, origin,
+               meeting_rollout(generating, t, leader, velocities, origin, start))
+              for start in (np.array([-0.15, 0.35, 0.8]), np.array([-0.1, 0.4, 0.78]))]
     assert coupled_rollout_rmse(generating, *tracks[0]) == pytest.approx(0.0, abs=1e-12)
-    gain, scores = choose_coupling_gain(cds, tracks, gains=(1.0, 2.0, 3.0, 4.0))
+    gain, scores = choose_coupling_gain(mds, tracks, gains=(1.0, 2.0, 3.0, 4.0))
     assert gain == 3.0 and scores[1.0] > scores[2.0] > scores[3.0] < scores[4.0]
 
 

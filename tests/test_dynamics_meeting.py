@@ -1,0 +1,84 @@
+"""dynamics.meeting: the leader's phase, the follower's fraction, and convergence to the hand."""
+
+import numpy as np
+import pytest
+from _support import linear_seds
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from dynamics.gmm import GMMParams
+from dynamics.gmr import gmr_conditioner
+from dynamics.meeting import (
+    LeaderPhase,
+    MeetingDS,
+    meeting_desired,
+    meeting_fractions,
+    meeting_rollout,
+    meeting_step,
+)
+
+HANDOVER = np.array([0.0, 0.0, 1.0])
+OFFSET = np.array([0.0, 0.12, 0.0])
+points = arrays(np.float64, 3, elements=st.floats(-0.5, 0.5))
+
+
+def _meeting(fraction_mean=1.0, slope=0.0, alpha=2.0):
+    """A one-component coupling with ``E[lambda | progress, speed] = mean + slope (progress -
+    0.5)``."""
+    cov = np.diag([0.1, 0.1, 0.1])
+    cov[0, 2] = cov[2, 0] = slope * 0.1
+    gmm = GMMParams(np.ones(1), np.array([[0.5, 0.3, fraction_mean]]), cov[None])
+    return MeetingDS(LeaderPhase(HANDOVER), gmr_conditioner(gmm, [0, 1], [2]),
+                     linear_seds(np.zeros(3)), OFFSET, alpha=alpha)
+
+
+def test_leader_phase_is_progress_and_speed():
+    origin = np.array([0.2, -0.3, 0.8])
+    positions = np.stack([origin, 0.5 * (origin + HANDOVER), HANDOVER])
+    velocities = np.array([[0.0, 0.0, 0.0], [0.3, 0.4, 0.0], [0.0, 0.0, 0.1]])
+    np.testing.assert_allclose(LeaderPhase(HANDOVER)(positions, velocities, origin),
+                               [[0.0, 0.0], [0.5, 0.5], [1.0, 0.1]])
+
+
+@given(points, points, st.floats(-0.2, 1.2))
+def test_fractions_invert_the_desired_position(leader, start, fraction):
+    follower = start + fraction * (leader + OFFSET - start)
+    if np.linalg.norm(leader + OFFSET - start) > 1e-3:
+        np.testing.assert_allclose(
+            meeting_fractions(leader[None], follower[None], start, OFFSET), [fraction],
+            atol=1e-9)
+
+
+def test_batched_desired_equals_the_streaming_step(rng):
+    mds = _meeting(0.6, slope=0.8)
+    origin, start = np.array([0.2, -0.3, 0.8]), np.array([-0.2, 0.4, 0.8])
+    positions = origin + rng.uniform(0, 1, (20, 1)) * (HANDOVER - origin)
+    velocities = rng.normal(0, 0.3, (20, 3))
+    psi, desired = meeting_desired(mds, positions, velocities, origin, start)
+    for i in range(20):
+        step = meeting_step(mds, positions[i], velocities[i], origin, start, start, 0.01)
+        np.testing.assert_allclose(step.psi, psi[i], atol=1e-12)
+        np.testing.assert_allclose(step.desired, desired[i], atol=1e-12)
+    assert not np.allclose(desired[0], desired[1])
+
+
+@given(points, points)
+def test_the_follower_meets_the_leaders_hand_wherever_the_exchange_is(exchange, start):
+    # Once the leader has stopped and lambda is 1, the follower converges to hand + offset.
+    mds = _meeting(1.0)
+    leader = HANDOVER + exchange
+    t = np.arange(600) / 120.0
+    still = np.broadcast_to(leader, (t.size, 3))
+    path = meeting_rollout(mds, t, still, np.zeros((t.size, 3)), leader - 0.3, start)
+    np.testing.assert_allclose(path[-1], leader + OFFSET, atol=1e-3)
+
+
+def test_meeting_ds_checks_its_parts():
+    mds = _meeting()
+    with pytest.raises(ValueError, match="2 inputs to 1 output"):
+        MeetingDS(mds.phase, gmr_conditioner(GMMParams(np.ones(1), np.zeros((1, 3)),
+                                                       np.eye(3)[None]), [0], [1, 2]),
+                  mds.slave, OFFSET)
+    with pytest.raises(ValueError, match="alpha and beta must be > 0"):
+        MeetingDS(mds.phase, mds.coupling, mds.slave, OFFSET, alpha=0.0)
