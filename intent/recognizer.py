@@ -237,8 +237,7 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
     """Add one sample's evidence; returns the new state and the increment added to ``S``.
 
     The increment is ``evidence_scale * (clip(l_h - l_p) + evidence_offset)`` while ``moving``
-    and 0 otherwise,
-    less whatever would take ``S`` beyond ``[lower, upper]``.
+    and 0 otherwise, less whatever would take ``S`` beyond ``[lower, upper]``.
     Non-finite likelihoods (e.g. both underflowing far from every demonstration) add nothing.
     ``truncate`` (the caller's signal that the movement has ended) turns an ``undecided`` state
     into ``place``: a truncated test that is deliberately one-sided, because a robot reaching out

@@ -18,16 +18,20 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
 6. the meeting coupling (:mod:`dynamics.meeting`): the grip offset ``delta`` (mean follower
    minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach
    and the follower's fraction ``lambda`` of the way to the leader's hand, over the whole of
-   each handover trial, K by BIC, and the speed gain ``alpha`` from ``COUPLING_GAINS`` by the
-   RMSE of the coupled rollout against the recorded follower on the training handovers;
+   each handover trial (the leader causally filtered, as the live coupling sees it; the
+   follower smoothed), K by BIC, and the speed gain ``alpha``: the smallest of
+   ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE of the coupled
+   rollout against the recorded follower on the training handovers;
 7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
    each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
    tracks through the causal filter, as the live recognizer will see them. The covariance
    inflation of each readout is the grid value maximising the held-out log-likelihood of its
-   own action's samples; the evidence scale is ``1 / tau`` of the held-out evidence; the SPRT
-   thresholds follow from ``alpha`` and ``beta``; the evidence scale is chosen among
-   ``2^k / tau`` by replaying the SPRT on the held-out evidence (:func:`choose_evidence_scale`):
-   the fastest one whose held-out rate of placements taken for handovers stays at ``alpha``.
+   own action's samples; the evidence offset is the logistic calibration of the held-out
+   evidence (:func:`evidence_offset`); ``tau`` is the integrated autocorrelation time of the
+   held-out evidence; the SPRT thresholds follow from ``alpha`` and ``beta``; the evidence
+   scale is chosen among ``2^(k/2) / tau`` by replaying the SPRT on the held-out evidence
+   (:func:`choose_evidence_scale`): the one with the fewest missed handovers whose held-out
+   rate of placements taken for handovers stays at ``alpha``.
 """
 
 from __future__ import annotations
@@ -66,6 +70,8 @@ MOTION_FRACTION = 0.05
 INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 #: Candidate speed gains ``alpha`` of the coupled DS (the paper uses 1).
 COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
+#: The gain chosen is the smallest within this training RMSE (m) of the best.
+COUPLING_GAIN_TOLERANCE_M = 0.001
 
 
 @dataclass(frozen=True)
@@ -200,16 +206,18 @@ def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None, onset_refe
     return params, summary
 
 
-def coupling_tracks(leader: list[SmoothedTrack], follower: list[SmoothedTrack],
-                    moving_speed: float) -> list[tuple]:
-    """``[(t, leader positions, leader velocities, origin, follower positions)]`` of smoothed
-    handovers (finite rows only), the origin found as the gate finds it."""
+def coupling_tracks(trials, leaders, followers: list[SmoothedTrack], moving_speed: float
+                    ) -> list[tuple]:
+    """``[(t, leader positions, leader velocities, origin, follower positions)]`` of handover
+    ``trials``, from their leader tracks (anything with ``positions`` and ``velocities``, e.g.
+    :class:`intent.kalman.FilteredTrack`) and smoothed follower tracks; finite rows only, the
+    origin found as the gate finds it."""
     tracks = []
-    for lead, fol in zip(leader, follower, strict=True):
-        ok = np.all(np.isfinite(lead.positions), axis=1) & np.all(np.isfinite(fol.positions),
-                                                                  axis=1)
-        origin = movement_origin(lead.positions, lead.velocities, moving_speed)
-        tracks.append((lead.t[ok], lead.positions[ok], lead.velocities[ok], origin,
+    for trial, lead, fol in zip(trials, leaders, followers, strict=True):
+        ok = np.all(np.isfinite(lead.positions), axis=1) & np.all(
+            np.isfinite(lead.velocities), axis=1) & np.all(np.isfinite(fol.positions), axis=1)
+        origin = movement_origin(lead.positions[ok], lead.velocities[ok], moving_speed)
+        tracks.append((np.asarray(trial.t)[ok], lead.positions[ok], lead.velocities[ok], origin,
                        fol.positions[ok]))
     return tracks
 
@@ -230,19 +238,22 @@ def coupled_rollout_rmse(mds: MeetingDS, t, positions, velocities, origin, follo
     return float(np.sqrt(np.mean(np.sum((rollout - follower) ** 2, axis=1))))
 
 
-def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS) -> tuple[float, dict]:
-    """The speed gain ``alpha`` of the meeting coupling, from ``gains``, minimising the mean
+def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS,
+                         tolerance_m: float = COUPLING_GAIN_TOLERANCE_M) -> tuple[float, dict]:
+    """The speed gain ``alpha`` of the meeting coupling: the smallest of ``gains`` whose mean
     :func:`coupled_rollout_rmse` over ``tracks`` (``[(t, positions, velocities, origin,
-    follower)]``, smoothed training handovers); returns it and ``{alpha: mean RMSE (m)}``."""
+    follower)]``, the training handovers) is within ``tolerance_m`` of the best (a gentler
+    robot for no measurable loss); returns it and ``{alpha: mean RMSE (m)}``."""
     scores = {}
-    for gain in gains:
+    for gain in sorted(gains):
         candidate = dataclasses.replace(mds, alpha=float(gain))
         scores[float(gain)] = float(np.mean([coupled_rollout_rmse(candidate, *track)
                                              for track in tracks]))
-    return min(scores, key=scores.get), scores
+    best = min(scores.values())
+    return next(g for g, rmse in scores.items() if rmse <= best + tolerance_m), scores
 
 
-def _calibrate(trials, kalman: KalmanConfig, smoothed: list[SmoothedTrack], handover_k: int,
+def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k: int,
                place_k: int, options: TrainingOptions, rng, moving_speed: float,
                onset_reference: np.ndarray):
     """Held-out covariance inflations and evidence scale (see the module docstring)."""
@@ -262,12 +273,12 @@ def _calibrate(trials, kalman: KalmanConfig, smoothed: list[SmoothedTrack], hand
                                   onset_reference=onset_reference, moving_speed=moving_speed)
             models[label] = (params, fit["reach_m"])
         for i in test_idx:
-            filtered = filter_track(kalman, trials[i].t, trials[i].leader)
-            origin = movement_origin(filtered.positions, filtered.velocities, moving_speed)
-            moving = (np.linalg.norm(filtered.velocities, axis=1) > moving_speed) & np.array(
-                [event == "update" for event in filtered.events])
-            held_out[trials[i].label].append((filtered.positions[moving],
-                                               filtered.velocities[moving], origin, models))
+            track = filtered[i]
+            origin = movement_origin(track.positions, track.velocities, moving_speed)
+            moving = (np.linalg.norm(track.velocities, axis=1) > moving_speed) & np.array(
+                [event == "update" for event in track.events])
+            held_out[trials[i].label].append((track.positions[moving], track.velocities[moving],
+                                               origin, models))
     best = {}
     for label in ("handover", "place"):
         scores = []
@@ -343,15 +354,16 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
 
 
 def choose_evidence_scale(evidence, tau: float, upper: float, lower: float, alpha: float,
-                          steps: int = 5) -> tuple[float, list[dict]]:
-    """The evidence scale, from the candidates ``2^k / tau`` (``k = 0 .. steps-1``, at most 1).
+                          steps: int = 9) -> tuple[float, list[dict]]:
+    """The evidence scale, from the candidates ``2^(k/2) / tau`` (``k = 0 .. steps-1``, at most
+    1: half-octave steps up to 16 / tau).
 
     ``1 / tau`` makes ``S`` an honest log-likelihood ratio for correlated samples but decides
     late; larger scales decide earlier and risk more errors. The chosen scale is, among the
     candidates whose held-out rate of placements taken for handovers is at most ``alpha``, the
     one with the fewest missed handovers, the largest on ties; ``1 / tau`` when none is.
     """
-    trials = [held_out_sprt(evidence, min(2.0 ** k / tau, 1.0), upper, lower)
+    trials = [held_out_sprt(evidence, min(2.0 ** (k / 2) / tau, 1.0), upper, lower)
               for k in range(steps)]
     feasible = [t for t in trials if t["false_handover"] <= alpha]
     if not feasible:
@@ -413,8 +425,14 @@ def train_handover_model(trials, rng: np.random.Generator,
     follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
     report("follower DS")
     phase = LeaderPhase(leader_h.attractor)
+    # The coupling learns from the causally filtered leader, as it will see it live (the
+    # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
+    filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
+    causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
+    handover_tracks = coupling_tracks(with_follower,
+                                      [causal[tr.trial_id] for tr in with_follower],
+                                      follower_tracks, moving_speed)
     leaders = [by_id[tr.trial_id] for tr in with_follower]
-    handover_tracks = coupling_tracks(leaders, follower_tracks, moving_speed)
     offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
                       for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
     data = np.vstack([coupling_rows(track, phase, offset)[::3] for track in handover_tracks])
@@ -437,7 +455,7 @@ def train_handover_model(trials, rng: np.random.Generator,
         f"{g:g}": rmse for g, rmse in gain_scores.items()}
     report("coupling gain")
     inflate_h, inflate_p, tau, evidence, calib = _calibrate(
-        trials, kalman, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
+        trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
         moving_speed, onset_reference)
     report("calibration on held-out subjects")
     upper, lower = sprt_thresholds(options.alpha, options.beta)

@@ -39,6 +39,7 @@ from dynamics.gmm import GMMParams  # noqa: E402
 from dynamics.gmr import gmr_conditioner, gmr_mean, gmr_predict  # noqa: E402
 from dynamics.seds import SEDSParams, seds_velocity  # noqa: E402
 from intent.bundle import HandoverModel  # noqa: E402
+from intent.kalman import filter_track  # noqa: E402
 from intent.pipeline import run_trial  # noqa: E402
 from intent.recognizer import LeaderModel, onset_frame  # noqa: E402
 from intent.training import (  # noqa: E402
@@ -233,17 +234,21 @@ def _coupling_rows(model: HandoverModel, trials) -> tuple[list[np.ndarray], np.n
     Returns
     -------
     demos : list of ndarray, each (n_steps, 3)
-        ``[progress, speed, lambda]`` over each whole smoothed trial, as trained.
+        ``[progress, speed, lambda]`` over each whole trial (causally filtered leader, smoothed
+        follower), as trained.
     psi_path : ndarray, shape (N_PHASE, 2)
         The leader's Psi from motion onset to arrival, resampled on a common phase and averaged
         over the trials.
     """
-    leaders = smooth_trials(model.kalman, trials, "leader")
-    tracks = coupling_tracks(leaders, smooth_trials(model.kalman, trials, "follower"),
+    leaders = [filter_track(model.kalman, trial.t, trial.leader) for trial in trials]
+    tracks = coupling_tracks(trials, leaders, smooth_trials(model.kalman, trials, "follower"),
                              model.gate.moving_speed)
     demos = [coupling_rows(track, model.cds.phase, model.cds.offset) for track in tracks]
-    motions = [model.cds.phase(lead.positions, lead.velocities, track[3])[
-        lead.onset:lead.arrival + 1] for lead, track in zip(leaders, tracks, strict=True)]
+    motions = []
+    for trial, (t, positions, velocities, origin, _), smooth in zip(
+            trials, tracks, smooth_trials(model.kalman, trials, "leader"), strict=True):
+        span = slice(*np.searchsorted(t, trial.t[[smooth.onset, smooth.arrival]]))
+        motions.append(model.cds.phase(positions[span], velocities[span], origin))
     return demos, _mean_path(motions)
 
 

@@ -19,8 +19,15 @@ from intent.recognizer import (
     leader_log_likelihood,
     onset_frame,
     recognizer_step,
+    sprt_thresholds,
 )
-from intent.training import choose_coupling_gain, coupled_rollout_rmse, evidence_offset
+from intent.training import (
+    choose_coupling_gain,
+    choose_evidence_scale,
+    coupled_rollout_rmse,
+    evidence_offset,
+    held_out_sprt,
+)
 
 points = arrays(np.float64, 3, elements=st.floats(-1.0, 1.0))
 
@@ -90,6 +97,10 @@ def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
     assert coupled_rollout_rmse(generating, *tracks[0]) == pytest.approx(0.0, abs=1e-12)
     gain, scores = choose_coupling_gain(mds, tracks, gains=(1.0, 2.0, 3.0, 4.0))
     assert gain == 3.0 and scores[1.0] > scores[2.0] > scores[3.0] < scores[4.0]
+    # Within the tolerance the gentlest gain wins.
+    gentle, _ = choose_coupling_gain(mds, tracks, gains=(4.0, 3.0, 2.0),
+                                     tolerance_m=scores[2.0] + 1e-9)
+    assert gentle == 2.0
 
 
 def test_recognizer_adds_the_offset_to_the_clipped_evidence():
@@ -99,3 +110,20 @@ def test_recognizer_adds_the_offset_to_the_clipped_evidence():
     assert increment == pytest.approx(0.5 * (2.0 - 1.0))
     with pytest.raises(ValueError, match="evidence_offset"):
         RecognizerConfig(0.5, 2.0, 3.0, -3.0, 0.1, evidence_offset=2.5)
+
+
+def test_evidence_scale_is_the_fastest_that_keeps_placements_safe():
+    # A placement that looks like a handover for 10 samples, then clearly is not; handovers
+    # give steady evidence. Scales from 0.23 up engage on the placement; below 0.092 the
+    # handovers never reach the threshold: the half-octave candidates 0.1, 0.14 and 0.2 are
+    # safe and complete, and the largest of them is chosen.
+    upper, lower = sprt_thresholds(0.01, 0.02)
+    place = np.concatenate([np.full(10, 2.0), np.full(40, -1.0)])
+    evidence = [("place", place)] * 3 + [("handover", np.full(50, 1.0))] * 3
+    scale, replays = choose_evidence_scale(evidence, tau=20.0, upper=upper, lower=lower,
+                                           alpha=0.01)
+    assert scale == pytest.approx(0.2)
+    assert [r["scale"] for r in replays] == pytest.approx([2 ** (k / 2) / 20 for k in range(9)])
+    unsafe = held_out_sprt(evidence, 0.25, upper, lower)
+    assert unsafe["false_handover"] == 1.0 and unsafe["missed_handover"] == 0.0
+
