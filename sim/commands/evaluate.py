@@ -60,10 +60,11 @@ def run(args) -> int:
         results.append(evaluate_trial(model, trial))
         progress.step(trial.trial_id)
     summary = summarise_evaluation(results)
-    print(f"{'trial':<16}{'label':<10}{'decision':<11}{'t (s)':>9}{'fraction':>9}"
+    width = max(16, *(len(trial.trial_id) + 2 for trial in dataset.trials))
+    print(f"{'trial':<{width}}{'label':<10}{'decision':<11}{'t (s)':>9}{'fraction':>9}"
           f"{'RMSE m':>8}{'coupling-only':>14}{'arrival s':>10}")
     for r in (result.json for result in results):
-        print(f"{r['trial_id']:<16}{r['label']:<10}{r['decision']:<11}"
+        print(f"{r['trial_id']:<{width}}{r['label']:<10}{r['decision']:<11}"
               f"{_fmt(r['decision_time'], '.3f'):>9}{_fmt(r['decision_fraction']):>9}"
               f"{_fmt(r['coupling_rmse_m'], '.3f'):>8}{_fmt(r['coupling_only_rmse_m'], '.3f'):>14}"
               f"{_fmt(r['arrival_time_difference_s']):>10}")

@@ -27,6 +27,8 @@ def register(subparsers) -> None:
 
 def print_summary(summary: dict) -> None:
     """The training summary as a table (what ``resonance train`` and the demo print)."""
+    import numpy as np
+
     print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'fit s':>8}")
     for name, m in summary["models"].items():
         objective = m.get("objective", m.get("log_likelihood"))
@@ -37,9 +39,14 @@ def print_summary(summary: dict) -> None:
     print(f"Kalman: accel_sd {k['accel_sd']:.3g} m/s^2/sqrt(s), measurement_sd "
           f"{1e3 * k['measurement_sd']:.2f} mm")
     print(f"recognizer: tau {c['tau']:.1f} samples, evidence scale {c['evidence_scale']:.3f}, "
-          f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
-          f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
-          f"moving above {c['moving_speed']:.3f} m/s")
+          f"offset {c['evidence_offset']:+.2f} nats, covariance inflation handover "
+          f"{c['handover_covariance_inflation']:g} / place {c['place_covariance_inflation']:g}, "
+          f"thresholds {c['lower']:.2f} / {c['upper']:.2f}, moving above "
+          f"{c['moving_speed']:.3f} m/s")
+    coupling = summary["models"]["coupling"]
+    rmse = coupling["training_rmse_by_alpha"][f"{coupling['alpha']:g}"]
+    print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, alpha "
+          f"{coupling['alpha']:g} (rollout RMSE on the training handovers {100 * rmse:.1f} cm)")
     print(f"(objective: SEDS objective value in scaled units, or the coupling GMM's total "
           f"log-likelihood; trained in {summary['total_s']:.0f} s)")
 
