@@ -126,8 +126,8 @@ def save_handover_model(path, model: HandoverModel) -> Path:
         "max_command_speed": model.max_command_speed,
         "frames": {"world": "the dataset's capture frame: z up, +y from leader toward follower",
                    "ds": "each DS works on x - x* of its own attractor",
-                   "onset": "leader DS read x - origin + onset_reference, origin = where the "
-                            "movement began"},
+                   "onset": "leader DS read x - (1 - w) (origin - onset_reference), origin = "
+                            "where the movement began, w = min(|x - origin| / reach_m, 1)"},
         "provenance": dict(model.provenance),
     }
     return write_model(path, KIND, arrays, meta)

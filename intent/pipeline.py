@@ -70,7 +70,7 @@ class StepRecord:
     innovation : (3,)             measurement minus prediction
     mahalanobis2 : float          squared Mahalanobis distance of the innovation
     log_lik_handover, log_lik_place : float   per-sample log p(v | x') under each leader DS
-                                  (onset frame: x' = x - origin + o_ref)
+                                  (x' in the onset frame, recognizer.onset_frame)
     llr_increment, llr : float    evidence added this step, accumulated evidence S
     decision : str                undecided / handover / place
     gate_phase : str              idle / observing / handover / place

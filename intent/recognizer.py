@@ -76,7 +76,7 @@ class LeaderModel:
     ----------
     ds : SEDSParams
         The action's DS (onset frame, or world frame without ``onset_reference``; attractor =
-        the action's mean end point).
+        the mean of the action's end points read in that frame).
     covariance_inflation : float
         ``c_a`` multiplying every velocity covariance ``E_k`` of the joint GMM (>= 1 after
         calibration; 1 = the training residuals).

@@ -62,7 +62,7 @@ SPEED_COLOUR = "grey"
 DS_PANELS = (((1, 2), "y (m)", "z (m)", "(b) z given y"),
              ((1, 4), "y (m)", "ydot (m/s)", "(c) ydot given y"),
              ((2, 5), "z (m)", "zdot (m/s)", "(d) zdot given z"))
-#: Coupling-GMM dimensions ``[proximity, height, x_F, y_F, z_F]`` of panels (a) and (b).
+#: Axis name of the first coupling input.
 PROGRESS_LABEL = "leader progress to the handover point"
 #: Samples of the mean Psi path (onset to arrival, common phase).
 N_PHASE = 100
