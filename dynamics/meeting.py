@@ -30,8 +30,9 @@ from ._checks import as_vector, readonly
 from .gmr import GMRConditioner, gmr_mean, gmr_mean_one
 from .seds import SEDSParams, seds_velocity_one
 
-__all__ = ["LeaderPhase", "MeetingDS", "meeting_fractions", "meeting_desired", "meeting_step",
-           "MeetingStep", "meeting_rollout"]
+__all__ = ["LeaderPhase", "MeetingDS", "meeting_fractions", "meeting_desired",
+           "meeting_desired_one", "meeting_command", "meeting_step", "MeetingStep",
+           "meeting_rollout"]
 
 #: Progress is measured against at least this origin-to-handover-point distance (m), so that a
 #: movement beginning at the handover point does not divide by zero.
@@ -124,19 +125,30 @@ class MeetingStep:
     slave_next: np.ndarray
 
 
-def meeting_step(mds: MeetingDS, position, velocity, origin, follower_start, x_slave,
-                 dt: float) -> MeetingStep:
-    """Advance the follower hand ``x_slave (3,)`` by ``dt`` (s) given the observed leader
-    ``position, velocity (3,)``, its movement's ``origin`` and ``follower_start`` (m, m/s)."""
+def meeting_desired_one(mds: MeetingDS, position, velocity, origin, follower_start
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Single-query :func:`meeting_desired`: ``Psi (2,)`` and ``x_F^d (3,)`` for one leader
+    ``position, velocity (3,)`` (the live loop's path)."""
     position = np.asarray(position, dtype=float)
     psi = mds.phase(position[None, :], np.asarray(velocity, float)[None, :], origin)[0]
     fraction = float(gmr_mean_one(mds.coupling, psi)[0])
     start = np.asarray(follower_start, dtype=float)
-    desired = start + fraction * (position + mds.offset - start)
-    x_slave = np.asarray(x_slave, dtype=float)
-    command = mds.alpha * seds_velocity_one(mds.slave, mds.beta * (x_slave - desired)
-                                            + mds.slave.attractor)
-    return MeetingStep(psi, desired, command, x_slave + dt * command)
+    return psi, start + fraction * (position + mds.offset - start)
+
+
+def meeting_command(mds: MeetingDS, x_slave, desired) -> np.ndarray:
+    """The follower velocity ``alpha f_F(beta (x_F - x_F^d))`` ``(3,)`` (m/s) at ``x_slave``."""
+    error = mds.beta * (np.asarray(x_slave, dtype=float) - desired) + mds.slave.attractor
+    return mds.alpha * seds_velocity_one(mds.slave, error)
+
+
+def meeting_step(mds: MeetingDS, position, velocity, origin, follower_start, x_slave,
+                 dt: float) -> MeetingStep:
+    """Advance the follower hand ``x_slave (3,)`` by ``dt`` (s) given the observed leader
+    ``position, velocity (3,)``, its movement's ``origin`` and ``follower_start`` (m, m/s)."""
+    psi, desired = meeting_desired_one(mds, position, velocity, origin, follower_start)
+    command = meeting_command(mds, x_slave, desired)
+    return MeetingStep(psi, desired, command, np.asarray(x_slave, dtype=float) + dt * command)
 
 
 def meeting_rollout(mds: MeetingDS, t, positions, velocities, origin, follower_start

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynamics.meeting import meeting_step
+from dynamics.meeting import meeting_command, meeting_desired_one
 
 from .bundle import HandoverModel
 from .gate import GateState, gate_initial_state, gate_step
@@ -144,11 +144,11 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                             time_since)
     if reset or gate.phase == "idle":
         recognizer = recognizer_initial_state()
-    coupled = meeting_step(model.cds, position, velocity,
-                           gate.origin if gate.phase != "idle" else position, follower_start,
-                           follower, 0.0)
+    psi, desired = meeting_desired_one(model.cds, position, velocity,
+                                       gate.origin if gate.phase != "idle" else position,
+                                       follower_start)
     if gate.engaged:
-        command = coupled.velocity
+        command = meeting_command(model.cds, follower, desired)
         norm = float(np.linalg.norm(command))
         if not np.isfinite(norm):
             command = _ZERO3
@@ -158,7 +158,7 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
         command = _ZERO3
     record = StepRecord(t, raw, position, velocity, kout.event, innovation, kout.mahalanobis2,
                         ll_h, ll_p, increment, recognizer.llr, recognizer.decision, gate.phase,
-                        gate.engaged, coupled.psi, coupled.desired, command)
+                        gate.engaged, psi, desired, command)
     return PipelineState(kalman, recognizer, gate, last_t, follower_start), record
 
 
