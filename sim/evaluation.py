@@ -120,9 +120,23 @@ def _quartiles(values) -> list | None:
     return [float(q) for q in np.percentile(values, [25, 50, 75])] if values else None
 
 
+def _rates(records: list[dict]) -> dict:
+    """Accuracy, false-handover and missed-handover rates of some trial records (None where a
+    rate has no trials)."""
+    place = [r for r in records if r["label"] == "place"]
+    handover = [r for r in records if r["label"] == "handover"]
+    return {"trials": len(records),
+            "accuracy": float(np.mean([r["decision"] == r["label"] for r in records])),
+            "false_handover_rate": (float(np.mean([r["decision"] == "handover" for r in place]))
+                                    if place else None),
+            "missed_handover_rate": (float(np.mean([r["decision"] != "handover"
+                                                    for r in handover])) if handover else None)}
+
+
 def summarise_evaluation(results: list[TrialResult]) -> dict:
     """The ``--json`` ``summary``: accuracy, false handovers, decision-fraction quartiles,
-    coupling RMSE, and accuracy by observed fraction for ours and the baseline."""
+    coupling RMSE, accuracy by observed fraction for ours and the baseline, and the rates per
+    subject."""
     records = [r.json for r in results]
     place = [r for r in records if r["label"] == "place"]
     handover = [r for r in records if r["label"] == "handover"]
@@ -135,14 +149,15 @@ def summarise_evaluation(results: list[TrialResult]) -> dict:
         return {str(f): float(np.mean([getattr(r, key)[f] == r.json["label"] for r in results]))
                 for f in FRACTIONS}
 
+    overall = _rates(records)
     return {
         "trials": len(records), "handover": len(handover), "place": len(place),
-        "accuracy": float(np.mean([r["decision"] == r["label"] for r in records])),
-        "false_handover_rate": (float(np.mean([r["decision"] == "handover" for r in place]))
-                                if place else None),
+        "accuracy": overall["accuracy"],
+        "false_handover_rate": overall["false_handover_rate"],
         "engaged_on_place": int(sum(r["engaged"] for r in place)),
-        "missed_handover_rate": (float(np.mean([r["decision"] != "handover" for r in handover]))
-                                 if handover else None),
+        "missed_handover_rate": overall["missed_handover_rate"],
+        "by_subject": {subject: _rates([r for r in records if r["subject"] == subject])
+                       for subject in sorted({r["subject"] for r in records})},
         "undecided": int(sum(r["decision"] == "undecided" for r in records)),
         "decision_fraction_quartiles": _quartiles([r["decision_fraction"] for r in records]),
         "coupling_rmse_m": {"median": float(np.median(rmse)), "mean": float(np.mean(rmse))}

@@ -54,6 +54,7 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
     summary = result["summary"]
     assert set(summary["accuracy_by_fraction"]) == {"ours", "nearest_end_point"}
     assert 0.0 <= summary["accuracy"] <= 1.0
+    assert summary["by_subject"]["dyad03"]["accuracy"] == summary["accuracy"]
     assert "nearest_end_point" in capsys.readouterr().out
 
 

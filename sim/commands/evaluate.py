@@ -36,6 +36,13 @@ def print_summary(s: dict) -> None:
         print(f"coupling RMSE median {s['coupling_rmse_m']['median']:.3f} m (gated), "
               f"{s['coupling_only_rmse_m']['median']:.3f} m (coupling engaged throughout); "
               f"arrival-time difference median {s['arrival_time_difference_s']['median']:+.2f} s")
+    if len(s["by_subject"]) > 1:
+        print(f"\n{'subject':<22}{'trials':>7}{'correct':>9}{'false handover':>16}"
+              f"{'missed handover':>17}")
+        for subject, r in s["by_subject"].items():
+            print(f"{subject:<22}{r['trials']:>7}{r['accuracy']:>9.2f}"
+                  f"{_fmt(r['false_handover_rate'], '.2f'):>16}"
+                  f"{_fmt(r['missed_handover_rate'], '.2f'):>17}")
     print(f"\n{'observed':<22}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
     for name, row in s["accuracy_by_fraction"].items():
         print(f"{name:<22}" + "".join(f"{row[str(f)]:>6.2f}" for f in FRACTIONS))
