@@ -4,19 +4,26 @@ The paper's coupling (:mod:`dynamics.cds`) learns where the follower's hand is, 
 as a function of where the leader's hand is. That map also learns the training partners' seats:
 a follower who sits 8 cm further back, or a handover 4 cm off the mean point, is pulled toward
 the training follower's path. Here the coupling GMM learns only *how far along* its reach the
-follower is, as a function of the leader's phase, and the geometry comes from the two hands:
+follower is, and how far its path rises above the straight line, as a function of the leader's
+phase, and the geometry comes from the two hands:
 
     Psi(x_L, xd_L, o)  = [1 - |x_L - h| / |o - h|,  |xd_L|]        (progress, speed)
-    lambda             = E[lambda | Psi]                            (GMR, 2 -> 1)
-    x_F^d              = x_F0 + lambda (x_L + delta - x_F0)
+    [lambda, mu]       = E[lambda, mu | Psi]                        (GMR, 2 -> 2)
+    c                  = x_L + delta - x_F0                         (the meeting line)
+    x_F^d              = x_F0 + lambda c + mu |c| u_c
     xd_F               = alpha f_F(beta (x_F - x_F^d))              (as the paper's eq. 4)
 
 with ``h`` the handover point, ``o`` where the leader's movement began, ``x_F0`` where the
-follower's hand was then, and ``delta`` the mean offset of the follower's hand from the
-leader's at the exchange (the grip: both hold the same object). Progress is 0 at the origin and
-1 at the handover point; the speed tells the accelerating from the decelerating half of the
-reach, so ``(progress, speed)`` is the phase of the leader's reach whatever its length. Once the
-leader stops, ``lambda -> 1`` and the follower converges to the leader's hand plus ``delta``,
+follower's hand was then, ``delta`` the mean offset of the follower's hand from the leader's at
+the exchange (the grip: both hold the same object) and ``u_c`` the unit vector of world up
+(+z) made orthogonal to ``c``. Progress is 0 at the origin and 1 at the handover point; the
+speed tells the accelerating from the decelerating half of the reach, so ``(progress, speed)``
+is the phase of the leader's reach whatever its length. ``lambda`` is the follower's fraction
+of the way along the meeting line and ``mu`` its rise above it, both in units of ``|c|``: a
+reaching hand lifts off the table and heads for where the exchange will be, above the
+leader's hand early in its reach (on the shipped dataset's held-out dyads the rise alone
+lowers the coupling RMSE from 3.2 to 2.7 cm on dyad07/08). Once the leader stops,
+``lambda -> 1`` and ``mu -> 0``: the follower converges to the leader's hand plus ``delta``,
 wherever the exchange happens.
 """
 
@@ -30,13 +37,15 @@ from ._checks import as_vector, readonly
 from .gmr import GMRConditioner, gmr_mean, gmr_mean_one
 from .seds import SEDSParams, seds_velocity_one
 
-__all__ = ["LeaderPhase", "MeetingDS", "meeting_fractions", "meeting_desired",
+__all__ = ["LeaderPhase", "MeetingDS", "meeting_line", "meeting_fractions", "meeting_desired",
            "meeting_desired_one", "meeting_command", "meeting_step", "MeetingStep",
            "meeting_rollout"]
 
 #: Progress is measured against at least this origin-to-handover-point distance (m), so that a
 #: movement beginning at the handover point does not divide by zero.
 MIN_REACH_M = 0.05
+#: World up, the direction the follower's path rises in (DESIGN.md: z up).
+UP = readonly(np.array([0.0, 0.0, 1.0]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,7 +76,7 @@ class MeetingDS:
     ----------
     phase : LeaderPhase
     coupling : GMRConditioner
-        ``E[lambda | Psi]``: 2 inputs, 1 output.
+        ``E[lambda, mu | Psi]``: 2 inputs, 2 outputs.
     slave : SEDSParams
         Follower DS over 3 dimensions; only its shape (in its attractor frame) is used.
     offset : ndarray, shape (3,)
@@ -85,8 +94,8 @@ class MeetingDS:
 
     def __post_init__(self):
         object.__setattr__(self, "offset", readonly(as_vector("offset", self.offset, 3)))
-        if self.coupling.n_in != 2 or self.coupling.n_out != 1:
-            raise ValueError(f"the meeting coupling maps 2 inputs to 1 output, got "
+        if self.coupling.n_in != 2 or self.coupling.n_out != 2:
+            raise ValueError(f"the meeting coupling maps 2 inputs to 2 outputs, got "
                              f"{self.coupling.n_in} -> {self.coupling.n_out}")
         if self.slave.n_dims != 3:
             raise ValueError(f"the follower DS must be 3-D, got {self.slave.n_dims}")
@@ -94,14 +103,36 @@ class MeetingDS:
             raise ValueError(f"alpha and beta must be > 0, got {self.alpha}, {self.beta}")
 
 
+def meeting_line(leader, follower_start, offset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The meeting line ``c = x_L + offset - x_F0`` ``(n, 3)`` (m) for leader positions ``leader
+    (n, 3)``, its length ``(n,)`` and ``u_c (n, 3)``: world up (+z) made orthogonal to ``c``,
+    unit length (zero where ``c`` is vertical)."""
+    line = (np.atleast_2d(np.asarray(leader, dtype=float)) + np.asarray(offset, dtype=float)
+            - np.asarray(follower_start, dtype=float))
+    length = np.linalg.norm(line, axis=1)
+    along = line / np.maximum(length, 1e-12)[:, None]
+    up = UP - along[:, 2:3] * along
+    norm = np.linalg.norm(up, axis=1)
+    up = np.where((norm > 1e-9)[:, None], up / np.maximum(norm, 1e-12)[:, None], 0.0)
+    return line, length, up
+
+
 def meeting_fractions(leader, follower, follower_start, offset) -> np.ndarray:
-    """Training targets: how far along ``follower (n, 3)`` is from ``follower_start (3,)``
-    toward the leader's hand plus ``offset``, ``leader (n, 3)`` (all m): ``(n,)``, the
-    projection ``(x_F - x_F0) . (m - x_F0) / |m - x_F0|^2`` with ``m = x_L + offset``."""
-    start = np.asarray(follower_start, dtype=float)
-    towards = np.asarray(leader, dtype=float) + np.asarray(offset, dtype=float) - start
-    along = np.sum((np.asarray(follower, dtype=float) - start) * towards, axis=1)
-    return along / np.maximum(np.sum(towards * towards, axis=1), 1e-12)
+    """Training targets ``(n, 2)``: ``[lambda, mu]`` of ``follower (n, 3)`` on the meeting line
+    from ``follower_start (3,)`` to the leader's hand ``leader (n, 3)`` plus ``offset`` (all m):
+    ``lambda = (x_F - x_F0) . c / |c|^2``, ``mu = (x_F - x_F0) . u_c / |c|``
+    (:func:`meeting_line`)."""
+    line, length, up = meeting_line(leader, follower_start, offset)
+    moved = np.atleast_2d(np.asarray(follower, dtype=float)) - np.asarray(follower_start, float)
+    scale = np.maximum(length, 1e-6)
+    return np.column_stack([np.sum(moved * line, axis=1) / scale ** 2,
+                            np.sum(moved * up, axis=1) / scale])
+
+
+def _desired(fractions, line, length, up, follower_start) -> np.ndarray:
+    """``x_F^d = x_F0 + lambda c + mu |c| u_c`` ``(n, 3)`` from ``fractions (n, 2)``."""
+    return (np.asarray(follower_start, dtype=float) + fractions[:, :1] * line
+            + (fractions[:, 1] * length)[:, None] * up)
 
 
 def meeting_desired(mds: MeetingDS, positions, velocities, origin, follower_start
@@ -109,9 +140,9 @@ def meeting_desired(mds: MeetingDS, positions, velocities, origin, follower_star
     """Batched ``Psi (n, 2)`` and ``x_F^d (n, 3)`` along a leader movement ``positions,
     velocities (n, 3)`` that began at ``origin (3,)`` with the follower at ``follower_start``."""
     psi = mds.phase(positions, velocities, origin)
-    fraction = gmr_mean(mds.coupling, psi)
-    start = np.asarray(follower_start, dtype=float)
-    return psi, start + fraction * (np.asarray(positions, float) + mds.offset - start)
+    fractions = gmr_mean(mds.coupling, psi)
+    return psi, _desired(fractions, *meeting_line(positions, follower_start, mds.offset),
+                         follower_start)
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,9 +162,9 @@ def meeting_desired_one(mds: MeetingDS, position, velocity, origin, follower_sta
     ``position, velocity (3,)`` (the live loop's path)."""
     position = np.asarray(position, dtype=float)
     psi = mds.phase(position[None, :], np.asarray(velocity, float)[None, :], origin)[0]
-    fraction = float(gmr_mean_one(mds.coupling, psi)[0])
-    start = np.asarray(follower_start, dtype=float)
-    return psi, start + fraction * (position + mds.offset - start)
+    fractions = gmr_mean_one(mds.coupling, psi)[None, :]
+    return psi, _desired(fractions, *meeting_line(position, follower_start, mds.offset),
+                         follower_start)[0]
 
 
 def meeting_command(mds: MeetingDS, x_slave, desired) -> np.ndarray:

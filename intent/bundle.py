@@ -2,9 +2,9 @@
 
 A :class:`HandoverModel` holds the Kalman filter's noise model, the two leader DS (handover and
 place) with their calibrated likelihood readouts, the meeting coupling (:mod:`dynamics.meeting`:
-coupling GMM over ``[Psi, lambda]`` with ``Psi = [progress, speed]`` of the leader's reach, read
-out by GMR, and the follower DS), the recognizer and gate settings, the command limit and the
-provenance. It is saved as one model file of kind
+coupling GMM over ``[Psi, lambda, mu]`` with ``Psi = [progress, speed]`` of the leader's
+reach, read out by GMR, and the follower DS), the recognizer and gate settings, the command
+limit and the provenance. It is saved as one model file of kind
 ``handover-model`` (see :mod:`dynamics.modelfile`), and exported to the text layout of EPFL's
 C++ ``coupled-dynamical-systems`` package by :func:`cds_text_files`.
 """
@@ -54,7 +54,7 @@ class HandoverModel:
     cds : MeetingDS
         The meeting coupling about the handover point, with the follower DS.
     coupling_gmm : GMMParams
-        The joint coupling GMM over ``[progress, speed, lambda]`` that ``cds.coupling``
+        The joint coupling GMM over ``[progress, speed, lambda, mu]`` that ``cds.coupling``
         conditions.
     recognizer : RecognizerConfig
     gate : GateConfig
@@ -149,7 +149,7 @@ def load_handover_model(path) -> HandoverModel:
     coupling_gmm = gmm_from_arrays(arrays, "coupling", path)
     coupling = _table(header, "coupling", path)
     likelihood = _table(header, "likelihood", path)
-    if coupling.get("kind") != "meeting":
+    if coupling.get("kind") != "meeting" or len(coupling.get("out_idx", ())) != 2:
         raise ModelFileError(path, "its coupling is not the meeting coupling (a model from an "
                                    "earlier motor-resonance): retrain it with resonance train")
     try:
@@ -191,17 +191,19 @@ def cds_text_files(model: HandoverModel) -> dict[str, str]:
 
     ``masterGMM.txt`` and ``slaveGMM.txt`` are the joint GMMs over ``[x - x*, xdot]`` (6-D) of
     the leader-handover and follower DS; ``cplGMM.txt`` is the meeting coupling's GMM over
-    ``[progress, speed, lambda]`` (see :mod:`dynamics.meeting`: EPFL's code reads it as a
-    2-input coupling whose output is the follower's fraction of the way to the leader's hand,
-    not a position); ``frames.json`` gives the attractors, the coupling and alpha/beta.
+    ``[progress, speed, lambda, mu]`` (see :mod:`dynamics.meeting`: EPFL's code reads it as a
+    2-input coupling whose outputs are the follower's fraction of the way to the leader's hand
+    and its rise above that line, not a position); ``frames.json`` gives the attractors, the
+    coupling and alpha/beta.
     """
     frames = {"master_attractor_m": model.handover_point.tolist(),
               "slave_attractor_m": model.cds.slave.attractor.tolist(),
               "coupling": {"kind": "meeting", "inputs": ["progress", "speed_m_s"],
-                           "output": "lambda",
+                           "outputs": ["lambda", "mu"],
                            "handover_point_m": model.cds.phase.center.tolist(),
                            "offset_m": model.cds.offset.tolist(),
-                           "desired": "x_F0 + lambda (x_L + offset - x_F0)"},
+                           "desired": "x_F0 + lambda c + mu |c| u_c, c = x_L + offset - "
+                                      "x_F0, u_c = +z made orthogonal to c, unit"},
               "alpha": model.cds.alpha, "beta": model.cds.beta,
               "units": "m, m/s; master and slave GMMs in their attractor frames"}
     return {"masterGMM.txt": _gmm_text(model.leader_handover.ds.joint_gmm()),

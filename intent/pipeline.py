@@ -3,7 +3,8 @@
 ``pipeline_step(model, state, t, sample, follower_position)`` runs, in order: the Kalman filter
 (:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the gate
 (:mod:`intent.gate`), the meeting coupling of :mod:`dynamics.meeting` (the desired follower
-position ``x_F0 + E[lambda | Psi] (x_L + delta - x_F0)``, computed every step for tracing, with
+position ``x_F0 + lambda c + mu |c| u_c`` on the line ``c = x_L + delta - x_F0``, with
+``[lambda, mu] = E[lambda, mu | Psi]``, computed every step for tracing, with
 ``x_F0`` where the follower's hand was when the leader's movement began) and, only while the
 gate is engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
 ``max_command_speed``. It returns

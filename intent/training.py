@@ -17,7 +17,8 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
 6. the meeting coupling (:mod:`dynamics.meeting`): the grip offset ``delta`` (mean follower
    minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach
-   and the follower's fraction ``lambda`` of the way to the leader's hand, over the whole of
+   and the follower's fraction ``lambda`` of the way to the leader's hand and its rise ``mu``
+   above that line, over the whole of
    each handover trial (the leader causally filtered, as the live coupling sees it; the
    follower smoothed), K by BIC, and the speed gain ``alpha``: the smallest of
    ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE of the coupled
@@ -223,8 +224,8 @@ def coupling_tracks(trials, leaders, followers: list[SmoothedTrack], moving_spee
 
 
 def coupling_rows(track, phase: LeaderPhase, offset) -> np.ndarray:
-    """Rows ``[progress, speed, lambda]`` ``(n, 3)`` of one :func:`coupling_tracks` track: the
-    meeting coupling's training data (:mod:`dynamics.meeting`)."""
+    """Rows ``[progress, speed, lambda, mu]`` ``(n, 4)`` of one :func:`coupling_tracks` track:
+    the meeting coupling's training data (:mod:`dynamics.meeting`)."""
     _, positions, velocities, origin, follower = track
     fractions = meeting_fractions(positions, follower, follower[0], offset)
     return np.column_stack([phase(positions, velocities, origin), fractions])
@@ -447,7 +448,7 @@ def train_handover_model(trials, rng: np.random.Generator,
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
         "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
     report("coupling GMM")
-    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2]), follower, offset)
+    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2, 3]), follower, offset)
     gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
     cds = dataclasses.replace(cds, alpha=gain)
     summary["models"]["coupling"]["alpha"] = gain

@@ -7,10 +7,11 @@
   a Gaussian is Gaussian and the proximity is not linear in x, y; in this capture frame the y
   axis (leader toward follower) carries the main displacement, as in the paper.
 - ``coupling.png``: as the paper's Fig. 4, for the meeting coupling (:mod:`dynamics.meeting`):
-  the coupling GMM over ``[progress, speed, lambda]`` over the handover demonstrations, in the
-  planes (a) leader progress vs leader speed (the phase of the leader's reach, ``Psi``) and (b)
-  leader progress vs the follower's fraction ``lambda`` of the way to the leader's hand, with
-  the GMR ``E[lambda | Psi]`` +- 2 sd along the demonstrations' mean Psi path.
+  the coupling GMM over ``[progress, speed, lambda, mu]`` over the handover demonstrations, in
+  the planes (a) leader progress vs leader speed (the phase of the leader's reach, ``Psi``),
+  (b) leader progress vs the follower's fraction ``lambda`` of the way to the leader's hand and
+  (c) leader progress vs the follower's rise ``mu`` above that line, with the GMR means +- 2 sd
+  along the demonstrations' mean Psi path.
 - ``llr.png``: the accumulated evidence ``S`` (nats) of the first handover and the first place
   trial streamed through the pipeline, with the SPRT thresholds, the decided stretches shaded
   and their starts marked, and the filtered leader speed (samples the filter's gate rejected
@@ -233,8 +234,8 @@ def _coupling_rows(model: HandoverModel, trials) -> tuple[list[np.ndarray], np.n
 
     Returns
     -------
-    demos : list of ndarray, each (n_steps, 3)
-        ``[progress, speed, lambda]`` over each whole trial (causally filtered leader, smoothed
+    demos : list of ndarray, each (n_steps, 4)
+        ``[progress, speed, lambda, mu]`` over each whole trial (causally filtered leader, smoothed
         follower), as trained.
     psi_path : ndarray, shape (N_PHASE, 2)
         The leader's Psi from motion onset to arrival, resampled on a common phase and averaged
@@ -254,8 +255,8 @@ def _coupling_rows(model: HandoverModel, trials) -> tuple[list[np.ndarray], np.n
 
 def _coupling_figure(model: HandoverModel, dataset: Dataset):
     trials = _with_follower(dataset.with_label("handover"))
-    figure, (phase_axis, fraction_axis) = plt.subplots(1, 2, figsize=(11, 4.6),
-                                                       constrained_layout=True)
+    figure, (phase_axis, *output_axes) = plt.subplots(1, 3, figsize=(15, 4.6),
+                                                      constrained_layout=True)
     demos, psi_path = _coupling_rows(model, trials)
     colour = LABEL_COLOURS["handover"]
     _draw_demonstrations(phase_axis, demos, (0, 1), colour)
@@ -263,18 +264,21 @@ def _coupling_figure(model: HandoverModel, dataset: Dataset):
     phase_axis.plot(psi_path[:, 0], psi_path[:, 1], color=MEAN_COLOUR, lw=1.4, ls="-.")
     phase_axis.set(title="(a) Psi: the phase of the leader's reach", xlabel=PROGRESS_LABEL,
                    ylabel="leader speed (m/s)")
-    _draw_demonstrations(fraction_axis, demos, (0, 2), colour)
-    _draw_gmm(fraction_axis, marginal_gmm(model.coupling_gmm, (0, 2)))
     mean, cov = gmr_predict(model.cds.coupling, psi_path)
-    sd = np.sqrt(cov[:, 0, 0])
     x = psi_path[:, 0]
-    fraction_axis.fill_between(x, mean[:, 0] - 2.0 * sd, mean[:, 0] + 2.0 * sd,
-                               color=MEAN_COLOUR, alpha=0.12, lw=0)
-    fraction_axis.plot(x, mean[:, 0], color=MEAN_COLOUR, lw=2.0)
-    fraction_axis.plot(x[0], mean[0, 0], "o", color=MEAN_COLOUR, ms=5)
-    fraction_axis.set(title="(b) E[lambda | Psi] along the mean Psi path", xlabel=PROGRESS_LABEL,
-                      ylabel="follower's fraction of the way to the leader's hand")
-    for axis in (phase_axis, fraction_axis):
+    outputs = (("(b) E[lambda | Psi]", "follower's fraction of the way to the leader's hand"),
+               ("(c) E[mu | Psi]", "follower's rise above that line (per unit length)"))
+    for j, (axis, (title, ylabel)) in enumerate(zip(output_axes, outputs, strict=True)):
+        _draw_demonstrations(axis, demos, (0, 2 + j), colour)
+        _draw_gmm(axis, marginal_gmm(model.coupling_gmm, (0, 2 + j)))
+        sd = np.sqrt(cov[:, j, j])
+        axis.fill_between(x, mean[:, j] - 2.0 * sd, mean[:, j] + 2.0 * sd, color=MEAN_COLOUR,
+                          alpha=0.12, lw=0)
+        axis.plot(x, mean[:, j], color=MEAN_COLOUR, lw=2.0)
+        axis.plot(x[0], mean[0, j], "o", color=MEAN_COLOUR, ms=5)
+        axis.set(title=f"{title} along the mean Psi path", xlabel=PROGRESS_LABEL,
+                 ylabel=ylabel)
+    for axis in (phase_axis, *output_axes):
         axis.grid(alpha=0.3)
     handles = [*_gmm_legend_handles("GMR mean +- 2 sd (o: leader onset)"),
                Line2D([], [], color=MEAN_COLOUR, lw=1.4, ls="-.", label="mean Psi path")]

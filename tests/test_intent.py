@@ -224,7 +224,7 @@ def test_cds_text_export_layout(small_model):
     assert set(files) == {"masterGMM.txt", "cplGMM.txt", "slaveGMM.txt", "frames.json"}
     lines = files["cplGMM.txt"].splitlines()
     K, D = int(lines[0]), int(lines[1])
-    assert (K, D) == (small_model.coupling_gmm.n_components, 3)
+    assert (K, D) == (small_model.coupling_gmm.n_components, 4)
     priors = np.array(lines[2].split(), dtype=float)
     np.testing.assert_allclose(priors, small_model.coupling_gmm.priors, rtol=1e-10)
     mu = np.array([row.split() for row in lines[3:3 + D]], dtype=float)

@@ -79,11 +79,11 @@ def test_evidence_offset_centres_the_evidence_between_the_actions(rng):
 def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
     handover, offset = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.12, 0.0])
     # Coupling: the follower's fraction of the way to the leader's hand grows with the leader's
-    # progress (joint over [progress, speed, lambda]).
-    cov = np.diag([0.1, 0.1, 0.1])
+    # progress (joint over [progress, speed, lambda, mu]; no rise).
+    cov = np.diag([0.1, 0.1, 0.1, 0.1])
     cov[0, 2] = cov[2, 0] = 0.09
-    coupling = gmr_conditioner(GMMParams(np.ones(1), np.array([[0.5, 0.3, 0.5]]), cov[None]),
-                               [0, 1], [2])
+    coupling = gmr_conditioner(GMMParams(np.ones(1), np.array([[0.5, 0.3, 0.5, 0.0]]),
+                                         cov[None]), [0, 1], [2, 3])
     mds = MeetingDS(LeaderPhase(handover), coupling, linear_seds(np.zeros(3)), offset)
     t = np.arange(240) / 120.0
     s = np.clip(t / 1.5, 0.0, 1.0)[:, None]
