@@ -7,7 +7,10 @@ end), when that decision was first reached, on the trial's clock and as a fracti
 leader's motion (onset to arrival, found by :func:`sim.trial_stats.segment_trial`), and, for
 handovers with follower data, the follower hand generated from the recorded follower's start
 (integrating the pipeline's commands: it moves only once the gate engages) against the recorded
-follower: RMSE (m) and the difference of arrival times (s). The same RMSE with the coupling
+follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
+follower samples the Kalman filter accepts: missing samples, and samples its Mahalanobis gate
+rejects (marker swaps and ghost markers: where the capture, not the follower, moved), are left
+out (:func:`follower_reference`). The same RMSE with the coupling
 engaged from the first sample (``coupling_only_rmse_m``) isolates the coupling model from the
 recognition delay.
 
@@ -24,11 +27,13 @@ import numpy as np
 
 from dynamics.meeting import meeting_rollout
 from intent.bundle import HandoverModel
+from intent.kalman import filter_track
 from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
 from sim.trial_stats import segment_trial
 
-__all__ = ["FRACTIONS", "evaluate_trial", "summarise_evaluation", "TrialResult"]
+__all__ = ["FRACTIONS", "evaluate_trial", "follower_reference", "summarise_evaluation",
+           "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -68,6 +73,14 @@ def _coupling_only(model: HandoverModel, t, positions, velocities, start) -> np.
     return meeting_rollout(model.cds, t, positions, velocities, origin, start)
 
 
+def follower_reference(model: HandoverModel, t, follower) -> np.ndarray:
+    """The recorded follower ``(n, 3)`` (m) with NaN rows where the model's Kalman filter would
+    not use the sample: missing, gated out as an outlier, or a duplicate timestamp."""
+    events = np.array(filter_track(model.kalman, t, follower).events)
+    kept = np.isin(events, ("init", "update", "reinit", "reset"))
+    return np.where(kept[:, None], follower, np.nan)
+
+
 def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
@@ -96,11 +109,12 @@ def evaluate_trial(model: HandoverModel, trial) -> TrialResult:
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None}
     if trial.label == "handover" and start is not None:
-        record["coupling_rmse_m"] = _rmse(run.follower, follower)
+        reference = follower_reference(model, t, follower)
+        record["coupling_rmse_m"] = _rmse(run.follower, reference)
         record["coupling_only_rmse_m"] = _rmse(
-            _coupling_only(model, t, positions, run.column("velocity"), start), follower)
+            _coupling_only(model, t, positions, run.column("velocity"), start), reference)
         record["arrival_time_difference_s"] = (_arrival_time(t, run.follower)
-                                               - _arrival_time(t, follower))
+                                               - _arrival_time(t, reference))
     forced, baseline = {}, {}
     for f in FRACTIONS:
         i = min(int(np.searchsorted(t, segment.onset_t + f * span)), t.size - 1)

@@ -1,8 +1,12 @@
-"""sim.evaluation: the summary's rates, overall and per subject."""
+"""sim.evaluation: the follower reference and the summary's rates, overall and per subject."""
 
+import types
+
+import numpy as np
 import pytest
 
-from sim.evaluation import FRACTIONS, TrialResult, summarise_evaluation
+from intent.kalman import KalmanConfig
+from sim.evaluation import FRACTIONS, TrialResult, follower_reference, summarise_evaluation
 
 
 def _result(subject, label, decision):
@@ -29,3 +33,20 @@ def test_rates_overall_and_per_subject():
               "missed_handover_rate": 1.0}}
     only_places = summarise_evaluation([_result("c", "place", "place")])
     assert only_places["by_subject"]["c"]["missed_handover_rate"] is None
+
+
+def test_the_follower_reference_leaves_out_what_the_capture_did(rng):
+    # A smooth reach with marker noise, a ghost marker 8 cm off, a gap and a duplicate stamp.
+    t = np.arange(240) / 120.0
+    s = np.clip((t - 0.5) / 1.0, 0.0, 1.0)[:, None]
+    follower = (np.array([-0.2, 0.4, 0.8]) + (10 * s**3 - 15 * s**4 + 6 * s**5)
+                * np.array([0.15, -0.3, 0.2]) + rng.normal(0.0, 0.0005, (t.size, 3)))
+    follower[100] += [0.0, 0.0, 0.08]
+    follower[150:160] = np.nan
+    t[200] = t[199]
+    model = types.SimpleNamespace(kalman=KalmanConfig(accel_sd=3.0, measurement_sd=0.0005))
+    reference = follower_reference(model, t, follower)
+    dropped = np.flatnonzero(np.isnan(reference[:, 0]))
+    np.testing.assert_array_equal(dropped, [100, *range(150, 160), 200])
+    kept = np.isfinite(reference[:, 0])
+    np.testing.assert_array_equal(reference[kept], follower[kept])
