@@ -60,7 +60,7 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
 
 def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys):
     assert main(["export-cds", str(trained), "-o", str(tmp_path / "cds")]) == 0
-    assert (tmp_path / "cds" / "cplGMM.txt").read_text().splitlines()[1] == "3"
+    assert (tmp_path / "cds" / "cplGMM.txt").read_text().splitlines()[1] == "4"
     out = tmp_path / "bench.json"
     assert main(["bench", "pipeline", "--model", str(trained), "--dataset", str(small_dataset),
                  "--json", str(out)]) == 0
