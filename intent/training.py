@@ -16,13 +16,12 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    follower SEDS model (each demonstration translated to end on its attractor, as the
    SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
 6. the meeting coupling (:mod:`dynamics.meeting`): the grip offset ``delta`` (mean follower
-   minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach
-   and the follower's fraction ``lambda`` of the way to the leader's hand and its rise ``mu``
-   above that line, over the whole of
-   each handover trial (the leader causally filtered, as the live coupling sees it; the
-   follower smoothed), K by BIC, and the speed gain ``alpha``: the smallest of
-   ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE of the coupled
-   rollout against the recorded follower on the training handovers;
+   minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach,
+   the follower's fraction ``lambda`` of the way to the leader's hand and its rise ``mu``
+   above that line, over the whole of each handover trial (the leader causally filtered, as
+   the live coupling sees it; the follower smoothed), K by BIC, and the speed gain ``alpha``:
+   the smallest of ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE
+   of the coupled rollout against the recorded follower on the training handovers;
 7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
    each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
    tracks through the causal filter, as the live recognizer will see them. The covariance
