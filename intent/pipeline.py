@@ -29,6 +29,7 @@ from .recognizer import (
     leader_log_likelihood,
     recognizer_initial_state,
     recognizer_step,
+    travelled_fraction,
 )
 
 __all__ = ["PipelineState", "StepRecord", "pipeline_initial_state", "pipeline_step",
@@ -138,8 +139,9 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     # truncate the test there.
     arrived = (state.gate.phase == "observing" and speed < model.gate.rest_speed
                and np.linalg.norm(position - state.gate.origin) > model.gate.rest_radius_m)
+    phase = float(travelled_fraction(position, origin, model.recognizer.phase_reach_m))
     recognizer, increment = recognizer_step(model.recognizer, state.recognizer, ll_h, ll_p,
-                                            moving, truncate=arrived)
+                                            moving, phase, truncate=arrived)
     time_since = t - last_t if np.isfinite(last_t) else np.inf
     gate, reset = gate_step(model.gate, state.gate, t, position, speed, recognizer.decision,
                             time_since)

@@ -14,17 +14,22 @@ start the hand is judged relative to where it began (a partner who sits 10 cm fu
 any training partner starts where the models expect a movement to start), and by the end of a
 reach in the world frame, where the goals are (the handover point between the partners, the
 place on the table). (A model without ``o_ref`` reads world positions, ``x' = x``.)
-The evidence of one sample is the clipped difference ``d = clip(l_h - l_p, -clip, clip)``
-corrected by an offset ``b``; it is accumulated only while the hand moves, after multiplication
-by ``evidence_scale``:
+The evidence of one sample is the clipped difference ``d = clip(l_h - l_p, -clip, clip)``,
+calibrated by the part of the reach travelled, ``w_h = min(|x - o| / r_h, 1)`` (``r_h`` the
+handover reach): in the bin ``j`` of ``w_h`` it counts ``g_j (d + b_j)``. It is accumulated
+only while the hand moves, after multiplication by ``evidence_scale``:
 
-    S_n = S_{n-1} + evidence_scale * (d_n + b).
+    S_n = S_{n-1} + evidence_scale * g_j(n) * (d_n + b_j(n)).
 
-The offset is the logistic-regression calibration of a likelihood ratio (as in forensic speaker
-recognition, Brummer & du Preez 2006): two models that are both wrong for a new partner give
-ratios that are biased, e.g. strongly positive on handovers but only weakly negative on
-placements. Fitting ``P(handover | d) = sigmoid(a (d + b))`` on held-out trials (classes and
-trials weighted equally) centres the evidence where the held-out actions separate.
+Gain and offset are the logistic-regression calibration of a likelihood ratio (as in forensic
+speaker recognition, Brummer & du Preez 2006), fitted per bin on held-out trials, classes and
+trials weighted equally: ``P(handover | d, j) = sigmoid(a_j (d + b_j))``, ``g_j = a_j / max_i
+a_i`` (0 where ``a_j <= 0``). Two models that are both wrong for a new partner give ratios that
+are biased, e.g. strongly positive on handovers but only weakly negative on placements: the
+offset centres the evidence where the held-out actions separate. And the first part of a reach
+tells the actions apart far less than the rest (held out on the shipped dataset, the first 20 %
+of the handover reach: AUC 0.44-0.61 per sample; from there on 0.90-0.97): the gain lets each
+part of the reach count as much as it tells.
 
 Successive 120 Hz samples are strongly correlated, so the sum of raw per-sample terms is
 overconfident by about the integrated autocorrelation time ``tau`` of ``d`` (the variance of a sum
@@ -58,6 +63,8 @@ __all__ = [
     "RecognizerState",
     "leader_log_likelihood",
     "onset_frame",
+    "travelled_fraction",
+    "calibrated_evidence",
     "leader_log_likelihood_batch",
     "sprt_thresholds",
     "integrated_autocorrelation_time",
@@ -125,13 +132,21 @@ def _offset(model: LeaderModel, positions, origin) -> np.ndarray:
     return onset_frame(positions, origin, model.onset_reference, model.reach_m) - model.ds.attractor
 
 
+def travelled_fraction(positions, origin, reach_m: float) -> np.ndarray:
+    """``w = min(|x - o| / r, 1)``: the part of a reach of length ``reach_m`` travelled by
+    positions ``(..., 3)`` of a movement that began at ``origin (3,)`` (all m); shape ``(...)``."""
+    travelled = np.linalg.norm(np.asarray(positions, dtype=float) - np.asarray(origin, float),
+                               axis=-1)
+    return np.minimum(travelled / reach_m, 1.0)
+
+
 def onset_frame(positions, origin, onset_reference, reach_m: float) -> np.ndarray:
-    """``x' = x - (1 - w) (o - o_ref)`` with ``w = min(|x - o| / r, 1)``: positions ``(..., 3)``
-    of a movement that began at ``origin (3,)``, all m (see the module docstring)."""
+    """``x' = x - (1 - w) (o - o_ref)`` with ``w`` the :func:`travelled_fraction` of a reach of
+    ``reach_m``: positions ``(..., 3)`` of a movement that began at ``origin (3,)``, all m (see
+    the module docstring)."""
     positions = np.asarray(positions, dtype=float)
     shift = np.asarray(origin, dtype=float) - onset_reference
-    travelled = np.linalg.norm(positions - np.asarray(origin, dtype=float), axis=-1)
-    w = np.minimum(travelled / reach_m, 1.0)
+    w = travelled_fraction(positions, origin, reach_m)
     return positions - (1.0 - w)[..., None] * shift
 
 
@@ -194,12 +209,17 @@ class RecognizerConfig:
         ``1 / tau`` (dimensionless, in (0, 1]).
     clip : float
         Largest magnitude of one sample's raw evidence (nats).
-    evidence_offset : float
-        ``b`` (nats), added to the clipped evidence; ``|b| < clip``.
     upper, lower : float
         SPRT thresholds on ``S`` (nats); ``lower < 0 < upper``.
     moving_speed : float
         Speed (m/s) above which the hand counts as moving and evidence accumulates.
+    phase_reach_m : float
+        ``r_h`` (m): the reach whose travelled part ``w_h`` selects the calibration bin.
+    phase_edges : tuple of float
+        Bin edges of ``w_h``, increasing from 0 to at least 1 (bin ``j`` is ``[e_j, e_j+1)``).
+    phase_gains, phase_offsets : tuple of float
+        ``g_j`` in [0, 1] and ``b_j`` (nats, ``|b_j| < clip``) of each bin. The defaults, one
+        bin with gain 1 and offset 0, give the uncalibrated evidence.
     """
 
     evidence_scale: float
@@ -207,15 +227,42 @@ class RecognizerConfig:
     upper: float
     lower: float
     moving_speed: float
-    evidence_offset: float = 0.0
+    phase_reach_m: float = 1.0
+    phase_edges: tuple = (0.0, 1.0)
+    phase_gains: tuple = (1.0,)
+    phase_offsets: tuple = (0.0,)
 
     def __post_init__(self):
         if not 0.0 < self.evidence_scale <= 1.0:
             raise ValueError(f"evidence_scale must be in (0, 1], got {self.evidence_scale}")
         if not (self.clip > 0 and self.lower < 0.0 < self.upper and self.moving_speed > 0):
             raise ValueError("need clip > 0, lower < 0 < upper and moving_speed > 0")
-        if not abs(self.evidence_offset) < self.clip:
-            raise ValueError(f"need |evidence_offset| < clip, got {self.evidence_offset}")
+        for name in ("phase_edges", "phase_gains", "phase_offsets"):
+            object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        edges, gains, offsets = self.phase_edges, self.phase_gains, self.phase_offsets
+        if not (len(edges) >= 2 and edges[0] == 0.0 and edges[-1] >= 1.0
+                and all(np.diff(edges) > 0.0)):
+            raise ValueError(f"phase_edges must increase from 0 to >= 1, got {edges}")
+        if not len(gains) == len(offsets) == len(edges) - 1:
+            raise ValueError(f"need one gain and one offset per phase bin ({len(edges) - 1}), "
+                             f"got {len(gains)} and {len(offsets)}")
+        if not all(0.0 <= g <= 1.0 for g in gains):
+            raise ValueError(f"phase gains must be in [0, 1], got {gains}")
+        if not all(abs(b) < self.clip for b in offsets):
+            raise ValueError(f"need |phase offset| < clip, got {offsets}")
+        if not (np.isfinite(self.phase_reach_m) and self.phase_reach_m > 0):
+            raise ValueError(f"phase_reach_m must be > 0, got {self.phase_reach_m}")
+
+
+def calibrated_evidence(config: RecognizerConfig, raw, phase):
+    """``g_j (clip(raw) + b_j)`` for raw evidence ``l_h - l_p`` (nats) at travelled part
+    ``phase`` of the handover reach (``w_h`` in [0, 1]), NaN in bins of gain 0 (no evidence);
+    scalars or arrays of one shape."""
+    edges = np.asarray(config.phase_edges)
+    j = np.clip(np.searchsorted(edges, phase, side="right") - 1, 0, edges.size - 2)
+    gains, offsets = np.asarray(config.phase_gains)[j], np.asarray(config.phase_offsets)[j]
+    evidence = gains * (np.clip(raw, -config.clip, config.clip) + offsets)
+    return np.where(gains > 0.0, evidence, np.nan)
 
 
 @dataclass(frozen=True, eq=False)
@@ -232,13 +279,14 @@ def recognizer_initial_state() -> RecognizerState:
 
 
 def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_handover: float,
-                    log_lik_place: float, moving: bool, truncate: bool = False
+                    log_lik_place: float, moving: bool, phase: float, truncate: bool = False
                     ) -> tuple[RecognizerState, float]:
     """Add one sample's evidence; returns the new state and the increment added to ``S``.
 
-    The increment is ``evidence_scale * (clip(l_h - l_p) + evidence_offset)`` while ``moving``
-    and 0 otherwise, less whatever would take ``S`` beyond ``[lower, upper]``.
-    Non-finite likelihoods (e.g. both underflowing far from every demonstration) add nothing.
+    The increment is ``evidence_scale`` times the :func:`calibrated_evidence` of ``l_h - l_p``
+    at ``phase`` (the travelled part ``w_h`` of the handover reach) while ``moving`` and 0
+    otherwise, less whatever would take ``S`` beyond ``[lower, upper]``. Non-finite likelihoods
+    (e.g. both underflowing far from every demonstration) and bins of gain 0 add nothing.
     ``truncate`` (the caller's signal that the movement has ended) turns an ``undecided`` state
     into ``place``: a truncated test that is deliberately one-sided, because a robot reaching out
     for a placement is worse than one that waits: only evidence crossing ``upper`` engages it.
@@ -248,8 +296,10 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
         return RecognizerState(state.llr, "place", state.n_evidence), 0.0
     if not moving or not np.isfinite(raw):
         return state, 0.0
-    step = config.evidence_scale * (float(np.clip(raw, -config.clip, config.clip))
-                                    + config.evidence_offset)
+    evidence = float(calibrated_evidence(config, raw, phase))
+    if not np.isfinite(evidence):
+        return state, 0.0
+    step = config.evidence_scale * evidence
     llr = min(max(state.llr + step, config.lower), config.upper)
     increment = llr - state.llr
     decision = state.decision

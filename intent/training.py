@@ -26,9 +26,10 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
    tracks through the causal filter, as the live recognizer will see them. The covariance
    inflation of each readout is the grid value maximising the held-out log-likelihood of its
-   own action's samples; the evidence offset is the logistic calibration of the held-out
-   evidence (:func:`evidence_offset`); ``tau`` is the integrated autocorrelation time of the
-   held-out evidence; the SPRT thresholds follow from ``alpha`` and ``beta``; the evidence
+   own action's samples; the evidence's gain and offset in each part of the reach are the
+   logistic calibration of the held-out evidence there (:func:`phase_calibration`); ``tau``
+   is the integrated autocorrelation time of the held-out evidence so calibrated; the SPRT
+   thresholds follow from ``alpha`` and ``beta``; the evidence
    scale is chosen among ``2^(k/2) / tau`` by replaying the SPRT on the held-out evidence
    (:func:`choose_evidence_scale`): the one with the fewest missed handovers whose held-out
    rate of placements taken for handovers stays at ``alpha``.
@@ -54,14 +55,16 @@ from .kalman import KalmanConfig, filter_track, fit_kalman_config, rts_smooth
 from .recognizer import (
     LeaderModel,
     RecognizerConfig,
+    calibrated_evidence,
     integrated_autocorrelation_time,
     leader_log_likelihood_batch,
     onset_frame,
     sprt_thresholds,
+    travelled_fraction,
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
-           "evidence_offset", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
+           "phase_calibration", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows", "train_handover_model"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
@@ -93,6 +96,9 @@ class TrainingOptions:
         Target rates of placements taken for handovers and of handovers taken for placements.
     clip : float
         Bound on one sample's raw evidence (nats).
+    phase_edges : tuple of float
+        Bins of the travelled part of the handover reach in which the evidence is calibrated
+        (:func:`phase_calibration`).
     calibration_folds : int
         Subject-wise folds for the calibration (capped by the number of subjects).
     moving_fraction, rest_fraction : float
@@ -113,6 +119,7 @@ class TrainingOptions:
     alpha: float = 0.01
     beta: float = 0.02
     clip: float = 5.0
+    phase_edges: tuple = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
     calibration_folds: int = 4
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
@@ -256,11 +263,13 @@ def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS,
 def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k: int,
                place_k: int, options: TrainingOptions, rng, moving_speed: float,
                onset_reference: np.ndarray):
-    """Held-out covariance inflations and evidence scale (see the module docstring)."""
+    """Held-out covariance inflations and evidence (see the module docstring): returns both
+    inflations, ``[(label, d (n,), phase (n,))]`` per held-out trial (clipped raw evidence of its
+    moving samples and their travelled part of the fold's handover reach) and a summary."""
     subjects = np.array(sorted({tr.subject for tr in trials}))
     n_folds = min(options.calibration_folds, subjects.size)
     if n_folds < 2:
-        return 1.0, 1.0, 1.0, [], {"folds": 0}
+        return 1.0, 1.0, [], {"folds": 0}
     folds = np.array_split(rng.permutation(subjects), n_folds)
     held_out = {"handover": [], "place": []}
     for fold in folds:
@@ -301,28 +310,56 @@ def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k
                             for name in ("handover", "place")}
                 d = (leader_log_likelihood_batch(readouts["handover"], pos, vel, origin)
                      - leader_log_likelihood_batch(readouts["place"], pos, vel, origin))
-                evidence.append((label, np.clip(np.nan_to_num(d), -options.clip, options.clip)))
-    tau = max(integrated_autocorrelation_time([d for _, d in evidence]), 1.0)
-    return best["handover"], best["place"], tau, evidence, {"folds": n_folds,
-                                                           "held_out_trials": len(trials)}
+                ok = np.isfinite(d)
+                phase = travelled_fraction(pos, origin, models["handover"][1])
+                evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok]))
+    return best["handover"], best["place"], evidence, {"folds": n_folds,
+                                                       "held_out_trials": len(trials)}
 
 
-def evidence_offset(evidence, clip: float) -> float:
-    """The offset ``b`` (nats) of the logistic calibration ``P(handover | d) = sigmoid(a (d +
-    b))`` of held-out evidence ``[(label, d (n,))]``, every trial and both actions weighted
-    equally; bounded to ``0.9 clip``. 0 without evidence of both actions."""
-    labels = [label for label, d in evidence if d.size]
+def _logistic_offset_and_slope(evidence) -> tuple[float, float] | None:
+    """``(b, a)`` of ``P(handover | d) = sigmoid(a (d + b))`` fitted to ``[(label, d (n,))]``,
+    every trial and both actions weighted equally; None without samples of both actions."""
+    evidence = [(label, d) for label, d in evidence if d.size]
+    labels = [label for label, _ in evidence]
     if len(set(labels)) < 2:
-        return 0.0
-    d = np.concatenate([d for _, d in evidence if d.size])
-    y = np.concatenate([np.full(d.size, label == "handover") for label, d in evidence if d.size])
+        return None
+    d = np.concatenate([d for _, d in evidence])
+    y = np.concatenate([np.full(d.size, label == "handover") for label, d in evidence])
     weight = np.concatenate([np.full(d.size, 1.0 / (d.size * labels.count(label)))
-                             for label, d in evidence if d.size])
+                             for label, d in evidence])
     fit = LogisticRegression(C=1e6).fit(d[:, None], y, sample_weight=weight / weight.mean())
     a, c = float(fit.coef_[0, 0]), float(fit.intercept_[0])
-    if not a > 0.0:
-        return 0.0
-    return float(np.clip(c / a, -0.9 * clip, 0.9 * clip))
+    return (c / a if a != 0.0 else 0.0), a
+
+
+def phase_calibration(evidence, clip: float, edges) -> tuple[tuple, tuple]:
+    """Gains and offsets per bin of the travelled part of the reach: held-out evidence
+    ``[(label, d (n,), phase (n,))]`` (clipped nats, ``phase`` the travelled part ``w_h`` of
+    the handover reach) -> ``(gains, offsets)``, one per bin of ``edges``.
+
+    In each bin, ``P(handover | d) = sigmoid(a_j (d + b_j))`` is fitted by logistic regression
+    with every trial and both actions weighted equally; ``g_j = a_j / max_i a_i``, 0 where
+    ``a_j <= 0`` (evidence that does not separate the actions, or separates them the wrong
+    way, is not used), and ``b_j`` is bounded to ``0.9 clip``. A bin without samples of both
+    actions takes the previous bin's calibration (the first: gain 0).
+    """
+    edges = np.asarray(edges, dtype=float)
+    fits = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        upper_closed = hi >= 1.0
+        binned = [(label, d[(phase >= lo) & ((phase <= hi) if upper_closed else (phase < hi))])
+                  for label, d, phase in evidence]
+        fit = _logistic_offset_and_slope(binned)
+        fits.append(fit if fit is not None else (fits[-1] if fits else (0.0, 0.0)))
+    top = max((a for _, a in fits), default=0.0)
+    if not top > 0.0:
+        raise ValueError("the held-out evidence does not separate the actions in any part of "
+                         "the reach: the leader models cannot tell a handover from a placement")
+    gains = tuple(float(max(a, 0.0) / top) for _, a in fits)
+    offsets = tuple(float(np.clip(b, -0.9 * clip, 0.9 * clip)) if g > 0.0 else 0.0
+                    for (b, _), g in zip(fits, gains, strict=True))
+    return gains, offsets
 
 
 def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
@@ -454,23 +491,36 @@ def train_handover_model(trials, rng: np.random.Generator,
     summary["models"]["coupling"]["training_rmse_by_alpha"] = {
         f"{g:g}": rmse for g, rmse in gain_scores.items()}
     report("coupling gain")
-    inflate_h, inflate_p, tau, evidence, calib = _calibrate(
+    inflate_h, inflate_p, evidence, calib = _calibrate(
         trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
         moving_speed, onset_reference)
     report("calibration on held-out subjects")
     upper, lower = sprt_thresholds(options.alpha, options.beta)
-    offset = evidence_offset(evidence, options.clip)
-    evidence = [(label, d + offset) for label, d in evidence]
-    scale, replays = (choose_evidence_scale(evidence, tau, upper, lower, options.alpha)
-                      if evidence else (1.0 / tau, []))
-    recognizer = RecognizerConfig(evidence_scale=scale, clip=options.clip, upper=upper,
+    handover_reach = summary["models"]["leader_handover"]["reach_m"]
+    if evidence:
+        gains, offsets = phase_calibration(evidence, options.clip, options.phase_edges)
+        phases = {"phase_edges": tuple(options.phase_edges), "phase_gains": gains,
+                  "phase_offsets": offsets}
+    else:
+        phases = {}
+    recognizer = RecognizerConfig(evidence_scale=1.0, clip=options.clip, upper=upper,
                                   lower=lower, moving_speed=moving_speed,
-                                  evidence_offset=offset)
+                                  phase_reach_m=handover_reach, **phases)
+    # The held-out evidence as the recognizer will count it: calibrated, bins of gain 0 left out.
+    calibrated = [(label, e[np.isfinite(e)]) for label, e in
+                  ((label, calibrated_evidence(recognizer, d, phase))
+                   for label, d, phase in evidence)]
+    tau = max(integrated_autocorrelation_time([e for _, e in calibrated]), 1.0)
+    scale, replays = (choose_evidence_scale(calibrated, tau, upper, lower, options.alpha)
+                      if calibrated else (1.0, []))
+    recognizer = dataclasses.replace(recognizer, evidence_scale=scale)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
     summary["calibration"] = {**calib, "tau": tau, "evidence_scale": scale,
-                              "evidence_offset": offset,
+                              "phase_edges": list(recognizer.phase_edges),
+                              "phase_gains": list(recognizer.phase_gains),
+                              "phase_offsets": list(recognizer.phase_offsets),
                               "held_out_replays": replays,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,

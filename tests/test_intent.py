@@ -73,21 +73,22 @@ def test_recognizer_accumulates_clips_decides_and_truncates():
     config = RecognizerConfig(evidence_scale=0.5, clip=2.0, upper=3.0, lower=-3.0,
                               moving_speed=0.1)
     state = RecognizerState()
-    state, inc = recognizer_step(config, state, -1.0, -11.0, moving=True)
+    state, inc = recognizer_step(config, state, -1.0, -11.0, moving=True, phase=1.0)
     assert inc == 1.0 and state.decision == "undecided"  # 10 nats clipped to 2, halved
-    state, inc = recognizer_step(config, state, 0.0, -1.0, moving=False)
+    state, inc = recognizer_step(config, state, 0.0, -1.0, moving=False, phase=1.0)
     assert inc == 0.0 and state.llr == 1.0
     for _ in range(2):
-        state, _ = recognizer_step(config, state, 5.0, 0.0, moving=True)
+        state, _ = recognizer_step(config, state, 5.0, 0.0, moving=True, phase=1.0)
     assert state.decision == "handover" and state.llr == 3.0
     # Hysteresis: back below zero is not enough; crossing the lower threshold is.
     for _ in range(5):
-        state, _ = recognizer_step(config, state, 0.0, 5.0, moving=True)
+        state, _ = recognizer_step(config, state, 0.0, 5.0, moving=True, phase=1.0)
     assert state.decision == "handover" and state.llr == -2.0
-    state, _ = recognizer_step(config, state, 0.0, 5.0, moving=True)
+    state, _ = recognizer_step(config, state, 0.0, 5.0, moving=True, phase=1.0)
     assert state.decision == "place"
     undecided = RecognizerState(llr=2.5)
-    truncated, _ = recognizer_step(config, undecided, 0.0, 0.0, moving=False, truncate=True)
+    truncated, _ = recognizer_step(config, undecided, 0.0, 0.0, moving=False, phase=1.0,
+                                      truncate=True)
     assert truncated.decision == "place"
 
 

@@ -1,4 +1,4 @@
-"""intent: the onset frame of the leader readouts, the evidence offset, the coupling gain."""
+"""intent: the onset frame of the leader readouts, the evidence calibration, the coupling gain."""
 
 import dataclasses
 
@@ -16,6 +16,7 @@ from intent.recognizer import (
     LeaderModel,
     RecognizerConfig,
     RecognizerState,
+    calibrated_evidence,
     leader_log_likelihood,
     onset_frame,
     recognizer_step,
@@ -25,8 +26,8 @@ from intent.training import (
     choose_coupling_gain,
     choose_evidence_scale,
     coupled_rollout_rmse,
-    evidence_offset,
     held_out_sprt,
+    phase_calibration,
 )
 
 points = arrays(np.float64, 3, elements=st.floats(-1.0, 1.0))
@@ -63,17 +64,30 @@ def test_onset_frame_readout_needs_the_origin_and_ignores_where_the_partner_sits
         LeaderModel(ds, 1.0, onset_reference=start)
 
 
-def test_evidence_offset_centres_the_evidence_between_the_actions(rng):
-    # Handover evidence ~ N(3, 1), placement evidence ~ N(-1, 1): the classes separate at d = 1,
-    # so b = -1, however many and however long the trials of each action are.
-    evidence = [("handover", np.clip(rng.normal(3.0, 1.0, 200), -5, 5)) for _ in range(3)]
-    evidence += [("place", np.clip(rng.normal(-1.0, 1.0, 40), -5, 5)) for _ in range(12)]
-    assert evidence_offset(evidence, clip=5.0) == pytest.approx(-1.0, abs=0.15)
-    symmetric = [("handover", rng.normal(2.0, 1.0, 300)), ("place", rng.normal(-2.0, 1.0, 300))]
-    assert evidence_offset(symmetric, clip=5.0) == pytest.approx(0.0, abs=0.15)
-    assert evidence_offset([("place", rng.normal(-1.0, 1.0, 50))], clip=5.0) == 0.0
-    assert abs(evidence_offset([("handover", np.full(50, 4.9)), ("place", np.full(50, 4.8))],
-                               clip=5.0)) <= 4.5
+def test_phase_calibration_centres_the_evidence_and_mutes_the_uninformative_part(rng):
+    # Early in the reach (phase < 0.2) the evidence is the same for both actions; later,
+    # handover evidence ~ N(3, 1) and placement evidence ~ N(-1, 1): the classes separate at
+    # d = 1, so b = -1 there, however many and however long the trials of each action are.
+    def trial(label, n, mean):
+        phase = np.linspace(0.0, 0.8, n)
+        d = np.where(phase < 0.2, rng.normal(0.0, 1.0, n), rng.normal(mean, 1.0, n))
+        return label, np.clip(d, -5, 5), phase
+    evidence = [trial("handover", 400, 3.0) for _ in range(3)]
+    evidence += [trial("place", 80, -1.0) for _ in range(12)]
+    gains, offsets = phase_calibration(evidence, clip=5.0, edges=(0.0, 0.2, 1.0))
+    assert gains[1] == 1.0 and gains[0] < 0.1
+    assert offsets[1] == pytest.approx(-1.0, abs=0.15)
+    # A bin without both actions takes the previous bin's calibration.
+    gains, offsets = phase_calibration(evidence, clip=5.0, edges=(0.0, 0.2, 0.9, 1.0))
+    assert gains[2] == gains[1] and offsets[2] == offsets[1]
+    symmetric = [("handover", rng.normal(2.0, 1.0, 300), np.full(300, 0.5)),
+                 ("place", rng.normal(-2.0, 1.0, 300), np.full(300, 0.5))]
+    assert phase_calibration(symmetric, 5.0, (0.0, 1.0))[1][0] == pytest.approx(0.0, abs=0.15)
+    near = [("handover", np.full(50, 4.9) + rng.normal(0, 0.01, 50), np.full(50, 0.5)),
+            ("place", np.full(50, 4.8) + rng.normal(0, 0.01, 50), np.full(50, 0.5))]
+    assert abs(phase_calibration(near, 5.0, (0.0, 1.0))[1][0]) <= 4.5
+    with pytest.raises(ValueError, match="does not separate"):
+        phase_calibration([(label, -d, p) for label, d, p in symmetric], 5.0, (0.0, 1.0))
 
 
 def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
@@ -103,13 +117,24 @@ def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
     assert gentle == 2.0
 
 
-def test_recognizer_adds_the_offset_to_the_clipped_evidence():
+def test_recognizer_calibrates_the_clipped_evidence_by_the_part_of_the_reach():
     config = RecognizerConfig(evidence_scale=0.5, clip=2.0, upper=3.0, lower=-3.0,
-                              moving_speed=0.1, evidence_offset=-1.0)
-    _, increment = recognizer_step(config, RecognizerState(), 0.0, -11.0, moving=True)
-    assert increment == pytest.approx(0.5 * (2.0 - 1.0))
-    with pytest.raises(ValueError, match="evidence_offset"):
-        RecognizerConfig(0.5, 2.0, 3.0, -3.0, 0.1, evidence_offset=2.5)
+                              moving_speed=0.1, phase_reach_m=0.4, phase_edges=(0.0, 0.2, 1.0),
+                              phase_gains=(0.0, 0.5), phase_offsets=(0.0, -1.0))
+    state, increment = recognizer_step(config, RecognizerState(), 0.0, -11.0, moving=True,
+                                       phase=0.6)
+    assert increment == pytest.approx(0.5 * 0.5 * (2.0 - 1.0)) and state.n_evidence == 1
+    muted, increment = recognizer_step(config, state, 0.0, -11.0, moving=True, phase=0.1)
+    assert increment == 0.0 and muted is state
+    np.testing.assert_allclose(calibrated_evidence(config, np.array([3.0, 3.0, 0.0]),
+                                                   np.array([0.1, 0.2, 1.0])),
+                               [np.nan, 0.5, -0.5])
+    with pytest.raises(ValueError, match="phase offset"):
+        dataclasses.replace(config, phase_offsets=(0.0, 2.5))
+    with pytest.raises(ValueError, match="one gain and one offset per phase bin"):
+        dataclasses.replace(config, phase_gains=(1.0,))
+    with pytest.raises(ValueError, match="phase_edges must increase"):
+        dataclasses.replace(config, phase_edges=(0.0, 0.5, 0.5))
 
 
 def test_evidence_scale_is_the_fastest_that_keeps_placements_safe():

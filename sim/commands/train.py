@@ -39,10 +39,13 @@ def print_summary(summary: dict) -> None:
     print(f"Kalman: accel_sd {k['accel_sd']:.3g} m/s^2/sqrt(s), measurement_sd "
           f"{1e3 * k['measurement_sd']:.2f} mm")
     print(f"recognizer: tau {c['tau']:.1f} samples, evidence scale {c['evidence_scale']:.3f}, "
-          f"offset {c['evidence_offset']:+.2f} nats, covariance inflation handover "
-          f"{c['handover_covariance_inflation']:g} / place {c['place_covariance_inflation']:g}, "
-          f"thresholds {c['lower']:.2f} / {c['upper']:.2f}, moving above "
-          f"{c['moving_speed']:.3f} m/s")
+          f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
+          f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
+          f"moving above {c['moving_speed']:.3f} m/s")
+    edges = c["phase_edges"]
+    print("evidence by part of the handover reach (gain, offset nats): " + ", ".join(
+        f"{lo:.0%}-{hi:.0%} {g:.2f} {b:+.2f}" for lo, hi, g, b in zip(
+            edges[:-1], edges[1:], c["phase_gains"], c["phase_offsets"], strict=True)))
     coupling = summary["models"]["coupling"]
     rmse = coupling["training_rmse_by_alpha"][f"{coupling['alpha']:g}"]
     print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, alpha "
