@@ -49,6 +49,7 @@ Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Sta
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,6 +66,7 @@ __all__ = [
     "onset_frame",
     "travelled_fraction",
     "calibrated_evidence",
+    "calibrated_evidence_one",
     "leader_log_likelihood_batch",
     "sprt_thresholds",
     "integrated_autocorrelation_time",
@@ -265,6 +267,15 @@ def calibrated_evidence(config: RecognizerConfig, raw, phase):
     return np.where(gains > 0.0, evidence, np.nan)
 
 
+def calibrated_evidence_one(config: RecognizerConfig, raw: float, phase: float) -> float:
+    """Single-sample :func:`calibrated_evidence` (plain floats: the live loop's path)."""
+    j = min(max(bisect_right(config.phase_edges, phase) - 1, 0), len(config.phase_gains) - 1)
+    gain = config.phase_gains[j]
+    if gain <= 0.0:
+        return float("nan")
+    return gain * (min(max(raw, -config.clip), config.clip) + config.phase_offsets[j])
+
+
 @dataclass(frozen=True, eq=False)
 class RecognizerState:
     """``llr`` = ``S`` (nats), the current decision, and how many samples gave evidence."""
@@ -296,7 +307,7 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
         return RecognizerState(state.llr, "place", state.n_evidence), 0.0
     if not moving or not np.isfinite(raw):
         return state, 0.0
-    evidence = float(calibrated_evidence(config, raw, phase))
+    evidence = calibrated_evidence_one(config, float(raw), float(phase))
     if not np.isfinite(evidence):
         return state, 0.0
     step = config.evidence_scale * evidence

@@ -17,6 +17,7 @@ from intent.recognizer import (
     RecognizerConfig,
     RecognizerState,
     calibrated_evidence,
+    calibrated_evidence_one,
     leader_log_likelihood,
     onset_frame,
     recognizer_step,
@@ -126,9 +127,10 @@ def test_recognizer_calibrates_the_clipped_evidence_by_the_part_of_the_reach():
     assert increment == pytest.approx(0.5 * 0.5 * (2.0 - 1.0)) and state.n_evidence == 1
     muted, increment = recognizer_step(config, state, 0.0, -11.0, moving=True, phase=0.1)
     assert increment == 0.0 and muted is state
-    np.testing.assert_allclose(calibrated_evidence(config, np.array([3.0, 3.0, 0.0]),
-                                                   np.array([0.1, 0.2, 1.0])),
-                               [np.nan, 0.5, -0.5])
+    raw, phase = np.array([3.0, 3.0, 0.0, -9.0]), np.array([0.1, 0.2, 1.0, 0.7])
+    np.testing.assert_allclose(calibrated_evidence(config, raw, phase), [np.nan, 0.5, -0.5, -1.5])
+    np.testing.assert_allclose([calibrated_evidence_one(config, r, w) for r, w in zip(
+        raw, phase, strict=True)], calibrated_evidence(config, raw, phase))
     with pytest.raises(ValueError, match="phase offset"):
         dataclasses.replace(config, phase_offsets=(0.0, 2.5))
     with pytest.raises(ValueError, match="one gain and one offset per phase bin"):
