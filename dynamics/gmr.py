@@ -16,6 +16,7 @@ University, 2004; S. Calinon, *Robot Programming by Demonstration*, EPFL Press, 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,6 +164,13 @@ def _quadratic_weights(precisions, means, log_norm):
     return np.concatenate([quad, p_mu, const[:, None]], axis=1).T
 
 
+@functools.cache
+def _upper_triangle(n_dims: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(n_dims)``, computed once per dimension (read-only)."""
+    rows, cols = np.triu_indices(n_dims)
+    return readonly(rows, np.intp), readonly(cols, np.intp)
+
+
 def _quadratic_features(U: np.ndarray) -> np.ndarray:
     """``phi(u) = [u_a u_b (a <= b), u, 1]`` for the columns of ``U (D, n)``: ``(m, n)``.
 
@@ -170,7 +178,7 @@ def _quadratic_features(U: np.ndarray) -> np.ndarray:
     elementwise operation between contiguous rows (fast), not a short inner-axis reduction.
     """
     n_dims, n_samples = U.shape
-    rows, cols = np.triu_indices(n_dims)
+    rows, cols = _upper_triangle(n_dims)
     features = np.empty((rows.size + n_dims + 1, n_samples))
     np.multiply(U[rows], U[cols], out=features[: rows.size])
     features[rows.size: rows.size + n_dims] = U
