@@ -73,6 +73,8 @@ class StepRecord:
     mahalanobis2 : float          squared Mahalanobis distance of the innovation
     log_lik_handover, log_lik_place : float   per-sample log p(v | x') under each leader DS
                                   (x' in the onset frame, recognizer.onset_frame)
+    reach_phase : float           travelled part w_h of the handover reach (selects the
+                                  evidence calibration, recognizer.calibrated_evidence)
     llr_increment, llr : float    evidence added this step, accumulated evidence S
     decision : str                undecided / handover / place
     gate_phase : str              idle / observing / handover / place
@@ -91,6 +93,7 @@ class StepRecord:
     mahalanobis2: float
     log_lik_handover: float
     log_lik_place: float
+    reach_phase: float
     llr_increment: float
     llr: float
     decision: str
@@ -124,7 +127,7 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     innovation = _NAN3 if kout.innovation is None else kout.innovation
     if not kalman.initialised:
         record = StepRecord(t, raw, _NAN3, _NAN3, kout.event, innovation, kout.mahalanobis2,
-                            np.nan, np.nan, 0.0, 0.0, "undecided", "idle", False,
+                            np.nan, np.nan, np.nan, 0.0, 0.0, "undecided", "idle", False,
                             np.full(2, np.nan), _NAN3, _ZERO3)
         return PipelineState(kalman, recognizer_initial_state(), gate_initial_state(),
                              last_t, follower_start), record
@@ -160,8 +163,8 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     else:
         command = _ZERO3
     record = StepRecord(t, raw, position, velocity, kout.event, innovation, kout.mahalanobis2,
-                        ll_h, ll_p, increment, recognizer.llr, recognizer.decision, gate.phase,
-                        gate.engaged, psi, desired, command)
+                        ll_h, ll_p, phase, increment, recognizer.llr, recognizer.decision,
+                        gate.phase, gate.engaged, psi, desired, command)
     return PipelineState(kalman, recognizer, gate, last_t, follower_start), record
 
 
