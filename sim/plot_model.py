@@ -15,7 +15,8 @@
 - ``llr.png``: the accumulated evidence ``S`` (nats) of the first handover and the first place
   trial streamed through the pipeline, with the SPRT thresholds, the decided stretches shaded
   and their starts marked, and the filtered leader speed (samples the filter's gate rejected
-  marked) on a second axis.
+  marked) on a second axis; below, the evidence calibration (gain and offset per part of the
+  handover reach travelled).
 
 Every GMM is drawn as its components' 1 and 2 sd ellipses (Mahalanobis distance 1 and 2 of the
 2-D marginal). Demonstrations are the RTS-smoothed tracks the training uses; for the DS panels,
@@ -355,13 +356,33 @@ def _draw_llr(axis, model: HandoverModel, trial) -> list:
     return handles + speed_handles
 
 
+def _draw_calibration(axis, config) -> None:
+    """The evidence calibration: gain ``g_j`` (left) and offset ``b_j`` (right) per bin of the
+    travelled part of the handover reach."""
+    edges = np.asarray(config.phase_edges)
+    gains = np.append(config.phase_gains, config.phase_gains[-1])
+    offsets = np.append(config.phase_offsets, config.phase_offsets[-1])
+    axis.step(edges, gains, where="post", color="k", lw=1.6)
+    axis.set(ylim=(-0.05, 1.1), xlim=(edges[0], min(edges[-1], 1.0)),
+             xlabel="travelled part w_h of the handover reach",
+             ylabel="gain g_j (black)",
+             title=f"evidence calibration: a sample counts evidence_scale g_j (clip(l_h - l_p) "
+                   f"+ b_j), evidence_scale = {config.evidence_scale:.3f}")
+    twin = axis.twinx()
+    twin.step(edges, offsets, where="post", color=LABEL_COLOURS["place"], lw=1.2, ls="--")
+    twin.set_ylabel("offset b_j (nats, dashed)", color=LABEL_COLOURS["place"])
+    axis.grid(alpha=0.3)
+
+
 def _llr_figure(model: HandoverModel, dataset: Dataset):
     trials = [dataset.with_label(label)[0] for label in ("handover", "place")
               if dataset.with_label(label)]
-    figure, axes = plt.subplots(len(trials), 1, figsize=(10, 4.0 * len(trials)), squeeze=False,
-                                constrained_layout=True)
-    handles = [_draw_llr(axis, model, trial) for axis, trial in zip(axes[:, 0], trials,
+    figure, axes = plt.subplots(len(trials) + 1, 1, figsize=(10, 4.0 * len(trials) + 2.8),
+                                squeeze=False, constrained_layout=True,
+                                height_ratios=[4.0] * len(trials) + [2.4])
+    handles = [_draw_llr(axis, model, trial) for axis, trial in zip(axes[:-1, 0], trials,
                                                                      strict=True)]
+    _draw_calibration(axes[-1, 0], model.recognizer)
     # Every panel has the same thresholds and speeds: one legend for all.
     figure.legend(handles=handles[0], loc="outside lower center", ncols=3, fontsize=9)
     return figure
