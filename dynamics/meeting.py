@@ -21,10 +21,10 @@ speed tells the accelerating from the decelerating half of the reach, so ``(prog
 is the phase of the leader's reach whatever its length. ``lambda`` is the follower's fraction
 of the way along the meeting line and ``mu`` its rise above it, both in units of ``|c|``: a
 reaching hand lifts off the table and heads for where the exchange will be, above the
-leader's hand early in its reach (on the shipped dataset's held-out dyads the rise alone
-lowers the coupling RMSE from 3.2 to 2.7 cm on dyad07/08). Once the leader stops,
-``lambda -> 1`` and ``mu -> 0``: the follower converges to the leader's hand plus ``delta``,
-wherever the exchange happens.
+leader's hand early in its reach (on the shipped dataset, the rise alone lowers the held-out
+coupling RMSE of dyad07/08 from 3.1 to 2.7 cm, the robot moving once the gate engages). Once
+the leader stops, ``lambda -> 1`` and ``mu -> 0``: the follower converges to the leader's hand
+plus ``delta``, wherever the exchange happens.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ __all__ = ["LeaderPhase", "MeetingDS", "meeting_line", "meeting_fractions", "mee
 #: Progress is measured against at least this origin-to-handover-point distance (m), so that a
 #: movement beginning at the handover point does not divide by zero.
 MIN_REACH_M = 0.05
-#: World up, the direction the follower's path rises in (DESIGN.md: z up).
+#: World up, the direction the follower's path rises in (the capture frame is z up).
 UP = readonly(np.array([0.0, 0.0, 1.0]))
 
 

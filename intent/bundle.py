@@ -39,6 +39,8 @@ __all__ = ["KIND", "HandoverModel", "save_handover_model", "load_handover_model"
            "cds_text_files"]
 
 KIND = "handover-model"
+#: Recognizer settings a bundle must carry (older bundles had one evidence offset instead).
+_CALIBRATION_KEYS = ("phase_reach_m", "phase_edges", "phase_gains", "phase_offsets")
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +83,10 @@ class HandoverModel:
             raise ValueError("both leader models must read positions in the same frame")
         if not self.max_command_speed > 0:
             raise ValueError(f"max_command_speed must be > 0, got {self.max_command_speed}")
+        reach = self.leader_handover.reach_m
+        if references[0] is not None and not np.isclose(self.recognizer.phase_reach_m, reach):
+            raise ValueError(f"the evidence calibration's reach ({self.recognizer.phase_reach_m} "
+                             f"m) must be the handover model's ({reach} m)")
         object.__setattr__(self, "provenance", types.MappingProxyType(
             json.loads(json.dumps(dict(self.provenance)))))
 
@@ -149,9 +155,12 @@ def load_handover_model(path) -> HandoverModel:
     coupling_gmm = gmm_from_arrays(arrays, "coupling", path)
     coupling = _table(header, "coupling", path)
     likelihood = _table(header, "likelihood", path)
-    if coupling.get("kind") != "meeting" or len(coupling.get("out_idx", ())) != 2:
-        raise ModelFileError(path, "its coupling is not the meeting coupling (a model from an "
-                                   "earlier motor-resonance): retrain it with resonance train")
+    recognizer = _table(header, "recognizer", path)
+    out_idx = coupling.get("out_idx")
+    if (coupling.get("kind") != "meeting" or not isinstance(out_idx, list) or len(out_idx) != 2
+            or not set(_CALIBRATION_KEYS) <= set(recognizer)):
+        raise ModelFileError(path, "its coupling or its evidence calibration is from an earlier "
+                                   "motor-resonance: retrain it with resonance train")
     try:
         reference = likelihood.get("onset_reference")
         handover = LeaderModel(leader_h, float(likelihood["handover_covariance_inflation"]),
@@ -166,7 +175,7 @@ def load_handover_model(path) -> HandoverModel:
             leader_place=LeaderModel(leader_p, float(likelihood["place_covariance_inflation"]),
                                      reference, float(likelihood.get("place_reach_m", np.nan))),
             cds=cds, coupling_gmm=coupling_gmm,
-            recognizer=RecognizerConfig(**_table(header, "recognizer", path)),
+            recognizer=RecognizerConfig(**recognizer),
             gate=GateConfig(**_table(header, "gate", path)),
             max_command_speed=float(header.get("max_command_speed", np.nan)),
             provenance=header.get("provenance", {}))

@@ -31,17 +31,17 @@ tells the actions apart far less than the rest (held out on the shipped dataset,
 of the handover reach: AUC 0.44-0.61 per sample; from there on 0.90-0.97): the gain lets each
 part of the reach count as much as it tells.
 
-Successive 120 Hz samples are strongly correlated, so the sum of raw per-sample terms is
-overconfident by about the integrated autocorrelation time ``tau`` of ``d`` (the variance of a sum
-of ``n`` correlated terms is ``n tau var(d)`` instead of ``n var(d)``); ``evidence_scale = 1 /
-tau``, measured on held-out training trials, turns ``S`` back into an honest log-likelihood
-ratio. Wald's thresholds for a target rate ``alpha`` of placements taken for handovers and
-``beta`` of handovers taken for placements are ``upper = log((1 - beta) / alpha)`` and ``lower =
-log(beta / (1 - alpha))``; the decision moves to ``handover`` when ``S >= upper`` and to
-``place`` when ``S <= lower``. ``S`` is kept within ``[lower, upper]`` (reflecting boundaries, as
-in Page's CUSUM): evidence beyond a threshold adds nothing, so reversing a decision always takes
-exactly the evidence of the gap between the thresholds (the hysteresis), however long the hand
-moved before.
+Successive 120 Hz samples are strongly correlated, so the sum of per-sample terms is
+overconfident by about the integrated autocorrelation time ``tau`` of the calibrated evidence
+``e`` (the variance of a sum of ``n`` correlated terms is ``n tau var(e)`` instead of ``n
+var(e)``); ``evidence_scale = 1 / tau``, measured on held-out training trials, turns ``S`` back
+into an honest log-likelihood ratio. Wald's thresholds for a target rate ``alpha`` of
+placements taken for handovers and ``beta`` of handovers taken for placements are ``upper =
+log((1 - beta) / alpha)`` and ``lower = log(beta / (1 - alpha))``; the decision moves to
+``handover`` when ``S >= upper`` and to ``place`` when ``S <= lower``. ``S`` is kept within
+``[lower, upper]`` (reflecting boundaries, as in Page's CUSUM): evidence beyond a threshold adds
+nothing, so reversing a decision always takes exactly the evidence of the gap between the
+thresholds (the hysteresis), however long the hand moved before.
 
 Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Statist. 16(2),
 1945.

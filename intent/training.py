@@ -262,10 +262,11 @@ def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS,
 
 def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k: int,
                place_k: int, options: TrainingOptions, rng, moving_speed: float,
-               onset_reference: np.ndarray):
+               onset_reference: np.ndarray, phase_reach_m: float):
     """Held-out covariance inflations and evidence (see the module docstring): returns both
     inflations, ``[(label, d (n,), phase (n,))]`` per held-out trial (clipped raw evidence of its
-    moving samples and their travelled part of the fold's handover reach) and a summary."""
+    moving samples and their travelled part of ``phase_reach_m``, the handover reach the live
+    recognizer uses) and a summary."""
     subjects = np.array(sorted({tr.subject for tr in trials}))
     n_folds = min(options.calibration_folds, subjects.size)
     if n_folds < 2:
@@ -311,10 +312,18 @@ def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k
                 d = (leader_log_likelihood_batch(readouts["handover"], pos, vel, origin)
                      - leader_log_likelihood_batch(readouts["place"], pos, vel, origin))
                 ok = np.isfinite(d)
-                phase = travelled_fraction(pos, origin, models["handover"][1])
+                phase = travelled_fraction(pos, origin, phase_reach_m)
                 evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok]))
     return best["handover"], best["place"], evidence, {"folds": n_folds,
                                                        "held_out_trials": len(trials)}
+
+
+def _finite_runs(values: np.ndarray) -> list[np.ndarray]:
+    """The maximal runs of finite values of ``values (n,)``, in order."""
+    finite = np.isfinite(values)
+    edges = np.diff(np.concatenate([[0], finite.astype(np.int8), [0]]))
+    return [values[a:b] for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1),
+                                        strict=True)]
 
 
 def _logistic_offset_and_slope(evidence) -> tuple[float, float] | None:
@@ -346,9 +355,9 @@ def phase_calibration(evidence, clip: float, edges) -> tuple[tuple, tuple]:
     """
     edges = np.asarray(edges, dtype=float)
     fits = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        upper_closed = hi >= 1.0
-        binned = [(label, d[(phase >= lo) & ((phase <= hi) if upper_closed else (phase < hi))])
+    for j, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        last = j == edges.size - 2  # as the live recognizer: the last bin takes all beyond
+        binned = [(label, d[(phase >= lo) & ((phase < hi) | last)])
                   for label, d, phase in evidence]
         fit = _logistic_offset_and_slope(binned)
         fits.append(fit if fit is not None else (fits[-1] if fits else (0.0, 0.0)))
@@ -363,8 +372,9 @@ def phase_calibration(evidence, clip: float, edges) -> tuple[tuple, tuple]:
 
 
 def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
-    """Replay the live recognizer on held-out evidence sequences (``[(label, d (n,))]``, raw
-    clipped nats of the moving samples in time order): ``S`` accumulates ``scale * d`` within
+    """Replay the live recognizer on held-out evidence sequences (``[(label, d (n,))]``, the
+    calibrated evidence of the moving samples in time order, those of gain 0 left out,
+    :func:`intent.recognizer.calibrated_evidence`): ``S`` accumulates ``scale * d`` within
     ``[lower, upper]``; a trial counts as a handover if ``S`` ever reaches ``upper`` (the robot
     would have engaged), else as a placement.
 
@@ -491,12 +501,12 @@ def train_handover_model(trials, rng: np.random.Generator,
     summary["models"]["coupling"]["training_rmse_by_alpha"] = {
         f"{g:g}": rmse for g, rmse in gain_scores.items()}
     report("coupling gain")
+    handover_reach = summary["models"]["leader_handover"]["reach_m"]
     inflate_h, inflate_p, evidence, calib = _calibrate(
         trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
-        moving_speed, onset_reference)
+        moving_speed, onset_reference, handover_reach)
     report("calibration on held-out subjects")
     upper, lower = sprt_thresholds(options.alpha, options.beta)
-    handover_reach = summary["models"]["leader_handover"]["reach_m"]
     if evidence:
         gains, offsets = phase_calibration(evidence, options.clip, options.phase_edges)
         phases = {"phase_edges": tuple(options.phase_edges), "phase_gains": gains,
@@ -506,11 +516,12 @@ def train_handover_model(trials, rng: np.random.Generator,
     recognizer = RecognizerConfig(evidence_scale=1.0, clip=options.clip, upper=upper,
                                   lower=lower, moving_speed=moving_speed,
                                   phase_reach_m=handover_reach, **phases)
-    # The held-out evidence as the recognizer will count it: calibrated, bins of gain 0 left out.
-    calibrated = [(label, e[np.isfinite(e)]) for label, e in
-                  ((label, calibrated_evidence(recognizer, d, phase))
-                   for label, d, phase in evidence)]
-    tau = max(integrated_autocorrelation_time([e for _, e in calibrated]), 1.0)
+    # The held-out evidence as the recognizer will count it: calibrated, bins of gain 0 left
+    # out; its autocorrelation is measured within the runs of counted samples.
+    counted = [(label, calibrated_evidence(recognizer, d, phase)) for label, d, phase in evidence]
+    calibrated = [(label, e[np.isfinite(e)]) for label, e in counted]
+    tau = max(integrated_autocorrelation_time(
+        [run for _, e in counted for run in _finite_runs(e)]), 1.0)
     scale, replays = (choose_evidence_scale(calibrated, tau, upper, lower, options.alpha)
                       if calibrated else (1.0, []))
     recognizer = dataclasses.replace(recognizer, evidence_scale=scale)

@@ -24,11 +24,12 @@ OFFSET = np.array([0.0, 0.12, 0.0])
 points = arrays(np.float64, 3, elements=st.floats(-0.5, 0.5))
 
 
-def _meeting(fraction_mean=1.0, slope=0.0, alpha=2.0, rise=0.0):
+def _meeting(fraction_mean=1.0, slope=0.0, alpha=2.0, rise=0.0, rise_slope=0.0):
     """A one-component coupling with ``E[lambda | progress, speed] = mean + slope (progress -
-    0.5)`` and ``E[mu | Psi] = rise``."""
+    0.5)`` and ``E[mu | Psi] = rise + rise_slope (progress - 0.5)``."""
     cov = np.diag([0.1, 0.1, 0.1, 0.1])
     cov[0, 2] = cov[2, 0] = slope * 0.1
+    cov[0, 3] = cov[3, 0] = rise_slope * 0.1
     gmm = GMMParams(np.ones(1), np.array([[0.5, 0.3, fraction_mean, rise]]), cov[None])
     return MeetingDS(LeaderPhase(HANDOVER), gmr_conditioner(gmm, [0, 1], [2, 3]),
                      linear_seds(np.zeros(3)), OFFSET, alpha=alpha)
@@ -73,7 +74,7 @@ def test_a_rising_coupling_lifts_the_desired_hand_above_the_line():
 
 
 def test_batched_desired_equals_the_streaming_step(rng):
-    mds = _meeting(0.6, slope=0.8)
+    mds = _meeting(0.6, slope=0.8, rise=0.05, rise_slope=-0.2)
     origin, start = np.array([0.2, -0.3, 0.8]), np.array([-0.2, 0.4, 0.8])
     positions = origin + rng.uniform(0, 1, (20, 1)) * (HANDOVER - origin)
     velocities = rng.normal(0, 0.3, (20, 3))

@@ -15,9 +15,11 @@ from intent.recognizer import (
     LeaderModel,
     RecognizerConfig,
     RecognizerState,
+    calibrated_evidence,
     integrated_autocorrelation_time,
     recognizer_step,
     sprt_thresholds,
+    travelled_fraction,
 )
 from intent.training import TrainingOptions, motion_span, train_handover_model
 from sim.commands.demo import SHIPPED_DATASET
@@ -133,6 +135,29 @@ def test_trial_llr_is_the_sum_of_its_increments(small_model, dataset):
     assert np.all(np.isfinite(run.column("log_lik_handover")[active]))
 
 
+def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, dataset):
+    # What training replays (batched likelihoods, calibrated_evidence at the travelled part of
+    # the handover reach from the gate's origin) is what the live step adds.
+    config = small_model.recognizer
+    trial = dataset.with_label("handover")[1]
+    run = run_trial(small_model, trial.t, trial.leader)
+    positions, phases = run.column("position"), run.column("gate_phase")
+    observing = np.flatnonzero(phases != "idle")
+    start = observing[0]
+    origin = positions[start]
+    np.testing.assert_allclose(
+        run.column("reach_phase")[start:start + 60],
+        travelled_fraction(positions[start:start + 60], origin, config.phase_reach_m))
+    assert config.phase_reach_m == small_model.leader_handover.reach_m
+    llr, inc = run.column("llr"), run.column("llr_increment")
+    expected = config.evidence_scale * calibrated_evidence(
+        config, run.column("log_lik_handover") - run.column("log_lik_place"),
+        run.column("reach_phase"))
+    inside = (np.abs(inc) > 0) & (llr > config.lower) & (llr < config.upper)
+    assert inside.sum() > 10
+    np.testing.assert_allclose(inc[inside], expected[inside], rtol=1e-9)
+
+
 def test_gate_never_engages_on_held_out_placements(trained_model, dataset):
     _, test = split_by_subject(dataset, TEST_SUBJECTS)
     for trial in test.with_label("place"):
@@ -208,6 +233,18 @@ def test_bundle_loader_refuses_bad_files(small_model, tmp_path):
     write_model(tmp_path / "reach.npz", "handover-model", arrays, {**meta, "likelihood": reach})
     with pytest.raises(ModelFileError, match="invalid handover model.*reach_m must be > 0"):
         load_handover_model(tmp_path / "reach.npz")
+    # A bundle from before the evidence calibration by part of the reach.
+    old = {k: v for k, v in header["recognizer"].items() if not k.startswith("phase_")}
+    write_model(tmp_path / "old.npz", "handover-model", arrays,
+                {**meta, "likelihood": header["likelihood"],
+                 "recognizer": {**old, "evidence_offset": -0.6}})
+    with pytest.raises(ModelFileError, match="earlier motor-resonance: retrain it"):
+        load_handover_model(tmp_path / "old.npz")
+    odd = {**header["coupling"], "out_idx": 2}
+    write_model(tmp_path / "odd.npz", "handover-model", arrays,
+                {**meta, "likelihood": header["likelihood"], "coupling": odd})
+    with pytest.raises(ModelFileError, match="earlier motor-resonance: retrain it"):
+        load_handover_model(tmp_path / "odd.npz")
     write_model(tmp_path / "seds.npz", "seds", arrays, {})
     with pytest.raises(ModelFileError, match="kind 'seds' is not one of"):
         load_handover_model(tmp_path / "seds.npz")

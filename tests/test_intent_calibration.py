@@ -81,6 +81,11 @@ def test_phase_calibration_centres_the_evidence_and_mutes_the_uninformative_part
     # A bin without both actions takes the previous bin's calibration.
     gains, offsets = phase_calibration(evidence, clip=5.0, edges=(0.0, 0.2, 0.9, 1.0))
     assert gains[2] == gains[1] and offsets[2] == offsets[1]
+    # A sample on an inner edge belongs to the bin above it, as in the live recognizer.
+    on_edge = [("handover", rng.normal(3.0, 1.0, 100), np.full(100, 0.2)),
+               ("place", rng.normal(-1.0, 1.0, 100), np.full(100, 0.2))]
+    gains, _ = phase_calibration(on_edge, clip=5.0, edges=(0.0, 0.2, 1.0))
+    assert gains == (0.0, 1.0)
     symmetric = [("handover", rng.normal(2.0, 1.0, 300), np.full(300, 0.5)),
                  ("place", rng.normal(-2.0, 1.0, 300), np.full(300, 0.5))]
     assert phase_calibration(symmetric, 5.0, (0.0, 1.0))[1][0] == pytest.approx(0.0, abs=0.15)
