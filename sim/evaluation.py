@@ -75,9 +75,15 @@ def _coupling_only(model: HandoverModel, t, positions, velocities, start) -> np.
 
 def follower_reference(model: HandoverModel, t, follower) -> np.ndarray:
     """The recorded follower ``(n, 3)`` (m) with NaN rows where the model's Kalman filter would
-    not use the sample: missing, gated out as an outlier, or a duplicate timestamp."""
+    not use the sample: missing, gated out as an outlier, or a duplicate timestamp. Rejections
+    that end in a re-initialisation are kept: there the filter, not the marker, was wrong."""
     events = np.array(filter_track(model.kalman, t, follower).events)
     kept = np.isin(events, ("init", "update", "reinit", "reset"))
+    for k in np.flatnonzero(events == "reinit"):
+        j = k
+        while j > 0 and events[j - 1] == "outlier":
+            j -= 1
+        kept[j:k] = True
     return np.where(kept[:, None], follower, np.nan)
 
 

@@ -50,3 +50,8 @@ def test_the_follower_reference_leaves_out_what_the_capture_did(rng):
     np.testing.assert_array_equal(dropped, [100, *range(150, 160), 200])
     kept = np.isfinite(reference[:, 0])
     np.testing.assert_array_equal(reference[kept], follower[kept])
+    # A real jump the filter first rejects and then re-initialises at is the hand: kept.
+    moved = follower.copy()
+    moved[60:] += [0.0, 0.0, 0.1]
+    reference = follower_reference(model, t, moved)
+    assert np.isfinite(reference[60:70, 0]).all()
