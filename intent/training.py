@@ -29,10 +29,10 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    own action's samples; the evidence's gain and offset in each part of the reach are the
    logistic calibration of the held-out evidence there (:func:`phase_calibration`); ``tau``
    is the integrated autocorrelation time of the held-out evidence so calibrated; the SPRT
-   thresholds follow from ``alpha`` and ``beta``; the evidence
-   scale is chosen among ``2^(k/2) / tau`` by replaying the SPRT on the held-out evidence
-   (:func:`choose_evidence_scale`): the one with the fewest missed handovers whose held-out
-   rate of placements taken for handovers stays at ``alpha``.
+   thresholds follow from ``alpha`` and ``beta``; the evidence scale is chosen among ``2^(k/2)
+   / tau`` by replaying the SPRT on the held-out evidence (:func:`choose_evidence_scale`): the
+   one with the fewest missed handovers whose held-out rate of placements taken for handovers
+   stays at ``alpha``.
 """
 
 from __future__ import annotations
