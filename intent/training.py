@@ -65,7 +65,8 @@ from .recognizer import (
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
-           "choose_coupling_gain", "coupling_tracks", "coupling_rows", "train_handover_model"]
+           "choose_coupling_gain", "coupling_tracks", "coupling_rows", "true_runs",
+           "train_handover_model"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -318,12 +319,10 @@ def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k
                                                        "held_out_trials": len(trials)}
 
 
-def _finite_runs(values: np.ndarray) -> list[np.ndarray]:
-    """The maximal runs of finite values of ``values (n,)``, in order."""
-    finite = np.isfinite(values)
-    edges = np.diff(np.concatenate([[0], finite.astype(np.int8), [0]]))
-    return [values[a:b] for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1),
-                                        strict=True)]
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, stop)`` index pairs of the maximal runs of True in a boolean ``(n,)`` array."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask).astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
 def _logistic_offset_and_slope(evidence) -> tuple[float, float] | None:
@@ -521,7 +520,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     counted = [(label, calibrated_evidence(recognizer, d, phase)) for label, d, phase in evidence]
     calibrated = [(label, e[np.isfinite(e)]) for label, e in counted]
     tau = max(integrated_autocorrelation_time(
-        [run for _, e in counted for run in _finite_runs(e)]), 1.0)
+        [e[a:b] for _, e in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
     scale, replays = (choose_evidence_scale(calibrated, tau, upper, lower, options.alpha)
                       if calibrated else (1.0, []))
     recognizer = dataclasses.replace(recognizer, evidence_scale=scale)

@@ -10,9 +10,9 @@ handovers with follower data, the follower hand generated from the recorded foll
 follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
 follower samples the Kalman filter accepts: missing samples, and samples its Mahalanobis gate
 rejects (marker swaps and ghost markers: where the capture, not the follower, moved), are left
-out (:func:`follower_reference`). The same RMSE with the coupling
-engaged from the first sample (``coupling_only_rmse_m``) isolates the coupling model from the
-recognition delay.
+out, unless the rejections end in a re-initialisation (:func:`follower_reference`). The same
+RMSE with the coupling engaged from the first sample (``coupling_only_rmse_m``) isolates the
+coupling model from the recognition delay.
 
 Forced decisions at 10 %, 20 %, ..., 100 % of the motion (the decision if one was reached, else
 the sign of the evidence) are compared with a baseline that knows no dynamics: the attractor

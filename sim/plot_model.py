@@ -49,6 +49,7 @@ from intent.training import (  # noqa: E402
     coupling_tracks,
     movement_origin,
     smooth_trials,
+    true_runs,
 )
 from sim.plot_dataset import LABEL_COLOURS  # noqa: E402
 from sim.recordings import Dataset  # noqa: E402
@@ -289,18 +290,12 @@ def _coupling_figure(model: HandoverModel, dataset: Dataset):
     return figure
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """``(start, stop)`` index pairs of the runs of True in a boolean ``(n,)`` array."""
-    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
-
-
 def _draw_decisions(axis, elapsed, llr, decision) -> str:
     """Shade each decided stretch in its action's colour and mark where it starts; returns the
     verdict for the title (the decision standing at the end, and since when)."""
     starts = []
     for label in ("handover", "place"):
-        for start, stop in _runs(decision == label):
+        for start, stop in true_runs(decision == label):
             axis.axvspan(elapsed[start], elapsed[stop - 1], color=LABEL_COLOURS[label],
                          alpha=0.15, lw=0)
             axis.axvline(elapsed[start], color=LABEL_COLOURS[label], lw=1.2)
