@@ -34,7 +34,7 @@ import numpy as np
 from filterpy.kalman import predict, rts_smoother, update
 from scipy.optimize import minimize_scalar
 
-from dynamics._checks import as_matrix, as_vector, readonly
+from dynamics._checks import as_matrix, as_vector, count, finite_number, readonly
 from dynamics.errors import DataError, ShapeError
 
 __all__ = [
@@ -52,7 +52,7 @@ __all__ = [
 ]
 
 #: What one :func:`kalman_step` did with its sample.
-EVENTS = ("init", "update", "predict", "outlier", "reinit", "reset", "duplicate")
+EVENTS = ("init", "update", "predict", "outlier", "reinit", "reset", "duplicate", "restart")
 N_DIMS = 3
 N_STATE = 3 * N_DIMS
 _I3 = readonly(np.eye(N_DIMS))
@@ -68,11 +68,9 @@ _MEASUREMENT_SD_PERCENTILE = 90.0
 _LOG10_ACCEL_SD_BOUNDS = (-1.0, 3.0)
 
 
-def _positive(name: str, value) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    return value
+#: Upper bounds of the settings (SI units): anything beyond is not a wrist filter.
+_BOUNDS = {"accel_sd": 1e4, "measurement_sd": 0.5, "gate_chi2": 1e6, "max_gap_s": 10.0,
+           "init_velocity_sd": 100.0, "init_accel_sd": 1e4, "clock_back_tolerance_s": 1.0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +94,13 @@ class KalmanConfig:
         re-initialises the filter at its measurement (the marker really moved).
     max_gap_s : float
         A measurement more than this (s) after the last accepted one resets the filter at it.
+    clock_back_tolerance_s : float
+        A sample up to this much (s) before the state's time is dropped as late or duplicated;
+        one further back means the sender's clock restarted or jumped back, and restarts the
+        filter at it (the pipeline then resets the gate).
+    max_dropped_in_row : int
+        Consecutive dropped samples after which the next one restarts the filter at its own
+        time: a stream that keeps arriving but never moves forward in time is not trusted.
     init_velocity_sd : float
         Velocity sd (m/s) per axis of a state initialised from a single measurement.
     init_accel_sd : float
@@ -105,7 +110,8 @@ class KalmanConfig:
     Raises
     ------
     ValueError
-        A value that is not positive and finite, or a ``max_rejections`` below 1.
+        A value that is not a finite number in ``(0, bound]`` (the bounds are in ``_BOUNDS``),
+        or a count that is not an integer >= 1.
     """
 
     accel_sd: float
@@ -115,16 +121,15 @@ class KalmanConfig:
     max_gap_s: float = 0.5
     init_velocity_sd: float = 1.0
     init_accel_sd: float = 10.0
+    clock_back_tolerance_s: float = 0.05
+    max_dropped_in_row: int = 10
 
     def __post_init__(self):
-        for name in ("accel_sd", "measurement_sd", "gate_chi2", "max_gap_s", "init_velocity_sd",
-                     "init_accel_sd"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        count = self.max_rejections
-        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-            raise ValueError(f"max_rejections must be an integer >= 1, got "
-                             f"{self.max_rejections!r}")
-        object.__setattr__(self, "max_rejections", int(self.max_rejections))
+        for name, bound in _BOUNDS.items():
+            object.__setattr__(self, name, finite_number(name, getattr(self, name), 0.0, bound,
+                                                         low_open=True))
+        for name in ("max_rejections", "max_dropped_in_row"):
+            object.__setattr__(self, name, count(name, getattr(self, name), 1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,9 +156,12 @@ class KalmanState:
         The latest gated-out measurement (m) while ``rejections_in_row > 0``, else None.
     t_rejected : float
         Its time (s); NaN when there is none.
-    n_duplicates, n_outliers, n_resets, n_reinits, n_missing : int
+    dropped_in_row : int
+        Consecutive samples dropped as duplicate or late up to now.
+    n_duplicates, n_outliers, n_resets, n_reinits, n_missing, n_restarts : int
         Running counts of dropped duplicate or out-of-order samples, gated-out samples, resets
-        after a long gap, re-initialisations after too many rejections, and missing samples.
+        after a long gap, re-initialisations after too many rejections, missing samples, and
+        restarts after the clock went back (or stood still for ``max_dropped_in_row`` samples).
     """
 
     x: np.ndarray
@@ -164,11 +172,13 @@ class KalmanState:
     t_accepted: float = math.nan
     z_rejected: np.ndarray | None = None
     t_rejected: float = math.nan
+    dropped_in_row: int = 0
     n_duplicates: int = 0
     n_outliers: int = 0
     n_resets: int = 0
     n_reinits: int = 0
     n_missing: int = 0
+    n_restarts: int = 0
 
     def __post_init__(self):
         x, P = readonly(self.x), readonly(self.P)
@@ -212,7 +222,9 @@ class KalmanOutput:
         ``"outlier"`` (gated out: prediction only), ``"reinit"`` (re-initialised after
         ``max_rejections`` rejections), ``"reset"`` (re-initialised after a gap longer than
         ``max_gap_s``), ``"duplicate"`` (timestamp not after the state's: dropped, state unchanged
-        but for the counter).
+        but for the counters), ``"restart"`` (the clock went back by more than
+        ``clock_back_tolerance_s``, or ``max_dropped_in_row`` samples were dropped in a row:
+        the filter starts afresh at this sample, uninitialised if it is missing).
     innovation : ndarray, shape (3,), or None
         ``z - H x_pred`` (m) when a measurement was compared with a prediction.
     mahalanobis2 : float
@@ -275,16 +287,29 @@ def _initialised_from_two(config: KalmanConfig, state: KalmanState, t: float,
 
     ``p = z``, ``v = (z - z_prev) / dt``, hence per axis ``var p = R``, ``cov(p, v) = R / dt``,
     ``var v = 2 R / dt^2`` (Bar-Shalom, Li & Kirubarajan 2001, sec. 5.5.3); the acceleration
-    starts at zero with the prior sd ``init_accel_sd``.
+    starts at zero with the prior sd ``init_accel_sd``. Two measurements too close in time to
+    tell a velocity (``2 R / dt^2 > init_velocity_sd^2``: 1 us apart, ``v`` would be noise
+    divided by 1e-6) initialise at rest at ``z`` with the prior instead.
     """
     dt = t - state.t_rejected
     r = config.measurement_sd**2
+    if 2.0 * r > (config.init_velocity_sd * dt) ** 2:
+        return _initialised_at(config, state, t, z, n_reinits=state.n_reinits + 1)
     P = _per_axis(np.array([[r, r / dt, 0.0], [r / dt, 2.0 * r / dt**2, 0.0],
                             [0.0, 0.0, config.init_accel_sd**2]]))
     x = np.r_[z, (z - state.z_rejected) / dt, np.zeros(N_DIMS)]
     return replace(state, x=x, P=P, t=t,
                    rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
                    n_reinits=state.n_reinits + 1)
+
+
+def _restarted(config: KalmanConfig, state: KalmanState, t: float, z) -> KalmanState:
+    """The filter started afresh at time ``t`` (at ``z`` if it was measured, else
+    uninitialised), its running counts kept."""
+    counts = {name: getattr(state, name) for name in
+              ("n_duplicates", "n_outliers", "n_resets", "n_reinits", "n_missing")}
+    fresh = replace(kalman_initial_state(), n_restarts=state.n_restarts + 1, **counts)
+    return fresh if z is None else _initialised_at(config, fresh, t, z)
 
 
 def _measurement(z) -> np.ndarray | None:
@@ -303,7 +328,10 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
     """Advance the filter to the sample at time ``t``.
 
     The step length is ``t - state.t``, from the sample's own timestamp. In order of precedence:
-    a sample not after ``state.t`` is dropped (``"duplicate"``); before initialisation the first
+    a sample more than ``clock_back_tolerance_s`` before ``state.t``, or the
+    ``max_dropped_in_row``-th not after it in a row, restarts the filter at it (``"restart"``:
+    the sender's clock restarted or stands still, so the state's time cannot be trusted); any
+    other sample not after ``state.t`` is dropped (``"duplicate"``); before initialisation the first
     measurement initialises (``"init"``); a measurement more than ``max_gap_s`` after the last
     accepted one re-initialises at it (``"reset"``); a missing sample is a prediction to ``t``
     (``"predict"``); a measurement whose innovation has ``d2 > gate_chi2`` is gated out and only
@@ -343,7 +371,14 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
         raise ValueError(f"t must be finite, got {t!r}")
     z = _measurement(z)
     if state.initialised and t <= state.t:
-        return replace(state, n_duplicates=state.n_duplicates + 1), KalmanOutput("duplicate")
+        dropped = state.dropped_in_row + 1
+        if (state.t - t > config.clock_back_tolerance_s
+                or dropped >= config.max_dropped_in_row):
+            return _restarted(config, state, t, z), KalmanOutput("restart")
+        return (replace(state, dropped_in_row=dropped, n_duplicates=state.n_duplicates + 1),
+                KalmanOutput("duplicate"))
+    if state.dropped_in_row:
+        state = replace(state, dropped_in_row=0)
     n_missing = state.n_missing + (z is None)
     if not state.initialised:
         if z is None:
@@ -464,8 +499,8 @@ def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
 def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarray]:
     """Offline Rauch-Tung-Striebel smoothing of a whole track (Rauch, Tung & Striebel 1965).
 
-    The causal filter runs first, with its gating, resets and re-initialisations; each stretch
-    between two (re-)initialisations is then smoothed backwards with filterpy's
+    The causal filter runs first, with its gating, resets, re-initialisations and restarts;
+    each stretch between two (re-)initialisations is then smoothed backwards with filterpy's
     ``rts_smoother``, using the ``F`` and ``Q`` of every step's own ``dt``. Gated-out and
     missing samples are predicted over, so they are smoothed like any other sample; dropped
     duplicates take the value of the sample before them.
@@ -490,7 +525,7 @@ def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarr
     smoothed = np.full((t.size, N_STATE), np.nan)
     kept = [k for k, o in enumerate(outputs) if o.event != "duplicate" and states[k].initialised]
     starts = [i for i, k in enumerate(kept)
-              if outputs[k].event in ("init", "reinit", "reset")] + [len(kept)]
+              if outputs[k].event in ("init", "reinit", "reset", "restart")] + [len(kept)]
     for begin, end in zip(starts[:-1], starts[1:], strict=True):
         chain = kept[begin:end]
         xs = np.array([states[k].x for k in chain])

@@ -68,7 +68,8 @@ class StepRecord:
     t : float
     raw : ndarray (3,)            the sample as received (NaN when missing)
     position, velocity : (3,)     filtered leader state
-    kalman_event : str            init / update / predict / outlier / reinit / reset / duplicate
+    kalman_event : str            init / update / predict / outlier / reinit / reset /
+                                  duplicate / restart (intent.kalman.EVENTS)
     innovation : (3,)             measurement minus prediction
     mahalanobis2 : float          squared Mahalanobis distance of the innovation
     log_lik_handover, log_lik_place : float   per-sample log p(v | x') under each leader DS
@@ -120,10 +121,15 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     """
     raw = _NAN3 if sample is None else np.asarray(sample, dtype=float)
     follower = np.asarray(follower_position, dtype=float)
+    kalman, kout = kalman_step(model.kalman, state.kalman, t, None if sample is None else raw)
+    if kout.event == "restart":
+        # The sender's clock went back (or stood still): nothing timed on the old clock can be
+        # trusted, so the movement, its evidence and the engagement end here.
+        state = PipelineState(state.kalman, recognizer_initial_state(), gate_initial_state())
     # The follower's hand when the movement began: wherever it is while the gate is idle.
     follower_start = follower if state.gate.phase == "idle" else state.follower_start
-    kalman, kout = kalman_step(model.kalman, state.kalman, t, None if sample is None else raw)
-    last_t = t if kout.event in _ACCEPTED else state.last_measurement_t
+    accepted = kout.event in _ACCEPTED or (kout.event == "restart" and kalman.initialised)
+    last_t = t if accepted else state.last_measurement_t
     innovation = _NAN3 if kout.innovation is None else kout.innovation
     if not kalman.initialised:
         record = StepRecord(t, raw, _NAN3, _NAN3, kout.event, innovation, kout.mahalanobis2,

@@ -116,7 +116,8 @@ def test_ten_centimetre_outlier_is_rejected_and_counted():
 def test_duplicate_and_out_of_order_samples_are_dropped_and_counted():
     state, _ = kalman_step(CONFIG, kalman_initial_state(), 1.0, [0.0, 0.0, 1.0])
     state, _ = kalman_step(CONFIG, state, 1.01, [0.001, 0.0, 1.0])
-    for t in (1.01, 1.0, 0.5):
+    # Late by up to clock_back_tolerance_s: dropped, the state untouched.
+    for t in (1.01, 1.0, 1.01 - 0.9 * CONFIG.clock_back_tolerance_s):
         new, output = kalman_step(CONFIG, state, t, [0.5, 0.5, 0.5])
         assert output.event == "duplicate" and output.innovation is None
         assert math.isnan(output.mahalanobis2)
@@ -124,7 +125,52 @@ def test_duplicate_and_out_of_order_samples_are_dropped_and_counted():
         np.testing.assert_array_equal(new.P, state.P)
         assert new.t == state.t and new.n_duplicates == state.n_duplicates + 1
         state = new
-    assert state.n_duplicates == 3
+    assert state.n_duplicates == 3 and state.dropped_in_row == 3
+    state, output = kalman_step(CONFIG, state, 1.02, [0.002, 0.0, 1.0])
+    assert output.event == "update" and state.dropped_in_row == 0
+
+
+def test_a_clock_that_goes_back_restarts_the_filter_at_the_sample():
+    state, _ = run(CONFIG, uniform_times(30, t0=100.0), np.tile([0.1, 0.0, 0.8], (30, 1)))
+    z = np.array([0.3, 0.1, 0.9])
+    new, output = kalman_step(CONFIG, state, 0.0, z)
+    assert output.event == "restart" and new.n_restarts == 1 and new.initialised
+    assert new.t == 0.0 and new.t_accepted == 0.0
+    np.testing.assert_array_equal(new.position(), z)
+    np.testing.assert_array_equal(new.velocity(), np.zeros(3))
+    assert new.n_missing == state.n_missing and new.n_duplicates == state.n_duplicates
+    # The restarted clock then runs on as usual.
+    new, output = kalman_step(CONFIG, new, 1 / RATE_HZ, z)
+    assert output.event == "update"
+    # A missing sample on a clock gone back leaves the filter waiting for a measurement.
+    new, output = kalman_step(CONFIG, state, 0.0, None)
+    assert output.event == "restart" and not new.initialised and math.isnan(new.t)
+
+
+def test_a_clock_that_stands_still_restarts_the_filter():
+    state, _ = run(CONFIG, uniform_times(30), np.tile([0.1, 0.0, 0.8], (30, 1)))
+    t_frozen = state.t
+    events = []
+    for _ in range(CONFIG.max_dropped_in_row):
+        state, output = kalman_step(CONFIG, state, t_frozen, [0.2, 0.0, 0.8])
+        events.append(output.event)
+    assert events == ["duplicate"] * (CONFIG.max_dropped_in_row - 1) + ["restart"]
+    np.testing.assert_array_equal(state.position(), [0.2, 0.0, 0.8])
+
+
+def test_re_initialising_from_two_measurements_a_microsecond_apart_starts_at_rest():
+    t = uniform_times(40)
+    positions = np.tile([0.1, -0.3, 0.8], (40, 1))
+    state, _ = run(CONFIG, t, positions)
+    jumped = np.array([0.1, -0.1, 0.8])
+    for _ in range(CONFIG.max_rejections):
+        state, output = kalman_step(CONFIG, state, state.t + 1 / RATE_HZ, jumped)
+        assert output.event == "outlier"
+    # The next measurement 1 us after the last rejected one, 0.5 mm from it.
+    state, output = kalman_step(CONFIG, state, state.t + 1e-6, jumped + [0.0005, 0.0, 0.0])
+    assert output.event == "reinit"
+    np.testing.assert_array_equal(state.velocity(), np.zeros(3))
+    assert np.all(np.isfinite(state.P)) and np.all(np.linalg.eigvalsh(state.P) > 0)
 
 
 def test_long_gap_resets_at_the_new_measurement():
@@ -316,17 +362,22 @@ def test_rts_smoother_handles_leading_missing_samples_and_resets():
 
 
 @pytest.mark.parametrize(("field", "value", "match"), [
-    ("accel_sd", 0.0, "accel_sd must be positive"),
-    ("accel_sd", math.inf, "accel_sd must be positive"),
-    ("measurement_sd", -1e-3, "measurement_sd must be positive"),
-    ("measurement_sd", math.nan, "measurement_sd must be positive"),
-    ("gate_chi2", 0.0, "gate_chi2 must be positive"),
-    ("max_gap_s", -0.1, "max_gap_s must be positive"),
-    ("init_velocity_sd", 0.0, "init_velocity_sd must be positive"),
-    ("init_accel_sd", math.inf, "init_accel_sd must be positive"),
+    ("accel_sd", 0.0, "accel_sd must be finite and in"),
+    ("accel_sd", math.inf, "accel_sd must be finite and in"),
+    ("measurement_sd", -1e-3, "measurement_sd must be finite and in"),
+    ("measurement_sd", math.nan, "measurement_sd must be finite and in"),
+    ("measurement_sd", 2.0, "measurement_sd must be finite and in"),
+    ("gate_chi2", 0.0, "gate_chi2 must be finite and in"),
+    ("max_gap_s", -0.1, "max_gap_s must be finite and in"),
+    ("max_gap_s", "0.5", "max_gap_s must be a number, got '0.5'"),
+    ("init_velocity_sd", 0.0, "init_velocity_sd must be finite and in"),
+    ("init_accel_sd", math.inf, "init_accel_sd must be finite and in"),
+    ("clock_back_tolerance_s", math.nan, "clock_back_tolerance_s must be finite and in"),
     ("max_rejections", 0, "max_rejections must be an integer >= 1"),
     ("max_rejections", 2.5, "max_rejections must be an integer >= 1"),
+    ("max_rejections", 6.0, "max_rejections must be an integer >= 1"),
     ("max_rejections", True, "max_rejections must be an integer >= 1"),
+    ("max_dropped_in_row", 0, "max_dropped_in_row must be an integer >= 1"),
 ])
 def test_bad_config_is_refused(field, value, match):
     arguments = {"accel_sd": 1.0, "measurement_sd": 0.001, field: value}
@@ -374,5 +425,5 @@ def test_fit_refuses_bad_or_unusable_tracks():
     with pytest.raises(DataError, match="no measurement noise"):
         fit_kalman_config([(t, np.zeros((10, 3)) + np.arange(10)[:, None])])
     noisy = np.random.default_rng(0).normal(0.0, 0.001, (10, 3))
-    with pytest.raises(ValueError, match="gate_chi2 must be positive"):
+    with pytest.raises(ValueError, match="gate_chi2 must be finite and in"):
         fit_kalman_config([(t, noisy)], gate_chi2=-1.0)
