@@ -232,6 +232,9 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1
     """
     X = as_matrix("X", X)
     n_samples = X.shape[0]
+    if not np.all(np.isfinite(X)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(X), axis=1))[0])
+        raise ValueError(f"X must be finite: row {bad} of {n_samples} is {X[bad].tolist()}")
     if n_components < 1 or n_samples < n_components:
         raise ConvergenceError(
             f"cannot fit {n_components} components to {n_samples} samples")

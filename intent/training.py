@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.linear_model import LogisticRegression
 
+from dynamics.errors import DataError
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
 from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions, meeting_rollout
@@ -140,14 +141,32 @@ class SmoothedTrack:
 
 
 def motion_span(speeds: np.ndarray, fraction: float = MOTION_FRACTION) -> tuple[int, int]:
-    """Indices of the main motion's onset and arrival from a speed profile ``(n,)`` (m/s)."""
+    """Indices of the main motion's onset and arrival from a speed profile ``(n,)`` (m/s).
+
+    The onset is the first sample of the run at or above ``fraction`` of the peak speed that
+    holds the peak, the arrival the first sample after it below that speed. NaN speeds (no
+    measurement yet, e.g. a track that starts mid-reach) are not part of the motion, so that
+    both indices are always finite samples: the onset is then the first finite one, and the
+    arrival, where the track ends in NaN, the last finite one.
+
+    Raises
+    ------
+    DataError
+        No finite speed at all.
+    """
+    speeds = np.asarray(speeds, dtype=float)
+    finite = np.isfinite(speeds)
+    if not finite.any():
+        raise DataError("no finite speed: the track has no measured motion")
     peak = int(np.nanargmax(speeds))
-    below = speeds < fraction * speeds[peak]
-    before = np.flatnonzero(below[:peak])
-    after = np.flatnonzero(below[peak:])
+    moving = finite & (speeds >= fraction * speeds[peak])
+    before = np.flatnonzero(~moving[:peak])
+    after = np.flatnonzero(~moving[peak:])
     onset = int(before[-1]) + 1 if before.size else 0
-    arrival = peak + int(after[0]) if after.size else speeds.size - 1
-    return onset, arrival
+    if not after.size:
+        return onset, speeds.size - 1
+    arrival = peak + int(after[0])
+    return onset, arrival if finite[arrival] else arrival - 1
 
 
 def _smooth(config: KalmanConfig, t, positions) -> SmoothedTrack:
@@ -174,14 +193,14 @@ def movement_origin(positions: np.ndarray, velocities: np.ndarray, moving_speed:
 
 def _demonstrations(tracks: list[SmoothedTrack], onset_reference=None, moving_speed=None):
     """Main motions as ``X, Xdot, attractor, reach``: translated to end on their mean end point
-    (``reach`` NaN), or, with ``onset_reference (3,)``, read in the onset frame of
+    (``reach`` None), or, with ``onset_reference (3,)``, read in the onset frame of
     :func:`intent.recognizer.onset_frame` (``reach``: the mean distance (m) from origin to end
     point); the attractor is the mean of the end points so read."""
     if onset_reference is None:
         attractor = np.mean([tr.positions[tr.arrival] for tr in tracks], axis=0)
         X = np.vstack([tr.positions[tr.onset:tr.arrival + 1] - tr.positions[tr.arrival]
                        + attractor for tr in tracks])
-        reach = float("nan")
+        reach = None
     else:
         origins = [movement_origin(tr.positions, tr.velocities, moving_speed) for tr in tracks]
         reach = float(np.mean([np.linalg.norm(tr.positions[tr.arrival] - o)
@@ -362,7 +381,7 @@ def phase_calibration(evidence, clip: float, edges) -> tuple[tuple, tuple]:
         fits.append(fit if fit is not None else (fits[-1] if fits else (0.0, 0.0)))
     top = max((a for _, a in fits), default=0.0)
     if not top > 0.0:
-        raise ValueError("the held-out evidence does not separate the actions in any part of "
+        raise DataError("the held-out evidence does not separate the actions in any part of "
                          "the reach: the leader models cannot tell a handover from a placement")
     gains = tuple(float(max(a, 0.0) / top) for _, a in fits)
     offsets = tuple(float(np.clip(b, -0.9 * clip, 0.9 * clip)) if g > 0.0 else 0.0
@@ -443,8 +462,10 @@ def train_handover_model(trials, rng: np.random.Generator,
     with_follower = [tr for tr in handover if tr.follower is not None
                      and np.isfinite(tr.follower).any()]
     if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
-        raise ValueError(f"training needs >= 2 handover trials with follower data and >= 2 "
-                         f"place trials; got {len(with_follower)} and {len(place)}")
+        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
+                        f"place trials; the dataset has {len(handover)} handover trials "
+                        f"({len(with_follower)} with follower data) and {len(place)} place "
+                        f"trials", field="label")
     start = time.perf_counter()
     tracks = [(tr.t, tr.leader) for tr in trials]
     tracks += [(tr.t, tr.follower) for tr in with_follower]
@@ -455,7 +476,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
     follower_tracks = smooth_trials(kalman, with_follower, "follower")
     report("RTS smoothing")
-    peaks = [np.linalg.norm(s.velocities, axis=1).max() for s in smoothed]
+    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
     moving_speed = options.moving_fraction * float(np.median(peaks))
     onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
                                for s in smoothed], axis=0)

@@ -121,3 +121,10 @@ def test_history_ends_with_the_returned_params(rng):
         assert history[-1] == pytest.approx(gmm_log_density(params, X).mean(), rel=1e-12)
     with pytest.raises(ValueError, match="init_means must have 3 rows"):
         fit_gmm(X, 3, rng, init_means=X[:2])
+
+
+def test_fit_refuses_non_finite_samples_naming_the_row(rng):
+    X = rng.normal(size=(50, 2))
+    X[17, 1] = np.nan
+    with pytest.raises(ValueError, match=r"X must be finite: row 17 of 50 is \[.*nan\]"):
+        fit_gmm(X, 2, rng)
