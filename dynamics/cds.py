@@ -30,10 +30,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_matrix, as_vector
+from ._checks import as_matrix, as_vector, finite_number, finite_point
 from .errors import ShapeError
 from .gmr import GMRConditioner, gmr_mean, gmr_mean_one
 from .seds import SEDSParams, seds_velocity, seds_velocity_one
+
+#: Largest speed gain ``alpha`` or coupling strength ``beta`` a coupled DS may have (training
+#: considers gains up to 12; the paper uses 1 and 1).
+MAX_GAIN = 100.0
+
+
+def checked_gains(alpha, beta) -> tuple[float, float]:
+    """``(alpha, beta)`` as floats in ``(0, MAX_GAIN]``; ValueError otherwise (NaN included)."""
+    return (finite_number("alpha", alpha, 0.0, MAX_GAIN, low_open=True),
+            finite_number("beta", beta, 0.0, MAX_GAIN, low_open=True))
 
 __all__ = [
     "Proximity",
@@ -66,9 +76,7 @@ class Proximity:
     dims: tuple = (0, 1)
 
     def __post_init__(self):
-        center = as_vector("center", self.center).copy()
-        center.setflags(write=False)
-        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "center", finite_point("center", self.center))
         object.__setattr__(self, "dims", tuple(int(d) for d in self.dims))
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
@@ -147,8 +155,9 @@ class CoupledDS:
         probe = np.asarray(self.psi(self.master.attractor[None, :]))
         if probe.shape != (1, self.coupling.n_in):
             raise ShapeError("psi(x_master)", f"(1, {self.coupling.n_in})", probe.shape)
-        if not (self.alpha > 0.0 and self.beta > 0.0):
-            raise ValueError(f"alpha and beta must be > 0, got {self.alpha}, {self.beta}")
+        alpha, beta = checked_gains(self.alpha, self.beta)
+        object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "beta", beta)
 
 
 def cds_slave_velocity(cds: CoupledDS, X_master, X_slave):

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_vector, readonly
+from ._checks import finite_point, readonly
+from .cds import checked_gains
 from .gmr import GMRConditioner, gmr_mean, gmr_mean_one
 from .seds import SEDSParams, seds_velocity_one
 
@@ -56,7 +57,7 @@ class LeaderPhase:
     center: np.ndarray
 
     def __post_init__(self):
-        object.__setattr__(self, "center", readonly(as_vector("center", self.center, 3)))
+        object.__setattr__(self, "center", finite_point("handover point", self.center, 3))
 
     def __call__(self, positions, velocities, origin) -> np.ndarray:
         """``positions, velocities (n, 3)`` (m, m/s) of a movement that began at ``origin (3,)``
@@ -93,14 +94,15 @@ class MeetingDS:
     beta: float = 1.0
 
     def __post_init__(self):
-        object.__setattr__(self, "offset", readonly(as_vector("offset", self.offset, 3)))
+        object.__setattr__(self, "offset", finite_point("grip offset", self.offset, 3))
         if self.coupling.n_in != 2 or self.coupling.n_out != 2:
             raise ValueError(f"the meeting coupling maps 2 inputs to 2 outputs, got "
                              f"{self.coupling.n_in} -> {self.coupling.n_out}")
         if self.slave.n_dims != 3:
             raise ValueError(f"the follower DS must be 3-D, got {self.slave.n_dims}")
-        if not (self.alpha > 0.0 and self.beta > 0.0):
-            raise ValueError(f"alpha and beta must be > 0, got {self.alpha}, {self.beta}")
+        alpha, beta = checked_gains(self.alpha, self.beta)
+        object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "beta", beta)
 
 
 def meeting_line(leader, follower_start, offset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

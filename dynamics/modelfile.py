@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -68,9 +69,16 @@ def write_model(path, kind: str, arrays: dict, meta: dict | None = None) -> Path
               "arrays": {name: {"shape": list(a.shape), "dtype": a.dtype.str}
                          for name, a in clean.items()}}
     path.parent.mkdir(parents=True, exist_ok=True)
+    # Strict JSON: NaN and Infinity are not JSON, and no number in a model may be non-finite.
+    text = json.dumps(header, sort_keys=True, allow_nan=False)
     with path.open("wb") as stream:
-        np.savez(stream, **{HEADER_KEY: np.array(json.dumps(header, sort_keys=True))}, **clean)
+        np.savez(stream, **{HEADER_KEY: np.array(text)}, **clean)
     return path
+
+
+def _refuse_non_finite(token: str):
+    raise ValueError(f"{token} is not a finite number; every number in a model file must be "
+                     "(a file from an earlier motor-resonance: retrain it)")
 
 
 def read_model(path, kinds) -> tuple[dict, dict]:
@@ -92,11 +100,14 @@ def read_model(path, kinds) -> tuple[dict, dict]:
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise ModelFileError(path, "not a model file: a bare .npy array, expected .npz")
     with archive:
+        # A damaged member shows only when it is read: a bad CRC (BadZipFile), a broken deflate
+        # stream (zlib.error), a truncated member (EOFError, OSError).
         try:
             if HEADER_KEY not in archive.files:
                 raise ModelFileError(path, f"missing '{HEADER_KEY}' entry")
             try:
-                header = json.loads(str(archive[HEADER_KEY][()]))
+                header = json.loads(str(archive[HEADER_KEY][()]),
+                                    parse_constant=_refuse_non_finite)
             except (ValueError, TypeError) as error:
                 raise ModelFileError(path, f"header is not valid JSON ({error})") from None
             if not isinstance(header, dict):
@@ -118,6 +129,9 @@ def read_model(path, kinds) -> tuple[dict, dict]:
                 if name not in archive.files:
                     raise ModelFileError(path, f"array '{name}' is listed but missing")
                 array = archive[name]
+                if array.dtype.kind not in "fiu":
+                    raise ModelFileError(path, f"array '{name}' holds {array.dtype} values; "
+                                               "model arrays are real numbers")
                 if list(array.shape) != list(spec.get("shape", [])):
                     raise ModelFileError(path, f"array '{name}' has shape {list(array.shape)}, "
                                                f"header says {spec.get('shape')}")
@@ -129,6 +143,8 @@ def read_model(path, kinds) -> tuple[dict, dict]:
         except ValueError as error:
             # allow_pickle=False refuses object arrays with a ValueError.
             raise ModelFileError(path, f"unreadable entry ({error})") from None
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as error:
+            raise ModelFileError(path, f"damaged model file ({error})") from None
     return header, arrays
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dynamics._checks import finite_number
 from dynamics.errors import ModelFileError
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner
@@ -39,6 +40,8 @@ __all__ = ["KIND", "HandoverModel", "save_handover_model", "load_handover_model"
            "cds_text_files"]
 
 KIND = "handover-model"
+#: The largest follower command speed a model may ask for (m/s); training's default is 1.5.
+MAX_COMMAND_SPEED_M_S = 2.0
 #: Recognizer settings a bundle must carry (older bundles had one evidence offset instead).
 _CALIBRATION_KEYS = ("phase_reach_m", "phase_edges", "phase_gains", "phase_offsets")
 
@@ -77,12 +80,17 @@ class HandoverModel:
     provenance: types.MappingProxyType = field(default_factory=dict)
 
     def __post_init__(self):
+        for name in ("leader_handover", "leader_place"):
+            n_dims = getattr(self, name).ds.n_dims
+            if n_dims != 3:
+                raise ValueError(f"the {name} DS must be 3-D (the wrist), got {n_dims}-D")
         references = [m.onset_reference for m in (self.leader_handover, self.leader_place)]
         if (references[0] is None) != (references[1] is None) or (
                 references[0] is not None and not np.array_equal(*references)):
             raise ValueError("both leader models must read positions in the same frame")
-        if not self.max_command_speed > 0:
-            raise ValueError(f"max_command_speed must be > 0, got {self.max_command_speed}")
+        object.__setattr__(self, "max_command_speed", finite_number(
+            "max_command_speed", self.max_command_speed, 0.0, MAX_COMMAND_SPEED_M_S,
+            low_open=True))
         reach = self.leader_handover.reach_m
         if references[0] is not None and not np.isclose(self.recognizer.phase_reach_m, reach):
             raise ValueError(f"the evidence calibration's reach ({self.recognizer.phase_reach_m} "
@@ -161,28 +169,31 @@ def load_handover_model(path) -> HandoverModel:
             or not set(_CALIBRATION_KEYS) <= set(recognizer)):
         raise ModelFileError(path, "its coupling or its evidence calibration is from an earlier "
                                    "motor-resonance: retrain it with resonance train")
+    # Every value goes to its record as read: the records validate it (finite, in range, of
+    # the right type; nothing is converted from a string or truncated).
     try:
         reference = likelihood.get("onset_reference")
-        handover = LeaderModel(leader_h, float(likelihood["handover_covariance_inflation"]),
-                               reference, float(likelihood.get("handover_reach_m", np.nan)))
+        handover = LeaderModel(leader_h, likelihood["handover_covariance_inflation"],
+                               reference, likelihood.get("handover_reach_m", np.nan))
         cds = MeetingDS(LeaderPhase(coupling["handover_point"]),
                         gmr_conditioner(coupling_gmm, coupling["in_idx"], coupling["out_idx"]),
-                        follower, coupling["offset"], float(coupling["alpha"]),
-                        float(coupling["beta"]))
+                        follower, coupling["offset"], coupling["alpha"], coupling["beta"])
         return HandoverModel(
             kalman=KalmanConfig(**_table(header, "kalman", path)),
             leader_handover=handover,
-            leader_place=LeaderModel(leader_p, float(likelihood["place_covariance_inflation"]),
-                                     reference, float(likelihood.get("place_reach_m", np.nan))),
+            leader_place=LeaderModel(leader_p, likelihood["place_covariance_inflation"],
+                                     reference, likelihood.get("place_reach_m", np.nan)),
             cds=cds, coupling_gmm=coupling_gmm,
             recognizer=RecognizerConfig(**recognizer),
             gate=GateConfig(**_table(header, "gate", path)),
-            max_command_speed=float(header.get("max_command_speed", np.nan)),
+            max_command_speed=header.get("max_command_speed", np.nan),
             provenance=header.get("provenance", {}))
     except ModelFileError:
         raise
-    except (KeyError, TypeError, ValueError) as error:
-        raise ModelFileError(path, f"invalid handover model: {error!r}") from None
+    except KeyError as error:
+        raise ModelFileError(path, f"invalid handover model: the header lacks {error}") from None
+    except (TypeError, ValueError) as error:
+        raise ModelFileError(path, f"invalid handover model: {error}") from None
 
 
 def _gmm_text(params: GMMParams) -> str:

@@ -22,15 +22,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynamics._checks import finite_number
+
 __all__ = ["PHASES", "GateConfig", "GateState", "gate_initial_state", "gate_step"]
 
 PHASES = ("idle", "observing", "handover", "place")
 
 
+#: Largest value each setting may take (SI units): a gate that waits longer, or counts a
+#: faster hand as still, would keep a robot engaged on a hand it no longer follows.
+MAX_MOVING_SPEED_M_S = 5.0
+MAX_REST_TIME_S = 10.0
+MAX_REST_RADIUS_M = 2.0
+MAX_STREAM_TIMEOUT_S = 2.0
+
+
 @dataclass(frozen=True, eq=False)
 class GateConfig:
-    """Attributes: ``moving_speed`` and ``rest_speed`` (m/s, rest < moving), ``rest_time_s``,
-    ``rest_radius_m`` and ``stream_timeout_s``."""
+    """Attributes: ``moving_speed`` (m/s, in ``(0, MAX_MOVING_SPEED_M_S]``) and ``rest_speed``
+    (m/s, in ``(0, moving_speed)``), ``rest_time_s``, ``rest_radius_m`` and
+    ``stream_timeout_s``, each finite, positive and at most its ``MAX_*`` bound; anything else
+    raises ValueError."""
 
     moving_speed: float
     rest_speed: float
@@ -39,11 +51,14 @@ class GateConfig:
     stream_timeout_s: float = 0.5
 
     def __post_init__(self):
-        if not 0.0 < self.rest_speed < self.moving_speed:
-            raise ValueError(f"need 0 < rest_speed < moving_speed, got {self.rest_speed}, "
-                             f"{self.moving_speed}")
-        if min(self.rest_time_s, self.rest_radius_m, self.stream_timeout_s) <= 0.0:
-            raise ValueError("rest_time_s, rest_radius_m and stream_timeout_s must be > 0")
+        bounds = {"moving_speed": MAX_MOVING_SPEED_M_S, "rest_time_s": MAX_REST_TIME_S,
+                  "rest_radius_m": MAX_REST_RADIUS_M, "stream_timeout_s": MAX_STREAM_TIMEOUT_S}
+        for name, bound in bounds.items():
+            object.__setattr__(self, name, finite_number(name, getattr(self, name), 0.0, bound,
+                                                         low_open=True))
+        object.__setattr__(self, "rest_speed", finite_number(
+            "rest_speed", self.rest_speed, 0.0, self.moving_speed, low_open=True,
+            high_open=True))
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,7 +111,8 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
         True when the movement just ended: the caller resets the recognizer's evidence.
     """
     position = np.asarray(position, dtype=float)
-    if time_since_sample > config.stream_timeout_s or not np.all(np.isfinite(position)):
+    # Written so that a NaN time since the last sample also counts as a lost stream.
+    if not time_since_sample <= config.stream_timeout_s or not np.all(np.isfinite(position)):
         return GateState(), state.phase != "idle"
     if state.phase == "idle":
         if speed > config.moving_speed:

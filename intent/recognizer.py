@@ -54,8 +54,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dynamics._checks import finite_number, finite_point
 from dynamics.gmr import GMRConditioner, gmr_conditioner, gmr_log_density, gmr_log_density_one
 from dynamics.seds import SEDSParams
+
+from .gate import MAX_MOVING_SPEED_M_S
 
 __all__ = [
     "DECISIONS",
@@ -75,6 +78,11 @@ __all__ = [
 ]
 
 DECISIONS = ("undecided", "handover", "place")
+#: Bounds of the settings a model may carry: thresholds, clip (nats), reach (m), speed (m/s)
+#: and covariance inflation (training tries up to 64).
+MAX_EVIDENCE_NATS = 100.0
+MAX_REACH_M = 5.0
+MAX_INFLATION = 1e3
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,16 +114,14 @@ class LeaderModel:
     readout: GMRConditioner = field(init=False, repr=False)
 
     def __post_init__(self):
-        if not (np.isfinite(self.covariance_inflation) and self.covariance_inflation > 0):
-            raise ValueError(f"covariance_inflation must be > 0, got {self.covariance_inflation}")
+        object.__setattr__(self, "covariance_inflation", finite_number(
+            "covariance_inflation", self.covariance_inflation, 0.0, MAX_INFLATION,
+            low_open=True))
         if self.onset_reference is not None:
-            reference = np.array(self.onset_reference, dtype=float)
-            if reference.shape != (self.ds.n_dims,) or not np.all(np.isfinite(reference)):
-                raise ValueError(f"onset_reference must be finite with shape ({self.ds.n_dims},)")
-            reference.setflags(write=False)
-            if not (np.isfinite(self.reach_m) and self.reach_m > 0):
-                raise ValueError(f"reach_m must be > 0, got {self.reach_m}")
-            object.__setattr__(self, "onset_reference", reference)
+            object.__setattr__(self, "onset_reference", finite_point(
+                "onset_reference", self.onset_reference, self.ds.n_dims))
+            object.__setattr__(self, "reach_m", finite_number("reach_m", self.reach_m, 0.0,
+                                                              MAX_REACH_M, low_open=True))
         inflated = SEDSParams(self.ds.priors, self.ds.means, self.ds.covariances, self.ds.A,
                               self.covariance_inflation * self.ds.velocity_covariances,
                               self.ds.attractor)
@@ -235,12 +241,20 @@ class RecognizerConfig:
     phase_offsets: tuple = (0.0,)
 
     def __post_init__(self):
-        if not 0.0 < self.evidence_scale <= 1.0:
-            raise ValueError(f"evidence_scale must be in (0, 1], got {self.evidence_scale}")
-        if not (self.clip > 0 and self.lower < 0.0 < self.upper and self.moving_speed > 0):
-            raise ValueError("need clip > 0, lower < 0 < upper and moving_speed > 0")
+        checks = {"evidence_scale": (0.0, 1.0), "clip": (0.0, MAX_EVIDENCE_NATS),
+                  "upper": (0.0, MAX_EVIDENCE_NATS), "moving_speed": (0.0, MAX_MOVING_SPEED_M_S),
+                  "phase_reach_m": (0.0, MAX_REACH_M)}
+        for name, (low, high) in checks.items():
+            object.__setattr__(self, name, finite_number(name, getattr(self, name), low, high,
+                                                         low_open=True))
+        object.__setattr__(self, "lower", finite_number("lower", self.lower, -MAX_EVIDENCE_NATS,
+                                                        0.0, high_open=True))
         for name in ("phase_edges", "phase_gains", "phase_offsets"):
-            object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+            values = getattr(self, name)
+            if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+                raise ValueError(f"{name} must be a sequence of numbers, got {values!r}")
+            object.__setattr__(self, name, tuple(
+                finite_number(f"{name}[{i}]", v) for i, v in enumerate(values)))
         edges, gains, offsets = self.phase_edges, self.phase_gains, self.phase_offsets
         if not (len(edges) >= 2 and edges[0] == 0.0 and edges[-1] >= 1.0
                 and all(np.diff(edges) > 0.0)):
@@ -252,8 +266,6 @@ class RecognizerConfig:
             raise ValueError(f"phase gains must be in [0, 1], got {gains}")
         if not all(abs(b) < self.clip for b in offsets):
             raise ValueError(f"need |phase offset| < clip, got {offsets}")
-        if not (np.isfinite(self.phase_reach_m) and self.phase_reach_m > 0):
-            raise ValueError(f"phase_reach_m must be > 0, got {self.phase_reach_m}")
 
 
 def calibrated_evidence(config: RecognizerConfig, raw, phase):

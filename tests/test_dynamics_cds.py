@@ -94,9 +94,14 @@ def test_mismatched_parts_are_refused():
     _, cond = _coupling()
     with pytest.raises(ValueError, match="coupling outputs 3 dimensions, the slave DS has 2"):
         CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(2), 2), Proximity(HANDOVER))
-    with pytest.raises(ValueError, match="alpha and beta must be > 0"):
-        CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(3)), Proximity(HANDOVER),
-                  alpha=0.0)
+    for gains, match in (({"alpha": 0.0}, "alpha must be finite and in"),
+                         ({"alpha": np.inf}, "alpha must be finite and in"),
+                         ({"beta": np.nan}, "beta must be finite and in")):
+        with pytest.raises(ValueError, match=match):
+            CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(3)),
+                      Proximity(HANDOVER), **gains)
+    with pytest.raises(ValueError, match="center must be finite"):
+        Proximity(np.array([0.1, np.nan, 0.9]))
     with pytest.raises(ShapeError, match=r"psi\(x_master\)"):
         CoupledDS(linear_seds(HANDOVER), cond, linear_seds(np.zeros(3)),
                   lambda X: np.hstack([X[:, :1], X[:, :1]]))

@@ -103,5 +103,5 @@ def test_meeting_ds_checks_its_parts():
         MeetingDS(mds.phase, gmr_conditioner(GMMParams(np.ones(1), np.zeros((1, 3)),
                                                        np.eye(3)[None]), [0, 1], [2]),
                   mds.slave, OFFSET)
-    with pytest.raises(ValueError, match="alpha and beta must be > 0"):
+    with pytest.raises(ValueError, match="alpha must be finite and in"):
         MeetingDS(mds.phase, mds.coupling, mds.slave, OFFSET, alpha=0.0)

@@ -187,3 +187,64 @@ def test_header_problems_are_reported_once_and_precisely(rng, tmp_path):
         load_seds(_write_raw(tmp_path / "spec.npz", bad, arrays))
     with pytest.raises(ValueError, match="reserved header keys \\['kind'\\]"):
         save_seds(tmp_path / "meta.npz", _seds(rng), {"kind": "gmm"})
+
+
+def _member_offset(path, name):
+    """Byte offset of an archive member's data inside the file."""
+    with zipfile.ZipFile(path) as archive:
+        info = archive.getinfo(name)
+    with open(path, "rb") as handle:
+        handle.seek(info.header_offset + 26)
+        name_length, extra_length = np.frombuffer(handle.read(4), dtype="<u2")
+    return info.header_offset + 30 + int(name_length) + int(extra_length), info.file_size
+
+
+def test_a_flipped_byte_inside_a_member_is_a_model_file_error(rng, tmp_path):
+    path = save_gmm(tmp_path / "g.npz", GMMParams(np.ones(1), np.zeros((1, 2)),
+                                                  np.eye(2)[None]))
+    start, size = _member_offset(path, "gmm/means.npy")
+    data = bytearray(path.read_bytes())
+    data[start + size - 3] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="damaged model file.*CRC"):
+        load_gmm(path)
+
+
+def test_a_damaged_compressed_member_is_a_model_file_error(tmp_path):
+    path = tmp_path / "c.npz"
+    header = {"format_version": 1, "kind": "gmm",
+              "arrays": {"gmm/means": {"shape": [200, 2], "dtype": "<f8"}}}
+    np.savez_compressed(path, **{HEADER_KEY: np.array(json.dumps(header)),
+                                 "gmm/means": np.arange(400.0).reshape(200, 2)})
+    start, _ = _member_offset(path, "gmm/means.npy")
+    data = bytearray(path.read_bytes())
+    data[start + 20:start + 40] = b"\xff" * 20
+    path.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="damaged model file"):
+        read_model(path, {"gmm"})
+
+
+def test_complex_and_text_arrays_are_refused_not_converted(tmp_path):
+    for name, array in (("complex", np.ones((1, 2)) + 1j), ("text", np.array([["1", "2"]]))):
+        path = tmp_path / f"{name}.npz"
+        header = {"format_version": 1, "kind": "gmm",
+                  "arrays": {"gmm/means": {"shape": [1, 2], "dtype": array.dtype.str}}}
+        np.savez(path, **{HEADER_KEY: np.array(json.dumps(header)), "gmm/means": array})
+        with pytest.raises(ModelFileError, match="array 'gmm/means' holds .* values; model "
+                                                 "arrays are real numbers"):
+            read_model(path, {"gmm"})
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_numbers_in_the_header_are_refused(tmp_path, token):
+    path = tmp_path / "h.npz"
+    text = ('{"format_version": 1, "kind": "gmm", "arrays": {}, "gate": {"timeout": '
+            + token + '}}')
+    np.savez(path, **{HEADER_KEY: np.array(text)})
+    with pytest.raises(ModelFileError, match=f"{token} is not a finite number"):
+        read_model(path, {"gmm"})
+
+
+def test_a_non_finite_number_is_never_written(tmp_path):
+    with pytest.raises(ValueError, match="Out of range float values are not JSON compliant"):
+        write_model(tmp_path / "w.npz", "gmm", {}, {"x": float("nan")})

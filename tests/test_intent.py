@@ -1,13 +1,14 @@
 """intent: recognizer, gate, model bundle and the follower pipeline (on a small trained model)."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dynamics.errors import ModelFileError
+from dynamics.errors import DataError, ModelFileError
 from intent.bundle import cds_text_files, load_handover_model, save_handover_model
 from intent.gate import GateConfig, GateState, gate_step
 from intent.pipeline import pipeline_initial_state, pipeline_step, run_trial
@@ -115,13 +116,39 @@ def test_gate_phases_and_resets():
     assert state.phase == "idle" and reset
     lost, reset = gate_step(config, GateState("handover", far), 4.0, far, 0.0, "handover", 0.6)
     assert lost.phase == "idle" and reset
-    with pytest.raises(ValueError, match="rest_speed < moving_speed"):
+    with pytest.raises(ValueError, match=r"rest_speed must be finite and in \(0, 0.1\)"):
         GateConfig(moving_speed=0.1, rest_speed=0.2)
 
 
 def test_motion_span():
     speeds = np.array([0.0, 0.01, 0.2, 1.0, 0.5, 0.02, 0.0])
     assert motion_span(speeds) == (2, 5)
+
+
+def test_motion_span_of_a_track_that_starts_or_ends_mid_reach_is_finite_samples():
+    nan = np.nan
+    assert motion_span(np.array([nan, nan, 0.8, 1.0, 0.5, 0.02, 0.0])) == (2, 5)
+    assert motion_span(np.array([0.0, 0.01, 0.2, 1.0, 0.5, nan, nan])) == (2, 4)
+    with pytest.raises(DataError, match="no finite speed"):
+        motion_span(np.full(5, nan))
+
+
+def test_training_with_a_leader_track_that_starts_mid_reach(dataset):
+    from intent.training import smooth_trials
+    from sim.recordings import Trial
+
+    subset = [tr for tr in dataset.trials if tr.subject in ("dyad01", "dyad02", "dyad03")]
+    first = subset[0]
+    speeds = np.linalg.norm(np.gradient(first.leader, first.t, axis=0), axis=1)
+    peak = int(np.nanargmax(speeds))
+    leader = first.leader.copy()
+    leader[:peak - 3] = np.nan
+    cut = Trial(first.trial_id, first.label, first.subject, first.t, leader, first.follower)
+    model, summary = train_handover_model([cut, *subset[1:]], np.random.default_rng(0), SMALL)
+    track = smooth_trials(model.kalman, [cut])[0]
+    assert peak - 3 <= track.onset < peak
+    assert np.all(np.isfinite(track.positions[track.onset:track.arrival + 1]))
+    assert summary["models"]["leader_handover"]["max_sym_eig"] < 0
 
 
 def test_trial_llr_is_the_sum_of_its_increments(small_model, dataset):
@@ -231,7 +258,7 @@ def test_bundle_loader_refuses_bad_files(small_model, tmp_path):
         load_handover_model(tmp_path / "gate.npz")
     reach = {**header["likelihood"], "place_reach_m": -1.0}
     write_model(tmp_path / "reach.npz", "handover-model", arrays, {**meta, "likelihood": reach})
-    with pytest.raises(ModelFileError, match="invalid handover model.*reach_m must be > 0"):
+    with pytest.raises(ModelFileError, match="invalid handover model.*reach_m must be finite"):
         load_handover_model(tmp_path / "reach.npz")
     # A bundle from before the evidence calibration by part of the reach.
     old = {k: v for k, v in header["recognizer"].items() if not k.startswith("phase_")}
@@ -270,3 +297,113 @@ def test_cds_text_export_layout(small_model):
     assert len(lines) == 3 + D + K * D
     master = files["masterGMM.txt"].splitlines()
     assert int(master[1]) == 6
+
+
+def _engaged_handover(model, dataset):
+    """A held-out handover streamed until the coupling engages: the pipeline state there, the
+    trial and the index of the sample that engaged it."""
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    for trial in test.with_label("handover"):
+        state = pipeline_initial_state()
+        for i, (t, sample) in enumerate(zip(trial.t, trial.leader, strict=True)):
+            sample = sample if np.all(np.isfinite(sample)) else None
+            state, record = pipeline_step(model, state, t, sample, model.cds.slave.attractor)
+            if record.engaged and np.linalg.norm(record.command) > 0.1:
+                return state, trial, i
+    raise AssertionError("no held-out handover engaged")
+
+
+def test_a_sender_clock_that_restarts_disengages_at_once_and_stays_disengaged(trained_model,
+                                                                            dataset):
+    state, trial, i = _engaged_handover(trained_model, dataset)
+    assert state.gate.engaged
+    follower = trained_model.cds.slave.attractor
+    # The sender restarts: ordinary samples of the same hand, on a clock that starts again at 0.
+    hand = trial.leader[i]
+    records = []
+    for k in range(int(5.0 * 120)):
+        state, record = pipeline_step(trained_model, state, k / 120, hand, follower)
+        records.append(record)
+    assert records[0].kalman_event == "restart"
+    assert not any(r.engaged for r in records)
+    assert all(np.all(r.command == 0.0) for r in records)
+    assert state.kalman.n_restarts == 1 and state.gate.phase == "idle"
+
+
+def test_a_stream_whose_clock_stands_still_disengages(trained_model, dataset):
+    state, trial, i = _engaged_handover(trained_model, dataset)
+    frozen = float(trial.t[i])
+    max_dropped = trained_model.kalman.max_dropped_in_row
+    records = []
+    for _ in range(max_dropped):
+        state, record = pipeline_step(trained_model, state, frozen, trial.leader[i],
+                                      trained_model.cds.slave.attractor)
+        records.append(record)
+    assert [r.kalman_event for r in records[:-1]] == ["duplicate"] * (max_dropped - 1)
+    assert records[-1].kalman_event == "restart" and not records[-1].engaged
+    assert np.all(records[-1].command == 0.0)
+
+
+def test_a_lost_stream_with_a_nan_timeout_counts_as_lost():
+    config = GateConfig(moving_speed=0.2, rest_speed=0.05)
+    state = GateState("handover", np.zeros(3))
+    new, reset = gate_step(config, state, 1.0, np.ones(3), 0.5, "handover", float("nan"))
+    assert reset and new.phase == "idle" and not new.engaged
+
+
+def _tampered(small_model, tmp_path, table=None, key=None, value=None, arrays=None):
+    """The bundle of ``small_model`` written again as a hand-edited file would be, with one
+    header value (``table.key``, or a top-level ``key``) or some arrays replaced; NaN and
+    Infinity are written as the JSON tokens Python's json module reads."""
+    from dynamics.modelfile import HEADER_KEY, read_model
+
+    header, stored = read_model(save_handover_model(tmp_path / "model.npz", small_model),
+                                {"handover-model"})
+    if table is not None:
+        header[table] = {**header[table], key: value}
+    elif key is not None:
+        header[key] = value
+    stored = {**stored, **(arrays or {})}
+    header["arrays"] = {name: {"shape": list(a.shape), "dtype": a.dtype.str}
+                        for name, a in stored.items()}
+    path = tmp_path / "tampered.npz"
+    np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **stored)
+    return path
+
+
+@pytest.mark.parametrize("table, key, value, match", [
+    ("gate", "stream_timeout_s", float("nan"), "NaN is not a finite number"),
+    ("coupling", "handover_point", [float("nan")] * 3, "NaN is not a finite number"),
+    (None, "max_command_speed", float("inf"), "Infinity is not a finite number"),
+    ("recognizer", "upper", float("inf"), "Infinity is not a finite number"),
+    ("gate", "moving_speed", float("inf"), "Infinity is not a finite number"),
+    ("coupling", "alpha", float("inf"), "Infinity is not a finite number"),
+    ("gate", "stream_timeout_s", 1e6, r"stream_timeout_s must be finite and in \(0, 2\]"),
+    (None, "max_command_speed", 30.0, r"max_command_speed must be finite and in \(0, 2\]"),
+    ("gate", "moving_speed", 1e9, "moving_speed must be finite and in"),
+    ("coupling", "alpha", 1e9, "alpha must be finite and in"),
+    ("coupling", "in_idx", [0.5, 1], "in_idx: expected integer indices"),
+    ("coupling", "handover_point", ["0.1", "0.2", "0.9"], "must be real numbers"),
+    ("coupling", "offset", [0.0, 0.1], r"offset: expected shape \(3,\)"),
+    ("recognizer", "phase_gains", ["1"] * 5, r"phase_gains\[0\] must be a number"),
+    ("gate", "rest_time_s", "0.3", "rest_time_s must be a number, got '0.3'"),
+    ("kalman", "max_rejections", 6.5, "max_rejections must be an integer"),
+    ("kalman", "max_gap_s", True, "max_gap_s must be a number, got True"),
+])
+def test_every_number_in_a_bundle_is_validated(small_model, tmp_path, table, key, value, match):
+    path = _tampered(small_model, tmp_path, table, key, value)
+    with pytest.raises(ModelFileError, match=match):
+        load_handover_model(path)
+
+
+def test_a_bundle_with_2d_leader_models_is_refused_on_load(small_model, tmp_path):
+    from _support import linear_seds
+
+    from dynamics.modelfile import seds_to_arrays
+
+    flat = {**seds_to_arrays(linear_seds(np.zeros(2), 2), "leader_handover"),
+            **seds_to_arrays(linear_seds(np.zeros(2), 2), "leader_place")}
+    path = _tampered(small_model, tmp_path, "likelihood", "onset_reference", [0.0, 0.0],
+                     arrays=flat)
+    with pytest.raises(ModelFileError, match="the leader_handover DS must be 3-D .* got 2-D"):
+        load_handover_model(path)

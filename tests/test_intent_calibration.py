@@ -61,7 +61,7 @@ def test_onset_frame_readout_needs_the_origin_and_ignores_where_the_partner_sits
         leader_log_likelihood(world, start, velocity))
     with pytest.raises(ValueError, match="needs the movement's origin"):
         leader_log_likelihood(onset, start, velocity)
-    with pytest.raises(ValueError, match="reach_m must be > 0"):
+    with pytest.raises(ValueError, match="reach_m must be finite and in"):
         LeaderModel(ds, 1.0, onset_reference=start)
 
 
