@@ -15,6 +15,7 @@ __all__ = [
     "ModelFileError",
     "DataError",
     "ConvergenceError",
+    "OutputError",
 ]
 
 
@@ -99,3 +100,18 @@ class DataError(MotorResonanceError, ValueError):
 
 class ConvergenceError(MotorResonanceError, RuntimeError):
     """An iterative fit that could not produce a valid result (e.g. too few samples for K)."""
+
+
+class OutputError(MotorResonanceError):
+    """An output path that cannot be written (a folder where a file is wanted, a file where a
+    folder is wanted, no permission), found before any work is done.
+
+    Attributes
+    ----------
+    path : str
+    reason : str
+    """
+
+    def __init__(self, path: object, reason: str):
+        self.path, self.reason = str(path), reason
+        super().__init__(f"{self.path}: {reason}")

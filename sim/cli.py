@@ -3,7 +3,9 @@
 Each sub-command lives in its own module under ``sim/commands/`` exposing
 ``register(subparsers)``; heavy imports happen inside the command's run function so that
 ``resonance --help`` stays instant. Any :class:`dynamics.errors.MotorResonanceError` (bad input,
-bad model file, ...) is reported as one line on stderr with exit code 2, never a traceback.
+bad model file, ...) and any ``OSError`` is reported as one line on stderr with exit code 2,
+never a traceback. Output paths a command declares (:mod:`sim.commands.outputs`) are checked
+before it starts.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import importlib
 import sys
 
 from dynamics.errors import MotorResonanceError
+from sim.commands.outputs import prepare_outputs
 
 __all__ = ["main", "build_parser"]
 
@@ -46,12 +49,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        prepare_outputs(args)
         return int(args.run(args) or 0)
     except MotorResonanceError as error:
         print(f"resonance {args.command}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
-    except FileNotFoundError as error:
-        print(f"resonance {args.command}: error: {error.filename}: no such file or directory",
+    except OSError as error:
+        # A file that vanished, a full disk, a permission: one line naming the file.
+        where = f"{error.filename}: " if error.filename is not None else ""
+        print(f"resonance {args.command}: error: {where}{error.strerror or error}",
               file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

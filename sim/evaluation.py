@@ -4,7 +4,7 @@ Every trial's leader samples are streamed through :func:`intent.pipeline.run_tri
 timestamp order, using only the leader columns. Per trial: what the robot did (``handover`` if
 the recognizer ever reached it, i.e. the coupling engaged, else the decision standing at the
 end), when that decision was first reached, on the trial's clock and as a fraction of the
-leader's motion (onset to arrival, found by :func:`sim.trial_stats.segment_trial`), and, for
+leader's motion (onset to arrival, found by :func:`sim.trial_stats.segment_wrist`), and, for
 handovers with follower data, the follower hand generated from the recorded follower's start
 (integrating the pipeline's commands: it moves only once the gate engages) against the recorded
 follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
@@ -30,7 +30,7 @@ from intent.bundle import HandoverModel
 from intent.kalman import filter_track
 from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
-from sim.trial_stats import segment_trial
+from sim.trial_stats import MotionSegment, segment_wrist
 
 __all__ = ["FRACTIONS", "evaluate_trial", "follower_reference", "summarise_evaluation",
            "TrialResult"]
@@ -92,8 +92,11 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
 
 
-def evaluate_trial(model: HandoverModel, trial) -> TrialResult:
-    """Stream one trial's leader through the pipeline and score it (see the module docstring)."""
+def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = None
+                   ) -> TrialResult:
+    """Stream one trial's leader through the pipeline and score it (see the module docstring);
+    ``segment`` is the leader's :func:`sim.trial_stats.segment_wrist`, found here if not
+    given."""
     t = trial.t
     follower = trial.follower
     start = None if follower is None else _first_finite(follower)
@@ -106,7 +109,8 @@ def evaluate_trial(model: HandoverModel, trial) -> TrialResult:
     decision = "handover" if (decisions == "handover").any() else str(decisions[-1])
     reached = np.flatnonzero(decisions == decision)
     decision_time = float(t[reached[0]]) if decision != "undecided" else None
-    segment, _, _ = segment_trial(t, trial.leader)
+    if segment is None:
+        segment, _, _ = segment_wrist(trial)
     span = max(segment.arrival_t - segment.onset_t, 1e-9)
     fraction = None if decision_time is None else (decision_time - segment.onset_t) / span
     record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.recordings import Dataset
-from sim.trial_stats import segment_trial, speed
+from sim.trial_stats import segment_wrist, speed
 
 __all__ = ["LABEL_COLOURS", "handover_point", "plot_dataset"]
 
@@ -42,7 +42,7 @@ def handover_point(dataset: Dataset) -> np.ndarray:
         meetings.append((trial.leader[closest] + trial.follower[closest]) / 2.0)
     if meetings:
         return np.mean(meetings, axis=0)
-    return np.mean([segment_trial(trial.t, trial.leader)[0].end_point
+    return np.mean([segment_wrist(trial)[0].end_point
                     for trial in handovers or dataset.trials], axis=0)
 
 
@@ -100,12 +100,12 @@ def plot_dataset(dataset: Dataset, out: Path | str, dpi: int = 120) -> list[Path
 
     figure, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True, constrained_layout=True)
     for trial in dataset.trials:
-        segment, cleaned, _ = segment_trial(trial.t, trial.leader)
+        segment, cleaned, _ = segment_wrist(trial)
         elapsed = trial.t - segment.onset_t
         colour = LABEL_COLOURS[trial.label]
         axes[0].plot(elapsed, speed(trial.t, cleaned), color=colour, alpha=0.5, lw=0.8)
         if trial.follower is not None:
-            _, follower, _ = segment_trial(trial.t, trial.follower)
+            _, follower, _ = segment_wrist(trial, "follower")
             axes[1].plot(elapsed, speed(trial.t, follower), color=colour, alpha=0.5, lw=0.8)
     for axis, who in zip(axes, ("leader", "follower"), strict=True):
         axis.axvline(0.0, color="k", lw=0.8, ls=":")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import re
@@ -37,10 +38,13 @@ __all__ = [
     "TRIAL_COLUMNS",
     "Trial",
     "Dataset",
+    "read_text",
+    "read_csv_rows",
     "read_trial",
     "read_dataset",
     "write_dataset",
     "dataset_hash",
+    "select_subjects",
     "split_by_subject",
 ]
 
@@ -86,6 +90,8 @@ class Trial:
         Leader wrist positions (m); NaN where the sample is missing.
     follower : ndarray, shape (n_steps, 3), or None
         Follower wrist positions (m), NaN where missing; None when not recorded.
+    source : str or None
+        The file it was read from (for messages); None for a trial made in memory.
     """
 
     trial_id: str
@@ -94,6 +100,7 @@ class Trial:
     t: np.ndarray
     leader: np.ndarray
     follower: np.ndarray | None = None
+    source: str | None = None
 
     def __post_init__(self):
         if not TRIAL_ID_PATTERN.match(self.trial_id):
@@ -130,6 +137,11 @@ class Trial:
     def n_steps(self) -> int:
         """Number of samples."""
         return int(self.t.size)
+
+    @property
+    def where(self) -> str:
+        """The trial's file, or ``trial <id>`` for one made in memory: what messages name."""
+        return self.source if self.source is not None else f"trial {self.trial_id}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,6 +183,33 @@ class Dataset:
     def subjects(self) -> tuple[str, ...]:
         """The distinct subjects, sorted."""
         return tuple(sorted({trial.subject for trial in self.trials}))
+
+
+def read_text(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> str:
+    """A text file decoded with the first of ``encodings`` that decodes all of it.
+
+    Raises
+    ------
+    DataError
+        Naming the file and the line of the first byte that none of them decodes (the error of
+        the last encoding tried).
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    for encoding in encodings:
+        try:
+            return data.decode(encoding)
+        except UnicodeDecodeError as error:
+            failure = error, encoding
+    error, encoding = failure
+    line = data.count(b"\n", 0, error.start) + 1
+    raise DataError(f"byte 0x{data[error.start]:02x} is not {encoding} text (not a text file, "
+                    f"or saved in another encoding)", path, line)
+
+
+def read_csv_rows(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> list[list[str]]:
+    """Every row of a CSV file (see :func:`read_text` for the encodings and errors)."""
+    return list(csv.reader(io.StringIO(read_text(path, encodings), newline="")))
 
 
 def _parse_number(cell: str, path: Path, line: int, column: str, allow_missing: bool) -> float:
@@ -246,8 +285,7 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
         an empty trial, millimetre-looking positions.
     """
     path = Path(path)
-    with path.open(newline="", encoding="utf-8") as handle:
-        rows = list(csv.reader(handle))
+    rows = read_csv_rows(path)
     if not rows:
         raise DataError("empty file: expected a header row", path, 1)
     index = _check_header(rows[0], path)
@@ -280,12 +318,12 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
         follower = None
     if np.all(np.isnan(data[:, 1:4])):
         raise DataError("no leader sample: every leader cell is missing", path, 2, "leader_x")
-    return Trial(trial_id, label, subject, data[:, 0], data[:, 1:4], follower)
+    return Trial(trial_id, label, subject, data[:, 0], data[:, 1:4], follower, str(path))
 
 
 def _read_metadata(path: Path) -> dict:
     try:
-        metadata = json.loads(path.read_text(encoding="utf-8"))
+        metadata = json.loads(read_text(path))
     except json.JSONDecodeError as error:
         raise DataError(f"invalid JSON: {error.msg}", path, error.lineno) from None
     if not isinstance(metadata, dict):
@@ -323,8 +361,7 @@ def read_dataset(root: Path | str) -> Dataset:
         raise DataError("no manifest.csv: not a dataset in the trial layout", root)
     metadata_path = root / "dataset.json"
     metadata = _read_metadata(metadata_path) if metadata_path.is_file() else {}
-    with manifest.open(newline="", encoding="utf-8") as handle:
-        rows = list(csv.reader(handle))
+    rows = read_csv_rows(manifest)
     header = [name.strip() for name in rows[0]] if rows else []
     for name in MANIFEST_COLUMNS:
         if name not in header:
@@ -448,6 +485,27 @@ def dataset_hash(root: Path | str) -> str:
     return digest.hexdigest()
 
 
+def _check_subjects(dataset: Dataset, subjects: set, what: str) -> None:
+    unknown = subjects.difference(dataset.subjects)
+    if unknown:
+        raise DataError(f"unknown {what}(s) {', '.join(sorted(unknown))}; the dataset has "
+                        f"{', '.join(dataset.subjects)}", field="subject")
+
+
+def select_subjects(dataset: Dataset, subjects: Sequence[str]) -> Dataset:
+    """The trials of ``subjects`` (any of the dataset's, all of them included), in order.
+
+    Raises
+    ------
+    DataError
+        A subject the dataset does not have.
+    """
+    wanted = set(subjects)
+    _check_subjects(dataset, wanted, "subject")
+    return Dataset(tuple(trial for trial in dataset.trials if trial.subject in wanted),
+                   dataset.metadata, dataset.root)
+
+
 def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = None,
                      test_fraction: float = 0.25,
                      rng: np.random.Generator | None = None) -> tuple[Dataset, Dataset]:
@@ -488,10 +546,7 @@ def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = Non
         n_test = min(max(round(test_fraction * len(subjects)), 1), len(subjects) - 1)
         test_subjects = rng.choice(np.array(subjects), size=n_test, replace=False).tolist()
     held_out = set(test_subjects)
-    unknown = held_out.difference(subjects)
-    if unknown:
-        raise DataError(f"unknown test subject(s) {', '.join(sorted(unknown))}; the dataset has "
-                        f"{', '.join(subjects)}", field="subject")
+    _check_subjects(dataset, held_out, "test subject")
     if held_out == set(subjects):
         raise DataError("every subject is in the test set: the training set would be empty",
                         field="subject")

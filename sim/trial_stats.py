@@ -22,6 +22,7 @@ __all__ = [
     "detect_motion",
     "MotionSegment",
     "segment_trial",
+    "segment_wrist",
     "early_window_features",
     "nearest_class_mean_accuracy",
     "dataset_statistics",
@@ -60,7 +61,9 @@ def clean_positions(t: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, i
     """
     valid = ~np.isnan(positions).any(axis=1)
     if valid.sum() < 2:
-        raise DataError(f"only {int(valid.sum())} valid samples: cannot analyse the motion")
+        n_valid = int(valid.sum())
+        raise DataError(f"{n_valid} valid sample{'' if n_valid == 1 else 's'}: a motion needs "
+                        f"at least 2")
     filled = np.column_stack([np.interp(t, t[valid], positions[valid, axis])
                               for axis in range(3)])
     median = median_filter(filled, size=(MEDIAN_WINDOW, 1), mode="nearest")
@@ -151,6 +154,20 @@ def segment_trial(t: np.ndarray, positions: np.ndarray) -> tuple[MotionSegment, 
     return segment, cleaned, n_outliers
 
 
+def segment_wrist(trial: Trial, wrist: str = "leader") -> tuple[MotionSegment, np.ndarray, int]:
+    """:func:`segment_trial` of one wrist (``"leader"`` or ``"follower"``) of a trial.
+
+    Raises
+    ------
+    DataError
+        Naming the trial's file and the wrist when its track is too short to segment.
+    """
+    try:
+        return segment_trial(trial.t, getattr(trial, wrist))
+    except DataError as error:
+        raise DataError(error.reason, trial.where, field=wrist) from None
+
+
 def early_window_features(trial: Trial, fraction: float, n_points: int = 10,
                           relative: bool = True) -> np.ndarray:
     """The leader's path over the first ``fraction`` of its motion, resampled in time.
@@ -171,7 +188,7 @@ def early_window_features(trial: Trial, fraction: float, n_points: int = 10,
     ndarray, shape (3 * n_points,)
         Positions (m), flattened point by point.
     """
-    segment, cleaned, _ = segment_trial(trial.t, trial.leader)
+    segment, cleaned, _ = segment_wrist(trial)
     end = segment.onset_t + fraction * (segment.arrival_t - segment.onset_t)
     times = segment.onset_t + (end - segment.onset_t) * np.arange(1, n_points + 1) / n_points
     path = np.column_stack([np.interp(times, trial.t, cleaned[:, axis]) for axis in range(3)])
@@ -246,7 +263,7 @@ def dataset_statistics(dataset: Dataset) -> dict:
         trials = dataset.with_label(label)
         ends: dict[str, list] = {}
         for trial in trials:
-            leader, _, outliers = segment_trial(trial.t, trial.leader)
+            leader, _, outliers = segment_wrist(trial)
             durations.append(leader.arrival_t - leader.onset_t)
             peaks.append(leader.peak_speed)
             ends.setdefault(trial.subject, []).append(leader.end_point)
@@ -255,7 +272,7 @@ def dataset_statistics(dataset: Dataset) -> dict:
             n_samples += sum(track.shape[0] for track in tracks)
             n_missing += sum(int(np.isnan(track).any(axis=1).sum()) for track in tracks)
             if trial.follower is not None:
-                follower, _, outliers = segment_trial(trial.t, trial.follower)
+                follower, _, outliers = segment_wrist(trial, "follower")
                 n_outliers += outliers
                 if follower.peak_speed > 0.2:
                     delays.append(follower.onset_t - leader.onset_t)

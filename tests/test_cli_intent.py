@@ -76,3 +76,122 @@ def test_bad_inputs_are_one_line_errors(trained, small_dataset, tmp_path, capsys
     assert main(["train", str(small_dataset), "-o", str(tmp_path / "m.npz"),
                  "--holdout", "nobody"]) == 2
     assert "unknown test subject(s) nobody" in capsys.readouterr().err
+
+
+def _one_line_error(capsys, command):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"resonance {command}: error:"), err
+    return err[0]
+
+
+def _subset(root, out, keep):
+    """A copy of the dataset at ``root`` with only the trials ``keep(trial)`` selects."""
+    dataset = read_dataset(root)
+    write_dataset(out, [trial for trial in dataset.trials if keep(trial)], dataset.metadata)
+    return out
+
+
+@pytest.mark.parametrize("case, keep, match", [
+    ("one label", lambda tr: tr.label == "handover", "0 place trials"),
+    ("one trial", lambda tr: tr.trial_id.endswith("_t01") and tr.subject == "dyad01",
+     "training needs at least 2 handover trials"),
+])
+def test_train_on_a_dataset_it_cannot_learn_from_is_a_one_line_error(
+        small_dataset, tmp_path, capsys, case, keep, match):
+    data = _subset(small_dataset, tmp_path / "data", keep)
+    assert main(["train", str(data), "-o", str(tmp_path / "m.npz")]) == 2
+    assert match in _one_line_error(capsys, "train")
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_path, capsys):
+    from sim.recordings import Trial
+
+    dataset = read_dataset(small_dataset)
+    leaders = [Trial(tr.trial_id, tr.label, tr.subject, tr.t, tr.leader) for tr in dataset.trials]
+    write_dataset(tmp_path / "data", leaders, dataset.metadata)
+    assert main(["train", str(tmp_path / "data"), "-o", str(tmp_path / "m.npz")]) == 2
+    assert "(0 with follower data)" in _one_line_error(capsys, "train")
+
+
+def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, tmp_path):
+    out = tmp_path / "all.json"
+    assert main(["evaluate", str(trained), str(small_dataset), "--subjects", *SUBJECTS,
+                 "--json", str(out)]) == 0
+    assert len(json.loads(out.read_text())["trials"]) == 18
+
+
+def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):
+    assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "nobody"]) == 2
+    assert "unknown subject(s) nobody" in _one_line_error(capsys, "evaluate")
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate", "stats"])
+def test_a_non_utf8_byte_in_a_trial_is_one_line_naming_file_and_line(
+        trained, small_dataset, tmp_path, capsys, command):
+    data = _subset(small_dataset, tmp_path / "data", lambda tr: True)
+    trial = sorted((data / "trials").glob("*.csv"))[0]
+    lines = trial.read_bytes().split(b"\n")
+    lines[4] = lines[4].replace(b",", b"\xe9,", 1)
+    trial.write_bytes(b"\n".join(lines))
+    argv = {"train": ["train", str(data), "-o", str(tmp_path / "m.npz")],
+            "evaluate": ["evaluate", str(trained), str(data)],
+            "stats": ["dataset", "stats", str(data)]}[command]
+    assert main(argv) == 2
+    err = _one_line_error(capsys, argv[0])
+    assert f"{trial}, line 5: byte 0xe9 is not utf-8 text" in err
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["train", "DATA", "-o", "FOLDER"], "FOLDER: is a folder; expected a file name"),
+    (["train", "DATA", "-o", "FILE/m.npz"], "FILE: exists and is not a folder"),
+    (["evaluate", "MODEL", "DATA", "--json", "FOLDER"], "FOLDER: is a folder"),
+    (["export-cds", "MODEL", "-o", "FILE"], "FILE: exists and is not a folder"),
+    (["dataset", "stats", "DATA", "--json", "FOLDER"], "FOLDER: is a folder"),
+    (["plot", "--dataset", "DATA", "-o", "FILE"], "FILE: exists and is not a folder"),
+])
+def test_output_paths_are_checked_before_any_work(trained, small_dataset, tmp_path, capsys,
+                                                  argv, match):
+    (tmp_path / "FOLDER").mkdir()
+    (tmp_path / "FILE").write_text("already here")
+    names = {"DATA": str(small_dataset), "MODEL": str(trained)}
+    argv = [names.get(a, str(tmp_path / a) if a.isupper() or "/" in a else a) for a in argv]
+    assert main(argv) == 2
+    err = _one_line_error(capsys, argv[0])
+    assert match.replace("FOLDER", str(tmp_path / "FOLDER")).replace(
+        "FILE", str(tmp_path / "FILE")) in err
+    # Refused before the work: no progress was reported, nothing was written.
+    assert "done:" not in err and (tmp_path / "FILE").read_text() == "already here"
+
+
+def test_an_unwritable_output_is_one_line(small_dataset, tmp_path, capsys):
+    import os
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):
+            pytest.skip("running as a user who can write anywhere")
+        assert main(["train", str(small_dataset), "-o", str(locked / "m.npz")]) == 2
+        assert "the folder is not writable" in _one_line_error(capsys, "train")
+    finally:
+        locked.chmod(0o700)
+
+
+@pytest.mark.parametrize("command", ["evaluate", "stats", "plot"])
+def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, command):
+    from sim.recordings import Trial
+
+    dataset = read_dataset(small_dataset)
+    first = dataset.trials[0]
+    short = Trial("short_one", "place", first.subject, first.t[:1], first.leader[:1])
+    write_dataset(tmp_path / "data", [*dataset.trials, short], dataset.metadata)
+    data = str(tmp_path / "data")
+    argv = {"evaluate": ["evaluate", str(trained), data],
+            "stats": ["dataset", "stats", data],
+            "plot": ["plot", "--dataset", data, "-o", str(tmp_path / "figs")]}[command]
+    assert main(argv) == 2
+    err = _one_line_error(capsys, argv[0])
+    assert str(tmp_path / "data" / "trials" / "short_one.csv") in err
+    assert "field 'leader'" in err and "1 valid sample" in err

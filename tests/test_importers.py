@@ -292,3 +292,36 @@ def test_alignment_refuses_partners_on_both_sides(tmp_path):
     with pytest.raises(DataError, match=r"field 'up': unknown up axis 'x'"):
         import_motive([tmp_path / "a.csv"], tmp_path / "out", "LeaderWrist", None, "place",
                       up_axis="x")
+
+
+def test_a_cp1252_motive_export_imports_with_its_names(tmp_path):
+    leader, follower = motive_tracks()
+    path = motive_export(tmp_path / "take.csv", leader, follower)
+    text = path.read_bytes().decode().replace("LeaderWrist", "PoignetMené")
+    path.write_bytes(text.encode("cp1252"))
+    take = read_motive(path, "PoignetMené", "FollowerWrist")
+    np.testing.assert_allclose(take.leader[0], leader[0], atol=1e-6)
+
+
+def test_a_byte_no_motive_encoding_decodes_is_one_line(tmp_path, capsys):
+    path = motive_export(tmp_path / "take.csv", *motive_tracks())
+    data = path.read_bytes().split(b"\r\n")
+    data[9] = data[9] + b"\x81"
+    path.write_bytes(b"\r\n".join(data))
+    code = main(["dataset", "import", "motive", str(path), "-o", str(tmp_path / "out"),
+                 "--leader", "LeaderWrist", "--label", "place", "--no-align"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert f"{path}, line 10: byte 0x81 is not cp1252 text" in err[0]
+
+
+def test_a_non_utf8_kth_file_is_one_line(kth_source, tmp_path, capsys):
+    import shutil
+
+    source = tmp_path / "kth"
+    shutil.copytree(kth_source, source)
+    pose = next(source.rglob("giver_RHand_pose_saved.csv"))
+    pose.write_bytes(pose.read_bytes().replace(b"\n", b"\n\xff", 1))
+    assert main(["dataset", "import", "kth", str(source), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert f"{pose}, line 2: byte 0xff is not utf-8 text" in err[-1]

@@ -38,5 +38,5 @@ def test_cleaning_bridges_gaps_and_removes_a_swap_but_keeps_the_input():
 def test_too_few_samples_to_analyse():
     positions = np.full((240, 3), np.nan)
     positions[3] = 0.0
-    with pytest.raises(DataError, match=r"only 1 valid samples"):
+    with pytest.raises(DataError, match=r"1 valid sample: a motion needs at least 2"):
         clean_positions(T, positions)

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from dynamics.errors import MotorResonanceError
+from sim.commands.outputs import FILE
 
 
 def register(subparsers) -> None:
@@ -20,7 +21,7 @@ def register(subparsers) -> None:
                       help="shapes to run (default: the 26 single-pattern shapes)")
     lasa.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
     lasa.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
-    lasa.set_defaults(run=run_lasa)
+    lasa.set_defaults(run=run_lasa, outputs={"json": FILE})
 
     gmr = targets.add_parser("gmr", help="GMR speed against the gmr package")
     gmr.add_argument("--queries", type=_positive, default=100_000,
@@ -28,7 +29,7 @@ def register(subparsers) -> None:
     gmr.add_argument("--single-queries", type=_positive, default=2_000,
                      help="single queries timed one by one (2000)")
     gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
-    gmr.set_defaults(run=run_gmr)
+    gmr.set_defaults(run=run_gmr, outputs={"json": FILE})
 
     pipeline = targets.add_parser("pipeline", help="latency of one follower-pipeline step")
     pipeline.add_argument("--model", type=Path, required=True, metavar="MODEL",
@@ -36,7 +37,7 @@ def register(subparsers) -> None:
     pipeline.add_argument("--dataset", type=Path, default=None, metavar="DIR",
                           help="trials to stream (default: the shipped datasets/hhi)")
     pipeline.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
-    pipeline.set_defaults(run=run_pipeline)
+    pipeline.set_defaults(run=run_pipeline, outputs={"json": FILE})
 
 
 def _positive(text: str) -> int:

@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from sim.commands.outputs import DIR, FILE
+
 DEFAULT_SEED = 7
 DEFAULT_DYADS = 8
 
@@ -30,7 +32,7 @@ def register(subparsers) -> None:
                        help=f"number of dyads (default {DEFAULT_DYADS})")
     synth.add_argument("--trials-per-label", type=positive_count, default=6,
                        help="handover trials and place trials per dyad (default 6)")
-    synth.set_defaults(run=run_synth)
+    synth.set_defaults(run=run_synth, outputs={"out": DIR})
 
     importer = jobs.add_parser("import", help="convert recordings into the trial layout")
     formats = importer.add_subparsers(dest="format", metavar="FORMAT", required=True)
@@ -49,18 +51,18 @@ def register(subparsers) -> None:
                         help="the export's up axis (default y, Motive's default)")
     motive.add_argument("--append", action="store_true",
                         help="add to the dataset already in OUT, with its frame")
-    motive.set_defaults(run=run_import_motive)
+    motive.set_defaults(run=run_import_motive, outputs={"out": DIR})
     kth = formats.add_parser("kth", help="KTH handovers dataset (Khanna et al.)")
     kth.add_argument("source", type=Path, metavar="SRC",
                      help="one handover folder, or a folder of handover folders")
     kth.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     kth.add_argument("--subject", default="kth", help="subject name (default 'kth')")
-    kth.set_defaults(run=run_import_kth)
+    kth.set_defaults(run=run_import_kth, outputs={"out": DIR})
 
     stats = jobs.add_parser("stats", help="describe a dataset in the trial layout")
     stats.add_argument("dataset", type=Path, metavar="DIR")
     stats.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
-    stats.set_defaults(run=run_stats)
+    stats.set_defaults(run=run_stats, outputs={"json": FILE})
 
 
 def positive_count(text: str) -> int:

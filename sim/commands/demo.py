@@ -12,6 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from sim.commands.outputs import DIR
+
 #: The shipped synthetic human-human dataset, beside the packages in a source checkout.
 SHIPPED_DATASET = Path(__file__).resolve().parents[2] / "datasets" / "hhi"
 #: Subjects of the shipped dataset held out of the demo's training.
@@ -29,7 +31,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
     parser.add_argument("--skip-handover", action="store_true",
                         help="only the LASA part (the handover model takes about 2 minutes)")
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, outputs={"out": DIR})
 
 
 def run(args) -> int:

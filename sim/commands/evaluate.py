@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from sim.commands.outputs import FILE
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("evaluate", help="stream every trial through the pipeline")
@@ -14,7 +16,7 @@ def register(subparsers) -> None:
     parser.add_argument("--subjects", nargs="+", metavar="SUBJECT",
                         help="only these subjects' trials (e.g. those held out of training)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, outputs={"json": FILE})
 
 
 def _fmt(value, spec=".2f", none="-"):
@@ -53,18 +55,22 @@ def run(args) -> int:
     from intent.bundle import load_handover_model
     from sim.evaluation import evaluate_trial, summarise_evaluation
     from sim.progress import Progress
-    from sim.recordings import read_dataset, split_by_subject
+    from sim.recordings import read_dataset, select_subjects
+    from sim.trial_stats import segment_wrist
 
     model = load_handover_model(args.model)
     dataset = read_dataset(args.dataset)
     if args.subjects:
-        _, dataset = split_by_subject(dataset, list(args.subjects))
+        dataset = select_subjects(dataset, args.subjects)
     if not len(dataset):
         raise DataError("no trials to evaluate", path=args.dataset)
+    # Every trial's motion is found first: a trial too short to score stops the command
+    # before any work, naming its file.
+    segments = [segment_wrist(trial)[0] for trial in dataset.trials]
     progress = Progress(len(dataset), "trial")
     results = []
-    for trial in dataset.trials:
-        results.append(evaluate_trial(model, trial))
+    for trial, segment in zip(dataset.trials, segments, strict=True):
+        results.append(evaluate_trial(model, trial, segment))
         progress.step(trial.trial_id)
     summary = summarise_evaluation(results)
     width = max(16, *(len(trial.trial_id) + 2 for trial in dataset.trials))

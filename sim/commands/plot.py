@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from sim.commands.outputs import DIR
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("plot", help="draw figures as PNG files")
@@ -20,7 +22,7 @@ def register(subparsers) -> None:
                         help="a dataset in the trial layout")
     parser.add_argument("-o", "--out", type=Path, required=True, metavar="OUTDIR",
                         help="folder for the PNG files")
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, outputs={"out": DIR})
 
 
 def run(args) -> int:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from sim.commands.outputs import DIR, FILE
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("train", help="fit the handover model bundle to a dataset")
@@ -16,13 +18,13 @@ def register(subparsers) -> None:
                         help="subjects left out of training (for a held-out evaluation)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
-    parser.set_defaults(run=run_train)
+    parser.set_defaults(run=run_train, outputs={"out": FILE})
 
     export = subparsers.add_parser(
         "export-cds", help="write a model in EPFL's coupled-dynamical-systems text layout")
     export.add_argument("model", type=Path, metavar="MODEL")
     export.add_argument("-o", "--out", type=Path, required=True, metavar="DIR")
-    export.set_defaults(run=run_export)
+    export.set_defaults(run=run_export, outputs={"out": DIR})
 
 
 def print_summary(summary: dict) -> None:

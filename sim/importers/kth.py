@@ -14,7 +14,6 @@ are about a baton's length (~0.4 m) apart, with the baton midway between them.
 
 from __future__ import annotations
 
-import csv
 import re
 import shutil
 from collections.abc import Callable
@@ -25,7 +24,7 @@ import numpy as np
 
 from dynamics.errors import DataError
 from sim.importers.frames import frame_metadata, yaw_alignment
-from sim.recordings import Trial, write_dataset
+from sim.recordings import Trial, read_csv_rows, write_dataset
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
            "import_kth"]
@@ -83,8 +82,7 @@ def read_pose(path: Path) -> np.ndarray:
     """
     if not path.is_file():
         raise DataError("missing file of the handover", path)
-    with path.open(newline="", encoding="utf-8") as handle:
-        rows = list(csv.reader(handle))
+    rows = read_csv_rows(path)
     header = [name.strip() for name in rows[0]] if rows else []
     for name in POSE_COLUMNS:
         if name not in header:

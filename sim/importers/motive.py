@@ -23,7 +23,6 @@ when a follower is given, a rotation about z makes +y point from the leader towa
 
 from __future__ import annotations
 
-import csv
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,7 +32,13 @@ import numpy as np
 
 from dynamics.errors import DataError
 from sim.importers.frames import frame_metadata, yaw_alignment
-from sim.recordings import MILLIMETRE_SUSPICION_M, Trial, read_dataset, write_dataset
+from sim.recordings import (
+    MILLIMETRE_SUSPICION_M,
+    Trial,
+    read_csv_rows,
+    read_dataset,
+    write_dataset,
+)
 
 __all__ = ["LENGTH_UNITS", "UP_AXES", "MotiveTake", "read_motive", "import_motive"]
 
@@ -47,6 +52,9 @@ UP_AXES = {
 TYPE_PREFERENCE = ("Rigid Body", "Bone", "Marker", "Rigid Body Marker", "Bone Marker")
 TIME_COLUMNS = ("Time (Seconds)", "Time")
 MAX_HEADER_ROWS = 12
+#: Motive runs on Windows: an export is UTF-8 (with a byte-order mark) or, from older versions
+#: and some locales, the Windows-1252 code page (take and asset names with accents).
+MOTIVE_ENCODINGS = ("utf-8-sig", "cp1252")
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,8 +146,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
         cells, empty or non-increasing times, no samples.
     """
     path = Path(path)
-    with path.open(newline="", encoding="utf-8-sig") as handle:
-        rows = list(csv.reader(handle))
+    rows = read_csv_rows(path, MOTIVE_ENCODINGS)
     metadata = _metadata(rows[0] if rows else [], path)
     units = metadata.get("Length Units", "Meters")
     if units not in LENGTH_UNITS:
