@@ -1,7 +1,7 @@
 """Learning the handover model from demonstrations, as the paper does, plus calibration.
 
 From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, ``label`` and
-``subject`` attributes, e.g. :class:`sim.recordings.Trial`):
+``subject`` attributes, e.g. :class:`sim.data.recordings.Trial`):
 
 1. the Kalman filter's noise model, fitted to the raw wrist tracks (every third one when there
    are 30 or more; :mod:`intent.kalman`);

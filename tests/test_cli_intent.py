@@ -6,7 +6,7 @@ import pytest
 
 from sim.cli import main
 from sim.commands.demo import SHIPPED_DATASET
-from sim.recordings import read_dataset, write_dataset
+from sim.data.recordings import read_dataset, write_dataset
 
 SUBJECTS = ("dyad01", "dyad02", "dyad03")
 
@@ -105,7 +105,7 @@ def test_train_on_a_dataset_it_cannot_learn_from_is_a_one_line_error(
 
 
 def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_path, capsys):
-    from sim.recordings import Trial
+    from sim.data.recordings import Trial
 
     dataset = read_dataset(small_dataset)
     leaders = [Trial(tr.trial_id, tr.label, tr.subject, tr.t, tr.leader) for tr in dataset.trials]
@@ -181,7 +181,7 @@ def test_an_unwritable_output_is_one_line(small_dataset, tmp_path, capsys):
 
 @pytest.mark.parametrize("command", ["evaluate", "stats", "plot"])
 def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, command):
-    from sim.recordings import Trial
+    from sim.data.recordings import Trial
 
     dataset = read_dataset(small_dataset)
     first = dataset.trials[0]

@@ -1,4 +1,5 @@
-"""sim.evaluation: the follower reference and the summary's rates, overall and per subject."""
+"""sim.replay.evaluation: the follower reference and the summary's rates, overall and per
+subject."""
 
 import types
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from intent.kalman import KalmanConfig
-from sim.evaluation import FRACTIONS, TrialResult, follower_reference, summarise_evaluation
+from sim.replay.evaluation import FRACTIONS, TrialResult, follower_reference, summarise_evaluation
 
 
 def _result(subject, label, decision):

@@ -11,9 +11,9 @@ import pytest
 
 from dynamics.errors import DataError
 from sim.cli import main
-from sim.importers.kth import import_kth, read_handover
-from sim.importers.motive import import_motive, read_motive
-from sim.recordings import dataset_hash, read_dataset, write_dataset
+from sim.data.importers.kth import import_kth, read_handover
+from sim.data.importers.motive import import_motive, read_motive
+from sim.data.recordings import dataset_hash, read_dataset, write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The real KTH sample lives in the project's shared/ folder, beside the checkout.
@@ -281,7 +281,7 @@ def test_motive_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
 
 
 def test_alignment_refuses_partners_on_both_sides(tmp_path):
-    from sim.importers.frames import yaw_alignment
+    from sim.data.importers.frames import yaw_alignment
 
     np.testing.assert_allclose(yaw_alignment(np.array([[1.0, 0.0, 0.3]])) @ [1.0, 0.0, 0.3],
                                [0.0, 1.0, 0.3], atol=1e-12)

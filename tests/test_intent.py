@@ -24,7 +24,7 @@ from intent.recognizer import (
 )
 from intent.training import TrainingOptions, motion_span, train_handover_model
 from sim.commands.demo import SHIPPED_DATASET
-from sim.recordings import read_dataset, split_by_subject
+from sim.data.recordings import read_dataset, split_by_subject
 
 TEST_SUBJECTS = ["dyad07", "dyad08"]
 SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2)
@@ -135,7 +135,7 @@ def test_motion_span_of_a_track_that_starts_or_ends_mid_reach_is_finite_samples(
 
 def test_training_with_a_leader_track_that_starts_mid_reach(dataset):
     from intent.training import smooth_trials
-    from sim.recordings import Trial
+    from sim.data.recordings import Trial
 
     subset = [tr for tr in dataset.trials if tr.subject in ("dyad01", "dyad02", "dyad03")]
     first = subset[0]

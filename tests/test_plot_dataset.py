@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from sim.cli import main
-from sim.plot_dataset import handover_point
-from sim.recordings import Dataset, write_dataset
-from sim.synthetic.generate import synthesize_dataset
+from sim.data.recordings import Dataset, write_dataset
+from sim.data.synthetic.generate import synthesize_dataset
+from sim.plots.dataset import handover_point
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -70,8 +70,8 @@ def test_cli_reports_a_bad_dataset_in_one_line_with_exit_code_2(tmp_path, capsys
 
 
 def test_matplotlib_is_loaded_only_by_the_plotting_module():
-    code = ("import sys, sim.recordings, sim.trial_stats, sim.synthetic, sim.cli; "
-            "import sim.importers.kth, sim.importers.motive; "
+    code = ("import sys, sim.data.recordings, sim.data.stats, sim.data.synthetic, sim.cli; "
+            "import sim.data.importers.kth, sim.data.importers.motive; "
             "print(any(name.startswith('matplotlib') for name in sys.modules))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)

@@ -10,9 +10,9 @@ from dynamics.gmm import GMMParams
 from intent.bundle import save_handover_model
 from intent.training import TrainingOptions, train_handover_model
 from sim.cli import main
-from sim.plot_model import ellipse, marginal_gmm, plot_model
-from sim.recordings import read_dataset, write_dataset
-from sim.synthetic.generate import synthesize_dataset
+from sim.data.recordings import read_dataset, write_dataset
+from sim.data.synthetic.generate import synthesize_dataset
+from sim.plots.model import ellipse, marginal_gmm, plot_model
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 MODEL_FIGURES = {"leader_models.png", "coupling.png", "llr.png"}

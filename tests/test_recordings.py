@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dynamics.errors import DataError
-from sim.recordings import (
+from sim.data.recordings import (
     Dataset,
     Trial,
     dataset_hash,

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from sim.cli import main
-from sim.recordings import LABELS, dataset_hash, read_dataset
-from sim.synthetic.generate import synthesize_dataset
-from sim.synthetic.motion import progress, reach
-from sim.trial_stats import nearest_class_mean_accuracy, segment_trial
+from sim.data.recordings import LABELS, dataset_hash, read_dataset
+from sim.data.stats import nearest_class_mean_accuracy, segment_trial
+from sim.data.synthetic.generate import synthesize_dataset
+from sim.data.synthetic.motion import progress, reach
 
 SHIPPED = Path(__file__).resolve().parents[1] / "datasets" / "hhi"
 

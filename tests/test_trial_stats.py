@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from dynamics.errors import DataError
-from sim.synthetic.motion import reach
-from sim.trial_stats import clean_positions, segment_trial
+from sim.data.stats import clean_positions, segment_trial
+from sim.data.synthetic.motion import reach
 
 T = np.arange(240) / 120.0
 

@@ -55,8 +55,8 @@ def _write_json(path: Path | None, payload: dict) -> None:
 
 
 def run_lasa(args) -> int:
-    from sim.bench_lasa import LASA_SHAPES, PUBLISHED, evaluate_shape, summarise
-    from sim.progress import Progress
+    from sim.bench.lasa import LASA_SHAPES, PUBLISHED, evaluate_shape, summarise
+    from sim.commands.progress import Progress
 
     shapes = args.shapes or list(LASA_SHAPES)
     # Refuse every unknown name before spending minutes on the known ones.
@@ -101,7 +101,7 @@ def run_lasa(args) -> int:
 
 
 def run_gmr(args) -> int:
-    from sim.bench_gmr import run_gmr_benchmark
+    from sim.bench.gmr import run_gmr_benchmark
 
     result = run_gmr_benchmark(n_batch=args.queries, n_single=args.single_queries)
     b, s = result["batch"], result["single"]
@@ -125,7 +125,7 @@ def run_pipeline(args) -> int:
     from intent.bundle import load_handover_model
     from intent.pipeline import pipeline_initial_state, pipeline_step
     from sim.commands.demo import SHIPPED_DATASET
-    from sim.recordings import read_dataset
+    from sim.data.recordings import read_dataset
 
     model = load_handover_model(args.model)
     dataset = read_dataset(args.dataset or SHIPPED_DATASET)

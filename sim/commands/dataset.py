@@ -73,8 +73,8 @@ def positive_count(text: str) -> int:
 
 
 def run_synth(args) -> int:
-    from sim.progress import Progress
-    from sim.synthetic import write_synthetic_dataset
+    from sim.commands.progress import Progress
+    from sim.data.synthetic import write_synthetic_dataset
 
     progress = Progress(args.dyads, "dyad")
     out = write_synthetic_dataset(args.out, args.seed, args.dyads, args.trials_per_label,
@@ -84,8 +84,8 @@ def run_synth(args) -> int:
 
 
 def run_import_motive(args) -> int:
-    from sim.importers.motive import import_motive
-    from sim.progress import Progress
+    from sim.commands.progress import Progress
+    from sim.data.importers.motive import import_motive
 
     files = []
     for source in args.sources:
@@ -99,8 +99,8 @@ def run_import_motive(args) -> int:
 
 
 def run_import_kth(args) -> int:
-    from sim.importers.kth import find_handovers, import_kth
-    from sim.progress import Progress
+    from sim.commands.progress import Progress
+    from sim.data.importers.kth import find_handovers, import_kth
 
     folders = find_handovers(args.source)
     progress = Progress(len(folders), "handover")
@@ -110,8 +110,8 @@ def run_import_kth(args) -> int:
 
 
 def run_stats(args) -> int:
-    from sim.recordings import read_dataset
-    from sim.trial_stats import dataset_statistics, nearest_class_mean_accuracy
+    from sim.data.recordings import read_dataset
+    from sim.data.stats import dataset_statistics, nearest_class_mean_accuracy
 
     dataset = read_dataset(args.dataset)
     stats = dataset_statistics(dataset)

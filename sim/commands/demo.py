@@ -42,10 +42,10 @@ def run(args) -> int:
     from dynamics.ds import rollout
     from dynamics.modelfile import save_seds
     from dynamics.seds import seds_velocity
-    from sim import bench_lasa as lasa
-    from sim.plot_dataset import plot_dataset
-    from sim.plot_ds import plot_seds_2d
-    from sim.recordings import read_dataset
+    from sim.bench import lasa
+    from sim.data.recordings import read_dataset
+    from sim.plots.dataset import plot_dataset
+    from sim.plots.ds import plot_seds_2d
 
     demos = lasa.load_lasa_shape(args.shape)
     train = [demos.positions[i] for i in lasa.TRAIN_DEMOS]
@@ -92,9 +92,9 @@ def _handover_stack(args, dataset) -> None:
     from intent.training import train_handover_model
     from sim.commands.evaluate import print_summary as print_evaluation
     from sim.commands.train import print_summary as print_training
-    from sim.evaluation import evaluate_trial, summarise_evaluation
-    from sim.plot_model import plot_model
-    from sim.recordings import dataset_hash, split_by_subject
+    from sim.data.recordings import dataset_hash, split_by_subject
+    from sim.plots.model import plot_model
+    from sim.replay.evaluation import evaluate_trial, summarise_evaluation
     from sim.version import package_version
 
     train, test = split_by_subject(dataset, list(DEMO_HOLDOUT))

@@ -25,7 +25,7 @@ def _fmt(value, spec=".2f", none="-"):
 
 def print_summary(s: dict) -> None:
     """The evaluation summary as text (what ``resonance evaluate`` and the demo print)."""
-    from sim.evaluation import FRACTIONS
+    from sim.replay.evaluation import FRACTIONS
 
     q = s["decision_fraction_quartiles"]
     print(f"\naccuracy {s['accuracy']:.3f} ({s['undecided']} undecided); placements taken for "
@@ -53,10 +53,10 @@ def print_summary(s: dict) -> None:
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
-    from sim.evaluation import evaluate_trial, summarise_evaluation
-    from sim.progress import Progress
-    from sim.recordings import read_dataset, select_subjects
-    from sim.trial_stats import segment_wrist
+    from sim.commands.progress import Progress
+    from sim.data.recordings import read_dataset, select_subjects
+    from sim.data.stats import segment_wrist
+    from sim.replay.evaluation import evaluate_trial, summarise_evaluation
 
     model = load_handover_model(args.model)
     dataset = read_dataset(args.dataset)

@@ -4,7 +4,7 @@ Without MODEL it draws the dataset figures (demonstrations in the proximity-heig
 the paper's Fig. 3(a), speed profiles, top view). With MODEL, a trained handover model bundle,
 it also draws the model figures over the same dataset: the DS GMMs and GMR means (Fig. 3 b-d),
 the coupling GMM (Fig. 4) and the evidence over time of one handover and one placement (see
-:mod:`sim.plot_model`).
+:mod:`sim.plots.model`).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from sim.plot_dataset import plot_dataset
-    from sim.recordings import read_dataset
+    from sim.data.recordings import read_dataset
+    from sim.plots.dataset import plot_dataset
 
     # Load the model first: a bad model file fails before any figure is written.
     model = None
@@ -38,7 +38,7 @@ def run(args) -> int:
     dataset = read_dataset(args.dataset)
     written = plot_dataset(dataset, args.out)
     if model is not None:
-        from sim.plot_model import plot_model
+        from sim.plots.model import plot_model
 
         written += plot_model(model, dataset, args.out)
     for path in written:

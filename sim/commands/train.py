@@ -61,7 +61,7 @@ def run_train(args) -> int:
 
     from intent.bundle import save_handover_model
     from intent.training import TrainingOptions, train_handover_model
-    from sim.recordings import dataset_hash, read_dataset, split_by_subject
+    from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
     from sim.version import package_version
 
     dataset = read_dataset(args.dataset)

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
-from sim.importers.frames import frame_metadata, yaw_alignment
-from sim.recordings import (
+from sim.data.importers.frames import frame_metadata, yaw_alignment
+from sim.data.recordings import (
     MILLIMETRE_SUSPICION_M,
     Trial,
     read_csv_rows,

@@ -51,8 +51,8 @@ from intent.training import (  # noqa: E402
     smooth_trials,
     true_runs,
 )
-from sim.plot_dataset import LABEL_COLOURS  # noqa: E402
-from sim.recordings import Dataset  # noqa: E402
+from sim.data.recordings import Dataset  # noqa: E402
+from sim.plots.dataset import LABEL_COLOURS  # noqa: E402
 
 __all__ = ["plot_model", "marginal_gmm", "ellipse"]
 

@@ -4,7 +4,7 @@ Every trial's leader samples are streamed through :func:`intent.pipeline.run_tri
 timestamp order, using only the leader columns. Per trial: what the robot did (``handover`` if
 the recognizer ever reached it, i.e. the coupling engaged, else the decision standing at the
 end), when that decision was first reached, on the trial's clock and as a fraction of the
-leader's motion (onset to arrival, found by :func:`sim.trial_stats.segment_wrist`), and, for
+leader's motion (onset to arrival, found by :func:`sim.data.stats.segment_wrist`), and, for
 handovers with follower data, the follower hand generated from the recorded follower's start
 (integrating the pipeline's commands: it moves only once the gate engages) against the recorded
 follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
@@ -30,7 +30,7 @@ from intent.bundle import HandoverModel
 from intent.kalman import filter_track
 from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
-from sim.trial_stats import MotionSegment, segment_wrist
+from sim.data.stats import MotionSegment, segment_wrist
 
 __all__ = ["FRACTIONS", "evaluate_trial", "follower_reference", "summarise_evaluation",
            "TrialResult"]
@@ -95,7 +95,7 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
 def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = None
                    ) -> TrialResult:
     """Stream one trial's leader through the pipeline and score it (see the module docstring);
-    ``segment`` is the leader's :func:`sim.trial_stats.segment_wrist`, found here if not
+    ``segment`` is the leader's :func:`sim.data.stats.segment_wrist`, found here if not
     given."""
     t = trial.t
     follower = trial.follower

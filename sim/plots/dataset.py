@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.recordings import Dataset
-from sim.trial_stats import segment_wrist, speed
+from sim.data.recordings import Dataset
+from sim.data.stats import segment_wrist, speed
 
 __all__ = ["LABEL_COLOURS", "handover_point", "plot_dataset"]
 

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.ndimage import median_filter, uniform_filter1d
 
 from dynamics.errors import DataError
-from sim.recordings import LABELS, Dataset, Trial
+from sim.data.recordings import LABELS, Dataset, Trial
 
 __all__ = [
     "clean_positions",

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
-from sim.importers.frames import frame_metadata, yaw_alignment
-from sim.recordings import Trial, read_csv_rows, write_dataset
+from sim.data.importers.frames import frame_metadata, yaw_alignment
+from sim.data.recordings import Trial, read_csv_rows, write_dataset
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
            "import_kth"]

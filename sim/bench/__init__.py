@@ -1,0 +1,1 @@
+"""Benchmarks run by ``resonance bench``, each side by side with its peer or published number."""

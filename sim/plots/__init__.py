@@ -1,0 +1,2 @@
+"""Matplotlib figures (Agg, PNG files): the paper's and the dataset's. Only this subpackage
+imports matplotlib."""
