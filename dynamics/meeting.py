@@ -38,7 +38,8 @@ from .cds import checked_gains
 from .gmr import GMRConditioner, gmr_mean, gmr_mean_one
 from .seds import SEDSParams, seds_velocity_one
 
-__all__ = ["LeaderPhase", "MeetingDS", "meeting_line", "meeting_fractions", "meeting_desired",
+__all__ = ["LeaderPhase", "MeetingDS", "meeting_line", "meeting_fractions", "meeting_path",
+           "meeting_desired",
            "meeting_desired_one", "meeting_command", "meeting_step", "MeetingStep",
            "meeting_rollout"]
 
@@ -135,6 +136,15 @@ def _desired(fractions, line, length, up, follower_start) -> np.ndarray:
     """``x_F^d = x_F0 + lambda c + mu |c| u_c`` ``(n, 3)`` from ``fractions (n, 2)``."""
     return (np.asarray(follower_start, dtype=float) + fractions[:, :1] * line
             + (fractions[:, 1] * length)[:, None] * up)
+
+
+def meeting_path(fractions, leader, follower_start, offset) -> np.ndarray:
+    """The follower path ``(n, 3)`` (m) with the meeting fractions ``fractions (n, 2)``
+    (``[lambda, mu]``, :func:`meeting_fractions`) on the meeting line from ``follower_start
+    (3,)`` to ``leader (n, 3)`` plus ``offset``: the inverse of :func:`meeting_fractions`, and
+    the way one follower's path is carried onto another's (a robot's shorter arm, say)."""
+    return _desired(np.atleast_2d(np.asarray(fractions, dtype=float)),
+                    *meeting_line(leader, follower_start, offset), follower_start)
 
 
 def meeting_desired(mds: MeetingDS, positions, velocities, origin, follower_start

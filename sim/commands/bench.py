@@ -31,6 +31,11 @@ def register(subparsers) -> None:
     gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     gmr.set_defaults(run=run_gmr, outputs={"json": FILE})
 
+    ik = targets.add_parser("ik", help="the arm's IK solvers on the same grid of targets")
+    ik.add_argument("--seed", type=int, default=0, help="seed of the workspace map (default 0)")
+    ik.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    ik.set_defaults(run=run_ik, outputs={"json": FILE})
+
     pipeline = targets.add_parser("pipeline", help="latency of one follower-pipeline step")
     pipeline.add_argument("--model", type=Path, required=True, metavar="MODEL",
                           help="a trained model file")
@@ -115,6 +120,30 @@ def run_gmr(args) -> int:
           f"({'agree' if result['agree'] else 'DISAGREE'} within 1e-9)")
     _write_json(args.json, result)
     return 0 if result["agree"] else 1
+
+
+def run_ik(args) -> int:
+    from sim.bench.ik import run_ik_benchmark
+    from sim.robot.config import RobotConfig
+
+    result = run_ik_benchmark(RobotConfig(), seed=args.seed, progress=lambda name: print(
+        f"  done: {name}", file=sys.stderr, flush=True))
+    print(f"right-arm position IK, torso still, {result['targets']} reachable grid targets")
+    print(f"{'solver':<8}{'use':<10}{'median mm':>10}{'p95 mm':>8}{'max mm':>8}{'<= 1 mm':>9}"
+          f"{'limit viol.':>12}{'ms/solve':>10}")
+    for name, r in result["solvers"].items():
+        if "unavailable" in r:
+            print(f"{name:<8}unavailable: {r['unavailable']}")
+            continue
+        for use in ("cold", "tracking"):
+            u = r[use]
+            print(f"{name:<8}{use:<10}{u['median_mm']:>10.2f}{u['p95_mm']:>8.2f}"
+                  f"{u['max_mm']:>8.1f}{u['within_1mm']:>9.3f}{u['limit_violations']:>12}"
+                  f"{u['ms_per_solve']:>10.2f}")
+    print("(cold: each target from the rest pose; tracking: a 1 s path at 100 Hz to each "
+          "target, each tick from the previous solution)")
+    _write_json(args.json, result)
+    return 0
 
 
 def run_pipeline(args) -> int:

@@ -32,8 +32,8 @@ from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
 
-__all__ = ["FRACTIONS", "evaluate_trial", "follower_reference", "summarise_evaluation",
-           "TrialResult"]
+__all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "follower_reference",
+           "summarise_evaluation", "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -55,7 +55,7 @@ def _first_finite(positions: np.ndarray):
     return positions[rows[0]] if rows.size else None
 
 
-def _arrival_time(t: np.ndarray, positions: np.ndarray) -> float:
+def arrival_time(t: np.ndarray, positions: np.ndarray) -> float:
     """First time the track is within ``ARRIVAL_RADIUS_M`` of its last finite point and stays."""
     ok = np.all(np.isfinite(positions), axis=1)
     final = positions[np.flatnonzero(ok)[-1]]
@@ -123,8 +123,8 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
         record["coupling_rmse_m"] = _rmse(run.follower, reference)
         record["coupling_only_rmse_m"] = _rmse(
             _coupling_only(model, t, positions, run.column("velocity"), start), reference)
-        record["arrival_time_difference_s"] = (_arrival_time(t, run.follower)
-                                               - _arrival_time(t, reference))
+        record["arrival_time_difference_s"] = (arrival_time(t, run.follower)
+                                               - arrival_time(t, reference))
     forced, baseline = {}, {}
     for f in FRACTIONS:
         i = min(int(np.searchsorted(t, segment.onset_t + f * span)), t.size - 1)

@@ -1,0 +1,241 @@
+"""Replay recorded trials through the pipeline and the simulated iCub (``resonance replay``).
+
+One trial, or several played back to back as one continuous stream, the paper's HRI
+experiment (its Fig. 6: the person places the object in front of the robot, picks it up and
+hands it over; the robot must stay still for the first and take the object in the last). The
+stream (:func:`build_stream`):
+
+- each trial's raw leader samples, on the session's clock (the trial's own clock shifted);
+- after each trial, ``SceneConfig.settle_s`` of the person holding still where the recording
+  ended (the last measured sample repeated at the recording's rate), so that the robot can
+  finish taking the object and bring it back;
+- between trials, ``SceneConfig.rest_gap_s``: a quarter at rest, half a minimum-jerk move to
+  where the next trial starts, a quarter at rest (the object goes back into the person's hand
+  at the start of each trial if no one holds it: the person picks it up from the tower, or the
+  robot gives it back).
+
+The pipeline sees the raw samples; the person's hand in the scene follows the RTS-smoothed
+track (the recording's best estimate of where the hand really was). The replay is deterministic
+and runs as fast as possible unless ``realtime``.
+
+Per trial it reports the decision and its time, the outcome (:mod:`sim.robot.outcome`), the
+hands' closest distance and when, the time from the leader's onset to the transfer, the robot
+hand's path length, and how human-like the robot's reach was with IK and joint control in the
+loop (handovers with a recorded follower): its arrival time against the recorded follower's,
+the timing of its peak speed, and the RMSE between its path and the recorded follower's
+*mapped into the robot's workspace*. The mapping is the meeting coupling's own: the recorded
+follower's fraction of the way along its meeting line and its rise above it (``lambda, mu``,
+:func:`dynamics.meeting.meeting_fractions`) are carried onto the robot's meeting line, from the
+robot's rest hand to the leader's hand plus the grip offset
+(:func:`dynamics.meeting.meeting_path`); the path is scaled by the ratio of the two lines'
+lengths, reported as ``path_scale``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamics.meeting import meeting_fractions, meeting_path
+from intent.bundle import HandoverModel
+from intent.kalman import rts_smooth
+from sim.data.stats import segment_wrist
+from sim.replay.evaluation import arrival_time
+from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
+from sim.robot.embodiment import ArmKit, EmbodiedFollower, prepare_robot
+from sim.robot.frames import RootToTask
+
+__all__ = ["Stream", "build_stream", "replay_trials"]
+
+
+@dataclass(frozen=True, eq=False)
+class Stream:
+    """The session's wrist stream: times ``t (n,)`` (s), raw samples ``raw (n, 3)`` (m, NaN
+    where missing), the scene's hand ``wrist (n, 3)`` (m) and, per trial, ``(trial, first, last,
+    offset)``: its sample index range ``[first, last)`` (with its settling time) and the shift
+    from the trial's clock to the session's (s)."""
+
+    t: np.ndarray
+    raw: np.ndarray
+    wrist: np.ndarray
+    segments: tuple
+
+
+def _filled(positions: np.ndarray) -> np.ndarray:
+    """Rows before the first finite one take its value; later NaN rows the previous value."""
+    out = positions.copy()
+    finite = np.flatnonzero(np.all(np.isfinite(out), axis=1))
+    out[:finite[0]] = out[finite[0]]
+    for i in range(finite[0] + 1, out.shape[0]):
+        if not np.all(np.isfinite(out[i])):
+            out[i] = out[i - 1]
+    return out
+
+
+def build_stream(model: HandoverModel, trials, scene: SceneConfig) -> Stream:
+    """The continuous stream of ``trials`` (see the module docstring)."""
+    times, raws, wrists, segments = [], [], [], []
+    clock = 0.0
+    for k, trial in enumerate(trials):
+        dt = float(np.median(np.diff(trial.t))) if trial.n_steps > 1 else 1.0 / 120.0
+        smooth = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
+        if k:
+            # The rest between trials: still, a minimum-jerk move, still.
+            n_gap = max(int(round(scene.rest_gap_s / dt)), 4)
+            s = np.clip((np.arange(1, n_gap + 1) / n_gap - 0.25) / 0.5, 0.0, 1.0)
+            blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+            path = wrists[-1][-1] + blend[:, None] * (smooth[0] - wrists[-1][-1])
+            times.append(clock + dt * np.arange(1, n_gap + 1))
+            raws.append(path)
+            wrists.append(path)
+            clock = times[-1][-1]
+        offset = clock + (dt if k else 0.0) - float(trial.t[0])
+        first = sum(len(x) for x in times)
+        n_settle = int(round(scene.settle_s / dt))
+        measured = np.flatnonzero(np.all(np.isfinite(trial.leader), axis=1))
+        still_raw = trial.leader[measured[-1]] if measured.size else smooth[-1]
+        times.append(np.concatenate([trial.t + offset,
+                                     trial.t[-1] + offset + dt * np.arange(1, n_settle + 1)]))
+        raws.append(np.vstack([trial.leader, np.tile(still_raw, (n_settle, 1))]))
+        wrists.append(np.vstack([smooth, np.tile(smooth[-1], (n_settle, 1))]))
+        clock = times[-1][-1]
+        segments.append((trial, first, first + len(times[-1]), offset))
+    return Stream(np.concatenate(times), np.vstack(raws), np.vstack(wrists), tuple(segments))
+
+
+def _decision(records) -> tuple[str, int | None]:
+    """What the robot did (as :mod:`sim.replay.evaluation`): ``handover`` if the coupling
+    engaged, else the decision standing at the end; and the record index where it was first
+    reached (None when undecided)."""
+    decisions = np.array([r.decision for r in records])
+    decision = "handover" if (decisions == "handover").any() else str(decisions[-1])
+    reached = np.flatnonzero(decisions == decision)
+    return decision, (int(reached[0]) if decision != "undecided" else None)
+
+
+def _peak_time(t: np.ndarray, positions: np.ndarray) -> float:
+    """Time (s) of the largest speed along a path ``(n, 3)`` (central differences)."""
+    ok = np.all(np.isfinite(positions), axis=1)
+    speed = np.linalg.norm(np.gradient(positions[ok], t[ok], axis=0), axis=1)
+    return float(t[ok][int(np.argmax(speed))])
+
+
+def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest) -> dict:
+    """The reach's timing and path against the recorded follower's (module docstring); None
+    values where the robot never took hold of the object or there is no follower."""
+    empty = {"arrival_time_difference_s": None, "peak_speed_time_difference_s": None,
+             "mapped_path_rmse_m": None, "path_scale": None}
+    if trial.follower is None or math.isnan(monitor.grasp_t) or len(monitor.hand_t) < 3:
+        return empty
+    hand_t = np.asarray(monitor.hand_t) - offset
+    hand = np.asarray(monitor.hand)
+    reach = hand_t <= monitor.grasp_t - offset
+    follower = trial.follower
+    recorded_arrival = arrival_time(trial.t, follower)
+    onset = segment_wrist(trial)[0].onset_t
+    robot_arrival = arrival_time(hand_t[reach], hand[reach])
+    # The comparison window: from the leader's onset to the recorded follower's arrival.
+    window = (trial.t >= onset) & (trial.t <= recorded_arrival)
+    leader = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
+    start = follower[np.flatnonzero(np.all(np.isfinite(follower), axis=1))[0]]
+    fractions = meeting_fractions(leader[window], follower[window], start, model.cds.offset)
+    mapped = meeting_path(fractions, leader[window], rest, model.cds.offset)
+    robot = np.column_stack([np.interp(trial.t[window], hand_t, hand[:, i]) for i in range(3)])
+    ok = np.all(np.isfinite(mapped), axis=1)
+    human_line = np.linalg.norm(leader[window] + model.cds.offset - start, axis=1)
+    robot_line = np.linalg.norm(leader[window] + model.cds.offset - rest, axis=1)
+    return {"arrival_time_difference_s": robot_arrival - recorded_arrival,
+            "peak_speed_time_difference_s": (_peak_time(hand_t[reach], hand[reach])
+                                             - _peak_time(trial.t, follower)),
+            "mapped_path_rmse_m": float(np.sqrt(np.mean(np.sum(
+                (robot[ok] - mapped[ok]) ** 2, axis=1)))),
+            "path_scale": float(np.median(robot_line / np.maximum(human_line, 1e-9)))}
+
+
+def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
+    decision, reached = _decision(records)
+    onset = segment_wrist(trial)[0].onset_t
+    transfer = monitor.transfer_t - offset if not math.isnan(monitor.transfer_t) else None
+    record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
+              "decision": decision,
+              "decision_time": None if reached is None else float(times[reached] - offset),
+              "outcome": monitor.outcome(),
+              "closest_hands_m": monitor.closest_m if math.isfinite(monitor.closest_m) else None,
+              "closest_hands_time": (monitor.closest_t - offset
+                                     if not math.isnan(monitor.closest_t) else None),
+              "transfer_time": transfer,
+              "onset_to_transfer_s": None if transfer is None else transfer - onset,
+              "contact_time": (monitor.contact_t - offset
+                               if not math.isnan(monitor.contact_t) else None),
+              "max_hand_from_rest_m": monitor.max_from_rest_m,
+              "path_length_m": monitor.path_length_m}
+    record.update(_human_likeness(model, trial, offset, monitor, rest))
+    return record
+
+
+def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None = None,
+                  scene_config: SceneConfig | None = None,
+                  outcome_config: OutcomeConfig | None = None,
+                  calibration: RootToTask | None = None, realtime: bool = False,
+                  gui: bool = False, tracer=None, seed: int = 0,
+                  kit: ArmKit | None = None) -> dict:
+    """Replay ``trials`` back to back through the pipeline and the simulated iCub; ``kit``
+    (:func:`sim.robot.embodiment.prepare_robot`, reused over many replays) is built from
+    ``calibration`` and ``seed`` (the workspace map's) when not given.
+
+    Returns the replay JSON: ``{"segments": [{"trial_id", "label", "subject", "decision",
+    "decision_time", "outcome", ...}], "steps", "duration_s", "calibration"}``, with the
+    first segment's fields also at the top level when there is one trial (times on each
+    trial's own clock, s; distances m).
+    """
+    robot_config = robot_config or RobotConfig()
+    scene_config = scene_config or SceneConfig()
+    trials = list(trials)
+    stream = build_stream(model, trials, scene_config)
+    own_kit = kit is None
+    if own_kit:
+        kit = prepare_robot(model, robot_config, np.random.default_rng(seed), calibration)
+    lowest = float(np.nanmin(stream.wrist[:, 2]))
+    segments = []
+    try:
+        follower = EmbodiedFollower(model, kit, lowest, stream.wrist[0], robot_config,
+                                    scene_config, outcome_config, gui, tracer)
+    except BaseException:
+        if own_kit:
+            kit.close()
+        raise
+    with follower:
+        if tracer is not None:
+            tracer.scene(follower)
+        wall_start = time.monotonic()
+        for trial, first, last, offset in stream.segments:
+            monitor = follower.begin_trial(trial.label)
+            if tracer is not None:
+                tracer.trial(trial, offset)
+                for t in (stream.t[first], stream.t[last - 1]):
+                    tracer.thresholds(t, model.recognizer.upper, model.recognizer.lower)
+            records = []
+            for i in range(first, last):
+                if realtime:
+                    time.sleep(max(0.0, stream.t[i] - stream.t[0] - (time.monotonic()
+                                                                      - wall_start)))
+                follower.advance(stream.t[i], stream.wrist[i])
+                sample = stream.raw[i] if np.all(np.isfinite(stream.raw[i])) else None
+                records.append(follower.sample(stream.t[i], sample))
+            follower.end_trial()
+            segments.append(_segment_json(model, trial, records, stream.t[first:last], offset,
+                                          monitor, follower.controller.rest_position))
+        steps = follower.physics_steps
+    calibration = kit.calibration
+    if own_kit:
+        kit.close()
+    result = {"segments": segments, "steps": steps,
+              "duration_s": float(stream.t[-1] - stream.t[0]),
+              "calibration": {"rotation_xyzw": calibration.quaternion_xyzw.tolist(),
+                              "translation_m": calibration.translation.tolist()}}
+    if len(segments) == 1:
+        result = {**segments[0], **result}
+    return result

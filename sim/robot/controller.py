@@ -1,0 +1,178 @@
+"""The arm's Cartesian controller at ``RobotConfig.control_hz``: a hand target, then IK, then
+joint position targets.
+
+The hand target (task frame, m) is the follower DS's state: while the coupling is engaged the
+pipeline's velocity command integrates into it, ``x <- x + v dt``, with ``|v|`` bounded by
+``max_hand_speed_m_s``; otherwise it holds, or moves back to rest at ``rest_speed_m_s``.
+Every joint target moves at most ``max_joint_speed_rad_s``. Every
+target is kept where the arm reaches: a target far outside the sampled workspace
+(:mod:`sim.robot.workspace`) is moved onto it, and one the damped least-squares IK
+(:mod:`sim.robot.ik`, from the arm's previous solution) misses by more than
+``reach_tolerance_m`` is moved to where the arm gets. The solved joint angles are the arm's
+position targets (a target the joints cannot reach within their speed limit this tick also
+moves to where the arm gets). The target, not the measured hand, is
+what the pipeline is given as the follower's position: the DS generates the reference, the
+joint controllers track it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import RobotConfig
+from .frames import RootToTask
+from .ik import DampedLeastSquaresIK, IKResult
+from .workspace import Workspace
+
+__all__ = ["ArmController"]
+
+
+class ArmController:
+    """Hand target, workspace limit and IK of the right arm (see the module docstring).
+
+    Parameters
+    ----------
+    config : RobotConfig
+    calibration : RootToTask
+    workspace : Workspace
+        In the root frame.
+    ik : DampedLeastSquaresIK, optional
+        Built from ``config`` if not given (the caller then need not close it: :meth:`close`
+        does).
+
+    Attributes
+    ----------
+    target : ndarray (3,)
+        The hand target (m, task frame).
+    q : ndarray (7,)
+        The arm's joint targets (rad) solved for it.
+    rest_position : ndarray (3,)
+        The hand point at the rest pose (m, task frame).
+    shoulder : ndarray (3,)
+        The right shoulder (m, task frame).
+    carry_position : ndarray (3,) or None
+        Where a taken object is being brought (m, task frame), once the carry has begun.
+    last_ik : IKResult
+    """
+
+    def __init__(self, config: RobotConfig, calibration: RootToTask, workspace: Workspace,
+                 ik: DampedLeastSquaresIK | None = None):
+        self.config, self.calibration, self.workspace = config, calibration, workspace
+        self._own_ik = ik is None
+        self.ik = DampedLeastSquaresIK(config) if ik is None else ik
+        self.dt = 1.0 / config.control_hz
+        self.q = np.asarray(config.rest_pose_rad, dtype=float)
+        self.rest_position = calibration.to_task(self.ik.forward(self.q))
+        self.ik.body.set_arm(np.zeros(7))
+        self.shoulder = calibration.to_task(self.ik.body.link_poses()["r_shoulder_1"][0])
+        self.carry_position: np.ndarray | None = None
+        self.target = self.rest_position.copy()
+        self.last_ik = IKResult(self.q, 0.0, 0)
+
+    def close(self) -> None:
+        if self._own_ik:
+            self.ik.close()
+
+    def _solve(self, target) -> np.ndarray:
+        # Far outside the sampled workspace: the nearest sampled point. Then what the IK
+        # reaches: a target the arm cannot reach is moved to where the arm gets, so that the
+        # hand target never runs away from the hand.
+        root = self.workspace.clip(self.calibration.to_root(target))
+        self.last_ik = self.ik.solve(root, self.q)
+        # The joints move at most max_joint_speed_rad_s toward the solution.
+        step = self.last_ik.q - self.q
+        largest = float(np.abs(step).max())
+        limit = self.config.max_joint_speed_rad_s * self.dt
+        self.q = self.q + (step if largest <= limit else step * (limit / largest))
+        if largest > limit or self.last_ik.error_m > self.config.reach_tolerance_m:
+            root = self.ik.forward(self.q)
+        self.target = self.calibration.to_task(root)
+        return self.q
+
+    def couple(self, command, hand=None, wrist=None, extent=None) -> np.ndarray:
+        """One tick driven by the pipeline's velocity command ``(3,)`` (m/s, task frame);
+        returns the arm's joint targets (rad). With the measured hand point ``hand (3,)`` (m)
+        the approach comes from the robot's side (:meth:`approach_offset`); with the person's
+        perceived wrist ``wrist (3,)`` (m, the filtered leader) the arm's goal keeps the hand
+        clear of it (:meth:`clear_of`; ``extent (k, 3)``: points outlining the hand, the hand
+        point's motion applied to them). Both shape only where the arm goes, not the DS's
+        state."""
+        command = np.asarray(command, dtype=float)
+        if not np.all(np.isfinite(command)):
+            return self.hold()
+        speed = float(np.linalg.norm(command))
+        if speed > self.config.max_hand_speed_m_s:
+            command = command * (self.config.max_hand_speed_m_s / speed)
+        target = self.target + self.dt * command
+        goal = target if hand is None else target + self.approach_offset(target, hand)
+        if wrist is not None:
+            points = [goal] if extent is None or hand is None else list(
+                np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
+            goal = goal + self.clear_of(points, wrist)
+        self._solve(goal)
+        # What the arm reached, less the shaping: the DS's state.
+        self.target = self.target - (goal - target)
+        return self.q
+
+    def clear_of(self, points, wrist) -> np.ndarray:
+        """The shift ``(3,)`` (m) of the arm's goal that takes every one of ``points`` (each
+        ``(3,)``, where the hand point and the fingertips would go) out of the ball of radius
+        ``person_clearance_m`` around the person's wrist ``wrist (3,)`` (m), each pushed
+        straight away from it; zero when none is inside. The hand never aims into the
+        person's hand (the coupling's own target, the wrist plus the grip offset, lies
+        outside the ball)."""
+        wrist = np.asarray(wrist, dtype=float)
+        shift = np.zeros(3)
+        if not np.all(np.isfinite(wrist)):
+            return shift
+        for point in points:
+            away = np.asarray(point, dtype=float) + shift - wrist
+            distance = float(np.linalg.norm(away))
+            if 1e-9 < distance < self.config.person_clearance_m:
+                shift = shift + away * (self.config.person_clearance_m / distance - 1.0)
+        return shift
+
+    def approach_offset(self, target, hand) -> np.ndarray:
+        """The pre-grasp offset ``(3,)`` (m) added to the hand target for the arm (not to the
+        DS's state): ``approach_back_m`` horizontally toward the robot's shoulder while the
+        hand is ``approach_band_m`` or more below the target, fading to none when level. The
+        hand rises on the robot's side of the object and closes in from there, instead of
+        meeting the held object from below."""
+        below = float(target[2] - np.asarray(hand, dtype=float)[2])
+        weight = min(max(below / self.config.approach_band_m, 0.0), 1.0)
+        back = self.shoulder - np.asarray(target, dtype=float)
+        back[2] = 0.0
+        return weight * self.config.approach_back_m * back / max(float(np.linalg.norm(back)),
+                                                                 1e-9)
+
+    def move_toward(self, point, speed_m_s: float) -> np.ndarray:
+        """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``."""
+        step = np.asarray(point, dtype=float) - self.target
+        distance = float(np.linalg.norm(step))
+        reach = speed_m_s * self.dt
+        return self._solve(self.target + (step if distance <= reach else step * reach / distance))
+
+    def go_to_rest(self) -> np.ndarray:
+        """One tick toward the rest position at ``rest_speed_m_s``."""
+        self.carry_position = None
+        return self.move_toward(self.rest_position, self.config.rest_speed_m_s)
+
+    def carry(self) -> np.ndarray:
+        """One tick bringing the hand (and a taken object) back toward the robot at
+        ``rest_speed_m_s``: ``carry_back_m`` from where it was when the carry began,
+        horizontally toward the shoulder."""
+        if self.carry_position is None:
+            back = self.shoulder - self.target
+            back[2] = 0.0
+            self.carry_position = (self.target + self.config.carry_back_m * back
+                                   / max(float(np.linalg.norm(back)), 1e-9))
+        return self.move_toward(self.carry_position, self.config.rest_speed_m_s)
+
+    def hold(self) -> np.ndarray:
+        """One tick holding the target where it is."""
+        return self.q
+
+    @property
+    def at_rest(self) -> bool:
+        """Whether the target is at the rest position."""
+        return bool(np.linalg.norm(self.target - self.rest_position) < 1e-6)

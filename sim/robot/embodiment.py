@@ -1,0 +1,232 @@
+"""The follower pipeline embodied: streamed wrist samples in, the simulated iCub acting.
+
+:class:`EmbodiedFollower` owns the pipeline state, the scene (:mod:`sim.robot.scene`) and the
+arm controller (:mod:`sim.robot.controller`), and runs them on one explicit clock, so that the
+same object serves offline replay (simulated time, as fast as possible) and live sessions (the
+wall clock):
+
+- :meth:`sample` runs one pipeline step on a wrist sample (the follower's position given to
+  the pipeline is the controller's hand target, the DS state);
+- :meth:`advance` moves the person's hand and runs physics steps (``physics_hz``) and control
+  ticks (``control_hz``) up to a time.
+
+At each control tick the robot does one of: hold the object while the person still holds it
+too, then bring it back toward the robot once the person has let go; follow
+the coupling's command while the gate is engaged (the hand closes on the object when it is
+within the grasp distance); hold still while the caller says the stream is stale
+(``hold=True``: the live watchdog); otherwise go back to rest. Only an engaged handover moves
+the hand away from rest. The person lets go of the object once the robot has held it for
+``release_after_s``, and puts it down on the tower
+when resting with it just above the tower's top.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from intent.bundle import HandoverModel
+from intent.pipeline import StepRecord, pipeline_initial_state, pipeline_step
+
+from .config import OutcomeConfig, RobotConfig, SceneConfig
+from .controller import ArmController
+from .frames import RootToTask, default_calibration
+from .ik import DampedLeastSquaresIK
+from .outcome import TrialMonitor
+from .scene import HandoverScene
+from .workspace import Workspace, map_workspace
+
+__all__ = ["ArmKit", "EmbodiedFollower", "prepare_robot"]
+
+
+@dataclass(frozen=True, eq=False)
+class ArmKit:
+    """What every trial with the same robot and model shares: the IK solver (and its
+    kinematic model), the reachable workspace (root frame) and the calibration. Built once
+    by :func:`prepare_robot` (loading the URDF and mapping the workspace take about a
+    second); close it when done."""
+
+    ik: DampedLeastSquaresIK
+    workspace: Workspace
+    calibration: RootToTask
+
+    def close(self) -> None:
+        self.ik.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def prepare_robot(model: HandoverModel, config: RobotConfig, rng: np.random.Generator,
+                  calibration: RootToTask | None = None) -> ArmKit:
+    """The :class:`ArmKit` of ``model``: ``calibration`` if given, else the default one
+    (:func:`sim.robot.frames.default_calibration`)."""
+    ik = DampedLeastSquaresIK(config)
+    try:
+        workspace = map_workspace(config, rng, ik.body)
+        if calibration is None:
+            calibration, _ = default_calibration(config, workspace, model.handover_point)
+    except BaseException:
+        ik.close()
+        raise
+    return ArmKit(ik, workspace, calibration)
+
+
+class EmbodiedFollower:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    model : HandoverModel
+    kit : ArmKit
+        From :func:`prepare_robot` (not closed here).
+    lowest_wrist_z : float
+        Lowest wrist height (m) of the session (sets the table).
+    wrist_start : array_like (3,)
+        The person's wrist at the start (m).
+    robot_config, scene_config, outcome_config : optional
+    gui : bool
+    tracer : object, optional
+        An observer with ``step(record)`` and ``tick(t, follower)`` (see :mod:`sim.trace`);
+        None costs nothing.
+    """
+
+    def __init__(self, model: HandoverModel, kit: ArmKit, lowest_wrist_z: float, wrist_start,
+                 robot_config: RobotConfig | None = None,
+                 scene_config: SceneConfig | None = None,
+                 outcome_config: OutcomeConfig | None = None, gui: bool = False, tracer=None):
+        self.model = model
+        self.robot_config = robot_config or RobotConfig()
+        self.outcome_config = outcome_config or OutcomeConfig()
+        self.scene = HandoverScene(self.robot_config, scene_config or SceneConfig(),
+                                   self.outcome_config, kit.calibration, model.cds.offset,
+                                   model.place_point, lowest_wrist_z, wrist_start, gui)
+        self.controller = ArmController(self.robot_config, kit.calibration, kit.workspace,
+                                        kit.ik)
+        self.tracer = tracer
+        self.state = pipeline_initial_state()
+        self.record: StepRecord | None = None
+        self.t = 0.0
+        self.physics_steps = 0
+        self._next_tick = 0.0
+        self._wrist = np.asarray(wrist_start, dtype=float)
+        self._wrist_history: list[tuple[float, np.ndarray]] = []
+        self._rest_since = math.nan
+        self.monitor: TrialMonitor | None = None
+
+    def close(self) -> None:
+        self.controller.close()
+        self.scene.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # Trials -------------------------------------------------------------------------------
+    def begin_trial(self, label: str) -> TrialMonitor:
+        """Start judging a new trial (``handover`` or ``place``); the object goes back to the
+        person's hand if no one holds it (the person picks it up, or the robot gives it back)."""
+        if self.scene.person_grip is None:
+            self.scene.open_hand()
+            self.scene.grab(self._wrist + self.scene.object_offset)
+        self.monitor = TrialMonitor(label, self.controller.rest_position, self.outcome_config)
+        return self.monitor
+
+    def end_trial(self) -> TrialMonitor:
+        """Finish the current trial: whether the object is held at the end is read now."""
+        monitor = self.monitor
+        hand = self.scene.robot.hand_position()
+        monitor.held_at_end = bool(self.scene.robot_grip is not None and np.linalg.norm(
+            self.scene.object_position() - hand) <= self.outcome_config.held_distance_m)
+        self.monitor = None
+        return monitor
+
+    # The clock ----------------------------------------------------------------------------
+    def sample(self, t: float, wrist_sample) -> StepRecord:
+        """One pipeline step on the wrist sample at ``t`` (s; ``wrist_sample (3,)`` m, or None
+        when missing)."""
+        self.state, self.record = pipeline_step(self.model, self.state, t, wrist_sample,
+                                                self.controller.target)
+        if self.tracer is not None:
+            self.tracer.step(self.record)
+        return self.record
+
+    def advance(self, t: float, wrist, hold: bool = False) -> None:
+        """Run physics and control up to ``t`` (s) with the person's wrist at ``wrist (3,)``
+        (m); ``hold`` keeps the hand where it is instead of going back to rest when not
+        engaged (the live watchdog's hold)."""
+        physics_dt = 1.0 / self.robot_config.physics_hz
+        wrist = np.asarray(wrist, dtype=float)
+        while self.t + physics_dt <= t + 1e-12:
+            self.t += physics_dt
+            self._wrist = wrist
+            self.scene.move_person(wrist)
+            if self.t + 1e-12 >= self._next_tick:
+                self._control_tick(hold)
+                self._next_tick += 1.0 / self.robot_config.control_hz
+            self.scene.step()
+            self.physics_steps += 1
+
+    # One control tick ---------------------------------------------------------------------
+    def _control_tick(self, hold: bool) -> None:
+        scene, controller, monitor = self.scene, self.controller, self.monitor
+        self._person(scene, monitor)
+        engaged = self.record is not None and self.record.engaged
+        if scene.robot_grip is not None:
+            q = controller.hold() if scene.person_grip is not None else controller.carry()
+        elif engaged:
+            q = controller.couple(self.record.command, scene.robot.hand_position(),
+                                  self.record.position, scene.robot.hand_extent())
+            if scene.close_hand() and monitor is not None:
+                monitor.grasped(self.t)
+        elif hold:
+            q = controller.hold()
+        else:
+            q = controller.go_to_rest()
+        scene.robot.command_arm(q)
+        if monitor is not None:
+            hand = scene.robot.hand_position()
+            monitor.tick(self.t, hand, scene.hands_distance_m(), scene.robot_touches_person())
+            monitor.object_state(self.t, scene.object_position()[2],
+                                 scene.person_grip is not None or scene.robot_grip is not None)
+        if self.tracer is not None:
+            self.tracer.tick(self.t, self)
+
+    def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
+        """The person's side: let go once the robot has held the object long enough; put it
+        down when resting with it just above the tower."""
+        if scene.person_grip is None:
+            return
+        if scene.robot_grip is not None:
+            if monitor is not None and math.isnan(monitor.grasp_t):
+                monitor.grasped(self.t)
+            grasped = monitor.grasp_t if monitor is not None else self.t
+            if self.t - grasped >= self.outcome_config.release_after_s - 1e-9:
+                scene.let_go()
+                if monitor is not None:
+                    monitor.transferred(self.t)
+            return
+        if self._resting_above_tower(scene):
+            scene.let_go()
+
+    def _resting_above_tower(self, scene: HandoverScene) -> bool:
+        self._wrist_history.append((self.t, self._wrist))
+        window = self.outcome_config.place_rest_s
+        while self._wrist_history and self._wrist_history[0][0] < self.t - window - 1e-9:
+            self._wrist_history.pop(0)
+        t0, w0 = self._wrist_history[0]
+        if self.t - t0 < window - 0.02:
+            return False
+        speed = np.linalg.norm(self._wrist - w0) / max(self.t - t0, 1e-9)
+        base = scene.object_position() - np.array([0.0, 0.0, 0.5 * scene.config.object_height_m])
+        over = np.all(np.abs(base[:2] - scene.tower_centre[:2])
+                      <= scene.config.tower_half_extent_m)
+        above = 0.0 <= base[2] - scene.tower_top <= self.outcome_config.place_height_m
+        return bool(speed < self.outcome_config.rest_speed_m_s and over and above)

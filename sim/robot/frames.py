@@ -1,0 +1,137 @@
+"""The model's task frame and the robot's root frame: one rigid transform, ``root2task``.
+
+The task frame is the frame the model was trained in (the capture frame of the recordings: z
+up, +y from the leader toward the follower, metres); the simulation's world frame is the task
+frame, and the robot's root sits in it at ``root2task``. Positions map with rotation and
+translation, velocities with the rotation only.
+
+The default calibration does what the paper did: the robot takes the follower's place facing
+the leader (its forward axis along -y of the task frame) and is placed so that its own
+handover point, the furthest point its hand reaches without moving the torso, toward the leader
+and at ``RobotConfig.handover_height_m`` above its root, coincides with the learned handover
+point (the leader's mean hand position at the exchange). The iCub's arm is much shorter than an
+adult's: standing where the follower sat would leave the person's hand out of reach.
+
+A calibration file (``--frame CALIB.json``) gives the transform explicitly::
+
+    {"root2task": {"rotation_xyzw": [qx, qy, qz, qw], "translation_m": [x, y, z]}}
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dynamics._checks import finite_point
+from dynamics.errors import DataError
+
+from .config import RobotConfig
+from .icub import ROOT_FORWARD
+from .workspace import Workspace
+
+__all__ = ["RootToTask", "default_calibration", "read_calibration", "write_calibration"]
+
+#: The direction from the follower toward the leader in the task frame.
+TOWARD_LEADER = np.array([0.0, -1.0, 0.0])
+
+
+@dataclass(frozen=True, eq=False)
+class RootToTask:
+    """``x_task = R x_root + t``: ``rotation`` (3, 3), orthonormal, and ``translation`` (3,)
+    (m)."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def __post_init__(self):
+        rotation = np.array(self.rotation, dtype=float)
+        if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3),
+                                                        atol=1e-9) or np.linalg.det(rotation) < 0:
+            raise ValueError(f"rotation must be a proper 3 x 3 rotation, got {rotation.tolist()}")
+        rotation.setflags(write=False)
+        object.__setattr__(self, "rotation", rotation)
+        object.__setattr__(self, "translation", finite_point("translation", self.translation, 3))
+
+    @property
+    def quaternion_xyzw(self) -> np.ndarray:
+        """The rotation as an xyzw quaternion (PyBullet's order)."""
+        return Rotation.from_matrix(self.rotation).as_quat()
+
+    def to_task(self, points) -> np.ndarray:
+        """Root-frame positions ``(..., 3)`` (m) in the task frame."""
+        return np.asarray(points, dtype=float) @ self.rotation.T + self.translation
+
+    def to_root(self, points) -> np.ndarray:
+        """Task-frame positions ``(..., 3)`` (m) in the root frame."""
+        return (np.asarray(points, dtype=float) - self.translation) @ self.rotation
+
+    def vector_to_task(self, vectors) -> np.ndarray:
+        """Root-frame velocities or directions ``(..., 3)`` in the task frame."""
+        return np.asarray(vectors, dtype=float) @ self.rotation.T
+
+    def vector_to_root(self, vectors) -> np.ndarray:
+        """Task-frame velocities or directions ``(..., 3)`` in the root frame."""
+        return np.asarray(vectors, dtype=float) @ self.rotation
+
+
+def facing_leader() -> np.ndarray:
+    """The rotation that turns the robot's forward axis toward the leader, z up, (3, 3)."""
+    forward, target = ROOT_FORWARD, TOWARD_LEADER
+    angle = np.arctan2(target[1], target[0]) - np.arctan2(forward[1], forward[0])
+    return Rotation.from_euler("z", angle).as_matrix()
+
+
+def default_calibration(config: RobotConfig, workspace: Workspace, handover_point
+                        ) -> tuple[RootToTask, np.ndarray]:
+    """The default ``root2task`` (see the module docstring) and the robot's handover point in
+    its root frame (m); ``handover_point (3,)`` is the learned one (m, task frame)."""
+    rotation = facing_leader()
+    toward = rotation.T @ TOWARD_LEADER
+    robot_point = workspace.furthest_reach(toward, config.handover_height_m,
+                                           config.handover_height_band_m)
+    translation = np.asarray(handover_point, dtype=float) - rotation @ robot_point
+    return RootToTask(rotation, translation), robot_point
+
+
+def read_calibration(path) -> RootToTask:
+    """A ``root2task`` from a calibration file (see the module docstring).
+
+    Raises
+    ------
+    DataError
+        Naming the file and the field.
+    """
+    path = Path(path)
+    try:
+        spec = json.loads(path.read_text(encoding="utf-8"))["root2task"]
+        quaternion = np.asarray(spec["rotation_xyzw"], dtype=float)
+        translation = spec["translation_m"]
+    except FileNotFoundError:
+        raise DataError("no such calibration file", path) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DataError(f"not a JSON calibration ({error})", path) from None
+    except (KeyError, TypeError, ValueError) as error:
+        raise DataError(f"expected root2task.rotation_xyzw (4 numbers) and "
+                        f"root2task.translation_m (3 numbers): {error}", path,
+                        field="root2task") from None
+    norm = np.linalg.norm(quaternion) if quaternion.shape == (4,) else 0.0
+    if not (np.isfinite(norm) and abs(norm - 1.0) < 1e-3):
+        raise DataError(f"rotation_xyzw must be a unit quaternion, got {quaternion.tolist()}",
+                        path, field="root2task.rotation_xyzw")
+    try:
+        return RootToTask(Rotation.from_quat(quaternion).as_matrix(), translation)
+    except ValueError as error:
+        raise DataError(str(error), path, field="root2task.translation_m") from None
+
+
+def write_calibration(path, calibration: RootToTask) -> Path:
+    """Write ``calibration`` as a calibration file; returns its path."""
+    path = Path(path)
+    path.write_text(json.dumps({"root2task": {
+        "rotation_xyzw": calibration.quaternion_xyzw.tolist(),
+        "translation_m": calibration.translation.tolist()}}, indent=2) + "\n", encoding="utf-8")
+    return path

@@ -1,0 +1,30 @@
+"""The layout the viewer opens on: the scene in 3-D beside the evidence, the gate and decision,
+``Psi``, the command and the joints, and the event log."""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+from . import paths
+
+__all__ = ["replay_blueprint"]
+
+
+def replay_blueprint() -> rrb.Blueprint:
+    """The default blueprint of a replay or live trace."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="scene", origin=paths.WORLD),
+                rrb.TextLogView(name="events", origin=paths.EVENTS),
+                row_shares=[4, 1]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="evidence S and thresholds (nats)",
+                                   origin="plots/evidence"),
+                rrb.TimeSeriesView(name="gate phase and decision", contents=[
+                    paths.GATE, paths.DECISION]),
+                rrb.TimeSeriesView(name="Psi (progress, speed m/s)", origin=paths.PSI),
+                rrb.TimeSeriesView(name="follower command (m/s)", origin=paths.COMMAND),
+                rrb.TimeSeriesView(name="right-arm joints (rad)", origin=paths.JOINTS)),
+            column_shares=[3, 2]),
+        collapse_panels=True)

@@ -1,0 +1,45 @@
+"""Every Rerun entity path the tracer writes, in one place (the README lists them).
+
+3-D, in the task frame (``world``, z up, m): the iCub's links and meshes, the person's raw and
+filtered wrist and hand, the object, the table and tower, the robot's hand point, its target and
+the coupling's desired position ``x_F^d``. Time series: the evidence ``S`` with both
+thresholds, the decision and the gate phase, ``Psi``, the follower command, the arm's joint
+angles. Events (decisions, gate changes, filter restarts, grasp, transfer, contact, faults) go
+to one text log.
+"""
+
+WORLD = "world"
+ROBOT = "world/robot"
+PERSON_RAW = "world/person/wrist_raw"
+PERSON_FILTERED = "world/person/wrist_filtered"
+PERSON_HAND = "world/person/hand"
+OBJECT = "world/object"
+TABLE = "world/table"
+TOWER = "world/tower"
+HAND_POINT = "world/follower/hand"
+HAND_TARGET = "world/follower/target"
+DESIRED = "world/follower/desired"
+
+EVIDENCE = "plots/evidence/S"
+UPPER = "plots/evidence/upper"
+LOWER = "plots/evidence/lower"
+DECISION = "plots/decision"
+GATE = "plots/gate"
+PSI = "plots/psi"
+COMMAND = "plots/command"
+JOINTS = "plots/joints"
+EVENTS = "events"
+
+#: Timelines: the session's clock, and the current trial's own clock (s).
+SESSION_TIME = "session_time"
+TRIAL_TIME = "trial_time"
+
+
+def robot_link(name: str) -> str:
+    """The entity of one robot link (its URDF frame)."""
+    return f"{ROBOT}/{name}"
+
+
+def joint_series(name: str) -> str:
+    """The time series of one arm joint (rad)."""
+    return f"{JOINTS}/{name}"
