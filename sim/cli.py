@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "demo",
     "train",
     "evaluate",
+    "replay",
     "bench",
     "dataset",
     "plot",

@@ -2,6 +2,13 @@
 
 import numpy as np
 
+from intent.training import TrainingOptions
+
+#: The shipped dataset's demo split: these dyads are held out of every model trained here.
+TEST_SUBJECTS = ["dyad07", "dyad08"]
+#: Small K everywhere: a model in a few seconds.
+SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2)
+
 
 def random_spd(rng, n_dims, scale=1.0):
     """A well-conditioned SPD matrix ``(n_dims, n_dims)``."""

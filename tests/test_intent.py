@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from _support import SMALL, TEST_SUBJECTS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,35 +23,8 @@ from intent.recognizer import (
     sprt_thresholds,
     travelled_fraction,
 )
-from intent.training import TrainingOptions, motion_span, train_handover_model
-from sim.commands.demo import SHIPPED_DATASET
-from sim.data.recordings import read_dataset, split_by_subject
-
-TEST_SUBJECTS = ["dyad07", "dyad08"]
-SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2)
-
-
-@pytest.fixture(scope="module")
-def dataset():
-    return read_dataset(SHIPPED_DATASET)
-
-
-@pytest.fixture(scope="module")
-def trained_model(dataset):
-    """The default training on the shipped training split (test dyads held out): ~1-2 min."""
-    train, _ = split_by_subject(dataset, TEST_SUBJECTS)
-    model, _ = train_handover_model(train.trials, np.random.default_rng(0))
-    return model
-
-
-@pytest.fixture(scope="module")
-def small_model(dataset):
-    """Trained on 4 training dyads (the test dyads held out), small K: a few seconds."""
-    train, _ = split_by_subject(dataset, TEST_SUBJECTS)
-    subset = [tr for tr in train.trials if tr.subject in ("dyad01", "dyad02", "dyad03", "dyad04")]
-    model, summary = train_handover_model(subset, np.random.default_rng(0), SMALL,
-                                          provenance={"seed": 0})
-    return model
+from intent.training import motion_span, train_handover_model
+from sim.data.recordings import split_by_subject
 
 
 def test_sprt_thresholds_are_walds():

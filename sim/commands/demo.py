@@ -5,6 +5,9 @@
 2. The handover stack on the shipped human-human dataset: the model bundle trained without two
    held-out dyads, those dyads' trials streamed through the follower pipeline (the evaluation
    summary), the dataset and model figures, and the EPFL text export.
+3. The simulated iCub: a held-out handover, a placement and the paper's place, pick-up,
+   handover session replayed and traced in Rerun, a rendered frame of the transfer, and every
+   held-out trial with HandoverSim's outcome table.
 """
 
 from __future__ import annotations
@@ -123,3 +126,52 @@ def _handover_stack(args, dataset) -> None:
     for name, text in cds_text_files(model).items():
         (export / name).write_text(text)
     print(f"wrote {export}/ (EPFL coupled-dynamical-systems text layout)")
+    _robot_replays(args, model, test)
+
+
+def _robot_replays(args, model, test) -> None:
+    """The simulated iCub: one held-out handover, one placement and the paper's place,
+    pick-up, handover session, each traced; a rendered frame of the transfer; then every
+    held-out trial, with HandoverSim's table."""
+    import json
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from sim.commands.replay import _print_segments, _replay_dataset, print_outcome_table
+    from sim.replay.session import replay_trials, summarise_replays
+    from sim.replay.snapshot import TransferSnapshot
+    from sim.robot.config import RobotConfig
+    from sim.robot.embodiment import prepare_robot
+    from sim.trace.tracer import Tracer
+
+    out = args.out / "replay"
+    out.mkdir(parents=True, exist_ok=True)
+    handover, place = test.with_label("handover")[0], test.with_label("place")[0]
+    sessions = {"handover": [handover], "placement": [place], "session": [place, handover]}
+    print(f"\nthe simulated iCub (PyBullet), held-out trials {handover.trial_id} (handover) and "
+          f"{place.trial_id} (placement), and the two back to back:", flush=True)
+    segments = {}
+    with prepare_robot(model, RobotConfig(), np.random.default_rng(args.seed)) as kit:
+        for name, trials in sessions.items():
+            snapshot = TransferSnapshot(args.out / "icub_handover.png") if name == "handover" \
+                else None
+            with Tracer(out / f"{name}.rrd") as tracer:
+                result = replay_trials(model, trials, kit=kit,
+                                       tracer=tracer if snapshot is None else (tracer, snapshot))
+            segments[name] = result["segments"]
+            _print_segments(result["segments"])
+            print(f"wrote {out / name}.rrd")
+            if snapshot is not None and snapshot.written is not None:
+                print(f"wrote {snapshot.written}")
+    print(f"\nevery held-out trial of {', '.join(DEMO_HOLDOUT)} through the simulated iCub:",
+          flush=True)
+    options = SimpleNamespace(model=args.out / "handover_model.npz", workers=None,
+                              seed=args.seed, sim=True)
+    records = _replay_dataset(options, test.trials, None)
+    summary = summarise_replays(records)
+    print_outcome_table(summary)
+    report = out / "replay.json"
+    report.write_text(json.dumps({"sessions": segments, "trials": records, "summary": summary},
+                                 indent=2) + "\n")
+    print(f"wrote {report}")

@@ -42,13 +42,14 @@ import numpy as np
 from dynamics.meeting import meeting_fractions, meeting_path
 from intent.bundle import HandoverModel
 from intent.kalman import rts_smooth
+from intent.pipeline import pipeline_initial_state, pipeline_step
 from sim.data.stats import segment_wrist
 from sim.replay.evaluation import arrival_time
 from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
 from sim.robot.embodiment import ArmKit, EmbodiedFollower, prepare_robot
 from sim.robot.frames import RootToTask
 
-__all__ = ["Stream", "build_stream", "replay_trials"]
+__all__ = ["Stream", "build_stream", "IdealFollower", "replay_trials", "summarise_replays"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,14 +156,23 @@ def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest) -
             "path_scale": float(np.median(robot_line / np.maximum(human_line, 1e-9)))}
 
 
+_ROBOT_FIELDS = ("outcome", "closest_hands_m", "closest_hands_time", "transfer_time",
+                 "onset_to_transfer_s", "contact_time", "max_hand_from_rest_m",
+                 "path_length_m", "arrival_time_difference_s", "peak_speed_time_difference_s",
+                 "mapped_path_rmse_m", "path_scale")
+
+
 def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
+    """One trial's replay record (the module docstring; robot fields None without one)."""
     decision, reached = _decision(records)
+    head = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
+            "decision": decision,
+            "decision_time": None if reached is None else float(times[reached] - offset)}
+    if monitor is None:
+        return {**head, **dict.fromkeys(_ROBOT_FIELDS)}
     onset = segment_wrist(trial)[0].onset_t
     transfer = monitor.transfer_t - offset if not math.isnan(monitor.transfer_t) else None
-    record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
-              "decision": decision,
-              "decision_time": None if reached is None else float(times[reached] - offset),
-              "outcome": monitor.outcome(),
+    record = {**head, "outcome": monitor.outcome(),
               "closest_hands_m": monitor.closest_m if math.isfinite(monitor.closest_m) else None,
               "closest_hands_time": (monitor.closest_t - offset
                                      if not math.isnan(monitor.closest_t) else None),
@@ -176,15 +186,57 @@ def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
     return record
 
 
+class IdealFollower:
+    """The pipeline alone, driving an ideal velocity-controlled hand (no robot, no physics):
+    what ``resonance replay`` runs without ``--sim``. Same clock interface as
+    :class:`sim.robot.embodiment.EmbodiedFollower`; its trials have no outcome."""
+
+    def __init__(self, model: HandoverModel, start, tracer=None):
+        observers = () if tracer is None else (tracer if isinstance(tracer, tuple)
+                                               else (tracer,))
+        self.model = model
+        self._step_observers = [o.step for o in observers if hasattr(o, "step")]
+        self.state = pipeline_initial_state()
+        self.record = None
+        self.hand = np.asarray(start, dtype=float)
+        self.t = 0.0
+        self.physics_steps = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        """Nothing to release."""
+
+    def begin_trial(self, label: str) -> None:
+        return None
+
+    def end_trial(self) -> None:
+        return None
+
+    def sample(self, t: float, wrist_sample):
+        self.state, self.record = pipeline_step(self.model, self.state, t, wrist_sample,
+                                                self.hand)
+        for observe in self._step_observers:
+            observe(self.record)
+        return self.record
+
+    def advance(self, t: float, wrist, hold: bool = False) -> None:
+        if self.record is not None and not hold:
+            self.hand = self.hand + (t - self.t) * self.record.command
+        self.t = t
+
+
 def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None = None,
                   scene_config: SceneConfig | None = None,
                   outcome_config: OutcomeConfig | None = None,
                   calibration: RootToTask | None = None, realtime: bool = False,
                   gui: bool = False, tracer=None, seed: int = 0,
-                  kit: ArmKit | None = None) -> dict:
-    """Replay ``trials`` back to back through the pipeline and the simulated iCub; ``kit``
-    (:func:`sim.robot.embodiment.prepare_robot`, reused over many replays) is built from
-    ``calibration`` and ``seed`` (the workspace map's) when not given.
+                  kit: ArmKit | None = None, sim: bool = True) -> dict:
+    """Replay ``trials`` back to back through the pipeline and the simulated iCub (``sim``;
+    otherwise the pipeline alone with an ideal hand, :class:`IdealFollower`, and every
+    outcome None). ``kit`` (:func:`sim.robot.embodiment.prepare_robot`, reused over many
+    replays) is built from ``calibration`` and ``seed`` (the workspace map's) when not given.
 
     Returns the replay JSON: ``{"segments": [{"trial_id", "label", "subject", "decision",
     "decision_time", "outcome", ...}], "steps", "duration_s", "calibration"}``, with the
@@ -195,28 +247,32 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
     scene_config = scene_config or SceneConfig()
     trials = list(trials)
     stream = build_stream(model, trials, scene_config)
-    own_kit = kit is None
+    own_kit = kit is None and sim
     if own_kit:
         kit = prepare_robot(model, robot_config, np.random.default_rng(seed), calibration)
     lowest = float(np.nanmin(stream.wrist[:, 2]))
     segments = []
     try:
-        follower = EmbodiedFollower(model, kit, lowest, stream.wrist[0], robot_config,
-                                    scene_config, outcome_config, gui, tracer)
+        follower = (EmbodiedFollower(model, kit, lowest, stream.wrist[0], robot_config,
+                                     scene_config, outcome_config, gui, tracer) if sim
+                    else IdealFollower(model, model.cds.slave.attractor, tracer))
     except BaseException:
         if own_kit:
             kit.close()
         raise
+    observers = () if tracer is None else (tracer if isinstance(tracer, tuple) else (tracer,))
     with follower:
-        if tracer is not None:
-            tracer.scene(follower)
+        for observer in observers:
+            if sim and hasattr(observer, "scene"):
+                observer.scene(follower)
         wall_start = time.monotonic()
         for trial, first, last, offset in stream.segments:
             monitor = follower.begin_trial(trial.label)
-            if tracer is not None:
-                tracer.trial(trial, offset)
-                for t in (stream.t[first], stream.t[last - 1]):
-                    tracer.thresholds(t, model.recognizer.upper, model.recognizer.lower)
+            for observer in observers:
+                if hasattr(observer, "trial"):
+                    observer.trial(trial, offset)
+                    for t in (stream.t[first], stream.t[last - 1]):
+                        observer.thresholds(t, model.recognizer.upper, model.recognizer.lower)
             records = []
             for i in range(first, last):
                 if realtime:
@@ -226,16 +282,57 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
                 sample = stream.raw[i] if np.all(np.isfinite(stream.raw[i])) else None
                 records.append(follower.sample(stream.t[i], sample))
             follower.end_trial()
+            rest = follower.controller.rest_position if sim else None
             segments.append(_segment_json(model, trial, records, stream.t[first:last], offset,
-                                          monitor, follower.controller.rest_position))
+                                          monitor, rest))
         steps = follower.physics_steps
-    calibration = kit.calibration
+    result = {"segments": segments, "steps": steps,
+              "duration_s": float(stream.t[-1] - stream.t[0]), "sim": sim}
+    if sim:
+        result["calibration"] = {"rotation_xyzw": kit.calibration.quaternion_xyzw.tolist(),
+                                 "translation_m": kit.calibration.translation.tolist()}
     if own_kit:
         kit.close()
-    result = {"segments": segments, "steps": steps,
-              "duration_s": float(stream.t[-1] - stream.t[0]),
-              "calibration": {"rotation_xyzw": calibration.quaternion_xyzw.tolist(),
-                              "translation_m": calibration.translation.tolist()}}
     if len(segments) == 1:
         result = {**segments[0], **result}
     return result
+
+
+def _rate(values) -> float | None:
+    return float(np.mean(values)) if len(values) else None
+
+
+def _outcome_rates(records) -> dict:
+    """HandoverSim's table for some trial records."""
+    handover = [r for r in records if r["label"] == "handover"]
+    place = [r for r in records if r["label"] == "place"]
+    transfers = [r["onset_to_transfer_s"] for r in handover
+                 if r["onset_to_transfer_s"] is not None]
+    rates = {"trials": len(records), "handover": len(handover), "place": len(place),
+             "success_rate": _rate([r["outcome"] == "success" for r in handover])}
+    for failure in ("contact", "drop", "timeout"):
+        rates[f"{failure}_rate"] = _rate([r["outcome"] == failure for r in handover])
+    rates["mean_onset_to_transfer_s"] = float(np.mean(transfers)) if transfers else None
+    rates["placements_stayed_rate"] = _rate([r["outcome"] == "stayed" for r in place])
+    return rates
+
+
+def summarise_replays(records) -> dict:
+    """The summary of many replays (``resonance replay MODEL DATASET``): HandoverSim's
+    success rate and failure kinds over the handovers, the mean time from the leader's
+    onset to the transfer, the rate of placements the robot stayed through, overall and per
+    subject, and the human-likeness figures' medians over the successful handovers."""
+    records = list(records)
+    success = [r for r in records if r["outcome"] == "success"]
+
+    def median(key):
+        values = [r[key] for r in success if r[key] is not None]
+        return float(np.median(values)) if values else None
+
+    return {**_outcome_rates(records),
+            "human_likeness": {key: median(key) for key in (
+                "arrival_time_difference_s", "peak_speed_time_difference_s",
+                "mapped_path_rmse_m", "path_scale")},
+            "by_subject": {subject: _outcome_rates([r for r in records
+                                                    if r["subject"] == subject])
+                           for subject in sorted({r["subject"] for r in records})}}

@@ -162,8 +162,8 @@ class OutcomeConfig:
     release_after_s : float
         The person lets go once the robot has held the object this long (HandoverSim: 0.1 s).
     held_distance_m : float
-        At the end, the object counts as held if it is attached to the hand and within this of
-        the hand point.
+        At the end, the object counts as held if it is attached to the hand and its surface is
+        within this of the hand point (the grasp's ``grasp_palm_m`` and 1 cm of slip).
     drop_m : float
         An object no one holds that falls this far below where it was let go is dropped.
     place_rest_s, place_height_m : float
@@ -181,7 +181,7 @@ class OutcomeConfig:
     grasp_distance_m: float = 0.02
     grasp_palm_m: float = 0.05
     release_after_s: float = 0.1
-    held_distance_m: float = 0.10
+    held_distance_m: float = 0.06
     drop_m: float = 0.05
     place_rest_s: float = 0.3
     place_height_m: float = 0.05

@@ -91,8 +91,8 @@ class EmbodiedFollower:
         The person's wrist at the start (m).
     robot_config, scene_config, outcome_config : optional
     gui : bool
-    tracer : object, optional
-        An observer with ``step(record)`` and ``tick(t, follower)`` (see :mod:`sim.trace`);
+    tracer : object or tuple of objects, optional
+        Observers with ``step(record)`` and/or ``tick(t, follower)`` (see :mod:`sim.trace`);
         None costs nothing.
     """
 
@@ -108,7 +108,10 @@ class EmbodiedFollower:
                                    model.place_point, lowest_wrist_z, wrist_start, gui)
         self.controller = ArmController(self.robot_config, kit.calibration, kit.workspace,
                                         kit.ik)
-        self.tracer = tracer
+        observers = () if tracer is None else (tracer if isinstance(tracer, tuple)
+                                               else (tracer,))
+        self._step_observers = [o.step for o in observers if hasattr(o, "step")]
+        self._tick_observers = [o.tick for o in observers if hasattr(o, "tick")]
         self.state = pipeline_initial_state()
         self.record: StepRecord | None = None
         self.t = 0.0
@@ -142,9 +145,7 @@ class EmbodiedFollower:
     def end_trial(self) -> TrialMonitor:
         """Finish the current trial: whether the object is held at the end is read now."""
         monitor = self.monitor
-        hand = self.scene.robot.hand_position()
-        monitor.held_at_end = bool(self.scene.robot_grip is not None and np.linalg.norm(
-            self.scene.object_position() - hand) <= self.outcome_config.held_distance_m)
+        monitor.held_at_end = self.scene.holds_object()
         self.monitor = None
         return monitor
 
@@ -154,8 +155,8 @@ class EmbodiedFollower:
         when missing)."""
         self.state, self.record = pipeline_step(self.model, self.state, t, wrist_sample,
                                                 self.controller.target)
-        if self.tracer is not None:
-            self.tracer.step(self.record)
+        for observe in self._step_observers:
+            observe(self.record)
         return self.record
 
     def advance(self, t: float, wrist, hold: bool = False) -> None:
@@ -196,8 +197,8 @@ class EmbodiedFollower:
             monitor.tick(self.t, hand, scene.hands_distance_m(), scene.robot_touches_person())
             monitor.object_state(self.t, scene.object_position()[2],
                                  scene.person_grip is not None or scene.robot_grip is not None)
-        if self.tracer is not None:
-            self.tracer.tick(self.t, self)
+        for observe in self._tick_observers:
+            observe(self.t, self)
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it

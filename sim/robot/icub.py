@@ -15,41 +15,19 @@ simulation's world frame, in which the root sits at ``base_position`` with the o
 
 from __future__ import annotations
 
-import contextlib
-import os
-import sys
-
 import numpy as np
-import pybullet
 
 from dynamics.errors import MotorResonanceError
 
+from ._bullet import pybullet, quiet_stdout
 from .config import RIGHT_ARM_JOINTS, TORSO_JOINTS, RobotConfig
 
-__all__ = ["ROOT_FORWARD", "ICubBody", "ICubSim", "ICubKinematics", "quiet_stdout",
-           "model_file"]
+__all__ = ["ROOT_FORWARD", "ICubBody", "ICubSim", "ICubKinematics", "model_file"]
 
 #: The direction the iCub faces in its own root frame (its x axis points backward).
 ROOT_FORWARD = np.array([-1.0, 0.0, 0.0])
 #: The cover colour (RGBA) given to shapes whose material PyBullet shows black.
 _COVER_RGBA = (0.86, 0.86, 0.84, 1.0)
-
-
-@contextlib.contextmanager
-def quiet_stdout():
-    """Silence the C-level standard output (Bullet prints URDF warnings there, not through
-    Python), restoring it afterwards."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    null = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(null, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(null)
-        os.close(saved)
 
 
 def _urdf(path: str):
@@ -96,7 +74,8 @@ def model_file(name: str) -> str:
 
 
 class ICubBody:
-    """The iCub loaded in a PyBullet client of its own; base fixed, torso locked at zero.
+    """The iCub loaded in a PyBullet client of its own; base fixed, torso locked at zero, every
+    joint but the right arm's at zero or the limit nearest it.
 
     Parameters
     ----------
@@ -143,18 +122,20 @@ class ICubBody:
         self.torso = np.array([self.joint_index[name] for name in TORSO_JOINTS])
         self.lower = np.array([infos[j][8] for j in self.arm])
         self.upper = np.array([infos[j][9] for j in self.arm])
+        # Every other joint stays at zero, or at the limit nearest it (the elbows' is 15 deg).
+        self.held = np.array([j for j in self.movable if j not in self.arm])
+        self.held_positions = np.array([min(max(0.0, infos[j][8]), infos[j][9])
+                                        for j in self.held])
+        for j, value in zip(self.held, self.held_positions, strict=True):
+            pybullet.resetJointState(self.robot, int(j), float(value),
+                                     physicsClientId=self.client)
         self.hand = self.link_index[config.hand_link]
         self.hand_point = fixed_frame_offset(model_file(config.model), config.hand_frame,
                                              config.hand_link)
-        # calculateJacobian takes its point in the link's centre-of-mass frame, not the URDF
-        # link frame the hand point is given in.
-        inertial = pybullet.getLinkState(self.robot, self.hand, physicsClientId=self.client)
-        inverse = pybullet.invertTransform(inertial[2], inertial[3])
-        self._hand_point_com = list(pybullet.multiplyTransforms(
-            inverse[0], inverse[1], self.hand_point, (0.0, 0.0, 0.0, 1.0))[0])
         self._arm_in_movable = np.searchsorted(self.movable, self.arm)
         self._arm_list = self.arm.tolist()
         self._q_all = np.zeros(self.movable.size)
+        self._q_all[np.searchsorted(self.movable, self.held)] = self.held_positions
         self.set_arm(np.asarray(config.rest_pose_rad, dtype=float))
         self._paint_black_shapes()
         self._restore_masses()
@@ -198,7 +179,7 @@ class ICubBody:
     # Joint space ---------------------------------------------------------------------------
     def set_arm(self, q) -> None:
         """Put the right arm at ``q (7,)`` (rad) at once, at rest (the other joints stay
-        where they are: at zero)."""
+        where they are held)."""
         q = np.asarray(q, dtype=float)
         pybullet.resetJointStatesMultiDof(self.robot, self._arm_list, [[v] for v in q.tolist()],
                                           [[0.0]] * 7, physicsClientId=self.client)
@@ -227,7 +208,8 @@ class ICubBody:
         """``d hand_position / d q_arm`` (m/rad), ``(3, 7)``, at the current joint angles."""
         q = self._q_all.tolist()
         zeros = [0.0] * len(q)
-        linear, _ = pybullet.calculateJacobian(self.robot, self.hand, self._hand_point_com, q,
+        # The point is in the URDF link frame (a test checks it against finite differences).
+        linear, _ = pybullet.calculateJacobian(self.robot, self.hand, list(self.hand_point), q,
                                                zeros, zeros, physicsClientId=self.client)
         return np.asarray(linear)[:, self._arm_in_movable]
 
@@ -285,10 +267,10 @@ class ICubSim(ICubBody):
         c = self.client
         pybullet.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
         pybullet.setTimeStep(1.0 / config.physics_hz, physicsClientId=c)
-        held = [int(j) for j in self.movable if j not in self.arm]
         pybullet.setJointMotorControlArray(
-            self.robot, held, pybullet.POSITION_CONTROL, targetPositions=[0.0] * len(held),
-            forces=[500.0] * len(held), physicsClientId=c)
+            self.robot, self.held.tolist(), pybullet.POSITION_CONTROL,
+            targetPositions=self.held_positions.tolist(), forces=[500.0] * self.held.size,
+            physicsClientId=c)
         self.command_arm(np.asarray(config.rest_pose_rad, dtype=float))
 
     def command_arm(self, q) -> None:

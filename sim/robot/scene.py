@@ -25,8 +25,8 @@ world frame is the model's task frame (z up, +y from the leader toward the robot
 from __future__ import annotations
 
 import numpy as np
-import pybullet
 
+from ._bullet import pybullet
 from .config import OutcomeConfig, RobotConfig, SceneConfig
 from .frames import RootToTask
 from .icub import ICubSim
@@ -210,6 +210,12 @@ class HandoverScene:
             physicsClientId=c)
         pybullet.changeConstraint(self.robot_grip, maxForce=100.0, physicsClientId=c)
         return True
+
+    def holds_object(self) -> bool:
+        """Whether the robot's hand holds the object: attached, and its surface within
+        ``held_distance_m`` of the hand point."""
+        return bool(self.robot_grip is not None and self.palm_to_object_surface_m()
+                    <= self.outcome_config.held_distance_m)
 
     def open_hand(self) -> None:
         """Open the robot's hand (a held object is released)."""

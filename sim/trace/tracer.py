@@ -13,11 +13,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pybullet
 import rerun as rr
 
 from intent.gate import PHASES
 from intent.recognizer import DECISIONS
+from sim.robot._bullet import pybullet
 
 from . import paths
 from .blueprint import replay_blueprint

@@ -1,0 +1,199 @@
+"""``resonance replay MODEL (TRIAL.csv... | DATASET)``: recorded trials through the pipeline and,
+with ``--sim``, the simulated iCub.
+
+Trial files are played back to back as one session (the paper's HRI experiment: place,
+pick up, hand over); a dataset folder replays every trial on its own, on the local cores,
+with the HandoverSim-style table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+from sim.commands.outputs import FILE
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "replay", help="recorded trials through the pipeline and the simulated iCub")
+    parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
+    parser.add_argument("inputs", type=Path, nargs="+", metavar="TRIAL.csv | DATASET",
+                        help="trial files (one session, back to back) or a dataset folder")
+    parser.add_argument("--sim", action="store_true",
+                        help="through the simulated iCub in PyBullet (otherwise the pipeline "
+                             "alone, with an ideal velocity-controlled hand)")
+    parser.add_argument("--gui", action="store_true", help="PyBullet's GUI (needs a display)")
+    parser.add_argument("--realtime", action="store_true",
+                        help="at the recording's pace (default: as fast as possible)")
+    parser.add_argument("--subjects", nargs="+", metavar="SUBJECT",
+                        help="only these subjects' trials (a dataset)")
+    parser.add_argument("--label", choices=("handover", "place"),
+                        help="the action of trial files that are not in a dataset's manifest")
+    parser.add_argument("--frame", type=Path, metavar="CALIB.json",
+                        help="where the robot stands (default: facing the leader, its "
+                             "handover point on the learned one)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes for a dataset (default: the cores, at most 2)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the workspace map (default 0)")
+    parser.add_argument("--trace", type=Path, metavar="FILE.rrd",
+                        help="write a Rerun trace of the session (trial files)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    parser.set_defaults(run=run, outputs={"json": FILE, "trace": FILE})
+
+
+def _fmt(value, spec=".2f"):
+    return "-" if value is None else format(value, spec)
+
+
+def _print_segments(segments) -> None:
+    width = max(16, *(len(s["trial_id"]) + 2 for s in segments))
+    print(f"{'trial':<{width}}{'label':<10}{'decision':<11}{'t (s)':>8}{'outcome':>9}"
+          f"{'hands m':>9}{'to transfer s':>15}{'path m':>8}{'arrival s':>10}{'peak s':>8}"
+          f"{'path RMSE m':>12}")
+    for s in segments:
+        print(f"{s['trial_id']:<{width}}{s['label']:<10}{s['decision']:<11}"
+              f"{_fmt(s['decision_time']):>8}{s['outcome'] or '-':>9}"
+              f"{_fmt(s['closest_hands_m'], '.3f'):>9}{_fmt(s['onset_to_transfer_s']):>15}"
+              f"{_fmt(s['path_length_m']):>8}{_fmt(s['arrival_time_difference_s'], '+.2f'):>10}"
+              f"{_fmt(s['peak_speed_time_difference_s'], '+.2f'):>8}"
+              f"{_fmt(s['mapped_path_rmse_m'], '.3f'):>12}")
+
+
+def print_outcome_table(summary: dict) -> None:
+    """HandoverSim's table, overall and per subject (what ``replay DATASET`` and the demo
+    print)."""
+    rows = [("all", summary), *summary["by_subject"].items()] if len(
+        summary["by_subject"]) > 1 else [("all", summary)]
+    print(f"\n{'subject':<12}{'handovers':>10}{'success':>9}{'contact':>9}{'drop':>7}"
+          f"{'timeout':>9}{'to transfer s':>15}{'placements':>12}{'stayed':>8}")
+    for name, r in rows:
+        print(f"{name:<12}{r['handover']:>10}{_fmt(r['success_rate']):>9}"
+              f"{_fmt(r['contact_rate']):>9}{_fmt(r['drop_rate']):>7}"
+              f"{_fmt(r['timeout_rate']):>9}{_fmt(r['mean_onset_to_transfer_s']):>15}"
+              f"{r['place']:>12}{_fmt(r['placements_stayed_rate']):>8}")
+    h = summary.get("human_likeness")
+    if h and h["arrival_time_difference_s"] is not None:
+        print(f"successful reaches against the recorded follower (medians): arrival "
+              f"{h['arrival_time_difference_s']:+.2f} s, peak speed "
+              f"{h['peak_speed_time_difference_s']:+.2f} s, path RMSE "
+              f"{100 * h['mapped_path_rmse_m']:.1f} cm after mapping (the robot's path is the "
+              f"human's scaled by {h['path_scale']:.2f})")
+
+
+def _trials_from_files(paths, label):
+    """Trial files as Trial records: label and subject from their dataset's manifest when
+    they sit in one's ``trials/`` folder, else ``label`` (required) and subject ``replay``."""
+    from dynamics.errors import DataError
+    from sim.data.recordings import read_dataset, read_trial
+
+    trials = []
+    for path in paths:
+        if path.is_dir():
+            raise DataError("give a dataset folder alone, or trial files", path)
+        root = path.resolve().parent.parent
+        known = None
+        if (root / "manifest.csv").is_file():
+            known = next((t for t in read_dataset(root).trials
+                          if Path(t.source).resolve() == path.resolve()), None)
+        if known is not None:
+            trials.append(known)
+            continue
+        if label is None:
+            raise DataError("not in a dataset's manifest: say its action with --label "
+                            "handover|place", path)
+        trials.append(read_trial(path, path.stem.replace(" ", "_"), label, "replay"))
+    return trials
+
+
+def run(args) -> int:
+    from dynamics.errors import DataError
+    from intent.bundle import load_handover_model
+    from sim.data.recordings import read_dataset, select_subjects
+    from sim.replay.session import replay_trials, summarise_replays
+    from sim.robot.frames import read_calibration
+
+    model = load_handover_model(args.model)
+    calibration = read_calibration(args.frame) if args.frame is not None else None
+    dataset_mode = len(args.inputs) == 1 and args.inputs[0].is_dir()
+    if dataset_mode:
+        if args.trace is not None:
+            raise DataError("--trace writes one session: give trial files, not a dataset",
+                            args.inputs[0])
+        dataset = read_dataset(args.inputs[0])
+        if args.subjects:
+            dataset = select_subjects(dataset, args.subjects)
+        records = _replay_dataset(args, dataset.trials, calibration)
+        _print_segments(records)
+        summary = summarise_replays(records) if args.sim else None
+        if summary is not None:
+            print_outcome_table(summary)
+        result = {"trials": records, "summary": summary}
+    else:
+        trials = _trials_from_files(args.inputs, args.label)
+        tracer = None
+        if args.trace is not None:
+            from sim.trace.tracer import Tracer
+
+            tracer = Tracer(args.trace)
+        try:
+            result = replay_trials(model, trials, calibration=calibration,
+                                   realtime=args.realtime, gui=args.gui, tracer=tracer,
+                                   seed=args.seed, sim=args.sim)
+        finally:
+            if tracer is not None:
+                tracer.close()
+        _print_segments(result["segments"])
+        if tracer is not None:
+            print(f"wrote {args.trace} (open it with: rerun {args.trace})", file=sys.stderr)
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+# Parallel replay of a dataset: one robot kit per worker process. ---------------------------
+_WORKER: dict = {}
+
+
+def _start_worker(model_path, calibration, seed, sim) -> None:
+    import numpy as np
+
+    from intent.bundle import load_handover_model
+    from sim.robot.config import RobotConfig
+    from sim.robot.embodiment import prepare_robot
+
+    model = load_handover_model(model_path)
+    kit = prepare_robot(model, RobotConfig(), np.random.default_rng(seed),
+                        calibration) if sim else None
+    _WORKER.update(model=model, kit=kit, sim=sim)
+
+
+def _replay_one(trial) -> dict:
+    from sim.replay.session import replay_trials
+
+    result = replay_trials(_WORKER["model"], [trial], kit=_WORKER["kit"], sim=_WORKER["sim"])
+    return result["segments"][0]
+
+
+def _replay_dataset(args, trials, calibration) -> list[dict]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from sim.commands.progress import Progress
+
+    workers = args.workers or min(2, os.cpu_count() or 1)
+    progress = Progress(len(trials), "trial")
+    context = multiprocessing.get_context("spawn")
+    records = {}
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
+                             initargs=(args.model, calibration, args.seed, args.sim)) as pool:
+        futures = {pool.submit(_replay_one, trial): trial for trial in trials}
+        for future in futures:
+            trial = futures[future]
+            records[trial.trial_id] = future.result()
+            progress.step(trial.trial_id)
+    return [records[trial.trial_id] for trial in trials]

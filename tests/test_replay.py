@@ -1,0 +1,145 @@
+"""sim.replay.session and resonance replay: deterministic replays through the simulated iCub,
+the back-to-back session, the stream's construction, the trace read back, the command line."""
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+from _support import TEST_SUBJECTS
+
+from intent.bundle import save_handover_model
+from sim.cli import main
+from sim.data.recordings import read_dataset, split_by_subject, write_dataset
+from sim.replay.session import build_stream, replay_trials, summarise_replays
+from sim.robot.config import RobotConfig, SceneConfig
+from sim.robot.embodiment import prepare_robot
+from sim.trace import paths
+
+
+@pytest.fixture(scope="module")
+def held_out(dataset):
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    return test
+
+
+@pytest.fixture(scope="module")
+def kit(trained_model):
+    with prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0)) as shared:
+        yield shared
+
+
+def test_the_stream_holds_still_after_each_trial_and_moves_between_them(trained_model,
+                                                                         held_out):
+    place, handover = held_out.with_label("place")[0], held_out.with_label("handover")[0]
+    scene = SceneConfig()
+    stream = build_stream(trained_model, [place, handover], scene)
+    assert np.all(np.diff(stream.t) > 0)
+    (_, first, last, offset), (_, second, end, offset2) = stream.segments
+    np.testing.assert_allclose(stream.t[first:first + place.n_steps] - offset, place.t)
+    settle = stream.t[last - 1] - (place.t[-1] + offset)
+    assert settle == pytest.approx(scene.settle_s, abs=0.01)
+    # Between the trials the hand moves from where the first ended to where the second starts.
+    np.testing.assert_allclose(stream.wrist[second - 1], stream.wrist[second], atol=1e-9)
+    assert stream.t[second] - stream.t[last - 1] == pytest.approx(scene.rest_gap_s, abs=0.02)
+    assert end == stream.t.size
+
+
+def test_a_replay_is_deterministic_and_takes_the_object(trained_model, held_out, kit):
+    handover = held_out.with_label("handover")[0]
+    first = replay_trials(trained_model, [handover], kit=kit)
+    second = replay_trials(trained_model, [handover], kit=kit)
+    assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
+    assert first["decision"] == "handover" and first["outcome"] == "success"
+    assert first["onset_to_transfer_s"] > 0 and first["closest_hands_m"] > 0
+    assert 0.3 < first["path_scale"] < 1.0 and first["mapped_path_rmse_m"] < 0.08
+
+
+def test_the_papers_session_stays_still_then_takes_the_object(trained_model, held_out, kit):
+    place, handover = held_out.with_label("place")[0], held_out.with_label("handover")[0]
+    result = replay_trials(trained_model, [place, handover], kit=kit)
+    assert [s["outcome"] for s in result["segments"]] == ["stayed", "success"]
+    assert result["segments"][0]["max_hand_from_rest_m"] < 0.05
+    assert "outcome" not in result  # several trials: per segment only
+
+
+def test_held_out_placements_stay_and_handovers_succeed(trained_model, held_out, kit):
+    # Two of each of dyad08 (the whole held-out table: resonance replay M datasets/hhi).
+    trials = [t for t in held_out.trials if t.subject == "dyad08"]
+    trials = [t for t in trials if t.label == "place"][:2] + [
+        t for t in trials if t.label == "handover"][:2]
+    records = [replay_trials(trained_model, [t], kit=kit) for t in trials]
+    outcomes = Counter((r["label"], r["outcome"]) for r in records)
+    assert outcomes == Counter({("place", "stayed"): 2, ("handover", "success"): 2})
+    summary = summarise_replays(records)
+    assert summary["placements_stayed_rate"] == 1.0 and summary["success_rate"] == 1.0
+    assert summary["by_subject"]["dyad08"]["contact_rate"] == 0.0
+
+
+def test_without_the_robot_the_pipeline_drives_an_ideal_hand(trained_model, held_out):
+    handover = held_out.with_label("handover")[0]
+    result = replay_trials(trained_model, [handover], sim=False)
+    assert result["decision"] == "handover" and result["outcome"] is None
+    assert result["steps"] == 0 and not result["sim"]
+
+
+def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_path):
+    import rerun.chunk
+
+    from sim.trace.tracer import Tracer
+
+    handover = held_out.with_label("handover")[0]
+    with Tracer(tmp_path / "replay.rrd") as tracer:
+        result = replay_trials(trained_model, [handover], kit=kit, tracer=tracer)
+    rows = Counter()
+    for chunk in rerun.chunk.RrdReader(tmp_path / "replay.rrd").stream():
+        rows[str(chunk.entity_path).lstrip("/")] += chunk.num_rows
+    ticks = round((handover.t[-1] - handover.t[0] + SceneConfig().settle_s) * 100)
+    samples = handover.n_steps + round(SceneConfig().settle_s * 120)
+    for entity in (paths.EVIDENCE, paths.GATE, paths.DECISION, paths.DESIRED,
+                   paths.PERSON_FILTERED):
+        assert abs(rows[entity] - samples) <= 2, entity
+    for entity in (paths.OBJECT, paths.HAND_TARGET, paths.robot_link("r_hand"),
+                   paths.joint_series("r_elbow")):
+        assert abs(rows[entity] - ticks) <= 2, entity
+    assert rows[paths.UPPER] == 2 and rows[paths.TABLE] == 1
+    assert rows[paths.EVENTS] >= 5  # trial, gate changes, decisions, grasp, transfer
+    assert any(entity.startswith(paths.robot_link("chest") + "/visual") for entity in rows)
+    assert result["outcome"] == "success"
+
+
+def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, capsys):
+    model = save_handover_model(tmp_path / "m.npz", trained_model)
+    data = write_dataset(tmp_path / "data", held_out.trials[:2], held_out.metadata)
+    trials = sorted((data / "trials").glob("*.csv"))
+    out = tmp_path / "r.json"
+    assert main(["replay", str(model), *map(str, trials), "--sim", "--json", str(out)]) == 0
+    capsys.readouterr()
+    result = json.loads(out.read_text())
+    assert [s["trial_id"] for s in result["segments"]] == [t.stem for t in trials]
+    assert {"decision", "outcome", "closest_hands_m", "onset_to_transfer_s",
+            "arrival_time_difference_s", "mapped_path_rmse_m"} <= set(result["segments"][0])
+    loose = tmp_path / "loose.csv"
+    loose.write_bytes(trials[0].read_bytes())
+    assert main(["replay", str(model), str(loose)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
+    assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
+    assert "--trace writes one session" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("workers", [2])
+def test_replay_dataset_on_two_workers_matches_one_process(trained_model, held_out, tmp_path,
+                                                           workers, kit):
+    model = save_handover_model(tmp_path / "m.npz", trained_model)
+    trials = [held_out.with_label("place")[1], held_out.with_label("handover")[1]]
+    data = write_dataset(tmp_path / "data", trials, held_out.metadata)
+    out = tmp_path / "d.json"
+    assert main(["replay", str(model), str(data), "--sim", "--workers", str(workers),
+                 "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    direct = [replay_trials(trained_model, [t], kit=kit) for t in read_dataset(data).trials]
+    for record, alone in zip(result["trials"], direct, strict=True):
+        assert record["outcome"] == alone["outcome"]
+        assert record["decision_time"] == pytest.approx(alone["decision_time"])
+    assert result["summary"]["trials"] == 2
