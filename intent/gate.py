@@ -13,7 +13,10 @@ is ``undecided`` or ``place``. The recognizer's two thresholds give the hysteres
 flips only when the evidence crosses the *other* threshold); the gate adds that a movement ends,
 and the evidence is reset, only when the hand has been still for ``rest_time_s`` within
 ``rest_radius_m`` of the point where the movement began, or when no sample has arrived for
-``stream_timeout_s``. A hand that stops at the handover point therefore stays engaged.
+``stream_timeout_s``. A hand that stops at the handover point therefore stays engaged. A
+movement that is not engaged and comes to rest elsewhere (a placement, done) is *settled*: the
+evidence is frozen until the hand is back where the movement began, so that the person
+bringing the object back from the tower cannot add up to a handover.
 """
 
 from __future__ import annotations
@@ -64,11 +67,13 @@ class GateConfig:
 @dataclass(frozen=True, eq=False)
 class GateState:
     """Attributes: ``phase``; ``origin`` (3,) where the movement began (m, NaN when idle);
-    ``still_since`` (s, NaN while moving)."""
+    ``still_since`` (s, NaN while moving); ``settled``: the movement has come to rest away
+    from where it began (the reach is over: no more evidence until the next movement)."""
 
     phase: str = "idle"
     origin: np.ndarray = None
     still_since: float = float("nan")
+    settled: bool = False
 
     def __post_init__(self):
         if self.phase not in PHASES:
@@ -124,7 +129,11 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     else:
         still_since = float("nan")
     near_origin = np.linalg.norm(position - state.origin) < config.rest_radius_m
-    if near_origin and not np.isnan(still_since) and t - still_since >= config.rest_time_s:
+    rested = not np.isnan(still_since) and t - still_since >= config.rest_time_s
+    if near_origin and rested:
         return GateState(), True
     phase = "observing" if decision == "undecided" else decision
-    return GateState(phase, state.origin, still_since), False
+    # A movement that is not a handover and has come to rest away from where it began is
+    # over: what the hand does next (bringing a placed object back, say) is not more of it.
+    settled = state.settled or (rested and phase != "handover")
+    return GateState(phase, state.origin, still_since, settled), False

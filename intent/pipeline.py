@@ -143,7 +143,8 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     origin = state.gate.origin if state.gate.phase != "idle" else position
     ll_h = leader_log_likelihood(model.leader_handover, position, velocity, origin)
     ll_p = leader_log_likelihood(model.leader_place, position, velocity, origin)
-    moving = kout.event == "update" and speed > model.recognizer.moving_speed
+    moving = (kout.event == "update" and speed > model.recognizer.moving_speed
+              and not state.gate.settled)
     # The movement has ended once the observed hand is still again away from where it began:
     # truncate the test there.
     arrived = (state.gate.phase == "observing" and speed < model.gate.rest_speed

@@ -25,6 +25,8 @@ COMMAND_MODULES = (
     "train",
     "evaluate",
     "replay",
+    "human",
+    "live",
     "bench",
     "dataset",
     "plot",

@@ -381,3 +381,19 @@ def test_a_bundle_with_2d_leader_models_is_refused_on_load(small_model, tmp_path
                      arrays=flat)
     with pytest.raises(ModelFileError, match="the leader_handover DS must be 3-D .* got 2-D"):
         load_handover_model(path)
+
+
+def test_bringing_a_placed_object_back_never_engages(trained_model, dataset):
+    """A placement that has come to rest on the tower is over: the hand carrying the object
+    back (the paper's place then pick-up) adds no evidence, whatever its direction."""
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    for trial in test.with_label("place"):
+        run = run_trial(trained_model, trial.t, trial.leader)
+        assert not run.column("engaged").any()
+        dt = float(np.median(np.diff(trial.t)))
+        still = np.tile(trial.leader[np.flatnonzero(np.isfinite(trial.leader[:, 0]))[-1]],
+                        (int(1.0 / dt), 1))
+        back = np.vstack([trial.leader, still, trial.leader[::-1]])
+        t = trial.t[0] + dt * np.arange(back.shape[0])
+        run = run_trial(trained_model, t, back)
+        assert not run.column("engaged").any(), trial.trial_id

@@ -29,11 +29,11 @@ def kit(trained_model):
         yield shared
 
 
-def test_the_stream_holds_still_after_each_trial_and_moves_between_them(trained_model,
+def test_the_stream_holds_still_after_each_trial_and_moves_between_them(small_model,
                                                                          held_out):
     place, handover = held_out.with_label("place")[0], held_out.with_label("handover")[0]
     scene = SceneConfig()
-    stream = build_stream(trained_model, [place, handover], scene)
+    stream = build_stream(small_model, [place, handover], scene)
     assert np.all(np.diff(stream.t) > 0)
     (_, first, last, offset), (_, second, end, offset2) = stream.segments
     np.testing.assert_allclose(stream.t[first:first + place.n_steps] - offset, place.t)

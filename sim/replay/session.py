@@ -43,6 +43,7 @@ from dynamics.meeting import meeting_fractions, meeting_path
 from intent.bundle import HandoverModel
 from intent.kalman import rts_smooth
 from intent.pipeline import pipeline_initial_state, pipeline_step
+from sim.data.sessions import rest_between
 from sim.data.stats import segment_wrist
 from sim.replay.evaluation import arrival_time
 from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
@@ -85,10 +86,9 @@ def build_stream(model: HandoverModel, trials, scene: SceneConfig) -> Stream:
         smooth = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
         if k:
             # The rest between trials: still, a minimum-jerk move, still.
-            n_gap = max(int(round(scene.rest_gap_s / dt)), 4)
-            s = np.clip((np.arange(1, n_gap + 1) / n_gap - 0.25) / 0.5, 0.0, 1.0)
-            blend = 10 * s**3 - 15 * s**4 + 6 * s**5
-            path = wrists[-1][-1] + blend[:, None] * (smooth[0] - wrists[-1][-1])
+            quarter = max(int(round(0.25 * scene.rest_gap_s / dt)), 1)
+            path = rest_between(wrists[-1][-1], smooth[0], quarter, 2 * quarter, quarter)
+            n_gap = path.shape[0]
             times.append(clock + dt * np.arange(1, n_gap + 1))
             raws.append(path)
             wrists.append(path)
@@ -220,6 +220,9 @@ class IdealFollower:
         for observe in self._step_observers:
             observe(self.record)
         return self.record
+
+    def start_clock(self, t: float) -> None:
+        self.t = float(t)
 
     def advance(self, t: float, wrist, hold: bool = False) -> None:
         if self.record is not None and not hold:

@@ -169,6 +169,11 @@ class OutcomeConfig:
     place_rest_s, place_height_m : float
         The person puts a carried object down once the hand has rested ``place_rest_s`` with
         the object's base within ``place_height_m`` above the tower's top.
+    pick_up_after_s, pick_up_m : float
+        The person takes back an object they set down on the tower once their hand has
+        stayed within ``pick_up_m`` of where it held it (the object settles a few centimetres
+        onto the tower) for ``pick_up_after_s`` more; and sets it down again only once the hand
+        has moved ``pick_up_m`` from there.
     rest_speed_m_s : float
         The person's hand counts as resting below this speed.
     stayed_radius_m : float
@@ -185,6 +190,8 @@ class OutcomeConfig:
     drop_m: float = 0.05
     place_rest_s: float = 0.3
     place_height_m: float = 0.05
+    pick_up_after_s: float = 0.5
+    pick_up_m: float = 0.06
     rest_speed_m_s: float = 0.05
     stayed_radius_m: float = 0.05
     retract_s: float = 2.0

@@ -16,7 +16,8 @@ the coupling's command while the gate is engaged (the hand closes on the object 
 within the grasp distance); hold still while the caller says the stream is stale
 (``hold=True``: the live watchdog); otherwise go back to rest. Only an engaged handover moves
 the hand away from rest. The person lets go of the object once the robot has held it for
-``release_after_s``, and puts it down on the tower
+``release_after_s``, takes back an object set down on the tower after resting at it
+``pick_up_after_s`` more (the paper's place and pick-up), and puts it down on the tower
 when resting with it just above the tower's top.
 """
 
@@ -119,7 +120,8 @@ class EmbodiedFollower:
         self._next_tick = 0.0
         self._wrist = np.asarray(wrist_start, dtype=float)
         self._wrist_history: list[tuple[float, np.ndarray]] = []
-        self._rest_since = math.nan
+        self._set_down_at = math.nan
+        self._picked_up_at: np.ndarray | None = None
         self.monitor: TrialMonitor | None = None
 
     def close(self) -> None:
@@ -150,6 +152,12 @@ class EmbodiedFollower:
         return monitor
 
     # The clock ----------------------------------------------------------------------------
+    def start_clock(self, t: float) -> None:
+        """Start the simulation's clock at ``t`` (s): a live session begins at its first
+        sample, not at zero."""
+        self.t = float(t)
+        self._next_tick = float(t)
+
     def sample(self, t: float, wrist_sample) -> StepRecord:
         """One pipeline step on the wrist sample at ``t`` (s; ``wrist_sample (3,)`` m, or None
         when missing)."""
@@ -182,13 +190,13 @@ class EmbodiedFollower:
         engaged = self.record is not None and self.record.engaged
         if scene.robot_grip is not None:
             q = controller.hold() if scene.person_grip is not None else controller.carry()
+        elif hold:
+            q = controller.hold()
         elif engaged:
             q = controller.couple(self.record.command, scene.robot.hand_position(),
                                   self.record.position, scene.robot.hand_extent())
             if scene.close_hand() and monitor is not None:
                 monitor.grasped(self.t)
-        elif hold:
-            q = controller.hold()
         else:
             q = controller.go_to_rest()
         scene.robot.command_arm(q)
@@ -202,8 +210,10 @@ class EmbodiedFollower:
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it
-        down when resting with it just above the tower."""
+        down when resting with it just above the tower; take a set-down object back after
+        resting at it ``pick_up_after_s`` more."""
         if scene.person_grip is None:
+            self._maybe_pick_up(scene)
             return
         if scene.robot_grip is not None:
             if monitor is not None and math.isnan(monitor.grasp_t):
@@ -214,8 +224,26 @@ class EmbodiedFollower:
                 if monitor is not None:
                     monitor.transferred(self.t)
             return
+        if self._picked_up_at is not None:
+            # Just taken back from the tower: not set down again before the hand has left.
+            if np.linalg.norm(self._wrist - self._picked_up_at) > self.outcome_config.pick_up_m:
+                self._picked_up_at = None
+            return
         if self._resting_above_tower(scene):
             scene.let_go()
+            self._set_down_at = self.t
+
+    def _maybe_pick_up(self, scene: HandoverScene) -> None:
+        if scene.robot_grip is not None or math.isnan(self._set_down_at):
+            return
+        holding = self._wrist + scene.object_offset
+        if np.linalg.norm(holding - scene.object_position()) > self.outcome_config.pick_up_m:
+            self._set_down_at = math.nan  # the hand moved away: no pick-up of this one
+            return
+        if self.t - self._set_down_at >= self.outcome_config.pick_up_after_s:
+            scene.grab(holding)
+            self._set_down_at = math.nan
+            self._picked_up_at = self._wrist.copy()
 
     def _resting_above_tower(self, scene: HandoverScene) -> bool:
         self._wrist_history.append((self.t, self._wrist))

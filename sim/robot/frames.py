@@ -12,9 +12,12 @@ and at ``RobotConfig.handover_height_m`` above its root, coincides with the lear
 point (the leader's mean hand position at the exchange). The iCub's arm is much shorter than an
 adult's: standing where the follower sat would leave the person's hand out of reach.
 
-A calibration file (``--frame CALIB.json``) gives the transform explicitly::
+A calibration file (``--frame CALIB.json``) gives the transform explicitly, and for a live
+session the lab's capture frame to the task frame (the paper referenced the wrist to a rigid
+body on the iCub's torso)::
 
-    {"root2task": {"rotation_xyzw": [qx, qy, qz, qw], "translation_m": [x, y, z]}}
+    {"root2task": {"rotation_xyzw": [qx, qy, qz, qw], "translation_m": [x, y, z]},
+     "capture2task": {"rotation_xyzw": [...], "translation_m": [...]}}
 """
 
 from __future__ import annotations
@@ -97,8 +100,10 @@ def default_calibration(config: RobotConfig, workspace: Workspace, handover_poin
     return RootToTask(rotation, translation), robot_point
 
 
-def read_calibration(path) -> RootToTask:
-    """A ``root2task`` from a calibration file (see the module docstring).
+def read_calibration(path, key: str = "root2task") -> RootToTask:
+    """A rigid transform from a calibration file (see the module docstring): ``root2task``
+    (where the robot stands) or, for a live session, ``capture2task`` (the lab's capture frame
+    to the model's task frame), each ``{"rotation_xyzw", "translation_m"}``.
 
     Raises
     ------
@@ -107,7 +112,7 @@ def read_calibration(path) -> RootToTask:
     """
     path = Path(path)
     try:
-        spec = json.loads(path.read_text(encoding="utf-8"))["root2task"]
+        spec = json.loads(path.read_text(encoding="utf-8"))[key]
         quaternion = np.asarray(spec["rotation_xyzw"], dtype=float)
         translation = spec["translation_m"]
     except FileNotFoundError:
@@ -115,17 +120,16 @@ def read_calibration(path) -> RootToTask:
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise DataError(f"not a JSON calibration ({error})", path) from None
     except (KeyError, TypeError, ValueError) as error:
-        raise DataError(f"expected root2task.rotation_xyzw (4 numbers) and "
-                        f"root2task.translation_m (3 numbers): {error}", path,
-                        field="root2task") from None
+        raise DataError(f"expected {key}.rotation_xyzw (4 numbers) and {key}.translation_m "
+                        f"(3 numbers): {error}", path, field=key) from None
     norm = np.linalg.norm(quaternion) if quaternion.shape == (4,) else 0.0
     if not (np.isfinite(norm) and abs(norm - 1.0) < 1e-3):
         raise DataError(f"rotation_xyzw must be a unit quaternion, got {quaternion.tolist()}",
-                        path, field="root2task.rotation_xyzw")
+                        path, field=f"{key}.rotation_xyzw")
     try:
         return RootToTask(Rotation.from_quat(quaternion).as_matrix(), translation)
     except ValueError as error:
-        raise DataError(str(error), path, field="root2task.translation_m") from None
+        raise DataError(str(error), path, field=f"{key}.translation_m") from None
 
 
 def write_calibration(path, calibration: RootToTask) -> Path:

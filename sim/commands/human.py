@@ -1,0 +1,73 @@
+"""``resonance human (TRIAL.csv... | --synthetic handover|place|session)``: publish a person's
+wrist as an LSL stream (see :mod:`sim.live.publisher`)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+DEFAULT_STREAM = "motor-resonance-wrist"
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("human", help="publish a wrist as an LSL MoCap stream")
+    parser.add_argument("trials", type=Path, nargs="*", metavar="TRIAL.csv",
+                        help="recorded trials, played back to back")
+    parser.add_argument("--synthetic", choices=("handover", "place", "session"),
+                        help="fresh motions from the generator (a session: place, pick up, "
+                             "hand over)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="seed of the synthetic partner (default: a fresh one, printed)")
+    parser.add_argument("--stream", default=DEFAULT_STREAM, metavar="NAME",
+                        help=f"the stream's name (default {DEFAULT_STREAM})")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="resample to this rate (default: the recording's)")
+    parser.add_argument("--loop", action="store_true", help="repeat until stopped")
+    parser.add_argument("--wait", type=float, default=0.0, metavar="S",
+                        help="wait up to S seconds for a consumer before the first sample "
+                             "(default: publish at once, as a capture system does)")
+    parser.set_defaults(run=run)
+
+
+def _stream(args):
+    import numpy as np
+
+    from dynamics.errors import DataError
+    from sim.data.recordings import read_trial
+    from sim.live.publisher import synthetic_stream, trials_stream
+
+    if bool(args.trials) == bool(args.synthetic):
+        raise DataError("give trial files or --synthetic handover|place|session (one of them)")
+    if args.synthetic:
+        seed = args.seed if args.seed is not None else int(
+            np.random.SeedSequence().entropy % 2**31)
+        print(f"synthetic {args.synthetic}, seed {seed}", file=sys.stderr)
+        stream = synthetic_stream(args.synthetic, seed)
+    else:
+        stream = trials_stream([read_trial(path, path.stem.replace(" ", "_"), "handover",
+                                           "human") for path in args.trials])
+    if args.rate is not None:
+        if not 1.0 <= args.rate <= 2000.0:
+            raise DataError(f"--rate must be in [1, 2000] Hz, got {args.rate:g}")
+        stream = stream.resampled(args.rate)
+    return stream
+
+
+def run(args) -> int:
+    import os
+
+    from sim.live.publisher import publish
+
+    stream = _stream(args)
+    stopping = []
+    # A parent stopping this child (terminate) ends it cleanly, like Ctrl-C.
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    source = f"{args.stream}@{os.uname().nodename}"
+    print(f"publishing {args.stream!r} (MoCap, 3 x float32, metres): {stream.t.size} samples "
+          f"at {stream.rate_hz:.1f} Hz, {stream.t[-1] - stream.t[0]:.1f} s"
+          f"{', looping' if args.loop else ''}", file=sys.stderr, flush=True)
+    pushed = publish(stream, args.stream, source, loop=args.loop, stop=lambda: bool(stopping),
+                     wait_s=args.wait)
+    print(f"pushed {pushed} samples", file=sys.stderr)
+    return 0

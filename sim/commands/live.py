@@ -1,0 +1,214 @@
+"""``resonance live MODEL (--stream NAME | --human ...)``: a live session on an LSL wrist stream
+(see :mod:`sim.live.runner`).
+
+JSON (``--json``)::
+
+    {"samples": {"received", "lost", "backward", "rate_hz", "unit", "channels"},
+     "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
+     "ticks", "deadline_misses", "budget_ms": {"per_sample", "per_tick"},
+     "faults": [{"t", "kind", "detail"}],
+     "movements": [{"start", "end", "decision", "max_hand_from_rest_m"}],
+     "outcome", "transfer_time", "closest_hands_m", "max_hand_from_rest_m", "duration_s"}
+
+(times on the session's clock, s; ``outcome`` as in replay, the session judged as one
+handover; a movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a
+placement the robot stayed through.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from sim.commands.outputs import FILE
+
+#: How long (s) a session started with --human runs on after the publisher has finished.
+AFTER_HUMAN_S = 1.5
+#: How long the --human publisher waits for this session to subscribe (it starts first).
+HUMAN_WAIT_S = 30.0
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("live", help="a live session on an LSL wrist stream")
+    parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
+    parser.add_argument("--stream", default=None, metavar="NAME",
+                        help="the LSL stream's name (with --human: the child's stream)")
+    parser.add_argument("--channels", nargs=3, metavar="LABEL",
+                        help="the wrist's x, y, z channels by label (default: the first three "
+                             "position channels)")
+    parser.add_argument("--frame", type=Path, metavar="CALIB.json",
+                        help="capture2task (the capture frame to the model's) and, optionally, "
+                             "root2task (where the robot stands)")
+    parser.add_argument("--sim", action="store_true", help="drive the simulated iCub")
+    parser.add_argument("--gui", action="store_true", help="PyBullet's GUI (needs a display)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after this many seconds (default: until the --human "
+                             "publisher ends, or Ctrl-C)")
+    parser.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                        help="how long to wait for the stream to appear (default 5 s)")
+    parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
+    parser.add_argument("--record", type=Path, metavar="F.csv",
+                        help="every received sample, in the trial layout")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
+    parser.add_argument("--human", nargs=argparse.REMAINDER, metavar="...",
+                        help="start `resonance human ...` as a child for a one-command "
+                             "session (the rest of the line is its arguments)")
+    parser.set_defaults(run=run, outputs={"json": FILE, "trace": FILE, "record": FILE})
+
+
+def start_human(arguments: list[str], stream: str) -> subprocess.Popen:
+    """``resonance human ARGUMENTS --stream STREAM`` as a child process, with this process's
+    LSL configuration."""
+    from sim.live.lsl import child_environment
+
+    return subprocess.Popen([sys.executable, "-m", "sim.cli", "human", *arguments,
+                             "--stream", stream, "--wait", str(HUMAN_WAIT_S)],
+                            env=child_environment(), stdout=subprocess.DEVNULL)
+
+
+def stop_child(child: subprocess.Popen | None) -> None:
+    """Stop a child process cleanly (terminate, then kill after 3 s)."""
+    if child is None or child.poll() is not None:
+        return
+    child.terminate()
+    try:
+        child.wait(3.0)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        child.wait()
+
+
+def print_report(report: dict) -> None:
+    """The live figures beside their budgets (what ``live`` and ``bench live`` print)."""
+    s, lat, tick = report["samples"], report["latency_ms"], report["tick_period_ms"]
+    budget = report["budget_ms"]
+    print(f"samples: {s['received']} received, {s['lost']} lost, {s['backward']} not "
+          f"increasing ({s['rate_hz']:g} Hz, {s['unit']}, channels {', '.join(s['channels'])})")
+    if lat["p50"] is not None:
+        per_sample = f"{budget['per_sample']:.1f}" if budget["per_sample"] else "-"
+        print(f"stream-to-command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, "
+              f"max {lat['max']:.2f} ms (budget {per_sample} ms per sample)")
+    if tick["p50"] is not None:
+        print(f"control tick: period p50 {tick['p50']:.2f} ms, p99 {tick['p99']:.2f} ms, "
+              f"{report['deadline_misses']} deadline misses in {report['ticks']} ticks "
+              f"(budget {budget['per_tick']:.0f} ms)")
+    for fault in report["faults"]:
+        print(f"  fault at {fault['t']:.2f} s: {fault['kind']}: {fault['detail']}")
+    for m in report["movements"]:
+        away = m.get("max_hand_from_rest_m")
+        end = "..." if m["end"] is None else format(m["end"], ".2f")
+        print(f"  movement {m['start']:.2f}-{end} s: {m['decision']}"
+              + ("" if away is None else f", hand up to {away:.3f} m from rest"))
+    if report["outcome"] is not None:
+        print(f"outcome: {report['outcome']}")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from dynamics.errors import DataError
+    from intent.bundle import load_handover_model
+    from sim.commands.human import DEFAULT_STREAM
+
+    if args.human is None and args.stream is None:
+        raise DataError("give --stream NAME, or --human ... to start a publisher")
+    model = load_handover_model(args.model)
+    capture2task = root2task = None
+    if args.frame is not None:
+        from sim.robot.frames import read_calibration
+
+        capture2task = read_calibration(args.frame, "capture2task")
+        spec = json.loads(args.frame.read_text(encoding="utf-8"))
+        root2task = read_calibration(args.frame, "root2task") if "root2task" in spec else None
+    stream = args.stream or (f"{DEFAULT_STREAM}-{os.getpid()}" if args.human is not None
+                             else DEFAULT_STREAM)
+    child = start_human(args.human, stream) if args.human is not None else None
+    try:
+        report = run_session(model, stream, sim=args.sim, channels=args.channels,
+                             capture2task=capture2task, root2task=root2task, gui=args.gui,
+                             duration_s=args.duration, timeout_s=args.timeout,
+                             trace=args.trace, record=args.record, child=child,
+                             rng=np.random.default_rng(0))
+    finally:
+        stop_child(child)
+    print_report(report)
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
+                root2task=None, gui: bool = False, duration_s=None, timeout_s: float = 5.0,
+                trace=None, record=None, child=None, rng=None) -> dict:
+    """Resolve ``stream``, run a live session (see :mod:`sim.live.runner`) and return its
+    report; ``child`` (a publisher process) ending ends the session ``AFTER_HUMAN_S`` later."""
+    import numpy as np
+
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    tracer = kit = follower = None
+    try:
+        if trace is not None:
+            from sim.trace.tracer import Tracer
+
+            tracer = Tracer(trace)
+        if sim:
+            from sim.robot.config import RobotConfig
+            from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+            kit = prepare_robot(model, RobotConfig(), rng or np.random.default_rng(0),
+                                root2task)
+            # The person's hand starts where the training movements began on average.
+            reference = model.leader_handover.onset_reference
+            start = np.asarray(reference if reference is not None else model.handover_point)
+            follower = EmbodiedFollower(model, kit, float(start[2]), start, gui=gui,
+                                        tracer=tracer)
+            follower.begin_trial("handover")
+            if tracer is not None:
+                tracer.scene(follower)
+        else:
+            follower = IdealFollower(model, model.cds.slave.attractor, tracer)
+        session = LiveSession(follower, tracer=tracer)
+        receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
+                                 capture2task, record, resolve_timeout_s=timeout_s)
+        receiver.start()
+        try:
+            session.run(duration_s, _after_child(child))
+        except KeyboardInterrupt:
+            print("stopped", file=sys.stderr)
+        finally:
+            receiver.stop()
+        report = session.report(receiver)
+        starts = session.figures.tick_starts
+        report["duration_s"] = float(starts[-1] - session.t0) if starts else 0.0
+        return report
+    finally:
+        if sim and follower is not None:
+            follower.close()
+        if kit is not None:
+            kit.close()
+        if tracer is not None:
+            tracer.close()
+
+
+def _after_child(child):
+    """``should_stop()``: true ``AFTER_HUMAN_S`` after the publisher ``child`` ended (never
+    without one)."""
+    ended = []
+
+    def should_stop() -> bool:
+        if child is None or child.poll() is None:
+            return False
+        if not ended:
+            ended.append(time.monotonic())
+        return time.monotonic() - ended[0] > AFTER_HUMAN_S
+
+    return should_stop

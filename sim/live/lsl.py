@@ -1,0 +1,145 @@
+"""The Lab Streaming Layer as this project uses it: loopback-only discovery, the motion-capture
+stream description, resolving a stream by name.
+
+LSL stays on this machine: :data:`CONFIG_FILE` (``ResolveScope = machine``, ``KnownPeers =
+{127.0.0.1}``, errors-only logging) is pointed at by ``LSLAPICFG`` before liblsl loads, in this
+process and in every child process it starts (each loads the configuration once, at import;
+processes with different configurations do not find each other). A lab that streams from its
+capture PC points ``LSLAPICFG`` at its own configuration before running ``resonance``: an
+existing ``LSLAPICFG`` is kept.
+
+The stream: type ``MoCap``, three ``float32`` channels, the description carrying, per channel,
+``label``, ``type`` (``PositionX`` ...) and ``unit`` (``meters``, or ``millimeters`` as many
+motion-capture apps send), the convention of LSL's motion-capture apps.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from dynamics.errors import MotorResonanceError
+
+CONFIG_FILE = Path(__file__).with_name("lsl_api.cfg")
+os.environ.setdefault("LSLAPICFG", str(CONFIG_FILE))
+
+import pylsl  # noqa: E402  (after LSLAPICFG: liblsl reads it when it loads)
+
+__all__ = ["pylsl", "CONFIG_FILE", "STREAM_TYPE", "CHANNEL_TYPES", "UNIT_SCALES",
+           "child_environment", "wrist_stream_info", "StreamLayout", "stream_layout",
+           "resolve_named", "StreamNotFound"]
+
+STREAM_TYPE = "MoCap"
+CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
+#: Metres per unit of the units a stream's description may declare.
+UNIT_SCALES = {"meters": 1.0, "m": 1.0, "metres": 1.0, "centimeters": 0.01, "cm": 0.01,
+               "millimeters": 0.001, "mm": 0.001, "millimetres": 0.001}
+DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
+
+
+class StreamNotFound(MotorResonanceError):
+    """No stream of the name appeared within the timeout."""
+
+
+def child_environment() -> dict:
+    """The environment for a child process: this process's, with the same ``LSLAPICFG``."""
+    return {**os.environ, "LSLAPICFG": os.environ["LSLAPICFG"]}
+
+
+def wrist_stream_info(name: str, rate_hz: float, source_id: str, labels=DEFAULT_LABELS,
+                      unit: str = "meters") -> pylsl.StreamInfo:
+    """The description of a wrist stream (see the module docstring)."""
+    info = pylsl.StreamInfo(name, STREAM_TYPE, 3, float(rate_hz), pylsl.cf_float32, source_id)
+    channels = info.desc().append_child("channels")
+    for label, kind in zip(labels, CHANNEL_TYPES, strict=True):
+        channel = channels.append_child("channel")
+        channel.append_child_value("label", label)
+        channel.append_child_value("type", kind)
+        channel.append_child_value("unit", unit)
+    info.desc().append_child("acquisition").append_child_value("manufacturer",
+                                                               "motor-resonance")
+    return info
+
+
+@dataclass(frozen=True)
+class StreamLayout:
+    """Which channels of a stream hold the wrist and in what units.
+
+    Attributes
+    ----------
+    indices : tuple of int
+        The x, y, z channels' indices.
+    scale : float
+        Metres per unit of those channels.
+    labels : tuple of str
+        Every channel's label, as described (empty strings where there is none).
+    unit : str
+        The declared unit.
+    """
+
+    indices: tuple
+    scale: float
+    labels: tuple
+    unit: str
+
+
+def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
+    """Read a stream's channel labels and units from its description; ``wanted`` (three
+    labels) picks the wrist's channels, else the first three ``Position`` channels, else the
+    first three channels.
+
+    Raises
+    ------
+    MotorResonanceError
+        A wanted label the stream lacks (the message lists those it has), fewer than three
+        channels, an unknown or mixed unit.
+    """
+    labels, types, units = [], [], []
+    channel = info.desc().child("channels").child("channel")
+    for _ in range(info.channel_count()):
+        labels.append(channel.child_value("label"))
+        types.append(channel.child_value("type"))
+        units.append(channel.child_value("unit").strip().lower())
+        channel = channel.next_sibling()
+    if info.channel_count() < 3:
+        raise MotorResonanceError(f"stream {info.name()!r} has {info.channel_count()} "
+                                  f"channels; a wrist needs 3 (x, y, z)")
+    if wanted is not None:
+        missing = [label for label in wanted if label not in labels]
+        if missing:
+            raise MotorResonanceError(f"stream {info.name()!r} has no channel labelled "
+                                      f"{missing[0]!r}; its channels: "
+                                      f"{', '.join(label or '?' for label in labels)}")
+        indices = tuple(labels.index(label) for label in wanted)
+    else:
+        positions = [i for i, kind in enumerate(types) if kind.startswith("Position")]
+        indices = tuple(positions[:3]) if len(positions) >= 3 else (0, 1, 2)
+    chosen = {units[i] or "meters" for i in indices}
+    if len(chosen) != 1 or next(iter(chosen)) not in UNIT_SCALES:
+        raise MotorResonanceError(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
+                                  f"wrist channels; expected one of {sorted(UNIT_SCALES)}")
+    unit = next(iter(chosen))
+    return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
+
+
+def resolve_named(name: str, timeout_s: float) -> tuple[pylsl.StreamInfo, list[str]]:
+    """The stream called ``name`` and a note for each other stream of that name (a second
+    sender is reported, not mixed in: the first found is used).
+
+    Raises
+    ------
+    StreamNotFound
+        None appeared within ``timeout_s``.
+    """
+    found = pylsl.resolve_byprop("name", name, 1, timeout_s)
+    if not found:
+        raise StreamNotFound(f"no LSL stream named {name!r} appeared within {timeout_s:g} s "
+                             f"(LSLAPICFG={os.environ['LSLAPICFG']})")
+    # Give a second sender of the same name a moment to answer too.
+    everyone = pylsl.resolve_byprop("name", name, 0, 0.3) or found
+    chosen = found[0]
+    notes = [f"another stream named {name!r} (source {info.source_id()!r} on "
+             f"{info.hostname()}) is ignored; using source {chosen.source_id()!r}"
+             for info in everyone if info.uid() != chosen.uid()]
+    return chosen, notes
