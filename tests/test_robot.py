@@ -185,9 +185,16 @@ def test_outcome_rules_without_physics():
     assert handover.outcome() == "contact"
     dropped = TrialMonitor("handover", np.zeros(3), config)
     dropped.transferred(1.0)
-    dropped.object_state(1.1, 1.0, held_by_anyone=False)
-    dropped.object_state(1.5, 0.9, held_by_anyone=False)
+    dropped.object_state(1.0, 1.0, "robot")
+    dropped.object_state(1.1, 1.0, None)
+    dropped.object_state(1.5, 0.9, None)
     assert dropped.outcome() == "drop" and math.isclose(dropped.drop_t, 1.5)
+    # An object the person set down that falls is not the robot's drop.
+    set_down = TrialMonitor("handover", np.zeros(3), config)
+    set_down.object_state(1.0, 1.0, "person")
+    set_down.object_state(1.1, 1.0, None)
+    set_down.object_state(1.5, 0.8, None)
+    assert set_down.outcome() == "timeout"
 
 
 # Scripted scenes: the robot's hand driven by IK to chosen points, the physics judging. -----
@@ -214,8 +221,7 @@ def _drive(scene, controller, point, ticks, speed=0.3, close=False, monitor=None
         if monitor is not None:
             monitor.tick(t, scene.robot.hand_position(), scene.hands_distance_m(),
                          scene.robot_touches_person())
-            monitor.object_state(t, scene.object_position()[2],
-                                 scene.person_grip is not None or scene.robot_grip is not None)
+            monitor.object_state(t, scene.object_position()[2], scene.holder())
     return t
 
 

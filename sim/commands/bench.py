@@ -36,6 +36,20 @@ def register(subparsers) -> None:
     ik.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     ik.set_defaults(run=run_ik, outputs={"json": FILE})
 
+    live = targets.add_parser("live", help="a live session on loopback LSL, against budgets")
+    live.add_argument("--model", type=Path, required=True, metavar="MODEL")
+    live.add_argument("--seconds", type=float, default=60.0, help="session length (60)")
+    live.add_argument("--rate", type=float, default=120.0, help="stream rate, Hz (120)")
+    live.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    live.set_defaults(run=run_live, outputs={"json": FILE})
+
+    soak = targets.add_parser("soak", help="a long live session at 240 Hz: memory, misses")
+    soak.add_argument("--model", type=Path, required=True, metavar="MODEL")
+    soak.add_argument("--minutes", type=float, default=10.0, help="session length (10)")
+    soak.add_argument("--rate", type=float, default=240.0, help="stream rate, Hz (240)")
+    soak.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    soak.set_defaults(run=run_soak, outputs={"json": FILE})
+
     pipeline = targets.add_parser("pipeline", help="latency of one follower-pipeline step")
     pipeline.add_argument("--model", type=Path, required=True, metavar="MODEL",
                           help="a trained model file")
@@ -143,6 +157,36 @@ def run_ik(args) -> int:
     print("(cold: each target from the rest pose; tracking: a 1 s path at 100 Hz to each "
           "target, each tick from the previous solution)")
     _write_json(args.json, result)
+    return 0
+
+
+def run_live(args) -> int:
+    from intent.bundle import load_handover_model
+    from sim.bench.live import run_live_benchmark
+    from sim.commands.live import print_report
+
+    report = run_live_benchmark(load_handover_model(args.model), args.seconds, args.rate)
+    print(f"live session on loopback LSL, {args.seconds:g} s at {args.rate:g} Hz, through the "
+          f"simulated iCub:")
+    print_report(report)
+    _write_json(args.json, report)
+    return 0
+
+
+def run_soak(args) -> int:
+    from intent.bundle import load_handover_model
+    from sim.bench.live import run_live_benchmark
+    from sim.commands.live import print_report
+
+    report = run_live_benchmark(load_handover_model(args.model), 60.0 * args.minutes,
+                                args.rate, memory=True)
+    memory = report["memory_mb"]
+    print(f"soak: {args.minutes:g} min at {args.rate:g} Hz through the simulated iCub")
+    print_report(report)
+    if memory["growth_after_first_minute"] is not None:
+        print(f"resident memory: max {memory['max']:.1f} MB, growth after the first minute "
+              f"{memory['growth_after_first_minute']:+.1f} MB")
+    _write_json(args.json, report)
     return 0
 
 

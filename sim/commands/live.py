@@ -31,6 +31,8 @@ from sim.commands.outputs import FILE
 AFTER_HUMAN_S = 1.5
 #: How long the --human publisher waits for this session to subscribe (it starts first).
 HUMAN_WAIT_S = 30.0
+#: After a transfer, the person's hand resting this long (s) gets the object back.
+LIVE_GIVE_BACK_S = 1.0
 
 
 def register(subparsers) -> None:
@@ -161,7 +163,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
 
             tracer = Tracer(trace)
         if sim:
-            from sim.robot.config import RobotConfig
+            from sim.robot.config import OutcomeConfig, RobotConfig
             from sim.robot.embodiment import EmbodiedFollower, prepare_robot
 
             kit = prepare_robot(model, RobotConfig(), rng or np.random.default_rng(0),
@@ -169,23 +171,28 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             # The person's hand starts where the training movements began on average.
             reference = model.leader_handover.onset_reference
             start = np.asarray(reference if reference is not None else model.handover_point)
-            follower = EmbodiedFollower(model, kit, float(start[2]), start, gui=gui,
-                                        tracer=tracer)
-            follower.begin_trial("handover")
+            # A live session goes on: a taken object is given back for the next handover.
+            outcomes = OutcomeConfig(give_back_after_s=LIVE_GIVE_BACK_S)
+            follower = EmbodiedFollower(model, kit, float(start[2]), start,
+                                        outcome_config=outcomes, gui=gui, tracer=tracer)
+            follower.begin_trial("handover", keep_path=False)
             if tracer is not None:
                 tracer.scene(follower)
         else:
             follower = IdealFollower(model, model.cds.slave.attractor, tracer)
-        session = LiveSession(follower, tracer=tracer)
-        receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
-                                 capture2task, record, resolve_timeout_s=timeout_s)
-        receiver.start()
+        session = LiveSession(follower, tracer=tracer, record=record)
         try:
-            session.run(duration_s, _after_child(child))
-        except KeyboardInterrupt:
-            print("stopped", file=sys.stderr)
+            receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
+                                     capture2task, resolve_timeout_s=timeout_s)
+            receiver.start()
+            try:
+                session.run(duration_s, _after_child(child))
+            except KeyboardInterrupt:
+                print("stopped", file=sys.stderr)
+            finally:
+                receiver.stop()
         finally:
-            receiver.stop()
+            session.close()
         report = session.report(receiver)
         starts = session.figures.tick_starts
         report["duration_s"] = float(starts[-1] - session.t0) if starts else 0.0

@@ -1,5 +1,5 @@
 """The consumer's side of the stream: resolve it, read its layout, pull every sample as it
-arrives, map it into the model's task frame, record it, and survive a sender that vanishes.
+arrives, map it into the model's task frame, and survive a sender that vanishes.
 
 :class:`WristReceiver` runs in a thread of its own: ``pull_sample`` returns a sample as soon as
 it arrives, and the callback (the pipeline step) runs on it at once, so that the
@@ -13,48 +13,19 @@ a restarted one) and resumes.
 
 Positions: the wrist channels (by label, or the first three position channels) times the
 declared unit's metres, then ``capture2task`` (a rigid transform, the lab's calibration,
-:func:`sim.robot.frames.read_calibration`) into the model's task frame. Recording
-(``record``) writes each sample as the pipeline saw it, in the trial layout
-(``t,leader_x,leader_y,leader_z``; ``t`` the corrected LSL timestamp, s), flushed every
-100 ms so that a crash loses at most the last 100 ms.
+:func:`sim.robot.frames.read_calibration`) into the model's task frame.
 """
 
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
-from .lsl import StreamLayout, pylsl, resolve_named, stream_layout
+from .lsl import StreamLayout, StreamNotFound, pylsl, resolve_named, stream_layout
 
-__all__ = ["WristReceiver", "SampleRecorder"]
-
-RECORD_FLUSH_S = 0.1
-
-
-class SampleRecorder:
-    """The received samples in the trial layout, flushed every :data:`RECORD_FLUSH_S`."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        self._handle = self.path.open("w", encoding="utf-8", newline="\n")
-        self._handle.write("t,leader_x,leader_y,leader_z\n")
-        self._flushed = time.monotonic()
-
-    def write(self, t: float, position: np.ndarray) -> None:
-        cells = ["" if not np.isfinite(v) else f"{v:.6f}" for v in position]
-        self._handle.write(f"{t:.6f},{','.join(cells)}\n")
-        now = time.monotonic()
-        if now - self._flushed >= RECORD_FLUSH_S:
-            self._handle.flush()
-            self._flushed = now
-
-    def close(self) -> None:
-        self._handle.flush()
-        self._handle.close()
+__all__ = ["WristReceiver"]
 
 
 class WristReceiver:
@@ -73,8 +44,6 @@ class WristReceiver:
         The wrist channels' labels.
     capture2task : sim.robot.frames.RootToTask, optional
         The lab's capture frame to the model's task frame (its ``to_task``).
-    record : path-like, optional
-        Write every sample there (see the module docstring).
     resolve_timeout_s, retry_s : float
         How long the first resolve waits (then :class:`sim.live.lsl.StreamNotFound`), and
         the period of re-resolving a lost stream.
@@ -88,7 +57,7 @@ class WristReceiver:
     """
 
     def __init__(self, name: str, on_sample: Callable, on_fault: Callable, channels=None,
-                 capture2task=None, record=None,
+                 capture2task=None,
                  resolve_timeout_s: float = 5.0, retry_s: float = 0.5):
         self.name, self.on_sample, self.on_fault = name, on_sample, on_fault
         self.channels, self.capture2task = channels, capture2task
@@ -96,13 +65,16 @@ class WristReceiver:
         info, notes = resolve_named(name, resolve_timeout_s)
         for note in notes:
             on_fault("duplicate stream", note)
-        self.inlet = self._open(info)
-        # The description (channel labels, units) comes with the inlet's full info only.
-        full = self.inlet.info(timeout=resolve_timeout_s)
+        try:
+            self.inlet = self._open(info)
+            # The description (channel labels, units) comes with the inlet's full info only.
+            full = self.inlet.info(timeout=resolve_timeout_s)
+        except (pylsl.util.LostError, pylsl.util.TimeoutError):
+            raise StreamNotFound(f"the LSL stream {name!r} vanished while connecting") from None
         self.layout: StreamLayout = stream_layout(full, channels)
         self.rate_hz = full.nominal_srate()
         self.source_id = full.source_id()
-        self.recorder = SampleRecorder(record) if record is not None else None
+        self._uid = info.uid()
         self.received = self.lost = self.backward = 0
         self._last_t = None
         self._stop = threading.Event()
@@ -123,8 +95,6 @@ class WristReceiver:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        if self.recorder is not None:
-            self.recorder.close()
 
     def _position(self, sample) -> np.ndarray | None:
         values = np.asarray([sample[i] for i in self.layout.indices], dtype=float)
@@ -155,17 +125,12 @@ class WristReceiver:
             if sample is None:
                 continue
             self._count(t)
-            position = self._position(sample)
-            if self.recorder is not None:
-                self.recorder.write(t, position if position is not None else np.full(3, np.nan))
-            self.on_sample(t, position)
+            self.on_sample(t, self._position(sample))
 
     def _reconnect(self) -> None:
-        from .lsl import StreamNotFound
-
         while not self._stop.is_set():
             try:
-                info, notes = resolve_named(self.name, self.retry_s)
+                info, notes = resolve_named(self.name, self.retry_s, exclude_uid=self._uid)
                 inlet = self._open(info)
             except (StreamNotFound, pylsl.util.LostError, pylsl.util.TimeoutError):
                 # Not back yet (or the stream found was the one that just vanished).
@@ -173,6 +138,7 @@ class WristReceiver:
             for note in notes:
                 self.on_fault("duplicate stream", note)
             self.inlet = inlet
+            self._uid = info.uid()
             self._last_t = None
             self.on_fault("stream back", f"{self.name!r} from source {info.source_id()!r}")
             return

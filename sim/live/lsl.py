@@ -16,6 +16,7 @@ motion-capture apps send), the convention of LSL's motion-capture apps.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,21 +124,29 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
 
 
-def resolve_named(name: str, timeout_s: float) -> tuple[pylsl.StreamInfo, list[str]]:
+def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None
+                  ) -> tuple[pylsl.StreamInfo, list[str]]:
     """The stream called ``name`` and a note for each other stream of that name (a second
-    sender is reported, not mixed in: the first found is used).
+    sender is reported, not mixed in: the first found is used). ``exclude_uid``: a stream
+    known to have vanished (liblsl may still list it for a while).
 
     Raises
     ------
     StreamNotFound
         None appeared within ``timeout_s``.
     """
-    found = pylsl.resolve_byprop("name", name, 1, timeout_s)
-    if not found:
-        raise StreamNotFound(f"no LSL stream named {name!r} appeared within {timeout_s:g} s "
-                             f"(LSLAPICFG={os.environ['LSLAPICFG']})")
+    deadline = time.monotonic() + timeout_s
+    found = []
+    while not found:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            raise StreamNotFound(f"no LSL stream named {name!r} appeared within "
+                                 f"{timeout_s:g} s (LSLAPICFG={os.environ['LSLAPICFG']})")
+        found = [info for info in pylsl.resolve_byprop("name", name, 1, remaining)
+                 if info.uid() != exclude_uid]
     # Give a second sender of the same name a moment to answer too.
-    everyone = pylsl.resolve_byprop("name", name, 0, 0.3) or found
+    everyone = [info for info in pylsl.resolve_byprop("name", name, 0, 0.3)
+                if info.uid() != exclude_uid] or found
     chosen = found[0]
     notes = [f"another stream named {name!r} (source {info.source_id()!r} on "
              f"{info.hostname()}) is ignored; using source {chosen.source_id()!r}"

@@ -6,8 +6,8 @@ of fresh synthetic motions from the project's generator; a *session* is the pape
 sequence (its Fig. 6): the person places the object, rests, picks it up again, brings it back,
 rests, and hands it over. Each sample is pushed at its deadline, ``t0 + (t_k - t_first)`` on
 LSL's clock, and stamped with it: the recording's clock offset to LSL's. ``--rate`` resamples
-(linearly; a sample next to a missing one stays missing); ``--loop`` repeats, the timestamps
-running on.
+(linearly; a sample next to a missing one stays missing); ``--loop`` repeats, the hand brought
+back to where it began at the end of each lap, the timestamps running on.
 """
 
 from __future__ import annotations
@@ -114,6 +114,17 @@ def synthetic_stream(kind: str, seed: int) -> WristStream:
 SETTLE_S = 1.0
 
 
+def _looped(stream: WristStream) -> WristStream:
+    """``stream`` with the hand brought back to where it began (:data:`GAP_TIMES_S`), so that
+    laps join without a jump."""
+    dt = 1.0 / stream.rate_hz
+    before, move, after = (int(round(s / dt)) for s in GAP_TIMES_S)
+    back = rest_between(_last_measured(stream.positions), _first_measured(stream.positions),
+                        before, move, after)
+    positions = np.vstack([stream.positions, back])
+    return WristStream(stream.t[0] + dt * np.arange(positions.shape[0]), positions)
+
+
 def publish(stream: WristStream, name: str, source_id: str, loop: bool = False,
             stop=None, on_sample=None, wait_s: float = 0.0) -> int:
     """Push ``stream`` on an LSL outlet named ``name``, each sample at its deadline and
@@ -123,6 +134,8 @@ def publish(stream: WristStream, name: str, source_id: str, loop: bool = False,
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, stream.rate_hz, source_id))
     if wait_s > 0.0 and outlet.wait_for_consumers(wait_s):
         time.sleep(SETTLE_S)
+    if loop:
+        stream = _looped(stream)
     span = stream.t[-1] - stream.t[0] + 1.0 / stream.rate_hz
     start = pylsl.local_clock() + 0.05
     pushed = 0

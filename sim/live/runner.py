@@ -26,7 +26,9 @@ from __future__ import annotations
 import math
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -35,7 +37,36 @@ from intent.pipeline import pipeline_initial_state
 
 from .lsl import pylsl
 
-__all__ = ["WatchdogConfig", "LiveSession"]
+__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder"]
+
+RECORD_FLUSH_S = 0.1
+
+
+class SampleRecorder:
+    """Every sample as the pipeline saw it, in the trial layout (``t,leader_x,leader_y,
+    leader_z``: the session's clock, s; the task frame, m; missing samples empty), each number
+    written exactly (shortest round-trip form: a replay of the file computes what the live
+    pipeline did, bit for bit), flushed every :data:`RECORD_FLUSH_S` so that a crash loses at
+    most the last 100 ms."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self._handle = self.path.open("w", encoding="utf-8", newline="\n")
+        self._handle.write("t,leader_x,leader_y,leader_z\n")
+        self._flushed = time.monotonic()
+
+    def write(self, t: float, position) -> None:
+        """One sample: ``t`` (s) and ``position (3,)`` (m) or None when missing."""
+        cells = ["", "", ""] if position is None else [repr(float(v)) for v in position]
+        self._handle.write(f"{float(t)!r},{','.join(cells)}\n")
+        now = time.monotonic()
+        if now - self._flushed >= RECORD_FLUSH_S:
+            self._handle.flush()
+            self._flushed = now
+
+    def close(self) -> None:
+        self._handle.flush()
+        self._handle.close()
 
 
 @dataclass(frozen=True)
@@ -52,17 +83,21 @@ class WatchdogConfig:
 
 @dataclass
 class _Figures:
-    latencies: list = field(default_factory=list)
-    tick_starts: list = field(default_factory=list)
+    """What is measured; the per-sample and per-tick series are packed doubles (8 bytes each:
+    an hour at 240 Hz is 7 MB), everything else is per event."""
+
+    latencies: array = field(default_factory=lambda: array("d"))
+    tick_starts: array = field(default_factory=lambda: array("d"))
     misses: int = 0
+    transfers: list = field(default_factory=list)
     faults: list = field(default_factory=list)
     movements: list = field(default_factory=list)
 
 
 def _quantiles_ms(values) -> dict:
-    if not values:
+    values = 1e3 * np.asarray(values, dtype=float)
+    if not values.size:
         return {"p50": None, "p99": None, "max": None}
-    values = 1e3 * np.asarray(values)
     return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
             "max": float(values.max())}
 
@@ -77,10 +112,14 @@ class LiveSession:
     watchdog : WatchdogConfig
     tracer : object, optional
         Receives ``event(t, text, level)`` for each fault (and the follower's observers).
+    record : path-like, optional
+        Record every sample (:class:`SampleRecorder`); :meth:`close` closes it.
     """
 
-    def __init__(self, follower, watchdog: WatchdogConfig | None = None, tracer=None):
+    def __init__(self, follower, watchdog: WatchdogConfig | None = None, tracer=None,
+                 record=None):
         self.follower = follower
+        self.recorder = SampleRecorder(record) if record is not None else None
         self.watchdog = watchdog or WatchdogConfig()
         self.tracer = tracer
         self.lock = threading.Lock()
@@ -92,14 +131,19 @@ class LiveSession:
         self._phase = "idle"
         self._movement_start = None
         self._decided = "undecided"
+        self._movement_away = 0.0
+        self._taken = False
 
     # The receiver's thread ---------------------------------------------------------------
     def on_sample(self, timestamp: float, position) -> None:
         """One sample (corrected LSL time, s; task-frame position, m, or None)."""
+        t = timestamp - self.t0
         with self.lock:
             if self._last_sample_wall is None:
-                self.follower.start_clock(timestamp - self.t0)
-            record = self.follower.sample(timestamp - self.t0, position)
+                self.follower.start_clock(t)
+            record = self.follower.sample(t, position)
+            if self.recorder is not None:
+                self.recorder.write(t, position)
             done = pylsl.local_clock()
             self.figures.latencies.append(done - timestamp)
             self._last_sample_wall = done
@@ -127,7 +171,10 @@ class LiveSession:
             self._movement_start = record.t
         elif record.gate_phase == "idle" and self._movement_start is not None:
             self.figures.movements.append({"start": self._movement_start, "end": record.t,
-                                           "decision": self._decided})
+                                           "decision": self._decided,
+                                           "max_hand_from_rest_m": self._movement_away})
+        if self._phase == "idle":
+            self._movement_away = 0.0
         if record.gate_phase in ("handover", "place"):
             self._decided = record.gate_phase
         elif record.gate_phase == "observing" and self._phase == "idle":
@@ -177,37 +224,52 @@ class LiveSession:
                                           "rest, gate reset")
             hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
             self.follower.advance(now, self._wrist, hold=hold)
+            scene = getattr(self.follower, "scene", None)
+            if scene is not None and self._phase != "idle":
+                away = float(np.linalg.norm(scene.robot.hand_position()
+                                            - self.follower.controller.rest_position))
+                self._movement_away = max(self._movement_away, away)
+            if scene is not None:
+                taken = scene.robot_grip is not None and scene.person_grip is None
+                if taken and not self._taken:
+                    self.figures.transfers.append(now)
+                self._taken = taken
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
 
     # The report ---------------------------------------------------------------------------
     def report(self, receiver) -> dict:
         """The live JSON (see :mod:`sim.commands.live`)."""
-        periods = np.diff(self.figures.tick_starts)
+        periods = np.diff(np.asarray(self.figures.tick_starts))
         monitor = getattr(self.follower, "monitor", None)
         if monitor is not None:
             self.follower.end_trial()
         movements = list(self.figures.movements)
         if self._phase != "idle" and self._movement_start is not None:
             movements.append({"start": self._movement_start, "end": None,
-                              "decision": self._decided})
-        if monitor is not None and monitor.hand_t:
-            hand_t, hand = np.asarray(monitor.hand_t), np.asarray(monitor.hand)
-            away = np.linalg.norm(hand - monitor.rest_position, axis=1)
-            for movement in movements:
-                inside = (hand_t >= movement["start"]) & (
-                    hand_t <= (movement["end"] if movement["end"] is not None else np.inf))
-                movement["max_hand_from_rest_m"] = float(away[inside].max()) \
-                    if inside.any() else 0.0
+                              "decision": self._decided,
+                              "max_hand_from_rest_m": self._movement_away})
+        sim = getattr(self.follower, "scene", None) is not None
+        for movement in movements:
+            end = movement["end"] if movement["end"] is not None else math.inf
+            movement["taken"] = sim and any(movement["start"] <= t <= end + 0.5
+                                            for t in self.figures.transfers)
+            if not sim:
+                movement["max_hand_from_rest_m"] = None
         return {
             "samples": {"received": receiver.received, "lost": receiver.lost,
                         "backward": receiver.backward, "rate_hz": receiver.rate_hz,
                         "unit": receiver.layout.unit,
                         "channels": [receiver.layout.labels[i] for i in receiver.layout.indices]},
             "latency_ms": _quantiles_ms(self.figures.latencies),
-            "tick_period_ms": _quantiles_ms(list(periods)),
+            "tick_period_ms": _quantiles_ms(periods),
             "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
             "budget_ms": {"per_sample": 1e3 / receiver.rate_hz if receiver.rate_hz else None,
                           "per_tick": 1e3 / self.watchdog.control_hz},
             "faults": self.figures.faults,
+            "transfers": list(self.figures.transfers),
             "movements": movements,
             "outcome": None if monitor is None else monitor.outcome(),
             "transfer_time": (None if monitor is None or math.isnan(monitor.transfer_t)

@@ -176,6 +176,10 @@ class OutcomeConfig:
         has moved ``pick_up_m`` from there.
     rest_speed_m_s : float
         The person's hand counts as resting below this speed.
+    give_back_after_s : float or None
+        A session goes on after a handover: once the person's hand has rested this long, the
+        robot gives the object back (a live session, whose next motion needs it; None: never,
+        as in a replay, whose next trial takes it back itself).
     stayed_radius_m : float
         In a placement the robot *stayed* if its hand point never left a ball of this radius
         around its rest position.
@@ -193,5 +197,6 @@ class OutcomeConfig:
     pick_up_after_s: float = 0.5
     pick_up_m: float = 0.06
     rest_speed_m_s: float = 0.05
+    give_back_after_s: float | None = None
     stayed_radius_m: float = 0.05
     retract_s: float = 2.0

@@ -24,6 +24,7 @@ when resting with it just above the tower's top.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,7 +120,9 @@ class EmbodiedFollower:
         self.physics_steps = 0
         self._next_tick = 0.0
         self._wrist = np.asarray(wrist_start, dtype=float)
-        self._wrist_history: list[tuple[float, np.ndarray]] = []
+        self._wrist_history: deque[tuple[float, np.ndarray]] = deque()
+        self._history_s = max(self.outcome_config.place_rest_s,
+                              self.outcome_config.give_back_after_s or 0.0) + 1e-9
         self._set_down_at = math.nan
         self._picked_up_at: np.ndarray | None = None
         self.monitor: TrialMonitor | None = None
@@ -135,13 +138,15 @@ class EmbodiedFollower:
         self.close()
 
     # Trials -------------------------------------------------------------------------------
-    def begin_trial(self, label: str) -> TrialMonitor:
-        """Start judging a new trial (``handover`` or ``place``); the object goes back to the
-        person's hand if no one holds it (the person picks it up, or the robot gives it back)."""
+    def begin_trial(self, label: str, keep_path: bool = True) -> TrialMonitor:
+        """Start judging a new trial (``handover`` or ``place``; ``keep_path``: see
+        :class:`sim.robot.outcome.TrialMonitor`); the object goes back to the person's hand if
+        no one holds it (the person picks it up, or the robot gives it back)."""
         if self.scene.person_grip is None:
             self.scene.open_hand()
             self.scene.grab(self._wrist + self.scene.object_offset)
-        self.monitor = TrialMonitor(label, self.controller.rest_position, self.outcome_config)
+        self.monitor = TrialMonitor(label, self.controller.rest_position, self.outcome_config,
+                                    keep_path=keep_path)
         return self.monitor
 
     def end_trial(self) -> TrialMonitor:
@@ -186,6 +191,7 @@ class EmbodiedFollower:
     # One control tick ---------------------------------------------------------------------
     def _control_tick(self, hold: bool) -> None:
         scene, controller, monitor = self.scene, self.controller, self.monitor
+        self._remember_wrist()
         self._person(scene, monitor)
         engaged = self.record is not None and self.record.engaged
         if scene.robot_grip is not None:
@@ -203,8 +209,7 @@ class EmbodiedFollower:
         if monitor is not None:
             hand = scene.robot.hand_position()
             monitor.tick(self.t, hand, scene.hands_distance_m(), scene.robot_touches_person())
-            monitor.object_state(self.t, scene.object_position()[2],
-                                 scene.person_grip is not None or scene.robot_grip is not None)
+            monitor.object_state(self.t, scene.object_position()[2], scene.holder())
         for observe in self._tick_observers:
             observe(self.t, self)
 
@@ -214,6 +219,7 @@ class EmbodiedFollower:
         resting at it ``pick_up_after_s`` more."""
         if scene.person_grip is None:
             self._maybe_pick_up(scene)
+            self._maybe_give_back(scene)
             return
         if scene.robot_grip is not None:
             if monitor is not None and math.isnan(monitor.grasp_t):
@@ -233,6 +239,16 @@ class EmbodiedFollower:
             scene.let_go()
             self._set_down_at = self.t
 
+    def _maybe_give_back(self, scene: HandoverScene) -> None:
+        """A session goes on after a handover: once the person's hand has rested
+        ``give_back_after_s`` (their next motion needs the object), the robot gives it back."""
+        if scene.robot_grip is None or self.outcome_config.give_back_after_s is None:
+            return
+        if not self._rested_for(self.outcome_config.give_back_after_s):
+            return
+        scene.open_hand()
+        scene.grab(self._wrist + scene.object_offset)
+
     def _maybe_pick_up(self, scene: HandoverScene) -> None:
         if scene.robot_grip is not None or math.isnan(self._set_down_at):
             return
@@ -245,17 +261,27 @@ class EmbodiedFollower:
             self._set_down_at = math.nan
             self._picked_up_at = self._wrist.copy()
 
-    def _resting_above_tower(self, scene: HandoverScene) -> bool:
+    def _remember_wrist(self) -> None:
+        """The person's wrist over the last :meth:`_history_s` seconds (for the rest rules)."""
         self._wrist_history.append((self.t, self._wrist))
-        window = self.outcome_config.place_rest_s
-        while self._wrist_history and self._wrist_history[0][0] < self.t - window - 1e-9:
-            self._wrist_history.pop(0)
-        t0, w0 = self._wrist_history[0]
+        while self._wrist_history and self._wrist_history[0][0] < self.t - self._history_s:
+            self._wrist_history.popleft()
+
+    def _rested_for(self, window: float) -> bool:
+        """Whether the person's wrist has moved slower than ``rest_speed_m_s`` on average over
+        the last ``window`` seconds."""
+        recent = [(t, w) for t, w in self._wrist_history if t >= self.t - window - 1e-9]
+        t0, w0 = recent[0]
         if self.t - t0 < window - 0.02:
             return False
         speed = np.linalg.norm(self._wrist - w0) / max(self.t - t0, 1e-9)
+        return bool(speed < self.outcome_config.rest_speed_m_s)
+
+    def _resting_above_tower(self, scene: HandoverScene) -> bool:
+        if not self._rested_for(self.outcome_config.place_rest_s):
+            return False
         base = scene.object_position() - np.array([0.0, 0.0, 0.5 * scene.config.object_height_m])
         over = np.all(np.abs(base[:2] - scene.tower_centre[:2])
                       <= scene.config.tower_half_extent_m)
         above = 0.0 <= base[2] - scene.tower_top <= self.outcome_config.place_height_m
-        return bool(speed < self.outcome_config.rest_speed_m_s and over and above)
+        return bool(over and above)

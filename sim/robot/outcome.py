@@ -50,22 +50,29 @@ class TrialMonitor:
     contact_t: float = math.nan
     drop_t: float = math.nan
     released_z: float = math.nan
+    last_holder: str | None = None
     max_from_rest_m: float = 0.0
     closest_m: float = math.inf
     closest_t: float = math.nan
     path_length_m: float = 0.0
     held_at_end: bool = False
+    keep_path: bool = True
     hand_t: list = field(default_factory=list)
     hand: list = field(default_factory=list)
+    _last_hand: np.ndarray | None = None
 
     def tick(self, t: float, hand_position, hands_distance_m: float, touching: bool) -> None:
         """Record the robot's hand point ``(3,)`` (m), the distance between the robot's and
-        the person's hands, and whether the robot touches the person, at time ``t``."""
+        the person's hands, and whether the robot touches the person, at time ``t``. The path
+        itself (``hand_t``, ``hand``) is kept only with ``keep_path`` (a replay's figures
+        need it; a live session of hours would grow without bound)."""
         hand_position = np.asarray(hand_position, dtype=float)
-        if self.hand:
-            self.path_length_m += float(np.linalg.norm(hand_position - self.hand[-1]))
-        self.hand_t.append(float(t))
-        self.hand.append(hand_position)
+        if self._last_hand is not None:
+            self.path_length_m += float(np.linalg.norm(hand_position - self._last_hand))
+        self._last_hand = hand_position
+        if self.keep_path:
+            self.hand_t.append(float(t))
+            self.hand.append(hand_position)
         self.max_from_rest_m = max(self.max_from_rest_m,
                                    float(np.linalg.norm(hand_position - self.rest_position)))
         if hands_distance_m < self.closest_m:
@@ -81,16 +88,19 @@ class TrialMonitor:
         if math.isnan(self.transfer_t):
             self.transfer_t = float(t)
 
-    def object_state(self, t: float, object_z: float, held_by_anyone: bool) -> None:
-        """Watch for a drop: an object no one holds falling ``drop_m`` below where it was let
-        go (a placement's object settling onto the tower falls less)."""
-        if held_by_anyone:
+    def object_state(self, t: float, object_z: float, holder: str | None) -> None:
+        """Watch for a drop: an object the robot held, now held by no one, falling ``drop_m``
+        below where it was let go. ``holder``: ``"person"``, ``"robot"`` or None (an object
+        the person set down is not the robot's to drop)."""
+        if holder is not None:
             self.released_z = math.nan
+            self.last_holder = holder
+            return
+        if self.last_holder != "robot":
             return
         if math.isnan(self.released_z):
             self.released_z = float(object_z)
-        elif (self.released_z - object_z > self.config.drop_m and math.isnan(self.drop_t)
-              and self.label == "handover"):
+        elif self.released_z - object_z > self.config.drop_m and math.isnan(self.drop_t):
             self.drop_t = float(t)
 
     def outcome(self) -> str:

@@ -211,6 +211,12 @@ class HandoverScene:
         pybullet.changeConstraint(self.robot_grip, maxForce=100.0, physicsClientId=c)
         return True
 
+    def holder(self) -> str | None:
+        """Who holds the object: ``"robot"`` (also while both do), ``"person"`` or None."""
+        if self.robot_grip is not None:
+            return "robot"
+        return "person" if self.person_grip is not None else None
+
     def holds_object(self) -> bool:
         """Whether the robot's hand holds the object: attached, and its surface within
         ``held_distance_m`` of the hand point."""

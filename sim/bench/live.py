@@ -1,0 +1,66 @@
+"""``resonance bench live`` and ``bench soak``: a publisher process and a live session on
+loopback, with the real liblsl, measured against the budgets.
+
+``live``: a looping synthetic session (place, pick up, hand over) at ``rate`` Hz for
+``seconds``, through the simulated iCub; the figures of :mod:`sim.live.runner` beside the
+budgets (8.3 ms per sample at 120 Hz, 10 ms per control tick). ``soak``: the same at 240 Hz for
+``minutes``, the session's resident memory sampled every 10 s (growth from the first minute's
+end, when every buffer and cache is warm, to the last sample), with the misses and the lost
+samples.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import numpy as np
+
+__all__ = ["run_live_benchmark", "resident_mb"]
+
+MEMORY_PERIOD_S = 10.0
+
+
+def resident_mb() -> float:
+    """This process's resident memory (MB), from ``/proc/self/status``."""
+    with open("/proc/self/status", encoding="ascii") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
+                       sim: bool = True, memory: bool = False) -> dict:
+    """One looping publisher child and one live session of ``seconds``; the live report plus
+    ``memory_mb`` (with ``memory``: the samples ``[[t, MB], ...]`` and the growth)."""
+    from sim.commands.live import run_session, start_human, stop_child
+
+    stream = f"motor-resonance-bench-{os.getpid()}"
+    child = start_human(["--synthetic", "session", "--seed", str(seed), "--loop", "--rate",
+                         f"{rate_hz:g}"], stream)
+    samples, done = [], threading.Event()
+
+    def sample_memory() -> None:
+        start = time.monotonic()
+        while not done.wait(MEMORY_PERIOD_S):
+            samples.append([time.monotonic() - start, resident_mb()])
+
+    sampler = threading.Thread(target=sample_memory, daemon=True)
+    try:
+        if memory:
+            sampler.start()
+        report = run_session(model, stream, sim=sim, duration_s=seconds,
+                             rng=np.random.default_rng(seed))
+    finally:
+        done.set()
+        stop_child(child)
+    if memory:
+        sampler.join(timeout=1.0)
+        warm = [mb for t, mb in samples if t >= 60.0] or [mb for _, mb in samples]
+        report["memory_mb"] = {"samples": samples,
+                               "growth_after_first_minute": (warm[-1] - warm[0])
+                               if warm else None,
+                               "max": max((mb for _, mb in samples), default=None)}
+    return report

@@ -1,0 +1,226 @@
+"""sim.live with the real liblsl on loopback: stream discovery and layout, millimetres converted,
+the watchdog with a publisher that stops and restarts, a publisher killed mid-handover, the
+recording of a killed consumer, the recording replaying to the live decisions, no stream."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from sim.live.lsl import pylsl, wrist_stream_info
+from sim.live.publisher import WristStream, publish, synthetic_stream
+
+
+def _name(tag: str) -> str:
+    return f"test-{tag}-{os.getpid()}-{time.monotonic_ns() % 10**6}"
+
+
+def _publish_in_thread(stream: WristStream, name: str, **kwargs) -> threading.Thread:
+    thread = threading.Thread(target=publish, args=(stream, name, name), kwargs=kwargs,
+                              daemon=True)
+    thread.start()
+    return thread
+
+
+def _still(position, seconds: float, rate: float = 120.0) -> WristStream:
+    n = int(seconds * rate)
+    return WristStream(np.arange(n) / rate, np.tile(position, (n, 1)))
+
+
+def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, capsys):
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    assert main(["live", str(model), "--stream", _name("nobody"), "--timeout", "0.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no LSL stream named" in err[0] and "within 0.5 s" in err[0]
+
+
+def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
+    from sim.live.consumer import WristReceiver
+
+    name = _name("mm")
+    info = pylsl.StreamInfo(name, "MoCap", 6, 100.0, pylsl.cf_float32, name)
+    channels = info.desc().append_child("channels")
+    for label, kind in zip(("head_x", "head_y", "head_z", "RWrist_x", "RWrist_y", "RWrist_z"),
+                           ("PositionX", "PositionY", "PositionZ") * 2, strict=True):
+        channel = channels.append_child("channel")
+        channel.append_child_value("label", label)
+        channel.append_child_value("type", kind)
+        channel.append_child_value("unit", "millimeters")
+    outlet = pylsl.StreamOutlet(info)
+    received, faults = [], []
+    receiver = WristReceiver(name, lambda t, p: received.append(p),
+                             lambda kind, detail: faults.append(kind),
+                             channels=("RWrist_x", "RWrist_y", "RWrist_z")).start()
+    try:
+        time.sleep(0.3)
+        for k in range(50):
+            outlet.push_sample([1.0, 2.0, 3.0, 100.0 + k, -250.0, 900.0])
+            time.sleep(0.005)
+        time.sleep(0.3)
+    finally:
+        receiver.stop()
+    assert receiver.layout.unit == "millimeters" and receiver.layout.indices == (3, 4, 5)
+    assert len(received) >= 40 and not faults
+    np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
+
+
+def test_an_unknown_channel_label_lists_the_streams_channels():
+    from dynamics.errors import MotorResonanceError
+    from sim.live.consumer import WristReceiver
+
+    name = _name("labels")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
+    with pytest.raises(MotorResonanceError, match=r"no channel labelled 'hand_x'; its channels: "
+                                                  r"wrist_x, wrist_y, wrist_z"):
+        WristReceiver(name, print, print, channels=("hand_x", "hand_y", "hand_z"))
+
+
+def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restarts(small_model):
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    name = _name("restart")
+    first = _publish_in_thread(_still([0.17, -0.3, 0.78], 1.0), name, wait_s=10.0)
+    follower = IdealFollower(small_model, small_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    receiver = WristReceiver(name, session.on_sample, session.fault).start()
+    try:
+        runner = threading.Thread(target=session.run, args=(9.0,), daemon=True)
+        runner.start()
+        first.join()
+        time.sleep(1.6)  # silent for 1.6 s: held, then rested
+        second = _publish_in_thread(_still([0.17, -0.3, 0.78], 2.0), name, wait_s=5.0)
+        second.join()
+        runner.join()
+    finally:
+        receiver.stop()
+    faults = session.figures.faults
+    kinds = [fault["kind"] for fault in faults]
+    # The sender vanishes; 200 ms later the hand holds, 1 s later it rests; the restarted
+    # sender is found again and the session resumes (then it, too, ends).
+    assert kinds[:5] == ["stream lost", "stream stalled", "stream lost", "stream back",
+                         "stream resumed"]
+    assert faults[2]["t"] - faults[1]["t"] == pytest.approx(0.8, abs=0.15)
+    assert receiver.received > 300  # samples from both publishers
+
+
+def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model):
+    from sim.commands.live import start_human
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import LiveSession
+    from sim.robot.config import RobotConfig
+    from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+    name = _name("killed")
+    child = start_human(["--synthetic", "handover", "--seed", "5"], name)
+    kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
+    start = trained_model.leader_handover.onset_reference
+    follower = EmbodiedFollower(trained_model, kit, float(start[2]), start)
+    follower.begin_trial("handover", keep_path=False)
+    session = LiveSession(follower)
+    engaged = []
+
+    def on_sample(t, position):
+        session.on_sample(t, position)
+        engaged.append(follower.record.engaged)
+
+    receiver = WristReceiver(name, on_sample, session.fault).start()
+    try:
+        runner = threading.Thread(target=session.run, args=(5.0,), daemon=True)
+        runner.start()
+        deadline = time.monotonic() + 8.0
+        while not any(engaged) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        os.kill(child.pid, signal.SIGKILL)
+        runner.join()
+    finally:
+        receiver.stop()
+        child.wait()
+        follower.close()
+        kit.close()
+    assert any(engaged), "the synthetic handover never engaged"
+    kinds = [fault["kind"] for fault in session.figures.faults]
+    assert "stream stalled" in kinds and "stream lost" in kinds
+    assert follower.record is None  # the pipeline was reset
+    np.testing.assert_allclose(follower.controller.target, follower.controller.rest_position,
+                               atol=1e-6)
+
+
+def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,
+                                                                          tmp_path):
+    from intent.bundle import save_handover_model
+    from sim.data.recordings import read_trial
+    from sim.live.lsl import child_environment
+
+    name = _name("record")
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    record = tmp_path / "live.csv"
+    stamps = []
+    consumer = subprocess.Popen([sys.executable, "-m", "sim.cli", "live", str(model),
+                                 "--stream", name, "--record", str(record)],
+                                env=child_environment(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    stream = synthetic_stream("handover", 2)
+    publisher = _publish_in_thread(stream, name, wait_s=20.0,
+                                   on_sample=lambda k, t: stamps.append(t))
+    try:
+        while len(stamps) < 240:  # 2 s of samples
+            time.sleep(0.01)
+        consumer.kill()
+        killed_at = pylsl.local_clock()
+    finally:
+        consumer.wait()
+    publisher.join(timeout=10)
+    lines = record.read_text().splitlines()
+    complete = [line for line in lines if line.count(",") == 3]
+    assert lines[0] == "t,leader_x,leader_y,leader_z"
+    recorded_span = float(complete[-1].split(",")[0]) - float(complete[1].split(",")[0])
+    sent_before_kill = [t for t in stamps if t <= killed_at]
+    # At most the last 100 ms lost (plus the transport's few milliseconds).
+    assert (killed_at - stamps[0]) - recorded_span < 0.1 + 0.03
+    assert len(complete) - 1 >= len(sent_before_kill) - 16
+    tidy = tmp_path / "tidy.csv"
+    tidy.write_text("\n".join(complete) + "\n")
+    trial = read_trial(tidy, "live", "handover", "live")
+    assert trial.n_steps == len(complete) - 1
+
+
+def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, tmp_path):
+    from intent.pipeline import run_trial
+    from sim.data.recordings import read_trial
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    name = _name("same")
+    stream = synthetic_stream("session", 4)
+    follower = IdealFollower(trained_model, trained_model.cds.slave.attractor)
+    session = LiveSession(follower, record=tmp_path / "rec.csv")
+    phases = []
+
+    def on_sample(t, position):
+        session.on_sample(t, position)
+        phases.append(follower.record.gate_phase)
+
+    publisher = _publish_in_thread(stream, name, wait_s=10.0)
+    receiver = WristReceiver(name, on_sample, session.fault)
+    receiver.start()
+    try:
+        session.run(stream.t[-1] + 2.5)
+    finally:
+        publisher.join()
+        receiver.stop()
+        session.close()
+    trial = read_trial(tmp_path / "rec.csv", "rec", "handover", "live")
+    replayed = run_trial(trained_model, trial.t, trial.leader).column("gate_phase")
+    assert list(replayed) == phases
+    assert {"place", "handover"} <= set(phases)
