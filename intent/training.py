@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -437,95 +438,11 @@ def choose_evidence_scale(evidence, tau: float, upper: float, lower: float, alph
     return best["scale"], trials
 
 
-def train_handover_model(trials, rng: np.random.Generator,
-                         options: TrainingOptions | None = None, provenance=None,
-                         progress=None) -> tuple[HandoverModel, dict]:
-    """Fit every part of the handover model; returns it and a training summary.
-
-    Parameters
-    ----------
-    trials : sequence of trial records
-        Both labels needed; handover trials need follower data.
-    rng : numpy.random.Generator
-    options : TrainingOptions, optional
-    provenance : mapping, optional
-        Stored in the bundle (dataset hash, seed, version, ...), with the training summary
-        under ``training_summary``.
-    progress : callable, optional
-        Called with a short label after each stage (the command prints it).
-    """
-    options = options or TrainingOptions()
-    trials = list(trials)
-    report = progress or (lambda label: None)
-    handover = [tr for tr in trials if tr.label == "handover"]
-    place = [tr for tr in trials if tr.label == "place"]
-    with_follower = [tr for tr in handover if tr.follower is not None
-                     and np.isfinite(tr.follower).any()]
-    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
-        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
-                        f"place trials; the dataset has {len(handover)} handover trials "
-                        f"({len(with_follower)} with follower data) and {len(place)} place "
-                        f"trials", field="label")
-    start = time.perf_counter()
-    tracks = [(tr.t, tr.leader) for tr in trials]
-    tracks += [(tr.t, tr.follower) for tr in with_follower]
-    # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
-    kalman = fit_kalman_config(tracks[::3] if len(tracks) >= 30 else tracks)
-    report("Kalman noise model")
-    smoothed = smooth_trials(kalman, trials)
-    by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
-    follower_tracks = smooth_trials(kalman, with_follower, "follower")
-    report("RTS smoothing")
-    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
-    moving_speed = options.moving_fraction * float(np.median(peaks))
-    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
-                               for s in smoothed], axis=0)
-    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
-    leader_h, summary["models"]["leader_handover"] = _fit_ds(
-        [by_id[tr.trial_id] for tr in handover], options, rng, onset_reference=onset_reference,
-        moving_speed=moving_speed)
-    report("leader-handover DS")
-    leader_p, summary["models"]["leader_place"] = _fit_ds(
-        [by_id[tr.trial_id] for tr in place], options, rng, onset_reference=onset_reference,
-        moving_speed=moving_speed)
-    report("leader-place DS")
-    follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
-    report("follower DS")
-    phase = LeaderPhase(leader_h.attractor)
-    # The coupling learns from the causally filtered leader, as it will see it live (the
-    # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
-    filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
-    causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
-    handover_tracks = coupling_tracks(with_follower,
-                                      [causal[tr.trial_id] for tr in with_follower],
-                                      follower_tracks, moving_speed)
-    leaders = [by_id[tr.trial_id] for tr in with_follower]
-    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
-                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
-    data = np.vstack([coupling_rows(track, phase, offset)[::3] for track in handover_tracks])
-    cstart = time.perf_counter()
-    if options.coupling_components is None:
-        _, coupling_gmm, history, _ = select_n_components_bic(
-            data, range(2, 9), rng, reg_covar=1e-5)
-    else:
-        coupling_gmm, history = fit_gmm(data, options.coupling_components, rng, reg_covar=1e-5)
-    summary["models"]["coupling"] = {
-        "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
-        "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
-        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
-    report("coupling GMM")
-    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2, 3]), follower, offset)
-    gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
-    cds = dataclasses.replace(cds, alpha=gain)
-    summary["models"]["coupling"]["alpha"] = gain
-    summary["models"]["coupling"]["training_rmse_by_alpha"] = {
-        f"{g:g}": rmse for g, rmse in gain_scores.items()}
-    report("coupling gain")
-    handover_reach = summary["models"]["leader_handover"]["reach_m"]
-    inflate_h, inflate_p, evidence, calib = _calibrate(
-        trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
-        moving_speed, onset_reference, handover_reach)
-    report("calibration on held-out subjects")
+def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
+                           handover_reach: float) -> tuple[RecognizerConfig, float, list[dict]]:
+    """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,))]``
+    (step 7 of the module docstring): returns it, ``tau`` and the held-out SPRT replays of
+    the candidate evidence scales."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
     if evidence:
         gains, offsets = phase_calibration(evidence, options.clip, options.phase_edges)
@@ -544,18 +461,135 @@ def train_handover_model(trials, rng: np.random.Generator,
         [e[a:b] for _, e in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
     scale, replays = (choose_evidence_scale(calibrated, tau, upper, lower, options.alpha)
                       if calibrated else (1.0, []))
-    recognizer = dataclasses.replace(recognizer, evidence_scale=scale)
+    return dataclasses.replace(recognizer, evidence_scale=scale), tau, replays
+
+
+class _StageClock:
+    """Wall time (s) of each training stage, in order, each reported to ``progress`` as it
+    ends (the summary's ``stages_s``)."""
+
+    def __init__(self, progress):
+        self.progress = progress or (lambda label: None)
+        self.seconds = {}
+
+    @contextmanager
+    def stage(self, label: str):
+        start = time.perf_counter()
+        yield
+        self.seconds[label] = time.perf_counter() - start
+        self.progress(label)
+
+
+def train_handover_model(trials, rng: np.random.Generator,
+                         options: TrainingOptions | None = None, provenance=None,
+                         progress=None) -> tuple[HandoverModel, dict]:
+    """Fit every part of the handover model; returns it and a training summary.
+
+    Parameters
+    ----------
+    trials : sequence of trial records
+        Both labels needed; handover trials need follower data.
+    rng : numpy.random.Generator
+    options : TrainingOptions, optional
+    provenance : mapping, optional
+        Stored in the bundle (dataset hash, seed, version, ...), with the training summary
+        under ``training_summary``.
+    progress : callable, optional
+        Called with a short label after each stage (the command prints it).
+
+    The summary holds the wall time of every stage (s) under ``stages_s``, in order, and the
+    whole training's under ``total_s``.
+    """
+    options = options or TrainingOptions()
+    trials = list(trials)
+    clock = _StageClock(progress)
+    handover = [tr for tr in trials if tr.label == "handover"]
+    place = [tr for tr in trials if tr.label == "place"]
+    with_follower = [tr for tr in handover if tr.follower is not None
+                     and np.isfinite(tr.follower).any()]
+    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
+        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
+                        f"place trials; the dataset has {len(handover)} handover trials "
+                        f"({len(with_follower)} with follower data) and {len(place)} place "
+                        f"trials", field="label")
+    start = time.perf_counter()
+    tracks = [(tr.t, tr.leader) for tr in trials]
+    tracks += [(tr.t, tr.follower) for tr in with_follower]
+    with clock.stage("Kalman noise model"):
+        # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
+        kalman = fit_kalman_config(tracks[::3] if len(tracks) >= 30 else tracks)
+    with clock.stage("RTS smoothing"):
+        smoothed = smooth_trials(kalman, trials)
+        follower_tracks = smooth_trials(kalman, with_follower, "follower")
+    by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
+    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
+    moving_speed = options.moving_fraction * float(np.median(peaks))
+    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
+                               for s in smoothed], axis=0)
+    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
+    with clock.stage("leader-handover DS"):
+        leader_h, summary["models"]["leader_handover"] = _fit_ds(
+            [by_id[tr.trial_id] for tr in handover], options, rng,
+            onset_reference=onset_reference, moving_speed=moving_speed)
+    with clock.stage("leader-place DS"):
+        leader_p, summary["models"]["leader_place"] = _fit_ds(
+            [by_id[tr.trial_id] for tr in place], options, rng,
+            onset_reference=onset_reference, moving_speed=moving_speed)
+    with clock.stage("follower DS"):
+        follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
+    phase = LeaderPhase(leader_h.attractor)
+    with clock.stage("causal filtering"):
+        # The coupling learns from the causally filtered leader, as it will see it live (the
+        # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on
+        # dyad07/08).
+        filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
+    causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
+    handover_tracks = coupling_tracks(with_follower,
+                                      [causal[tr.trial_id] for tr in with_follower],
+                                      follower_tracks, moving_speed)
+    leaders = [by_id[tr.trial_id] for tr in with_follower]
+    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
+                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
+    data = np.vstack([coupling_rows(track, phase, offset)[::3] for track in handover_tracks])
+    cstart = time.perf_counter()
+    with clock.stage("coupling GMM"):
+        if options.coupling_components is None:
+            _, coupling_gmm, history, _ = select_n_components_bic(
+                data, range(2, 9), rng, reg_covar=1e-5)
+        else:
+            coupling_gmm, history = fit_gmm(data, options.coupling_components, rng,
+                                            reg_covar=1e-5)
+    summary["models"]["coupling"] = {
+        "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
+        "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
+        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
+    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2, 3]), follower, offset)
+    with clock.stage("coupling gain"):
+        gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
+    cds = dataclasses.replace(cds, alpha=gain)
+    summary["models"]["coupling"]["alpha"] = gain
+    summary["models"]["coupling"]["training_rmse_by_alpha"] = {
+        f"{g:g}": rmse for g, rmse in gain_scores.items()}
+    handover_reach = summary["models"]["leader_handover"]["reach_m"]
+    with clock.stage("calibration on held-out subjects"):
+        inflate_h, inflate_p, evidence, calib = _calibrate(
+            trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options,
+            rng, moving_speed, onset_reference, handover_reach)
+        recognizer, tau, replays = _calibrated_recognizer(evidence, options, moving_speed,
+                                                          handover_reach)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
-    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": scale,
+    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": recognizer.evidence_scale,
                               "phase_edges": list(recognizer.phase_edges),
                               "phase_gains": list(recognizer.phase_gains),
                               "phase_offsets": list(recognizer.phase_offsets),
                               "held_out_replays": replays,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
-                              "upper": upper, "lower": lower, "moving_speed": moving_speed}
+                              "upper": recognizer.upper, "lower": recognizer.lower,
+                              "moving_speed": moving_speed}
+    summary["stages_s"] = dict(clock.seconds)
     summary["total_s"] = time.perf_counter() - start
     model = HandoverModel(
         kalman=kalman,

@@ -52,8 +52,11 @@ def print_summary(summary: dict) -> None:
     rmse = coupling["training_rmse_by_alpha"][f"{coupling['alpha']:g}"]
     print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, alpha "
           f"{coupling['alpha']:g} (rollout RMSE on the training handovers {100 * rmse:.1f} cm)")
-    print(f"(objective: SEDS objective value in scaled units, or the coupling GMM's total "
-          f"log-likelihood; trained in {summary['total_s']:.0f} s)")
+    print("(objective: SEDS objective value in scaled units, or the coupling GMM's total "
+          "log-likelihood)")
+    print("training time by stage (s): " + ", ".join(
+        f"{stage} {seconds:.1f}" for stage, seconds in summary["stages_s"].items())
+        + f"; total {summary['total_s']:.1f}")
 
 
 def run_train(args) -> int:
