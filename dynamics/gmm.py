@@ -135,21 +135,35 @@ def gaussian_log_pdf(X: np.ndarray, means: np.ndarray, chol: np.ndarray) -> np.n
         ``log N(x_n | mu_k, Sigma_k) = -1/2 (D log 2 pi + ||L_k^{-1}(x_n - mu_k)||^2) - sum log
         diag(L_k)``.
     """
+    return _log_pdf_by_component(np.ascontiguousarray(X.T), means, chol).T
+
+
+def _log_pdf_by_component(XT: np.ndarray, means: np.ndarray, chol: np.ndarray) -> np.ndarray:
+    """:func:`gaussian_log_pdf` of samples ``XT (D, n_samples)`` as ``(K, n_samples)``.
+
+    Component-major with samples last: one batched product per component over contiguous rows,
+    and the sum over the D coordinates adds whole rows.
+    """
     n_dims = means.shape[1]
     # z = L_k^{-1} (x - mu_k) = L_k^{-1} x - L_k^{-1} mu_k: one inverse of a small triangular
     # factor per component, then a single batched product over all samples.
     chol_inv = np.linalg.inv(chol)
-    z = np.einsum("kde,ne->nkd", chol_inv, X) - np.einsum("kde,ke->kd", chol_inv, means)[None]
-    maha = np.einsum("nkd,nkd->nk", z, z)
+    z = chol_inv @ XT - chol_inv @ means[:, :, None]
+    maha = (z * z).sum(axis=1)
     log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-    return -0.5 * (n_dims * _LOG_2PI + maha) - log_det[None, :]
+    return -0.5 * (n_dims * _LOG_2PI + maha) - log_det[:, None]
+
+
+def _log_joint_by_component(params: GMMParams, XT: np.ndarray) -> np.ndarray:
+    """``log pi_k + log N(x_n | mu_k, Sigma_k)`` of samples ``XT (D, n)``, shape ``(K, n)``."""
+    chol = np.linalg.cholesky(params.covariances)
+    return _log_pdf_by_component(XT, params.means, chol) + np.log(params.priors)[:, None]
 
 
 def gmm_log_joint(params: GMMParams, X) -> np.ndarray:
     """``log pi_k + log N(x_n | mu_k, Sigma_k)``, shape ``(n_samples, K)``."""
     X = as_matrix("X", X, params.n_dims)
-    chol = np.linalg.cholesky(params.covariances)
-    return gaussian_log_pdf(X, params.means, chol) + np.log(params.priors)[None, :]
+    return _log_joint_by_component(params, np.ascontiguousarray(X.T)).T
 
 
 def gmm_log_density(params: GMMParams, X) -> np.ndarray:
@@ -181,21 +195,23 @@ def kmeans_plusplus(X: np.ndarray, n_clusters: int, rng: np.random.Generator) ->
     return centers
 
 
-def _m_step(X: np.ndarray, resp: np.ndarray, reg_covar: float) -> GMMParams:
-    """Maximisation step from responsibilities ``(n_samples, K)``; adds ``reg_covar * I``."""
-    n_k = resp.sum(axis=0) + 10.0 * np.finfo(float).eps
-    means = (resp.T @ X) / n_k[:, None]
-    diff = X[:, None, :] - means[None, :, :]
-    covariances = np.einsum("nk,nkd,nke->kde", resp, diff, diff) / n_k[:, None, None]
+def _m_step(XT: np.ndarray, resp: np.ndarray, reg_covar: float) -> GMMParams:
+    """Maximisation step for samples ``XT (D, n)`` from responsibilities ``(K, n)``; adds
+    ``reg_covar * I``."""
+    n_k = resp.sum(axis=1) + 10.0 * np.finfo(float).eps
+    means = (resp @ XT.T) / n_k[:, None]
+    diff = XT[None, :, :] - means[:, :, None]
+    covariances = ((resp[:, None, :] * diff) @ diff.transpose(0, 2, 1)) / n_k[:, None, None]
     covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
-    covariances += reg_covar * np.eye(X.shape[1])[None, :, :]
+    covariances += reg_covar * np.eye(XT.shape[0])[None, :, :]
     return GMMParams(n_k / n_k.sum(), means, covariances)
 
 
-def _hard_assignment(X: np.ndarray, centers: np.ndarray) -> np.ndarray:
-    labels = ((X[:, None, :] - centers[None, :, :]) ** 2).sum(axis=2).argmin(axis=1)
-    resp = np.zeros((X.shape[0], centers.shape[0]))
-    resp[np.arange(X.shape[0]), labels] = 1.0
+def _hard_assignment(XT: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """One-hot responsibilities ``(K, n)`` of each sample's nearest centre."""
+    labels = ((XT[None, :, :] - centers[:, :, None]) ** 2).sum(axis=1).argmin(axis=0)
+    resp = np.zeros((centers.shape[0], XT.shape[1]))
+    resp[labels, np.arange(XT.shape[1])] = 1.0
     return resp
 
 
@@ -243,20 +259,22 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1
                                expected=f"({n_components}, {X.shape[1]})")
         if init_means.shape[0] != n_components or n_init != 1:
             raise ValueError(f"init_means must have {n_components} rows and n_init must be 1")
+    XT = np.ascontiguousarray(X.T)
     best = None
     for _ in range(n_init):
         centers = kmeans_plusplus(X, n_components, rng) if init_means is None else init_means
-        params = _m_step(X, _hard_assignment(X, centers), reg_covar)
+        params = _m_step(XT, _hard_assignment(XT, centers), reg_covar)
         history = []
         # history[-1] is always the log-likelihood of the params this run returns.
         for iteration in range(max_iter + 1):
-            log_joint = gmm_log_joint(params, X)
-            log_norm = logsumexp(log_joint, axis=1, keepdims=True)
+            log_joint = _log_joint_by_component(params, XT)
+            peak = log_joint.max(axis=0)
+            log_norm = peak + np.log(np.exp(log_joint - peak).sum(axis=0))
             history.append(float(log_norm.mean()))
             converged = len(history) > 1 and history[-1] - history[-2] < tol
             if converged or iteration == max_iter:
                 break
-            params = _m_step(X, np.exp(log_joint - log_norm), reg_covar)
+            params = _m_step(XT, np.exp(log_joint - log_norm), reg_covar)
         if best is None or history[-1] > best[1][-1]:
             best = (params, history)
     return best[0], np.asarray(best[1])
