@@ -13,6 +13,13 @@ and a sample measures the position with white noise of sd ``measurement_sd`` (m)
 ``z = H x + r``, ``H = [I, 0, 0]``, ``R = measurement_sd**2 I`` (Bar-Shalom, Li & Kirubarajan
 2001, sec. 6.2.3). The state is stored by derivative: ``x = [p (3), v (3), a (3)]``.
 
+The three axes share ``F``, ``Q``, ``H`` and ``R`` and every (re-)initialisation treats them
+alike, so the 9 x 9 covariance is always ``kron(P_axis, I_3)``: the axes never correlate and
+one axis's 3 x 3 covariance ``P_axis`` of ``[p, v, a]`` is the whole of it. The filter stores
+and updates only ``P_axis``, with the textbook equations written out on its six distinct
+entries in plain floats (a step costs about a quarter of the 9 x 9 matrix form's, which the
+tests check it against).
+
 Constant acceleration was chosen over constant velocity by measurement: on the noise-free truth
 of the shipped synthetic dataset, with each model's noise fitted by :func:`fit_kalman_config`,
 its causal velocity error during motion is lower (median over trials of the RMSE, 0.046 vs
@@ -31,7 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from filterpy.kalman import predict, rts_smoother, update
+from filterpy.kalman import rts_smoother
 from scipy.optimize import minimize_scalar
 
 from dynamics._checks import as_matrix, as_vector, count, finite_number, readonly
@@ -56,7 +63,6 @@ EVENTS = ("init", "update", "predict", "outlier", "reinit", "reset", "duplicate"
 N_DIMS = 3
 N_STATE = 3 * N_DIMS
 _I3 = readonly(np.eye(N_DIMS))
-_H = readonly(np.hstack([_I3, np.zeros((N_DIMS, N_STATE - N_DIMS))]))
 _VELOCITY = slice(N_DIMS, 2 * N_DIMS)
 #: Sum of squared coefficients of the third difference ``z[k+3] - 3 z[k+2] + 3 z[k+1] - z[k]``.
 _THIRD_DIFFERENCE_GAIN = 20.0
@@ -142,9 +148,9 @@ class KalmanState:
         ``[p (3), v (3), a (3)]``: position (m), velocity (m/s), acceleration (m/s^2); NaN
         before initialisation. Read it through :meth:`position`, :meth:`velocity`,
         :meth:`acceleration`.
-    P : ndarray, shape (9, 9)
-        State covariance in the same order (SI units), symmetric positive definite once
-        initialised; NaN before.
+    P_axis : ndarray, shape (3, 3)
+        Covariance of one axis's ``[p, v, a]`` (SI units), the same for every axis, symmetric
+        positive definite once initialised; NaN before. :attr:`P` is the full covariance.
     t : float
         Time (s) of the state, the latest sample not dropped; NaN before initialisation.
     initialised : bool
@@ -165,7 +171,7 @@ class KalmanState:
     """
 
     x: np.ndarray
-    P: np.ndarray
+    P_axis: np.ndarray
     t: float
     initialised: bool
     rejections_in_row: int = 0
@@ -181,13 +187,13 @@ class KalmanState:
     n_restarts: int = 0
 
     def __post_init__(self):
-        x, P = readonly(self.x), readonly(self.P)
+        x, P_axis = readonly(self.x), readonly(self.P_axis)
         if x.shape != (N_STATE,):
             raise ShapeError("x", f"({N_STATE},)", x.shape)
-        if P.shape != (N_STATE, N_STATE):
-            raise ShapeError("P", f"({N_STATE}, {N_STATE})", P.shape)
+        if P_axis.shape != (N_DIMS, N_DIMS):
+            raise ShapeError("P_axis", f"({N_DIMS}, {N_DIMS})", P_axis.shape)
         object.__setattr__(self, "x", x)
-        object.__setattr__(self, "P", P)
+        object.__setattr__(self, "P_axis", P_axis)
         object.__setattr__(self, "t", float(self.t))
         object.__setattr__(self, "t_accepted", float(self.t_accepted))
         object.__setattr__(self, "t_rejected", float(self.t_rejected))
@@ -196,6 +202,12 @@ class KalmanState:
             if z_rejected.shape != (N_DIMS,):
                 raise ShapeError("z_rejected", f"({N_DIMS},)", z_rejected.shape)
             object.__setattr__(self, "z_rejected", z_rejected)
+
+    @property
+    def P(self) -> np.ndarray:
+        """The full state covariance ``kron(P_axis, I_3)`` ``(9, 9)`` in the order of ``x``
+        (read-only)."""
+        return readonly(_per_axis(self.P_axis))
 
     def position(self) -> np.ndarray:
         """Filtered position (m), shape (3,)."""
@@ -253,7 +265,7 @@ class KalmanOutput:
 
 def kalman_initial_state() -> KalmanState:
     """The uninitialised state: the first measurement will initialise it."""
-    return KalmanState(np.full(N_STATE, np.nan), np.full((N_STATE, N_STATE), np.nan), math.nan,
+    return KalmanState(np.full(N_STATE, np.nan), np.full((N_DIMS, N_DIMS), np.nan), math.nan,
                        False)
 
 
@@ -267,16 +279,72 @@ def _transition(config: KalmanConfig, dt: float) -> tuple[np.ndarray, np.ndarray
 
 
 def _per_axis(block: np.ndarray) -> np.ndarray:
-    """``kron(block, I_3)``: the (3, 3) per-axis ``block`` applied to each axis alike, (9, 9)."""
-    return (block[:, None, :, None] * _I3[None, :, None, :]).reshape(N_STATE, N_STATE)
+    """``kron(block, I_3)``: the (3, 3) per-axis ``block`` applied to each axis alike, (9, 9)
+    (a stack ``(..., 3, 3) -> (..., 9, 9)``)."""
+    lead = block.shape[:-2]
+    return (block[..., :, None, :, None] * _I3[:, None, :]).reshape(*lead, N_STATE, N_STATE)
+
+
+def _axis_matrix(p00, p01, p02, p11, p12, p22) -> np.ndarray:
+    """The symmetric (3, 3) ``P_axis`` from its six distinct entries."""
+    return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
+
+
+def _predicted(config: KalmanConfig, state: KalmanState, dt: float):
+    """The prediction over ``dt`` (s): ``x = F x`` as a list of 9 floats and the six distinct
+    entries of ``P_axis = F P_axis F^T + Q_axis``.
+
+    With ``F = [[1, dt, h], [0, 1, dt], [0, 0, 1]]``, ``h = dt^2 / 2``: ``A = F P`` has rows
+    ``A_0j = P_0j + dt P_1j + h P_2j``, ``A_1j = P_1j + dt P_2j``, ``A_2j = P_2j``, and
+    ``(A F^T)_i0 = A_i0 + dt A_i1 + h A_i2``, ``(A F^T)_i1 = A_i1 + dt A_i2``,
+    ``(A F^T)_i2 = A_i2``.
+    """
+    h = 0.5 * dt * dt
+    p, v, a = state.x[:N_DIMS].tolist(), state.x[N_DIMS:2 * N_DIMS].tolist(), \
+        state.x[2 * N_DIMS:].tolist()
+    x = ([p[i] + dt * v[i] + h * a[i] for i in range(N_DIMS)]
+         + [v[i] + dt * a[i] for i in range(N_DIMS)] + a)
+    (P00, P01, P02), (_, P11, P12), (_, _, P22) = state.P_axis.tolist()
+    A00, A01, A02 = P00 + dt * P01 + h * P02, P01 + dt * P11 + h * P12, P02 + dt * P12 + h * P22
+    A11, A12 = P11 + dt * P12, P12 + dt * P22
+    q = config.accel_sd**2
+    dt2 = dt * dt
+    return x, (A00 + dt * A01 + h * A02 + q * dt2 * dt2 * dt / 20.0,
+               A01 + dt * A02 + q * dt2 * dt2 / 8.0,
+               A02 + q * dt2 * dt / 6.0,
+               A11 + dt * A12 + q * dt2 * dt / 3.0,
+               A12 + q * dt2 / 2.0,
+               P22 + q * dt)
+
+
+def _updated(x: list, P: tuple, y: list, r: float):
+    """The measurement update of the predicted ``x`` (9 floats) and ``P_axis`` (six entries)
+    with the innovation ``y`` (3 floats, m) and the marker variance ``r`` (m^2).
+
+    Per axis ``S = P_00 + r`` and the gain ``k = P_:0 / S``; ``x_i += k_i y`` for each
+    derivative ``i``; the Joseph form ``(I - k e_0^T) P (I - k e_0^T)^T + r k k^T`` expands to
+    ``P_ij - k_i P_0j - k_j P_0i + S k_i k_j``, symmetric by construction.
+    """
+    P00, P01, P02, P11, P12, P22 = P
+    s = P00 + r
+    k = (P00 / s, P01 / s, P02 / s)
+    x = [x[N_DIMS * i + j] + k[i] * y[j] for i in range(3) for j in range(N_DIMS)]
+    row0 = (P00, P01, P02)
+
+    def joseph(i, j, value):
+        return value - k[i] * row0[j] - k[j] * row0[i] + s * k[i] * k[j]
+
+    return x, (joseph(0, 0, P00), joseph(0, 1, P01), joseph(0, 2, P02), joseph(1, 1, P11),
+               joseph(1, 2, P12), joseph(2, 2, P22))
 
 
 def _initialised_at(config: KalmanConfig, state: KalmanState, t: float, z: np.ndarray,
                     **counts) -> KalmanState:
     """A state at the measurement ``z`` (m), at rest, with the prior uncertainty."""
-    P = _per_axis(np.diag([config.measurement_sd**2, config.init_velocity_sd**2,
-                           config.init_accel_sd**2]))
-    return replace(state, x=np.r_[z, np.zeros(N_STATE - N_DIMS)], P=P, t=t, initialised=True,
+    P_axis = np.diag([config.measurement_sd**2, config.init_velocity_sd**2,
+                      config.init_accel_sd**2])
+    return replace(state, x=np.r_[z, np.zeros(N_STATE - N_DIMS)], P_axis=P_axis, t=t,
+                   initialised=True,
                    rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
                    **counts)
 
@@ -295,10 +363,9 @@ def _initialised_from_two(config: KalmanConfig, state: KalmanState, t: float,
     r = config.measurement_sd**2
     if 2.0 * r > (config.init_velocity_sd * dt) ** 2:
         return _initialised_at(config, state, t, z, n_reinits=state.n_reinits + 1)
-    P = _per_axis(np.array([[r, r / dt, 0.0], [r / dt, 2.0 * r / dt**2, 0.0],
-                            [0.0, 0.0, config.init_accel_sd**2]]))
+    P_axis = _axis_matrix(r, r / dt, 0.0, 2.0 * r / dt**2, 0.0, config.init_accel_sd**2)
     x = np.r_[z, (z - state.z_rejected) / dt, np.zeros(N_DIMS)]
-    return replace(state, x=x, P=P, t=t,
+    return replace(state, x=x, P_axis=P_axis, t=t,
                    rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
                    n_reinits=state.n_reinits + 1)
 
@@ -316,10 +383,11 @@ def _measurement(z) -> np.ndarray | None:
     if z is None:
         return None
     z = as_vector("z", z, N_DIMS)
-    if np.any(np.isnan(z)):
+    values = z.tolist()
+    if any(math.isnan(v) for v in values):
         return None
-    if not np.all(np.isfinite(z)):
-        raise ValueError(f"z must be finite or NaN (missing), got {z.tolist()}")
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"z must be finite or NaN (missing), got {values}")
     return z
 
 
@@ -342,8 +410,9 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
     after rejections starts from the last two measurements (position and velocity, see
     :func:`_initialised_from_two`), since they are where the marker now is.
 
-    Prediction and update are filterpy's, the update in Joseph form
-    ``P = (I - K H) P (I - K H)^T + K R K^T``; after each, ``P`` is symmetrised against rounding.
+    Prediction ``x = F x``, ``P = F P F^T + Q`` and the update in Joseph form
+    ``P = (I - K H) P (I - K H)^T + K R K^T`` run on one axis's covariance (see the module
+    docstring), whose six distinct entries keep it exactly symmetric.
 
     Parameters
     ----------
@@ -387,33 +456,30 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
     if z is not None and t - state.t_accepted > config.max_gap_s:
         reset = _initialised_at(config, state, t, z, n_resets=state.n_resets + 1)
         return reset, KalmanOutput("reset")
-    F, Q = _transition(config, t - state.t)
-    x, P = predict(state.x, state.P, F, Q)
-    P = 0.5 * (P + P.T)
-    predicted = _H @ x
+    x, P = _predicted(config, state, t - state.t)
+    predicted = np.array(x[:N_DIMS])
     if z is None:
-        return (replace(state, x=x, P=P, t=t, n_missing=n_missing),
+        return (replace(state, x=np.array(x), P_axis=_axis_matrix(*P), t=t,
+                        n_missing=n_missing),
                 KalmanOutput("predict", predicted_position=predicted))
-    R = config.measurement_sd**2 * _I3
-    y = z - predicted
-    S = _H @ P @ _H.T + R
-    # With S = L L^T: d2 = |L^-1 y|^2 and log det S = 2 sum log diag(L).
-    L = np.linalg.cholesky(S)
-    w = np.linalg.solve(L, y)
-    d2 = float(w @ w)
-    log_likelihood = -0.5 * (d2 + 2.0 * np.log(np.diag(L)).sum()
-                             + N_DIMS * math.log(2.0 * math.pi))
+    y = (z - predicted).tolist()
+    # H = [I 0 0] and R = r I: S = (P_00 + r) I_3, so d2 = |y|^2 / S and log det S = 3 log S.
+    r = config.measurement_sd**2
+    s = P[0] + r
+    d2 = (y[0] * y[0] + y[1] * y[1] + y[2] * y[2]) / s
+    log_likelihood = -0.5 * (d2 + N_DIMS * math.log(s) + N_DIMS * math.log(2.0 * math.pi))
     if d2 > config.gate_chi2:
         if state.rejections_in_row >= config.max_rejections:
             reinit = _initialised_from_two(config, state, t, z)
-            return reinit, KalmanOutput("reinit", y, d2, log_likelihood, predicted)
-        rejected = replace(state, x=x, P=P, t=t, rejections_in_row=state.rejections_in_row + 1,
-                           z_rejected=z, t_rejected=t, n_outliers=state.n_outliers + 1)
-        return rejected, KalmanOutput("outlier", y, d2, log_likelihood, predicted)
-    x, P = update(x, P, z, R, _H)
-    updated = replace(state, x=x, P=0.5 * (P + P.T), t=t, rejections_in_row=0, t_accepted=t,
-                      z_rejected=None, t_rejected=math.nan)
-    return updated, KalmanOutput("update", y, d2, log_likelihood, predicted)
+            return reinit, KalmanOutput("reinit", np.array(y), d2, log_likelihood, predicted)
+        rejected = replace(state, x=np.array(x), P_axis=_axis_matrix(*P), t=t,
+                           rejections_in_row=state.rejections_in_row + 1, z_rejected=z,
+                           t_rejected=t, n_outliers=state.n_outliers + 1)
+        return rejected, KalmanOutput("outlier", np.array(y), d2, log_likelihood, predicted)
+    x, P = _updated(x, P, y, r)
+    updated = replace(state, x=np.array(x), P_axis=_axis_matrix(*P), t=t, rejections_in_row=0,
+                      t_accepted=t, z_rejected=None, t_rejected=math.nan)
+    return updated, KalmanOutput("update", np.array(y), d2, log_likelihood, predicted)
 
 
 @dataclass(frozen=True, eq=False)
@@ -490,7 +556,8 @@ def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
     states, outputs = _run(config, t, positions)
     x = np.array([s.x for s in states]).reshape(t.size, N_STATE)
     return FilteredTrack(x[:, :N_DIMS], x[:, _VELOCITY],
-                         np.array([s.P for s in states]).reshape(t.size, N_STATE, N_STATE),
+                         _per_axis(np.array([s.P_axis for s in states]).reshape(t.size, N_DIMS,
+                                                                                N_DIMS)),
                          tuple(o.event for o in outputs),
                          np.array([o.mahalanobis2 for o in outputs]),
                          states[-1] if states else kalman_initial_state())
@@ -529,7 +596,7 @@ def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarr
     for begin, end in zip(starts[:-1], starts[1:], strict=True):
         chain = kept[begin:end]
         xs = np.array([states[k].x for k in chain])
-        Ps = np.array([states[k].P for k in chain])
+        Ps = _per_axis(np.array([states[k].P_axis for k in chain]))
         # rts_smoother's Fs[i], Qs[i] carry step i to step i + 1.
         steps = [_transition(config, states[b].t - states[a].t)
                  for a, b in zip(chain[:-1], chain[1:], strict=True)]

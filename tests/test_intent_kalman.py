@@ -90,6 +90,34 @@ def test_innovation_and_log_likelihood_match_their_definitions():
     assert new.t == 2 / RATE_HZ and new.t_accepted == new.t
 
 
+def test_the_per_axis_recursion_is_the_9_by_9_filter(rng):
+    # The textbook filter on the full state: x = F x, P = F P F^T + Q, then the Joseph update.
+    t = np.cumsum(rng.uniform(0.5, 1.5, 80) / RATE_HZ)
+    positions = (0.3 * np.sin(2.0 * t)[:, None] * [1.0, 0.5, -0.2]
+                 + rng.normal(0.0, CONFIG.measurement_sd, (80, 3)))
+    state, _ = kalman_step(CONFIG, kalman_initial_state(), t[0], positions[0])
+    x, P = np.array(state.x), np.array(state.P)
+    q, r = CONFIG.accel_sd**2, CONFIG.measurement_sd**2
+    H = np.hstack([np.eye(3), np.zeros((3, 6))])
+    for t_prev, t_k, z in zip(t[:-1], t[1:], positions[1:], strict=True):
+        state, output = kalman_step(CONFIG, state, t_k, z)
+        assert output.event == "update"
+        dt = t_k - t_prev
+        F = np.kron([[1, dt, dt**2 / 2], [0, 1, dt], [0, 0, 1]], np.eye(3))
+        Q = q * np.kron([[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                         [dt**3 / 6, dt**2 / 2, dt]], np.eye(3))
+        x, P = F @ x, F @ P @ F.T + Q
+        S = H @ P @ H.T + r * np.eye(3)
+        K = P @ H.T @ np.linalg.inv(S)
+        assert output.mahalanobis2 == pytest.approx((z - H @ x) @ np.linalg.solve(S, z - H @ x),
+                                                    rel=1e-9)
+        x = x + K @ (z - H @ x)
+        I_KH = np.eye(9) - K @ H
+        P = I_KH @ P @ I_KH.T + r * K @ K.T
+        np.testing.assert_allclose(state.x, x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(state.P, P, rtol=1e-9, atol=1e-15)
+
+
 def test_state_and_outputs_are_read_only():
     state, output = kalman_step(CONFIG, kalman_initial_state(), 0.0, np.zeros(3))
     state, output = kalman_step(CONFIG, state, 0.01, np.full(3, 0.001))
@@ -397,10 +425,10 @@ def test_bad_step_arguments_are_refused():
         kalman_step(CONFIG, state, math.nan, [0.0, 0.0, 0.0])
     with pytest.raises(ShapeError, match=r"x: expected shape \(9,\)"):
         KalmanState(np.zeros(6), np.eye(9), 0.0, True)
-    with pytest.raises(ShapeError, match=r"P: expected shape \(9, 9\)"):
-        KalmanState(np.zeros(9), np.eye(6), 0.0, True)
+    with pytest.raises(ShapeError, match=r"P_axis: expected shape \(3, 3\)"):
+        KalmanState(np.zeros(9), np.eye(9), 0.0, True)
     with pytest.raises(ShapeError, match="z_rejected"):
-        KalmanState(np.zeros(9), np.eye(9), 0.0, True, z_rejected=np.zeros(2))
+        KalmanState(np.zeros(9), np.eye(3), 0.0, True, z_rejected=np.zeros(2))
     with pytest.raises(ValueError, match="unknown event"):
         KalmanOutput("jump")
 
