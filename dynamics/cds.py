@@ -12,8 +12,11 @@ with ``alpha`` the reaction speed and ``beta`` the coupling strength (the paper:
 has converged, the slave converges to ``E[x_s | Psi(x_m*)]``.
 
 The paper's coupling functions are :class:`Proximity` (norm of the horizontal offset of the
-leader's hand from the handover point) and :class:`Height` (its z coordinate); any callable
-``(n, D_m) -> (n, D_psi)`` is accepted.
+leader's hand from the handover point) and :class:`Height` (its z coordinate), both at once in
+the paper's frame, relative to the handover point, :class:`ProximityHeight`; any callable
+``(n, D_m) -> (n, D_psi)`` is accepted. The slave law is shared with the meeting coupling of
+:mod:`dynamics.meeting`: :func:`slave_command` for one step, :func:`slave_rollout` and
+:func:`slave_gain_rollouts` along a desired path.
 
 References
 ----------
@@ -52,9 +55,14 @@ __all__ = [
     "CoupledDS",
     "CDSStep",
     "CDSRollout",
+    "cds_desired",
+    "cds_desired_one",
     "cds_slave_velocity",
     "cds_step",
     "cds_rollout",
+    "slave_command",
+    "slave_rollout",
+    "slave_gain_rollouts",
 ]
 
 CouplingFunction = Callable[[np.ndarray], np.ndarray]
@@ -102,7 +110,9 @@ class Height:
 
 @dataclass(frozen=True, eq=False)
 class ProximityHeight:
-    """Both of the paper's coupling functions at once: ``Psi(x) = [proximity, height]``.
+    """Both of the paper's coupling functions at once, in the paper's frame (relative to the
+    handover point ``c``): ``Psi(x) = [||(x - c)_xy||, (x - c)_z]``, the proximity of the hand
+    to the handover point and its height above it.
 
     Attributes
     ----------
@@ -117,8 +127,9 @@ class ProximityHeight:
         object.__setattr__(self, "center", self.proximity.center)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
-        """``(n, 3) -> (n, 2)``: horizontal distance to the handover point and height (m)."""
-        return np.hstack([self.proximity(X), Height()(X)])
+        """``(n, 3) -> (n, 2)``: horizontal distance to the handover point and height above it
+        (m)."""
+        return np.hstack([self.proximity(X), Height()(X) - self.center[2]])
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,6 +171,76 @@ class CoupledDS:
         object.__setattr__(self, "beta", beta)
 
 
+def cds_desired(cds: CoupledDS, X_master) -> tuple[np.ndarray, np.ndarray]:
+    """``Psi (n, D_psi)`` and the desired slave positions ``x_s^d = E[x_s | Psi(x_m)]``
+    ``(n, D_s)`` (m) of master positions ``X_master (n, D_m)``."""
+    psi = np.asarray(cds.psi(as_matrix("X_master", X_master, cds.master.n_dims)), np.float64)
+    return psi, gmr_mean(cds.coupling, psi)
+
+
+def cds_desired_one(cds: CoupledDS, x_master) -> tuple[np.ndarray, np.ndarray]:
+    """Single-query :func:`cds_desired` for one master position ``x_master (D_m,)``: ``Psi
+    (D_psi,)`` and ``x_s^d (D_s,)`` (the live loop's path)."""
+    x_master = as_vector("x_master", x_master, cds.master.n_dims)
+    psi = np.asarray(cds.psi(x_master[None, :]), dtype=np.float64)[0]
+    return psi, gmr_mean_one(cds.coupling, psi)
+
+
+def slave_command(cds, x_slave, desired) -> np.ndarray:
+    """The slave velocity ``alpha f_s(beta (x_s - x_s^d))`` ``(D_s,)`` (m/s) at one slave
+    position ``x_slave (D_s,)`` toward ``desired (D_s,)``: the slave law of both this module's
+    :class:`CoupledDS` and :class:`dynamics.meeting.MeetingDS` (anything with ``slave``,
+    ``alpha`` and ``beta``); ``f_s`` is read in its attractor frame."""
+    error = cds.beta * (np.asarray(x_slave, dtype=np.float64) - desired) + cds.slave.attractor
+    return cds.alpha * seds_velocity_one(cds.slave, error)
+
+
+def slave_gain_rollouts(cds, t, desired, x_slave0, alphas, moving=None) -> np.ndarray:
+    """The slave driven along a desired path once per speed gain, all in one pass.
+
+    Explicit Euler: ``x_{i+1} = x_i + (t_{i+1} - t_i) alpha f_s(beta (x_i - x_s^d_i))``, the
+    slave held still over the steps whose ``moving`` is False.
+
+    Parameters
+    ----------
+    cds : CoupledDS or dynamics.meeting.MeetingDS
+        Only its ``slave`` DS and ``beta`` are used; the gains come from ``alphas``.
+    t : array_like, shape (n_steps,)
+        Sample times (s).
+    desired : array_like, shape (n_steps, D_s)
+        ``x_s^d`` at each sample (m).
+    x_slave0 : array_like, shape (D_s,)
+        Where the slave starts (m).
+    alphas : sequence of float
+        The speed gains, ``n_gains`` of them.
+    moving : array_like of bool, shape (n_steps,), optional
+        Steps over which the slave moves (default: all).
+
+    Returns
+    -------
+    ndarray, shape (n_gains, n_steps, D_s)
+        The slave's position at each sample (m), one rollout per gain.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    desired = np.asarray(desired, dtype=np.float64)
+    alphas = np.asarray(alphas, dtype=np.float64)
+    moving = np.ones(t.size, bool) if moving is None else np.asarray(moving, dtype=bool)
+    x = np.repeat(as_vector("x_slave0", x_slave0, cds.slave.n_dims)[None, :], alphas.size, 0)
+    out = np.empty((alphas.size, t.size, x.shape[1]))
+    steps = np.diff(t)
+    for i in range(t.size):
+        out[:, i] = x
+        if i + 1 < t.size and moving[i]:
+            error = cds.beta * (x - desired[i]) + cds.slave.attractor
+            x = x + steps[i] * alphas[:, None] * seds_velocity(cds.slave, error)
+    return out
+
+
+def slave_rollout(cds, t, desired, x_slave0, moving=None) -> np.ndarray:
+    """:func:`slave_gain_rollouts` at the coupled DS's own ``alpha``: ``(n_steps, D_s)``."""
+    return slave_gain_rollouts(cds, t, desired, x_slave0, (cds.alpha,), moving)[0]
+
+
 def cds_slave_velocity(cds: CoupledDS, X_master, X_slave):
     """Slave velocity command and desired slave position for paired states.
 
@@ -179,7 +260,7 @@ def cds_slave_velocity(cds: CoupledDS, X_master, X_slave):
     X_slave = as_matrix("X_slave", X_slave, cds.slave.n_dims)
     if X_slave.shape[0] != X_master.shape[0]:
         raise ShapeError("X_slave", f"({X_master.shape[0]}, {cds.slave.n_dims})", X_slave.shape)
-    desired = gmr_mean(cds.coupling, cds.psi(X_master))
+    _, desired = cds_desired(cds, X_master)
     error = cds.beta * (X_slave - desired) + cds.slave.attractor
     return cds.alpha * seds_velocity(cds.slave, error), desired
 
@@ -208,12 +289,9 @@ def cds_step(cds: CoupledDS, x_master, x_slave, dt: float) -> CDSStep:
 
     The live loop's path: single-query GMR and SEDS fast paths, no batching overhead.
     """
-    x_master = as_vector("x_master", x_master, cds.master.n_dims)
     x_slave = as_vector("x_slave", x_slave, cds.slave.n_dims)
-    psi = np.asarray(cds.psi(x_master[None, :]), dtype=np.float64)[0]
-    desired = gmr_mean_one(cds.coupling, psi)
-    error = cds.beta * (x_slave - desired) + cds.slave.attractor
-    velocity = cds.alpha * seds_velocity_one(cds.slave, error)
+    psi, desired = cds_desired_one(cds, x_master)
+    velocity = slave_command(cds, x_slave, desired)
     return CDSStep(psi, desired, velocity, x_slave + dt * velocity)
 
 

@@ -34,13 +34,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._checks import finite_point, readonly
-from .cds import checked_gains
+from .cds import checked_gains, slave_command
 from .gmr import GMRConditioner, gmr_mean, gmr_mean_one
-from .seds import SEDSParams, seds_velocity_one
+from .seds import SEDSParams
 
 __all__ = ["LeaderPhase", "MeetingDS", "meeting_line", "meeting_fractions", "meeting_desired",
-           "meeting_desired_one", "meeting_command", "meeting_step", "MeetingStep",
-           "meeting_rollout"]
+           "meeting_desired_one", "meeting_step", "MeetingStep"]
 
 #: Progress is measured against at least this origin-to-handover-point distance (m), so that a
 #: movement beginning at the handover point does not divide by zero.
@@ -169,33 +168,10 @@ def meeting_desired_one(mds: MeetingDS, position, velocity, origin, follower_sta
                          follower_start)[0]
 
 
-def meeting_command(mds: MeetingDS, x_slave, desired) -> np.ndarray:
-    """The follower velocity ``alpha f_F(beta (x_F - x_F^d))`` ``(3,)`` (m/s) at ``x_slave``."""
-    error = mds.beta * (np.asarray(x_slave, dtype=float) - desired) + mds.slave.attractor
-    return mds.alpha * seds_velocity_one(mds.slave, error)
-
-
 def meeting_step(mds: MeetingDS, position, velocity, origin, follower_start, x_slave,
                  dt: float) -> MeetingStep:
     """Advance the follower hand ``x_slave (3,)`` by ``dt`` (s) given the observed leader
     ``position, velocity (3,)``, its movement's ``origin`` and ``follower_start`` (m, m/s)."""
     psi, desired = meeting_desired_one(mds, position, velocity, origin, follower_start)
-    command = meeting_command(mds, x_slave, desired)
+    command = slave_command(mds, x_slave, desired)
     return MeetingStep(psi, desired, command, np.asarray(x_slave, dtype=float) + dt * command)
-
-
-def meeting_rollout(mds: MeetingDS, t, positions, velocities, origin, follower_start
-                    ) -> np.ndarray:
-    """The follower hand ``(n, 3)`` (m) driven from ``follower_start`` along a leader movement
-    sampled at ``t (n,)`` (s), ``positions, velocities (n, 3)``, begun at ``origin`` (explicit
-    Euler; rows with a non-finite leader state hold the hand still)."""
-    t = np.asarray(t, dtype=float)
-    x = np.array(follower_start, dtype=float)
-    out = np.empty((t.size, 3))
-    for i in range(t.size):
-        out[i] = x
-        if i + 1 < t.size and np.all(np.isfinite(positions[i])) and np.all(
-                np.isfinite(velocities[i])):
-            x = meeting_step(mds, positions[i], velocities[i], origin, follower_start, x,
-                             t[i + 1] - t[i]).slave_next
-    return out

@@ -47,6 +47,9 @@ __all__ = [
 
 FORMAT_VERSION = 1
 HEADER_KEY = "__header__"
+#: How a saved :class:`~dynamics.cds.ProximityHeight` reads the height (earlier files read it
+#: in the world frame and are refused).
+PROXIMITY_HEIGHT_FRAME = "above the center"
 
 
 def write_model(path, kind: str, arrays: dict, meta: dict | None = None) -> Path:
@@ -196,7 +199,8 @@ def coupling_function_to_json(psi) -> dict:
     if isinstance(psi, Height):
         return {"type": "height", "dim": psi.dim}
     if isinstance(psi, ProximityHeight):
-        return {"type": "proximity_height", "center": psi.center.tolist()}
+        return {"type": "proximity_height", "center": psi.center.tolist(),
+                "height": PROXIMITY_HEIGHT_FRAME}
     raise ValueError(f"cannot save coupling function {psi!r}: only Proximity, Height and "
                      "ProximityHeight are serialisable")
 
@@ -209,7 +213,11 @@ def coupling_function_from_json(spec, path="<memory>"):
         if spec["type"] == "proximity":
             return Proximity(np.asarray(spec["center"], dtype=float), tuple(spec["dims"]))
         if spec["type"] == "proximity_height":
-            return ProximityHeight(np.asarray(spec["center"], dtype=float))
+            if spec.get("height") != PROXIMITY_HEIGHT_FRAME:
+                raise ModelFileError(path, "its proximity-height coupling reads the height in "
+                                           "the world frame, from an earlier motor-resonance: "
+                                           "retrain it")
+            return ProximityHeight(spec["center"])
         return Height(int(spec["dim"]))
     except (KeyError, TypeError, ValueError) as error:
         raise ModelFileError(path, f"malformed coupling function {spec!r} ({error})") from None

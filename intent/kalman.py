@@ -54,6 +54,7 @@ __all__ = [
     "kalman_step",
     "filter_track",
     "rts_smooth",
+    "smooth_filtered",
     "estimate_measurement_sd",
     "fit_kalman_config",
 ]
@@ -492,6 +493,8 @@ class FilteredTrack:
         Filtered positions (m) after each sample; NaN before initialisation.
     velocities : ndarray, shape (n_steps, 3)
         Filtered velocities (m/s); NaN before initialisation.
+    accelerations : ndarray, shape (n_steps, 3)
+        Filtered accelerations (m/s^2); NaN before initialisation.
     covariances : ndarray, shape (n_steps, 9, 9)
         State covariances after each sample; NaN before initialisation.
     events : tuple of str
@@ -504,13 +507,14 @@ class FilteredTrack:
 
     positions: np.ndarray
     velocities: np.ndarray
+    accelerations: np.ndarray
     covariances: np.ndarray
     events: tuple[str, ...]
     mahalanobis2: np.ndarray
     final_state: KalmanState = field(repr=False)
 
     def __post_init__(self):
-        for name in ("positions", "velocities", "covariances", "mahalanobis2"):
+        for name in ("positions", "velocities", "accelerations", "covariances", "mahalanobis2"):
             object.__setattr__(self, name, readonly(getattr(self, name)))
         object.__setattr__(self, "events", tuple(self.events))
 
@@ -555,7 +559,7 @@ def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
     t, positions = _track(t, positions)
     states, outputs = _run(config, t, positions)
     x = np.array([s.x for s in states]).reshape(t.size, N_STATE)
-    return FilteredTrack(x[:, :N_DIMS], x[:, _VELOCITY],
+    return FilteredTrack(x[:, :N_DIMS], x[:, _VELOCITY], x[:, 2 * N_DIMS:],
                          _per_axis(np.array([s.P_axis for s in states]).reshape(t.size, N_DIMS,
                                                                                 N_DIMS)),
                          tuple(o.event for o in outputs),
@@ -564,13 +568,8 @@ def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
 
 
 def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarray]:
-    """Offline Rauch-Tung-Striebel smoothing of a whole track (Rauch, Tung & Striebel 1965).
-
-    The causal filter runs first, with its gating, resets, re-initialisations and restarts;
-    each stretch between two (re-)initialisations is then smoothed backwards with filterpy's
-    ``rts_smoother``, using the ``F`` and ``Q`` of every step's own ``dt``. Gated-out and
-    missing samples are predicted over, so they are smoothed like any other sample; dropped
-    duplicates take the value of the sample before them.
+    """Offline Rauch-Tung-Striebel smoothing of a whole track (Rauch, Tung & Striebel 1965):
+    :func:`smooth_filtered` of its :func:`filter_track`.
 
     Parameters
     ----------
@@ -582,30 +581,58 @@ def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarr
 
     Returns
     -------
+    positions, velocities : ndarray, shape (n_steps, 3)
+        See :func:`smooth_filtered`.
+    """
+    return smooth_filtered(config, t, filter_track(config, t, positions))
+
+
+def smooth_filtered(config: KalmanConfig, t, track: FilteredTrack
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Rauch-Tung-Striebel smoothing of a track the causal filter has already run over.
+
+    The causal pass ``track`` (:func:`filter_track` of the same ``t``), with its gating,
+    resets, re-initialisations and restarts, is smoothed backwards, each stretch between two
+    (re-)initialisations on its own, with filterpy's
+    ``rts_smoother``, using the ``F`` and ``Q`` of every step's own ``dt``. Gated-out and
+    missing samples are predicted over, so they are smoothed like any other sample; dropped
+    duplicates take the value of the sample before them.
+
+    Parameters
+    ----------
+    config : KalmanConfig
+    t : array_like, shape (n_steps,)
+        Sample times (s) the causal pass ran over.
+    track : FilteredTrack
+
+    Returns
+    -------
     positions : ndarray, shape (n_steps, 3)
         Smoothed positions (m); NaN before the first measurement.
     velocities : ndarray, shape (n_steps, 3)
         Smoothed velocities (m/s); NaN before the first measurement.
     """
-    t, positions = _track(t, positions)
-    states, outputs = _run(config, t, positions)
+    t = as_vector("t", t, track.positions.shape[0], expected="(n_steps,)")
+    states = np.hstack([track.positions, track.velocities, track.accelerations])
+    events = track.events
     smoothed = np.full((t.size, N_STATE), np.nan)
-    kept = [k for k, o in enumerate(outputs) if o.event != "duplicate" and states[k].initialised]
+    # Every initialised sample but a dropped duplicate carries a state at its own time.
+    kept = [k for k, event in enumerate(events)
+            if event != "duplicate" and np.isfinite(states[k, 0])]
     starts = [i for i, k in enumerate(kept)
-              if outputs[k].event in ("init", "reinit", "reset", "restart")] + [len(kept)]
+              if events[k] in ("init", "reinit", "reset", "restart")] + [len(kept)]
     for begin, end in zip(starts[:-1], starts[1:], strict=True):
         chain = kept[begin:end]
-        xs = np.array([states[k].x for k in chain])
-        Ps = _per_axis(np.array([states[k].P_axis for k in chain]))
         # rts_smoother's Fs[i], Qs[i] carry step i to step i + 1.
-        steps = [_transition(config, states[b].t - states[a].t)
-                 for a, b in zip(chain[:-1], chain[1:], strict=True)]
+        steps = [_transition(config, t[b] - t[a]) for a, b in zip(chain[:-1], chain[1:],
+                                                                   strict=True)]
         steps.append((np.eye(N_STATE), np.zeros((N_STATE, N_STATE))))
-        xs, _, _, _ = rts_smoother(xs, Ps, [F for F, _ in steps], [Q for _, Q in steps])
+        xs, _, _, _ = rts_smoother(states[chain], track.covariances[chain],
+                                   [F for F, _ in steps], [Q for _, Q in steps])
         smoothed[chain] = xs
     # A dropped duplicate keeps the state of the sample before it.
-    for k, output in enumerate(outputs):
-        if output.event == "duplicate" and k > 0:
+    for k, event in enumerate(events):
+        if event == "duplicate" and k > 0:
             smoothed[k] = smoothed[k - 1]
     return smoothed[:, :N_DIMS].copy(), smoothed[:, _VELOCITY].copy()
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynamics.meeting import meeting_command, meeting_desired_one
+from dynamics.cds import slave_command
+from dynamics.couplings import coupling_desired_one
 
 from .bundle import HandoverModel
 from .gate import GateState, gate_initial_state, gate_step
@@ -156,11 +157,11 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                             time_since)
     if reset or gate.phase == "idle":
         recognizer = recognizer_initial_state()
-    psi, desired = meeting_desired_one(model.cds, position, velocity,
-                                       gate.origin if gate.phase != "idle" else position,
-                                       follower_start)
+    psi, desired = coupling_desired_one(model.cds, position, velocity,
+                                        gate.origin if gate.phase != "idle" else position,
+                                        follower_start)
     if gate.engaged:
-        command = meeting_command(model.cds, follower, desired)
+        command = slave_command(model.cds, follower, desired)
         norm = float(np.linalg.norm(command))
         if not np.isfinite(norm):
             command = _ZERO3

@@ -45,15 +45,16 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.linear_model import LogisticRegression
 
+from dynamics.couplings import coupled_gain_rollouts
 from dynamics.errors import DataError
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
-from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions, meeting_rollout
+from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions
 from dynamics.seds import seds_fit
 
 from .bundle import HandoverModel
 from .gate import GateConfig
-from .kalman import KalmanConfig, filter_track, fit_kalman_config, rts_smooth
+from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
 from .recognizer import (
     LeaderModel,
     RecognizerConfig,
@@ -66,9 +67,8 @@ from .recognizer import (
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
-           "phase_calibration", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
-           "choose_coupling_gain", "coupling_tracks", "coupling_rows", "true_runs",
-           "train_handover_model"]
+           "phase_calibration", "held_out_sprt", "choose_evidence_scale", "choose_coupling_gain",
+           "coupling_tracks", "coupling_rows", "true_runs", "train_handover_model"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -170,15 +170,17 @@ def motion_span(speeds: np.ndarray, fraction: float = MOTION_FRACTION) -> tuple[
     return onset, arrival if finite[arrival] else arrival - 1
 
 
-def _smooth(config: KalmanConfig, t, positions) -> SmoothedTrack:
-    pos, vel = rts_smooth(config, t, positions)
+def _smoothed(config: KalmanConfig, t, filtered: FilteredTrack) -> SmoothedTrack:
+    """The RTS-smoothed track of a causal filter pass ``filtered`` over samples at ``t``."""
+    pos, vel = smooth_filtered(config, t, filtered)
     onset, arrival = motion_span(np.linalg.norm(vel, axis=1))
     return SmoothedTrack(np.asarray(t, float), pos, vel, onset, arrival)
 
 
 def smooth_trials(config: KalmanConfig, trials, wrist: str = "leader") -> list[SmoothedTrack]:
     """RTS-smooth one wrist (``"leader"`` or ``"follower"``) of every trial."""
-    return [_smooth(config, tr.t, getattr(tr, wrist)) for tr in trials]
+    return [_smoothed(config, tr.t, filter_track(config, tr.t, getattr(tr, wrist)))
+            for tr in trials]
 
 
 def movement_origin(positions: np.ndarray, velocities: np.ndarray, moving_speed: float
@@ -258,25 +260,21 @@ def coupling_rows(track, phase: LeaderPhase, offset) -> np.ndarray:
     return np.column_stack([phase(positions, velocities, origin), fractions])
 
 
-def coupled_rollout_rmse(mds: MeetingDS, t, positions, velocities, origin, follower) -> float:
-    """RMSE (m) between the follower driven by ``mds`` along a leader movement (``t (n,)`` s,
-    ``positions, velocities (n, 3)`` begun at ``origin``) from ``follower[0]`` and the recorded
-    ``follower (n, 3)``."""
-    rollout = meeting_rollout(mds, t, positions, velocities, origin, follower[0])
-    return float(np.sqrt(np.mean(np.sum((rollout - follower) ** 2, axis=1))))
-
-
-def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS,
+def choose_coupling_gain(cds, tracks, gains=COUPLING_GAINS,
                          tolerance_m: float = COUPLING_GAIN_TOLERANCE_M) -> tuple[float, dict]:
-    """The speed gain ``alpha`` of the meeting coupling: the smallest of ``gains`` whose mean
-    :func:`coupled_rollout_rmse` over ``tracks`` (``[(t, positions, velocities, origin,
-    follower)]``, the training handovers) is within ``tolerance_m`` of the best (a gentler
-    robot for no measurable loss); returns it and ``{alpha: mean RMSE (m)}``."""
-    scores = {}
-    for gain in sorted(gains):
-        candidate = dataclasses.replace(mds, alpha=float(gain))
-        scores[float(gain)] = float(np.mean([coupled_rollout_rmse(candidate, *track)
-                                             for track in tracks]))
+    """The speed gain ``alpha`` of a coupling: the smallest of ``gains`` whose mean RMSE (m)
+    between the follower it drives from the recorded follower's start along each of ``tracks``
+    (``[(t, positions, velocities, origin, follower)]``, the training handovers) and the
+    recorded follower is within ``tolerance_m`` of the best (a gentler robot for no measurable
+    loss); returns it and ``{alpha: mean RMSE (m)}``. Every gain's rollout of a track is run in
+    one pass (:func:`dynamics.couplings.coupled_gain_rollouts`)."""
+    gains = sorted(float(g) for g in gains)
+    per_track = []
+    for t, positions, velocities, origin, follower in tracks:
+        rollouts = coupled_gain_rollouts(cds, t, positions, velocities, origin, follower[0],
+                                         gains)
+        per_track.append(np.sqrt(np.mean(np.sum((rollouts - follower) ** 2, axis=2), axis=1)))
+    scores = dict(zip(gains, np.mean(per_track, axis=0).tolist(), strict=True))
     best = min(scores.values())
     return next(g for g, rmse in scores.items() if rmse <= best + tolerance_m), scores
 
@@ -518,8 +516,12 @@ def train_handover_model(trials, rng: np.random.Generator,
     with clock.stage("Kalman noise model"):
         # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
         kalman = fit_kalman_config(tracks[::3] if len(tracks) >= 30 else tracks)
-    with clock.stage("RTS smoothing"):
-        smoothed = smooth_trials(kalman, trials)
+    with clock.stage("filtering and RTS smoothing"):
+        # One causal pass per leader track serves both the smoother and what is learned from
+        # the causally filtered leader, as the live pipeline sees it.
+        filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
+        smoothed = [_smoothed(kalman, tr.t, track)
+                    for tr, track in zip(trials, filtered, strict=True)]
         follower_tracks = smooth_trials(kalman, with_follower, "follower")
     by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
     peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
@@ -538,11 +540,8 @@ def train_handover_model(trials, rng: np.random.Generator,
     with clock.stage("follower DS"):
         follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
     phase = LeaderPhase(leader_h.attractor)
-    with clock.stage("causal filtering"):
-        # The coupling learns from the causally filtered leader, as it will see it live (the
-        # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on
-        # dyad07/08).
-        filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
+    # The coupling learns from the causally filtered leader, as it will see it live (the
+    # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
     causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
     handover_tracks = coupling_tracks(with_follower,
                                       [causal[tr.trial_id] for tr in with_follower],

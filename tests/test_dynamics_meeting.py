@@ -7,6 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from dynamics.couplings import coupled_rollout
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner
 from dynamics.meeting import (
@@ -15,7 +16,6 @@ from dynamics.meeting import (
     meeting_desired,
     meeting_fractions,
     meeting_line,
-    meeting_rollout,
     meeting_step,
 )
 
@@ -93,7 +93,7 @@ def test_the_follower_meets_the_leaders_hand_wherever_the_exchange_is(exchange, 
     leader = HANDOVER + exchange
     t = np.arange(600) / 120.0
     still = np.broadcast_to(leader, (t.size, 3))
-    path = meeting_rollout(mds, t, still, np.zeros((t.size, 3)), leader - 0.3, start)
+    path = coupled_rollout(mds, t, still, np.zeros((t.size, 3)), leader - 0.3, start)
     np.testing.assert_allclose(path[-1], leader + OFFSET, atol=1e-3)
 
 

@@ -9,9 +9,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from dynamics.couplings import coupled_rollout
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner
-from dynamics.meeting import LeaderPhase, MeetingDS, meeting_rollout
+from dynamics.meeting import LeaderPhase, MeetingDS
 from intent.recognizer import (
     LeaderModel,
     RecognizerConfig,
@@ -26,7 +27,6 @@ from intent.recognizer import (
 from intent.training import (
     choose_coupling_gain,
     choose_evidence_scale,
-    coupled_rollout_rmse,
     held_out_sprt,
     phase_calibration,
 )
@@ -112,10 +112,10 @@ def test_coupling_gain_recovers_the_gain_that_generated_the_follower():
     velocities = np.gradient(leader, t, axis=0)
     generating = dataclasses.replace(mds, alpha=3.0)
     tracks = [(t, leader, velocities, origin,
-               meeting_rollout(generating, t, leader, velocities, origin, start))
+               coupled_rollout(generating, t, leader, velocities, origin, start))
               for start in (np.array([-0.15, 0.35, 0.8]), np.array([-0.1, 0.4, 0.78]))]
-    assert coupled_rollout_rmse(generating, *tracks[0]) == pytest.approx(0.0, abs=1e-12)
     gain, scores = choose_coupling_gain(mds, tracks, gains=(1.0, 2.0, 3.0, 4.0))
+    assert scores[3.0] == pytest.approx(0.0, abs=1e-12)
     assert gain == 3.0 and scores[1.0] > scores[2.0] > scores[3.0] < scores[4.0]
     # Within the tolerance the gentlest gain wins.
     gentle, _ = choose_coupling_gain(mds, tracks, gains=(4.0, 3.0, 2.0),

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamics.meeting import meeting_rollout
+from dynamics.couplings import coupled_rollout
 from intent.bundle import HandoverModel
 from intent.kalman import filter_track
 from intent.pipeline import TrialRun, run_trial
@@ -70,7 +70,7 @@ def _coupling_only(model: HandoverModel, t, positions, velocities, start) -> np.
     """Follower driven by the coupling from the first sample on (gate ignored), along the
     filtered leader, the movement's origin found as the gate finds it."""
     origin = movement_origin(positions, velocities, model.gate.moving_speed)
-    return meeting_rollout(model.cds, t, positions, velocities, origin, start)
+    return coupled_rollout(model.cds, t, positions, velocities, origin, start)
 
 
 def follower_reference(model: HandoverModel, t, follower) -> np.ndarray:
