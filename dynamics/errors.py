@@ -2,7 +2,8 @@
 
 Every error carries the offending values as attributes so that callers (and the command line,
 which turns any :class:`MotorResonanceError` into a one-line message and exit code 2) can report
-them without parsing the message.
+them without parsing the message. Every error pickles with its attributes (``__reduce__``), so
+that one raised in a worker process reaches the caller as it was raised.
 """
 
 from __future__ import annotations
@@ -40,13 +41,20 @@ class ShapeError(MotorResonanceError, ValueError):
         self.name, self.expected, self.actual = name, expected, tuple(actual)
         super().__init__(f"{name}: expected shape {expected}, got {self.actual}")
 
+    def __reduce__(self):
+        return type(self), (self.name, self.expected, self.actual)
+
 
 class NotFittedError(MotorResonanceError, RuntimeError):
     """An estimator method that needs ``fit`` was called before it."""
 
     def __init__(self, estimator: object):
-        name = type(estimator).__name__
-        super().__init__(f"this {name} is not fitted yet: call fit(...) first")
+        self.estimator_name = (estimator if isinstance(estimator, str)
+                               else type(estimator).__name__)
+        super().__init__(f"this {self.estimator_name} is not fitted yet: call fit(...) first")
+
+    def __reduce__(self):
+        return type(self), (self.estimator_name,)
 
 
 class StabilityError(MotorResonanceError, ValueError):
@@ -59,8 +67,11 @@ class StabilityError(MotorResonanceError, ValueError):
     """
 
     def __init__(self, message: str, max_eigenvalue: float):
-        self.max_eigenvalue = float(max_eigenvalue)
+        self.message, self.max_eigenvalue = message, float(max_eigenvalue)
         super().__init__(message)
+
+    def __reduce__(self):
+        return type(self), (self.message, self.max_eigenvalue)
 
 
 class ModelFileError(MotorResonanceError, ValueError):
@@ -69,6 +80,9 @@ class ModelFileError(MotorResonanceError, ValueError):
     def __init__(self, path: object, reason: str):
         self.path, self.reason = str(path), reason
         super().__init__(f"{self.path}: {reason}")
+
+    def __reduce__(self):
+        return type(self), (self.path, self.reason)
 
 
 class DataError(MotorResonanceError, ValueError):
@@ -97,6 +111,9 @@ class DataError(MotorResonanceError, ValueError):
             where.append(f"field '{field}'")
         super().__init__(f"{', '.join(where)}: {reason}" if where else reason)
 
+    def __reduce__(self):
+        return type(self), (self.reason, self.path, self.line, self.field)
+
 
 class ConvergenceError(MotorResonanceError, RuntimeError):
     """An iterative fit that could not produce a valid result (e.g. too few samples for K)."""
@@ -115,3 +132,6 @@ class OutputError(MotorResonanceError):
     def __init__(self, path: object, reason: str):
         self.path, self.reason = str(path), reason
         super().__init__(f"{self.path}: {reason}")
+
+    def __reduce__(self):
+        return type(self), (self.path, self.reason)

@@ -18,6 +18,7 @@ D. Arthur and S. Vassilvitskii, "k-means++: the advantages of careful seeding", 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy.special import logsumexp
@@ -37,6 +38,7 @@ __all__ = [
     "gmm_bic",
     "select_n_components_bic",
     "kmeans_plusplus",
+    "kmeans_plusplus_rows",
     "cholesky_stack",
 ]
 
@@ -179,20 +181,25 @@ def gmm_log_responsibilities(params: GMMParams, X) -> np.ndarray:
 
 def kmeans_plusplus(X: np.ndarray, n_clusters: int, rng: np.random.Generator) -> np.ndarray:
     """k-means++ seeding: ``n_clusters`` rows of ``X`` drawn with D^2 weighting, ``(K, D)``."""
+    return X[kmeans_plusplus_rows(X, n_clusters, rng)]
+
+
+def kmeans_plusplus_rows(X: np.ndarray, n_clusters: int, rng: np.random.Generator
+                         ) -> np.ndarray:
+    """The rows ``(K,)`` of ``X`` that :func:`kmeans_plusplus` draws (D^2 weighting)."""
     n_samples = X.shape[0]
-    centers = np.empty((n_clusters, X.shape[1]))
-    centers[0] = X[rng.integers(n_samples)]
-    closest_sq = ((X - centers[0]) ** 2).sum(axis=1)
+    rows = np.empty(n_clusters, dtype=np.intp)
+    rows[0] = rng.integers(n_samples)
+    closest_sq = ((X - X[rows[0]]) ** 2).sum(axis=1)
     for k in range(1, n_clusters):
         total = closest_sq.sum()
         if total <= 0.0:
             # Fewer distinct points than clusters: the remaining centres duplicate existing ones.
-            centers[k:] = centers[0]
+            rows[k:] = rows[0]
             break
-        index = rng.choice(n_samples, p=closest_sq / total)
-        centers[k] = X[index]
-        closest_sq = np.minimum(closest_sq, ((X - centers[k]) ** 2).sum(axis=1))
-    return centers
+        rows[k] = rng.choice(n_samples, p=closest_sq / total)
+        closest_sq = np.minimum(closest_sq, ((X - X[rows[k]]) ** 2).sum(axis=1))
+    return rows
 
 
 def _m_step(XT: np.ndarray, resp: np.ndarray, reg_covar: float) -> GMMParams:
@@ -215,7 +222,7 @@ def _hard_assignment(XT: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return resp
 
 
-def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1e-6,
+def fit_gmm(X, n_components: int, rng: np.random.Generator | None, reg_covar: float = 1e-6,
             max_iter: int = 200, tol: float = 1e-6, n_init: int = 1,
             init_means: np.ndarray | None = None):
     """Fit a GMM by expectation-maximisation.
@@ -229,14 +236,15 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1
     X : array_like, shape (n_samples, D)
     n_components : int
         ``K``; needs at least ``K`` distinct samples.
-    rng : numpy.random.Generator
-        Source of randomness (k-means++ seeding).
+    rng : numpy.random.Generator or None
+        Source of randomness (k-means++ seeding); not used (may be None) with ``init_means``.
     reg_covar : float
         Added to the diagonal of every covariance (units of X squared).
     max_iter, tol : int, float
         Stop when the mean log-likelihood improves by less than ``tol``.
     n_init : int
-        Independent restarts; the best final log-likelihood wins.
+        Independent restarts; the best final log-likelihood wins. Every start is drawn before
+        any EM runs (EM itself uses no randomness).
     init_means : ndarray, shape (K, D), optional
         Explicit starting centres instead of k-means++ (then ``n_init`` must be 1).
 
@@ -246,6 +254,21 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1
     history : ndarray, shape (n_iter,)
         Mean log-likelihood per sample after each E-step of the winning run.
     """
+    X = _checked_samples(X, n_components)
+    if init_means is not None:
+        init_means = as_matrix("init_means", init_means, X.shape[1],
+                               expected=f"({n_components}, {X.shape[1]})")
+        if init_means.shape[0] != n_components or n_init != 1:
+            raise ValueError(f"init_means must have {n_components} rows and n_init must be 1")
+        starts = [init_means]
+    else:
+        starts = [kmeans_plusplus(X, n_components, rng) for _ in range(n_init)]
+    params, history = _best_em(X, starts, reg_covar, max_iter, tol)
+    return params, history
+
+
+def _checked_samples(X, n_components: int) -> np.ndarray:
+    """``X`` as finite ``(n_samples, D)`` with at least ``n_components`` rows."""
     X = as_matrix("X", X)
     n_samples = X.shape[0]
     if not np.all(np.isfinite(X)):
@@ -254,15 +277,15 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator, reg_covar: float = 1
     if n_components < 1 or n_samples < n_components:
         raise ConvergenceError(
             f"cannot fit {n_components} components to {n_samples} samples")
-    if init_means is not None:
-        init_means = as_matrix("init_means", init_means, X.shape[1],
-                               expected=f"({n_components}, {X.shape[1]})")
-        if init_means.shape[0] != n_components or n_init != 1:
-            raise ValueError(f"init_means must have {n_components} rows and n_init must be 1")
+    return X
+
+
+def _best_em(X: np.ndarray, starts, reg_covar: float, max_iter: int, tol: float):
+    """EM from each of ``starts`` (centres ``(K, D)``); the run with the best final mean
+    log-likelihood: ``(params, history (n_iter,))``."""
     XT = np.ascontiguousarray(X.T)
     best = None
-    for _ in range(n_init):
-        centers = kmeans_plusplus(X, n_components, rng) if init_means is None else init_means
+    for centers in starts:
         params = _m_step(XT, _hard_assignment(XT, centers), reg_covar)
         history = []
         # history[-1] is always the log-likelihood of the params this run returns.
@@ -293,8 +316,22 @@ def gmm_bic(params: GMMParams, X) -> float:
     return float(-2.0 * log_likelihood + n_params * np.log(X.shape[0]))
 
 
-def select_n_components_bic(X, candidates, rng: np.random.Generator, **fit_kwargs):
-    """Fit one GMM per candidate ``K`` and keep the lowest BIC.
+def _bic_fit(X: np.ndarray, starts, reg_covar: float, max_iter: int, tol: float):
+    """One candidate of :func:`select_n_components_bic`: ``(priors, means, covariances,
+    history, bic)`` as plain arrays (what a worker process returns)."""
+    params, history = _best_em(X, starts, reg_covar, max_iter, tol)
+    return params.priors, params.means, params.covariances, history, gmm_bic(params, X)
+
+
+def select_n_components_bic(X, candidates, rng: np.random.Generator, reg_covar: float = 1e-6,
+                            max_iter: int = 200, tol: float = 1e-6, n_init: int = 1,
+                            map_fn=map):
+    """Fit one GMM per candidate ``K`` (:func:`fit_gmm`) and keep the lowest BIC.
+
+    The k-means++ starts of every candidate are drawn from ``rng`` first, in the order of
+    ``candidates``, exactly as fitting them one after another would draw them; the fits, which
+    use no randomness, then run through ``map_fn`` (the builtin ``map``, or a parallel map with
+    its semantics such as ``concurrent.futures.Executor.map``): the same result either way.
 
     Returns
     -------
@@ -307,17 +344,18 @@ def select_n_components_bic(X, candidates, rng: np.random.Generator, **fit_kwarg
         BIC of every candidate that could be fitted.
     """
     X = as_matrix("X", X)
-    bics, fits = {}, {}
-    for n_components in candidates:
-        if n_components > X.shape[0]:
-            continue
-        params, history = fit_gmm(X, int(n_components), rng, **fit_kwargs)
-        bics[int(n_components)] = gmm_bic(params, X)
-        fits[int(n_components)] = (params, history)
-    if not bics:
+    ks = [int(k) for k in candidates if k <= X.shape[0]]
+    if not ks:
         raise ConvergenceError(f"no candidate K in {list(candidates)} fits {X.shape[0]} samples")
+    for k in ks:
+        _checked_samples(X, k)
+    starts = [[kmeans_plusplus(X, k, rng) for _ in range(n_init)] for k in ks]
+    fit = partial(_bic_fit, X, reg_covar=reg_covar, max_iter=max_iter, tol=tol)
+    fits = dict(zip(ks, map_fn(fit, starts), strict=True))
+    bics = {k: float(result[4]) for k, result in fits.items()}
     best_k = min(bics, key=bics.get)
-    return best_k, *fits[best_k], bics
+    priors, means, covariances, history, _ = fits[best_k]
+    return best_k, GMMParams(priors, means, covariances), np.asarray(history), bics
 
 
 class GaussianMixture:

@@ -38,7 +38,7 @@ from scipy.special import logsumexp
 
 from ._checks import as_matrix, as_vector, log_sum_exp, readonly
 from .errors import ConvergenceError, NotFittedError, ShapeError, StabilityError
-from .gmm import GMMParams, cholesky_stack, fit_gmm, gaussian_log_pdf
+from .gmm import GMMParams, cholesky_stack, fit_gmm, gaussian_log_pdf, kmeans_plusplus_rows
 
 __all__ = [
     "SEDSParams",
@@ -46,6 +46,7 @@ __all__ = [
     "Demonstrations",
     "preprocess_demonstrations",
     "seds_fit",
+    "seds_initial_rows",
     "seds_velocity",
     "seds_velocity_one",
     "stable_matrix",
@@ -455,10 +456,13 @@ def _clip_spd(M, floor):
     return np.einsum("kij,kj,klj->kil", U, np.maximum(w, floor), U)
 
 
-def _initial_theta(layout, Xs, Vs, n_components, rng, margin, reg, reg_covar):
-    """Start from EM on ``[x, xdot]``, with each ``A_k`` projected onto the stable set."""
+def _initial_theta(layout, Xs, Vs, n_components, rows, margin, reg, reg_covar):
+    """Start from EM on ``[x, xdot]`` begun at the samples ``rows``, with each ``A_k``
+    projected onto the stable set."""
     n_dims = Xs.shape[1]
-    joint, _ = fit_gmm(np.hstack([Xs, Vs]), n_components, rng, reg_covar=reg_covar)
+    joint_data = np.hstack([Xs, Vs])
+    joint, _ = fit_gmm(joint_data, n_components, None, reg_covar=reg_covar,
+                       init_means=joint_data[rows])
     x_idx, v_idx = slice(0, n_dims), slice(n_dims, 2 * n_dims)
     sxx = joint.covariances[:, x_idx, x_idx]
     svx = joint.covariances[:, v_idx, x_idx]
@@ -479,10 +483,43 @@ def _initial_theta(layout, Xs, Vs, n_components, rng, margin, reg, reg_covar):
     return layout.pack(logits, joint.means[:, x_idx], L, B, C, N)
 
 
-def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=None,
+def _scaled_problem(X, Xdot, n_components: int, attractor):
+    """Checked demonstrations in the fit's units: ``Xs, Vs (n, D)`` (attractor frame, positions
+    of unit RMS norm; ``A`` in 1/s is unchanged by this scaling), the scale and the
+    attractor."""
+    X = as_matrix("X", X)
+    n_samples, n_dims = X.shape
+    Xdot = as_matrix("Xdot", Xdot, n_dims, expected=f"({n_samples}, {n_dims})")
+    if Xdot.shape[0] != n_samples:
+        raise ShapeError("Xdot", f"({n_samples}, {n_dims})", Xdot.shape)
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Xdot))):
+        raise ValueError("X and Xdot must be finite")
+    attractor = np.zeros(n_dims) if attractor is None else as_vector("attractor", attractor,
+                                                                     n_dims)
+    if n_samples < 2 * n_components:
+        raise ConvergenceError(f"{n_samples} samples are too few for {n_components} components")
+    x = X - attractor
+    scale = float(np.sqrt((x ** 2).sum(axis=1).mean())) or 1.0
+    return x / scale, Xdot / scale, scale, attractor
+
+
+def seds_initial_rows(X, Xdot, n_components: int, rng: np.random.Generator, attractor=None
+                      ) -> np.ndarray:
+    """The demonstration rows ``(K,)`` whose ``[x, xdot]`` start the EM initialisation of
+    :func:`seds_fit`: the k-means++ draw it makes from ``rng`` when it is not given them.
+
+    Drawing them first and passing them as ``init_rows`` gives the same fit, without ``rng``:
+    the fits of several models can then run in any order, or in parallel, and still consume
+    one generator exactly as fitting them one after another would.
+    """
+    Xs, Vs, _, _ = _scaled_problem(X, Xdot, n_components, attractor)
+    return kmeans_plusplus_rows(np.hstack([Xs, Vs]), n_components, rng)
+
+
+def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator | None, attractor=None,
              objective: str = "mse", stability_margin: float = 1e-2, reg: float = 1e-4,
              reg_covar: float = 1e-6, max_iter: int = 500, tol: float = 1e-9,
-             direction_weight: float = 0.0):
+             direction_weight: float = 0.0, init_rows=None):
     """Fit a SEDS model to positions and velocities.
 
     Parameters
@@ -493,8 +530,9 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
         be kept.
     n_components : int
         ``K``.
-    rng : numpy.random.Generator
-        Seeds the EM initialisation; the fit is deterministic given its state.
+    rng : numpy.random.Generator or None
+        Seeds the EM initialisation; the fit is deterministic given its state. Not used (may be
+        None) with ``init_rows``.
     attractor : array_like, shape (D,), optional
         ``x*`` (default: the origin, i.e. ``X`` is already in the attractor frame).
     objective : {"mse", "likelihood"}
@@ -510,6 +548,8 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
     direction_weight : float
         ``mse`` only: weight of the added term ``mean_n (1 - cos(f(x_n), v_n))`` (over samples
         with non-zero velocity), which favours the right direction where speed is low.
+    init_rows : array_like of int, shape (K,), optional
+        The rows that start the EM initialisation, as :func:`seds_initial_rows` draws them.
 
     Returns
     -------
@@ -520,24 +560,19 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
     """
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
-    X = as_matrix("X", X)
-    n_samples, n_dims = X.shape
-    Xdot = as_matrix("Xdot", Xdot, n_dims, expected=f"({n_samples}, {n_dims})")
-    if Xdot.shape[0] != n_samples:
-        raise ShapeError("Xdot", f"({n_samples}, {n_dims})", Xdot.shape)
-    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Xdot))):
-        raise ValueError("X and Xdot must be finite")
-    attractor = np.zeros(n_dims) if attractor is None else as_vector("attractor", attractor,
-                                                                     n_dims)
-    if n_samples < 2 * n_components:
-        raise ConvergenceError(f"{n_samples} samples are too few for {n_components} components")
-    # Work in units where the positions have unit RMS norm: A (1/s) is unchanged by this scaling.
-    x = X - attractor
-    scale = float(np.sqrt((x ** 2).sum(axis=1).mean())) or 1.0
-    Xs, Vs = x / scale, Xdot / scale
+    Xs, Vs, scale, attractor = _scaled_problem(X, Xdot, n_components, attractor)
+    n_samples, n_dims = Xs.shape
+    if init_rows is None:
+        init_rows = kmeans_plusplus_rows(np.hstack([Xs, Vs]), n_components, rng)
+    init_rows = np.asarray(init_rows)
+    if (init_rows.shape != (n_components,) or init_rows.dtype.kind not in "iu"
+            or init_rows.min() < 0 or init_rows.max() >= n_samples):
+        raise ValueError(f"init_rows must be {n_components} row indices into the "
+                         f"{n_samples} samples, got {init_rows.tolist()}")
     velocity_scale = float((Vs ** 2).sum(axis=1).mean()) or 1.0
     layout = _Layout(n_components, n_dims, with_noise=objective == "likelihood")
-    theta0 = _initial_theta(layout, Xs, Vs, n_components, rng, stability_margin, reg, reg_covar)
+    theta0 = _initial_theta(layout, Xs, Vs, n_components, init_rows, stability_margin, reg,
+                            reg_covar)
     result = minimize(_objective, theta0, jac=True, method="L-BFGS-B",
                       args=(layout, Xs, Vs, objective, stability_margin, reg, velocity_scale,
                             direction_weight),

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 from filterpy.kalman import rts_smoother
@@ -678,21 +679,21 @@ def estimate_measurement_sd(t, positions) -> tuple[float, int]:
     return float(1.4826 * mad / math.sqrt(_THIRD_DIFFERENCE_GAIN)), int(third.shape[0])
 
 
-def _negative_log_likelihood(config: KalmanConfig, tracks) -> float:
-    """Gate-truncated innovation negative log-likelihood of ``config`` over ``tracks``."""
+def _negative_log_likelihood(config: KalmanConfig, track) -> float:
+    """Gate-truncated innovation negative log-likelihood of ``config`` over one ``(t,
+    positions)`` track."""
     total = 0.0
-    for t, positions in tracks:
-        _, outputs = _run(config, t, positions)
-        for output in outputs:
-            if output.event in ("update", "outlier"):
-                # A gated-out sample costs what one on the gate would: robust to outliers.
-                excess = max(output.mahalanobis2 - config.gate_chi2, 0.0)
-                total -= output.log_likelihood + 0.5 * excess
+    _, outputs = _run(config, *track)
+    for output in outputs:
+        if output.event in ("update", "outlier"):
+            # A gated-out sample costs what one on the gate would: robust to outliers.
+            excess = max(output.mahalanobis2 - config.gate_chi2, 0.0)
+            total -= output.log_likelihood + 0.5 * excess
     return total
 
 
-def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], **settings
-                      ) -> KalmanConfig:
+def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], map_fn=map,
+                      **settings) -> KalmanConfig:
     """Fit the filter's two noise parameters to training tracks.
 
     1. ``measurement_sd``: per track, the robust third-difference estimate of
@@ -711,6 +712,10 @@ def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], **setting
     tracks : sequence of (t, positions)
         ``t`` shape (n_steps,) in s, ``positions`` shape (n_steps, 3) in m with NaN rows for
         missing samples; each track on its own clock.
+    map_fn : callable
+        How the tracks' likelihoods are computed at each step of the search: the builtin
+        ``map``, or a parallel map with its semantics (``concurrent.futures.Executor.map``);
+        the per-track values are added in track order either way, so the fit is the same.
     **settings
         The other :class:`KalmanConfig` fields (``gate_chi2``, ``max_rejections``, ...), used
         during the fit and in the result.
@@ -741,15 +746,15 @@ def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], **setting
     if measurement_sd == 0.0:
         raise DataError("cannot fit the Kalman filter: the positions show no measurement noise "
                         "(noise-free or coarsely quantised data)")
-    return _fit_accel_sd(tracks, measurement_sd, settings)
+    return _fit_accel_sd(tracks, measurement_sd, settings, map_fn)
 
 
-def _fit_accel_sd(tracks, measurement_sd: float, settings: dict) -> KalmanConfig:
+def _fit_accel_sd(tracks, measurement_sd: float, settings: dict, map_fn) -> KalmanConfig:
     """The likelihood-maximising ``accel_sd`` for a given ``measurement_sd`` (step 2 above)."""
 
     def objective(log10_accel_sd: float) -> float:
         config = KalmanConfig(10.0**log10_accel_sd, measurement_sd, **settings)
-        return _negative_log_likelihood(config, tracks)
+        return math.fsum(map_fn(partial(_negative_log_likelihood, config), tracks))
 
     best = minimize_scalar(objective, bounds=_LOG10_ACCEL_SD_BOUNDS, method="bounded",
                            options={"xatol": 0.02})

@@ -39,8 +39,11 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from sklearn.linear_model import LogisticRegression
@@ -50,7 +53,7 @@ from dynamics.errors import DataError
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
 from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions
-from dynamics.seds import seds_fit
+from dynamics.seds import SEDSParams, seds_fit, seds_initial_rows
 
 from .bundle import HandoverModel
 from .gate import GateConfig
@@ -78,6 +81,8 @@ INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 6
 COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
 #: The gain chosen is the smallest within this training RMSE (m) of the best.
 COUPLING_GAIN_TOLERANCE_M = 0.001
+#: The fields a SEDS fit hands back from a worker process.
+_SEDS_FIELDS = tuple(f.name for f in dataclasses.fields(SEDSParams) if f.init)
 
 
 @dataclass(frozen=True)
@@ -216,24 +221,56 @@ def _demonstrations(tracks: list[SmoothedTrack], onset_reference=None, moving_sp
     return X, V, attractor, reach
 
 
-def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None, onset_reference=None,
-            moving_speed=None):
+@dataclass(frozen=True, eq=False)
+class _DSFit:
+    """A SEDS fit under way: its K, attractor (m) and reach (m, or None) are known before the
+    fit ends; ``result()`` waits for it and returns ``(params, summary)``."""
+
+    n_components: int
+    attractor: np.ndarray
+    reach_m: float | None
+    result: Callable[[], tuple]
+
+
+def _fit_seds(X, V, n_components: int, rows, attractor, options: TrainingOptions):
+    """One SEDS fit from its drawn EM start (what a worker process runs): the parameters as
+    plain arrays, the fit's info and its duration (s)."""
+    start = time.perf_counter()
+    params, info = seds_fit(X, V, n_components, None, attractor=attractor,
+                            objective=options.objective,
+                            direction_weight=(options.direction_weight
+                                              if options.objective == "mse" else 0.0),
+                            reg=options.reg, init_rows=rows)
+    return ({name: getattr(params, name) for name in _SEDS_FIELDS}, info,
+            time.perf_counter() - start)
+
+
+def _start_ds_fit(tracks, options: TrainingOptions, rng, executor, n_components=None,
+                  onset_reference=None, moving_speed=None) -> _DSFit:
+    """Choose K (BIC, unless given) and draw the EM start of one DS model from ``rng``, then
+    hand the fit to ``executor``: every draw from ``rng`` happens here, in the order a
+    sequential training makes it, whatever order the fits then run in."""
     X, V, attractor, reach = _demonstrations(tracks, onset_reference, moving_speed)
     start = time.perf_counter()
     if n_components is None:
         n_components = options.n_components
+    bic_s = None
     if n_components is None:
         n_components, _, _, _ = select_n_components_bic(
-            np.hstack([X - attractor, V]), options.bic_candidates, rng)
-    params, info = seds_fit(X, V, n_components, rng, attractor=attractor,
-                            objective=options.objective,
-                            direction_weight=(options.direction_weight
-                                              if options.objective == "mse" else 0.0),
-                            reg=options.reg)
-    summary = {"K": params.n_components, "samples": int(X.shape[0]), "reach_m": reach,
-               "objective": info["objective"], "max_sym_eig": params.max_sym_eigenvalue,
-               "fit_s": time.perf_counter() - start}
-    return params, summary
+            np.hstack([X - attractor, V]), options.bic_candidates, rng, map_fn=executor.map)
+        bic_s = time.perf_counter() - start
+    rows = seds_initial_rows(X, V, n_components, rng, attractor=attractor)
+    future = executor.submit(_fit_seds, X, V, n_components, rows, attractor, options)
+
+    def result():
+        fields, info, fit_s = future.result()
+        params = SEDSParams(**fields)
+        return params, {"K": params.n_components, "samples": int(X.shape[0]),
+                        "reach_m": reach, "objective": info["objective"],
+                        "max_sym_eig": params.max_sym_eigenvalue, "bic_s": bic_s,
+                        "fit_s": fit_s}
+
+    return _DSFit(n_components, attractor, reach, result)
 
 
 def coupling_tracks(trials, leaders, followers: list[SmoothedTrack], moving_speed: float
@@ -279,28 +316,40 @@ def choose_coupling_gain(cds, tracks, gains=COUPLING_GAINS,
     return next(g for g, rmse in scores.items() if rmse <= best + tolerance_m), scores
 
 
-def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k: int,
-               place_k: int, options: TrainingOptions, rng, moving_speed: float,
-               onset_reference: np.ndarray, phase_reach_m: float):
-    """Held-out covariance inflations and evidence (see the module docstring): returns both
-    inflations, ``[(label, d (n,), phase (n,))]`` per held-out trial (clipped raw evidence of its
-    moving samples and their travelled part of ``phase_reach_m``, the handover reach the live
-    recognizer uses) and a summary."""
+def _start_calibration_fits(trials, smoothed: list[SmoothedTrack], handover_k: int,
+                            place_k: int, options: TrainingOptions, rng, executor,
+                            onset_reference: np.ndarray, moving_speed: float) -> list[tuple]:
+    """The subject-wise calibration folds and their leader DS refits, under way:
+    ``[(held-out trial indices, {"handover": _DSFit, "place": _DSFit})]`` (empty when there
+    are fewer than two subjects)."""
     subjects = np.array(sorted({tr.subject for tr in trials}))
     n_folds = min(options.calibration_folds, subjects.size)
     if n_folds < 2:
-        return 1.0, 1.0, [], {"folds": 0}
-    folds = np.array_split(rng.permutation(subjects), n_folds)
-    held_out = {"handover": [], "place": []}
-    for fold in folds:
+        return []
+    folds = []
+    for fold in np.array_split(rng.permutation(subjects), n_folds):
         train_idx = [i for i, tr in enumerate(trials) if tr.subject not in fold]
         test_idx = [i for i, tr in enumerate(trials) if tr.subject in fold]
-        models = {}
-        for label, k in (("handover", handover_k), ("place", place_k)):
-            tracks = [smoothed[i] for i in train_idx if trials[i].label == label]
-            params, fit = _fit_ds(tracks, options, rng, n_components=k,
-                                  onset_reference=onset_reference, moving_speed=moving_speed)
-            models[label] = (params, fit["reach_m"])
+        fits = {label: _start_ds_fit([smoothed[i] for i in train_idx
+                                      if trials[i].label == label], options, rng, executor,
+                                     n_components=k, onset_reference=onset_reference,
+                                     moving_speed=moving_speed)
+                for label, k in (("handover", handover_k), ("place", place_k))}
+        folds.append((test_idx, fits))
+    return folds
+
+
+def _calibrate(trials, filtered: list, folds: list[tuple], options: TrainingOptions,
+               moving_speed: float, onset_reference: np.ndarray, phase_reach_m: float):
+    """Held-out covariance inflations and evidence (see the module docstring) from the folds of
+    :func:`_start_calibration_fits`: returns both inflations, ``[(label, d (n,), phase (n,))]``
+    per held-out trial (clipped raw evidence of its moving samples and their travelled part of
+    ``phase_reach_m``, the handover reach the live recognizer uses) and a summary."""
+    if not folds:
+        return 1.0, 1.0, [], {"folds": 0}
+    held_out = {"handover": [], "place": []}
+    for test_idx, fits in folds:
+        models = {label: (fit.result()[0], fit.reach_m) for label, fit in fits.items()}
         for i in test_idx:
             track = filtered[i]
             origin = movement_origin(track.positions, track.velocities, moving_speed)
@@ -333,7 +382,7 @@ def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k
                 ok = np.isfinite(d)
                 phase = travelled_fraction(pos, origin, phase_reach_m)
                 evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok]))
-    return best["handover"], best["place"], evidence, {"folds": n_folds,
+    return best["handover"], best["place"], evidence, {"folds": len(folds),
                                                        "held_out_trials": len(trials)}
 
 
@@ -478,9 +527,26 @@ class _StageClock:
         self.progress(label)
 
 
+class InlineExecutor:
+    """Runs every task at once in the calling process: the default executor of
+    :func:`train_handover_model` (the ``submit`` and ``map`` of
+    :class:`concurrent.futures.Executor`, without processes)."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as error:
+            future.set_exception(error)
+        return future
+
+    def map(self, fn, *iterables, chunksize: int = 1):
+        return map(fn, *iterables)
+
+
 def train_handover_model(trials, rng: np.random.Generator,
                          options: TrainingOptions | None = None, provenance=None,
-                         progress=None) -> tuple[HandoverModel, dict]:
+                         progress=None, executor=None) -> tuple[HandoverModel, dict]:
     """Fit every part of the handover model; returns it and a training summary.
 
     Parameters
@@ -494,11 +560,18 @@ def train_handover_model(trials, rng: np.random.Generator,
         under ``training_summary``.
     progress : callable, optional
         Called with a short label after each stage (the command prints it).
+    executor : concurrent.futures.Executor, optional
+        Where the independent fits run (the Kalman fit's per-track likelihoods, the BIC
+        candidates, the SEDS models and the calibration folds' refits): by default one after
+        another here (:class:`InlineExecutor`); a process pool spreads them over the cores.
+        Every draw from ``rng`` is made here, in one fixed order, so the model is the same
+        whichever executor runs the fits.
 
     The summary holds the wall time of every stage (s) under ``stages_s``, in order, and the
     whole training's under ``total_s``.
     """
     options = options or TrainingOptions()
+    executor = executor or InlineExecutor()
     trials = list(trials)
     clock = _StageClock(progress)
     handover = [tr for tr in trials if tr.label == "handover"]
@@ -515,7 +588,9 @@ def train_handover_model(trials, rng: np.random.Generator,
     tracks += [(tr.t, tr.follower) for tr in with_follower]
     with clock.stage("Kalman noise model"):
         # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
-        kalman = fit_kalman_config(tracks[::3] if len(tracks) >= 30 else tracks)
+        kalman_tracks = tracks[::3] if len(tracks) >= 30 else tracks
+        kalman = fit_kalman_config(kalman_tracks, map_fn=partial(
+            executor.map, chunksize=max(1, len(kalman_tracks) // 8)))
     with clock.stage("filtering and RTS smoothing"):
         # One causal pass per leader track serves both the smoother and what is learned from
         # the causally filtered leader, as the live pipeline sees it.
@@ -529,17 +604,18 @@ def train_handover_model(trials, rng: np.random.Generator,
     onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
                                for s in smoothed], axis=0)
     summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
-    with clock.stage("leader-handover DS"):
-        leader_h, summary["models"]["leader_handover"] = _fit_ds(
-            [by_id[tr.trial_id] for tr in handover], options, rng,
-            onset_reference=onset_reference, moving_speed=moving_speed)
-    with clock.stage("leader-place DS"):
-        leader_p, summary["models"]["leader_place"] = _fit_ds(
-            [by_id[tr.trial_id] for tr in place], options, rng,
-            onset_reference=onset_reference, moving_speed=moving_speed)
-    with clock.stage("follower DS"):
-        follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
-    phase = LeaderPhase(leader_h.attractor)
+    # Every draw from rng, in the order of a sequential training: each DS model's K (BIC) and
+    # EM start, the coupling GMM's, the calibration folds and their refits' starts. The fits
+    # themselves run on the executor as soon as they are drawn.
+    with clock.stage("DS models: K by BIC"):
+        fits = {"leader_handover": _start_ds_fit(
+                    [by_id[tr.trial_id] for tr in handover], options, rng, executor,
+                    onset_reference=onset_reference, moving_speed=moving_speed),
+                "leader_place": _start_ds_fit(
+                    [by_id[tr.trial_id] for tr in place], options, rng, executor,
+                    onset_reference=onset_reference, moving_speed=moving_speed),
+                "follower": _start_ds_fit(follower_tracks, options, rng, executor)}
+    phase = LeaderPhase(fits["leader_handover"].attractor)
     # The coupling learns from the causally filtered leader, as it will see it live (the
     # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
     causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
@@ -554,7 +630,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     with clock.stage("coupling GMM"):
         if options.coupling_components is None:
             _, coupling_gmm, history, _ = select_n_components_bic(
-                data, range(2, 9), rng, reg_covar=1e-5)
+                data, range(2, 9), rng, reg_covar=1e-5, map_fn=executor.map)
         else:
             coupling_gmm, history = fit_gmm(data, options.coupling_components, rng,
                                             reg_covar=1e-5)
@@ -562,6 +638,16 @@ def train_handover_model(trials, rng: np.random.Generator,
         "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
         "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
+    with clock.stage("SEDS fits"):
+        folds = _start_calibration_fits(trials, smoothed, fits["leader_handover"].n_components,
+                                        fits["leader_place"].n_components, options, rng,
+                                        executor, onset_reference, moving_speed)
+        models = {name: fit.result() for name, fit in fits.items()}
+        for _, fold_fits in folds:
+            for fit in fold_fits.values():
+                fit.result()
+    (leader_h, leader_p, follower) = (models[name][0] for name in fits)
+    summary["models"] = {**{name: models[name][1] for name in fits}, **summary["models"]}
     cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2, 3]), follower, offset)
     with clock.stage("coupling gain"):
         gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
@@ -572,8 +658,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     handover_reach = summary["models"]["leader_handover"]["reach_m"]
     with clock.stage("calibration on held-out subjects"):
         inflate_h, inflate_p, evidence, calib = _calibrate(
-            trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options,
-            rng, moving_speed, onset_reference, handover_reach)
+            trials, filtered, folds, options, moving_speed, onset_reference, handover_reach)
         recognizer, tau, replays = _calibrated_recognizer(evidence, options, moving_speed,
                                                           handover_reach)
     gate = GateConfig(moving_speed=moving_speed,

@@ -7,11 +7,8 @@ bad model file, ...) and any ``OSError`` is reported as one line on stderr with 
 never a traceback. Output paths a command declares (:mod:`sim.commands.outputs`) are checked
 before it starts.
 
-Every command runs with the BLAS library (OpenBLAS) on one thread: the arrays here are small
-(a few thousand samples of 3-D wrists, 9 x 9 filter covariances, L-BFGS over ~150 SEDS
-parameters) and BLAS threads cost far more than they give. On the project's shared 2-core
-machine, 500 L-BFGS-B iterations on a 150-parameter quadratic take 4.0 s with two OpenBLAS
-threads and 0.022 s with one, and ``resonance train datasets/hhi`` took 217 s against 115 s.
+Every command runs in :func:`sim.runtime.numeric_runtime`: BLAS on one thread, freed memory
+kept in the process (each several times faster on the small arrays here; see there).
 """
 
 from __future__ import annotations
@@ -20,10 +17,9 @@ import argparse
 import importlib
 import sys
 
-from threadpoolctl import threadpool_limits
-
 from dynamics.errors import MotorResonanceError
 from sim.commands.outputs import prepare_outputs
+from sim.runtime import numeric_runtime
 
 __all__ = ["main", "build_parser"]
 
@@ -58,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         prepare_outputs(args)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with numeric_runtime():
             return int(args.run(args) or 0)
     except MotorResonanceError as error:
         print(f"resonance {args.command}: error: {error}", file=sys.stderr)

@@ -5,7 +5,8 @@ import os
 import numpy as np
 import pytest
 from hypothesis import settings
-from threadpoolctl import threadpool_limits
+
+from sim.runtime import numeric_runtime
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
@@ -19,7 +20,7 @@ def rng():
 
 
 @pytest.fixture(scope="session", autouse=True)
-def one_blas_thread():
-    """BLAS on one thread, as the ``resonance`` command runs it (see :mod:`sim.cli`)."""
-    with threadpool_limits(limits=1, user_api="blas"):
+def resonance_runtime():
+    """The numerics set up as the ``resonance`` command runs them (:mod:`sim.runtime`)."""
+    with numeric_runtime():
         yield

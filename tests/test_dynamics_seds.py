@@ -117,7 +117,8 @@ def test_objective_gradient_matches_finite_differences(rng, objective, n_dims):
     V = -X + 0.3 * rng.normal(size=X.shape)
     V[5] = 0.0
     layout = seds_module._Layout(3, n_dims, objective == "likelihood")
-    theta = seds_module._initial_theta(layout, X, V, 3, rng, 0.01, 1e-4, 1e-6)
+    rows = rng.choice(X.shape[0], 3, replace=False)
+    theta = seds_module._initial_theta(layout, X, V, 3, rows, 0.01, 1e-4, 1e-6)
     theta = theta + 0.1 * rng.normal(size=layout.size)
     args = (layout, X, V, objective, 0.01, 1e-4, 2.0, 0.5 if objective == "mse" else 0.0)
     value, grad = seds_module._objective(theta, *args)

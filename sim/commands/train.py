@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -18,6 +19,9 @@ def register(subparsers) -> None:
                         help="subjects left out of training (for a held-out evaluation)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
+    parser.add_argument("--workers", type=_workers, default=None, metavar="N",
+                        help="processes the fits run in (default: one per core; 1: this "
+                             "process only); the model is the same for any N")
     parser.set_defaults(run=run_train, outputs={"out": FILE})
 
     export = subparsers.add_parser(
@@ -25,6 +29,13 @@ def register(subparsers) -> None:
     export.add_argument("model", type=Path, metavar="MODEL")
     export.add_argument("-o", "--out", type=Path, required=True, metavar="DIR")
     export.set_defaults(run=run_export, outputs={"out": DIR})
+
+
+def _workers(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def print_summary(summary: dict) -> None:
@@ -64,6 +75,7 @@ def run_train(args) -> int:
 
     from intent.bundle import save_handover_model
     from intent.training import TrainingOptions, train_handover_model
+    from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
     from sim.version import package_version
 
@@ -73,10 +85,12 @@ def run_train(args) -> int:
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "holdout_subjects": list(args.holdout), "trials": len(dataset),
                   "seed": args.seed, "version": package_version()}
-    model, summary = train_handover_model(
-        dataset.trials, np.random.default_rng(args.seed),
-        TrainingOptions(n_components=args.components), provenance,
-        progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
+    with worker_pool(args.workers or available_cores()) as pool:
+        model, summary = train_handover_model(
+            dataset.trials, np.random.default_rng(args.seed),
+            TrainingOptions(n_components=args.components), provenance,
+            progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
+            executor=pool)
     path = save_handover_model(args.out, model)
     print_summary(summary)
     print(f"wrote {path}")
