@@ -22,6 +22,10 @@ import ctypes
 import ctypes.util
 from contextlib import contextmanager
 
+# threadpoolctl limits the BLAS libraries loaded when it is called: numpy's and scipy's (each
+# ships its own OpenBLAS) are loaded here first, so that a fresh worker process is covered too.
+import numpy  # noqa: F401
+import scipy.linalg  # noqa: F401
 from threadpoolctl import threadpool_limits
 
 __all__ = ["numeric_runtime", "configure_worker", "keep_freed_memory"]

@@ -79,6 +79,27 @@ def test_bic_selects_the_true_number_of_components(rng):
     assert bics[3] == pytest.approx(gmm_bic(params, X))
 
 
+def test_bic_draws_every_start_first_as_fitting_one_after_another_would(rng):
+    X = np.vstack([rng.normal(-3.0, 1.0, (150, 2)), rng.normal(3.0, 1.0, (150, 2))])
+    # The reference: each candidate fitted in turn from one generator, which its k-means++
+    # seeding advances.
+    reference = np.random.default_rng(5)
+    expected = {k: gmm_bic(fit_gmm(X, k, reference, n_init=2)[0], X) for k in (1, 2, 3, 4)}
+    after_reference = reference.random()
+
+    def backwards(fn, items):
+        # A parallel map may run the fits in any order; only the results' order counts.
+        items = list(items)
+        return reversed([fn(item) for item in reversed(items)])
+
+    generator = np.random.default_rng(5)
+    best_k, _, _, bics = select_n_components_bic(X, (1, 2, 3, 4), generator, n_init=2,
+                                                 map_fn=backwards)
+    assert bics == pytest.approx(expected, rel=1e-12) and best_k == 2
+    # ... and leaves the generator where the sequential fits left it.
+    assert generator.random() == after_reference
+
+
 def test_kmeans_plusplus_picks_data_points(rng):
     X = rng.normal(size=(100, 3))
     centers = kmeans_plusplus(X, 5, rng)

@@ -13,6 +13,7 @@ from dynamics.seds import (
     SEDSParams,
     preprocess_demonstrations,
     seds_fit,
+    seds_initial_rows,
     seds_velocity,
     seds_velocity_one,
     stable_matrix,
@@ -139,3 +140,17 @@ def test_preprocessing_drops_still_samples_and_shifts_to_the_mean_end():
     np.testing.assert_allclose(data.Xdot[:4], [[2, 0], [2, 0], [2, 0], [0, 0]])
     with pytest.raises(ValueError, match=r"times\[0\]: timestamps must be strictly increasing"):
         preprocess_demonstrations([demo_a], [np.zeros(6)])
+
+
+def test_a_fit_from_drawn_rows_is_the_fit_from_the_generator(rng):
+    X = rng.normal(0.0, 1.0, (120, 2))
+    V = -X @ np.array([[1.0, 0.5], [-0.5, 1.0]]).T + 0.05 * rng.normal(size=X.shape)
+    direct, _ = seds_fit(X, V, 3, np.random.default_rng(3), objective="likelihood",
+                         max_iter=40)
+    generator = np.random.default_rng(3)
+    rows = seds_initial_rows(X, V, 3, generator)
+    drawn, _ = seds_fit(X, V, 3, None, objective="likelihood", max_iter=40, init_rows=rows)
+    for name in ("priors", "means", "covariances", "A", "velocity_covariances"):
+        np.testing.assert_array_equal(getattr(drawn, name), getattr(direct, name))
+    with pytest.raises(ValueError, match="init_rows must be 3 row indices"):
+        seds_fit(X, V, 3, None, init_rows=[0, 1, 500])
