@@ -24,6 +24,7 @@ from intent.recognizer import (
 )
 from intent.training import TrainingOptions, motion_span, train_handover_model
 from sim.commands.demo import SHIPPED_DATASET
+from sim.commands.workers import available_cores, worker_pool
 from sim.data.recordings import read_dataset, split_by_subject
 
 TEST_SUBJECTS = ["dyad07", "dyad08"]
@@ -37,9 +38,11 @@ def dataset():
 
 @pytest.fixture(scope="module")
 def trained_model(dataset):
-    """The default training on the shipped training split (test dyads held out): ~1-2 min."""
+    """The default training on the shipped training split (test dyads held out), on every
+    core as ``resonance train`` runs it: ~30 s."""
     train, _ = split_by_subject(dataset, TEST_SUBJECTS)
-    model, _ = train_handover_model(train.trials, np.random.default_rng(0))
+    with worker_pool(available_cores()) as pool:
+        model, _ = train_handover_model(train.trials, np.random.default_rng(0), executor=pool)
     return model
 
 
@@ -183,6 +186,56 @@ def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, da
     inside = (np.abs(inc) > 0) & (llr > config.lower) & (llr < config.upper)
     assert inside.sum() > 10
     np.testing.assert_allclose(inc[inside], expected[inside], rtol=1e-9)
+
+
+#: The default training on the shipped training split, as the version before training was made
+#: fast (commit 5b8579f) summed it up. The tolerances are about three times the old version's own
+#: spread when every recorded position is scaled by 1 + 2^-52 (one ulp; docs/intent.md): the
+#: SEDS fits stop at their iteration limit, so their objectives carry that much numerical noise.
+PINNED_SUMMARY = {
+    "K": {"leader_handover": 6, "leader_place": 6, "follower": 6, "coupling": 8},
+    "samples": {"leader_handover": 3923, "leader_place": 4086, "follower": 3250,
+                "coupling": 3326},
+    "objective": {"leader_handover": 0.02515934968067417, "leader_place": 0.1904725136820997,
+                  "follower": -0.5183201619177177},
+    "reach_m": {"leader_handover": 0.38607311665845856, "leader_place": 0.24769607591241996},
+    "coupling_log_likelihood": 26103.371566609312,
+    "offset_m": [9.16695343784314e-05, 0.12642095864491154, -0.0018689699216491286],
+    "alpha": 3.0,
+    "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
+    "tau": 16.19085416438338, "evidence_scale": 0.08734644559297434,
+    "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
+    "phase_gains": [0.0, 0.2154013468794374, 0.5072041537325356, 1.0, 0.9280408951846597],
+    "phase_offsets": [0.0, -0.37145327514435733, -0.8083329587634476, -0.15702497607251217,
+                      -1.319006545428232],
+}
+
+
+def test_training_summary_is_pinned(trained_model):
+    summary, pinned = trained_model.provenance["training_summary"], PINNED_SUMMARY
+    models = summary["models"]
+    assert {name: m["K"] for name, m in models.items()} == pinned["K"]
+    assert {name: m["samples"] for name, m in models.items()} == pinned["samples"]
+    for name, value in pinned["objective"].items():
+        assert models[name]["objective"] == pytest.approx(value, rel=3e-2), name
+    for name, value in pinned["reach_m"].items():
+        assert models[name]["reach_m"] == pytest.approx(value, rel=1e-12), name
+    coupling = models["coupling"]
+    assert coupling["log_likelihood"] == pytest.approx(pinned["coupling_log_likelihood"],
+                                                       rel=1e-9)
+    np.testing.assert_allclose(coupling["offset_m"], pinned["offset_m"], atol=1e-12)
+    assert coupling["alpha"] == pinned["alpha"]
+    assert summary["kalman"]["accel_sd"] == pytest.approx(pinned["accel_sd"], rel=1e-9)
+    assert summary["kalman"]["measurement_sd"] == pytest.approx(pinned["measurement_sd"],
+                                                                rel=1e-12)
+    calibration = summary["calibration"]
+    assert calibration["tau"] == pytest.approx(pinned["tau"], rel=3e-2)
+    assert calibration["evidence_scale"] == pytest.approx(pinned["evidence_scale"], rel=3e-2)
+    assert (calibration["handover_covariance_inflation"],
+            calibration["place_covariance_inflation"]) == pinned["inflation"]
+    assert calibration["moving_speed"] == pytest.approx(pinned["moving_speed"], rel=1e-12)
+    np.testing.assert_allclose(calibration["phase_gains"], pinned["phase_gains"], atol=0.05)
+    np.testing.assert_allclose(calibration["phase_offsets"], pinned["phase_offsets"], atol=0.06)
 
 
 def test_gate_never_engages_on_held_out_placements(trained_model, dataset):
