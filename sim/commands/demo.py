@@ -30,7 +30,7 @@ def register(subparsers) -> None:
                         help="output folder (default out/demo)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
     parser.add_argument("--skip-handover", action="store_true",
-                        help="only the LASA part (the handover model takes about 2 minutes)")
+                        help="only the LASA part (the handover model takes about 30 s)")
     parser.set_defaults(run=run, outputs={"out": DIR})
 
 
@@ -92,6 +92,7 @@ def _handover_stack(args, dataset) -> None:
     from intent.training import train_handover_model
     from sim.commands.evaluate import print_summary as print_evaluation
     from sim.commands.train import print_summary as print_training
+    from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, split_by_subject
     from sim.plots.model import plot_model
     from sim.replay.evaluation import evaluate_trial, summarise_evaluation
@@ -103,9 +104,11 @@ def _handover_stack(args, dataset) -> None:
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
                   "version": package_version()}
-    model, summary = train_handover_model(
-        train.trials, np.random.default_rng(args.seed), provenance=provenance,
-        progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
+    with worker_pool(available_cores()) as pool:
+        model, summary = train_handover_model(
+            train.trials, np.random.default_rng(args.seed), provenance=provenance,
+            progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
+            executor=pool)
     print_training(summary)
     print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
     results = [evaluate_trial(model, trial) for trial in test.trials]
