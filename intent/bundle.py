@@ -1,12 +1,15 @@
 """The trained handover model: everything the follower needs, in one validated file.
 
 A :class:`HandoverModel` holds the Kalman filter's noise model, the two leader DS (handover and
-place) with their calibrated likelihood readouts, the meeting coupling (:mod:`dynamics.meeting`:
-coupling GMM over ``[Psi, lambda, mu]`` with ``Psi = [progress, speed]`` of the leader's
-reach, read out by GMR, and the follower DS), the recognizer and gate settings, the command
-limit and the provenance. It is saved as one model file of kind
-``handover-model`` (see :mod:`dynamics.modelfile`), and exported to the text layout of EPFL's
-C++ ``coupled-dynamical-systems`` package by :func:`cds_text_files`.
+place) with their calibrated likelihood readouts, one of the two couplings of
+:mod:`dynamics.couplings` with the follower DS (the meeting coupling, :mod:`dynamics.meeting`:
+coupling GMM over ``[Psi, lambda, mu]`` with ``Psi = [progress, speed]`` of the leader's reach;
+or the paper's, :class:`dynamics.cds.CoupledDS`: coupling GMM over ``[Psi, x_F]`` with ``Psi =
+[proximity, height]`` of the leader's hand relative to the handover point), the recognizer and
+gate settings, the command limit and the provenance. It is saved as one model file of kind
+``handover-model`` (see :mod:`dynamics.modelfile`) whose ``coupling`` table names the coupling
+(``kind``: ``meeting`` or ``paper``), and exported to the text layout of EPFL's C++
+``coupled-dynamical-systems`` package by :func:`cds_text_files`.
 """
 
 from __future__ import annotations
@@ -19,11 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from dynamics._checks import finite_number
+from dynamics.cds import CoupledDS, ProximityHeight
+from dynamics.couplings import COUPLING_KINDS, coupling_kind
 from dynamics.errors import ModelFileError
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner
 from dynamics.meeting import LeaderPhase, MeetingDS
 from dynamics.modelfile import (
+    coupling_function_from_json,
+    coupling_function_to_json,
     gmm_from_arrays,
     gmm_to_arrays,
     read_model,
@@ -44,6 +51,9 @@ KIND = "handover-model"
 MAX_COMMAND_SPEED_M_S = 2.0
 #: Recognizer settings a bundle must carry (older bundles had one evidence offset instead).
 _CALIBRATION_KEYS = ("phase_reach_m", "phase_edges", "phase_gains", "phase_offsets")
+#: Dimensions of each coupling's joint GMM: ``[progress, speed, lambda, mu]`` and
+#: ``[proximity, height, x_F (3)]``.
+_COUPLING_DIMS = {"meeting": 4, "paper": 5}
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,11 +66,13 @@ class HandoverModel:
     leader_handover, leader_place : LeaderModel
         Leader DS of each action (m and m/s) with their likelihood readouts, both in the onset
         frame of the same ``onset_reference`` (or both in the world frame).
-    cds : MeetingDS
-        The meeting coupling about the handover point, with the follower DS.
+    cds : MeetingDS or CoupledDS
+        The coupling with the follower DS: the meeting coupling about the handover point, or
+        the paper's, whose master is the leader-handover DS and whose coupling function is
+        :class:`dynamics.cds.ProximityHeight` about the handover point.
     coupling_gmm : GMMParams
-        The joint coupling GMM over ``[progress, speed, lambda, mu]`` that ``cds.coupling``
-        conditions.
+        The joint coupling GMM that ``cds.coupling`` conditions: over ``[progress, speed,
+        lambda, mu]`` (meeting) or ``[proximity, height, x_F, y_F, z_F]`` (paper).
     recognizer : RecognizerConfig
     gate : GateConfig
     max_command_speed : float
@@ -80,6 +92,21 @@ class HandoverModel:
     provenance: types.MappingProxyType = field(default_factory=dict)
 
     def __post_init__(self):
+        kind = coupling_kind(self.cds)
+        if self.coupling_gmm.n_dims != _COUPLING_DIMS[kind]:
+            raise ValueError(f"the {kind} coupling's GMM must be {_COUPLING_DIMS[kind]}-D, got "
+                             f"{self.coupling_gmm.n_dims}-D")
+        if kind == "paper":
+            if not isinstance(self.cds.psi, ProximityHeight):
+                raise ValueError("the paper's coupling reads Psi = [proximity, height] "
+                                 "(ProximityHeight)")
+            master, leader = self.cds.master, self.leader_handover.ds
+            if not (np.array_equal(self.cds.psi.center, leader.attractor) and all(
+                    np.array_equal(getattr(master, name), getattr(leader, name))
+                    for name in ("priors", "means", "covariances", "A", "velocity_covariances",
+                                 "attractor"))):
+                raise ValueError("the paper's coupling must couple to the leader-handover DS, "
+                                 "about its attractor (the handover point)")
         for name in ("leader_handover", "leader_place"):
             n_dims = getattr(self, name).ds.n_dims
             if n_dims != 3:
@@ -97,6 +124,11 @@ class HandoverModel:
                              f"m) must be the handover model's ({reach} m)")
         object.__setattr__(self, "provenance", types.MappingProxyType(
             json.loads(json.dumps(dict(self.provenance)))))
+
+    @property
+    def coupling_kind(self) -> str:
+        """``"meeting"`` or ``"paper"`` (:mod:`dynamics.couplings`)."""
+        return coupling_kind(self.cds)
 
     @property
     def handover_point(self) -> np.ndarray:
@@ -132,11 +164,7 @@ def save_handover_model(path, model: HandoverModel) -> Path:
                        "onset_reference": _optional_list(model.leader_handover.onset_reference),
                        "handover_reach_m": model.leader_handover.reach_m,
                        "place_reach_m": model.leader_place.reach_m},
-        "coupling": {"kind": "meeting", "handover_point": model.cds.phase.center.tolist(),
-                     "offset": model.cds.offset.tolist(),
-                     "in_idx": model.cds.coupling.in_idx.tolist(),
-                     "out_idx": model.cds.coupling.out_idx.tolist(),
-                     "alpha": model.cds.alpha, "beta": model.cds.beta},
+        "coupling": _coupling_table(model.cds),
         "max_command_speed": model.max_command_speed,
         "frames": {"world": "the dataset's capture frame: z up, +y from leader toward follower",
                    "ds": "each DS works on x - x* of its own attractor",
@@ -145,6 +173,28 @@ def save_handover_model(path, model: HandoverModel) -> Path:
         "provenance": dict(model.provenance),
     }
     return write_model(path, KIND, arrays, meta)
+
+
+def _coupling_table(cds) -> dict:
+    """The header's ``coupling`` table: which coupling, and what it needs besides its GMM."""
+    table = {"kind": coupling_kind(cds), "in_idx": cds.coupling.in_idx.tolist(),
+             "out_idx": cds.coupling.out_idx.tolist(), "alpha": cds.alpha, "beta": cds.beta}
+    if table["kind"] == "meeting":
+        return {**table, "handover_point": cds.phase.center.tolist(),
+                "offset": cds.offset.tolist()}
+    return {**table, "coupling_function": coupling_function_to_json(cds.psi)}
+
+
+def _coupling(coupling: dict, coupling_gmm: GMMParams, leader_handover, follower, path):
+    """The coupling of a bundle from its header table (values go to the records as read, which
+    validate them)."""
+    conditioner = gmr_conditioner(coupling_gmm, coupling["in_idx"], coupling["out_idx"])
+    if coupling["kind"] == "meeting":
+        return MeetingDS(LeaderPhase(coupling["handover_point"]), conditioner, follower,
+                         coupling["offset"], coupling["alpha"], coupling["beta"])
+    psi = coupling_function_from_json(coupling["coupling_function"], path)
+    return CoupledDS(leader_handover, conditioner, follower, psi, coupling["alpha"],
+                     coupling["beta"])
 
 
 def _table(header: dict, name: str, path) -> dict:
@@ -164,8 +214,10 @@ def load_handover_model(path) -> HandoverModel:
     coupling = _table(header, "coupling", path)
     likelihood = _table(header, "likelihood", path)
     recognizer = _table(header, "recognizer", path)
+    kind = coupling.get("kind")
     out_idx = coupling.get("out_idx")
-    if (coupling.get("kind") != "meeting" or not isinstance(out_idx, list) or len(out_idx) != 2
+    if (kind not in COUPLING_KINDS or not isinstance(out_idx, list)
+            or len(out_idx) != _COUPLING_DIMS[kind] - 2
             or not set(_CALIBRATION_KEYS) <= set(recognizer)):
         raise ModelFileError(path, "its coupling or its evidence calibration is from an earlier "
                                    "motor-resonance: retrain it with resonance train")
@@ -175,9 +227,7 @@ def load_handover_model(path) -> HandoverModel:
         reference = likelihood.get("onset_reference")
         handover = LeaderModel(leader_h, likelihood["handover_covariance_inflation"],
                                reference, likelihood.get("handover_reach_m", np.nan))
-        cds = MeetingDS(LeaderPhase(coupling["handover_point"]),
-                        gmr_conditioner(coupling_gmm, coupling["in_idx"], coupling["out_idx"]),
-                        follower, coupling["offset"], coupling["alpha"], coupling["beta"])
+        cds = _coupling(coupling, coupling_gmm, leader_h, follower, path)
         return HandoverModel(
             kalman=KalmanConfig(**_table(header, "kalman", path)),
             leader_handover=handover,

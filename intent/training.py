@@ -15,13 +15,20 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    leader's hand first moves faster than the moving speed, as the live gate sees it) and the
    follower SEDS model (each demonstration translated to end on its attractor, as the
    SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
-6. the meeting coupling (:mod:`dynamics.meeting`): the grip offset ``delta`` (mean follower
-   minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach,
-   the follower's fraction ``lambda`` of the way to the leader's hand and its rise ``mu``
-   above that line, over the whole of each handover trial (the leader causally filtered, as
-   the live coupling sees it; the follower smoothed), K by BIC, and the speed gain ``alpha``:
-   the smallest of ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE
-   of the coupled rollout against the recorded follower on the training handovers;
+6. the coupling (:mod:`dynamics.couplings`), over the whole of each handover trial (the leader
+   causally filtered, as the live coupling sees it; the follower smoothed; every third
+   sample), its GMM's K by BIC among ``COUPLING_CANDIDATES``:
+
+   - ``meeting`` (the default): the grip offset ``delta`` (mean follower minus leader end
+     point), the coupling GMM over ``[progress, speed]`` of the leader's reach, the follower's
+     fraction ``lambda`` of the way to the leader's hand and its rise ``mu`` above that line
+     (:mod:`dynamics.meeting`), and the speed gain ``alpha``: the smallest of
+     ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE of the coupled
+     rollout against the recorded follower on the training handovers;
+   - ``paper``: the paper's coupling GMM over ``[proximity, height]`` of the leader's hand
+     relative to the handover point and the follower's hand ``x_F`` (world frame), read out
+     as ``E[x_F | Psi]``, with the paper's ``alpha = beta = 1`` (or ``alpha`` chosen as the
+     meeting coupling's with ``fit_gain``);
 7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
    each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
    tracks through the causal filter, as the live recognizer will see them. The covariance
@@ -48,7 +55,8 @@ from functools import partial
 import numpy as np
 from sklearn.linear_model import LogisticRegression
 
-from dynamics.couplings import coupled_gain_rollouts
+from dynamics.cds import CoupledDS, ProximityHeight
+from dynamics.couplings import COUPLING_KINDS, coupled_gain_rollouts
 from dynamics.errors import DataError
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
@@ -71,7 +79,8 @@ from .recognizer import (
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "held_out_sprt", "choose_evidence_scale", "choose_coupling_gain",
-           "coupling_tracks", "coupling_rows", "true_runs", "train_handover_model"]
+           "coupling_tracks", "coupling_rows", "paper_coupling_rows", "true_runs",
+    "train_handover_model", "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -81,6 +90,10 @@ INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 6
 COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
 #: The gain chosen is the smallest within this training RMSE (m) of the best.
 COUPLING_GAIN_TOLERANCE_M = 0.001
+#: Candidate K of either coupling's GMM (BIC), and its EM covariance floor (units of the data
+#: squared: progress, m/s, lambda and mu for the meeting coupling, m for the paper's).
+COUPLING_CANDIDATES = tuple(range(2, 9))
+COUPLING_REG_COVAR = 1e-5
 #: The fields a SEDS fit hands back from a worker process.
 _SEDS_FIELDS = tuple(f.name for f in dataclasses.fields(SEDSParams) if f.init)
 
@@ -93,8 +106,14 @@ class TrainingOptions:
     ----------
     n_components : int or None
         K of every SEDS model (None: BIC over ``bic_candidates``).
+    coupling : {"meeting", "paper"}
+        Which coupling (:mod:`dynamics.couplings`).
     coupling_components : int or None
         K of the coupling GMM (None: BIC).
+    fit_gain : bool or None
+        Choose the coupling's speed gain ``alpha`` on the training handovers (None: the
+        coupling's default, True for the meeting coupling, False for the paper's, which keeps
+        the paper's ``alpha = 1``).
     bic_candidates : tuple of int
     objective : {"mse", "likelihood"}
     direction_weight, reg : float
@@ -119,7 +138,9 @@ class TrainingOptions:
     """
 
     n_components: int | None = None
+    coupling: str = "meeting"
     coupling_components: int | None = None
+    fit_gain: bool | None = None
     bic_candidates: tuple = (2, 3, 4, 5, 6)
     objective: str = "likelihood"
     direction_weight: float = 0.5
@@ -295,6 +316,14 @@ def coupling_rows(track, phase: LeaderPhase, offset) -> np.ndarray:
     _, positions, velocities, origin, follower = track
     fractions = meeting_fractions(positions, follower, follower[0], offset)
     return np.column_stack([phase(positions, velocities, origin), fractions])
+
+
+def paper_coupling_rows(track, psi: ProximityHeight) -> np.ndarray:
+    """Rows ``[proximity, height, x_F, y_F, z_F]`` ``(n, 5)`` (m) of one
+    :func:`coupling_tracks` track: the paper's coupling's training data, ``Psi`` of the
+    leader's hand about the handover point and the follower's hand in the world."""
+    _, positions, _, _, follower = track
+    return np.column_stack([psi(positions), follower])
 
 
 def choose_coupling_gain(cds, tracks, gains=COUPLING_GAINS,
@@ -571,6 +600,8 @@ def train_handover_model(trials, rng: np.random.Generator,
     whole training's under ``total_s``.
     """
     options = options or TrainingOptions()
+    if options.coupling not in COUPLING_KINDS:
+        raise ValueError(f"coupling must be one of {COUPLING_KINDS}, got {options.coupling!r}")
     executor = executor or InlineExecutor()
     trials = list(trials)
     clock = _StageClock(progress)
@@ -615,29 +646,40 @@ def train_handover_model(trials, rng: np.random.Generator,
                     [by_id[tr.trial_id] for tr in place], options, rng, executor,
                     onset_reference=onset_reference, moving_speed=moving_speed),
                 "follower": _start_ds_fit(follower_tracks, options, rng, executor)}
-    phase = LeaderPhase(fits["leader_handover"].attractor)
+    handover_point = fits["leader_handover"].attractor
     # The coupling learns from the causally filtered leader, as it will see it live (the
     # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
     causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
     handover_tracks = coupling_tracks(with_follower,
                                       [causal[tr.trial_id] for tr in with_follower],
                                       follower_tracks, moving_speed)
-    leaders = [by_id[tr.trial_id] for tr in with_follower]
-    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
-                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
-    data = np.vstack([coupling_rows(track, phase, offset)[::3] for track in handover_tracks])
+    if options.coupling == "meeting":
+        leaders = [by_id[tr.trial_id] for tr in with_follower]
+        offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
+                          for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
+        phase = LeaderPhase(handover_point)
+        rows = [coupling_rows(track, phase, offset) for track in handover_tracks]
+        outputs, coupling_info = [2, 3], {"offset_m": offset.tolist()}
+    else:
+        psi = ProximityHeight(handover_point)
+        rows = [paper_coupling_rows(track, psi) for track in handover_tracks]
+        outputs, coupling_info = [2, 3, 4], {}
+    # Both couplings' data have the same rows, so their GMMs draw alike from rng and both models
+    # get the same calibration, hence the same recognizer.
+    data = np.vstack([track_rows[::3] for track_rows in rows])
     cstart = time.perf_counter()
     with clock.stage("coupling GMM"):
         if options.coupling_components is None:
             _, coupling_gmm, history, _ = select_n_components_bic(
-                data, range(2, 9), rng, reg_covar=1e-5, map_fn=executor.map)
+                data, COUPLING_CANDIDATES, rng, reg_covar=COUPLING_REG_COVAR,
+                map_fn=executor.map)
         else:
             coupling_gmm, history = fit_gmm(data, options.coupling_components, rng,
-                                            reg_covar=1e-5)
+                                            reg_covar=COUPLING_REG_COVAR)
     summary["models"]["coupling"] = {
-        "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
+        "kind": options.coupling, "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
-        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
+        "fit_s": time.perf_counter() - cstart, **coupling_info}
     with clock.stage("SEDS fits"):
         folds = _start_calibration_fits(trials, smoothed, fits["leader_handover"].n_components,
                                         fits["leader_place"].n_components, options, rng,
@@ -648,13 +690,17 @@ def train_handover_model(trials, rng: np.random.Generator,
                 fit.result()
     (leader_h, leader_p, follower) = (models[name][0] for name in fits)
     summary["models"] = {**{name: models[name][1] for name in fits}, **summary["models"]}
-    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2, 3]), follower, offset)
+    conditioner = gmr_conditioner(coupling_gmm, [0, 1], outputs)
+    cds = (MeetingDS(phase, conditioner, follower, offset) if options.coupling == "meeting"
+           else CoupledDS(leader_h, conditioner, follower, psi))
+    fit_gain = options.coupling == "meeting" if options.fit_gain is None else options.fit_gain
     with clock.stage("coupling gain"):
-        gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
+        gain, gain_scores = choose_coupling_gain(cds, handover_tracks,
+                                                 COUPLING_GAINS if fit_gain else (cds.alpha,))
     cds = dataclasses.replace(cds, alpha=gain)
-    summary["models"]["coupling"]["alpha"] = gain
-    summary["models"]["coupling"]["training_rmse_by_alpha"] = {
-        f"{g:g}": rmse for g, rmse in gain_scores.items()}
+    summary["models"]["coupling"].update(
+        alpha=gain, beta=cds.beta, fit_gain=fit_gain,
+        training_rmse_by_alpha={f"{g:g}": rmse for g, rmse in gain_scores.items()})
     handover_reach = summary["models"]["leader_handover"]["reach_m"]
     with clock.stage("calibration on held-out subjects"):
         inflate_h, inflate_p, evidence, calib = _calibrate(

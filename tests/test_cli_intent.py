@@ -51,7 +51,13 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
         assert {"trial_id", "label", "decision", "decision_time", "coupling_rmse_m"} <= set(record)
         assert record["decision"] in ("undecided", "handover", "place")
         assert (record["coupling_rmse_m"] is None) == (record["label"] == "place")
+        final = record["final_distance_to_leader_m"]
+        assert (final is None) == (record["label"] == "place")
+        if final is not None:
+            # The generated follower ends near the leader's hand, as the recorded one does.
+            assert 0.0 < final < 0.5 and 0.0 < record["recorded_final_distance_to_leader_m"] < 0.5
     summary = result["summary"]
+    assert summary["final_distance_to_leader_m"]["median"] > 0.0
     assert set(summary["accuracy_by_fraction"]) == {"ours", "nearest_end_point"}
     assert 0.0 <= summary["accuracy"] <= 1.0
     assert summary["by_subject"]["dyad03"]["accuracy"] == summary["accuracy"]

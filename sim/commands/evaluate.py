@@ -38,6 +38,10 @@ def print_summary(s: dict) -> None:
         print(f"coupling RMSE median {s['coupling_rmse_m']['median']:.3f} m (gated), "
               f"{s['coupling_only_rmse_m']['median']:.3f} m (coupling engaged throughout); "
               f"arrival-time difference median {s['arrival_time_difference_s']['median']:+.2f} s")
+    if s["final_distance_to_leader_m"]:
+        print(f"final distance to the leader's hand median "
+              f"{s['final_distance_to_leader_m']['median']:.3f} m (the recorded follower's: "
+              f"{s['recorded_final_distance_to_leader_m']['median']:.3f} m)")
     if len(s["by_subject"]) > 1:
         print(f"\n{'subject':<22}{'trials':>7}{'correct':>9}{'false handover':>16}"
               f"{'missed handover':>17}")
@@ -75,12 +79,13 @@ def run(args) -> int:
     summary = summarise_evaluation(results)
     width = max(16, *(len(trial.trial_id) + 2 for trial in dataset.trials))
     print(f"{'trial':<{width}}{'label':<10}{'decision':<11}{'t (s)':>9}{'fraction':>9}"
-          f"{'RMSE m':>8}{'coupling-only':>14}{'arrival s':>10}")
+          f"{'RMSE m':>8}{'coupling-only':>14}{'arrival s':>10}{'final m':>9}")
     for r in (result.json for result in results):
         print(f"{r['trial_id']:<{width}}{r['label']:<10}{r['decision']:<11}"
               f"{_fmt(r['decision_time'], '.3f'):>9}{_fmt(r['decision_fraction']):>9}"
               f"{_fmt(r['coupling_rmse_m'], '.3f'):>8}{_fmt(r['coupling_only_rmse_m'], '.3f'):>14}"
-              f"{_fmt(r['arrival_time_difference_s']):>10}")
+              f"{_fmt(r['arrival_time_difference_s']):>10}"
+              f"{_fmt(r['final_distance_to_leader_m'], '.3f'):>9}")
     print_summary(summary)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

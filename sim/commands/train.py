@@ -19,6 +19,13 @@ def register(subparsers) -> None:
                         help="subjects left out of training (for a held-out evaluation)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
+    parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
+                        help="the follower's coupling: the meeting coupling (default, the more "
+                             "accurate) or the paper's (Psi = proximity and height of the "
+                             "leader's hand about the handover point, alpha = beta = 1)")
+    parser.add_argument("--fit-gain", action=argparse.BooleanOptionalAction, default=None,
+                        help="choose the coupling's speed gain alpha on the training handovers "
+                             "(default: yes for the meeting coupling, no for the paper's)")
     parser.add_argument("--workers", type=_workers, default=None, metavar="N",
                         help="processes the fits run in (default: one per core; 1: this "
                              "process only); the model is the same for any N")
@@ -61,8 +68,15 @@ def print_summary(summary: dict) -> None:
             edges[:-1], edges[1:], c["phase_gains"], c["phase_offsets"], strict=True)))
     coupling = summary["models"]["coupling"]
     rmse = coupling["training_rmse_by_alpha"][f"{coupling['alpha']:g}"]
-    print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, alpha "
-          f"{coupling['alpha']:g} (rollout RMSE on the training handovers {100 * rmse:.1f} cm)")
+    gain = (f"alpha {coupling['alpha']:g}" + (" (fitted)" if coupling["fit_gain"] else "")
+            + f", beta {coupling['beta']:g}")
+    if coupling["kind"] == "meeting":
+        print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, "
+              f"{gain} (rollout RMSE on the training handovers {100 * rmse:.1f} cm)")
+    else:
+        print(f"paper's coupling: E[x_F | proximity, height of the leader's hand about the "
+              f"handover point], {gain} (rollout RMSE on the training handovers "
+              f"{100 * rmse:.1f} cm)")
     print("(objective: SEDS objective value in scaled units, or the coupling GMM's total "
           "log-likelihood)")
     print("training time by stage (s): " + ", ".join(
@@ -88,7 +102,8 @@ def run_train(args) -> int:
     with worker_pool(args.workers or available_cores()) as pool:
         model, summary = train_handover_model(
             dataset.trials, np.random.default_rng(args.seed),
-            TrainingOptions(n_components=args.components), provenance,
+            TrainingOptions(n_components=args.components, coupling=args.coupling,
+                            fit_gain=args.fit_gain), provenance,
             progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
             executor=pool)
     path = save_handover_model(args.out, model)

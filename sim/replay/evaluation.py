@@ -12,7 +12,11 @@ follower samples the Kalman filter accepts: missing samples, and samples its Mah
 rejects (marker swaps and ghost markers: where the capture, not the follower, moved), are left
 out, unless the rejections end in a re-initialisation (:func:`follower_reference`). The same
 RMSE with the coupling engaged from the first sample (``coupling_only_rmse_m``) isolates the
-coupling model from the recognition delay.
+coupling model from the recognition delay. Where the exchange ends: the distance (m) from the
+generated follower hand to the leader's recorded hand at the trial's last sample with a
+recorded leader (``final_distance_to_leader_m``), beside the same for the recorded follower
+(``recorded_final_distance_to_leader_m``, the grip: both hold the object). Either coupling of
+:mod:`dynamics.couplings` is evaluated the same way.
 
 Forced decisions at 10 %, 20 %, ..., 100 % of the motion (the decision if one was reached, else
 the sign of the evidence) are compared with a baseline that knows no dynamics: the attractor
@@ -87,6 +91,14 @@ def follower_reference(model: HandoverModel, t, follower) -> np.ndarray:
     return np.where(kept[:, None], follower, np.nan)
 
 
+def _final_distance(leader: np.ndarray, follower: np.ndarray) -> float | None:
+    """Distance (m) between the hands at the last sample where both are finite (None if there
+    is none)."""
+    both = np.flatnonzero(np.all(np.isfinite(leader), axis=1)
+                          & np.all(np.isfinite(follower), axis=1))
+    return float(np.linalg.norm(follower[both[-1]] - leader[both[-1]])) if both.size else None
+
+
 def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
@@ -117,7 +129,8 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
               "decision": decision, "decision_time": decision_time,
               "decision_fraction": fraction, "engaged": bool(run.column("engaged").any()),
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
-              "arrival_time_difference_s": None}
+              "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
+              "recorded_final_distance_to_leader_m": None}
     if trial.label == "handover" and start is not None:
         reference = follower_reference(model, t, follower)
         record["coupling_rmse_m"] = _rmse(run.follower, reference)
@@ -125,6 +138,8 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
             _coupling_only(model, t, positions, run.column("velocity"), start), reference)
         record["arrival_time_difference_s"] = (_arrival_time(t, run.follower)
                                                - _arrival_time(t, reference))
+        record["final_distance_to_leader_m"] = _final_distance(trial.leader, run.follower)
+        record["recorded_final_distance_to_leader_m"] = _final_distance(trial.leader, follower)
     forced, baseline = {}, {}
     for f in FRACTIONS:
         i = min(int(np.searchsorted(t, segment.onset_t + f * span)), t.size - 1)
@@ -159,8 +174,8 @@ def _rates(records: list[dict]) -> dict:
 
 def summarise_evaluation(results: list[TrialResult]) -> dict:
     """The ``--json`` ``summary``: accuracy, false handovers, decision-fraction quartiles,
-    coupling RMSE, accuracy by observed fraction for ours and the baseline, and the rates per
-    subject."""
+    coupling RMSE, arrival-time difference, final distance to the leader's hand, accuracy by
+    observed fraction for ours and the baseline, and the rates per subject."""
     records = [r.json for r in results]
     place = [r for r in records if r["label"] == "place"]
     handover = [r for r in records if r["label"] == "handover"]
@@ -168,6 +183,10 @@ def summarise_evaluation(results: list[TrialResult]) -> dict:
     only = [r["coupling_only_rmse_m"] for r in handover if r["coupling_only_rmse_m"] is not None]
     arrival = [r["arrival_time_difference_s"] for r in handover
                if r["arrival_time_difference_s"] is not None]
+    final = [r["final_distance_to_leader_m"] for r in handover
+             if r["final_distance_to_leader_m"] is not None]
+    recorded_final = [r["recorded_final_distance_to_leader_m"] for r in handover
+                      if r["recorded_final_distance_to_leader_m"] is not None]
 
     def accuracy(key):
         return {str(f): float(np.mean([getattr(r, key)[f] == r.json["label"] for r in results]))
@@ -189,6 +208,10 @@ def summarise_evaluation(results: list[TrialResult]) -> dict:
         "coupling_only_rmse_m": {"median": float(np.median(only)), "mean": float(np.mean(only))}
         if only else None,
         "arrival_time_difference_s": {"median": float(np.median(arrival))} if arrival else None,
+        "final_distance_to_leader_m": {"median": float(np.median(final)),
+                                       "mean": float(np.mean(final))} if final else None,
+        "recorded_final_distance_to_leader_m": {"median": float(np.median(recorded_final))}
+        if recorded_final else None,
         "accuracy_by_fraction": {"ours": accuracy("forced"), "nearest_end_point": accuracy(
             "baseline")},
     }

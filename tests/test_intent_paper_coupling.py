@@ -1,0 +1,128 @@
+"""The paper's coupling in the handover stack: trained, gated by the same recognizer as the
+meeting coupling, run by the pipeline, saved and validated."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dynamics.cds import ProximityHeight, cds_desired_one
+from dynamics.errors import ModelFileError
+from dynamics.gmr import gmr_conditioner, gmr_mean
+from dynamics.modelfile import HEADER_KEY, read_model
+from intent.bundle import load_handover_model, save_handover_model
+from intent.pipeline import run_trial
+from intent.training import COUPLING_GAINS, TrainingOptions, train_handover_model
+from sim.commands.demo import SHIPPED_DATASET
+from sim.data.recordings import read_dataset
+
+SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return read_dataset(SHIPPED_DATASET)
+
+
+def _train(dataset, **options):
+    subset = [tr for tr in dataset.trials if tr.subject in ("dyad01", "dyad02", "dyad03",
+                                                           "dyad04")]
+    options = TrainingOptions(**{**SMALL.__dict__, **options})
+    return train_handover_model(subset, np.random.default_rng(0), options)
+
+
+@pytest.fixture(scope="module")
+def meeting(dataset):
+    return _train(dataset)
+
+
+@pytest.fixture(scope="module")
+def paper(dataset):
+    return _train(dataset, coupling="paper")
+
+
+def test_both_couplings_are_gated_by_the_same_recognizer(meeting, paper):
+    (a, _), (b, _) = meeting, paper
+    assert (a.coupling_kind, b.coupling_kind) == ("meeting", "paper")
+    for config in ("kalman", "recognizer", "gate"):
+        assert getattr(a, config).__dict__ == getattr(b, config).__dict__, config
+    for leader in ("leader_handover", "leader_place"):
+        for name in ("priors", "means", "covariances", "A", "velocity_covariances"):
+            np.testing.assert_array_equal(getattr(getattr(a, leader).ds, name),
+                                          getattr(getattr(b, leader).ds, name))
+    np.testing.assert_array_equal(a.cds.slave.A, b.cds.slave.A)
+
+
+def test_the_paper_coupling_is_e_of_the_follower_given_proximity_and_height(paper, rng):
+    model, summary = paper
+    cds, h = model.cds, model.handover_point
+    assert isinstance(cds.psi, ProximityHeight) and (cds.alpha, cds.beta) == (1.0, 1.0)
+    assert summary["models"]["coupling"]["kind"] == "paper"
+    assert summary["models"]["coupling"]["fit_gain"] is False
+    assert model.coupling_gmm.n_dims == 5
+    x = h + rng.normal(0.0, 0.2, 3)
+    psi, desired = cds_desired_one(cds, x)
+    # The paper's frame: the hand's horizontal distance to the handover point and its height
+    # above it.
+    np.testing.assert_allclose(psi, [np.linalg.norm((x - h)[:2]), x[2] - h[2]])
+    expected = gmr_mean(gmr_conditioner(model.coupling_gmm, [0, 1], [2, 3, 4]), psi[None])[0]
+    np.testing.assert_allclose(desired, expected, rtol=1e-12)
+
+
+def test_fit_gain_chooses_the_papers_alpha_on_the_training_handovers(dataset):
+    model, summary = _train(dataset, coupling="paper", fit_gain=True)
+    coupling = summary["models"]["coupling"]
+    assert coupling["fit_gain"] is True and model.cds.alpha in COUPLING_GAINS
+    assert set(coupling["training_rmse_by_alpha"]) == {f"{g:g}" for g in COUPLING_GAINS}
+
+
+def test_the_pipeline_runs_the_papers_coupling(paper, dataset):
+    model, _ = paper
+    trial = next(tr for tr in dataset.with_label("handover") if tr.subject == "dyad07")
+    start = trial.follower[np.flatnonzero(np.all(np.isfinite(trial.follower), axis=1))[0]]
+    run = run_trial(model, trial.t, trial.leader, start)
+    psi, desired = run.column("psi"), run.column("desired")
+    command, engaged = run.column("command"), run.column("engaged")
+    assert psi.shape == (trial.t.size, 2) and desired.shape == command.shape == (trial.t.size, 3)
+    ok = np.all(np.isfinite(run.column("position")), axis=1)
+    i = np.flatnonzero(ok)[len(np.flatnonzero(ok)) // 2]
+    np.testing.assert_allclose(psi[i], ProximityHeight(model.handover_point)(
+        run.column("position")[i][None])[0])
+    np.testing.assert_allclose(desired[i], cds_desired_one(model.cds, run.column("position")[i])
+                               [1])
+    assert engaged.any() and np.all(command[~engaged] == 0.0)
+    # Once engaged the follower closes on where the coupling wants it.
+    first = np.flatnonzero(engaged)[0]
+    assert (np.linalg.norm(run.follower[-1] - desired[-1])
+            < np.linalg.norm(run.follower[first] - desired[-1]))
+
+
+def _rewritten(model, tmp_path, **coupling):
+    header, arrays = read_model(save_handover_model(tmp_path / "model.npz", model),
+                                {"handover-model"})
+    header["coupling"] = {**header["coupling"], **coupling}
+    path = tmp_path / "edited.npz"
+    np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **arrays)
+    return path
+
+
+def test_a_paper_bundle_round_trips_and_is_validated(paper, dataset, tmp_path):
+    model, _ = paper
+    loaded = load_handover_model(save_handover_model(tmp_path / "paper.npz", model))
+    assert loaded.coupling_kind == "paper"
+    trial = dataset.with_label("handover")[0]
+    a, b = run_trial(model, trial.t, trial.leader), run_trial(loaded, trial.t, trial.leader)
+    np.testing.assert_array_equal(a.column("desired"), b.column("desired"))
+    np.testing.assert_array_equal(a.column("command"), b.column("command"))
+    function = read_model(tmp_path / "paper.npz", {"handover-model"})[0]["coupling"][
+        "coupling_function"]
+    cases = [({"kind": "proximity"}, "earlier motor-resonance: retrain it"),
+             ({"coupling_function": {**function, "height": None}},
+              "height in the world frame.*retrain it"),
+             ({"coupling_function": {**function, "center": [0.0, 0.0, 0.0]}},
+              "must couple to the leader-handover DS"),
+             ({"out_idx": [2, 3]}, "earlier motor-resonance: retrain it"),
+             ({"beta": 0.0}, r"beta must be finite and in \(0, 100\]")]
+    for edit, match in cases:
+        with pytest.raises(ModelFileError, match=match):
+            load_handover_model(_rewritten(model, tmp_path, **edit))
