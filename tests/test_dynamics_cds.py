@@ -1,10 +1,26 @@
+import dataclasses
+
 import numpy as np
 import pytest
 from _support import linear_seds
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dynamics.cds import CoupledDS, Height, Proximity, cds_rollout, cds_slave_velocity, cds_step
+from dynamics.cds import (
+    CoupledDS,
+    Height,
+    Proximity,
+    ProximityHeight,
+    cds_rollout,
+    cds_slave_velocity,
+    cds_step,
+)
+from dynamics.couplings import (
+    coupled_gain_rollouts,
+    coupled_rollout,
+    coupling_desired_one,
+    coupling_kind,
+)
 from dynamics.errors import ShapeError
 from dynamics.gmm import GMMParams
 from dynamics.gmr import gmr_conditioner, gmr_mean
@@ -45,6 +61,31 @@ def test_coupling_functions():
     np.testing.assert_allclose(Height()(X), [[0.9], [0.1]])
     with pytest.raises(ShapeError, match="X"):
         Height()(np.zeros((2, 2)))
+
+
+def test_proximity_height_is_read_about_the_handover_point():
+    X = np.array([[0.4, 0.3, 0.9], [1.0, 0.0, 0.1]])
+    np.testing.assert_allclose(ProximityHeight(HANDOVER)(X), [[0.3, 0.65], [0.6, -0.15]])
+
+
+def test_both_couplings_share_one_interface(rng):
+    cds = _cds()
+    x = rng.normal(0.3, 0.2, 3)
+    psi, desired = coupling_desired_one(cds, x, np.zeros(3), x, x)
+    np.testing.assert_allclose(desired, gmr_mean(cds.coupling, cds.psi(x[None]))[0])
+    assert coupling_kind(cds) == "paper"
+    with pytest.raises(TypeError, match="not a coupling the handover stack runs"):
+        coupling_kind(cds.slave)
+    # The batched rollout of several gains is each gain's own rollout.
+    t = np.arange(50) / 100.0
+    leader = np.linspace([0.9, 0.1, 0.1], HANDOVER, 50)
+    both = coupled_gain_rollouts(cds, t, leader, np.zeros((50, 3)), leader[0], leader[0],
+                                 (1.0, 2.0))
+    for alpha, rollout in zip((1.0, 2.0), both, strict=True):
+        single = dataclasses.replace(cds, alpha=alpha)
+        np.testing.assert_allclose(rollout, coupled_rollout(single, t, leader,
+                                                            np.zeros((50, 3)), leader[0],
+                                                            leader[0]), rtol=1e-12)
 
 
 def test_slave_velocity_is_the_equation(rng):

@@ -82,6 +82,21 @@ def test_cds_round_trip_gives_the_same_commands(rng, tmp_path, psi, n_in):
                                                lambda X: X[:, :n_in]), gmm)
 
 
+def test_a_proximity_height_reading_the_height_in_the_world_is_refused(rng, tmp_path):
+    from dynamics.modelfile import HEADER_KEY, read_model
+
+    center = np.array([0.4, 0.0, 0.25])
+    gmm = _coupling_gmm5()
+    cds = CoupledDS(_seds(rng, attractor=center), gmr_conditioner(gmm, [0, 1], [2, 3, 4]),
+                    _seds(rng), ProximityHeight(center))
+    header, arrays = read_model(save_cds(tmp_path / "c.npz", cds, gmm), {"cds"})
+    # Files from before the height was read relative to the handover point.
+    del header["cds"]["coupling_function"]["height"]
+    np.savez(tmp_path / "old.npz", **{HEADER_KEY: np.array(json.dumps(header))}, **arrays)
+    with pytest.raises(ModelFileError, match="height in the world frame.*retrain it"):
+        load_cds(tmp_path / "old.npz")
+
+
 def _write_raw(path, header, arrays):
     with path.open("wb") as stream:
         entries = dict(arrays)
