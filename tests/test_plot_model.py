@@ -75,6 +75,28 @@ def test_plot_model_writes_the_three_figures(trained, tmp_path):
         assert data.startswith(PNG_SIGNATURE) and len(data) > 20_000
 
 
+def test_a_paper_coupling_model_draws_the_papers_figure_4(trained, tmp_path):
+    from dynamics.cds import ProximityHeight
+    from sim.plots.model import _coupling_rows
+
+    _, dataset, _, _ = trained
+    model, _ = train_handover_model(
+        dataset.trials, np.random.default_rng(0),
+        TrainingOptions(n_components=2, coupling_components=3, coupling="paper"))
+    handovers = dataset.with_label("handover")
+    demos, psi_path = _coupling_rows(model, handovers)
+    # Rows [proximity, height, x_F]: Psi of the leader's filtered hand about the handover
+    # point and the smoothed follower, as trained; the mean Psi path runs inside them.
+    assert {demo.shape[1] for demo in demos} == {5} and psi_path.shape == (100, 2)
+    data = np.vstack(demos)
+    assert np.all(psi_path >= data[:, :2].min(axis=0)) and np.all(
+        psi_path <= data[:, :2].max(axis=0))
+    assert np.all(data[:, 0] >= 0.0) and isinstance(model.cds.psi, ProximityHeight)
+    written = plot_model(model, dataset, tmp_path / "figs")
+    assert written[1].name == "coupling.png"
+    assert written[1].read_bytes().startswith(PNG_SIGNATURE)
+
+
 def test_cli_plot_with_a_model_draws_dataset_and_model_figures(trained, tmp_path, capsys):
     dataset_dir, _, _, model_path = trained
     out = tmp_path / "figs"

@@ -6,12 +6,16 @@
   for ``[z, zdot]``. The y-z plane, not the proximity-height plane, because a linear marginal of
   a Gaussian is Gaussian and the proximity is not linear in x, y; in this capture frame the y
   axis (leader toward follower) carries the main displacement, as in the paper.
-- ``coupling.png``: as the paper's Fig. 4, for the meeting coupling (:mod:`dynamics.meeting`):
-  the coupling GMM over ``[progress, speed, lambda, mu]`` over the handover demonstrations, in
-  the planes (a) leader progress vs leader speed (the phase of the leader's reach, ``Psi``),
-  (b) leader progress vs the follower's fraction ``lambda`` of the way to the leader's hand and
-  (c) leader progress vs the follower's rise ``mu`` above that line, with the GMR means +- 2 sd
-  along the demonstrations' mean Psi path.
+- ``coupling.png``: the paper's Fig. 4, the coupling GMM over the handover demonstrations with
+  the GMR means +- 2 sd along the demonstrations' mean Psi path. For the paper's coupling
+  (:class:`dynamics.cds.CoupledDS`), the GMM over ``[proximity, height, x_F]`` in the planes
+  (a) leader proximity vs leader height (``Psi``, about the handover point), (b) leader
+  proximity vs the follower's y and (c) leader height vs the follower's height, both about the
+  handover point (the paper's proximity and height coordinates of the follower: Fig. 4 (a) and
+  (b)). For the meeting coupling (:mod:`dynamics.meeting`), the GMM over ``[progress, speed,
+  lambda, mu]`` in the planes (a) leader progress vs leader speed (the phase of the leader's
+  reach, ``Psi``), (b) leader progress vs the follower's fraction ``lambda`` of the way to the
+  leader's hand and (c) leader progress vs the follower's rise ``mu`` above that line.
 - ``llr.png``: the accumulated evidence ``S`` (nats) of the first handover and the first place
   trial streamed through the pipeline, with the SPRT thresholds, the decided stretches shaded
   and their starts marked, and the filtered leader speed (samples the filter's gate rejected
@@ -48,6 +52,7 @@ from intent.training import (  # noqa: E402
     coupling_rows,
     coupling_tracks,
     movement_origin,
+    paper_coupling_rows,
     smooth_trials,
     true_runs,
 )
@@ -65,8 +70,10 @@ SPEED_COLOUR = "grey"
 DS_PANELS = (((1, 2), "y (m)", "z (m)", "(b) z given y"),
              ((1, 4), "y (m)", "ydot (m/s)", "(c) ydot given y"),
              ((2, 5), "z (m)", "zdot (m/s)", "(d) zdot given z"))
-#: Axis name of the first coupling input.
+#: Axis names of the couplings' inputs.
 PROGRESS_LABEL = "leader progress to the handover point"
+PROXIMITY_LABEL = "leader proximity to the handover point (m)"
+HEIGHT_LABEL = "leader height about the handover point (m)"
 #: Samples of the mean Psi path (onset to arrival, common phase).
 N_PHASE = 100
 #: Margin around the demonstrations, as a fraction of their range, in the axis limits.
@@ -236,9 +243,10 @@ def _coupling_rows(model: HandoverModel, trials) -> tuple[list[np.ndarray], np.n
 
     Returns
     -------
-    demos : list of ndarray, each (n_steps, 4)
-        ``[progress, speed, lambda, mu]`` over each whole trial (causally filtered leader, smoothed
-        follower), as trained.
+    demos : list of ndarray, each (n_steps, D)
+        The coupling GMM's rows over each whole trial (causally filtered leader, smoothed
+        follower), as trained: ``[progress, speed, lambda, mu]`` (meeting) or ``[proximity,
+        height, x_F, y_F, z_F]`` (paper).
     psi_path : ndarray, shape (N_PHASE, 2)
         The leader's Psi from motion onset to arrival, resampled on a common phase and averaged
         over the trials.
@@ -246,13 +254,29 @@ def _coupling_rows(model: HandoverModel, trials) -> tuple[list[np.ndarray], np.n
     leaders = [filter_track(model.kalman, trial.t, trial.leader) for trial in trials]
     tracks = coupling_tracks(trials, leaders, smooth_trials(model.kalman, trials, "follower"),
                              model.gate.moving_speed)
-    demos = [coupling_rows(track, model.cds.phase, model.cds.offset) for track in tracks]
+    if model.coupling_kind == "meeting":
+        demos = [coupling_rows(track, model.cds.phase, model.cds.offset) for track in tracks]
+    else:
+        demos = [paper_coupling_rows(track, model.cds.psi) for track in tracks]
     motions = []
-    for trial, (t, positions, velocities, origin, _), smooth in zip(
-            trials, tracks, smooth_trials(model.kalman, trials, "leader"), strict=True):
-        span = slice(*np.searchsorted(t, trial.t[[smooth.onset, smooth.arrival]]))
-        motions.append(model.cds.phase(positions[span], velocities[span], origin))
+    for trial, track, demo, smooth in zip(
+            trials, tracks, demos, smooth_trials(model.kalman, trials, "leader"), strict=True):
+        span = slice(*np.searchsorted(track[0], trial.t[[smooth.onset, smooth.arrival]]))
+        motions.append(demo[span, :2])
     return demos, _mean_path(motions)
+
+
+def _draw_coupling_output(axis, model: HandoverModel, demos, dims, x, mean, sd, offset=0.0):
+    """One output panel: demonstrations and the GMM in the plane ``dims`` (the output's
+    column shifted by ``offset``), and the GMR mean +- 2 sd against ``x``."""
+    _draw_demonstrations(axis, [demo - np.eye(demo.shape[1])[dims[1]] * offset
+                                for demo in demos], dims, LABEL_COLOURS["handover"])
+    shift = np.zeros(model.coupling_gmm.n_dims)
+    shift[dims[1]] = -offset
+    _draw_gmm(axis, marginal_gmm(model.coupling_gmm, dims, shift[list(dims)]))
+    axis.fill_between(x, mean - 2.0 * sd, mean + 2.0 * sd, color=MEAN_COLOUR, alpha=0.12, lw=0)
+    axis.plot(x, mean, color=MEAN_COLOUR, lw=2.0)
+    axis.plot(x[0], mean[0], "o", color=MEAN_COLOUR, ms=5)
 
 
 def _coupling_figure(model: HandoverModel, dataset: Dataset):
@@ -260,33 +284,44 @@ def _coupling_figure(model: HandoverModel, dataset: Dataset):
     figure, (phase_axis, *output_axes) = plt.subplots(1, 3, figsize=(15, 4.6),
                                                       constrained_layout=True)
     demos, psi_path = _coupling_rows(model, trials)
-    colour = LABEL_COLOURS["handover"]
-    _draw_demonstrations(phase_axis, demos, (0, 1), colour)
+    _draw_demonstrations(phase_axis, demos, (0, 1), LABEL_COLOURS["handover"])
     _draw_gmm(phase_axis, marginal_gmm(model.coupling_gmm, (0, 1)))
     phase_axis.plot(psi_path[:, 0], psi_path[:, 1], color=MEAN_COLOUR, lw=1.4, ls="-.")
-    phase_axis.set(title="(a) Psi: the phase of the leader's reach", xlabel=PROGRESS_LABEL,
-                   ylabel="leader speed (m/s)")
     mean, cov = gmr_predict(model.cds.coupling, psi_path)
-    x = psi_path[:, 0]
-    outputs = (("(b) E[lambda | Psi]", "follower's fraction of the way to the leader's hand"),
-               ("(c) E[mu | Psi]", "follower's rise above that line (per unit length)"))
-    for j, (axis, (title, ylabel)) in enumerate(zip(output_axes, outputs, strict=True)):
-        _draw_demonstrations(axis, demos, (0, 2 + j), colour)
-        _draw_gmm(axis, marginal_gmm(model.coupling_gmm, (0, 2 + j)))
-        sd = np.sqrt(cov[:, j, j])
-        axis.fill_between(x, mean[:, j] - 2.0 * sd, mean[:, j] + 2.0 * sd, color=MEAN_COLOUR,
-                          alpha=0.12, lw=0)
-        axis.plot(x, mean[:, j], color=MEAN_COLOUR, lw=2.0)
-        axis.plot(x[0], mean[0, j], "o", color=MEAN_COLOUR, ms=5)
-        axis.set(title=f"{title} along the mean Psi path", xlabel=PROGRESS_LABEL,
-                 ylabel=ylabel)
+    sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    if model.coupling_kind == "meeting":
+        phase_axis.set(title="(a) Psi: the phase of the leader's reach", xlabel=PROGRESS_LABEL,
+                       ylabel="leader speed (m/s)")
+        outputs = (("(b) E[lambda | Psi]", "follower's fraction of the way to the leader's hand",
+                    (0, 2), 0, 0.0, PROGRESS_LABEL),
+                   ("(c) E[mu | Psi]", "follower's rise above that line (per unit length)",
+                    (0, 3), 1, 0.0, PROGRESS_LABEL))
+        title = (f"meeting coupling GMM (K={model.coupling_gmm.n_components}) over "
+                 f"{len(trials)} handover demonstrations, alpha = {model.cds.alpha:g}")
+    else:
+        h = model.handover_point
+        phase_axis.set(title="(a) Psi: the leader's hand about the handover point",
+                       xlabel=PROXIMITY_LABEL, ylabel=HEIGHT_LABEL)
+        # The paper's proximity and height coordinates of the follower: y and z about the
+        # handover point (columns 3 and 4: x_F, y_F, z_F follow Psi).
+        outputs = (("(b) proximity: E[y_F | Psi]", "follower's y about the handover point (m)",
+                    (0, 3), 1, h[1], PROXIMITY_LABEL),
+                   ("(c) height: E[z_F | Psi]",
+                    "follower's height about the handover point (m)", (1, 4), 2, h[2],
+                    HEIGHT_LABEL))
+        title = (f"the paper's coupling GMM (K={model.coupling_gmm.n_components}) over "
+                 f"{len(trials)} handover demonstrations, alpha = {model.cds.alpha:g}, "
+                 f"beta = {model.cds.beta:g}")
+    for axis, (name, ylabel, dims, j, offset, xlabel) in zip(output_axes, outputs, strict=True):
+        _draw_coupling_output(axis, model, demos, dims, psi_path[:, dims[0]],
+                              mean[:, j] - offset, sd[:, j], offset)
+        axis.set(title=f"{name} along the mean Psi path", xlabel=xlabel, ylabel=ylabel)
     for axis in (phase_axis, *output_axes):
         axis.grid(alpha=0.3)
     handles = [*_gmm_legend_handles("GMR mean +- 2 sd (o: leader onset)"),
                Line2D([], [], color=MEAN_COLOUR, lw=1.4, ls="-.", label="mean Psi path")]
     figure.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9)
-    figure.suptitle(f"meeting coupling GMM (K={model.coupling_gmm.n_components}) over "
-                    f"{len(trials)} handover demonstrations, alpha = {model.cds.alpha:g}")
+    figure.suptitle(title)
     return figure
 
 
