@@ -9,7 +9,7 @@ or the paper's, :class:`dynamics.cds.CoupledDS`: coupling GMM over ``[Psi, x_F]`
 gate settings, the command limit and the provenance. It is saved as one model file of kind
 ``handover-model`` (see :mod:`dynamics.modelfile`) whose ``coupling`` table names the coupling
 (``kind``: ``meeting`` or ``paper``), and exported to the text layout of EPFL's C++
-``coupled-dynamical-systems`` package by :func:`cds_text_files`.
+``coupled-dynamical-systems`` package by :mod:`intent.export`.
 """
 
 from __future__ import annotations
@@ -43,8 +43,7 @@ from .gate import GateConfig
 from .kalman import KalmanConfig
 from .recognizer import LeaderModel, RecognizerConfig
 
-__all__ = ["KIND", "HandoverModel", "save_handover_model", "load_handover_model",
-           "cds_text_files"]
+__all__ = ["KIND", "HandoverModel", "save_handover_model", "load_handover_model"]
 
 KIND = "handover-model"
 #: The largest follower command speed a model may ask for (m/s); training's default is 1.5.
@@ -244,39 +243,3 @@ def load_handover_model(path) -> HandoverModel:
         raise ModelFileError(path, f"invalid handover model: the header lacks {error}") from None
     except (TypeError, ValueError) as error:
         raise ModelFileError(path, f"invalid handover model: {error}") from None
-
-
-def _gmm_text(params: GMMParams) -> str:
-    """EPFL text layout: K, D, the priors, Mu as D rows of K, then K blocks of D x D."""
-    rows = [str(params.n_components), str(params.n_dims),
-            " ".join(f"{p:.12g}" for p in params.priors)]
-    rows += [" ".join(f"{v:.12g}" for v in row) for row in params.means.T]
-    for cov in params.covariances:
-        rows += [" ".join(f"{v:.12g}" for v in row) for row in cov]
-    return "\n".join(rows) + "\n"
-
-
-def cds_text_files(model: HandoverModel) -> dict[str, str]:
-    """The EPFL ``coupled-dynamical-systems`` files as ``{name: text}`` (the caller writes them).
-
-    ``masterGMM.txt`` and ``slaveGMM.txt`` are the joint GMMs over ``[x - x*, xdot]`` (6-D) of
-    the leader-handover and follower DS; ``cplGMM.txt`` is the meeting coupling's GMM over
-    ``[progress, speed, lambda, mu]`` (see :mod:`dynamics.meeting`: EPFL's code reads it as a
-    2-input coupling whose outputs are the follower's fraction of the way to the leader's hand
-    and its rise above that line, not a position); ``frames.json`` gives the attractors, the
-    coupling and alpha/beta.
-    """
-    frames = {"master_attractor_m": model.handover_point.tolist(),
-              "slave_attractor_m": model.cds.slave.attractor.tolist(),
-              "coupling": {"kind": "meeting", "inputs": ["progress", "speed_m_s"],
-                           "outputs": ["lambda", "mu"],
-                           "handover_point_m": model.cds.phase.center.tolist(),
-                           "offset_m": model.cds.offset.tolist(),
-                           "desired": "x_F0 + lambda c + mu |c| u_c, c = x_L + offset - "
-                                      "x_F0, u_c = +z made orthogonal to c, unit"},
-              "alpha": model.cds.alpha, "beta": model.cds.beta,
-              "units": "m, m/s; master and slave GMMs in their attractor frames"}
-    return {"masterGMM.txt": _gmm_text(model.leader_handover.ds.joint_gmm()),
-            "cplGMM.txt": _gmm_text(model.coupling_gmm),
-            "slaveGMM.txt": _gmm_text(model.cds.slave.joint_gmm()),
-            "frames.json": json.dumps(frames, indent=2) + "\n"}

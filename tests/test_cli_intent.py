@@ -66,7 +66,10 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
 
 def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys):
     assert main(["export-cds", str(trained), "-o", str(tmp_path / "cds")]) == 0
-    assert (tmp_path / "cds" / "cplGMM.txt").read_text().splitlines()[1] == "4"
+    # A meeting-coupling model: its DS, and a plain word that its coupling is not EPFL's.
+    assert {path.name for path in (tmp_path / "cds").iterdir()} == {
+        "masterGMM.txt", "slaveGMM.txt", "meetingGMM.txt", "frames.json"}
+    assert "the meeting coupling is not an EPFL coupling" in capsys.readouterr().err
     out = tmp_path / "bench.json"
     assert main(["bench", "pipeline", "--model", str(trained), "--dataset", str(small_dataset),
                  "--json", str(out)]) == 0

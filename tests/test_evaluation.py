@@ -14,7 +14,8 @@ def _result(subject, label, decision):
     record = {"trial_id": f"{subject}_{label}_{decision}", "label": label, "subject": subject,
               "decision": decision, "decision_time": 1.0, "decision_fraction": 0.5,
               "engaged": decision == "handover", "coupling_rmse_m": None,
-              "coupling_only_rmse_m": None, "arrival_time_difference_s": None}
+              "coupling_only_rmse_m": None, "arrival_time_difference_s": None,
+              "final_distance_to_leader_m": None, "recorded_final_distance_to_leader_m": None}
     forced = {f: decision for f in FRACTIONS}
     return TrialResult(record, forced, forced, None)
 

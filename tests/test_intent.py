@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dynamics.errors import DataError, ModelFileError
-from intent.bundle import cds_text_files, load_handover_model, save_handover_model
+from intent.bundle import load_handover_model, save_handover_model
+from intent.export import cds_text_files
 from intent.gate import GateConfig, GateState, gate_step
 from intent.pipeline import pipeline_initial_state, pipeline_step, run_trial
 from intent.recognizer import (
@@ -337,16 +338,18 @@ def test_both_leader_models_must_share_the_frame(small_model):
         dataclasses.replace(small_model, leader_place=world_place)
 
 
-def test_cds_text_export_layout(small_model):
+def test_a_meeting_coupling_exports_its_ds_but_no_epfl_coupling(small_model):
     files = cds_text_files(small_model)
-    assert set(files) == {"masterGMM.txt", "cplGMM.txt", "slaveGMM.txt", "frames.json"}
-    lines = files["cplGMM.txt"].splitlines()
+    assert set(files) == {"masterGMM.txt", "slaveGMM.txt", "meetingGMM.txt", "frames.json"}
+    frames = json.loads(files["frames.json"])
+    assert frames["runnable"] is False and "not an EPFL coupling" in frames["not_exported"]
+    lines = files["meetingGMM.txt"].splitlines()
     K, D = int(lines[0]), int(lines[1])
     assert (K, D) == (small_model.coupling_gmm.n_components, 4)
     priors = np.array(lines[2].split(), dtype=float)
-    np.testing.assert_allclose(priors, small_model.coupling_gmm.priors, rtol=1e-10)
+    np.testing.assert_array_equal(priors, small_model.coupling_gmm.priors)
     mu = np.array([row.split() for row in lines[3:3 + D]], dtype=float)
-    np.testing.assert_allclose(mu, small_model.coupling_gmm.means.T, rtol=1e-10)
+    np.testing.assert_array_equal(mu, small_model.coupling_gmm.means.T)
     assert len(lines) == 3 + D + K * D
     master = files["masterGMM.txt"].splitlines()
     assert int(master[1]) == 6

@@ -6,11 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from dynamics.cds import ProximityHeight, cds_desired_one
+from dynamics.cds import ProximityHeight, cds_desired_one, cds_rollout
 from dynamics.errors import ModelFileError
 from dynamics.gmr import gmr_conditioner, gmr_mean
 from dynamics.modelfile import HEADER_KEY, read_model
 from intent.bundle import load_handover_model, save_handover_model
+from intent.export import cds_text_files
 from intent.pipeline import run_trial
 from intent.training import COUPLING_GAINS, TrainingOptions, train_handover_model
 from sim.commands.demo import SHIPPED_DATASET
@@ -126,3 +127,68 @@ def test_a_paper_bundle_round_trips_and_is_validated(paper, dataset, tmp_path):
     for edit, match in cases:
         with pytest.raises(ModelFileError, match=match):
             load_handover_model(_rewritten(model, tmp_path, **edit))
+
+
+def _read_epfl_gmm(text: str):
+    """EPFL's text layout read back as its GMR class reads it: K, D, the priors, Mu as D rows
+    of K, then K D x D covariances."""
+    numbers = np.array(text.split(), dtype=float)
+    K, D = int(numbers[0]), int(numbers[1])
+    priors = numbers[2:2 + K]
+    means = numbers[2 + K:2 + K + D * K].reshape(D, K).T
+    covariances = numbers[2 + K + D * K:].reshape(K, D, D)
+    return priors, means, covariances
+
+
+def _gmr(gmm, n_in: int):
+    """Textbook GMR of the last dimensions on the first ``n_in``, one query at a time."""
+    priors, means, covariances = gmm
+
+    def regress(x):
+        weights, outputs = [], []
+        for prior, mu, cov in zip(priors, means, covariances, strict=True):
+            s_ii, s_oi = cov[:n_in, :n_in], cov[n_in:, :n_in]
+            d = x - mu[:n_in]
+            weights.append(prior * np.exp(-0.5 * d @ np.linalg.solve(s_ii, d))
+                           / np.sqrt(np.linalg.det(2 * np.pi * s_ii)))
+            outputs.append(mu[n_in:] + s_oi @ np.linalg.solve(s_ii, d))
+        weights = np.array(weights) / np.sum(weights)
+        return weights @ np.array(outputs)
+
+    return regress
+
+
+def test_the_epfl_export_runs_as_the_projects_coupled_ds(paper, dataset, tmp_path):
+    model, _ = paper
+    out = tmp_path / "cds"
+    out.mkdir()
+    for name, text in cds_text_files(model).items():
+        (out / name).write_text(text)
+    assert {path.name for path in out.iterdir()} == {"masterGMM.txt", "cplGMM.txt",
+                                                      "slaveGMM.txt", "frames.json"}
+    # Everything below comes from the files alone.
+    frames = json.loads((out / "frames.json").read_text())
+    assert frames["runnable"] is True and frames["coupling_gmm"]["inputs"] == 2
+    h, x_f_star = (np.array(frames[part]["attractor_m"]) for part in ("master", "slave"))
+    alpha, beta = frames["alpha"], frames["beta"]
+    master = _gmr(_read_epfl_gmm((out / "masterGMM.txt").read_text()), 3)
+    coupling = _gmr(_read_epfl_gmm((out / "cplGMM.txt").read_text()), 2)
+    slave = _gmr(_read_epfl_gmm((out / "slaveGMM.txt").read_text()), 3)
+    trial = next(tr for tr in dataset.with_label("handover") if tr.subject == "dyad08")
+    leader0 = trial.leader[np.flatnonzero(np.all(np.isfinite(trial.leader), axis=1))[0]]
+    follower0 = trial.follower[np.flatnonzero(np.all(np.isfinite(trial.follower), axis=1))[0]]
+    dt, n_steps = 0.01, 300
+    x_l, x_f = leader0 - h, follower0 - x_f_star
+    leader, follower = [], []
+    for _ in range(n_steps):
+        leader.append(x_l + h)
+        follower.append(x_f + x_f_star)
+        desired = coupling(np.array([np.linalg.norm(x_l[:2]), x_l[2]]))
+        x_f = x_f + dt * alpha * slave(beta * (x_f - desired))
+        x_l = x_l + dt * master(x_l)
+    run = cds_rollout(model.cds, follower0, dt, n_steps, x_master0=leader0)
+    np.testing.assert_allclose(np.array(leader), run.master, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.array(follower), run.slave, rtol=0, atol=1e-10)
+    # The leader reaches the handover point and the follower moves: a rollout worth comparing.
+    assert np.linalg.norm(run.master[-1] - h) < 0.5 * np.linalg.norm(leader0 - h)
+    assert np.linalg.norm(run.slave[-1] - follower0) > 0.05

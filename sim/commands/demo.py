@@ -88,7 +88,8 @@ def _handover_stack(args, dataset) -> None:
 
     import numpy as np
 
-    from intent.bundle import cds_text_files, save_handover_model
+    from intent.bundle import save_handover_model
+    from intent.export import cds_text_files, export_note
     from intent.training import train_handover_model
     from sim.commands.evaluate import print_summary as print_evaluation
     from sim.commands.train import print_summary as print_training
@@ -126,3 +127,5 @@ def _handover_stack(args, dataset) -> None:
     for name, text in cds_text_files(model).items():
         (export / name).write_text(text)
     print(f"wrote {export}/ (EPFL coupled-dynamical-systems text layout)")
+    if export_note(model) is not None:
+        print(f"  {export_note(model)}")

@@ -113,11 +113,15 @@ def run_train(args) -> int:
 
 
 def run_export(args) -> int:
-    from intent.bundle import cds_text_files, load_handover_model
+    from intent.bundle import load_handover_model
+    from intent.export import cds_text_files, export_note
 
-    files = cds_text_files(load_handover_model(args.model))
+    model = load_handover_model(args.model)
+    files = cds_text_files(model)
     args.out.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         (args.out / name).write_text(text)
         print(args.out / name)
+    if export_note(model) is not None:
+        print(f"resonance export-cds: {export_note(model)}", file=sys.stderr)
     return 0
