@@ -102,15 +102,16 @@ def _handover_stack(args, dataset) -> None:
     train, test = split_by_subject(dataset, list(DEMO_HOLDOUT))
     print(f"\nhandover model: training on {len(train)} trials "
           f"(held out: {', '.join(DEMO_HOLDOUT)})", flush=True)
+    workers = available_cores()
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
-                  "version": package_version()}
-    with worker_pool(available_cores()) as pool:
+                  "version": package_version(), "workers": workers}
+    with worker_pool(workers) as pool:
         model, summary = train_handover_model(
             train.trials, np.random.default_rng(args.seed), provenance=provenance,
             progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
             executor=pool)
-    print_training(summary)
+    print_training(summary, workers)
     print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
     results = [evaluate_trial(model, trial) for trial in test.trials]
     evaluation = summarise_evaluation(results)

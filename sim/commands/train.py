@@ -45,16 +45,19 @@ def _workers(text: str) -> int:
     return value
 
 
-def print_summary(summary: dict) -> None:
-    """The training summary as a table (what ``resonance train`` and the demo print)."""
+def print_summary(summary: dict, workers: int = 1) -> None:
+    """The training summary as a table (what ``resonance train`` and the demo print); the fits
+    ran in ``workers`` processes."""
     import numpy as np
 
-    print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'fit s':>8}")
+    print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'BIC s':>7}"
+          f"{'fit s':>7}")
     for name, m in summary["models"].items():
         objective = m.get("objective", m.get("log_likelihood"))
         eig = "-" if m["max_sym_eig"] is None else f"{m['max_sym_eig']:.3f}"
-        print(f"{name:<17}{m['K']:>3}{m['samples']:>9}{objective:>12.4g}{eig:>10}"
-              f"{m['fit_s']:>8.2f}")
+        bic = "-" if m.get("bic_s") is None else f"{m['bic_s']:.2f}"
+        print(f"{name:<17}{m['K']:>3}{m['samples']:>9}{objective:>12.4g}{eig:>10}{bic:>7}"
+              f"{m['fit_s']:>7.2f}")
     k, c = summary["kalman"], summary["calibration"]
     print(f"Kalman: accel_sd {k['accel_sd']:.3g} m/s^2/sqrt(s), measurement_sd "
           f"{1e3 * k['measurement_sd']:.2f} mm")
@@ -78,10 +81,13 @@ def print_summary(summary: dict) -> None:
               f"handover point], {gain} (rollout RMSE on the training handovers "
               f"{100 * rmse:.1f} cm)")
     print("(objective: SEDS objective value in scaled units, or the coupling GMM's total "
-          "log-likelihood)")
-    print("training time by stage (s): " + ", ".join(
-        f"{stage} {seconds:.1f}" for stage, seconds in summary["stages_s"].items())
-        + f"; total {summary['total_s']:.1f}")
+          "log-likelihood; fit s: each SEDS fit in its own process, the coupling GMM's with its "
+          "BIC)")
+    print(f"\n{'training stage':<36}{'wall s':>8}")
+    for stage, seconds in summary["stages_s"].items():
+        print(f"{stage:<36}{seconds:>8.1f}")
+    where = f"{workers} worker processes" if workers > 1 else "one process"
+    print(f"{'total':<36}{summary['total_s']:>8.1f}  (fits in {where})")
 
 
 def run_train(args) -> int:
@@ -93,13 +99,15 @@ def run_train(args) -> int:
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
     from sim.version import package_version
 
-    dataset = read_dataset(args.dataset)
-    if args.holdout:
-        dataset, _ = split_by_subject(dataset, list(args.holdout))
-    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
-                  "holdout_subjects": list(args.holdout), "trials": len(dataset),
-                  "seed": args.seed, "version": package_version()}
-    with worker_pool(args.workers or available_cores()) as pool:
+    workers = args.workers or available_cores()
+    # The workers start while the dataset is read.
+    with worker_pool(workers) as pool:
+        dataset = read_dataset(args.dataset)
+        if args.holdout:
+            dataset, _ = split_by_subject(dataset, list(args.holdout))
+        provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
+                      "holdout_subjects": list(args.holdout), "trials": len(dataset),
+                      "seed": args.seed, "version": package_version(), "workers": workers}
         model, summary = train_handover_model(
             dataset.trials, np.random.default_rng(args.seed),
             TrainingOptions(n_components=args.components, coupling=args.coupling,
@@ -107,7 +115,7 @@ def run_train(args) -> int:
             progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
             executor=pool)
     path = save_handover_model(args.out, model)
-    print_summary(summary)
+    print_summary(summary, workers)
     print(f"wrote {path}")
     return 0
 
