@@ -2,11 +2,12 @@
 
 ``pipeline_step(model, state, t, sample, follower_position)`` runs, in order: the Kalman filter
 (:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the gate
-(:mod:`intent.gate`), the meeting coupling of :mod:`dynamics.meeting` (the desired follower
-position ``x_F0 + lambda c + mu |c| u_c`` on the line ``c = x_L + delta - x_F0``, with
-``[lambda, mu] = E[lambda, mu | Psi]``, computed every step for tracing, with
-``x_F0`` where the follower's hand was when the leader's movement began) and, only while the
-gate is engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
+(:mod:`intent.gate`), the model's coupling (:mod:`dynamics.couplings`), computed every step for
+tracing: the meeting coupling's desired follower position ``x_F0 + lambda c + mu |c| u_c`` on
+the line ``c = x_L + delta - x_F0``, with ``[lambda, mu] = E[lambda, mu | Psi]`` and ``x_F0``
+where the follower's hand was when the leader's movement began, or the paper's ``E[x_F | Psi]``
+with ``Psi = [proximity, height]`` about the handover point; and, only while the gate is
+engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
 ``max_command_speed``. It returns
 the new state and a frozen :class:`StepRecord` of every intermediate value. Evidence is added only
 for samples the filter accepted while the hand moves. :func:`run_trial` runs the same step over a
@@ -81,8 +82,9 @@ class StepRecord:
     decision : str                undecided / handover / place
     gate_phase : str              idle / observing / handover / place
     engaged : bool
-    psi : (2,)                    coupling inputs [progress, speed] of the leader's reach
-    desired : (3,)                x_F^d of the meeting coupling
+    psi : (2,)                    coupling inputs: [progress, speed] of the leader's reach
+                                  (meeting) or [proximity, height] of its hand (paper)
+    desired : (3,)                x_F^d of the coupling
     command : (3,)                follower velocity command (zero unless engaged)
     """
 
