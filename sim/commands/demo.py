@@ -4,7 +4,9 @@
    its model file and a figure of demonstrations, streamlines and reproductions.
 2. The handover stack on the shipped human-human dataset: the model bundle trained without two
    held-out dyads, those dyads' trials streamed through the follower pipeline (the evaluation
-   summary), the dataset and model figures, and the EPFL text export.
+   summary), the dataset and model figures; then the same with the paper's coupling, the two
+   couplings side by side on the held-out handovers, and the paper-coupling model's EPFL text
+   export (a coupled DS EPFL's classes run).
 """
 
 from __future__ import annotations
@@ -89,8 +91,8 @@ def _handover_stack(args, dataset) -> None:
     import numpy as np
 
     from intent.bundle import save_handover_model
-    from intent.export import cds_text_files, export_note
-    from intent.training import train_handover_model
+    from intent.export import cds_text_files
+    from intent.training import TrainingOptions, train_handover_model
     from sim.commands.evaluate import print_summary as print_evaluation
     from sim.commands.train import print_summary as print_training
     from sim.commands.workers import available_cores, worker_pool
@@ -106,12 +108,18 @@ def _handover_stack(args, dataset) -> None:
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
                   "version": package_version(), "workers": workers}
+    def progress(label):
+        print(f"  done: {label}", file=sys.stderr, flush=True)
+
     with worker_pool(workers) as pool:
         model, summary = train_handover_model(
             train.trials, np.random.default_rng(args.seed), provenance=provenance,
-            progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
-            executor=pool)
-    print_training(summary, workers)
+            progress=progress, executor=pool)
+        print_training(summary, workers)
+        print("\nthe same with the paper's coupling:", flush=True)
+        paper, _ = train_handover_model(
+            train.trials, np.random.default_rng(args.seed), TrainingOptions(coupling="paper"),
+            provenance=provenance, progress=progress, executor=pool)
     print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
     results = [evaluate_trial(model, trial) for trial in test.trials]
     evaluation = summarise_evaluation(results)
@@ -123,10 +131,29 @@ def _handover_stack(args, dataset) -> None:
     print(f"wrote {report}")
     for path in plot_model(model, test, args.out / "model"):
         print(f"wrote {path}")
+    print(f"wrote {save_handover_model(args.out / 'handover_model_paper.npz', paper)}")
+    _compare_couplings(evaluation, summarise_evaluation(
+        [evaluate_trial(paper, trial) for trial in test.trials]))
+    for path in plot_model(paper, test, args.out / "model_paper"):
+        print(f"wrote {path}")
     export = args.out / "cds"
     export.mkdir(parents=True, exist_ok=True)
-    for name, text in cds_text_files(model).items():
+    for name, text in cds_text_files(paper).items():
         (export / name).write_text(text)
-    print(f"wrote {export}/ (EPFL coupled-dynamical-systems text layout)")
-    if export_note(model) is not None:
-        print(f"  {export_note(model)}")
+    print(f"wrote {export}/ (the paper-coupling model as a coupled DS in EPFL's "
+          f"coupled-dynamical-systems text layout; the meeting coupling has no EPFL form: see "
+          f"resonance export-cds)")
+
+
+def _compare_couplings(meeting: dict, paper: dict) -> None:
+    """The two couplings' held-out figures side by side (same recognizer, same decisions)."""
+    print(f"\n{'coupling (held-out handovers)':<30}{'RMSE gated':>11}{'engaged':>9}"
+          f"{'arrival s':>11}{'final m':>9}")
+    for name, s in (("paper's (baseline)", paper), ("meeting (default)", meeting)):
+        print(f"{name:<30}{s['coupling_rmse_m']['median']:>11.3f}"
+              f"{s['coupling_only_rmse_m']['median']:>9.3f}"
+              f"{s['arrival_time_difference_s']['median']:>+11.2f}"
+              f"{s['final_distance_to_leader_m']['median']:>9.3f}")
+    print(f"(medians; the recorded follower ends "
+          f"{meeting['recorded_final_distance_to_leader_m']['median']:.3f} m from the leader's "
+          f"hand)")
