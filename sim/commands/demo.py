@@ -32,7 +32,7 @@ def register(subparsers) -> None:
                         help="output folder (default out/demo)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
     parser.add_argument("--skip-handover", action="store_true",
-                        help="only the LASA part (the handover model takes about 30 s)")
+                        help="only the LASA part (the two handover models take about a minute)")
     parser.set_defaults(run=run, outputs={"out": DIR})
 
 
