@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dynamics._checks import finite_number
+from dynamics._checks import finite_number, finite_point
 from dynamics.cds import CoupledDS, ProximityHeight
 from dynamics.couplings import COUPLING_KINDS, coupling_kind
 from dynamics.errors import ModelFileError
@@ -78,6 +78,11 @@ class HandoverModel:
         Bound on the follower velocity command (m/s).
     provenance : mapping
         Dataset path and content hash, seed, package version, training summary.
+    grip_offset : ndarray, shape (3,)
+        The follower's hand minus the leader's at the exchange (m, the mean over the training
+        handovers: both hold the object), which the robot's scene needs whatever the coupling.
+        The meeting coupling's own ``offset`` (given as None, it is taken from there; given,
+        it must equal it); a paper-coupling model must be given it.
     """
 
     kalman: KalmanConfig
@@ -89,9 +94,20 @@ class HandoverModel:
     gate: GateConfig
     max_command_speed: float = 1.5
     provenance: types.MappingProxyType = field(default_factory=dict)
+    grip_offset: np.ndarray | None = None
 
     def __post_init__(self):
         kind = coupling_kind(self.cds)
+        if kind == "meeting":
+            if self.grip_offset is not None and not np.array_equal(self.grip_offset,
+                                                                   self.cds.offset):
+                raise ValueError("the grip offset must be the meeting coupling's")
+            object.__setattr__(self, "grip_offset", self.cds.offset)
+        elif self.grip_offset is None:
+            raise ValueError("a paper-coupling model needs its grip offset")
+        else:
+            object.__setattr__(self, "grip_offset", finite_point("grip offset",
+                                                                 self.grip_offset, 3))
         if self.coupling_gmm.n_dims != _COUPLING_DIMS[kind]:
             raise ValueError(f"the {kind} coupling's GMM must be {_COUPLING_DIMS[kind]}-D, got "
                              f"{self.coupling_gmm.n_dims}-D")
@@ -163,7 +179,7 @@ def save_handover_model(path, model: HandoverModel) -> Path:
                        "onset_reference": _optional_list(model.leader_handover.onset_reference),
                        "handover_reach_m": model.leader_handover.reach_m,
                        "place_reach_m": model.leader_place.reach_m},
-        "coupling": _coupling_table(model.cds),
+        "coupling": _coupling_table(model),
         "max_command_speed": model.max_command_speed,
         "frames": {"world": "the dataset's capture frame: z up, +y from leader toward follower",
                    "ds": "each DS works on x - x* of its own attractor",
@@ -174,14 +190,16 @@ def save_handover_model(path, model: HandoverModel) -> Path:
     return write_model(path, KIND, arrays, meta)
 
 
-def _coupling_table(cds) -> dict:
+def _coupling_table(model: HandoverModel) -> dict:
     """The header's ``coupling`` table: which coupling, and what it needs besides its GMM."""
+    cds = model.cds
     table = {"kind": coupling_kind(cds), "in_idx": cds.coupling.in_idx.tolist(),
              "out_idx": cds.coupling.out_idx.tolist(), "alpha": cds.alpha, "beta": cds.beta}
     if table["kind"] == "meeting":
         return {**table, "handover_point": cds.phase.center.tolist(),
                 "offset": cds.offset.tolist()}
-    return {**table, "coupling_function": coupling_function_to_json(cds.psi)}
+    return {**table, "coupling_function": coupling_function_to_json(cds.psi),
+            "grip_offset": model.grip_offset.tolist()}
 
 
 def _coupling(coupling: dict, coupling_gmm: GMMParams, leader_handover, follower, path):
@@ -217,6 +235,7 @@ def load_handover_model(path) -> HandoverModel:
     out_idx = coupling.get("out_idx")
     if (kind not in COUPLING_KINDS or not isinstance(out_idx, list)
             or len(out_idx) != _COUPLING_DIMS[kind] - 2
+            or (kind == "paper" and "grip_offset" not in coupling)
             or not set(_CALIBRATION_KEYS) <= set(recognizer)):
         raise ModelFileError(path, "its coupling or its evidence calibration is from an earlier "
                                    "motor-resonance: retrain it with resonance train")
@@ -236,7 +255,8 @@ def load_handover_model(path) -> HandoverModel:
             recognizer=RecognizerConfig(**recognizer),
             gate=GateConfig(**_table(header, "gate", path)),
             max_command_speed=header.get("max_command_speed", np.nan),
-            provenance=header.get("provenance", {}))
+            provenance=header.get("provenance", {}),
+            grip_offset=coupling["grip_offset"] if kind == "paper" else None)
     except ModelFileError:
         raise
     except KeyError as error:

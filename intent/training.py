@@ -653,17 +653,18 @@ def train_handover_model(trials, rng: np.random.Generator,
     handover_tracks = coupling_tracks(with_follower,
                                       [causal[tr.trial_id] for tr in with_follower],
                                       follower_tracks, moving_speed)
+    # The grip: where the follower's hand ends relative to the leader's, on average.
+    leaders = [by_id[tr.trial_id] for tr in with_follower]
+    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
+                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
     if options.coupling == "meeting":
-        leaders = [by_id[tr.trial_id] for tr in with_follower]
-        offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
-                          for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
         phase = LeaderPhase(handover_point)
         rows = [coupling_rows(track, phase, offset) for track in handover_tracks]
-        outputs, coupling_info = [2, 3], {"offset_m": offset.tolist()}
+        outputs = [2, 3]
     else:
         psi = ProximityHeight(handover_point)
         rows = [paper_coupling_rows(track, psi) for track in handover_tracks]
-        outputs, coupling_info = [2, 3, 4], {}
+        outputs = [2, 3, 4]
     # Both couplings' data have the same rows, so their GMMs draw alike from rng and both models
     # get the same calibration, hence the same recognizer.
     data = np.vstack([track_rows[::3] for track_rows in rows])
@@ -679,7 +680,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     summary["models"]["coupling"] = {
         "kind": options.coupling, "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
-        "fit_s": time.perf_counter() - cstart, **coupling_info}
+        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
     with clock.stage("SEDS fits"):
         folds = _start_calibration_fits(trials, smoothed, fits["leader_handover"].n_components,
                                         fits["leader_place"].n_components, options, rng,
@@ -730,5 +731,6 @@ def train_handover_model(trials, rng: np.random.Generator,
         cds=cds,
         coupling_gmm=coupling_gmm, recognizer=recognizer, gate=gate,
         max_command_speed=options.max_command_speed,
-        provenance={**dict(provenance or {}), "training_summary": summary})
+        provenance={**dict(provenance or {}), "training_summary": summary},
+        grip_offset=None if options.coupling == "meeting" else offset)
     return model, summary

@@ -24,3 +24,41 @@ def resonance_runtime():
     """The numerics set up as the ``resonance`` command runs them (:mod:`sim.runtime`)."""
     with numeric_runtime():
         yield
+
+
+from _support import SMALL, TEST_SUBJECTS  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def dataset():
+    from sim.commands.demo import SHIPPED_DATASET
+    from sim.data.recordings import read_dataset
+
+    return read_dataset(SHIPPED_DATASET)
+
+
+@pytest.fixture(scope="session")
+def trained_model(dataset):
+    """The default training on the shipped training split (test dyads held out), on every core
+    as ``resonance train`` runs it: ~30 s, shared by every module that asks for it."""
+    from intent.training import train_handover_model
+    from sim.commands.workers import available_cores, worker_pool
+    from sim.data.recordings import split_by_subject
+
+    train, _ = split_by_subject(dataset, TEST_SUBJECTS)
+    with worker_pool(available_cores()) as pool:
+        model, _ = train_handover_model(train.trials, np.random.default_rng(0), executor=pool)
+    return model
+
+
+@pytest.fixture(scope="session")
+def small_model(dataset):
+    """Trained on 4 training dyads (the test dyads held out), small K: a few seconds."""
+    from intent.training import train_handover_model
+    from sim.data.recordings import split_by_subject
+
+    train, _ = split_by_subject(dataset, TEST_SUBJECTS)
+    subset = [tr for tr in train.trials if tr.subject in ("dyad01", "dyad02", "dyad03", "dyad04")]
+    model, _ = train_handover_model(subset, np.random.default_rng(0), SMALL,
+                                    provenance={"seed": 0})
+    return model

@@ -52,6 +52,8 @@ def test_both_couplings_are_gated_by_the_same_recognizer(meeting, paper):
             np.testing.assert_array_equal(getattr(getattr(a, leader).ds, name),
                                           getattr(getattr(b, leader).ds, name))
     np.testing.assert_array_equal(a.cds.slave.A, b.cds.slave.A)
+    # The robot's scene needs the partners' grip whatever the coupling: the same for both.
+    np.testing.assert_array_equal(a.grip_offset, b.grip_offset)
 
 
 def test_the_paper_coupling_is_e_of_the_follower_given_proximity_and_height(paper, rng):
@@ -123,10 +125,20 @@ def test_a_paper_bundle_round_trips_and_is_validated(paper, dataset, tmp_path):
              ({"coupling_function": {**function, "center": [0.0, 0.0, 0.0]}},
               "must couple to the leader-handover DS"),
              ({"out_idx": [2, 3]}, "earlier motor-resonance: retrain it"),
-             ({"beta": 0.0}, r"beta must be finite and in \(0, 100\]")]
+             ({"beta": 0.0}, r"beta must be finite and in \(0, 100\]"),
+             ({"grip_offset": [0.0, float("nan"), 0.0]}, "NaN is not a finite number"),
+             ({"grip_offset": [0.0, 0.1]}, r"grip offset: expected shape \(3,\)")]
     for edit, match in cases:
         with pytest.raises(ModelFileError, match=match):
             load_handover_model(_rewritten(model, tmp_path, **edit))
+    np.testing.assert_array_equal(loaded.grip_offset, model.grip_offset)
+    header = read_model(tmp_path / "paper.npz", {"handover-model"})[0]
+    del header["coupling"]["grip_offset"]
+    path = tmp_path / "no_grip.npz"
+    np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))},
+             **read_model(tmp_path / "paper.npz", {"handover-model"})[1])
+    with pytest.raises(ModelFileError, match="earlier motor-resonance: retrain it"):
+        load_handover_model(path)
 
 
 def _read_epfl_gmm(text: str):
