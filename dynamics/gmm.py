@@ -263,8 +263,7 @@ def fit_gmm(X, n_components: int, rng: np.random.Generator | None, reg_covar: fl
         starts = [init_means]
     else:
         starts = [kmeans_plusplus(X, n_components, rng) for _ in range(n_init)]
-    params, history = _best_em(X, starts, reg_covar, max_iter, tol)
-    return params, history
+    return _best_em(X, starts, reg_covar, max_iter, tol)
 
 
 def _checked_samples(X, n_components: int) -> np.ndarray:

@@ -9,10 +9,11 @@ DS as a GMM over ``[x - x*, xdot]`` and regresses the second half on the first; 
 (its first). Numbers are written with 17 significant digits, so a float64 reads back exactly.
 
 **The paper's coupling exports as a coupled DS that runs.** ``masterGMM.txt`` is the
-leader-handover DS and ``slaveGMM.txt`` the follower DS, each over ``[x - x*, xdot]`` (6-D) in
-its own attractor's frame; ``cplGMM.txt`` is *one joint GMM over both of the paper's coupling
-functions and the follower's hand*, ``[proximity, height, x_F - x_F*]`` (5-D), ``Psi`` of the
-master's relative state ``x_L - h``: ``proximity = ||(x_L - h)_xy||``, ``height = (x_L -
+leader-handover DS (as a plain DS of ``x_L - h``: the onset frame in which the recognizer reads
+it is not part of the export) and ``slaveGMM.txt`` the follower DS, each over ``[x - x*, xdot]``
+(6-D) in its own attractor's frame; ``cplGMM.txt`` is *one joint GMM over both of the paper's
+coupling functions and the follower's hand*, ``[proximity, height, x_F - x_F*]`` (5-D), ``Psi``
+of the master's relative state ``x_L - h``: ``proximity = ||(x_L - h)_xy||``, ``height = (x_L -
 h)_z``. One joint GMM rather than the paper's two 1-D couplings (proximity to proximity, height
 to height): the follower DS moves a 3-D hand and needs a 3-D desired position, which two 1-D
 couplings do not give (they leave the hand's direction in the horizontal plane free and lose how

@@ -302,8 +302,8 @@ def _predicted(config: KalmanConfig, state: KalmanState, dt: float):
     ``(A F^T)_i2 = A_i2``.
     """
     h = 0.5 * dt * dt
-    p, v, a = state.x[:N_DIMS].tolist(), state.x[N_DIMS:2 * N_DIMS].tolist(), \
-        state.x[2 * N_DIMS:].tolist()
+    values = state.x.tolist()
+    p, v, a = values[:N_DIMS], values[N_DIMS:2 * N_DIMS], values[2 * N_DIMS:]
     x = ([p[i] + dt * v[i] + h * a[i] for i in range(N_DIMS)]
          + [v[i] + dt * a[i] for i in range(N_DIMS)] + a)
     (P00, P01, P02), (_, P11, P12), (_, _, P22) = state.P_axis.tolist()
@@ -330,6 +330,7 @@ def _updated(x: list, P: tuple, y: list, r: float):
     P00, P01, P02, P11, P12, P22 = P
     s = P00 + r
     k = (P00 / s, P01 / s, P02 / s)
+    # x is stored by derivative: x[3 i + j] is derivative i (p, v, a) of axis j.
     x = [x[N_DIMS * i + j] + k[i] * y[j] for i in range(3) for j in range(N_DIMS)]
     row0 = (P00, P01, P02)
 
@@ -733,8 +734,9 @@ def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], map_fn=ma
 
     Notes
     -----
-    The search runs the filter over all the tracks about 15 times (some 30 s for the 25 000
-    samples of the shipped dataset); a third of the tracks gives the same fit within 10%.
+    The search runs the filter over all the tracks about 10 times (some 4-7 s for a third of
+    the shipped dataset's tracks, as training gives it); a third of the tracks gives the same
+    fit within 10%.
     """
     tracks = [_track(t, positions) for t, positions in tracks]
     estimates = [estimate_measurement_sd(t, positions) for t, positions in tracks]
