@@ -38,7 +38,7 @@ from scipy.special import logsumexp
 
 from ._checks import as_matrix, as_vector, log_sum_exp, readonly
 from .errors import ConvergenceError, NotFittedError, ShapeError, StabilityError
-from .gmm import GMMParams, cholesky_stack, fit_gmm, gaussian_log_pdf
+from .gmm import GMMParams, cholesky_stack, fit_gmm, gaussian_log_pdf, kmeans_plusplus_rows
 
 __all__ = [
     "SEDSParams",
@@ -46,6 +46,7 @@ __all__ = [
     "Demonstrations",
     "preprocess_demonstrations",
     "seds_fit",
+    "seds_initial_rows",
     "seds_velocity",
     "seds_velocity_one",
     "stable_matrix",
@@ -335,46 +336,42 @@ class _Layout:
         return np.concatenate(parts)
 
 
-def _per_component(X, M, offset=None):
-    """``M_k x_n (+ offset_k)`` for all samples and components as one BLAS call: (n, K, D)."""
-    n_components, n_rows, n_cols = M.shape
-    out = (X @ M.reshape(n_components * n_rows, n_cols).T).reshape(X.shape[0], n_components,
-                                                                   n_rows)
-    return out if offset is None else out - offset[None]
-
-
-def _weighted_outer(q, U, W):
-    """``sum_n q_nk U_nk W_nk^T`` for ``q (n, K)``, ``U, W (n, K, D)``: (K, D, D)."""
-    return (q.T[:, None, :] * U.transpose(1, 2, 0)) @ W.transpose(1, 0, 2)
+# The objective works component-major with samples last: arrays ``(K, D, n)``, so that every
+# per-component product is one batched BLAS call over contiguous rows and every reduction over
+# the D = 2 or 3 coordinates adds whole rows (3x faster than the sample-major layout).
 
 
 def _log_normalise(a):
-    """Row-wise ``a - logsumexp(a)`` and ``logsumexp(a)`` for ``a (n, K)``."""
-    peak = a.max(axis=1, keepdims=True)
-    log_norm = peak + np.log(np.exp(a - peak).sum(axis=1, keepdims=True))
+    """Column-wise ``a - logsumexp(a)`` and ``logsumexp(a)`` over components, ``a (K, n)``."""
+    peak = a.max(axis=0)
+    log_norm = peak + np.log(np.exp(a - peak).sum(axis=0))
     return a - log_norm, log_norm
 
 
-def _gaussian_terms(X, means, cov):
-    """Log-densities ``(n, K)``, ``P_k (x_n - mu_k)`` ``(n, K, D)`` and precisions ``(K, D, D)``."""
-    n_dims = X.shape[1]
+def _gaussian_terms(XT, means, cov):
+    """Log-densities ``(K, n)``, ``P_k (x_n - mu_k)`` ``(K, D, n)`` and precisions ``(K, D, D)``
+    of samples ``XT (D, n)``."""
+    n_dims = XT.shape[0]
     chol = np.linalg.cholesky(cov)
     precision = np.linalg.inv(cov)
     precision = 0.5 * (precision + precision.transpose(0, 2, 1))
-    p_delta = _per_component(X, precision, np.einsum("kde,ke->kd", precision, means))
-    maha = np.einsum("nkd,nkd->nk", X[:, None, :] - means[None], p_delta)
+    delta = XT[None, :, :] - means[:, :, None]
+    p_delta = precision @ delta
+    maha = (delta * p_delta).sum(axis=1)
     log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-    log_pdf = -0.5 * (maha + log_det[None, :] + n_dims * np.log(2.0 * np.pi))
+    log_pdf = -0.5 * (maha + log_det[:, None] + n_dims * np.log(2.0 * np.pi))
     return log_pdf, p_delta, precision
 
 
 def _cov_gradient(q, p_delta, precision):
-    """d objective / d Sigma_k for ``log N`` terms weighted by ``q (n, K)``: symmetric (K, D, D).
+    """d objective / d Sigma_k for ``log N`` terms weighted by ``q (K, n)``: symmetric (K, D, D),
+    and the weighted terms ``q_kn P_k (x_n - mu_k)`` ``(K, D, n)``.
 
     Uses ``d log N / d Sigma = 1/2 (P d d^T P - P)``.
     """
-    outer = _weighted_outer(q, p_delta, p_delta)
-    return 0.5 * (outer - q.sum(axis=0)[:, None, None] * precision)
+    weighted = q[:, None, :] * p_delta
+    outer = weighted @ p_delta.transpose(0, 2, 1)
+    return 0.5 * (outer - q.sum(axis=1)[:, None, None] * precision), weighted
 
 
 def _mean_cosine(F, V, floor=1e-6):
@@ -403,17 +400,19 @@ def _objective(theta, layout: _Layout, X, V, objective, margin, reg, velocity_sc
     """
     logits, means, L, B, C, Nchol = layout.unpack(theta)
     n_samples, n_dims = X.shape
+    XT, VT = np.ascontiguousarray(X.T), np.ascontiguousarray(V.T)
     eye = np.eye(n_dims)
-    log_priors = logits - logsumexp(logits)
+    log_priors = logits - log_sum_exp(logits)
     priors = np.exp(log_priors)
     cov = L @ L.transpose(0, 2, 1) + reg * eye
     A = stable_matrix(B, C, margin)
-    log_gauss, p_delta, precision = _gaussian_terms(X, means, cov)
-    Y = _per_component(X, A)
+    log_gauss, p_delta, precision = _gaussian_terms(XT, means, cov)
+    # A_k x_n for every component and sample: (K, D, n).
+    Y = A @ XT
     if objective == "mse":
-        log_gate, _ = _log_normalise(log_priors[None, :] + log_gauss)
+        log_gate, _ = _log_normalise(log_priors[:, None] + log_gauss)
         gate = np.exp(log_gate)
-        f = np.einsum("nk,nkd->nd", gate, Y)
+        f = (gate[:, None, :] * Y).sum(axis=0).T
         residual = f - V
         value = float((residual ** 2).sum() / (n_samples * velocity_scale))
         g_f = 2.0 * residual / (n_samples * velocity_scale)
@@ -421,29 +420,31 @@ def _objective(theta, layout: _Layout, X, V, objective, margin, reg, velocity_sc
             cos_value, g_cos = _mean_cosine(f, V)
             value += direction_weight * (1.0 - cos_value)
             g_f -= direction_weight * g_cos
-        g_A = ((gate[:, :, None] * g_f[:, None, :]).reshape(n_samples, -1).T @ X).reshape(
-            A.shape)
-        e = (Y * g_f[:, None, :]).sum(axis=2)
-        q = gate * (e - (gate * e).sum(axis=1, keepdims=True))
+        g_fT = np.ascontiguousarray(g_f.T)
+        g_A = (gate[:, None, :] * g_fT[None]) @ X
+        e = (Y * g_fT[None]).sum(axis=1)
+        q = gate * (e - (gate * e).sum(axis=0))
         g_N = None
     else:
         noise = Nchol @ Nchol.transpose(0, 2, 1) + reg * eye
-        eps = V[:, None, :] - Y
+        eps = VT[None, :, :] - Y
         noise_chol = np.linalg.cholesky(noise)
         noise_inv = np.linalg.inv(noise)
         noise_inv = 0.5 * (noise_inv + noise_inv.transpose(0, 2, 1))
-        q_eps = np.einsum("kde,nke->nkd", noise_inv, eps)
-        log_vel = (-0.5 * np.einsum("nkd,nkd->nk", eps, q_eps)
-                   - np.log(np.diagonal(noise_chol, axis1=1, axis2=2)).sum(axis=1)[None, :]
+        q_eps = noise_inv @ eps
+        log_vel = (-0.5 * (eps * q_eps).sum(axis=1)
+                   - np.log(np.diagonal(noise_chol, axis1=1, axis2=2)).sum(axis=1)[:, None]
                    - 0.5 * n_dims * np.log(2.0 * np.pi))
-        log_post, log_norm = _log_normalise(log_priors[None, :] + log_gauss + log_vel)
+        log_post, log_norm = _log_normalise(log_priors[:, None] + log_gauss + log_vel)
         value = float(-log_norm.mean())
         q = -np.exp(log_post) / n_samples
-        g_A = _weighted_outer(q, q_eps, X[:, None, :].repeat(layout.K, axis=1))
-        g_N = 2.0 * _cov_gradient(q, q_eps, noise_inv) @ Nchol
-    g_logits = q.sum(axis=0) - priors * q.sum()
-    g_means = (q[:, :, None] * p_delta).sum(axis=0)
-    g_L = 2.0 * _cov_gradient(q, p_delta, precision) @ L
+        g_noise, weighted_eps = _cov_gradient(q, q_eps, noise_inv)
+        g_A = weighted_eps @ X
+        g_N = 2.0 * g_noise @ Nchol
+    g_logits = q.sum(axis=1) - priors * q.sum()
+    g_cov, weighted_delta = _cov_gradient(q, p_delta, precision)
+    g_means = weighted_delta.sum(axis=2)
+    g_L = 2.0 * g_cov @ L
     g_B = -(g_A + g_A.transpose(0, 2, 1)) @ B
     g_C = g_A - g_A.transpose(0, 2, 1)
     return value, layout.pack_gradient(g_logits, g_means, g_L, L, g_B, g_C, g_N, Nchol)
@@ -455,10 +456,13 @@ def _clip_spd(M, floor):
     return np.einsum("kij,kj,klj->kil", U, np.maximum(w, floor), U)
 
 
-def _initial_theta(layout, Xs, Vs, n_components, rng, margin, reg, reg_covar):
-    """Start from EM on ``[x, xdot]``, with each ``A_k`` projected onto the stable set."""
+def _initial_theta(layout, Xs, Vs, n_components, rows, margin, reg, reg_covar):
+    """Start from EM on ``[x, xdot]`` begun at the samples ``rows``, with each ``A_k``
+    projected onto the stable set."""
     n_dims = Xs.shape[1]
-    joint, _ = fit_gmm(np.hstack([Xs, Vs]), n_components, rng, reg_covar=reg_covar)
+    joint_data = np.hstack([Xs, Vs])
+    joint, _ = fit_gmm(joint_data, n_components, None, reg_covar=reg_covar,
+                       init_means=joint_data[rows])
     x_idx, v_idx = slice(0, n_dims), slice(n_dims, 2 * n_dims)
     sxx = joint.covariances[:, x_idx, x_idx]
     svx = joint.covariances[:, v_idx, x_idx]
@@ -479,10 +483,43 @@ def _initial_theta(layout, Xs, Vs, n_components, rng, margin, reg, reg_covar):
     return layout.pack(logits, joint.means[:, x_idx], L, B, C, N)
 
 
-def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=None,
+def _scaled_problem(X, Xdot, n_components: int, attractor):
+    """Checked demonstrations in the fit's units: ``Xs, Vs (n, D)`` (attractor frame, positions
+    of unit RMS norm; ``A`` in 1/s is unchanged by this scaling), the scale and the
+    attractor."""
+    X = as_matrix("X", X)
+    n_samples, n_dims = X.shape
+    Xdot = as_matrix("Xdot", Xdot, n_dims, expected=f"({n_samples}, {n_dims})")
+    if Xdot.shape[0] != n_samples:
+        raise ShapeError("Xdot", f"({n_samples}, {n_dims})", Xdot.shape)
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Xdot))):
+        raise ValueError("X and Xdot must be finite")
+    attractor = np.zeros(n_dims) if attractor is None else as_vector("attractor", attractor,
+                                                                     n_dims)
+    if n_samples < 2 * n_components:
+        raise ConvergenceError(f"{n_samples} samples are too few for {n_components} components")
+    x = X - attractor
+    scale = float(np.sqrt((x ** 2).sum(axis=1).mean())) or 1.0
+    return x / scale, Xdot / scale, scale, attractor
+
+
+def seds_initial_rows(X, Xdot, n_components: int, rng: np.random.Generator, attractor=None
+                      ) -> np.ndarray:
+    """The demonstration rows ``(K,)`` whose ``[x, xdot]`` start the EM initialisation of
+    :func:`seds_fit`: the k-means++ draw it makes from ``rng`` when it is not given them.
+
+    Drawing them first and passing them as ``init_rows`` gives the same fit, without ``rng``:
+    the fits of several models can then run in any order, or in parallel, and still consume
+    one generator exactly as fitting them one after another would.
+    """
+    Xs, Vs, _, _ = _scaled_problem(X, Xdot, n_components, attractor)
+    return kmeans_plusplus_rows(np.hstack([Xs, Vs]), n_components, rng)
+
+
+def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator | None, attractor=None,
              objective: str = "mse", stability_margin: float = 1e-2, reg: float = 1e-4,
              reg_covar: float = 1e-6, max_iter: int = 500, tol: float = 1e-9,
-             direction_weight: float = 0.0):
+             direction_weight: float = 0.0, init_rows=None):
     """Fit a SEDS model to positions and velocities.
 
     Parameters
@@ -493,8 +530,9 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
         be kept.
     n_components : int
         ``K``.
-    rng : numpy.random.Generator
-        Seeds the EM initialisation; the fit is deterministic given its state.
+    rng : numpy.random.Generator or None
+        Seeds the EM initialisation; the fit is deterministic given its state. Not used (may be
+        None) with ``init_rows``.
     attractor : array_like, shape (D,), optional
         ``x*`` (default: the origin, i.e. ``X`` is already in the attractor frame).
     objective : {"mse", "likelihood"}
@@ -510,6 +548,8 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
     direction_weight : float
         ``mse`` only: weight of the added term ``mean_n (1 - cos(f(x_n), v_n))`` (over samples
         with non-zero velocity), which favours the right direction where speed is low.
+    init_rows : array_like of int, shape (K,), optional
+        The rows that start the EM initialisation, as :func:`seds_initial_rows` draws them.
 
     Returns
     -------
@@ -520,24 +560,19 @@ def seds_fit(X, Xdot, n_components: int, rng: np.random.Generator, attractor=Non
     """
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
-    X = as_matrix("X", X)
-    n_samples, n_dims = X.shape
-    Xdot = as_matrix("Xdot", Xdot, n_dims, expected=f"({n_samples}, {n_dims})")
-    if Xdot.shape[0] != n_samples:
-        raise ShapeError("Xdot", f"({n_samples}, {n_dims})", Xdot.shape)
-    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Xdot))):
-        raise ValueError("X and Xdot must be finite")
-    attractor = np.zeros(n_dims) if attractor is None else as_vector("attractor", attractor,
-                                                                     n_dims)
-    if n_samples < 2 * n_components:
-        raise ConvergenceError(f"{n_samples} samples are too few for {n_components} components")
-    # Work in units where the positions have unit RMS norm: A (1/s) is unchanged by this scaling.
-    x = X - attractor
-    scale = float(np.sqrt((x ** 2).sum(axis=1).mean())) or 1.0
-    Xs, Vs = x / scale, Xdot / scale
+    Xs, Vs, scale, attractor = _scaled_problem(X, Xdot, n_components, attractor)
+    n_samples, n_dims = Xs.shape
+    if init_rows is None:
+        init_rows = kmeans_plusplus_rows(np.hstack([Xs, Vs]), n_components, rng)
+    init_rows = np.asarray(init_rows)
+    if (init_rows.shape != (n_components,) or init_rows.dtype.kind not in "iu"
+            or init_rows.min() < 0 or init_rows.max() >= n_samples):
+        raise ValueError(f"init_rows must be {n_components} row indices into the "
+                         f"{n_samples} samples, got {init_rows.tolist()}")
     velocity_scale = float((Vs ** 2).sum(axis=1).mean()) or 1.0
     layout = _Layout(n_components, n_dims, with_noise=objective == "likelihood")
-    theta0 = _initial_theta(layout, Xs, Vs, n_components, rng, stability_margin, reg, reg_covar)
+    theta0 = _initial_theta(layout, Xs, Vs, n_components, init_rows, stability_margin, reg,
+                            reg_covar)
     result = minimize(_objective, theta0, jac=True, method="L-BFGS-B",
                       args=(layout, Xs, Vs, objective, stability_margin, reg, velocity_scale,
                             direction_weight),

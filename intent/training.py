@@ -15,13 +15,20 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    leader's hand first moves faster than the moving speed, as the live gate sees it) and the
    follower SEDS model (each demonstration translated to end on its attractor, as the
    SEDS reference does), K by BIC on ``[x, xdot]`` unless given;
-6. the meeting coupling (:mod:`dynamics.meeting`): the grip offset ``delta`` (mean follower
-   minus leader end point), the coupling GMM over ``[progress, speed]`` of the leader's reach,
-   the follower's fraction ``lambda`` of the way to the leader's hand and its rise ``mu``
-   above that line, over the whole of each handover trial (the leader causally filtered, as
-   the live coupling sees it; the follower smoothed), K by BIC, and the speed gain ``alpha``:
-   the smallest of ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE
-   of the coupled rollout against the recorded follower on the training handovers;
+6. the coupling (:mod:`dynamics.couplings`), over the whole of each handover trial (the leader
+   causally filtered, as the live coupling sees it; the follower smoothed; every third
+   sample), its GMM's K by BIC among ``COUPLING_CANDIDATES``:
+
+   - ``meeting`` (the default): the grip offset ``delta`` (mean follower minus leader end
+     point), the coupling GMM over ``[progress, speed]`` of the leader's reach, the follower's
+     fraction ``lambda`` of the way to the leader's hand and its rise ``mu`` above that line
+     (:mod:`dynamics.meeting`), and the speed gain ``alpha``: the smallest of
+     ``COUPLING_GAINS`` within ``COUPLING_GAIN_TOLERANCE_M`` of the lowest RMSE of the coupled
+     rollout against the recorded follower on the training handovers;
+   - ``paper``: the paper's coupling GMM over ``[proximity, height]`` of the leader's hand
+     relative to the handover point and the follower's hand ``x_F`` (world frame), read out
+     as ``E[x_F | Psi]``, with the paper's ``alpha = beta = 1`` (or ``alpha`` chosen as the
+     meeting coupling's with ``fit_gain``);
 7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
    each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
    tracks through the causal filter, as the live recognizer will see them. The covariance
@@ -39,20 +46,26 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from sklearn.linear_model import LogisticRegression
 
+from dynamics.cds import CoupledDS, ProximityHeight
+from dynamics.couplings import COUPLING_KINDS, coupled_gain_rollouts
 from dynamics.errors import DataError
 from dynamics.gmm import fit_gmm, select_n_components_bic
 from dynamics.gmr import gmr_conditioner
-from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions, meeting_rollout
-from dynamics.seds import seds_fit
+from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions
+from dynamics.seds import SEDSParams, seds_fit, seds_initial_rows
 
 from .bundle import HandoverModel
 from .gate import GateConfig
-from .kalman import KalmanConfig, filter_track, fit_kalman_config, rts_smooth
+from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
 from .recognizer import (
     LeaderModel,
     RecognizerConfig,
@@ -65,9 +78,9 @@ from .recognizer import (
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
-           "phase_calibration", "held_out_sprt", "choose_evidence_scale", "coupled_rollout_rmse",
-           "choose_coupling_gain", "coupling_tracks", "coupling_rows", "true_runs",
-           "train_handover_model"]
+           "phase_calibration", "held_out_sprt", "choose_evidence_scale", "choose_coupling_gain",
+           "coupling_tracks", "coupling_rows", "paper_coupling_rows", "true_runs",
+    "train_handover_model", "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -77,6 +90,12 @@ INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 6
 COUPLING_GAINS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
 #: The gain chosen is the smallest within this training RMSE (m) of the best.
 COUPLING_GAIN_TOLERANCE_M = 0.001
+#: Candidate K of either coupling's GMM (BIC), and its EM covariance floor (units of the data
+#: squared: progress, m/s, lambda and mu for the meeting coupling, m for the paper's).
+COUPLING_CANDIDATES = tuple(range(2, 9))
+COUPLING_REG_COVAR = 1e-5
+#: The fields a SEDS fit hands back from a worker process.
+_SEDS_FIELDS = tuple(f.name for f in dataclasses.fields(SEDSParams) if f.init)
 
 
 @dataclass(frozen=True)
@@ -87,8 +106,14 @@ class TrainingOptions:
     ----------
     n_components : int or None
         K of every SEDS model (None: BIC over ``bic_candidates``).
+    coupling : {"meeting", "paper"}
+        Which coupling (:mod:`dynamics.couplings`).
     coupling_components : int or None
         K of the coupling GMM (None: BIC).
+    fit_gain : bool or None
+        Choose the coupling's speed gain ``alpha`` on the training handovers (None: the
+        coupling's default, True for the meeting coupling, False for the paper's, which keeps
+        the paper's ``alpha = 1``).
     bic_candidates : tuple of int
     objective : {"mse", "likelihood"}
     direction_weight, reg : float
@@ -113,7 +138,9 @@ class TrainingOptions:
     """
 
     n_components: int | None = None
+    coupling: str = "meeting"
     coupling_components: int | None = None
+    fit_gain: bool | None = None
     bic_candidates: tuple = (2, 3, 4, 5, 6)
     objective: str = "likelihood"
     direction_weight: float = 0.5
@@ -169,15 +196,17 @@ def motion_span(speeds: np.ndarray, fraction: float = MOTION_FRACTION) -> tuple[
     return onset, arrival if finite[arrival] else arrival - 1
 
 
-def _smooth(config: KalmanConfig, t, positions) -> SmoothedTrack:
-    pos, vel = rts_smooth(config, t, positions)
+def _smoothed(config: KalmanConfig, t, filtered: FilteredTrack) -> SmoothedTrack:
+    """The RTS-smoothed track of a causal filter pass ``filtered`` over samples at ``t``."""
+    pos, vel = smooth_filtered(config, t, filtered)
     onset, arrival = motion_span(np.linalg.norm(vel, axis=1))
     return SmoothedTrack(np.asarray(t, float), pos, vel, onset, arrival)
 
 
 def smooth_trials(config: KalmanConfig, trials, wrist: str = "leader") -> list[SmoothedTrack]:
     """RTS-smooth one wrist (``"leader"`` or ``"follower"``) of every trial."""
-    return [_smooth(config, tr.t, getattr(tr, wrist)) for tr in trials]
+    return [_smoothed(config, tr.t, filter_track(config, tr.t, getattr(tr, wrist)))
+            for tr in trials]
 
 
 def movement_origin(positions: np.ndarray, velocities: np.ndarray, moving_speed: float
@@ -213,24 +242,56 @@ def _demonstrations(tracks: list[SmoothedTrack], onset_reference=None, moving_sp
     return X, V, attractor, reach
 
 
-def _fit_ds(tracks, options: TrainingOptions, rng, n_components=None, onset_reference=None,
-            moving_speed=None):
+@dataclass(frozen=True, eq=False)
+class _DSFit:
+    """A SEDS fit under way: its K, attractor (m) and reach (m, or None) are known before the
+    fit ends; ``result()`` waits for it and returns ``(params, summary)``."""
+
+    n_components: int
+    attractor: np.ndarray
+    reach_m: float | None
+    result: Callable[[], tuple]
+
+
+def _fit_seds(X, V, n_components: int, rows, attractor, options: TrainingOptions):
+    """One SEDS fit from its drawn EM start (what a worker process runs): the parameters as
+    plain arrays, the fit's info and its duration (s)."""
+    start = time.perf_counter()
+    params, info = seds_fit(X, V, n_components, None, attractor=attractor,
+                            objective=options.objective,
+                            direction_weight=(options.direction_weight
+                                              if options.objective == "mse" else 0.0),
+                            reg=options.reg, init_rows=rows)
+    return ({name: getattr(params, name) for name in _SEDS_FIELDS}, info,
+            time.perf_counter() - start)
+
+
+def _start_ds_fit(tracks, options: TrainingOptions, rng, executor, n_components=None,
+                  onset_reference=None, moving_speed=None) -> _DSFit:
+    """Choose K (BIC, unless given) and draw the EM start of one DS model from ``rng``, then
+    hand the fit to ``executor``: every draw from ``rng`` happens here, in the order a
+    sequential training makes it, whatever order the fits then run in."""
     X, V, attractor, reach = _demonstrations(tracks, onset_reference, moving_speed)
     start = time.perf_counter()
     if n_components is None:
         n_components = options.n_components
+    bic_s = None
     if n_components is None:
         n_components, _, _, _ = select_n_components_bic(
-            np.hstack([X - attractor, V]), options.bic_candidates, rng)
-    params, info = seds_fit(X, V, n_components, rng, attractor=attractor,
-                            objective=options.objective,
-                            direction_weight=(options.direction_weight
-                                              if options.objective == "mse" else 0.0),
-                            reg=options.reg)
-    summary = {"K": params.n_components, "samples": int(X.shape[0]), "reach_m": reach,
-               "objective": info["objective"], "max_sym_eig": params.max_sym_eigenvalue,
-               "fit_s": time.perf_counter() - start}
-    return params, summary
+            np.hstack([X - attractor, V]), options.bic_candidates, rng, map_fn=executor.map)
+        bic_s = time.perf_counter() - start
+    rows = seds_initial_rows(X, V, n_components, rng, attractor=attractor)
+    future = executor.submit(_fit_seds, X, V, n_components, rows, attractor, options)
+
+    def result():
+        fields, info, fit_s = future.result()
+        params = SEDSParams(**fields)
+        return params, {"K": params.n_components, "samples": int(X.shape[0]),
+                        "reach_m": reach, "objective": info["objective"],
+                        "max_sym_eig": params.max_sym_eigenvalue, "bic_s": bic_s,
+                        "fit_s": fit_s}
+
+    return _DSFit(n_components, attractor, reach, result)
 
 
 def coupling_tracks(trials, leaders, followers: list[SmoothedTrack], moving_speed: float
@@ -257,51 +318,67 @@ def coupling_rows(track, phase: LeaderPhase, offset) -> np.ndarray:
     return np.column_stack([phase(positions, velocities, origin), fractions])
 
 
-def coupled_rollout_rmse(mds: MeetingDS, t, positions, velocities, origin, follower) -> float:
-    """RMSE (m) between the follower driven by ``mds`` along a leader movement (``t (n,)`` s,
-    ``positions, velocities (n, 3)`` begun at ``origin``) from ``follower[0]`` and the recorded
-    ``follower (n, 3)``."""
-    rollout = meeting_rollout(mds, t, positions, velocities, origin, follower[0])
-    return float(np.sqrt(np.mean(np.sum((rollout - follower) ** 2, axis=1))))
+def paper_coupling_rows(track, psi: ProximityHeight) -> np.ndarray:
+    """Rows ``[proximity, height, x_F, y_F, z_F]`` ``(n, 5)`` (m) of one
+    :func:`coupling_tracks` track: the paper's coupling's training data, ``Psi`` of the
+    leader's hand about the handover point and the follower's hand in the world."""
+    _, positions, _, _, follower = track
+    return np.column_stack([psi(positions), follower])
 
 
-def choose_coupling_gain(mds: MeetingDS, tracks, gains=COUPLING_GAINS,
+def choose_coupling_gain(cds, tracks, gains=COUPLING_GAINS,
                          tolerance_m: float = COUPLING_GAIN_TOLERANCE_M) -> tuple[float, dict]:
-    """The speed gain ``alpha`` of the meeting coupling: the smallest of ``gains`` whose mean
-    :func:`coupled_rollout_rmse` over ``tracks`` (``[(t, positions, velocities, origin,
-    follower)]``, the training handovers) is within ``tolerance_m`` of the best (a gentler
-    robot for no measurable loss); returns it and ``{alpha: mean RMSE (m)}``."""
-    scores = {}
-    for gain in sorted(gains):
-        candidate = dataclasses.replace(mds, alpha=float(gain))
-        scores[float(gain)] = float(np.mean([coupled_rollout_rmse(candidate, *track)
-                                             for track in tracks]))
+    """The speed gain ``alpha`` of a coupling: the smallest of ``gains`` whose mean RMSE (m)
+    between the follower it drives from the recorded follower's start along each of ``tracks``
+    (``[(t, positions, velocities, origin, follower)]``, the training handovers) and the
+    recorded follower is within ``tolerance_m`` of the best (a gentler robot for no measurable
+    loss); returns it and ``{alpha: mean RMSE (m)}``. Every gain's rollout of a track is run in
+    one pass (:func:`dynamics.couplings.coupled_gain_rollouts`)."""
+    gains = sorted(float(g) for g in gains)
+    per_track = []
+    for t, positions, velocities, origin, follower in tracks:
+        rollouts = coupled_gain_rollouts(cds, t, positions, velocities, origin, follower[0],
+                                         gains)
+        per_track.append(np.sqrt(np.mean(np.sum((rollouts - follower) ** 2, axis=2), axis=1)))
+    scores = dict(zip(gains, np.mean(per_track, axis=0).tolist(), strict=True))
     best = min(scores.values())
     return next(g for g, rmse in scores.items() if rmse <= best + tolerance_m), scores
 
 
-def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k: int,
-               place_k: int, options: TrainingOptions, rng, moving_speed: float,
-               onset_reference: np.ndarray, phase_reach_m: float):
-    """Held-out covariance inflations and evidence (see the module docstring): returns both
-    inflations, ``[(label, d (n,), phase (n,))]`` per held-out trial (clipped raw evidence of its
-    moving samples and their travelled part of ``phase_reach_m``, the handover reach the live
-    recognizer uses) and a summary."""
+def _start_calibration_fits(trials, smoothed: list[SmoothedTrack], handover_k: int,
+                            place_k: int, options: TrainingOptions, rng, executor,
+                            onset_reference: np.ndarray, moving_speed: float) -> list[tuple]:
+    """The subject-wise calibration folds and their leader DS refits, under way:
+    ``[(held-out trial indices, {"handover": _DSFit, "place": _DSFit})]`` (empty when there
+    are fewer than two subjects)."""
     subjects = np.array(sorted({tr.subject for tr in trials}))
     n_folds = min(options.calibration_folds, subjects.size)
     if n_folds < 2:
-        return 1.0, 1.0, [], {"folds": 0}
-    folds = np.array_split(rng.permutation(subjects), n_folds)
-    held_out = {"handover": [], "place": []}
-    for fold in folds:
+        return []
+    folds = []
+    for fold in np.array_split(rng.permutation(subjects), n_folds):
         train_idx = [i for i, tr in enumerate(trials) if tr.subject not in fold]
         test_idx = [i for i, tr in enumerate(trials) if tr.subject in fold]
-        models = {}
-        for label, k in (("handover", handover_k), ("place", place_k)):
-            tracks = [smoothed[i] for i in train_idx if trials[i].label == label]
-            params, fit = _fit_ds(tracks, options, rng, n_components=k,
-                                  onset_reference=onset_reference, moving_speed=moving_speed)
-            models[label] = (params, fit["reach_m"])
+        fits = {label: _start_ds_fit([smoothed[i] for i in train_idx
+                                      if trials[i].label == label], options, rng, executor,
+                                     n_components=k, onset_reference=onset_reference,
+                                     moving_speed=moving_speed)
+                for label, k in (("handover", handover_k), ("place", place_k))}
+        folds.append((test_idx, fits))
+    return folds
+
+
+def _calibrate(trials, filtered: list, folds: list[tuple], options: TrainingOptions,
+               moving_speed: float, onset_reference: np.ndarray, phase_reach_m: float):
+    """Held-out covariance inflations and evidence (see the module docstring) from the folds of
+    :func:`_start_calibration_fits`: returns both inflations, ``[(label, d (n,), phase (n,))]``
+    per held-out trial (clipped raw evidence of its moving samples and their travelled part of
+    ``phase_reach_m``, the handover reach the live recognizer uses) and a summary."""
+    if not folds:
+        return 1.0, 1.0, [], {"folds": 0}
+    held_out = {"handover": [], "place": []}
+    for test_idx, fits in folds:
+        models = {label: (fit.result()[0], fit.reach_m) for label, fit in fits.items()}
         for i in test_idx:
             track = filtered[i]
             origin = movement_origin(track.positions, track.velocities, moving_speed)
@@ -334,7 +411,7 @@ def _calibrate(trials, filtered: list, smoothed: list[SmoothedTrack], handover_k
                 ok = np.isfinite(d)
                 phase = travelled_fraction(pos, origin, phase_reach_m)
                 evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok]))
-    return best["handover"], best["place"], evidence, {"folds": n_folds,
+    return best["handover"], best["place"], evidence, {"folds": len(folds),
                                                        "held_out_trials": len(trials)}
 
 
@@ -437,95 +514,11 @@ def choose_evidence_scale(evidence, tau: float, upper: float, lower: float, alph
     return best["scale"], trials
 
 
-def train_handover_model(trials, rng: np.random.Generator,
-                         options: TrainingOptions | None = None, provenance=None,
-                         progress=None) -> tuple[HandoverModel, dict]:
-    """Fit every part of the handover model; returns it and a training summary.
-
-    Parameters
-    ----------
-    trials : sequence of trial records
-        Both labels needed; handover trials need follower data.
-    rng : numpy.random.Generator
-    options : TrainingOptions, optional
-    provenance : mapping, optional
-        Stored in the bundle (dataset hash, seed, version, ...), with the training summary
-        under ``training_summary``.
-    progress : callable, optional
-        Called with a short label after each stage (the command prints it).
-    """
-    options = options or TrainingOptions()
-    trials = list(trials)
-    report = progress or (lambda label: None)
-    handover = [tr for tr in trials if tr.label == "handover"]
-    place = [tr for tr in trials if tr.label == "place"]
-    with_follower = [tr for tr in handover if tr.follower is not None
-                     and np.isfinite(tr.follower).any()]
-    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
-        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
-                        f"place trials; the dataset has {len(handover)} handover trials "
-                        f"({len(with_follower)} with follower data) and {len(place)} place "
-                        f"trials", field="label")
-    start = time.perf_counter()
-    tracks = [(tr.t, tr.leader) for tr in trials]
-    tracks += [(tr.t, tr.follower) for tr in with_follower]
-    # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
-    kalman = fit_kalman_config(tracks[::3] if len(tracks) >= 30 else tracks)
-    report("Kalman noise model")
-    smoothed = smooth_trials(kalman, trials)
-    by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
-    follower_tracks = smooth_trials(kalman, with_follower, "follower")
-    report("RTS smoothing")
-    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
-    moving_speed = options.moving_fraction * float(np.median(peaks))
-    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
-                               for s in smoothed], axis=0)
-    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
-    leader_h, summary["models"]["leader_handover"] = _fit_ds(
-        [by_id[tr.trial_id] for tr in handover], options, rng, onset_reference=onset_reference,
-        moving_speed=moving_speed)
-    report("leader-handover DS")
-    leader_p, summary["models"]["leader_place"] = _fit_ds(
-        [by_id[tr.trial_id] for tr in place], options, rng, onset_reference=onset_reference,
-        moving_speed=moving_speed)
-    report("leader-place DS")
-    follower, summary["models"]["follower"] = _fit_ds(follower_tracks, options, rng)
-    report("follower DS")
-    phase = LeaderPhase(leader_h.attractor)
-    # The coupling learns from the causally filtered leader, as it will see it live (the
-    # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
-    filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
-    causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
-    handover_tracks = coupling_tracks(with_follower,
-                                      [causal[tr.trial_id] for tr in with_follower],
-                                      follower_tracks, moving_speed)
-    leaders = [by_id[tr.trial_id] for tr in with_follower]
-    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
-                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
-    data = np.vstack([coupling_rows(track, phase, offset)[::3] for track in handover_tracks])
-    cstart = time.perf_counter()
-    if options.coupling_components is None:
-        _, coupling_gmm, history, _ = select_n_components_bic(
-            data, range(2, 9), rng, reg_covar=1e-5)
-    else:
-        coupling_gmm, history = fit_gmm(data, options.coupling_components, rng, reg_covar=1e-5)
-    summary["models"]["coupling"] = {
-        "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
-        "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
-        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
-    report("coupling GMM")
-    cds = MeetingDS(phase, gmr_conditioner(coupling_gmm, [0, 1], [2, 3]), follower, offset)
-    gain, gain_scores = choose_coupling_gain(cds, handover_tracks)
-    cds = dataclasses.replace(cds, alpha=gain)
-    summary["models"]["coupling"]["alpha"] = gain
-    summary["models"]["coupling"]["training_rmse_by_alpha"] = {
-        f"{g:g}": rmse for g, rmse in gain_scores.items()}
-    report("coupling gain")
-    handover_reach = summary["models"]["leader_handover"]["reach_m"]
-    inflate_h, inflate_p, evidence, calib = _calibrate(
-        trials, filtered, smoothed, leader_h.n_components, leader_p.n_components, options, rng,
-        moving_speed, onset_reference, handover_reach)
-    report("calibration on held-out subjects")
+def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
+                           handover_reach: float) -> tuple[RecognizerConfig, float, list[dict]]:
+    """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,))]``
+    (step 7 of the module docstring): returns it, ``tau`` and the held-out SPRT replays of
+    the candidate evidence scales."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
     if evidence:
         gains, offsets = phase_calibration(evidence, options.clip, options.phase_edges)
@@ -544,18 +537,190 @@ def train_handover_model(trials, rng: np.random.Generator,
         [e[a:b] for _, e in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
     scale, replays = (choose_evidence_scale(calibrated, tau, upper, lower, options.alpha)
                       if calibrated else (1.0, []))
-    recognizer = dataclasses.replace(recognizer, evidence_scale=scale)
+    return dataclasses.replace(recognizer, evidence_scale=scale), tau, replays
+
+
+class _StageClock:
+    """Wall time (s) of each training stage, in order, each reported to ``progress`` as it
+    ends (the summary's ``stages_s``)."""
+
+    def __init__(self, progress):
+        self.progress = progress or (lambda label: None)
+        self.seconds = {}
+
+    @contextmanager
+    def stage(self, label: str):
+        start = time.perf_counter()
+        yield
+        self.seconds[label] = time.perf_counter() - start
+        self.progress(label)
+
+
+class InlineExecutor:
+    """Runs every task at once in the calling process: the default executor of
+    :func:`train_handover_model` (the ``submit`` and ``map`` of
+    :class:`concurrent.futures.Executor`, without processes)."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as error:
+            future.set_exception(error)
+        return future
+
+    def map(self, fn, *iterables, chunksize: int = 1):
+        return map(fn, *iterables)
+
+
+def train_handover_model(trials, rng: np.random.Generator,
+                         options: TrainingOptions | None = None, provenance=None,
+                         progress=None, executor=None) -> tuple[HandoverModel, dict]:
+    """Fit every part of the handover model; returns it and a training summary.
+
+    Parameters
+    ----------
+    trials : sequence of trial records
+        Both labels needed; handover trials need follower data.
+    rng : numpy.random.Generator
+    options : TrainingOptions, optional
+    provenance : mapping, optional
+        Stored in the bundle (dataset hash, seed, version, ...), with the training summary
+        under ``training_summary``.
+    progress : callable, optional
+        Called with a short label after each stage (the command prints it).
+    executor : concurrent.futures.Executor, optional
+        Where the independent fits run (the Kalman fit's per-track likelihoods, the BIC
+        candidates, the SEDS models and the calibration folds' refits): by default one after
+        another here (:class:`InlineExecutor`); a process pool spreads them over the cores.
+        Every draw from ``rng`` is made here, in one fixed order, so the model is the same
+        whichever executor runs the fits.
+
+    The summary holds the wall time of every stage (s) under ``stages_s``, in order, and the
+    whole training's under ``total_s``.
+    """
+    options = options or TrainingOptions()
+    if options.coupling not in COUPLING_KINDS:
+        raise ValueError(f"coupling must be one of {COUPLING_KINDS}, got {options.coupling!r}")
+    executor = executor or InlineExecutor()
+    trials = list(trials)
+    clock = _StageClock(progress)
+    handover = [tr for tr in trials if tr.label == "handover"]
+    place = [tr for tr in trials if tr.label == "place"]
+    with_follower = [tr for tr in handover if tr.follower is not None
+                     and np.isfinite(tr.follower).any()]
+    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
+        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
+                        f"place trials; the dataset has {len(handover)} handover trials "
+                        f"({len(with_follower)} with follower data) and {len(place)} place "
+                        f"trials", field="label")
+    start = time.perf_counter()
+    tracks = [(tr.t, tr.leader) for tr in trials]
+    tracks += [(tr.t, tr.follower) for tr in with_follower]
+    with clock.stage("Kalman noise model"):
+        # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
+        kalman_tracks = tracks[::3] if len(tracks) >= 30 else tracks
+        kalman = fit_kalman_config(kalman_tracks, map_fn=partial(
+            executor.map, chunksize=max(1, len(kalman_tracks) // 8)))
+    with clock.stage("filtering and RTS smoothing"):
+        # One causal pass per leader track serves both the smoother and what is learned from
+        # the causally filtered leader, as the live pipeline sees it.
+        filtered = [filter_track(kalman, tr.t, tr.leader) for tr in trials]
+        smoothed = [_smoothed(kalman, tr.t, track)
+                    for tr, track in zip(trials, filtered, strict=True)]
+        follower_tracks = smooth_trials(kalman, with_follower, "follower")
+    by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
+    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
+    moving_speed = options.moving_fraction * float(np.median(peaks))
+    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
+                               for s in smoothed], axis=0)
+    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
+    # Every draw from rng, in the order of a sequential training: each DS model's K (BIC) and
+    # EM start, the coupling GMM's, the calibration folds and their refits' starts. The fits
+    # themselves run on the executor as soon as they are drawn.
+    with clock.stage("DS models: K by BIC"):
+        fits = {"leader_handover": _start_ds_fit(
+                    [by_id[tr.trial_id] for tr in handover], options, rng, executor,
+                    onset_reference=onset_reference, moving_speed=moving_speed),
+                "leader_place": _start_ds_fit(
+                    [by_id[tr.trial_id] for tr in place], options, rng, executor,
+                    onset_reference=onset_reference, moving_speed=moving_speed),
+                "follower": _start_ds_fit(follower_tracks, options, rng, executor)}
+    handover_point = fits["leader_handover"].attractor
+    # The coupling learns from the causally filtered leader, as it will see it live (the
+    # smoothed one leads it by the filter's lag: 4.1 against 3.1 cm held-out RMSE on dyad07/08).
+    causal = {tr.trial_id: track for tr, track in zip(trials, filtered, strict=True)}
+    handover_tracks = coupling_tracks(with_follower,
+                                      [causal[tr.trial_id] for tr in with_follower],
+                                      follower_tracks, moving_speed)
+    # The grip: where the follower's hand ends relative to the leader's, on average.
+    leaders = [by_id[tr.trial_id] for tr in with_follower]
+    offset = np.mean([fol.positions[fol.arrival] - lead.positions[lead.arrival]
+                      for lead, fol in zip(leaders, follower_tracks, strict=True)], axis=0)
+    if options.coupling == "meeting":
+        phase = LeaderPhase(handover_point)
+        rows = [coupling_rows(track, phase, offset) for track in handover_tracks]
+        outputs = [2, 3]
+    else:
+        psi = ProximityHeight(handover_point)
+        rows = [paper_coupling_rows(track, psi) for track in handover_tracks]
+        outputs = [2, 3, 4]
+    # Both couplings' data have the same rows, so their GMMs draw alike from rng and both models
+    # get the same calibration, hence the same recognizer.
+    data = np.vstack([track_rows[::3] for track_rows in rows])
+    cstart = time.perf_counter()
+    with clock.stage("coupling GMM"):
+        if options.coupling_components is None:
+            _, coupling_gmm, history, _ = select_n_components_bic(
+                data, COUPLING_CANDIDATES, rng, reg_covar=COUPLING_REG_COVAR,
+                map_fn=executor.map)
+        else:
+            coupling_gmm, history = fit_gmm(data, options.coupling_components, rng,
+                                            reg_covar=COUPLING_REG_COVAR)
+    summary["models"]["coupling"] = {
+        "kind": options.coupling, "K": coupling_gmm.n_components, "samples": int(data.shape[0]),
+        "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
+        "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
+    with clock.stage("SEDS fits"):
+        folds = _start_calibration_fits(trials, smoothed, fits["leader_handover"].n_components,
+                                        fits["leader_place"].n_components, options, rng,
+                                        executor, onset_reference, moving_speed)
+        models = {name: fit.result() for name, fit in fits.items()}
+        for _, fold_fits in folds:
+            for fit in fold_fits.values():
+                fit.result()
+    (leader_h, leader_p, follower) = (models[name][0] for name in fits)
+    summary["models"] = {**{name: models[name][1] for name in fits}, **summary["models"]}
+    conditioner = gmr_conditioner(coupling_gmm, [0, 1], outputs)
+    cds = (MeetingDS(phase, conditioner, follower, offset) if options.coupling == "meeting"
+           else CoupledDS(leader_h, conditioner, follower, psi))
+    fit_gain = options.coupling == "meeting" if options.fit_gain is None else options.fit_gain
+    with clock.stage("coupling gain"):
+        gain, gain_scores = choose_coupling_gain(cds, handover_tracks,
+                                                 COUPLING_GAINS if fit_gain else (cds.alpha,))
+    cds = dataclasses.replace(cds, alpha=gain)
+    summary["models"]["coupling"].update(
+        alpha=gain, beta=cds.beta, fit_gain=fit_gain,
+        training_rmse_by_alpha={f"{g:g}": rmse for g, rmse in gain_scores.items()})
+    handover_reach = summary["models"]["leader_handover"]["reach_m"]
+    with clock.stage("calibration on held-out subjects"):
+        inflate_h, inflate_p, evidence, calib = _calibrate(
+            trials, filtered, folds, options, moving_speed, onset_reference, handover_reach)
+        recognizer, tau, replays = _calibrated_recognizer(evidence, options, moving_speed,
+                                                          handover_reach)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
-    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": scale,
+    summary["calibration"] = {**calib, "tau": tau, "evidence_scale": recognizer.evidence_scale,
                               "phase_edges": list(recognizer.phase_edges),
                               "phase_gains": list(recognizer.phase_gains),
                               "phase_offsets": list(recognizer.phase_offsets),
                               "held_out_replays": replays,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
-                              "upper": upper, "lower": lower, "moving_speed": moving_speed}
+                              "upper": recognizer.upper, "lower": recognizer.lower,
+                              "moving_speed": moving_speed}
+    summary["stages_s"] = dict(clock.seconds)
     summary["total_s"] = time.perf_counter() - start
     model = HandoverModel(
         kalman=kalman,
@@ -566,5 +731,6 @@ def train_handover_model(trials, rng: np.random.Generator,
         cds=cds,
         coupling_gmm=coupling_gmm, recognizer=recognizer, gate=gate,
         max_command_speed=options.max_command_speed,
-        provenance={**dict(provenance or {}), "training_summary": summary})
+        provenance={**dict(provenance or {}), "training_summary": summary},
+        grip_offset=None if options.coupling == "meeting" else offset)
     return model, summary

@@ -6,6 +6,9 @@ Each sub-command lives in its own module under ``sim/commands/`` exposing
 bad model file, ...) and any ``OSError`` is reported as one line on stderr with exit code 2,
 never a traceback. Output paths a command declares (:mod:`sim.commands.outputs`) are checked
 before it starts.
+
+Every command runs in :func:`sim.runtime.numeric_runtime`: BLAS on one thread, freed memory
+kept in the process (each several times faster on the small arrays here; see there).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import sys
 
 from dynamics.errors import MotorResonanceError
 from sim.commands.outputs import prepare_outputs
+from sim.runtime import numeric_runtime
 
 __all__ = ["main", "build_parser"]
 
@@ -53,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         prepare_outputs(args)
-        return int(args.run(args) or 0)
+        with numeric_runtime():
+            return int(args.run(args) or 0)
     except MotorResonanceError as error:
         print(f"resonance {args.command}: error: {error}", file=sys.stderr)
         return EXIT_USAGE

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from sim.runtime import numeric_runtime
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
 settings.load_profile("ci")
@@ -14,6 +16,14 @@ settings.load_profile("ci")
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+
+@pytest.fixture(scope="session", autouse=True)
+def resonance_runtime():
+    """The numerics set up as the ``resonance`` command runs them (:mod:`sim.runtime`)."""
+    with numeric_runtime():
+        yield
 
 
 from _support import SMALL, TEST_SUBJECTS  # noqa: E402
@@ -29,13 +39,15 @@ def dataset():
 
 @pytest.fixture(scope="session")
 def trained_model(dataset):
-    """The default training on the shipped training split (test dyads held out): ~1 min,
-    shared by every module that asks for it."""
+    """The default training on the shipped training split (test dyads held out), on every core
+    as ``resonance train`` runs it: ~30 s, shared by every module that asks for it."""
     from intent.training import train_handover_model
+    from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import split_by_subject
 
     train, _ = split_by_subject(dataset, TEST_SUBJECTS)
-    model, _ = train_handover_model(train.trials, np.random.default_rng(0))
+    with worker_pool(available_cores()) as pool:
+        model, _ = train_handover_model(train.trials, np.random.default_rng(0), executor=pool)
     return model
 
 

@@ -4,7 +4,9 @@
    its model file and a figure of demonstrations, streamlines and reproductions.
 2. The handover stack on the shipped human-human dataset: the model bundle trained without two
    held-out dyads, those dyads' trials streamed through the follower pipeline (the evaluation
-   summary), the dataset and model figures, and the EPFL text export.
+   summary), the dataset and model figures; then the same with the paper's coupling, the two
+   couplings side by side on the held-out handovers, and the paper-coupling model's EPFL text
+   export (a coupled DS EPFL's classes run).
 3. The simulated iCub: a held-out handover, a placement and the paper's place, pick-up,
    handover session replayed and traced in Rerun, a rendered frame of the transfer, and every
    held-out trial with HandoverSim's outcome table.
@@ -33,7 +35,7 @@ def register(subparsers) -> None:
                         help="output folder (default out/demo)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
     parser.add_argument("--skip-handover", action="store_true",
-                        help="only the LASA part (the handover model takes about 2 minutes)")
+                        help="only the LASA part (the two handover models take about a minute)")
     parser.set_defaults(run=run, outputs={"out": DIR})
 
 
@@ -91,10 +93,12 @@ def _handover_stack(args, dataset) -> None:
 
     import numpy as np
 
-    from intent.bundle import cds_text_files, save_handover_model
-    from intent.training import train_handover_model
+    from intent.bundle import save_handover_model
+    from intent.export import cds_text_files
+    from intent.training import TrainingOptions, train_handover_model
     from sim.commands.evaluate import print_summary as print_evaluation
     from sim.commands.train import print_summary as print_training
+    from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, split_by_subject
     from sim.plots.model import plot_model
     from sim.replay.evaluation import evaluate_trial, summarise_evaluation
@@ -103,13 +107,23 @@ def _handover_stack(args, dataset) -> None:
     train, test = split_by_subject(dataset, list(DEMO_HOLDOUT))
     print(f"\nhandover model: training on {len(train)} trials "
           f"(held out: {', '.join(DEMO_HOLDOUT)})", flush=True)
+    workers = available_cores()
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
-                  "version": package_version()}
-    model, summary = train_handover_model(
-        train.trials, np.random.default_rng(args.seed), provenance=provenance,
-        progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
-    print_training(summary)
+                  "version": package_version(), "workers": workers}
+
+    def progress(label):
+        print(f"  done: {label}", file=sys.stderr, flush=True)
+
+    with worker_pool(workers) as pool:
+        model, summary = train_handover_model(
+            train.trials, np.random.default_rng(args.seed), provenance=provenance,
+            progress=progress, executor=pool)
+        print_training(summary, workers)
+        print("\nthe same with the paper's coupling:", flush=True)
+        paper, _ = train_handover_model(
+            train.trials, np.random.default_rng(args.seed), TrainingOptions(coupling="paper"),
+            provenance=provenance, progress=progress, executor=pool)
     print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
     results = [evaluate_trial(model, trial) for trial in test.trials]
     evaluation = summarise_evaluation(results)
@@ -121,12 +135,33 @@ def _handover_stack(args, dataset) -> None:
     print(f"wrote {report}")
     for path in plot_model(model, test, args.out / "model"):
         print(f"wrote {path}")
+    print(f"wrote {save_handover_model(args.out / 'handover_model_paper.npz', paper)}")
+    _compare_couplings(evaluation, summarise_evaluation(
+        [evaluate_trial(paper, trial) for trial in test.trials]))
+    for path in plot_model(paper, test, args.out / "model_paper"):
+        print(f"wrote {path}")
     export = args.out / "cds"
     export.mkdir(parents=True, exist_ok=True)
-    for name, text in cds_text_files(model).items():
+    for name, text in cds_text_files(paper).items():
         (export / name).write_text(text)
-    print(f"wrote {export}/ (EPFL coupled-dynamical-systems text layout)")
+    print(f"wrote {export}/ (the paper-coupling model as a coupled DS in EPFL's "
+          f"coupled-dynamical-systems text layout; the meeting coupling has no EPFL form: see "
+          f"resonance export-cds)")
     _robot_replays(args, model, test)
+
+
+def _compare_couplings(meeting: dict, paper: dict) -> None:
+    """The two couplings' held-out figures side by side (same recognizer, same decisions)."""
+    print(f"\n{'coupling (held-out handovers)':<30}{'RMSE gated':>11}{'engaged':>9}"
+          f"{'arrival s':>11}{'final m':>9}")
+    for name, s in (("paper's (baseline)", paper), ("meeting (default)", meeting)):
+        print(f"{name:<30}{s['coupling_rmse_m']['median']:>11.3f}"
+              f"{s['coupling_only_rmse_m']['median']:>9.3f}"
+              f"{s['arrival_time_difference_s']['median']:>+11.2f}"
+              f"{s['final_distance_to_leader_m']['median']:>9.3f}")
+    print(f"(medians; the recorded follower ends "
+          f"{meeting['recorded_final_distance_to_leader_m']['median']:.3f} m from the leader's "
+          f"hand)")
 
 
 def _robot_replays(args, model, test) -> None:

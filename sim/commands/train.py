@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -18,6 +19,16 @@ def register(subparsers) -> None:
                         help="subjects left out of training (for a held-out evaluation)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
+    parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
+                        help="the follower's coupling: the meeting coupling (default, the more "
+                             "accurate) or the paper's (Psi = proximity and height of the "
+                             "leader's hand about the handover point, alpha = beta = 1)")
+    parser.add_argument("--fit-gain", action=argparse.BooleanOptionalAction, default=None,
+                        help="choose the coupling's speed gain alpha on the training handovers "
+                             "(default: yes for the meeting coupling, no for the paper's)")
+    parser.add_argument("--workers", type=_workers, default=None, metavar="N",
+                        help="processes the fits run in (default: one per core; 1: this "
+                             "process only); the model is the same for any N")
     parser.set_defaults(run=run_train, outputs={"out": FILE})
 
     export = subparsers.add_parser(
@@ -27,16 +38,26 @@ def register(subparsers) -> None:
     export.set_defaults(run=run_export, outputs={"out": DIR})
 
 
-def print_summary(summary: dict) -> None:
-    """The training summary as a table (what ``resonance train`` and the demo print)."""
+def _workers(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def print_summary(summary: dict, workers: int = 1) -> None:
+    """The training summary as a table (what ``resonance train`` and the demo print); the fits
+    ran in ``workers`` processes."""
     import numpy as np
 
-    print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'fit s':>8}")
+    print(f"{'model':<17}{'K':>3}{'samples':>9}{'objective':>12}{'max eig':>10}{'BIC s':>7}"
+          f"{'fit s':>7}")
     for name, m in summary["models"].items():
         objective = m.get("objective", m.get("log_likelihood"))
         eig = "-" if m["max_sym_eig"] is None else f"{m['max_sym_eig']:.3f}"
-        print(f"{name:<17}{m['K']:>3}{m['samples']:>9}{objective:>12.4g}{eig:>10}"
-              f"{m['fit_s']:>8.2f}")
+        bic = "-" if m.get("bic_s") is None else f"{m['bic_s']:.2f}"
+        print(f"{name:<17}{m['K']:>3}{m['samples']:>9}{objective:>12.4g}{eig:>10}{bic:>7}"
+              f"{m['fit_s']:>7.2f}")
     k, c = summary["kalman"], summary["calibration"]
     print(f"Kalman: accel_sd {k['accel_sd']:.3g} m/s^2/sqrt(s), measurement_sd "
           f"{1e3 * k['measurement_sd']:.2f} mm")
@@ -50,10 +71,23 @@ def print_summary(summary: dict) -> None:
             edges[:-1], edges[1:], c["phase_gains"], c["phase_offsets"], strict=True)))
     coupling = summary["models"]["coupling"]
     rmse = coupling["training_rmse_by_alpha"][f"{coupling['alpha']:g}"]
-    print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, alpha "
-          f"{coupling['alpha']:g} (rollout RMSE on the training handovers {100 * rmse:.1f} cm)")
-    print(f"(objective: SEDS objective value in scaled units, or the coupling GMM's total "
-          f"log-likelihood; trained in {summary['total_s']:.0f} s)")
+    gain = (f"alpha {coupling['alpha']:g}" + (" (fitted)" if coupling["fit_gain"] else "")
+            + f", beta {coupling['beta']:g}")
+    if coupling["kind"] == "meeting":
+        print(f"meeting coupling: grip offset {np.round(coupling['offset_m'], 3).tolist()} m, "
+              f"{gain} (rollout RMSE on the training handovers {100 * rmse:.1f} cm)")
+    else:
+        print(f"paper's coupling: E[x_F | proximity, height of the leader's hand about the "
+              f"handover point], {gain} (rollout RMSE on the training handovers "
+              f"{100 * rmse:.1f} cm)")
+    print("(objective: SEDS objective value in scaled units, or the coupling GMM's total "
+          "log-likelihood; fit s: each SEDS fit in its own process, the coupling GMM's with its "
+          "BIC)")
+    print(f"\n{'training stage':<36}{'wall s':>8}")
+    for stage, seconds in summary["stages_s"].items():
+        print(f"{stage:<36}{seconds:>8.1f}")
+    where = f"{workers} worker processes" if workers > 1 else "one process"
+    print(f"{'total':<36}{summary['total_s']:>8.1f}  (fits in {where})")
 
 
 def run_train(args) -> int:
@@ -61,31 +95,41 @@ def run_train(args) -> int:
 
     from intent.bundle import save_handover_model
     from intent.training import TrainingOptions, train_handover_model
+    from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
     from sim.version import package_version
 
-    dataset = read_dataset(args.dataset)
-    if args.holdout:
-        dataset, _ = split_by_subject(dataset, list(args.holdout))
-    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
-                  "holdout_subjects": list(args.holdout), "trials": len(dataset),
-                  "seed": args.seed, "version": package_version()}
-    model, summary = train_handover_model(
-        dataset.trials, np.random.default_rng(args.seed),
-        TrainingOptions(n_components=args.components), provenance,
-        progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True))
+    workers = args.workers or available_cores()
+    # The workers start while the dataset is read.
+    with worker_pool(workers) as pool:
+        dataset = read_dataset(args.dataset)
+        if args.holdout:
+            dataset, _ = split_by_subject(dataset, list(args.holdout))
+        provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
+                      "holdout_subjects": list(args.holdout), "trials": len(dataset),
+                      "seed": args.seed, "version": package_version(), "workers": workers}
+        model, summary = train_handover_model(
+            dataset.trials, np.random.default_rng(args.seed),
+            TrainingOptions(n_components=args.components, coupling=args.coupling,
+                            fit_gain=args.fit_gain), provenance,
+            progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
+            executor=pool)
     path = save_handover_model(args.out, model)
-    print_summary(summary)
+    print_summary(summary, workers)
     print(f"wrote {path}")
     return 0
 
 
 def run_export(args) -> int:
-    from intent.bundle import cds_text_files, load_handover_model
+    from intent.bundle import load_handover_model
+    from intent.export import cds_text_files, export_note
 
-    files = cds_text_files(load_handover_model(args.model))
+    model = load_handover_model(args.model)
+    files = cds_text_files(model)
     args.out.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         (args.out / name).write_text(text)
         print(args.out / name)
+    if export_note(model) is not None:
+        print(f"resonance export-cds: {export_note(model)}", file=sys.stderr)
     return 0

@@ -23,10 +23,11 @@ hands' closest distance and when, the time from the leader's onset to the transf
 hand's path length, and how human-like the robot's reach was with IK and joint control in the
 loop (handovers with a recorded follower): its arrival time against the recorded follower's,
 the timing of its peak speed, and the RMSE between its path and the recorded follower's
-*mapped into the robot's workspace*. The mapping is the meeting coupling's own: the recorded
-follower's fraction of the way along its meeting line and its rise above it (``lambda, mu``,
-:func:`dynamics.meeting.meeting_fractions`) are carried onto the robot's meeting line, from the
-robot's rest hand to the leader's hand plus the grip offset
+*mapped into the robot's workspace*. The mapping is the meeting line's, whichever coupling the
+model holds: the recorded follower's fraction of the way along its meeting line and its rise
+above it (``lambda, mu``, :func:`dynamics.meeting.meeting_fractions`) are carried onto the
+robot's meeting line, from the robot's rest hand to the leader's hand plus the model's grip
+offset
 (:func:`dynamics.meeting.meeting_path`); the path is scaled by the ratio of the two lines'
 lengths, reported as ``path_scale``.
 """
@@ -142,12 +143,12 @@ def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest) -
     window = (trial.t >= onset) & (trial.t <= recorded_arrival)
     leader = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
     start = follower[np.flatnonzero(np.all(np.isfinite(follower), axis=1))[0]]
-    fractions = meeting_fractions(leader[window], follower[window], start, model.cds.offset)
-    mapped = meeting_path(fractions, leader[window], rest, model.cds.offset)
+    fractions = meeting_fractions(leader[window], follower[window], start, model.grip_offset)
+    mapped = meeting_path(fractions, leader[window], rest, model.grip_offset)
     robot = np.column_stack([np.interp(trial.t[window], hand_t, hand[:, i]) for i in range(3)])
     ok = np.all(np.isfinite(mapped), axis=1)
-    human_line = np.linalg.norm(leader[window] + model.cds.offset - start, axis=1)
-    robot_line = np.linalg.norm(leader[window] + model.cds.offset - rest, axis=1)
+    human_line = np.linalg.norm(leader[window] + model.grip_offset - start, axis=1)
+    robot_line = np.linalg.norm(leader[window] + model.grip_offset - rest, axis=1)
     return {"arrival_time_difference_s": robot_arrival - recorded_arrival,
             "peak_speed_time_difference_s": (_peak_time(hand_t[reach], hand[reach])
                                              - _peak_time(trial.t, follower)),

@@ -106,7 +106,7 @@ class EmbodiedFollower:
         self.robot_config = robot_config or RobotConfig()
         self.outcome_config = outcome_config or OutcomeConfig()
         self.scene = HandoverScene(self.robot_config, scene_config or SceneConfig(),
-                                   self.outcome_config, kit.calibration, model.cds.offset,
+                                   self.outcome_config, kit.calibration, model.grip_offset,
                                    model.place_point, lowest_wrist_z, wrist_start, gui)
         self.controller = ArmController(self.robot_config, kit.calibration, kit.workspace,
                                         kit.ik)
