@@ -1,0 +1,58 @@
+"""sim.data.folds: subject-wise folds never share a subject; the dataset's own folds."""
+
+import pytest
+
+from dynamics.errors import DataError
+from sim.commands.demo import SHIPPED_DATASET
+from sim.data.folds import balanced_folds, leave_one_subject_out, subject_folds
+from sim.data.recordings import read_dataset, write_dataset
+
+
+def _partition(folds, subjects):
+    flat = [s for fold in folds for s in fold]
+    return len(flat) == len(set(flat)) and set(flat) == set(subjects)
+
+
+def test_the_shipped_folds_are_the_published_splits():
+    dataset = read_dataset(SHIPPED_DATASET)
+    folds, how = subject_folds(dataset)
+    assert folds == (("dyad07", "dyad08"), ("dyad01", "dyad04"), ("dyad02", "dyad03"),
+                     ("dyad05", "dyad06"))
+    assert "folds.csv" in how
+    assert _partition(folds, dataset.subjects)
+    loso, how = subject_folds(dataset, "subject")
+    assert loso == tuple((s,) for s in dataset.subjects) and how == "leave one subject out"
+
+
+def test_balanced_folds_partition_the_subjects_by_trials():
+    # Subject a has 5 trials, b 4, c and d 2, e 1: a | b | c+d+e by trials (5, 4, 5).
+    subjects = ["a"] * 5 + ["b"] * 4 + ["c", "c", "d", "d", "e"]
+    folds = balanced_folds(subjects, 3)
+    assert folds == (("a",), ("b", "e"), ("c", "d"))
+    assert _partition(folds, set(subjects))
+    assert balanced_folds(list(reversed(subjects)), 3) == folds
+    assert leave_one_subject_out(subjects) == (("a",), ("b",), ("c",), ("d",), ("e",))
+    with pytest.raises(DataError, match="need 2 to 5 folds"):
+        balanced_folds(subjects, 6)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("subject\ns1\n", "line 1, field 'fold': missing column 'fold'"),
+    ("subject,fold\ns1,1\nnobody,2\n", "line 3, field 'subject': unknown subject 'nobody'"),
+    ("subject,fold\ns1,1\ns1,2\n", "line 3, field 'subject': subject 's1' listed twice"),
+    ("subject,fold\ns1,1\n", "no fold for subject\\(s\\) s2"),
+    ("subject,fold\ns1,1\ns2,1\n", "a single fold"),
+    ("subject,fold\ns1,\ns2,1\n", "line 2, field 'fold': empty fold"),
+])
+def test_a_bad_folds_file_is_located(tmp_path, text, message):
+    dataset = read_dataset(SHIPPED_DATASET)
+    two = [tr for tr in dataset.trials if tr.subject in ("dyad01", "dyad02")][:2]
+    trials = [type(tr)(tr.trial_id, tr.label, f"s{i + 1}", tr.t, tr.leader, tr.follower)
+              for i, tr in enumerate(two)]
+    root = tmp_path / "data"
+    write_dataset(root, trials)
+    (root / "folds.csv").write_text(text)
+    with pytest.raises(DataError, match=message):
+        subject_folds(read_dataset(root))
+    (root / "folds.csv").unlink()
+    assert subject_folds(read_dataset(root)) == ((("s1",), ("s2",)), "leave one subject out")
