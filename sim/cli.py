@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "demo",
     "train",
     "evaluate",
+    "cv",
     "bench",
     "dataset",
     "plot",

@@ -1,0 +1,211 @@
+"""``resonance cv DATASET``: subject-wise cross-validation of ours and the peers, side by side.
+
+Folds (:mod:`sim.data.folds`): by default the dataset's own ``folds.csv`` (``datasets/hhi``
+ships the four splits of its published tables), else leave one subject out; ``--folds
+subject`` leaves one subject out, ``--folds N`` makes N folds balanced by trials. Folds run in
+parallel on local worker processes (``--workers``, default one per core up to the number of
+folds), or on a Dask cluster (``--scheduler ADDRESS``); progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from sim.commands.outputs import DIR, FILE
+
+
+def _folds(value: str):
+    if value in ("dataset", "subject"):
+        return value
+    try:
+        count = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'dataset', 'subject' or a number of folds, got {value!r}") from None
+    if count < 2:
+        raise argparse.ArgumentTypeError(f"need at least 2 folds, got {count}")
+    return count
+
+
+def _positive(value: str) -> int:
+    try:
+        count = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {value!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"need at least 1, got {count}")
+    return count
+
+
+def register(subparsers) -> None:
+    from sim.replay.peers import PEERS
+
+    parser = subparsers.add_parser(
+        "cv", help="subject-wise cross-validation of ours and the peers, side by side")
+    parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
+    parser.add_argument("--folds", type=_folds, default="dataset", metavar="dataset|subject|N",
+                        help="the dataset's folds.csv (default; leave one subject out without "
+                             "it), leave one subject out, or N folds balanced by trials")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive, default=None, metavar="N",
+                       help="local worker processes (default: one per core, at most one per "
+                            "fold)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the folds on this Dask scheduler (e.g. tcp://host:8786)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
+    parser.add_argument("--components", type=int, default=None, metavar="K",
+                        help="K of every SEDS model (default: BIC)")
+    parser.add_argument("--peers", nargs="*", choices=tuple(PEERS), default=None,
+                        metavar="PEER", help=f"peers to run beside ours (default: every "
+                                             f"installed one of {', '.join(PEERS)}; none "
+                                             f"without a name)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    parser.add_argument("-o", "--out", type=Path, metavar="DIR",
+                        help="keep each fold's model file in this folder")
+    parser.set_defaults(run=run, outputs={"json": FILE, "out": DIR})
+
+
+def _fmt(value, spec=".2f"):
+    return "-" if value is None else format(value, spec)
+
+
+def _ours_row(name: str, s: dict) -> str:
+    q = s["decision_fraction_quartiles"]
+    quartiles = " / ".join(f"{v:.2f}" for v in q) if q else "-"
+    rmse = (f"{s['coupling_rmse_m']['median']:.3f} / {s['coupling_only_rmse_m']['median']:.3f}"
+            if s["coupling_rmse_m"] else "-")
+    return (f"{name:<26}{s['trials']:>7}{s['accuracy']:>9.2f}"
+            f"{_fmt(s['false_handover_rate'], '.3f'):>10}{_fmt(s['missed_handover_rate']):>8}"
+            f"{quartiles:>20}{rmse:>17}")
+
+
+def _specs(args, dataset, folds):
+    from intent.training import TrainingOptions
+    from sim.commands.evaluate import wanted_peers
+    from sim.data.recordings import dataset_hash
+    from sim.replay.cv import fold_specs
+    from sim.replay.peers import PeerOptions
+    from sim.version import package_version
+
+    peers = PeerOptions(peers=wanted_peers(args.peers, "cv"))
+    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
+                  "version": package_version()}
+    return fold_specs(dataset.trials, folds, args.seed,
+                      TrainingOptions(n_components=args.components),
+                      peers if peers.peers else None, provenance)
+
+
+def _check_folds(dataset, folds) -> None:
+    """Every fold's training side can train: both labels, handovers with a follower."""
+    from dynamics.errors import DataError
+
+    for held_out in folds:
+        train = [tr for tr in dataset.trials if tr.subject not in held_out]
+        labels = {tr.label for tr in train}
+        if labels != {"handover", "place"}:
+            raise DataError(f"the fold holding out {', '.join(held_out)} leaves no "
+                            f"{'handover' if 'handover' not in labels else 'place'} trial "
+                            f"to train on", dataset.root, field="subject")
+
+
+def _run_local(specs, workers, done):
+    import dataclasses
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from sim.replay.cv import run_fold
+
+    if workers == 1:
+        for spec in specs:
+            done(run_fold(spec))
+        return
+    # Folds side by side on the same cores: one BLAS thread each.
+    specs = [dataclasses.replace(spec, threads=1) for spec in specs]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        for future in as_completed([pool.submit(run_fold, spec) for spec in specs]):
+            done(future.result())
+
+
+def _run_dask(specs, address, done):
+    from distributed import Client, as_completed
+
+    from sim.replay.cv import run_fold
+
+    with Client(address, timeout="20s") as client:
+        futures = client.map(run_fold, specs, pure=False)
+        for future in as_completed(futures):
+            done(future.result())
+
+
+def run(args) -> int:
+    from dynamics.errors import DataError
+    from sim.commands.evaluate import print_summary
+    from sim.commands.progress import Progress
+    from sim.data.folds import subject_folds
+    from sim.data.recordings import read_dataset
+    from sim.data.stats import segment_wrist
+    from sim.replay.cv import pool_folds
+
+    dataset = read_dataset(args.dataset)
+    folds, how = subject_folds(dataset, args.folds)
+    _check_folds(dataset, folds)
+    # Every trial's motion is found first: a trial too short to score stops the command
+    # before any training, naming its file.
+    for trial in dataset.trials:
+        segment_wrist(trial)
+    specs = _specs(args, dataset, folds)
+    if args.scheduler is None:
+        workers = args.workers or max(1, min(len(folds), os.cpu_count() or 1))
+        where = f"{workers} local worker{'s' if workers > 1 else ''}"
+    else:
+        where = f"the Dask scheduler at {args.scheduler}"
+    peers = specs[0].peers.peers if specs[0].peers else ()
+    print(f"resonance cv: {len(folds)} folds ({how}), ours beside "
+          f"{', '.join(('nearest_end_point',) + peers)}, on {where}", file=sys.stderr)
+    progress = Progress(len(folds), "fold")
+    results = []
+
+    def done(fold):
+        results.append(fold)
+        progress.step(f"{'+'.join(fold['held_out'])} (accuracy "
+                      f"{fold['summary']['accuracy']:.2f})")
+
+    if args.scheduler is None:
+        _run_local(specs, workers, done)
+    else:
+        try:
+            _run_dask(specs, args.scheduler, done)
+        except OSError as error:
+            raise DataError(f"cannot reach the Dask scheduler at {args.scheduler}: {error}",
+                            field="scheduler") from None
+    results.sort(key=lambda fold: fold["index"])
+    pooled = pool_folds(results)
+    print(f"\n{'held out':<26}{'trials':>7}{'correct':>9}{'false h.':>10}{'missed':>8}"
+          f"{'decision q25/q50/q75':>20}{'RMSE gated/thr. m':>17}")
+    for fold in results:
+        print(_ours_row(", ".join(fold["held_out"]), fold["summary"]))
+    print(_ours_row(f"all {pooled['trials']} trials", pooled["summary"]))
+    print(f"\npooled over the {len(results)} folds:")
+    print_summary({**pooled["summary"], "methods": pooled["methods"]})
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        for fold in results:
+            path = args.out / f"fold{fold['index'] + 1}_{'-'.join(fold['held_out'])}.npz"
+            path.write_bytes(fold["model"])
+            print(f"wrote {path}", file=sys.stderr)
+    if args.json is not None:
+        report = {"folds": [{k: v for k, v in fold.items() if k not in ("model", "forced",
+                                                                         "baseline")}
+                            for fold in results],
+                  "pooled": pooled,
+                  "settings": {"folds": how, "held_out": [list(f) for f in folds],
+                               "seed": args.seed, "components": args.components,
+                               "peers": list(peers)}}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0

@@ -1,0 +1,91 @@
+"""resonance cv end to end on a tiny dataset, on a Dask LocalCluster: folds that never share a
+subject, the JSON schema, each fold's model file, and bad input."""
+
+import json
+
+import pytest
+
+from intent.training import TrainingOptions
+from sim.cli import main
+from sim.commands.demo import SHIPPED_DATASET
+from sim.data.folds import subject_folds
+from sim.data.recordings import read_dataset, write_dataset
+from sim.replay.cv import fold_specs
+from sim.replay.evaluation import FRACTIONS
+
+SUBJECTS = ("dyad01", "dyad02")
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    dataset = read_dataset(SHIPPED_DATASET)
+    keep = []
+    for subject in SUBJECTS:
+        for label in ("handover", "place"):
+            keep += [tr for tr in dataset.with_label(label) if tr.subject == subject][:3]
+    root = tmp_path_factory.mktemp("tiny") / "data"
+    write_dataset(root, keep, dataset.metadata)
+    return root
+
+
+def test_fold_specs_never_put_a_subject_on_both_sides():
+    dataset = read_dataset(SHIPPED_DATASET)
+    for folds in ("dataset", "subject", 3):
+        held, _ = subject_folds(dataset, folds)
+        specs = fold_specs(dataset.trials, held, training=TrainingOptions())
+        assert sum(len(spec.test) for spec in specs) == len(dataset)
+        for spec in specs:
+            train = {tr.subject for tr in spec.train}
+            assert {tr.subject for tr in spec.test} == set(spec.held_out)
+            assert not train & set(spec.held_out)
+            assert len(spec.train) + len(spec.test) == len(dataset)
+
+
+def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys):
+    from distributed import LocalCluster
+
+    from intent.bundle import load_handover_model
+
+    out, models = tmp_path / "cv.json", tmp_path / "models"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:
+        assert main(["cv", str(tiny_dataset), "--folds", "subject", "--components", "2",
+                     "--peers", "promp", "--scheduler", cluster.scheduler_address,
+                     "--json", str(out), "--out", str(models)]) == 0
+    captured = capsys.readouterr()
+    assert "[2/2] fold" in captured.err and "all 12 trials" in captured.out
+    result = json.loads(out.read_text())
+    held = [fold["held_out"] for fold in result["folds"]]
+    assert held == [["dyad01"], ["dyad02"]]
+    for fold in result["folds"]:
+        assert {trial["subject"] for trial in fold["trials"]} == set(fold["held_out"])
+        assert set(fold["methods"]) == {"ours", "nearest_end_point", "promp"}
+    pooled = result["pooled"]["methods"]
+    assert list(pooled) == ["ours", "nearest_end_point", "promp"]
+    for name, method in pooled.items():
+        assert {"accuracy", "false_handover_rate", "decision_fraction_median", "hm",
+                "accuracy_by_fraction"} <= set(method)
+        assert list(method["accuracy_by_fraction"]) == [str(f) for f in FRACTIONS]
+        assert (method["hm"] is None) == (name == "nearest_end_point")
+    assert 0.0 <= pooled["ours"]["accuracy"] <= 1.0
+    assert result["pooled"]["summary"]["trials"] == 12
+    files = sorted(models.iterdir())
+    assert [f.name for f in files] == ["fold1_dyad01.npz", "fold2_dyad02.npz"]
+    for path, subjects in zip(files, held, strict=True):
+        provenance = load_handover_model(path).provenance
+        assert provenance["holdout_subjects"] == subjects and provenance["trials"] == 6
+
+
+def test_cv_bad_input_is_one_line_before_any_work(tiny_dataset, tmp_path, capsys):
+    assert main(["cv", str(tiny_dataset), "--folds", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "need 2 to 2 folds" in err[0]
+    (tmp_path / "taken").mkdir()
+    assert main(["cv", str(tiny_dataset), "--json", str(tmp_path / "taken")]) == 2
+    assert "is a folder; expected a file name" in capsys.readouterr().err
+    (tiny_dataset / "folds.csv").write_text("subject,fold\ndyad01,a\nnobody,b\n")
+    try:
+        assert main(["cv", str(tiny_dataset)]) == 2
+        assert "folds.csv, line 3, field 'subject': unknown subject" in capsys.readouterr().err
+    finally:
+        (tiny_dataset / "folds.csv").unlink()
