@@ -44,7 +44,7 @@ def test_train_writes_a_model_and_prints_a_summary(trained, capsys):
 def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "dyad03",
-                 "--json", str(out)]) == 0
+                 "--peers", "promp", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert len(result["trials"]) == 6
     for record in result["trials"]:
@@ -55,7 +55,14 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
     assert set(summary["accuracy_by_fraction"]) == {"ours", "nearest_end_point"}
     assert 0.0 <= summary["accuracy"] <= 1.0
     assert summary["by_subject"]["dyad03"]["accuracy"] == summary["accuracy"]
-    assert "nearest_end_point" in capsys.readouterr().out
+    # The peers beside ours, trained on the model's own training trials (dyad01, dyad02).
+    assert list(summary["methods"]) == ["ours", "nearest_end_point", "promp"]
+    assert summary["methods"]["ours"]["accuracy"] == summary["accuracy"]
+    assert summary["methods"]["ours"]["accuracy_by_fraction"] == summary[
+        "accuracy_by_fraction"]["ours"]
+    assert all(set(r["methods"]) == set(summary["methods"]) for r in result["trials"])
+    printed = capsys.readouterr().out
+    assert "nearest_end_point" in printed and "promp" in printed
 
 
 def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys):
@@ -117,8 +124,10 @@ def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_p
 def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, tmp_path):
     out = tmp_path / "all.json"
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", *SUBJECTS,
-                 "--json", str(out)]) == 0
-    assert len(json.loads(out.read_text())["trials"]) == 18
+                 "--peers", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert len(result["trials"]) == 18
+    assert list(result["summary"]["methods"]) == ["ours", "nearest_end_point"]
 
 
 def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):
@@ -195,3 +204,21 @@ def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, c
     err = _one_line_error(capsys, argv[0])
     assert str(tmp_path / "data" / "trials" / "short_one.csv") in err
     assert "field 'leader'" in err and "1 valid sample" in err
+
+
+def test_evaluate_says_when_the_peers_cannot_be_trained(trained, small_dataset, tmp_path,
+                                                        capsys):
+    import dataclasses
+
+    from intent.bundle import load_handover_model, save_handover_model
+
+    model = load_handover_model(trained)
+    moved = dataclasses.replace(model, provenance={**model.provenance,
+                                                   "dataset": str(tmp_path / "gone")})
+    path = save_handover_model(tmp_path / "moved.npz", moved)
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(path), str(small_dataset), "--subjects", "dyad03",
+                 "--json", str(out)]) == 0
+    assert "peers left out: the model's training dataset" in capsys.readouterr().err
+    assert list(json.loads(out.read_text())["summary"]["methods"]) == ["ours",
+                                                                      "nearest_end_point"]

@@ -1,4 +1,6 @@
-"""``resonance evaluate MODEL DATASET [--json FILE]``: stream every trial through the pipeline."""
+"""``resonance evaluate MODEL DATASET [--json FILE]``: stream every trial through the pipeline,
+with the peers beside ours (trained on the model's own training trials, which its provenance
+names: the dataset, its content hash and the subjects held out)."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import sys
 from pathlib import Path
 
 from sim.commands.outputs import FILE
+from sim.replay.peers import PEERS
 
 
 def register(subparsers) -> None:
@@ -15,8 +18,63 @@ def register(subparsers) -> None:
     parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
     parser.add_argument("--subjects", nargs="+", metavar="SUBJECT",
                         help="only these subjects' trials (e.g. those held out of training)")
+    parser.add_argument("--peers", nargs="*", choices=tuple(PEERS), default=None,
+                        metavar="PEER", help=f"peers to run beside ours, trained on the model's "
+                                             f"training trials (default: every installed one "
+                                             f"of {', '.join(PEERS)}; none without a name)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     parser.set_defaults(run=run, outputs={"json": FILE})
+
+
+def wanted_peers(requested, command: str) -> tuple:
+    """The peers to run: ``requested`` (None: all), less those whose package is missing (each
+    said on stderr)."""
+    from sim.replay.peers import PEERS, peer_dependencies_missing
+
+    missing = peer_dependencies_missing()
+    wanted = tuple(PEERS) if requested is None else tuple(requested)
+    for name in wanted:
+        if name in missing:
+            print(f"resonance {command}: peer {name} left out: the package {missing[name]} is "
+                  f"not installed (pip install 'motor-resonance[peers]')", file=sys.stderr)
+    return tuple(name for name in wanted if name not in missing)
+
+
+def _training_trials(model):
+    """The model's training trials as its provenance names them, or a reason why not."""
+    from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
+
+    provenance = model.provenance
+    root = provenance.get("dataset")
+    if not root or not Path(root).is_dir():
+        return None, f"the model's training dataset {root!r} is not here"
+    if dataset_hash(root) != provenance.get("dataset_sha256"):
+        return None, f"{root} is not the dataset the model was trained on (its hash differs)"
+    dataset = read_dataset(root)
+    holdout = list(provenance.get("holdout_subjects", []))
+    return (split_by_subject(dataset, holdout)[0] if holdout else dataset).trials, None
+
+
+def train_peers(model, names: tuple, seed: int = 0):
+    """The peers ``names`` trained on the model's training trials (``{}`` with a note on
+    stderr when those cannot be found)."""
+    import numpy as np
+
+    from sim.data.stats import segment_wrist
+    from sim.replay.peers import PeerOptions, fit_peers
+
+    if not names:
+        return {}
+    trials, why = _training_trials(model)
+    if trials is None:
+        print(f"resonance evaluate: peers left out: {why}", file=sys.stderr)
+        return {}
+    segments = [segment_wrist(trial)[0] for trial in trials]
+    peers, _ = fit_peers(trials, segments, model.kalman, model.gate.moving_speed,
+                         PeerOptions(peers=names), np.random.default_rng([seed, 1]),
+                         progress=lambda label: print(f"  trained peer: {label}",
+                                                      file=sys.stderr, flush=True))
+    return peers
 
 
 def _fmt(value, spec=".2f", none="-"):
@@ -45,9 +103,31 @@ def print_summary(s: dict) -> None:
             print(f"{subject:<22}{r['trials']:>7}{r['accuracy']:>9.2f}"
                   f"{_fmt(r['false_handover_rate'], '.2f'):>16}"
                   f"{_fmt(r['missed_handover_rate'], '.2f'):>17}")
-    print(f"\n{'observed':<22}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
-    for name, row in s["accuracy_by_fraction"].items():
-        print(f"{name:<22}" + "".join(f"{row[str(f)]:>6.2f}" for f in FRACTIONS))
+    if "methods" in s:
+        print_methods(s["methods"])
+    else:
+        print(f"\n{'observed':<22}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
+        for name, row in s["accuracy_by_fraction"].items():
+            print(f"{name:<22}" + "".join(f"{row[str(f)]:>6.2f}" for f in FRACTIONS))
+
+
+def print_methods(methods: dict) -> None:
+    """Every method side by side: its own decisions (accuracy, placements taken for
+    handovers, missed handovers, median decision fraction, HM), then forced accuracy and
+    false handovers by observed fraction of the motion."""
+    from sim.replay.evaluation import FRACTIONS
+
+    print(f"\n{'method':<20}{'correct':>9}{'false hand.':>12}{'missed':>8}"
+          f"{'median decision':>17}{'HM':>7}")
+    for name, m in methods.items():
+        print(f"{name:<20}{_fmt(m['accuracy']):>9}{_fmt(m['false_handover_rate'], '.3f'):>12}"
+              f"{_fmt(m['missed_handover_rate']):>8}{_fmt(m['decision_fraction_median']):>17}"
+              f"{_fmt(m['hm']):>7}")
+    for title, key in (("forced accuracy", "accuracy_by_fraction"),
+                       ("forced false handovers", "false_handover_rate_by_fraction")):
+        print(f"\n{title + ', observed':<24}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))
+        for name, m in methods.items():
+            print(f"{name:<24}" + "".join(f"{_fmt(m[key][str(f)]):>6}" for f in FRACTIONS))
 
 
 def run(args) -> int:
@@ -56,6 +136,7 @@ def run(args) -> int:
     from sim.commands.progress import Progress
     from sim.data.recordings import read_dataset, select_subjects
     from sim.data.stats import segment_wrist
+    from sim.replay.compare import method_records, summarise_methods
     from sim.replay.evaluation import evaluate_trial, summarise_evaluation
 
     model = load_handover_model(args.model)
@@ -67,12 +148,15 @@ def run(args) -> int:
     # Every trial's motion is found first: a trial too short to score stops the command
     # before any work, naming its file.
     segments = [segment_wrist(trial)[0] for trial in dataset.trials]
+    peers = train_peers(model, wanted_peers(args.peers, "evaluate"))
     progress = Progress(len(dataset), "trial")
     results = []
     for trial, segment in zip(dataset.trials, segments, strict=True):
         results.append(evaluate_trial(model, trial, segment))
         progress.step(trial.trial_id)
     summary = summarise_evaluation(results)
+    records = method_records(dataset.trials, segments, results, model, peers)
+    summary["methods"] = summarise_methods(records)
     width = max(16, *(len(trial.trial_id) + 2 for trial in dataset.trials))
     print(f"{'trial':<{width}}{'label':<10}{'decision':<11}{'t (s)':>9}{'fraction':>9}"
           f"{'RMSE m':>8}{'coupling-only':>14}{'arrival s':>10}")
@@ -84,7 +168,9 @@ def run(args) -> int:
     print_summary(summary)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"trials": [r.json for r in results],
+        args.json.write_text(json.dumps({"trials": [{**r.json, "methods": record["methods"]}
+                                                    for r, record in zip(results, records,
+                                                                         strict=True)],
                                          "summary": summary}, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
