@@ -131,7 +131,8 @@ def test_threshold_decisions_and_their_choice():
     assert threshold_decision(scores, 10.0, -2.0) == ("handover", 3)
     assert threshold_decision(scores, 2.0, -2.0) == ("handover", 1)
     assert threshold_decision(scores, 20.0, -0.5) == ("place", 2)
-    assert threshold_decision(np.array([1.0, -0.5]), 5.0, -5.0) == ("place", 1)
+    # Undecided at the end is a placement, whatever the last score.
+    assert threshold_decision(np.array([1.0, 4.5]), 5.0, -5.0) == ("place", 1)
     # Placements that drift to +3 nats before falling: only thresholds above 3 keep them safe.
     fractions = np.linspace(0.1, 1.0, 10)
     place = np.array([1, 2, 3, 0, -3, -6, -9, -12, -15, -18], dtype=float)

@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from sim.commands.outputs import DIR, FILE
@@ -112,22 +113,48 @@ def _check_folds(dataset, folds) -> None:
                             f"to train on", dataset.root, field="subject")
 
 
+class _Stages:
+    """Prints a fold's stages on stderr as they are reported (``put((index, label))``)."""
+
+    def __init__(self, folds):
+        self.names = {i: "+".join(held_out) for i, held_out in enumerate(folds)}
+        self.start = time.perf_counter()
+
+    def put(self, message) -> None:
+        index, label = message
+        print(f"  fold {self.names[index]}: {label} ({time.perf_counter() - self.start:.0f} s)",
+              file=sys.stderr, flush=True)
+
+
 def _run_local(specs, workers, done):
     import dataclasses
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from multiprocessing import get_context
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from multiprocessing import Manager, get_context
+    from queue import Empty
 
     from sim.replay.cv import run_fold
 
+    stages = _Stages([spec.held_out for spec in specs])
     if workers == 1:
         for spec in specs:
-            done(run_fold(spec))
+            done(run_fold(dataclasses.replace(spec, messages=stages)))
         return
-    # Folds side by side on the same cores: one BLAS thread each.
-    specs = [dataclasses.replace(spec, threads=1) for spec in specs]
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        for future in as_completed([pool.submit(run_fold, spec) for spec in specs]):
-            done(future.result())
+    context = get_context("spawn")
+    with Manager() as manager, ProcessPoolExecutor(max_workers=workers,
+                                                   mp_context=context) as pool:
+        queue = manager.Queue()
+        # Folds side by side on the same cores: one BLAS thread each.
+        pending = {pool.submit(run_fold, dataclasses.replace(spec, threads=1, messages=queue))
+                   for spec in specs}
+        while pending:
+            finished, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            while True:
+                try:
+                    stages.put(queue.get_nowait())
+                except Empty:
+                    break
+            for future in finished:
+                done(future.result())
 
 
 def _run_dask(specs, address, done):

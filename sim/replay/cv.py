@@ -45,6 +45,9 @@ class FoldSpec:
     threads : int or None
         BLAS threads of this fold (None: the library's default); 1 when folds run side by
         side on the same cores.
+    messages : object or None
+        Where the fold reports its stages: anything with ``put((index, label))`` (e.g. a
+        ``multiprocessing.Manager().Queue()``); None: silent.
     """
 
     index: int
@@ -56,6 +59,7 @@ class FoldSpec:
     peers: PeerOptions | None = field(default_factory=PeerOptions)
     provenance: dict = field(default_factory=dict)
     threads: int | None = None
+    messages: object = None
 
 
 def fold_specs(trials, folds, seed: int = 0, training: TrainingOptions | None = None,
@@ -87,16 +91,20 @@ def _run_fold(spec: FoldSpec) -> dict:
     from sim.replay.evaluation import evaluate_trial, summarise_evaluation
     from sim.replay.peers import fit_peers
 
+    def report(label: str) -> None:
+        if spec.messages is not None:
+            spec.messages.put((spec.index, label))
+
     provenance = {**spec.provenance, "holdout_subjects": list(spec.held_out),
                   "trials": len(spec.train), "seed": spec.seed}
     model, training = train_handover_model(spec.train, np.random.default_rng(spec.seed),
-                                           spec.training, provenance)
+                                           spec.training, provenance, progress=report)
     peers, peer_summary = {}, {}
     if spec.peers is not None and spec.peers.peers:
         segments = [segment_wrist(trial)[0] for trial in spec.train]
         peers, peer_summary = fit_peers(spec.train, segments, model.kalman,
                                         model.gate.moving_speed, spec.peers,
-                                        np.random.default_rng([spec.seed, 1]))
+                                        np.random.default_rng([spec.seed, 1]), report)
     segments = [segment_wrist(trial)[0] for trial in spec.test]
     results = [evaluate_trial(model, trial, segment)
                for trial, segment in zip(spec.test, segments, strict=True)]

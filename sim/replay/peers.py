@@ -122,11 +122,14 @@ def _check_fitted(estimator, attribute: str) -> None:
 def threshold_decision(scores: np.ndarray, upper: float, lower: float) -> tuple[str, int]:
     """The one-shot decision on a sequence of log-likelihood ratios ``scores (n,)`` (nats,
     handover positive): ``handover`` at the first score ``>= upper``, ``place`` at the first
-    ``<= lower``, whichever comes first; without either, the sign of the last score (``place``
-    on a tie) at the last index. Returns the decision and its index."""
+    ``<= lower``, whichever comes first; without either, ``place`` at the last index (as ours:
+    a movement that ends undecided is a placement, the robot waits). Returns the decision and
+    its index."""
     crossed = np.flatnonzero((scores >= upper) | (scores <= lower))
-    k = int(crossed[0]) if crossed.size else scores.size - 1
-    return ("handover" if scores[k] > 0.0 else "place"), k
+    if not crossed.size:
+        return "place", scores.size - 1
+    k = int(crossed[0])
+    return ("handover" if scores[k] >= upper else "place"), k
 
 
 def choose_thresholds(sequences, alpha: float) -> tuple[float, float, float]:
@@ -151,11 +154,11 @@ def choose_thresholds(sequences, alpha: float) -> tuple[float, float, float]:
                 seen.append(fractions[k])
             accuracy = correct / len(sequences)
             rate = false / places if places else 0.0
-            key = (rate <= alpha, harmonic_mean(accuracy, float(np.mean(np.clip(seen, 0, 1)))),
-                   -rate, upper + lower)
+            hm = harmonic_mean(accuracy, float(np.mean(np.clip(seen, 0, 1))))
+            key = (1, hm, upper + lower) if rate <= alpha else (0, -rate, hm, upper + lower)
             if best is None or key > best[0]:
-                best = (key, upper, -lower)
-    return best[1], best[2], best[0][1]
+                best = (key, upper, -lower, hm)
+    return best[1], best[2], best[3]
 
 
 def harmonic_mean(accuracy: float, earliness: float) -> float:
@@ -448,9 +451,9 @@ class PeerOptions:
         Which peers to run (of :data:`PEERS`).
     """
 
-    promp_weights: tuple = (5, 8, 12)
+    promp_weights: tuple = (5, 8, 12, 16)
     promp_frames: tuple = ("origin", "world")
-    promp_noises_m: tuple = (0.005, 0.01, 0.02, 0.04)
+    promp_noises_m: tuple = (0.0025, 0.005, 0.01, 0.02)
     inner_folds: int = 3
     alpha: float = 0.01
     teaser_points: int = 20
