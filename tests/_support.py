@@ -26,3 +26,18 @@ def linear_seds(attractor, n_dims=3, rate=2.0):
     return SEDSParams(priors=np.ones(1), means=np.zeros((1, n_dims)),
                       covariances=0.1 * eye[None], A=-rate * eye[None],
                       velocity_covariances=0.01 * eye[None], attractor=attractor)
+
+
+def shipped_slice(root, subjects, per_label):
+    """Write the first ``per_label`` handover and place trials of each of ``subjects`` of the
+    shipped dataset to ``root``; returns ``root``."""
+    from sim.commands.demo import SHIPPED_DATASET
+    from sim.data.recordings import read_dataset, write_dataset
+
+    dataset = read_dataset(SHIPPED_DATASET)
+    keep = []
+    for subject in subjects:
+        for label in ("handover", "place"):
+            keep += [tr for tr in dataset.with_label(label) if tr.subject == subject][:per_label]
+    write_dataset(root, keep, dataset.metadata)
+    return root

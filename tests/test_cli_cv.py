@@ -4,12 +4,13 @@ subject, the JSON schema, each fold's model file, and bad input."""
 import json
 
 import pytest
+from _support import shipped_slice
 
 from intent.training import TrainingOptions
 from sim.cli import main
 from sim.commands.demo import SHIPPED_DATASET
 from sim.data.folds import subject_folds
-from sim.data.recordings import read_dataset, write_dataset
+from sim.data.recordings import read_dataset
 from sim.replay.cv import fold_specs
 from sim.replay.evaluation import FRACTIONS
 
@@ -18,14 +19,7 @@ SUBJECTS = ("dyad01", "dyad02")
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    dataset = read_dataset(SHIPPED_DATASET)
-    keep = []
-    for subject in SUBJECTS:
-        for label in ("handover", "place"):
-            keep += [tr for tr in dataset.with_label(label) if tr.subject == subject][:3]
-    root = tmp_path_factory.mktemp("tiny") / "data"
-    write_dataset(root, keep, dataset.metadata)
-    return root
+    return shipped_slice(tmp_path_factory.mktemp("tiny") / "data", SUBJECTS, 3)
 
 
 def test_fold_specs_never_put_a_subject_on_both_sides():

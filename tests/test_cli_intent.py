@@ -3,9 +3,9 @@
 import json
 
 import pytest
+from _support import shipped_slice
 
 from sim.cli import main
-from sim.commands.demo import SHIPPED_DATASET
 from sim.data.recordings import read_dataset, write_dataset
 
 SUBJECTS = ("dyad01", "dyad02", "dyad03")
@@ -13,14 +13,7 @@ SUBJECTS = ("dyad01", "dyad02", "dyad03")
 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
-    dataset = read_dataset(SHIPPED_DATASET)
-    keep = []
-    for subject in SUBJECTS:
-        for label in ("handover", "place"):
-            keep += [tr for tr in dataset.with_label(label) if tr.subject == subject][:3]
-    root = tmp_path_factory.mktemp("small") / "data"
-    write_dataset(root, keep, dataset.metadata)
-    return root
+    return shipped_slice(tmp_path_factory.mktemp("small") / "data", SUBJECTS, 3)
 
 
 @pytest.fixture(scope="module")

@@ -43,7 +43,7 @@ def _positive(value: str) -> int:
 
 
 def register(subparsers) -> None:
-    from sim.replay.peers import PEERS
+    from sim.commands.evaluate import add_peers_argument
 
     parser = subparsers.add_parser(
         "cv", help="subject-wise cross-validation of ours and the peers, side by side")
@@ -60,10 +60,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
-    parser.add_argument("--peers", nargs="*", choices=tuple(PEERS), default=None,
-                        metavar="PEER", help=f"peers to run beside ours (default: every "
-                                             f"installed one of {', '.join(PEERS)}; none "
-                                             f"without a name)")
+    add_peers_argument(parser, "trained on each fold's training trials")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     parser.add_argument("-o", "--out", type=Path, metavar="DIR",
                         help="keep each fold's model file in this folder")

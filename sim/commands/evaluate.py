@@ -18,12 +18,17 @@ def register(subparsers) -> None:
     parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
     parser.add_argument("--subjects", nargs="+", metavar="SUBJECT",
                         help="only these subjects' trials (e.g. those held out of training)")
-    parser.add_argument("--peers", nargs="*", choices=tuple(PEERS), default=None,
-                        metavar="PEER", help=f"peers to run beside ours, trained on the model's "
-                                             f"training trials (default: every installed one "
-                                             f"of {', '.join(PEERS)}; none without a name)")
+    add_peers_argument(parser, "trained on the model's training trials")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     parser.set_defaults(run=run, outputs={"json": FILE})
+
+
+def add_peers_argument(parser, trained_on: str) -> None:
+    """``--peers [PEER ...]``: which peers run beside ours (default: every installed one)."""
+    parser.add_argument("--peers", nargs="*", choices=tuple(PEERS), default=None,
+                        metavar="PEER", help=f"peers to run beside ours, {trained_on} "
+                                             f"(default: every installed one of "
+                                             f"{', '.join(PEERS)}; none without a name)")
 
 
 def wanted_peers(requested, command: str) -> tuple:
