@@ -117,13 +117,16 @@ def test_the_promp_likelihood_is_the_gaussian_of_the_trajectory_distribution(rng
     W = rng.normal(size=(3 * B, 3 * B))
     cov = W @ W.T / 10
     variances = np.array([0.2, 0.5])
-    got = _promp_log_likelihood(Phi, Y, mean, np.linalg.cholesky(cov), variances)
+    lengths = [n, 2, n - 1]
+    got = _promp_log_likelihood(Phi, Y, mean, cov, variances, lengths)
+    assert got.shape == (2, 3, n_candidates)
     for i, variance in enumerate(variances):
-        for a in range(n_candidates):
-            A = np.kron(np.eye(3), Phi[a])
-            want = multivariate_normal(A @ mean.ravel(), A @ cov @ A.T
-                                       + variance * np.eye(3 * n)).logpdf(Y.T.ravel())
-            assert got[i, a] == pytest.approx(want, rel=1e-9)
+        for j, m in enumerate(lengths):
+            for a in range(n_candidates):
+                A = np.kron(np.eye(3), Phi[a, :m])
+                want = multivariate_normal(A @ mean.ravel(), A @ cov @ A.T + variance * np.eye(
+                    3 * m)).logpdf(Y[:m].T.ravel())
+                assert got[i, j, a] == pytest.approx(want, rel=1e-9)
 
 
 def test_threshold_decisions_and_their_choice():

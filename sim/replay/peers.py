@@ -169,10 +169,10 @@ def harmonic_mean(accuracy: float, earliness: float) -> float:
     return 2.0 * accuracy * (1.0 - earliness) / denominator if denominator > 0 else 0.0
 
 
-def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, chol: np.ndarray,
-                          variances: np.ndarray) -> np.ndarray:
-    """``log N(vec Y; A mu_w, A Sigma_w A^T + sigma^2 I)`` for each noise level and candidate
-    phasing.
+def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+                          variances: np.ndarray, lengths=None) -> np.ndarray:
+    """``log N(vec Y_1:m; A mu_w, A Sigma_w A^T + sigma^2 I)`` for each noise level, prefix
+    length ``m`` and candidate phasing.
 
     Parameters
     ----------
@@ -182,35 +182,53 @@ def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, chol
         Observed positions (m).
     mean : ndarray (3, B)
         Weight mean, one row per dimension.
-    chol : ndarray (3B, 3B)
-        Cholesky factor ``L`` of the weight covariance ``Sigma_w = L L^T`` (dimension-major).
+    cov : ndarray (3B, 3B)
+        Weight covariance ``Sigma_w`` (dimension-major).
     variances : ndarray (n_noises,)
         Observation noise levels ``sigma^2`` (m^2).
+    lengths : sequence of int, optional
+        Prefix lengths ``m`` in ``[1, n]`` (default: ``[n]``).
 
     Returns
     -------
-    ndarray (n_noises, n_candidates)
-        Log-likelihoods (nats). With ``U = A L``, the matrix determinant lemma and Woodbury's
-        identity give ``log det C = 3n log sigma^2 + log det M`` and ``r^T C^-1 r = (r^T r -
-        v^T M^-1 v / sigma^2) / sigma^2``, ``M = I + U^T U / sigma^2``, ``v = U^T r``: 3B x 3B
-        solves instead of 3n x 3n ones.
+    ndarray (n_noises, n_prefixes, n_candidates)
+        Log-likelihoods (nats), by the chain rule ``log p(y_1:m) = sum_i log p(y_i | y_1:i-1)``:
+        the weights are conditioned on one observation at a time (the ProMP conditioning of
+        Paraschos et al., a Kalman update with ``H_i = I_3 (x) phi_i``), each observation's
+        predictive density ``N(y_i; H_i mu, H_i Sigma H_i^T + sigma^2 I_3)`` summed: 3 x 3
+        solves instead of one 3m x 3m factorisation per prefix.
     """
     n_candidates, n, B = Phi.shape
-    var = np.asarray(variances, dtype=float)[:, None]                      # (s, 1)
-    residual = Y.T[None] - np.einsum("aib,db->adi", Phi, mean)             # (a, 3, n)
-    gram = np.einsum("aib,aic->abc", Phi, Phi)                              # (a, B, B)
-    blocks = np.zeros((n_candidates, 3 * B, 3 * B))
-    for d in range(3):
-        blocks[:, d * B:(d + 1) * B, d * B:(d + 1) * B] = gram
-    UtU = chol.T @ blocks @ chol                                            # (a, 3B, 3B)
-    M = np.eye(3 * B) + UtU[None] / var[..., None, None]                    # (s, a, 3B, 3B)
-    v = np.einsum("aib,adi->adb", Phi, residual).reshape(n_candidates, 3 * B) @ chol
-    L = np.linalg.cholesky(M)
-    w = np.linalg.solve(L, np.broadcast_to(v[None, ..., None], M.shape[:-1] + (1,)))[..., 0]
-    quad = (np.sum(residual**2, axis=(1, 2))[None] - np.sum(w * w, axis=-1) / var) / var
-    logdet = 3 * n * np.log(var) + 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)),
-                                                axis=-1)
-    return -0.5 * (quad + logdet + 3 * n * np.log(2.0 * np.pi))
+    var = np.asarray(variances, dtype=float)
+    wanted = np.zeros(n + 1, dtype=bool)
+    wanted[np.asarray([n] if lengths is None else lengths, dtype=int)] = True
+    shape = (var.size, n_candidates)
+    mu = np.broadcast_to(mean.reshape(-1), shape + (3 * B,)).copy()
+    sigma = np.broadcast_to(cov, shape + (3 * B, 3 * B)).copy()
+    noise = var[:, None, None, None] * np.eye(3)
+    total = np.zeros(shape)
+    out = []
+    for i in range(n):
+        phi = Phi[:, i, :]                                                  # (a, B)
+        # H Sigma: the rows of each dimension's block, weighted by phi.
+        HS = np.einsum("ab,sadbk->sadk", phi, sigma.reshape(shape + (3, B, 3 * B)))
+        S = np.einsum("sadeb,ab->sade", HS.reshape(shape + (3, 3, B)), phi) + noise
+        residual = Y[i] - np.einsum("sadb,ab->sad", mu.reshape(shape + (3, B)), phi)
+        L = np.linalg.cholesky(S)
+        z = np.linalg.solve(L, residual[..., None])[..., 0]
+        total += -0.5 * (np.sum(z * z, axis=-1) + 3 * np.log(2.0 * np.pi)) - np.sum(
+            np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+        if wanted[i + 1]:
+            out.append(total.copy())
+        # K = Sigma H^T S^-1; mu += K r; Sigma -= K H Sigma.
+        K = np.linalg.solve(S, HS).swapaxes(-1, -2)                         # (s, a, 3B, 3)
+        mu += np.einsum("sakd,sad->sak", K, residual)
+        sigma -= K @ HS
+        sigma = 0.5 * (sigma + sigma.swapaxes(-1, -2))
+    order = np.flatnonzero(wanted)
+    result = np.stack(out, axis=1)                                          # (s, p_sorted, a)
+    requested = np.asarray([n] if lengths is None else lengths, dtype=int)
+    return result[:, np.searchsorted(order, requested)]
 
 
 class ProMPRecognizer:
@@ -268,12 +286,7 @@ class ProMPRecognizer:
                 lengths.append((n - 1) / self.rate_hz)
             promp = ProMP(3, self.n_weights_per_dim)
             promp.imitate(Ts, Ys)
-            # The weight covariance through its Cholesky factor (jittered: with few
-            # demonstrations it is singular), for the likelihood's Woodbury form.
-            cov = promp.weight_cov
-            jitter = 1e-9 * max(float(np.trace(cov)) / cov.shape[0], 1e-12)
-            self.params_[action] = (promp.weight_mean.reshape(3, -1),
-                                    np.linalg.cholesky(cov + jitter * np.eye(cov.shape[0])),
+            self.params_[action] = (promp.weight_mean.reshape(3, -1), promp.weight_cov,
                                     np.array(lengths))
         return self
 
@@ -288,6 +301,28 @@ class ProMPRecognizer:
                    [:-1, 0] for j in range(self.n_weights_per_dim)]
         return np.stack(columns, axis=-1).reshape(*phases.shape, self.n_weights_per_dim)
 
+    def _prefix_log_likelihoods(self, series: LeaderSeries, lengths, noises_m
+                                ) -> dict[str, np.ndarray]:
+        """``{action: (n_noises, n_prefixes)}``: the most likely candidate phasing's
+        log-likelihood (nats) of the first ``lengths`` grid observations from the onset."""
+        variances = np.square(np.atleast_1d(self.noise_m if noises_m is None else noises_m))
+        n = int(max(lengths))
+        Y = _frame(series, series.grid(self.rate_hz, 0.0, n), self.frame)
+        elapsed = np.arange(n) / self.rate_hz
+        result = {}
+        for action, (mean, cov, durations) in self.params_.items():
+            # One candidate phase per training demonstration: z = elapsed / T_j, held at 1
+            # once the candidate motion is over.
+            Phi = self._basis(np.minimum(elapsed[None, :] / np.maximum(durations[:, None],
+                                                                       1e-9), 1.0))
+            result[action] = np.max(_promp_log_likelihood(Phi, Y, mean, cov, variances,
+                                                          lengths), axis=2)
+        return result
+
+    def _length(self, series: LeaderSeries, stop: int) -> int:
+        """Grid observations from the onset complete at sample ``stop``."""
+        return int((series.t[stop] - series.t[series.onset]) * self.rate_hz) + 1
+
     def log_likelihoods(self, series: LeaderSeries, stop: int, noises_m=None
                         ) -> dict[str, np.ndarray]:
         """``{action: max_j log p(Y | action, T_j)}`` (nats) of the grid observations from the
@@ -296,35 +331,24 @@ class ProMPRecognizer:
         _check_fitted(self, "params_")
         if series.onset is None or stop < series.onset:
             return {}
-        variances = np.square(np.atleast_1d(self.noise_m if noises_m is None else noises_m))
-        n = int((series.t[stop] - series.t[series.onset]) * self.rate_hz) + 1
-        Y = _frame(series, series.grid(self.rate_hz, 0.0, n), self.frame)
-        elapsed = np.arange(n) / self.rate_hz
-        result = {}
-        for action, (mean, chol, lengths) in self.params_.items():
-            # One candidate phase per training demonstration: z = elapsed / T_j, held at 1
-            # once the candidate motion is over.
-            Phi = self._basis(np.minimum(elapsed[None, :] / np.maximum(lengths[:, None], 1e-9),
-                                         1.0))
-            result[action] = np.max(_promp_log_likelihood(Phi, Y, mean, chol, variances), axis=1)
-        return result
+        ll = self._prefix_log_likelihoods(series, [self._length(series, stop)], noises_m)
+        return {action: values[:, 0] for action, values in ll.items()}
 
     def scores(self, series: LeaderSeries, noises_m=None) -> tuple[np.ndarray, np.ndarray]:
         """The log-likelihood ratios ``log p(Y | handover) - log p(Y | place)`` (nats; 0 before
         the onset) at every grid time from the onset to the trial's end, and the sample index
         each is computed at: ``(scores (m, n_noises), stops (m,))``."""
+        _check_fitted(self, "params_")
         n_noises = np.atleast_1d(self.noise_m if noises_m is None else noises_m).size
         if series.onset is None:
             return np.zeros((1, n_noises)), np.array([series.t.size - 1])
         times = series.t[series.onset] + np.arange(
-            int((series.t[-1] - series.t[series.onset]) * self.rate_hz) + 1) / self.rate_hz
+            self._length(series, series.t.size - 1)) / self.rate_hz
         stops = np.minimum(np.searchsorted(series.t, times + 1e-9) - 1, series.t.size - 1)
         stops = np.unique(np.maximum(stops, series.onset))
-        rows = []
-        for k in stops:
-            ll = self.log_likelihoods(series, k, noises_m)
-            rows.append(ll["handover"] - ll["place"])
-        return np.array(rows), stops
+        ll = self._prefix_log_likelihoods(
+            series, [self._length(series, k) for k in stops], noises_m)
+        return (ll["handover"] - ll["place"]).T, stops
 
     def score(self, series: LeaderSeries, stop: int) -> float:
         """The log-likelihood ratio (nats) having seen up to sample ``stop``; 0 before the
