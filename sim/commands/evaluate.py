@@ -34,7 +34,7 @@ def add_peers_argument(parser, trained_on: str) -> None:
 def wanted_peers(requested, command: str) -> tuple:
     """The peers to run: ``requested`` (None: all), less those whose package is missing (each
     said on stderr)."""
-    from sim.replay.peers import PEERS, peer_dependencies_missing
+    from sim.replay.peers import peer_dependencies_missing
 
     missing = peer_dependencies_missing()
     wanted = tuple(PEERS) if requested is None else tuple(requested)
@@ -62,7 +62,8 @@ def _training_trials(model):
 
 def train_peers(model, names: tuple, seed: int = 0):
     """The peers ``names`` trained on the model's training trials (``{}`` with a note on
-    stderr when those cannot be found)."""
+    stderr when those cannot be found), TEASER seeded with ``default_rng([seed, 1])`` as in
+    ``resonance cv``."""
     import numpy as np
 
     from sim.data.stats import segment_wrist

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim.replay.evaluation import FRACTIONS, TrialResult
-from sim.replay.peers import _observed_fraction, harmonic_mean, leader_series
+from sim.replay.peers import harmonic_mean, leader_series, observed_fraction
 
 __all__ = ["METHODS", "method_records", "summarise_methods"]
 
@@ -69,7 +69,7 @@ def method_records(trials, segments, results: list[TrialResult], model, peers: d
                     "forced": {str(f): peer.forced(series, _stop(trial.t, segment, f))
                                for f in FRACTIONS},
                     "decision": decision,
-                    "decision_fraction": float(_observed_fraction(series, segment, k))}
+                    "decision_fraction": float(observed_fraction(series, segment, k))}
         records.append({"trial_id": trial.trial_id, "label": trial.label,
                         "subject": trial.subject, "methods": methods})
     return records

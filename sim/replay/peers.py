@@ -50,8 +50,8 @@ if TYPE_CHECKING:
     from intent.kalman import KalmanConfig
 
 __all__ = ["LeaderSeries", "leader_series", "ProMPRecognizer", "TEASERRecognizer",
-           "PeerOptions", "choose_thresholds", "threshold_decision", "fit_peers", "PEERS",
-           "peer_dependencies_missing"]
+           "PeerOptions", "choose_thresholds", "threshold_decision", "harmonic_mean",
+           "observed_fraction", "fit_peers", "PEERS", "peer_dependencies_missing"]
 
 #: The peers, in the order they are reported, and the package each needs.
 PEERS = {"promp": "movement_primitives", "teaser": "aeon"}
@@ -486,7 +486,7 @@ class PeerOptions:
     peers: tuple = tuple(PEERS)
 
 
-def _observed_fraction(series: LeaderSeries, segment, stop) -> np.ndarray:
+def observed_fraction(series: LeaderSeries, segment, stop) -> np.ndarray:
     """The part of the motion (``segment``: onset to arrival) elapsed at sample(s) ``stop``."""
     span = max(segment.arrival_t - segment.onset_t, 1e-9)
     return (series.t[stop] - segment.onset_t) / span
@@ -503,7 +503,7 @@ def _promp_sequences(series, labels, segments, subjects, folds, settings: dict, 
             [_duration(series[i], segments[i]) for i in inside])
         for i in (i for i, s in enumerate(subjects) if s in held_out):
             scores, stops = promp.scores(series[i], noises_m)
-            sequences.append((labels[i], scores, _observed_fraction(series[i], segments[i],
+            sequences.append((labels[i], scores, observed_fraction(series[i], segments[i],
                                                                     stops)))
     return sequences
 
