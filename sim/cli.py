@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "demo",
     "train",
     "evaluate",
+    "cv",
     "replay",
     "human",
     "live",
