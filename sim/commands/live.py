@@ -5,14 +5,18 @@ JSON (``--json``)::
 
     {"samples": {"received", "lost", "backward", "rate_hz", "unit", "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
-     "ticks", "deadline_misses", "budget_ms": {"per_sample", "per_tick"},
-     "faults": [{"t", "kind", "detail"}],
-     "movements": [{"start", "end", "decision", "max_hand_from_rest_m"}],
-     "outcome", "transfer_time", "closest_hands_m", "max_hand_from_rest_m", "duration_s"}
+     "ticks", "deadline_misses", "scheduling", "budget_ms": {"per_sample", "per_tick"},
+     "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
+     "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
+     "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
+     "max_hand_from_rest_m", "duration_s"}
 
-(times on the session's clock, s; ``outcome`` as in replay, the session judged as one
-handover; a movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a
-placement the robot stayed through.)
+(times on the session's clock, s. A movement is one gate cycle, from the hand starting to
+move to its coming back to rest where it began; a movement decided ``place`` whose
+``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed through, one decided
+``handover`` is ``taken`` if the object passed to the robot during it. ``outcome``: the first
+contact or drop, else ``success`` if every handover was taken, else ``timeout``; ``stayed`` or
+``reached`` for placements only.)
 """
 
 from __future__ import annotations

@@ -23,7 +23,10 @@ work ends after the next tick's deadline), and the outcome as in replay.
 
 from __future__ import annotations
 
+import gc
 import math
+import os
+import sys
 import threading
 import time
 from array import array
@@ -100,6 +103,48 @@ def _quantiles_ms(values) -> dict:
         return {"p50": None, "p99": None, "max": None}
     return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
             "max": float(values.max())}
+
+
+#: The real-time priority asked for (SCHED_FIFO; 1-99, low: above every normal process, below
+#: the kernel's own real-time threads).
+REALTIME_PRIORITY = 10
+
+
+def _realtime_scheduling() -> str:
+    """Ask for real-time scheduling of this process (a robot controller's usual setting); a
+    system that does not permit it keeps the normal scheduler. Returns which one runs."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (AttributeError, PermissionError, OSError):
+        return "normal (real-time scheduling not permitted)"
+    return f"SCHED_FIFO, priority {REALTIME_PRIORITY}"
+
+
+def _sleep_until(deadline: float) -> None:
+    """Sleep until ``deadline`` (LSL clock, s): in one sleep to within 1 ms of it, then in
+    short ones (a sleep overshoots by up to a millisecond; the last one may be late by
+    0.2 ms at most)."""
+    remaining = deadline - pylsl.local_clock()
+    if remaining > 0.0015:
+        time.sleep(remaining - 0.001)
+    while (remaining := deadline - pylsl.local_clock()) > 0.0:
+        time.sleep(min(remaining, 0.0002))
+
+
+def _session_outcome(monitor, movements) -> str:
+    """A live session's outcome: its first failure (``contact``, ``drop``), else ``success``
+    when every movement decided a handover ended with the object taken, else ``timeout`` when
+    one did not; ``stayed`` (or ``reached``) for a session of placements only."""
+    failures = [(t, name) for t, name in ((monitor.contact_t, "contact"),
+                                          (monitor.drop_t, "drop")) if not math.isnan(t)]
+    if failures:
+        return min(failures)[1]
+    handovers = [m for m in movements if m["decision"] == "handover"]
+    if handovers:
+        return "success" if all(m["taken"] for m in handovers) else "timeout"
+    moved = any((m["max_hand_from_rest_m"] or 0.0) > monitor.config.stayed_radius_m
+                for m in movements)
+    return "reached" if moved else "stayed"
 
 
 class LiveSession:
@@ -185,14 +230,17 @@ class LiveSession:
     def run(self, duration_s: float | None = None, should_stop=None) -> None:
         """Control ticks until ``duration_s`` has passed or ``should_stop()`` is true."""
         period = 1.0 / self.watchdog.control_hz
+        # Everything built so far (models, robot, scene) is moved out of the garbage
+        # collector's reach: a full collection over it paused a tick for tens of ms.
+        gc.collect()
+        gc.freeze()
+        # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
+        sys.setswitchinterval(0.001)
+        self.scheduling = _realtime_scheduling()
         k = 0
         while True:
             deadline = self.t0 + k * period
-            while True:
-                remaining = deadline - pylsl.local_clock()
-                if remaining <= 0.0:
-                    break
-                time.sleep(min(remaining, 0.002))
+            _sleep_until(deadline)
             start = pylsl.local_clock()
             self.figures.tick_starts.append(start)
             now = start - self.t0
@@ -266,14 +314,19 @@ class LiveSession:
             "latency_ms": _quantiles_ms(self.figures.latencies),
             "tick_period_ms": _quantiles_ms(periods),
             "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
+            "scheduling": getattr(self, "scheduling", None),
             "budget_ms": {"per_sample": 1e3 / receiver.rate_hz if receiver.rate_hz else None,
                           "per_tick": 1e3 / self.watchdog.control_hz},
             "faults": self.figures.faults,
             "transfers": list(self.figures.transfers),
             "movements": movements,
-            "outcome": None if monitor is None else monitor.outcome(),
+            "outcome": None if monitor is None else _session_outcome(monitor, movements),
             "transfer_time": (None if monitor is None or math.isnan(monitor.transfer_t)
                               else monitor.transfer_t),
+            "contact_time": (None if monitor is None or math.isnan(monitor.contact_t)
+                             else monitor.contact_t),
+            "drop_time": (None if monitor is None or math.isnan(monitor.drop_t)
+                          else monitor.drop_t),
             "closest_hands_m": (None if monitor is None or not math.isfinite(monitor.closest_m)
                                 else monitor.closest_m),
             "max_hand_from_rest_m": None if monitor is None else monitor.max_from_rest_m,

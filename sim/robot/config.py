@@ -39,6 +39,10 @@ class RobotConfig:
         Unit direction from the palm toward the fingertips in ``hand_link``'s frame.
     finger_reach_m : float
         How far the fingertips reach beyond the hand point (m; the collision mesh's extent).
+    ik_iterations_per_tick : int
+        At most this many IK iterations a control tick (about 0.2 ms each): a target that
+        jumps is reached over a few ticks (the joint speed limit would spread the motion
+        anyway), and no tick overruns its 10 ms.
     max_joint_speed_rad_s : float
         Largest change of any arm joint target per second (rad/s): the IK's solution moves
         the joints at most this fast, so that a distant IK solution never makes the arm jump.
@@ -92,6 +96,7 @@ class RobotConfig:
     finger_axis: tuple = (-1.0, 0.0, 0.0)
     finger_reach_m: float = 0.12
     max_joint_speed_rad_s: float = 3.0
+    ik_iterations_per_tick: int = 8
     rest_pose_rad: tuple = (0.0, 0.3, 0.0, 0.6, 1.0, -1.3, 0.0)
     approach_back_m: float = 0.05
     approach_band_m: float = 0.06
@@ -177,8 +182,8 @@ class OutcomeConfig:
     rest_speed_m_s : float
         The person's hand counts as resting below this speed.
     give_back_after_s : float or None
-        A session goes on after a handover: once the person's hand has rested this long, the
-        robot gives the object back (a live session, whose next motion needs it; None: never,
+        A session goes on after a handover: once the movement is over (the gate idle) and
+        the person's hand has rested this long, the robot gives the object back (a live session, whose next motion needs it; None: never,
         as in a replay, whose next trial takes it back itself).
     stayed_radius_m : float
         In a placement the robot *stayed* if its hand point never left a ball of this radius

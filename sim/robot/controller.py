@@ -78,7 +78,7 @@ class ArmController:
         # reaches: a target the arm cannot reach is moved to where the arm gets, so that the
         # hand target never runs away from the hand.
         root = self.workspace.clip(self.calibration.to_root(target))
-        self.last_ik = self.ik.solve(root, self.q)
+        self.last_ik = self.ik.solve(root, self.q, self.config.ik_iterations_per_tick)
         # The joints move at most max_joint_speed_rad_s toward the solution.
         step = self.last_ik.q - self.q
         largest = float(np.abs(step).max())

@@ -240,9 +240,13 @@ class EmbodiedFollower:
             self._set_down_at = self.t
 
     def _maybe_give_back(self, scene: HandoverScene) -> None:
-        """A session goes on after a handover: once the person's hand has rested
-        ``give_back_after_s`` (their next motion needs the object), the robot gives it back."""
+        """A session goes on after a handover: once the movement is over (the gate idle) and
+        the person's hand has rested ``give_back_after_s`` (their next motion needs the
+        object), the robot gives it back."""
         if scene.robot_grip is None or self.outcome_config.give_back_after_s is None:
+            return
+        # Only once the movement is over (the gate idle: the robot will not take it again).
+        if self.record is not None and self.record.gate_phase != "idle":
             return
         if not self._rested_for(self.outcome_config.give_back_after_s):
             return

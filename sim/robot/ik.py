@@ -113,17 +113,18 @@ class DampedLeastSquaresIK:
             free &= ~blocked
         return step
 
-    def solve(self, target, q_start) -> IKResult:
+    def solve(self, target, q_start, max_iterations: int | None = None) -> IKResult:
         """Joint angles that put the hand point at ``target (3,)`` (m, root frame), from
-        ``q_start (7,)`` (rad)."""
+        ``q_start (7,)`` (rad), in at most ``max_iterations`` (default: the solver's)."""
         target = np.asarray(target, dtype=float)
         q = self.body.clip_to_limits(np.asarray(q_start, dtype=float))
+        limit = self.max_iterations if max_iterations is None else max_iterations
         previous = np.inf
-        for iteration in range(self.max_iterations + 1):
+        for iteration in range(limit + 1):
             error = target - self.forward(q)
             norm = float(np.linalg.norm(error))
             # Done, out of iterations, or stuck (an unreachable target: the limits hold).
-            if (norm <= self.tolerance_m or iteration == self.max_iterations
+            if (norm <= self.tolerance_m or iteration == limit
                     or previous - norm < self.stall_m):
                 return IKResult(q, norm, iteration)
             previous = norm
