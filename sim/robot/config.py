@@ -183,8 +183,9 @@ class OutcomeConfig:
         The person's hand counts as resting below this speed.
     give_back_after_s : float or None
         A session goes on after a handover: once the movement is over (the gate idle) and
-        the person's hand has rested this long, the robot gives the object back (a live session, whose next motion needs it; None: never,
-        as in a replay, whose next trial takes it back itself).
+        the person's hand has rested this long, the robot gives the object back (a live
+        session, whose next motion needs it; None: never, as in a replay, whose next trial
+        takes it back itself).
     stayed_radius_m : float
         In a placement the robot *stayed* if its hand point never left a ball of this radius
         around its rest position.
