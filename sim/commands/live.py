@@ -5,7 +5,9 @@ JSON (``--json``)::
 
     {"samples": {"received", "lost", "backward", "rate_hz", "unit", "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
-     "ticks", "deadline_misses", "scheduling", "budget_ms": {"per_sample", "per_tick"},
+     "tick_start_lateness_ms": {...}, "tick_work_ms": {...}, "ticks", "deadline_misses",
+     "missed_ticks": [{"t", "late_ms", "work_ms"}], "scheduling",
+     "budget_ms": {"per_sample", "per_tick"},
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
@@ -103,6 +105,13 @@ def print_report(report: dict) -> None:
         print(f"control tick: period p50 {tick['p50']:.2f} ms, p99 {tick['p99']:.2f} ms, "
               f"{report['deadline_misses']} deadline misses in {report['ticks']} ticks "
               f"(budget {budget['per_tick']:.0f} ms)")
+        late, work = report["tick_start_lateness_ms"], report["tick_work_ms"]
+        print(f"  a tick's start after its deadline: p50 {late['p50']:.2f} ms, p99 "
+              f"{late['p99']:.2f} ms, max {late['max']:.2f} ms; its own work: p50 "
+              f"{work['p50']:.2f} ms, p99 {work['p99']:.2f} ms, max {work['max']:.2f} ms")
+        for miss in report["missed_ticks"]:
+            print(f"  missed tick at {miss['t']:.2f} s: started {miss['late_ms']:.2f} ms late, "
+                  f"{miss['work_ms']:.2f} ms of work")
     for fault in report["faults"]:
         print(f"  fault at {fault['t']:.2f} s: {fault['kind']}: {fault['detail']}")
     for m in report["movements"]:
@@ -157,7 +166,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
     import numpy as np
 
     from sim.live.consumer import WristReceiver
-    from sim.live.runner import LiveSession
+    from sim.live.runner import LiveSession, realtime_scheduling
     from sim.replay.session import IdealFollower
 
     tracer = kit = follower = None
@@ -186,15 +195,16 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             follower = IdealFollower(model, model.cds.slave.attractor, tracer)
         session = LiveSession(follower, tracer=tracer, record=record)
         try:
-            receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
-                                     capture2task, resolve_timeout_s=timeout_s)
-            receiver.start()
-            try:
-                session.run(duration_s, _after_child(child))
-            except KeyboardInterrupt:
-                print("stopped", file=sys.stderr)
-            finally:
-                receiver.stop()
+            with realtime_scheduling() as session.scheduling:
+                receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
+                                         capture2task, resolve_timeout_s=timeout_s)
+                receiver.start()
+                try:
+                    session.run(duration_s, _after_child(child))
+                except KeyboardInterrupt:
+                    print("stopped", file=sys.stderr)
+                finally:
+                    receiver.stop()
         finally:
             session.close()
         report = session.report(receiver)

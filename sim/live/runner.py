@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from array import array
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,7 +41,7 @@ from intent.pipeline import pipeline_initial_state
 
 from .lsl import pylsl
 
-__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder"]
+__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder", "realtime_scheduling"]
 
 RECORD_FLUSH_S = 0.1
 
@@ -91,6 +92,8 @@ class _Figures:
 
     latencies: array = field(default_factory=lambda: array("d"))
     tick_starts: array = field(default_factory=lambda: array("d"))
+    tick_lateness: array = field(default_factory=lambda: array("d"))
+    tick_work: array = field(default_factory=lambda: array("d"))
     misses: int = 0
     transfers: list = field(default_factory=list)
     faults: list = field(default_factory=list)
@@ -105,19 +108,39 @@ def _quantiles_ms(values) -> dict:
             "max": float(values.max())}
 
 
+def _missed_ticks(figures: _Figures, period: float, t0: float) -> list:
+    """Each missed tick: its start (session clock, s), its start's lateness and its own work
+    (ms), which tell a tick started late by the machine from one whose own work overran."""
+    lateness = np.asarray(figures.tick_lateness)
+    work = np.asarray(figures.tick_work)
+    missed = np.flatnonzero(lateness + work > period)
+    starts = np.asarray(figures.tick_starts)[:lateness.size] - t0
+    return [{"t": float(starts[i]), "late_ms": 1e3 * float(lateness[i]),
+             "work_ms": 1e3 * float(work[i])} for i in missed]
+
+
 #: The real-time priority asked for (SCHED_FIFO; 1-99, low: above every normal process, below
 #: the kernel's own real-time threads).
 REALTIME_PRIORITY = 10
 
 
-def _realtime_scheduling() -> str:
-    """Ask for real-time scheduling of this process (a robot controller's usual setting); a
-    system that does not permit it keeps the normal scheduler. Returns which one runs."""
+@contextmanager
+def realtime_scheduling():
+    """Real-time scheduling (``SCHED_FIFO``, :data:`REALTIME_PRIORITY`) for the calling thread
+    and every thread it starts inside the block (threads inherit it: the receiver's and
+    liblsl's own, so that a normal process cannot hold up a thread the control loop waits for,
+    through the interpreter's lock); the previous policy is restored after. A system that does
+    not permit it keeps the normal scheduler. Yields which one runs."""
     try:
+        previous = os.sched_getscheduler(0), os.sched_getparam(0)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
     except (AttributeError, PermissionError, OSError):
-        return "normal (real-time scheduling not permitted)"
-    return f"SCHED_FIFO, priority {REALTIME_PRIORITY}"
+        yield "normal (real-time scheduling not permitted)"
+        return
+    try:
+        yield f"SCHED_FIFO, priority {REALTIME_PRIORITY}"
+    finally:
+        os.sched_setscheduler(0, *previous)
 
 
 def _sleep_until(deadline: float) -> None:
@@ -170,6 +193,9 @@ class LiveSession:
         self.lock = threading.Lock()
         self.t0 = pylsl.local_clock()
         self.figures = _Figures()
+        #: Which scheduler the session ran under (set by whoever started it, see
+        #: :func:`realtime_scheduling`).
+        self.scheduling = "normal"
         self._last_sample_wall = None
         self._wrist = None
         self._stalled = self._rested = False
@@ -236,8 +262,9 @@ class LiveSession:
         gc.freeze()
         # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
         sys.setswitchinterval(0.001)
-        self.scheduling = _realtime_scheduling()
-        k = 0
+        # The first deadline is the first one ahead (setting up and resolving the stream took
+        # time since t0).
+        k = int(math.ceil((pylsl.local_clock() - self.t0) / period))
         while True:
             deadline = self.t0 + k * period
             _sleep_until(deadline)
@@ -249,7 +276,10 @@ class LiveSession:
             if should_stop is not None and should_stop():
                 return
             self._tick(now, start)
-            if pylsl.local_clock() > deadline + period:
+            end = pylsl.local_clock()
+            self.figures.tick_lateness.append(start - deadline)
+            self.figures.tick_work.append(end - start)
+            if end > deadline + period:
                 self.figures.misses += 1
             k += 1
             # A tick that overran: the next deadline is the first one still ahead.
@@ -313,8 +343,12 @@ class LiveSession:
                         "channels": [receiver.layout.labels[i] for i in receiver.layout.indices]},
             "latency_ms": _quantiles_ms(self.figures.latencies),
             "tick_period_ms": _quantiles_ms(periods),
+            "tick_start_lateness_ms": _quantiles_ms(self.figures.tick_lateness),
+            "tick_work_ms": _quantiles_ms(self.figures.tick_work),
             "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
-            "scheduling": getattr(self, "scheduling", None),
+            "missed_ticks": _missed_ticks(self.figures, period=1.0 / self.watchdog.control_hz,
+                                         t0=self.t0),
+            "scheduling": self.scheduling,
             "budget_ms": {"per_sample": 1e3 / receiver.rate_hz if receiver.rate_hz else None,
                           "per_tick": 1e3 / self.watchdog.control_hz},
             "faults": self.figures.faults,
