@@ -153,6 +153,12 @@ def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model)
     assert follower.record is None  # the pipeline was reset
     np.testing.assert_allclose(follower.controller.target, follower.controller.rest_position,
                                atol=1e-6)
+    # Every tick is timed at its command, sent before the physics that follow it.
+    command = np.asarray(session.figures.tick_command)
+    work = np.asarray(session.figures.tick_work)
+    busy = work > 5e-4  # the ticks that ran the robot (not those before the first sample)
+    assert command.size == work.size and busy.sum() > 200 and np.all(command <= work)
+    assert np.median(command[busy]) < 0.5 * np.median(work[busy])
 
 
 def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,

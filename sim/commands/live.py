@@ -5,8 +5,9 @@ JSON (``--json``)::
 
     {"samples": {"received", "lost", "backward", "rate_hz", "unit", "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
-     "tick_start_lateness_ms": {...}, "tick_work_ms": {...}, "ticks", "deadline_misses",
-     "missed_ticks": [{"t", "late_ms", "work_ms"}], "scheduling",
+     "tick_start_lateness_ms": {...}, "tick_command_ms": {...}, "tick_work_ms": {...},
+     "ticks", "deadline_misses", "overruns",
+     "missed_ticks": [{"t", "late_ms", "command_ms", "work_ms", "missed"}], "scheduling",
      "budget_ms": {"per_sample", "per_tick"},
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
@@ -102,16 +103,21 @@ def print_report(report: dict) -> None:
         print(f"stream-to-command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, "
               f"max {lat['max']:.2f} ms (budget {per_sample} ms per sample)")
     if tick["p50"] is not None:
-        print(f"control tick: period p50 {tick['p50']:.2f} ms, p99 {tick['p99']:.2f} ms, "
-              f"{report['deadline_misses']} deadline misses in {report['ticks']} ticks "
-              f"(budget {budget['per_tick']:.0f} ms)")
-        late, work = report["tick_start_lateness_ms"], report["tick_work_ms"]
+        print(f"control tick: period p50 {tick['p50']:.2f} ms, p99 {tick['p99']:.2f} ms; "
+              f"{report['deadline_misses']} deadline misses (command after the next "
+              f"deadline) and {report['overruns']} overruns (whole work after it) in "
+              f"{report['ticks']} ticks (budget {budget['per_tick']:.0f} ms)")
+        late, command, work = (report[key] for key in ("tick_start_lateness_ms",
+                                                       "tick_command_ms", "tick_work_ms"))
         print(f"  a tick's start after its deadline: p50 {late['p50']:.2f} ms, p99 "
-              f"{late['p99']:.2f} ms, max {late['max']:.2f} ms; its own work: p50 "
-              f"{work['p50']:.2f} ms, p99 {work['p99']:.2f} ms, max {work['max']:.2f} ms")
-        for miss in report["missed_ticks"]:
-            print(f"  missed tick at {miss['t']:.2f} s: started {miss['late_ms']:.2f} ms late, "
-                  f"{miss['work_ms']:.2f} ms of work")
+              f"{late['p99']:.2f} ms, max {late['max']:.2f} ms; its command after its start: "
+              f"p50 {command['p50']:.2f}, p99 {command['p99']:.2f}, max {command['max']:.2f} "
+              f"ms; its whole work: p50 {work['p50']:.2f}, p99 {work['p99']:.2f}, max "
+              f"{work['max']:.2f} ms")
+        for tick in report["missed_ticks"]:
+            print(f"  {'missed' if tick['missed'] else 'overran'} at {tick['t']:.2f} s: "
+                  f"started {tick['late_ms']:.2f} ms late, command at {tick['command_ms']:.2f}"
+                  f" ms, work {tick['work_ms']:.2f} ms")
     for fault in report["faults"]:
         print(f"  fault at {fault['t']:.2f} s: {fault['kind']}: {fault['detail']}")
     for m in report["movements"]:

@@ -17,8 +17,10 @@ restarts and the gate resets, :mod:`intent.kalman`). Every fault goes to the JSO
 
 **Measured**: samples received and lost (gaps between timestamps at the nominal rate),
 stream-to-command latency (from a sample's timestamp, on this machine's clock, to the end of
-the pipeline step it fed), the control tick's period and its deadline misses (a tick whose
-work ends after the next tick's deadline), and the outcome as in replay.
+the pipeline step it fed), the control tick's period, its deadline misses (a tick whose
+command reaches the arm after the next tick's deadline) and overruns (a tick whose whole work,
+the simulated world's physics after the command included, ends after it), and the outcome as
+in replay.
 """
 
 from __future__ import annotations
@@ -94,7 +96,9 @@ class _Figures:
     tick_starts: array = field(default_factory=lambda: array("d"))
     tick_lateness: array = field(default_factory=lambda: array("d"))
     tick_work: array = field(default_factory=lambda: array("d"))
+    tick_command: array = field(default_factory=lambda: array("d"))
     misses: int = 0
+    overruns: int = 0
     transfers: list = field(default_factory=list)
     faults: list = field(default_factory=list)
     movements: list = field(default_factory=list)
@@ -109,14 +113,17 @@ def _quantiles_ms(values) -> dict:
 
 
 def _missed_ticks(figures: _Figures, period: float, t0: float) -> list:
-    """Each missed tick: its start (session clock, s), its start's lateness and its own work
-    (ms), which tell a tick started late by the machine from one whose own work overran."""
+    """Each tick that missed its deadline or overran: its start (session clock, s), its
+    start's lateness, when it sent the command and its whole work (ms from its start), which
+    tell a tick started late by the machine from one whose own work took too long."""
     lateness = np.asarray(figures.tick_lateness)
     work = np.asarray(figures.tick_work)
-    missed = np.flatnonzero(lateness + work > period)
+    command = np.asarray(figures.tick_command)
+    late = np.flatnonzero(lateness + work > period)
     starts = np.asarray(figures.tick_starts)[:lateness.size] - t0
     return [{"t": float(starts[i]), "late_ms": 1e3 * float(lateness[i]),
-             "work_ms": 1e3 * float(work[i])} for i in missed]
+             "command_ms": 1e3 * float(command[i]), "work_ms": 1e3 * float(work[i]),
+             "missed": bool(lateness[i] + command[i] > period)} for i in late]
 
 
 #: The real-time priority asked for (SCHED_FIFO; 1-99, low: above every normal process, below
@@ -204,6 +211,13 @@ class LiveSession:
         self._decided = "undecided"
         self._movement_away = 0.0
         self._taken = False
+        self._commanded = None
+        if hasattr(follower, "on_command"):
+            follower.on_command(self._command_sent)
+
+    def _command_sent(self) -> None:
+        if self._commanded is None:
+            self._commanded = pylsl.local_clock()
 
     # The receiver's thread ---------------------------------------------------------------
     def on_sample(self, timestamp: float, position) -> None:
@@ -275,12 +289,15 @@ class LiveSession:
                 return
             if should_stop is not None and should_stop():
                 return
+            self._commanded = None
             self._tick(now, start)
             end = pylsl.local_clock()
+            commanded = end if self._commanded is None else self._commanded
             self.figures.tick_lateness.append(start - deadline)
             self.figures.tick_work.append(end - start)
-            if end > deadline + period:
-                self.figures.misses += 1
+            self.figures.tick_command.append(commanded - start)
+            self.figures.misses += commanded > deadline + period
+            self.figures.overruns += end > deadline + period
             k += 1
             # A tick that overran: the next deadline is the first one still ahead.
             k = max(k, int(math.ceil((pylsl.local_clock() - self.t0) / period)))
@@ -345,7 +362,9 @@ class LiveSession:
             "tick_period_ms": _quantiles_ms(periods),
             "tick_start_lateness_ms": _quantiles_ms(self.figures.tick_lateness),
             "tick_work_ms": _quantiles_ms(self.figures.tick_work),
+            "tick_command_ms": _quantiles_ms(self.figures.tick_command),
             "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
+            "overruns": self.figures.overruns,
             "missed_ticks": _missed_ticks(self.figures, period=1.0 / self.watchdog.control_hz,
                                          t0=self.t0),
             "scheduling": self.scheduling,

@@ -114,6 +114,7 @@ class EmbodiedFollower:
                                                else (tracer,))
         self._step_observers = [o.step for o in observers if hasattr(o, "step")]
         self._tick_observers = [o.tick for o in observers if hasattr(o, "tick")]
+        self._command_observers = []
         self.state = pipeline_initial_state()
         self.record: StepRecord | None = None
         self.t = 0.0
@@ -188,6 +189,12 @@ class EmbodiedFollower:
             self.scene.step()
             self.physics_steps += 1
 
+    def on_command(self, callback) -> None:
+        """Call ``callback()`` each time a control tick has sent the arm its joint targets,
+        before the tick's monitoring and the physics that follow it (the live session times the
+        command by it)."""
+        self._command_observers.append(callback)
+
     # One control tick ---------------------------------------------------------------------
     def _control_tick(self, hold: bool) -> None:
         scene, controller, monitor = self.scene, self.controller, self.monitor
@@ -206,6 +213,8 @@ class EmbodiedFollower:
         else:
             q = controller.go_to_rest()
         scene.robot.command_arm(q)
+        for observe in self._command_observers:
+            observe()
         if monitor is not None:
             hand = scene.robot.hand_position()
             monitor.tick(self.t, hand, scene.hands_distance_m(), scene.robot_touches_person())
