@@ -230,3 +230,17 @@ def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, t
     replayed = run_trial(trained_model, trial.t, trial.leader).column("gate_phase")
     assert list(replayed) == phases
     assert {"place", "handover"} <= set(phases)
+
+
+def test_the_stall_watch_runs_beside_a_session_and_matches_ticks_to_its_stalls():
+    from sim.bench.stalls import StallWatch, on_a_stall
+
+    watch = StallWatch()
+    time.sleep(0.5)
+    stalls = watch.stop()
+    assert isinstance(stalls, list) and all(late > 0.004 for _, late in stalls)
+    # A stall from 10.000 s to 10.009 s: a tick starting late at 10.009 s fell on it; one a
+    # tick later did not.
+    stall = [(10.000, 0.009)]
+    assert on_a_stall(10.009, 10.012, stall)
+    assert not on_a_stall(10.030, 10.033, stall)

@@ -6,7 +6,9 @@ loopback, with the real liblsl, measured against the budgets.
 budgets (8.3 ms per sample at 120 Hz, 10 ms per control tick). ``soak``: the same at 240 Hz for
 ``minutes``, the session's resident memory sampled every 10 s (growth from the first minute's
 end, when every buffer and cache is warm, to the last sample), with the misses and the lost
-samples.
+samples. Both run :class:`sim.bench.stalls.StallWatch` beside the session, a bare real-time
+loop that measures the machine's own stalls, and mark each missed tick that fell on one
+(``machine_stalled``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import threading
 import time
 
 import numpy as np
+
+from .stalls import STALL_S, StallWatch, on_a_stall
 
 __all__ = ["run_live_benchmark", "resident_mb"]
 
@@ -38,6 +42,7 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
     from sim.commands.live import run_session, start_human, stop_child
 
     stream = f"motor-resonance-bench-{os.getpid()}"
+    watch = StallWatch()
     child = start_human(["--synthetic", "session", "--seed", str(seed), "--loop", "--rate",
                          f"{rate_hz:g}"], stream)
     samples, done = [], threading.Event()
@@ -56,6 +61,15 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
     finally:
         done.set()
         stop_child(child)
+        stalls = watch.stop()
+    start = report["session_start_lsl_s"]
+    for tick in report["missed_ticks"]:
+        begin = start + tick["t"]
+        tick["machine_stalled"] = on_a_stall(begin, begin + 1e-3 * tick["work_ms"], stalls)
+    report["machine_stalls"] = {
+        "threshold_ms": 1e3 * STALL_S, "count": len(stalls),
+        "max_ms": max((1e3 * late for _, late in stalls), default=None),
+        "stalls": [{"t": deadline - start, "late_ms": 1e3 * late} for deadline, late in stalls]}
     if memory:
         sampler.join(timeout=1.0)
         warm = [mb for t, mb in samples if t >= 60.0] or [mb for _, mb in samples]

@@ -169,8 +169,19 @@ def run_live(args) -> int:
     print(f"live session on loopback LSL, {args.seconds:g} s at {args.rate:g} Hz, through the "
           f"simulated iCub:")
     print_report(report)
+    _print_stalls(report)
     _write_json(args.json, report)
     return 0
+
+
+def _print_stalls(report: dict) -> None:
+    stalls = report["machine_stalls"]
+    worst = "" if stalls["max_ms"] is None else f", the worst {stalls['max_ms']:.1f} ms"
+    late = [tick for tick in report["missed_ticks"] if tick["missed"]]
+    print(f"the machine, a bare real-time loop beside the session: {stalls['count']} starts "
+          f"more than {stalls['threshold_ms']:g} ms late{worst}; "
+          f"{sum(tick['machine_stalled'] for tick in late)} of the {len(late)} deadline "
+          f"misses fell on one")
 
 
 def run_soak(args) -> int:
@@ -183,6 +194,7 @@ def run_soak(args) -> int:
     memory = report["memory_mb"]
     print(f"soak: {args.minutes:g} min at {args.rate:g} Hz through the simulated iCub")
     print_report(report)
+    _print_stalls(report)
     if memory["growth_after_first_minute"] is not None:
         print(f"resident memory: max {memory['max']:.1f} MB, growth after the first minute "
               f"{memory['growth_after_first_minute']:+.1f} MB")

@@ -12,10 +12,13 @@ JSON (``--json``)::
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
-     "max_hand_from_rest_m", "duration_s"}
+     "max_hand_from_rest_m", "session_start_lsl_s", "duration_s"}
 
-(times on the session's clock, s. A movement is one gate cycle, from the hand starting to
-move to its coming back to rest where it began; a movement decided ``place`` whose
+(times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to
+line the session up with other logs of the same machine. A deadline miss is a tick whose
+command reached the arm after the next tick's deadline, an overrun one whose whole work ended
+after it; ``missed_ticks`` lists both kinds. A movement is one gate cycle, from the hand
+starting to move to its coming back to rest where it began; a movement decided ``place`` whose
 ``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed through, one decided
 ``handover`` is ``taken`` if the object passed to the robot during it. ``outcome``: the first
 contact or drop, else ``success`` if every handover was taken, else ``timeout``; ``stayed`` or

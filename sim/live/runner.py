@@ -43,7 +43,7 @@ from intent.pipeline import pipeline_initial_state
 
 from .lsl import pylsl
 
-__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder", "realtime_scheduling"]
+__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder", "realtime_scheduling", "sleep_until"]
 
 RECORD_FLUSH_S = 0.1
 
@@ -150,7 +150,7 @@ def realtime_scheduling():
         os.sched_setscheduler(0, *previous)
 
 
-def _sleep_until(deadline: float) -> None:
+def sleep_until(deadline: float) -> None:
     """Sleep until ``deadline`` (LSL clock, s): in one sleep to within 1 ms of it, then in
     short ones (a sleep overshoots by up to a millisecond; the last one may be late by
     0.2 ms at most)."""
@@ -281,7 +281,7 @@ class LiveSession:
         k = int(math.ceil((pylsl.local_clock() - self.t0) / period))
         while True:
             deadline = self.t0 + k * period
-            _sleep_until(deadline)
+            sleep_until(deadline)
             start = pylsl.local_clock()
             self.figures.tick_starts.append(start)
             now = start - self.t0
@@ -363,6 +363,7 @@ class LiveSession:
             "tick_start_lateness_ms": _quantiles_ms(self.figures.tick_lateness),
             "tick_work_ms": _quantiles_ms(self.figures.tick_work),
             "tick_command_ms": _quantiles_ms(self.figures.tick_command),
+            "session_start_lsl_s": self.t0,
             "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
             "overruns": self.figures.overruns,
             "missed_ticks": _missed_ticks(self.figures, period=1.0 / self.watchdog.control_hz,
