@@ -318,7 +318,12 @@ class LiveSession:
                 self.fault("stream lost", f"no sample for {self.watchdog.rest_s:g} s: back to "
                                           "rest, gate reset")
             hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
-            self.follower.advance(now, self._wrist, hold=hold)
+            wrist = self._wrist
+        # The control itself under the lock (it reads the pipeline's command, the pipeline
+        # reads its target), the simulated world's physics outside it: a sample that arrives
+        # meanwhile is stepped at once, not after the tick.
+        self.follower.advance(now, wrist, hold=hold, guard=self.lock)
+        with self.lock:
             scene = getattr(self.follower, "scene", None)
             if scene is not None and self._phase != "idle":
                 away = float(np.linalg.norm(scene.robot.hand_position()

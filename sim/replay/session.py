@@ -225,9 +225,12 @@ class IdealFollower:
     def start_clock(self, t: float) -> None:
         self.t = float(t)
 
-    def advance(self, t: float, wrist, hold: bool = False) -> None:
-        if self.record is not None and not hold:
-            self.hand = self.hand + (t - self.t) * self.record.command
+    def advance(self, t: float, wrist, hold: bool = False, guard=None) -> None:
+        """Move the hand by the last command up to ``t`` (s). ``guard`` (the live session's
+        lock) is not needed: the record is read once."""
+        record = self.record
+        if record is not None and not hold:
+            self.hand = self.hand + (t - self.t) * record.command
         self.t = t
 
 

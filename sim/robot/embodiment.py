@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,18 +174,22 @@ class EmbodiedFollower:
             observe(self.record)
         return self.record
 
-    def advance(self, t: float, wrist, hold: bool = False) -> None:
+    def advance(self, t: float, wrist, hold: bool = False, guard=None) -> None:
         """Run physics and control up to ``t`` (s) with the person's wrist at ``wrist (3,)``
         (m); ``hold`` keeps the hand where it is instead of going back to rest when not
-        engaged (the live watchdog's hold)."""
+        engaged (the live watchdog's hold). ``guard``: a lock held for each control tick
+        (which reads the pipeline's record and moves the target the pipeline reads), not for
+        the physics, when another thread steps the pipeline (a live session)."""
         physics_dt = 1.0 / self.robot_config.physics_hz
         wrist = np.asarray(wrist, dtype=float)
+        guard = guard if guard is not None else nullcontext()
         while self.t + physics_dt <= t + 1e-12:
             self.t += physics_dt
             self._wrist = wrist
             self.scene.move_person(wrist)
             if self.t + 1e-12 >= self._next_tick:
-                self._control_tick(hold)
+                with guard:
+                    self._control_tick(hold)
                 self._next_tick += 1.0 / self.robot_config.control_hz
             self.scene.step()
             self.physics_steps += 1
@@ -200,14 +205,14 @@ class EmbodiedFollower:
         scene, controller, monitor = self.scene, self.controller, self.monitor
         self._remember_wrist()
         self._person(scene, monitor)
-        engaged = self.record is not None and self.record.engaged
+        record = self.record
         if scene.robot_grip is not None:
             q = controller.hold() if scene.person_grip is not None else controller.carry()
         elif hold:
             q = controller.hold()
-        elif engaged:
-            q = controller.couple(self.record.command, scene.robot.hand_position(),
-                                  self.record.position, scene.robot.hand_extent())
+        elif record is not None and record.engaged:
+            q = controller.couple(record.command, scene.robot.hand_position(),
+                                  record.position, scene.robot.hand_extent())
             if scene.close_hand() and monitor is not None:
                 monitor.grasped(self.t)
         else:
