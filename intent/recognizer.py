@@ -41,7 +41,11 @@ log((1 - beta) / alpha)`` and ``lower = log(beta / (1 - alpha))``; the decision 
 ``handover`` when ``S >= upper`` and to ``place`` when ``S <= lower``. ``S`` is kept within
 ``[lower, upper]`` (reflecting boundaries, as in Page's CUSUM): evidence beyond a threshold adds
 nothing, so reversing a decision always takes exactly the evidence of the gap between the
-thresholds (the hysteresis), however long the hand moved before.
+thresholds (the hysteresis), however long the hand moved before. Because ``place`` is
+provisional (only ``handover`` moves the robot, and a placement's decision can still turn into
+one), ``lower`` is also the floor of ``S``: training may choose one shallower than Wald's (see
+:func:`intent.training.choose_stopping_rule`), so that a placement is declared sooner and a
+handover whose first samples looked like a placement has less to climb back.
 
 Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Statist. 16(2),
 1945.

@@ -30,16 +30,21 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
      as ``E[x_F | Psi]``, with the paper's ``alpha = beta = 1`` (or ``alpha`` chosen as the
      meeting coupling's with ``fit_gain``);
 7. the recognizer's calibration on held-out subjects (``calibration_folds``-fold, subject-wise):
-   each fold refits both leader DS without its subjects and streams its subjects' *raw* leader
-   tracks through the causal filter, as the live recognizer will see them. The covariance
+   each fold is trained as the model is, on its own training subjects only (its own Kalman
+   noise model, smoothing, moving speed, onset reference, K by BIC and leader DS: nothing it
+   uses comes from the subjects it holds out), and streams its held-out subjects' *raw* leader
+   tracks through its causal filter, as the live recognizer will see them. The covariance
    inflation of each readout is the grid value maximising the held-out log-likelihood of its
    own action's samples; the evidence's gain and offset in each part of the reach are the
-   logistic calibration of the held-out evidence there (:func:`phase_calibration`); ``tau``
-   is the integrated autocorrelation time of the held-out evidence so calibrated; the SPRT
-   thresholds follow from ``alpha`` and ``beta``; the evidence scale is chosen among ``2^(k/2)
-   / tau`` by replaying the SPRT on the held-out evidence (:func:`choose_evidence_scale`): the
-   one with the fewest missed handovers whose held-out rate of placements taken for handovers
-   stays at ``alpha``.
+   logistic calibration of the held-out evidence there (:func:`phase_calibration`); the
+   evidence scale and the place threshold are chosen on *cross-fitted* evidence, each fold's
+   calibrated with the gains and offsets fitted to the other folds' evidence only
+   (:func:`cross_fitted_evidence`), so not on the evidence its calibration was fitted to:
+   ``tau`` is its integrated autocorrelation time, the handover threshold follows from
+   ``alpha`` and ``beta`` (Wald's), and the scale among ``2^(k/2) / tau`` and the place
+   threshold among Wald's and ``lower_candidates`` come from replaying the SPRT on it
+   (:func:`choose_stopping_rule`): the fewest missed handovers whose held-out rate of
+   placements taken for handovers stays at ``alpha``, then the earliest median decision.
 """
 
 from __future__ import annotations
@@ -78,9 +83,9 @@ from .recognizer import (
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
-           "phase_calibration", "held_out_sprt", "choose_evidence_scale", "choose_coupling_gain",
-           "coupling_tracks", "coupling_rows", "paper_coupling_rows", "true_runs",
-    "train_handover_model", "InlineExecutor"]
+           "phase_calibration", "cross_fitted_evidence", "held_out_sprt",
+           "choose_stopping_rule", "choose_coupling_gain", "coupling_tracks", "coupling_rows",
+           "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -128,6 +133,9 @@ class TrainingOptions:
         (:func:`phase_calibration`).
     calibration_folds : int
         Subject-wise folds for the calibration (capped by the number of subjects).
+    lower_candidates : tuple of float
+        Place thresholds (nats, negative) tried besides Wald's ``log(beta / (1 - alpha))``
+        (:func:`choose_stopping_rule`).
     moving_fraction, rest_fraction : float
         Speeds above which the hand counts as moving (evidence accumulates, the gate starts
         observing) and below which it counts as still, as fractions of the median peak leader
@@ -150,6 +158,7 @@ class TrainingOptions:
     clip: float = 5.0
     phase_edges: tuple = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
     calibration_folds: int = 4
+    lower_candidates: tuple = (-2.0, -1.0, -0.5)
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5
@@ -207,6 +216,28 @@ def smooth_trials(config: KalmanConfig, trials, wrist: str = "leader") -> list[S
     """RTS-smooth one wrist (``"leader"`` or ``"follower"``) of every trial."""
     return [_smoothed(config, tr.t, filter_track(config, tr.t, getattr(tr, wrist)))
             for tr in trials]
+
+
+def _kalman_tracks(trials) -> list[tuple]:
+    """The ``(t, positions)`` tracks the Kalman noise model is fitted to: every leader track,
+    then the follower tracks of the handovers that have one; every third when there are 30 or
+    more (two noise parameters need few tracks: the same fit, 3x faster)."""
+    tracks = [(tr.t, tr.leader) for tr in trials]
+    tracks += [(tr.t, tr.follower) for tr in trials if tr.label == "handover"
+               and tr.follower is not None and np.isfinite(tr.follower).any()]
+    return tracks[::3] if len(tracks) >= 30 else tracks
+
+
+def _gate_settings(smoothed: list[SmoothedTrack], options: TrainingOptions
+                   ) -> tuple[float, np.ndarray, list]:
+    """``(moving_speed (m/s), onset_reference (3,) (m), peaks)`` of smoothed leader tracks: the
+    moving speed is ``options.moving_fraction`` of the median peak speed, the onset reference
+    the mean movement origin (:func:`movement_origin`), ``peaks`` each track's peak speed."""
+    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
+    moving_speed = options.moving_fraction * float(np.median(peaks))
+    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
+                               for s in smoothed], axis=0)
+    return moving_speed, onset_reference, peaks
 
 
 def movement_origin(positions: np.ndarray, velocities: np.ndarray, moving_speed: float
@@ -345,74 +376,124 @@ def choose_coupling_gain(cds, tracks, gains=COUPLING_GAINS,
     return next(g for g, rmse in scores.items() if rmse <= best + tolerance_m), scores
 
 
-def _start_calibration_fits(trials, smoothed: list[SmoothedTrack], handover_k: int,
-                            place_k: int, options: TrainingOptions, rng, executor,
-                            onset_reference: np.ndarray, moving_speed: float) -> list[tuple]:
-    """The subject-wise calibration folds and their leader DS refits, under way:
-    ``[(held-out trial indices, {"handover": _DSFit, "place": _DSFit})]`` (empty when there
-    are fewer than two subjects)."""
+def _fold_front_end(train_trials, held_out_trials, options: TrainingOptions) -> dict:
+    """What a calibration fold learns before its leader DS, from its own training trials only
+    (what a worker process runs): the Kalman noise model fitted to their tracks, their leader
+    tracks filtered and RTS-smoothed with it, the moving speed and onset reference from those,
+    and the held-out subjects' raw leader tracks through that fold's causal filter."""
+    kalman = fit_kalman_config(_kalman_tracks(train_trials))
+    smoothed = [_smoothed(kalman, tr.t, filter_track(kalman, tr.t, tr.leader))
+                for tr in train_trials]
+    moving_speed, onset_reference, _ = _gate_settings(smoothed, options)
+    held_out = []
+    for tr in held_out_trials:
+        track = filter_track(kalman, tr.t, tr.leader)
+        held_out.append((track.positions, track.velocities,
+                         np.array([event == "update" for event in track.events])))
+    return {"kalman": {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd},
+            "smoothed": smoothed, "moving_speed": moving_speed,
+            "onset_reference": onset_reference, "held_out": held_out}
+
+
+@dataclass(frozen=True, eq=False)
+class _CalibrationFold:
+    """One subject-wise calibration fold under way: the indices of its held-out trials, its
+    subjects, its own front end (:func:`_fold_front_end`) and its leader DS fits (K by BIC on
+    its own training trials unless ``TrainingOptions.n_components`` is given)."""
+
+    held_out: list
+    subjects: tuple
+    front: dict
+    fits: dict
+
+
+def _start_calibration_fits(trials, options: TrainingOptions, rng, executor
+                            ) -> list[_CalibrationFold]:
+    """The subject-wise calibration folds and their leader DS refits, under way (empty when
+    there are fewer than two subjects).
+
+    Nothing a fold uses comes from its held-out subjects: its Kalman noise model, its
+    smoothing, moving speed, onset reference, reaches and K are its own training trials',
+    computed as :func:`train_handover_model` computes the model's from all of them. The
+    folds' front ends run on ``executor`` side by side; every draw from ``rng`` (the folds,
+    then each fold's BIC and EM starts) is made here, in fold order."""
     subjects = np.array(sorted({tr.subject for tr in trials}))
     n_folds = min(options.calibration_folds, subjects.size)
     if n_folds < 2:
         return []
-    folds = []
+    splits = []
     for fold in np.array_split(rng.permutation(subjects), n_folds):
-        train_idx = [i for i, tr in enumerate(trials) if tr.subject not in fold]
-        test_idx = [i for i, tr in enumerate(trials) if tr.subject in fold]
-        fits = {label: _start_ds_fit([smoothed[i] for i in train_idx
-                                      if trials[i].label == label], options, rng, executor,
-                                     n_components=k, onset_reference=onset_reference,
-                                     moving_speed=moving_speed)
-                for label, k in (("handover", handover_k), ("place", place_k))}
-        folds.append((test_idx, fits))
+        held = set(fold.tolist())
+        train = [tr for tr in trials if tr.subject not in held]
+        test_idx = [i for i, tr in enumerate(trials) if tr.subject in held]
+        splits.append((tuple(sorted(held)), train, test_idx, executor.submit(
+            _fold_front_end, train, [trials[i] for i in test_idx], options)))
+    folds = []
+    for held, train, test_idx, future in splits:
+        front = future.result()
+        fits = {label: _start_ds_fit([s for s, tr in zip(front["smoothed"], train, strict=True)
+                                      if tr.label == label], options, rng, executor,
+                                     onset_reference=front["onset_reference"],
+                                     moving_speed=front["moving_speed"])
+                for label in ("handover", "place")}
+        folds.append(_CalibrationFold(test_idx, held, front, fits))
     return folds
 
 
-def _calibrate(trials, filtered: list, folds: list[tuple], options: TrainingOptions,
-               moving_speed: float, onset_reference: np.ndarray, phase_reach_m: float):
+def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
     """Held-out covariance inflations and evidence (see the module docstring) from the folds of
-    :func:`_start_calibration_fits`: returns both inflations, ``[(label, d (n,), phase (n,))]``
-    per held-out trial (clipped raw evidence of its moving samples and their travelled part of
-    ``phase_reach_m``, the handover reach the live recognizer uses) and a summary."""
+    :func:`_start_calibration_fits`: returns both inflations, ``[(label, d (n,), phase (n,),
+    fold)]`` per held-out trial (clipped raw evidence of its moving samples, their travelled
+    part of the fold's handover reach, and the index of the fold that held it out) and a
+    summary. Each held-out trial is read as its fold's recognizer would read it: through the
+    fold's filter, moving above the fold's moving speed, in the fold's onset frame."""
     if not folds:
         return 1.0, 1.0, [], {"folds": 0}
     held_out = {"handover": [], "place": []}
-    for test_idx, fits in folds:
-        models = {label: (fit.result()[0], fit.reach_m) for label, fit in fits.items()}
-        for i in test_idx:
-            track = filtered[i]
-            origin = movement_origin(track.positions, track.velocities, moving_speed)
-            moving = (np.linalg.norm(track.velocities, axis=1) > moving_speed) & np.array(
-                [event == "update" for event in track.events])
-            held_out[trials[i].label].append((track.positions[moving], track.velocities[moving],
-                                               origin, models))
+    for k, fold in enumerate(folds):
+        models = {label: (fit.result()[0], fit.reach_m) for label, fit in fold.fits.items()}
+        front = fold.front
+        for i, (positions, velocities, updated) in zip(fold.held_out, front["held_out"],
+                                                       strict=True):
+            origin = movement_origin(positions, velocities, front["moving_speed"])
+            moving = (np.linalg.norm(velocities, axis=1) > front["moving_speed"]) & updated
+            held_out[trials[i].label].append((positions[moving], velocities[moving], origin,
+                                              models, front["onset_reference"], k))
     best = {}
     for label in ("handover", "place"):
         scores = []
         for c in INFLATIONS:
             total = 0.0
-            for pos, vel, origin, models in held_out[label]:
+            for pos, vel, origin, models, reference, _ in held_out[label]:
                 if pos.shape[0]:
                     ll = leader_log_likelihood_batch(
-                        LeaderModel(models[label][0], c, onset_reference, models[label][1]),
+                        LeaderModel(models[label][0], c, reference, models[label][1]),
                         pos, vel, origin)
                     total += np.sum(np.maximum(ll, -1e6))
             scores.append(total)
         best[label] = INFLATIONS[int(np.argmax(scores))]
     evidence = []
     for label in ("handover", "place"):
-        for pos, vel, origin, models in held_out[label]:
+        for pos, vel, origin, models, reference, k in held_out[label]:
             if pos.shape[0] > 2:
-                readouts = {name: LeaderModel(models[name][0], best[name], onset_reference,
+                readouts = {name: LeaderModel(models[name][0], best[name], reference,
                                               models[name][1])
                             for name in ("handover", "place")}
                 d = (leader_log_likelihood_batch(readouts["handover"], pos, vel, origin)
                      - leader_log_likelihood_batch(readouts["place"], pos, vel, origin))
                 ok = np.isfinite(d)
-                phase = travelled_fraction(pos, origin, phase_reach_m)
-                evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok]))
+                phase = travelled_fraction(pos, origin, models["handover"][1])
+                evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok],
+                                 k))
+    settings = [{"held_out": list(fold.subjects), **fold.front["kalman"],
+                 "moving_speed": fold.front["moving_speed"],
+                 "onset_reference": fold.front["onset_reference"].tolist(),
+                 "K": {label: fit.n_components for label, fit in fold.fits.items()},
+                 "reach_m": {label: fit.reach_m for label, fit in fold.fits.items()}}
+                for fold in folds]
     return best["handover"], best["place"], evidence, {"folds": len(folds),
-                                                       "held_out_trials": len(trials)}
+                                                       "held_out_trials": len(trials),
+                                                       "fold_settings": settings}
 
 
 def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -473,55 +554,105 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
     ``[lower, upper]``; a trial counts as a handover if ``S`` ever reaches ``upper`` (the robot
     would have engaged), else as a placement.
 
-    Returns the rates of placements taken for handovers and of missed handovers, and the median
-    fraction of the moving samples seen when a handover was recognised.
+    Returns the rates of placements taken for handovers and of missed handovers, the median
+    fraction of the moving samples seen when a handover was recognised, and the median over
+    every trial of the fraction seen at its final decision, as ``resonance evaluate`` times it
+    (a handover when ``S`` first reaches ``upper``; a placement when it first reaches
+    ``lower``, or at the end of the movement if it never does).
     """
-    false, missed, fractions = [], [], []
+    false, missed, fractions, decisions = [], [], [], []
     for label, d in evidence:
-        S, reached = 0.0, None
+        S, reached, placed = 0.0, None, None
         for i, value in enumerate(scale * d):
             S = min(max(S + value, lower), upper)
             if S >= upper:
                 reached = i
                 break
+            if S <= lower and placed is None:
+                placed = i
         if label == "place":
             false.append(reached is not None)
         else:
             missed.append(reached is None)
             if reached is not None:
                 fractions.append((reached + 1) / d.size)
-    return {"scale": scale, "false_handover": float(np.mean(false)) if false else 0.0,
+        if d.size:
+            final = reached if reached is not None else (placed if placed is not None
+                                                         else d.size - 1)
+            decisions.append((final + 1) / d.size)
+    return {"scale": scale, "lower": lower,
+            "false_handover": float(np.mean(false)) if false else 0.0,
             "missed_handover": float(np.mean(missed)) if missed else 0.0,
-            "median_fraction": float(np.median(fractions)) if fractions else 1.0}
+            "median_fraction": float(np.median(fractions)) if fractions else 1.0,
+            "median_decision": float(np.median(decisions)) if decisions else 1.0}
 
 
-def choose_evidence_scale(evidence, tau: float, upper: float, lower: float, alpha: float,
-                          steps: int = 9) -> tuple[float, list[dict]]:
-    """The evidence scale, from the candidates ``2^(k/2) / tau`` (``k = 0 .. steps-1``, at most
-    1: half-octave steps up to 16 / tau).
+def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: float,
+                         steps: int = 9) -> tuple[float, float, list[dict]]:
+    """The evidence scale and the place threshold, from the candidates ``2^(k/2) / tau``
+    (``k = 0 .. steps-1``, at most 1: half-octave steps up to 16 / tau) and ``lowers`` (nats,
+    negative; the first is Wald's), by replaying the SPRT on held-out evidence
+    (:func:`held_out_sprt`).
 
     ``1 / tau`` makes ``S`` an honest log-likelihood ratio for correlated samples but decides
-    late; larger scales decide earlier and risk more errors. The chosen scale is, among the
-    candidates whose held-out rate of placements taken for handovers is at most ``alpha``, the
-    one with the fewest missed handovers, the largest on ties; ``1 / tau`` when none is.
+    late; larger scales decide earlier and risk more errors. The place threshold is also the
+    floor of ``S``: a shallower one declares a placement sooner and lets a handover whose
+    first samples looked like a placement recover sooner, at the price of less margin for a
+    placement whose evidence turns positive for a while. Among the candidates whose held-out
+    rate of placements taken for handovers is at most ``alpha``: the fewest missed handovers,
+    then the earliest median decision, then the largest scale and the deepest threshold;
+    ``(1 / tau, lowers[0])`` when none is.
     """
+    lowers = [float(v) for v in lowers]
     trials = [held_out_sprt(evidence, min(2.0 ** (k / 2) / tau, 1.0), upper, lower)
-              for k in range(steps)]
+              for lower in lowers for k in range(steps)]
     feasible = [t for t in trials if t["false_handover"] <= alpha]
     if not feasible:
-        return 1.0 / tau, trials
-    best = min(feasible, key=lambda t: (t["missed_handover"], -t["scale"]))
-    return best["scale"], trials
+        return 1.0 / tau, lowers[0], trials
+    best = min(feasible, key=lambda t: (t["missed_handover"], t["median_decision"],
+                                        -t["scale"], t["lower"]))
+    return best["scale"], best["lower"], trials
+
+
+def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions
+                          ) -> tuple[list, bool]:
+    """The held-out evidence as a recognizer calibrated *without* it counts it:
+    ``[(label, e (n,))]``, ``e`` the :func:`intent.recognizer.calibrated_evidence` of each
+    trial (NaN in bins of gain 0) under the gains and offsets of :func:`phase_calibration`
+    fitted to the other calibration folds' evidence only (``evidence``: ``[(label, d, phase,
+    fold)]``). The evidence scale (and ``tau``) are then chosen on evidence whose calibration
+    never saw it, not on the evidence the gains and offsets were fitted to. Returns it and
+    whether every fold could be so calibrated (a fold whose complement does not separate the
+    actions takes the calibration of all folds, and the flag is False)."""
+    folds = sorted({fold for *_, fold in evidence})
+    counted, crossed = [], len(folds) > 1
+    for k in folds:
+        config = recognizer
+        if len(folds) > 1:
+            try:
+                gains, offsets = phase_calibration(
+                    [(label, d, phase) for label, d, phase, fold in evidence if fold != k],
+                    options.clip, options.phase_edges)
+                config = dataclasses.replace(recognizer, phase_gains=gains,
+                                             phase_offsets=offsets)
+            except DataError:
+                crossed = False
+        counted += [(label, calibrated_evidence(config, d, phase))
+                    for label, d, phase, fold in evidence if fold == k]
+    return counted, crossed
 
 
 def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
-                           handover_reach: float) -> tuple[RecognizerConfig, float, list[dict]]:
-    """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,))]``
-    (step 7 of the module docstring): returns it, ``tau`` and the held-out SPRT replays of
-    the candidate evidence scales."""
+                           handover_reach: float) -> tuple[RecognizerConfig, float, list[dict],
+                                                           bool]:
+    """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
+    fold)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT replays
+    of the candidate evidence scales and whether they were cross-fitted
+    (:func:`cross_fitted_evidence`)."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
     if evidence:
-        gains, offsets = phase_calibration(evidence, options.clip, options.phase_edges)
+        gains, offsets = phase_calibration([(label, d, phase) for label, d, phase, _ in evidence],
+                                           options.clip, options.phase_edges)
         phases = {"phase_edges": tuple(options.phase_edges), "phase_gains": gains,
                   "phase_offsets": offsets}
     else:
@@ -529,15 +660,17 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
     recognizer = RecognizerConfig(evidence_scale=1.0, clip=options.clip, upper=upper,
                                   lower=lower, moving_speed=moving_speed,
                                   phase_reach_m=handover_reach, **phases)
-    # The held-out evidence as the recognizer will count it: calibrated, bins of gain 0 left
-    # out; its autocorrelation is measured within the runs of counted samples.
-    counted = [(label, calibrated_evidence(recognizer, d, phase)) for label, d, phase in evidence]
+    # The held-out evidence as a recognizer calibrated without it counts it, bins of gain 0
+    # left out; its autocorrelation is measured within the runs of counted samples.
+    counted, crossed = cross_fitted_evidence(evidence, recognizer, options)
     calibrated = [(label, e[np.isfinite(e)]) for label, e in counted]
     tau = max(integrated_autocorrelation_time(
         [e[a:b] for _, e in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
-    scale, replays = (choose_evidence_scale(calibrated, tau, upper, lower, options.alpha)
-                      if calibrated else (1.0, []))
-    return dataclasses.replace(recognizer, evidence_scale=scale), tau, replays
+    lowers = (lower, *(v for v in options.lower_candidates if v != lower))
+    scale, lower, replays = (choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha)
+                             if calibrated else (1.0, lower, []))
+    return (dataclasses.replace(recognizer, evidence_scale=scale, lower=lower), tau, replays,
+            crossed)
 
 
 class _StageClock:
@@ -615,11 +748,8 @@ def train_handover_model(trials, rng: np.random.Generator,
                         f"({len(with_follower)} with follower data) and {len(place)} place "
                         f"trials", field="label")
     start = time.perf_counter()
-    tracks = [(tr.t, tr.leader) for tr in trials]
-    tracks += [(tr.t, tr.follower) for tr in with_follower]
     with clock.stage("Kalman noise model"):
-        # Two noise parameters need few tracks: every third one gives the same fit, 3x faster.
-        kalman_tracks = tracks[::3] if len(tracks) >= 30 else tracks
+        kalman_tracks = _kalman_tracks(trials)
         kalman = fit_kalman_config(kalman_tracks, map_fn=partial(
             executor.map, chunksize=max(1, len(kalman_tracks) // 8)))
     with clock.stage("filtering and RTS smoothing"):
@@ -630,10 +760,7 @@ def train_handover_model(trials, rng: np.random.Generator,
                     for tr, track in zip(trials, filtered, strict=True)]
         follower_tracks = smooth_trials(kalman, with_follower, "follower")
     by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
-    peaks = [np.nanmax(np.linalg.norm(s.velocities, axis=1)) for s in smoothed]
-    moving_speed = options.moving_fraction * float(np.median(peaks))
-    onset_reference = np.mean([movement_origin(s.positions, s.velocities, moving_speed)
-                               for s in smoothed], axis=0)
+    moving_speed, onset_reference, peaks = _gate_settings(smoothed, options)
     summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
     # Every draw from rng, in the order of a sequential training: each DS model's K (BIC) and
     # EM start, the coupling GMM's, the calibration folds and their refits' starts. The fits
@@ -682,12 +809,10 @@ def train_handover_model(trials, rng: np.random.Generator,
         "log_likelihood": float(history[-1]) * data.shape[0], "max_sym_eig": None,
         "fit_s": time.perf_counter() - cstart, "offset_m": offset.tolist()}
     with clock.stage("SEDS fits"):
-        folds = _start_calibration_fits(trials, smoothed, fits["leader_handover"].n_components,
-                                        fits["leader_place"].n_components, options, rng,
-                                        executor, onset_reference, moving_speed)
+        folds = _start_calibration_fits(trials, options, rng, executor)
         models = {name: fit.result() for name, fit in fits.items()}
-        for _, fold_fits in folds:
-            for fit in fold_fits.values():
+        for fold in folds:
+            for fit in fold.fits.values():
                 fit.result()
     (leader_h, leader_p, follower) = (models[name][0] for name in fits)
     summary["models"] = {**{name: models[name][1] for name in fits}, **summary["models"]}
@@ -704,10 +829,9 @@ def train_handover_model(trials, rng: np.random.Generator,
         training_rmse_by_alpha={f"{g:g}": rmse for g, rmse in gain_scores.items()})
     handover_reach = summary["models"]["leader_handover"]["reach_m"]
     with clock.stage("calibration on held-out subjects"):
-        inflate_h, inflate_p, evidence, calib = _calibrate(
-            trials, filtered, folds, options, moving_speed, onset_reference, handover_reach)
-        recognizer, tau, replays = _calibrated_recognizer(evidence, options, moving_speed,
-                                                          handover_reach)
+        inflate_h, inflate_p, evidence, calib = _calibrate(trials, folds, options)
+        recognizer, tau, replays, crossed = _calibrated_recognizer(
+            evidence, options, moving_speed, handover_reach)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
@@ -715,7 +839,7 @@ def train_handover_model(trials, rng: np.random.Generator,
                               "phase_edges": list(recognizer.phase_edges),
                               "phase_gains": list(recognizer.phase_gains),
                               "phase_offsets": list(recognizer.phase_offsets),
-                              "held_out_replays": replays,
+                              "held_out_replays": replays, "cross_fitted": crossed,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
                               "upper": recognizer.upper, "lower": recognizer.lower,

@@ -164,6 +164,9 @@ def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, da
 #: fast (commit 5b8579f) summed it up. The tolerances are about three times the old version's own
 #: spread when every recorded position is scaled by 1 + 2^-52 (one ulp; docs/intent.md): the
 #: SEDS fits stop at their iteration limit, so their objectives carry that much numerical noise.
+#: The recognizer's calibration (tau, evidence scale, place threshold, gains and offsets) is
+#: the one of calibration folds trained on their own subjects only and of a scale and place
+#: threshold chosen on cross-fitted evidence (issue 12): changed by design, pinned since.
 PINNED_SUMMARY = {
     "K": {"leader_handover": 6, "leader_place": 6, "follower": 6, "coupling": 8},
     "samples": {"leader_handover": 3923, "leader_place": 4086, "follower": 3250,
@@ -175,11 +178,12 @@ PINNED_SUMMARY = {
     "offset_m": [9.16695343784314e-05, 0.12642095864491154, -0.0018689699216491286],
     "alpha": 3.0,
     "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
-    "tau": 16.19085416438338, "evidence_scale": 0.08734644559297434,
+    "tau": 18.75032553050638, "evidence_scale": 0.05333240739596874, "lower": -0.5,
     "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
-    "phase_gains": [0.0, 0.2154013468794374, 0.5072041537325356, 1.0, 0.9280408951846597],
-    "phase_offsets": [0.0, -0.37145327514435733, -0.8083329587634476, -0.15702497607251217,
-                      -1.319006545428232],
+    "phase_gains": [0.011324076059048862, 0.21365590914096222, 0.5085393155429225,
+                    0.7887856543443967, 1.0],
+    "phase_offsets": [-0.062968973647916, -0.4154459184770961, -1.1004144498471475,
+                      -0.7882016700962625, -1.224488002900574],
 }
 
 
@@ -203,6 +207,7 @@ def test_training_summary_is_pinned(trained_model):
     calibration = summary["calibration"]
     assert calibration["tau"] == pytest.approx(pinned["tau"], rel=3e-2)
     assert calibration["evidence_scale"] == pytest.approx(pinned["evidence_scale"], rel=3e-2)
+    assert calibration["lower"] == pinned["lower"] and calibration["cross_fitted"]
     assert (calibration["handover_covariance_inflation"],
             calibration["place_covariance_inflation"]) == pinned["inflation"]
     assert calibration["moving_speed"] == pytest.approx(pinned["moving_speed"], rel=1e-12)

@@ -25,8 +25,10 @@ from intent.recognizer import (
     sprt_thresholds,
 )
 from intent.training import (
+    TrainingOptions,
     choose_coupling_gain,
-    choose_evidence_scale,
+    choose_stopping_rule,
+    cross_fitted_evidence,
     held_out_sprt,
     phase_calibration,
 )
@@ -148,14 +150,79 @@ def test_evidence_scale_is_the_fastest_that_keeps_placements_safe():
     # A placement that looks like a handover for 10 samples, then clearly is not; handovers
     # give steady evidence. Scales from 0.23 up engage on the placement; below 0.092 the
     # handovers never reach the threshold: the half-octave candidates 0.1, 0.14 and 0.2 are
-    # safe and complete, and the largest of them is chosen.
+    # safe and complete, and the largest (the earliest) of them is chosen.
     upper, lower = sprt_thresholds(0.01, 0.02)
     place = np.concatenate([np.full(10, 2.0), np.full(40, -1.0)])
     evidence = [("place", place)] * 3 + [("handover", np.full(50, 1.0))] * 3
-    scale, replays = choose_evidence_scale(evidence, tau=20.0, upper=upper, lower=lower,
-                                           alpha=0.01)
-    assert scale == pytest.approx(0.2)
+    scale, chosen_lower, replays = choose_stopping_rule(evidence, tau=20.0, upper=upper,
+                                                        lowers=(lower,), alpha=0.01)
+    assert scale == pytest.approx(0.2) and chosen_lower == lower
     assert [r["scale"] for r in replays] == pytest.approx([2 ** (k / 2) / 20 for k in range(9)])
     unsafe = held_out_sprt(evidence, 0.25, upper, lower)
     assert unsafe["false_handover"] == 1.0 and unsafe["missed_handover"] == 0.0
+    # None safe: 1 / tau and Wald's threshold.
+    assert choose_stopping_rule([("place", np.full(200, 1.0))], 20.0, upper, (lower, -0.5),
+                                0.01)[:2] == (0.05, lower)
 
+
+def test_a_shallow_place_threshold_lets_a_handover_that_starts_like_a_placement_recover():
+    # Handovers: 15 samples that look like a placement, then 40 that look like a handover.
+    # Placements: 5 samples of placement, 20 that look like a handover, 25 of placement.
+    # With Wald's threshold (-3.9) as the floor, a handover climbs back from -min(15 s, 3.9):
+    # no miss needs s >= 0.2; a placement peaks at 20 s - 5 s: safe up to 0.283, which is
+    # chosen, deciding the handovers at 82 % of their samples and leaving the placements
+    # undecided to the end (median 0.92). With -0.5 a handover climbs from -0.5 (no miss from
+    # 0.141) but a placement peaks at 20 s - 0.5 (safe up to 0.2): 0.2 decides the handovers
+    # at 75 % and the placements at their third sample (median 0.40), so it is chosen.
+    upper, wald = sprt_thresholds(0.01, 0.02)
+    handover = np.concatenate([np.full(15, -1.0), np.full(40, 1.0)])
+    place = np.concatenate([np.full(5, -1.0), np.full(20, 1.0), np.full(25, -1.0)])
+    evidence = [("handover", handover)] * 3 + [("place", place)] * 3
+    deep_scale, deep_lower, _ = choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01)
+    assert (deep_scale, deep_lower) == (pytest.approx(2 ** 2.5 / 20), wald)
+    scale, lower, replays = choose_stopping_rule(evidence, 20.0, upper, (wald, -0.5), 0.01)
+    assert (scale, lower) == (pytest.approx(0.2), -0.5)
+    chosen, deep = (next(r for r in replays if r["scale"] == s and r["lower"] == v)
+                    for s, v in ((scale, lower), (deep_scale, wald)))
+    assert chosen["missed_handover"] == chosen["false_handover"] == 0.0
+    assert chosen["median_decision"] == pytest.approx(0.403, abs=1e-3)
+    assert deep["median_decision"] == pytest.approx(0.918, abs=1e-3)
+    # The shallow floor is the less safe at the deep rule's scale: the placements engage.
+    assert held_out_sprt(evidence, deep_scale, upper, -0.5)["false_handover"] == 1.0
+
+
+def test_the_evidence_scale_is_chosen_on_evidence_its_calibration_never_saw(rng):
+    # Three calibration folds. In folds 1 and 2 handover evidence is ~N(2, 1) and placement
+    # evidence ~N(-2, 1): they separate at 0. Fold 0 is shifted by +2 (its partners' both
+    # actions look more like handovers): with it the pooled offset moves well below 0, but
+    # each fold must be counted with the calibration fitted to the other folds alone.
+    def trials(fold, shift):
+        return [(label, rng.normal(mean + shift, 1.0, 60), np.full(60, 0.5), fold)
+                for label, mean in (("handover", 2.0), ("place", -2.0)) for _ in range(4)]
+    evidence = trials(0, 2.0) + trials(1, 0.0) + trials(2, 0.0)
+    edges = (0.0, 1.0)
+    gains, offsets = phase_calibration([e[:3] for e in evidence], 5.0, edges)
+    config = RecognizerConfig(evidence_scale=1.0, clip=5.0, upper=4.0, lower=-4.0,
+                              moving_speed=0.1, phase_edges=edges, phase_gains=gains,
+                              phase_offsets=offsets)
+    counted, crossed = cross_fitted_evidence(evidence, config, TrainingOptions(phase_edges=edges))
+    assert crossed and offsets[0] < -0.4
+    # The folds come back in fold order, each trial's label with it.
+    assert [label for label, _ in counted] == [e[0] for e in evidence]
+    for k in range(3):
+        rest_gains, rest_offsets = phase_calibration([e[:3] for e in evidence if e[3] != k],
+                                                     5.0, edges)
+        without = dataclasses.replace(config, phase_gains=rest_gains, phase_offsets=rest_offsets)
+        for (_, d, phase, fold), (_, e) in zip(evidence, counted, strict=True):
+            if fold == k:
+                np.testing.assert_allclose(e, calibrated_evidence(without, d, phase))
+    # Fold 0 counted without itself is not what the pooled calibration makes of it: its
+    # offset, fitted on folds 1 and 2, is about 0.
+    assert phase_calibration([e[:3] for e in evidence if e[3] != 0], 5.0, edges)[1][0] == (
+        pytest.approx(0.0, abs=0.3))
+    assert not np.allclose(counted[0][1], calibrated_evidence(config, *evidence[0][1:3]))
+    # A single fold cannot be cross-fitted: said so, and counted as calibrated.
+    single = [(label, d, phase, 0) for label, d, phase, _ in evidence]
+    counted, crossed = cross_fitted_evidence(single, config, TrainingOptions(phase_edges=edges))
+    assert not crossed
+    np.testing.assert_allclose(counted[0][1], calibrated_evidence(config, *evidence[0][1:3]))

@@ -81,9 +81,15 @@ def test_fit_gain_chooses_the_papers_alpha_on_the_training_handovers(dataset):
 
 def test_the_pipeline_runs_the_papers_coupling(paper, dataset):
     model, _ = paper
-    trial = next(tr for tr in dataset.with_label("handover") if tr.subject == "dyad07")
-    start = trial.follower[np.flatnonzero(np.all(np.isfinite(trial.follower), axis=1))[0]]
-    run = run_trial(model, trial.t, trial.leader, start)
+    # A held-out handover the recognizer engages on: this small model (K = 2, two calibration
+    # folds of two subjects) is a cautious one and engages on few of them.
+    runs = []
+    for trial in dataset.with_label("handover"):
+        if trial.subject == "dyad07":
+            start = trial.follower[np.flatnonzero(np.all(np.isfinite(trial.follower),
+                                                         axis=1))[0]]
+            runs.append((trial, run_trial(model, trial.t, trial.leader, start)))
+    trial, run = next((tr, r) for tr, r in runs if r.column("engaged").any())
     psi, desired = run.column("psi"), run.column("desired")
     command, engaged = run.column("command"), run.column("engaged")
     assert psi.shape == (trial.t.size, 2) and desired.shape == command.shape == (trial.t.size, 3)

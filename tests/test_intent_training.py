@@ -1,9 +1,17 @@
-"""intent.training: the same model whichever executor runs the fits."""
+"""intent.training: the same model whichever executor runs the fits; calibration folds that
+see nothing of their held-out subjects."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 
-from intent.training import TrainingOptions, train_handover_model
+from intent.training import (
+    InlineExecutor,
+    TrainingOptions,
+    _start_calibration_fits,
+    train_handover_model,
+)
 from sim.commands.demo import SHIPPED_DATASET
 from sim.commands.workers import worker_pool
 from sim.data.recordings import read_dataset
@@ -50,3 +58,46 @@ def test_a_process_pool_trains_the_same_model_bit_for_bit(subset):
         "Kalman noise model", "filtering and RTS smoothing", "DS models: K by BIC",
         "coupling GMM", "SEDS fits", "coupling gain", "calibration on held-out subjects"]
     assert sum(summary["stages_s"].values()) <= summary["total_s"]
+
+
+def _moved(trial, rng):
+    """The trial with its wrists' motions 1.6 times as large about where they start and 2 mm
+    of extra marker noise: another partner, as far as every setting is concerned."""
+    def move(track):
+        if track is None:
+            return None
+        start = track[np.flatnonzero(np.all(np.isfinite(track), axis=1))[0]]
+        return start + 1.6 * (track - start) + rng.normal(0.0, 0.002, track.shape)
+    return dataclasses.replace(trial, leader=move(trial.leader), follower=move(trial.follower))
+
+
+def test_a_calibration_fold_sees_nothing_of_its_held_out_subjects(subset):
+    # Change dyad05's recordings beyond recognition: the calibration fold that holds dyad05
+    # out must come out the same in every setting (Kalman noise model, moving speed, onset
+    # reference, K, reaches, the refitted leader DS), and the fold that trains on it must not.
+    rng = np.random.default_rng(3)
+    moved = [_moved(tr, rng) if tr.subject == "dyad05" else tr for tr in subset]
+    options = dataclasses.replace(SMALL, bic_candidates=(2, 3))
+    folds = {name: {fold.subjects: fold for fold in _start_calibration_fits(
+                 trials, options, np.random.default_rng(4), InlineExecutor())}
+             for name, trials in (("recorded", subset), ("moved", moved))}
+    assert set(folds["recorded"]) == set(folds["moved"]) == {("dyad01",), ("dyad05",)}
+    blind, recorded = folds["moved"][("dyad05",)], folds["recorded"][("dyad05",)]
+    trained, control = folds["moved"][("dyad01",)], folds["recorded"][("dyad01",)]
+    assert blind.front["kalman"] == recorded.front["kalman"]
+    assert blind.front["moving_speed"] == recorded.front["moving_speed"]
+    np.testing.assert_array_equal(blind.front["onset_reference"],
+                                  recorded.front["onset_reference"])
+    assert trained.front["moving_speed"] != control.front["moving_speed"]
+    assert trained.front["kalman"]["measurement_sd"] != control.front["kalman"]["measurement_sd"]
+    assert not np.array_equal(trained.front["onset_reference"], control.front["onset_reference"])
+    for label in ("handover", "place"):
+        a, b = blind.fits[label], recorded.fits[label]
+        assert (a.n_components, a.reach_m) == (b.n_components, b.reach_m)
+        np.testing.assert_array_equal(a.result()[0].means, b.result()[0].means)
+        assert trained.fits[label].reach_m != control.fits[label].reach_m
+    # What the fold held out is the moved subject's, through the fold's own filter.
+    moved_ids = [i for i, tr in enumerate(moved) if tr.subject == "dyad05"]
+    assert blind.held_out == moved_ids
+    assert not np.allclose(np.nan_to_num(blind.front["held_out"][0][0]),
+                           np.nan_to_num(recorded.front["held_out"][0][0]))

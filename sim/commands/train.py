@@ -65,6 +65,14 @@ def print_summary(summary: dict, workers: int = 1) -> None:
           f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
           f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
           f"moving above {c['moving_speed']:.3f} m/s")
+    folds = c.get("fold_settings", [])
+    if folds:
+        speeds = [f["moving_speed"] for f in folds]
+        print(f"calibration: {len(folds)} subject-wise folds, each trained on its own subjects "
+              f"only (moving speed {min(speeds):.3f}-{max(speeds):.3f} m/s, K "
+              + ", ".join(f"{f['K']['handover']}/{f['K']['place']}" for f in folds)
+              + "); scale and place threshold chosen on "
+              + ("cross-fitted" if c.get("cross_fitted") else "in-sample") + " evidence")
     edges = c["phase_edges"]
     print("evidence by part of the handover reach (gain, offset nats): " + ", ".join(
         f"{lo:.0%}-{hi:.0%} {g:.2f} {b:+.2f}" for lo, hi, g, b in zip(
