@@ -45,7 +45,11 @@ thresholds (the hysteresis), however long the hand moved before. Because ``place
 provisional (only ``handover`` moves the robot, and a placement's decision can still turn into
 one), ``lower`` is also the floor of ``S``: training may choose one shallower than Wald's (see
 :func:`intent.training.choose_stopping_rule`), so that a placement is declared sooner and a
-handover whose first samples looked like a placement has less to climb back.
+handover whose first samples looked like a placement has less to climb back. And a handover
+is decided only once the hand has travelled ``handover_min_phase`` of the handover reach
+(``w_h >= handover_min_phase``; 0 in a model without it): before that, ``S`` may reach
+``upper`` but the decision waits (held out on the shipped dataset, the placements taken for
+handovers crossed ``upper`` at 26-30 % of the reach, the handovers mostly after 30 %).
 
 Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Statist. 16(2),
 1945.
@@ -232,6 +236,9 @@ class RecognizerConfig:
     phase_gains, phase_offsets : tuple of float
         ``g_j`` in [0, 1] and ``b_j`` (nats, ``|b_j| < clip``) of each bin. The defaults, one
         bin with gain 1 and offset 0, give the uncalibrated evidence.
+    handover_min_phase : float
+        In [0, 1): the travelled part ``w_h`` of the handover reach before which ``S >=
+        upper`` does not yet decide a handover (0: no such wait, as models before it).
     """
 
     evidence_scale: float
@@ -243,6 +250,7 @@ class RecognizerConfig:
     phase_edges: tuple = (0.0, 1.0)
     phase_gains: tuple = (1.0,)
     phase_offsets: tuple = (0.0,)
+    handover_min_phase: float = 0.0
 
     def __post_init__(self):
         checks = {"evidence_scale": (0.0, 1.0), "clip": (0.0, MAX_EVIDENCE_NATS),
@@ -253,6 +261,8 @@ class RecognizerConfig:
                                                          low_open=True))
         object.__setattr__(self, "lower", finite_number("lower", self.lower, -MAX_EVIDENCE_NATS,
                                                         0.0, high_open=True))
+        object.__setattr__(self, "handover_min_phase", finite_number(
+            "handover_min_phase", self.handover_min_phase, 0.0, 1.0, high_open=True))
         for name in ("phase_edges", "phase_gains", "phase_offsets"):
             values = getattr(self, name)
             if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
@@ -314,6 +324,7 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
     at ``phase`` (the travelled part ``w_h`` of the handover reach) while ``moving`` and 0
     otherwise, less whatever would take ``S`` beyond ``[lower, upper]``. Non-finite likelihoods
     (e.g. both underflowing far from every demonstration) and bins of gain 0 add nothing.
+    ``S`` reaching ``upper`` decides ``handover`` only from ``phase >= handover_min_phase`` on.
     ``truncate`` (the caller's signal that the movement has ended) turns an ``undecided`` state
     into ``place``: a truncated test that is deliberately one-sided, because a robot reaching out
     for a placement is worse than one that waits: only evidence crossing ``upper`` engages it.
@@ -330,7 +341,7 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
     llr = min(max(state.llr + step, config.lower), config.upper)
     increment = llr - state.llr
     decision = state.decision
-    if llr >= config.upper:
+    if llr >= config.upper and phase >= config.handover_min_phase:
         decision = "handover"
     elif llr <= config.lower:
         decision = "place"

@@ -136,6 +136,9 @@ class TrainingOptions:
     lower_candidates : tuple of float
         Place thresholds (nats, negative) tried besides Wald's ``log(beta / (1 - alpha))``
         (:func:`choose_stopping_rule`).
+    handover_min_phases : tuple of float
+        Parts of the handover reach (in (0, 1)) tried besides 0 as the wait before a handover
+        is decided (:func:`choose_stopping_rule`).
     moving_fraction, rest_fraction : float
         Speeds above which the hand counts as moving (evidence accumulates, the gate starts
         observing) and below which it counts as still, as fractions of the median peak leader
@@ -159,6 +162,7 @@ class TrainingOptions:
     phase_edges: tuple = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
     calibration_folds: int = 4
     lower_candidates: tuple = (-2.0, -1.0, -0.5)
+    handover_min_phases: tuple = (0.1, 0.2, 0.3, 0.4, 0.5)
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5
@@ -547,25 +551,32 @@ def phase_calibration(evidence, clip: float, edges) -> tuple[tuple, tuple]:
     return gains, offsets
 
 
-def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
-    """Replay the live recognizer on held-out evidence sequences (``[(label, d (n,))]``, the
-    calibrated evidence of the moving samples in time order, those of gain 0 left out,
-    :func:`intent.recognizer.calibrated_evidence`): ``S`` accumulates ``scale * d`` within
-    ``[lower, upper]``; a trial counts as a handover if ``S`` ever reaches ``upper`` (the robot
-    would have engaged), else as a placement.
+def held_out_sprt(evidence, scale: float, upper: float, lower: float,
+                  min_phase: float = 0.0) -> dict:
+    """Replay the live recognizer on held-out evidence sequences (``[(label, d (n,))]`` or
+    ``[(label, d (n,), phase (n,))]``: the calibrated evidence of the moving samples in time
+    order, those of gain 0 left out, :func:`intent.recognizer.calibrated_evidence`, with each
+    sample's travelled part of the handover reach): ``S`` accumulates ``scale * d`` within
+    ``[lower, upper]``; a trial counts as a handover if ``S`` reaches ``upper`` at a sample
+    whose phase is at least ``min_phase`` (the robot would have engaged), else as a placement.
 
     Returns the rates of placements taken for handovers and of missed handovers, the median
     fraction of the moving samples seen when a handover was recognised, and the median over
     every trial of the fraction seen at its final decision, as ``resonance evaluate`` times it
-    (a handover when ``S`` first reaches ``upper``; a placement when it first reaches
-    ``lower``, or at the end of the movement if it never does).
+    (a handover when it is decided; a placement when ``S`` first reaches ``lower``, or at the
+    end of the movement if it never does).
     """
     false, missed, fractions, decisions = [], [], [], []
-    for label, d in evidence:
+    for item in evidence:
+        label, d = item[0], item[1]
+        if min_phase > 0.0 and len(item) < 3:
+            raise ValueError("a minimum phase needs each sample's phase")
+        ready = (np.asarray(item[2]) >= min_phase if min_phase > 0.0
+                 else np.ones(d.size, dtype=bool))
         S, reached, placed = 0.0, None, None
         for i, value in enumerate(scale * d):
             S = min(max(S + value, lower), upper)
-            if S >= upper:
+            if S >= upper and ready[i]:
                 reached = i
                 break
             if S <= lower and placed is None:
@@ -580,7 +591,7 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
             final = reached if reached is not None else (placed if placed is not None
                                                          else d.size - 1)
             decisions.append((final + 1) / d.size)
-    return {"scale": scale, "lower": lower,
+    return {"scale": scale, "lower": lower, "min_phase": min_phase,
             "false_handover": float(np.mean(false)) if false else 0.0,
             "missed_handover": float(np.mean(missed)) if missed else 0.0,
             "median_fraction": float(np.median(fractions)) if fractions else 1.0,
@@ -588,30 +599,43 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float) -> dict:
 
 
 def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: float,
-                         steps: int = 9) -> tuple[float, float, list[dict]]:
-    """The evidence scale and the place threshold, from the candidates ``2^(k/2) / tau``
-    (``k = 0 .. steps-1``, at most 1: half-octave steps up to 16 / tau) and ``lowers`` (nats,
-    negative; the first is Wald's), by replaying the SPRT on held-out evidence
-    (:func:`held_out_sprt`).
+                         min_phases=(0.0,), steps: int = 9) -> tuple[float, float, float,
+                                                                    list[dict]]:
+    """The evidence scale, the place threshold and the part of the handover reach before which
+    no handover is decided, from the candidates ``2^(k/2) / tau`` (``k = 0 .. steps-1``, at
+    most 1: half-octave steps up to 16 / tau), ``lowers`` (nats, negative; the first is
+    Wald's) and ``min_phases`` (in [0, 1), the first 0), by replaying the SPRT on held-out
+    evidence (:func:`held_out_sprt`).
 
     ``1 / tau`` makes ``S`` an honest log-likelihood ratio for correlated samples but decides
     late; larger scales decide earlier and risk more errors. The place threshold is also the
     floor of ``S``: a shallower one declares a placement sooner and lets a handover whose
     first samples looked like a placement recover sooner, at the price of less margin for a
-    placement whose evidence turns positive for a while. Among the candidates whose held-out
-    rate of placements taken for handovers is at most ``alpha``: the fewest missed handovers,
-    then the earliest median decision, then the largest scale and the deepest threshold;
-    ``(1 / tau, lowers[0])`` when none is.
+    placement whose evidence turns positive for a while. Waiting for a part of the reach
+    before deciding a handover keeps such a placement from engaging the robot early in the
+    reach, where the actions are told apart least, and so lets a larger scale be safe. Among
+    the candidates whose held-out rate of placements taken for handovers is at most
+    ``alpha``: the fewest missed handovers, then the earliest median decision, then the
+    largest scale, the deepest threshold and the shortest wait; ``(1 / tau, lowers[0],
+    min_phases[0])`` when none is. Returns them and every candidate's replay.
     """
     lowers = [float(v) for v in lowers]
-    trials = [held_out_sprt(evidence, min(2.0 ** (k / 2) / tau, 1.0), upper, lower)
-              for lower in lowers for k in range(steps)]
+    min_phases = [float(v) for v in min_phases]
+    trials = [held_out_sprt(evidence, min(2.0 ** (k / 2) / tau, 1.0), upper, lower, wait)
+              for wait in min_phases for lower in lowers for k in range(steps)]
     feasible = [t for t in trials if t["false_handover"] <= alpha]
     if not feasible:
-        return 1.0 / tau, lowers[0], trials
+        return 1.0 / tau, lowers[0], min_phases[0], trials
     best = min(feasible, key=lambda t: (t["missed_handover"], t["median_decision"],
-                                        -t["scale"], t["lower"]))
-    return best["scale"], best["lower"], trials
+                                        -t["scale"], t["lower"], t["min_phase"]))
+    return best["scale"], best["lower"], best["min_phase"], trials
+
+
+def _by_fold(evidence) -> list:
+    """``[(label, d, phase, fold)]`` in the order :func:`cross_fitted_evidence` returns it:
+    fold by fold, in increasing fold order, each fold's trials as given."""
+    return [item for k in sorted({item[3] for item in evidence}) for item in evidence
+            if item[3] == k]
 
 
 def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions
@@ -663,14 +687,18 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
     # The held-out evidence as a recognizer calibrated without it counts it, bins of gain 0
     # left out; its autocorrelation is measured within the runs of counted samples.
     counted, crossed = cross_fitted_evidence(evidence, recognizer, options)
-    calibrated = [(label, e[np.isfinite(e)]) for label, e in counted]
+    calibrated = [(label, e[np.isfinite(e)], phase[np.isfinite(e)])
+                  for (label, e), (_, _, phase, _) in zip(counted, _by_fold(evidence),
+                                                          strict=True)]
     tau = max(integrated_autocorrelation_time(
         [e[a:b] for _, e in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
     lowers = (lower, *(v for v in options.lower_candidates if v != lower))
-    scale, lower, replays = (choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha)
-                             if calibrated else (1.0, lower, []))
-    return (dataclasses.replace(recognizer, evidence_scale=scale, lower=lower), tau, replays,
-            crossed)
+    waits = (0.0, *(v for v in options.handover_min_phases if v != 0.0))
+    scale, lower, wait, replays = (
+        choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha, waits)
+        if calibrated else (1.0, lower, 0.0, []))
+    return (dataclasses.replace(recognizer, evidence_scale=scale, lower=lower,
+                                handover_min_phase=wait), tau, replays, crossed)
 
 
 class _StageClock:
@@ -843,6 +871,7 @@ def train_handover_model(trials, rng: np.random.Generator,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
                               "upper": recognizer.upper, "lower": recognizer.lower,
+                              "handover_min_phase": recognizer.handover_min_phase,
                               "moving_speed": moving_speed}
     summary["stages_s"] = dict(clock.seconds)
     summary["total_s"] = time.perf_counter() - start

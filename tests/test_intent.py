@@ -164,9 +164,10 @@ def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, da
 #: fast (commit 5b8579f) summed it up. The tolerances are about three times the old version's own
 #: spread when every recorded position is scaled by 1 + 2^-52 (one ulp; docs/intent.md): the
 #: SEDS fits stop at their iteration limit, so their objectives carry that much numerical noise.
-#: The recognizer's calibration (tau, evidence scale, place threshold, gains and offsets) is
-#: the one of calibration folds trained on their own subjects only and of a scale and place
-#: threshold chosen on cross-fitted evidence (issue 12): changed by design, pinned since.
+#: The recognizer's calibration (tau, evidence scale, place threshold, the wait before a
+#: handover is decided, gains and offsets) is the one of calibration folds trained on their own
+#: subjects only and of a stopping rule chosen on cross-fitted evidence (issue 12): changed by
+#: design, pinned since.
 PINNED_SUMMARY = {
     "K": {"leader_handover": 6, "leader_place": 6, "follower": 6, "coupling": 8},
     "samples": {"leader_handover": 3923, "leader_place": 4086, "follower": 3250,
@@ -178,7 +179,8 @@ PINNED_SUMMARY = {
     "offset_m": [9.16695343784314e-05, 0.12642095864491154, -0.0018689699216491286],
     "alpha": 3.0,
     "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
-    "tau": 18.75032553050638, "evidence_scale": 0.05333240739596874, "lower": -0.5,
+    "tau": 18.75032553050638, "evidence_scale": 0.15084682770677232, "lower": -0.5,
+    "handover_min_phase": 0.5,
     "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
     "phase_gains": [0.011324076059048862, 0.21365590914096222, 0.5085393155429225,
                     0.7887856543443967, 1.0],
@@ -208,6 +210,7 @@ def test_training_summary_is_pinned(trained_model):
     assert calibration["tau"] == pytest.approx(pinned["tau"], rel=3e-2)
     assert calibration["evidence_scale"] == pytest.approx(pinned["evidence_scale"], rel=3e-2)
     assert calibration["lower"] == pinned["lower"] and calibration["cross_fitted"]
+    assert calibration["handover_min_phase"] == pinned["handover_min_phase"]
     assert (calibration["handover_covariance_inflation"],
             calibration["place_covariance_inflation"]) == pinned["inflation"]
     assert calibration["moving_speed"] == pytest.approx(pinned["moving_speed"], rel=1e-12)
@@ -418,6 +421,7 @@ def _tampered(small_model, tmp_path, table=None, key=None, value=None, arrays=No
     ("coupling", "handover_point", ["0.1", "0.2", "0.9"], "must be real numbers"),
     ("coupling", "offset", [0.0, 0.1], r"offset: expected shape \(3,\)"),
     ("recognizer", "phase_gains", ["1"] * 5, r"phase_gains\[0\] must be a number"),
+    ("recognizer", "handover_min_phase", 1.5, r"handover_min_phase must be finite and in \[0, 1\)"),
     ("gate", "rest_time_s", "0.3", "rest_time_s must be a number, got '0.3'"),
     ("kalman", "max_rejections", 6.5, "max_rejections must be an integer"),
     ("kalman", "max_gap_s", True, "max_gap_s must be a number, got True"),
@@ -426,6 +430,22 @@ def test_every_number_in_a_bundle_is_validated(small_model, tmp_path, table, key
     path = _tampered(small_model, tmp_path, table, key, value)
     with pytest.raises(ModelFileError, match=match):
         load_handover_model(path)
+
+
+def test_a_bundle_from_before_the_handover_wait_loads_without_one(small_model, tmp_path):
+    import json
+
+    from dynamics.modelfile import HEADER_KEY, read_model
+
+    header, stored = read_model(save_handover_model(tmp_path / "model.npz", small_model),
+                                {"handover-model"})
+    assert "handover_min_phase" in header["recognizer"]
+    del header["recognizer"]["handover_min_phase"]
+    path = tmp_path / "older.npz"
+    np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **stored)
+    older = load_handover_model(path)
+    assert older.recognizer.handover_min_phase == 0.0
+    assert older.recognizer.lower == small_model.recognizer.lower
 
 
 def test_a_bundle_with_2d_leader_models_is_refused_on_load(small_model, tmp_path):

@@ -154,9 +154,9 @@ def test_evidence_scale_is_the_fastest_that_keeps_placements_safe():
     upper, lower = sprt_thresholds(0.01, 0.02)
     place = np.concatenate([np.full(10, 2.0), np.full(40, -1.0)])
     evidence = [("place", place)] * 3 + [("handover", np.full(50, 1.0))] * 3
-    scale, chosen_lower, replays = choose_stopping_rule(evidence, tau=20.0, upper=upper,
-                                                        lowers=(lower,), alpha=0.01)
-    assert scale == pytest.approx(0.2) and chosen_lower == lower
+    scale, chosen_lower, wait, replays = choose_stopping_rule(evidence, tau=20.0, upper=upper,
+                                                              lowers=(lower,), alpha=0.01)
+    assert scale == pytest.approx(0.2) and chosen_lower == lower and wait == 0.0
     assert [r["scale"] for r in replays] == pytest.approx([2 ** (k / 2) / 20 for k in range(9)])
     unsafe = held_out_sprt(evidence, 0.25, upper, lower)
     assert unsafe["false_handover"] == 1.0 and unsafe["missed_handover"] == 0.0
@@ -178,9 +178,9 @@ def test_a_shallow_place_threshold_lets_a_handover_that_starts_like_a_placement_
     handover = np.concatenate([np.full(15, -1.0), np.full(40, 1.0)])
     place = np.concatenate([np.full(5, -1.0), np.full(20, 1.0), np.full(25, -1.0)])
     evidence = [("handover", handover)] * 3 + [("place", place)] * 3
-    deep_scale, deep_lower, _ = choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01)
+    deep_scale, deep_lower, _, _ = choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01)
     assert (deep_scale, deep_lower) == (pytest.approx(2 ** 2.5 / 20), wald)
-    scale, lower, replays = choose_stopping_rule(evidence, 20.0, upper, (wald, -0.5), 0.01)
+    scale, lower, _, replays = choose_stopping_rule(evidence, 20.0, upper, (wald, -0.5), 0.01)
     assert (scale, lower) == (pytest.approx(0.2), -0.5)
     chosen, deep = (next(r for r in replays if r["scale"] == s and r["lower"] == v)
                     for s, v in ((scale, lower), (deep_scale, wald)))
@@ -189,6 +189,49 @@ def test_a_shallow_place_threshold_lets_a_handover_that_starts_like_a_placement_
     assert deep["median_decision"] == pytest.approx(0.918, abs=1e-3)
     # The shallow floor is the less safe at the deep rule's scale: the placements engage.
     assert held_out_sprt(evidence, deep_scale, upper, -0.5)["false_handover"] == 1.0
+
+
+def test_waiting_for_a_part_of_the_reach_keeps_an_early_lookalike_from_engaging():
+    # Over one reach (phase 0 to 1 in 50 samples) a placement looks like a handover for its
+    # first 10 samples (phase < 0.19), then like a placement; handovers look like one
+    # throughout. Deciding at once, any scale from 0.23 engages on the placement: 0.2 is the
+    # largest safe one, deciding the handovers at 46 % of their samples. Waiting until 0.2 of
+    # the reach, the placement's lookalike stretch is over before anything is decided, every
+    # scale is safe, and 0.8 decides the handovers as soon as the wait is over (22 %); waiting
+    # only 0.1 is unsafe at that scale (the placement is still at the threshold), and 0.3
+    # decides later: 0.2 and 0.8 are chosen.
+    upper, wald = sprt_thresholds(0.01, 0.02)
+    phase = np.linspace(0.0, 1.0, 50)
+    place = np.concatenate([np.full(10, 2.0), np.full(40, -1.0)])
+    evidence = [("handover", np.full(50, 1.0), phase)] * 3 + [("place", place, phase)] * 3
+    assert choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01)[:3] == (
+        pytest.approx(0.2), wald, 0.0)
+    scale, _, wait, _ = choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01,
+                                             (0.0, 0.1, 0.2, 0.3))
+    assert (scale, wait) == (pytest.approx(0.8), 0.2)
+    replay = held_out_sprt(evidence, 0.8, upper, wald, 0.2)
+    assert replay["false_handover"] == 0.0 and replay["median_fraction"] == pytest.approx(0.22)
+    assert held_out_sprt(evidence, 0.8, upper, wald, 0.1)["false_handover"] == 1.0
+    with pytest.raises(ValueError, match="needs each sample's phase"):
+        held_out_sprt([(label, d) for label, d, _ in evidence], 0.8, upper, wald, 0.2)
+
+
+def test_a_handover_is_decided_only_once_the_wait_is_over():
+    config = RecognizerConfig(evidence_scale=1.0, clip=5.0, upper=3.0, lower=-3.0,
+                              moving_speed=0.1, handover_min_phase=0.4)
+    state = RecognizerState()
+    for phase in (0.1, 0.2, 0.3):
+        state, _ = recognizer_step(config, state, 4.0, 0.0, moving=True, phase=phase)
+    # S is at the threshold, but the hand has travelled less than 0.4 of the reach.
+    assert state.llr == 3.0 and state.decision == "undecided"
+    state, increment = recognizer_step(config, state, 4.0, 0.0, moving=True, phase=0.4)
+    assert state.decision == "handover" and increment == 0.0
+    # A movement that ends before the wait is over is a placement.
+    early, _ = recognizer_step(config, RecognizerState(), 4.0, 0.0, moving=True, phase=0.1)
+    early, _ = recognizer_step(config, early, 0.0, 0.0, moving=False, phase=0.1, truncate=True)
+    assert early.decision == "place"
+    with pytest.raises(ValueError, match="handover_min_phase"):
+        dataclasses.replace(config, handover_min_phase=1.0)
 
 
 def test_the_evidence_scale_is_chosen_on_evidence_its_calibration_never_saw(rng):

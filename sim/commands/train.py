@@ -64,6 +64,7 @@ def print_summary(summary: dict, workers: int = 1) -> None:
     print(f"recognizer: tau {c['tau']:.1f} samples, evidence scale {c['evidence_scale']:.3f}, "
           f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
           f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
+          f"handover decided from {c['handover_min_phase']:.0%} of the reach, "
           f"moving above {c['moving_speed']:.3f} m/s")
     folds = c.get("fold_settings", [])
     if folds:

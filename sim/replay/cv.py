@@ -114,7 +114,8 @@ def _run_fold(spec: FoldSpec) -> dict:
             "methods": summarise_methods(records),
             "peers": peer_summary,
             "calibration": {k: training["calibration"][k]
-                            for k in ("tau", "evidence_scale", "upper", "lower")},
+                            for k in ("tau", "evidence_scale", "upper", "lower",
+                                      "handover_min_phase")},
             "trials": [{**record, **result.json} for record, result
                        in zip(records, results, strict=True)],
             "forced": [{str(f): d for f, d in result.forced.items()} for result in results],
