@@ -448,11 +448,12 @@ def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
     """Held-out covariance inflations and evidence (see the module docstring) from the folds of
     :func:`_start_calibration_fits`: returns both inflations, ``[(label, d (n,), phase (n,),
     fold)]`` per held-out trial (clipped raw evidence of its moving samples, their travelled
-    part of the fold's handover reach, and the index of the fold that held it out) and a
+    part of the fold's handover reach, and the index of the fold that held it out), the same
+    evidence with the inflations chosen without each fold (``{fold: [...]}``) and a
     summary. Each held-out trial is read as its fold's recognizer would read it: through the
     fold's filter, moving above the fold's moving speed, in the fold's onset frame."""
     if not folds:
-        return 1.0, 1.0, [], {"folds": 0}
+        return 1.0, 1.0, [], {}, {"folds": 0}
     held_out = {"handover": [], "place": []}
     for k, fold in enumerate(folds):
         models = {label: (fit.result()[0], fit.reach_m) for label, fit in fold.fits.items()}
@@ -463,41 +464,60 @@ def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
             moving = (np.linalg.norm(velocities, axis=1) > front["moving_speed"]) & updated
             held_out[trials[i].label].append((positions[moving], velocities[moving], origin,
                                               models, front["onset_reference"], k))
-    best = {}
-    for label in ("handover", "place"):
-        scores = []
-        for c in INFLATIONS:
-            total = 0.0
-            for pos, vel, origin, models, reference, _ in held_out[label]:
-                if pos.shape[0]:
+    # Each readout's inflation: the best held-out log-likelihood of its own action's samples,
+    # pooled over the folds (the model's), and without each fold in turn (for the cross-fitted
+    # evidence the stopping rule is chosen on: not even the inflation has seen that fold).
+    scores = {label: np.zeros((len(folds), len(INFLATIONS))) for label in held_out}
+    for label, items in held_out.items():
+        for pos, vel, origin, models, reference, k in items:
+            if pos.shape[0]:
+                for j, c in enumerate(INFLATIONS):
                     ll = leader_log_likelihood_batch(
                         LeaderModel(models[label][0], c, reference, models[label][1]),
                         pos, vel, origin)
-                    total += np.sum(np.maximum(ll, -1e6))
-            scores.append(total)
-        best[label] = INFLATIONS[int(np.argmax(scores))]
-    evidence = []
-    for label in ("handover", "place"):
-        for pos, vel, origin, models, reference, k in held_out[label]:
-            if pos.shape[0] > 2:
-                readouts = {name: LeaderModel(models[name][0], best[name], reference,
-                                              models[name][1])
-                            for name in ("handover", "place")}
-                d = (leader_log_likelihood_batch(readouts["handover"], pos, vel, origin)
-                     - leader_log_likelihood_batch(readouts["place"], pos, vel, origin))
-                ok = np.isfinite(d)
-                phase = travelled_fraction(pos, origin, models["handover"][1])
-                evidence.append((label, np.clip(d[ok], -options.clip, options.clip), phase[ok],
-                                 k))
+                    scores[label][k, j] += np.sum(np.maximum(ll, -1e6))
+
+    def chosen(exclude=None) -> tuple[float, float]:
+        return tuple(INFLATIONS[int(np.argmax(scores[label].sum(axis=0) - (
+            scores[label][exclude] if exclude is not None else 0.0)))]
+            for label in ("handover", "place"))
+
+    def evidence_with(inflations) -> list:
+        evidence = []
+        for label in ("handover", "place"):
+            for pos, vel, origin, models, reference, k in held_out[label]:
+                if pos.shape[0] > 2:
+                    readouts = [LeaderModel(models[name][0], c, reference, models[name][1])
+                                for name, c in zip(("handover", "place"), inflations,
+                                                   strict=True)]
+                    d = (leader_log_likelihood_batch(readouts[0], pos, vel, origin)
+                         - leader_log_likelihood_batch(readouts[1], pos, vel, origin))
+                    ok = np.isfinite(d)
+                    phase = travelled_fraction(pos, origin, models["handover"][1])
+                    evidence.append((label, np.clip(d[ok], -options.clip, options.clip),
+                                     phase[ok], k))
+        return evidence
+
+    best = chosen()
+    by_inflation = {best: evidence_with(best)}
+    without = {}
+    for k in range(len(folds)):
+        inflations = chosen(k)
+        if inflations not in by_inflation:
+            by_inflation[inflations] = evidence_with(inflations)
+        without[k] = by_inflation[inflations]
+    evidence = by_inflation[best]
     settings = [{"held_out": list(fold.subjects), **fold.front["kalman"],
                  "moving_speed": fold.front["moving_speed"],
                  "onset_reference": fold.front["onset_reference"].tolist(),
                  "K": {label: fit.n_components for label, fit in fold.fits.items()},
-                 "reach_m": {label: fit.reach_m for label, fit in fold.fits.items()}}
-                for fold in folds]
-    return best["handover"], best["place"], evidence, {"folds": len(folds),
-                                                       "held_out_trials": len(trials),
-                                                       "fold_settings": settings}
+                 "reach_m": {label: fit.reach_m for label, fit in fold.fits.items()},
+                 "inflation_without_fold": dict(zip(("handover", "place"), chosen(k),
+                                                    strict=True))}
+                for k, fold in enumerate(folds)]
+    return best[0], best[1], evidence, without, {"folds": len(folds),
+                                                 "held_out_trials": len(trials),
+                                                 "fold_settings": settings}
 
 
 def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -631,44 +651,41 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     return best["scale"], best["lower"], best["min_phase"], trials
 
 
-def _by_fold(evidence) -> list:
-    """``[(label, d, phase, fold)]`` in the order :func:`cross_fitted_evidence` returns it:
-    fold by fold, in increasing fold order, each fold's trials as given."""
-    return [item for k in sorted({item[3] for item in evidence}) for item in evidence
-            if item[3] == k]
-
-
-def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions
-                          ) -> tuple[list, bool]:
+def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions,
+                          without=None) -> tuple[list, bool]:
     """The held-out evidence as a recognizer calibrated *without* it counts it:
-    ``[(label, e (n,))]``, ``e`` the :func:`intent.recognizer.calibrated_evidence` of each
-    trial (NaN in bins of gain 0) under the gains and offsets of :func:`phase_calibration`
-    fitted to the other calibration folds' evidence only (``evidence``: ``[(label, d, phase,
-    fold)]``). The evidence scale (and ``tau``) are then chosen on evidence whose calibration
-    never saw it, not on the evidence the gains and offsets were fitted to. Returns it and
-    whether every fold could be so calibrated (a fold whose complement does not separate the
-    actions takes the calibration of all folds, and the flag is False)."""
+    ``[(label, e (n,), phase (n,))]`` fold by fold (in increasing fold order), ``e`` the
+    :func:`intent.recognizer.calibrated_evidence` of each trial (NaN in bins of gain 0) under
+    the gains and offsets of :func:`phase_calibration` fitted to the other calibration folds'
+    evidence only (``evidence``: ``[(label, d, phase, fold)]``; ``without``, optional:
+    ``{fold: evidence}``, the evidence as read with the covariance inflations chosen without
+    that fold, used for that fold and its complement). The evidence scale (and ``tau``) are
+    then chosen on evidence whose calibration never saw it, not on the evidence the gains and
+    offsets were fitted to. Returns it and whether every fold could be so calibrated (a fold
+    whose complement does not separate the actions takes the calibration of all folds, and
+    the flag is False)."""
     folds = sorted({fold for *_, fold in evidence})
     counted, crossed = [], len(folds) > 1
     for k in folds:
+        source = evidence if without is None else without[k]
         config = recognizer
         if len(folds) > 1:
             try:
                 gains, offsets = phase_calibration(
-                    [(label, d, phase) for label, d, phase, fold in evidence if fold != k],
+                    [(label, d, phase) for label, d, phase, fold in source if fold != k],
                     options.clip, options.phase_edges)
                 config = dataclasses.replace(recognizer, phase_gains=gains,
                                              phase_offsets=offsets)
             except DataError:
                 crossed = False
-        counted += [(label, calibrated_evidence(config, d, phase))
-                    for label, d, phase, fold in evidence if fold == k]
+        counted += [(label, calibrated_evidence(config, d, phase), phase)
+                    for label, d, phase, fold in source if fold == k]
     return counted, crossed
 
 
 def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
-                           handover_reach: float) -> tuple[RecognizerConfig, float, list[dict],
-                                                           bool]:
+                           handover_reach: float, without=None
+                           ) -> tuple[RecognizerConfig, float, list[dict], bool]:
     """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
     fold)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT replays
     of the candidate evidence scales and whether they were cross-fitted
@@ -686,12 +703,11 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
                                   phase_reach_m=handover_reach, **phases)
     # The held-out evidence as a recognizer calibrated without it counts it, bins of gain 0
     # left out; its autocorrelation is measured within the runs of counted samples.
-    counted, crossed = cross_fitted_evidence(evidence, recognizer, options)
+    counted, crossed = cross_fitted_evidence(evidence, recognizer, options, without)
     calibrated = [(label, e[np.isfinite(e)], phase[np.isfinite(e)])
-                  for (label, e), (_, _, phase, _) in zip(counted, _by_fold(evidence),
-                                                          strict=True)]
+                  for label, e, phase in counted]
     tau = max(integrated_autocorrelation_time(
-        [e[a:b] for _, e in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
+        [e[a:b] for _, e, _ in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
     lowers = (lower, *(v for v in options.lower_candidates if v != lower))
     waits = (0.0, *(v for v in options.handover_min_phases if v != 0.0))
     scale, lower, wait, replays = (
@@ -857,9 +873,9 @@ def train_handover_model(trials, rng: np.random.Generator,
         training_rmse_by_alpha={f"{g:g}": rmse for g, rmse in gain_scores.items()})
     handover_reach = summary["models"]["leader_handover"]["reach_m"]
     with clock.stage("calibration on held-out subjects"):
-        inflate_h, inflate_p, evidence, calib = _calibrate(trials, folds, options)
+        inflate_h, inflate_p, evidence, without, calib = _calibrate(trials, folds, options)
         recognizer, tau, replays, crossed = _calibrated_recognizer(
-            evidence, options, moving_speed, handover_reach)
+            evidence, options, moving_speed, handover_reach, without)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}

@@ -250,20 +250,30 @@ def test_the_evidence_scale_is_chosen_on_evidence_its_calibration_never_saw(rng)
                               phase_offsets=offsets)
     counted, crossed = cross_fitted_evidence(evidence, config, TrainingOptions(phase_edges=edges))
     assert crossed and offsets[0] < -0.4
-    # The folds come back in fold order, each trial's label with it.
-    assert [label for label, _ in counted] == [e[0] for e in evidence]
+    # The folds come back in fold order, each trial's label and phases with it.
+    assert [label for label, _, _ in counted] == [e[0] for e in evidence]
     for k in range(3):
         rest_gains, rest_offsets = phase_calibration([e[:3] for e in evidence if e[3] != k],
                                                      5.0, edges)
         without = dataclasses.replace(config, phase_gains=rest_gains, phase_offsets=rest_offsets)
-        for (_, d, phase, fold), (_, e) in zip(evidence, counted, strict=True):
+        for (_, d, phase, fold), (_, e, counted_phase) in zip(evidence, counted, strict=True):
             if fold == k:
                 np.testing.assert_allclose(e, calibrated_evidence(without, d, phase))
+                assert counted_phase is phase
     # Fold 0 counted without itself is not what the pooled calibration makes of it: its
     # offset, fitted on folds 1 and 2, is about 0.
     assert phase_calibration([e[:3] for e in evidence if e[3] != 0], 5.0, edges)[1][0] == (
         pytest.approx(0.0, abs=0.3))
     assert not np.allclose(counted[0][1], calibrated_evidence(config, *evidence[0][1:3]))
+    # Read with the inflations chosen without each fold, each fold and its complement come from
+    # that reading: here fold 1's, in which every trial's evidence is 1 nat higher.
+    shifted = [(label, d + 1.0, phase, fold) for label, d, phase, fold in evidence]
+    counted, _ = cross_fitted_evidence(evidence, config, TrainingOptions(phase_edges=edges),
+                                       {0: evidence, 1: shifted, 2: evidence})
+    rest_gains, rest_offsets = phase_calibration([e[:3] for e in shifted if e[3] != 1], 5.0,
+                                                 edges)
+    fold1 = dataclasses.replace(config, phase_gains=rest_gains, phase_offsets=rest_offsets)
+    np.testing.assert_allclose(counted[8][1], calibrated_evidence(fold1, *shifted[8][1:3]))
     # A single fold cannot be cross-fitted: said so, and counted as calibrated.
     single = [(label, d, phase, 0) for label, d, phase, _ in evidence]
     counted, crossed = cross_fitted_evidence(single, config, TrainingOptions(phase_edges=edges))

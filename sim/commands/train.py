@@ -72,7 +72,7 @@ def print_summary(summary: dict, workers: int = 1) -> None:
         print(f"calibration: {len(folds)} subject-wise folds, each trained on its own subjects "
               f"only (moving speed {min(speeds):.3f}-{max(speeds):.3f} m/s, K "
               + ", ".join(f"{f['K']['handover']}/{f['K']['place']}" for f in folds)
-              + "); scale and place threshold chosen on "
+              + "); scale, place threshold and wait chosen on "
               + ("cross-fitted" if c.get("cross_fitted") else "in-sample") + " evidence")
     edges = c["phase_edges"]
     print("evidence by part of the handover reach (gain, offset nats): " + ", ".join(
