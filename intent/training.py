@@ -37,12 +37,13 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    inflation of each readout is the grid value maximising the held-out log-likelihood of its
    own action's samples; the evidence's gain and offset in each part of the reach are the
    logistic calibration of the held-out evidence there (:func:`phase_calibration`); the
-   evidence scale and the place threshold are chosen on *cross-fitted* evidence, each fold's
-   calibrated with the gains and offsets fitted to the other folds' evidence only
-   (:func:`cross_fitted_evidence`), so not on the evidence its calibration was fitted to:
-   ``tau`` is its integrated autocorrelation time, the handover threshold follows from
-   ``alpha`` and ``beta`` (Wald's), and the scale among ``2^(k/2) / tau`` and the place
-   threshold among Wald's and ``lower_candidates`` come from replaying the SPRT on it
+   stopping rule is chosen on *cross-fitted* evidence, each fold's calibrated with the gains
+   and offsets fitted to the other folds' evidence only (:func:`cross_fitted_evidence`; read
+   with the covariance inflations chosen on the other folds too), so not on the evidence its
+   calibration was fitted to: ``tau`` is its integrated autocorrelation time, the handover
+   threshold follows from ``alpha`` and ``beta`` (Wald's), and the scale among ``2^(k/2) /
+   tau``, the place threshold among Wald's and ``lower_candidates`` and the wait before a
+   handover among 0 and ``handover_min_phases`` come from replaying the SPRT on it
    (:func:`choose_stopping_rule`): the fewest missed handovers whose held-out rate of
    placements taken for handovers stays at ``alpha``, then the earliest median decision.
 """
