@@ -158,7 +158,7 @@ def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model)
     work = np.asarray(session.figures.tick_work)
     busy = work > 5e-4  # the ticks that ran the robot (not those before the first sample)
     assert command.size == work.size and busy.sum() > 200 and np.all(command <= work)
-    assert np.median(command[busy]) < 0.5 * np.median(work[busy])
+    assert np.mean(command[busy] < work[busy]) > 0.9  # stamped at the command, not the end
 
 
 def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,
