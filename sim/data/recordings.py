@@ -17,6 +17,7 @@ are almost always typos and are refused. Every other malformed input raises
 
 from __future__ import annotations
 
+import array
 import csv
 import hashlib
 import io
@@ -38,7 +39,9 @@ __all__ = [
     "TRIAL_COLUMNS",
     "Trial",
     "Dataset",
+    "MAX_LINE_CHARS",
     "read_text",
+    "iter_csv_rows",
     "read_csv_rows",
     "read_trial",
     "read_dataset",
@@ -185,8 +188,41 @@ class Dataset:
         return tuple(sorted({trial.subject for trial in self.trials}))
 
 
+#: Longest line (characters) a CSV file of the trial layout may have: a trial row is under
+#: 200; a longer line is not a row of samples (binary garbage, a file with no line ends), and
+#: refusing it keeps the reader's memory bounded whatever the file holds.
+MAX_LINE_CHARS = 1 << 20
+
+
+class _UndecodableText(DataError):
+    """A byte the encoding tried does not decode (:func:`read_csv_rows` tries the next)."""
+
+
+def _decode_error(path: Path, encoding: str) -> DataError:
+    """The error naming the first line of ``path`` that ``encoding`` does not decode (read
+    again line by line, in binary, only once decoding has failed)."""
+    decoder_name = "utf-8" if encoding == "utf-8-sig" else encoding
+    with path.open("rb") as handle:
+        for number, raw in enumerate(handle, start=1):
+            try:
+                raw.decode(decoder_name)
+            except UnicodeDecodeError as error:
+                return _UndecodableText(f"byte 0x{raw[error.start]:02x} is not {decoder_name} "
+                                        "text (not a text file, or saved in another encoding)",
+                                        path, number)
+    return _UndecodableText(f"not {decoder_name} text (not a text file, or saved in another "
+                            "encoding)", path)
+
+
+def _text_encoding(encoding: str) -> str:
+    # UTF-8 files saved by spreadsheet programs start with a byte-order mark: not a character
+    # of the header.
+    return "utf-8-sig" if encoding.lower().replace("_", "-") in ("utf-8", "utf8") else encoding
+
+
 def read_text(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> str:
-    """A text file decoded with the first of ``encodings`` that decodes all of it.
+    """A text file decoded with the first of ``encodings`` that decodes all of it (a UTF-8
+    byte-order mark is dropped).
 
     Raises
     ------
@@ -198,7 +234,7 @@ def read_text(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> str:
     data = path.read_bytes()
     for encoding in encodings:
         try:
-            return data.decode(encoding)
+            return data.decode(_text_encoding(encoding))
         except UnicodeDecodeError as error:
             failure = error, encoding
     error, encoding = failure
@@ -207,9 +243,55 @@ def read_text(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> str:
                     f"or saved in another encoding)", path, line)
 
 
+def iter_csv_rows(path: Path | str, encoding: str = "utf-8"):
+    """Stream the rows of a CSV file: yields ``(line, row)``, ``line`` the physical line (from
+    1) on which the row ends, ``row`` a list of str. Memory stays bounded by the longest line
+    whatever the file's size (a UTF-8 byte-order mark is dropped).
+
+    Raises
+    ------
+    DataError
+        A byte ``encoding`` does not decode (file and line), a line longer than
+        :data:`MAX_LINE_CHARS`, or malformed CSV quoting (file and line).
+    """
+    path = Path(path)
+    encoding = _text_encoding(encoding)
+    with path.open("rb") as raw:
+        text = io.TextIOWrapper(raw, encoding=encoding, newline="")
+        count = 0
+
+        def lines():
+            nonlocal count
+            while True:
+                line = text.readline(MAX_LINE_CHARS + 1)
+                if not line:
+                    return
+                count += 1
+                if len(line) > MAX_LINE_CHARS:
+                    raise DataError(f"a line longer than {MAX_LINE_CHARS} characters: not a "
+                                    "CSV file of samples", path, count)
+                yield line
+
+        reader = csv.reader(lines())
+        try:
+            for row in reader:
+                yield reader.line_num, row
+        except UnicodeDecodeError:
+            raise _decode_error(path, encoding) from None
+        except csv.Error as error:
+            raise DataError(f"malformed CSV ({error})", path, max(count, 1)) from None
+
+
 def read_csv_rows(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> list[list[str]]:
-    """Every row of a CSV file (see :func:`read_text` for the encodings and errors)."""
-    return list(csv.reader(io.StringIO(read_text(path, encodings), newline="")))
+    """Every row of a CSV file, decoded with the first of ``encodings`` that decodes all of it
+    (errors as :func:`iter_csv_rows`, the decoding error being the last encoding's)."""
+    for k, encoding in enumerate(encodings):
+        try:
+            return [row for _, row in iter_csv_rows(path, encoding)]
+        except _UndecodableText:
+            if k + 1 == len(encodings):
+                raise
+    raise ValueError("read_csv_rows needs at least one encoding")
 
 
 def _parse_number(cell: str, path: Path, line: int, column: str, allow_missing: bool) -> float:
@@ -227,6 +309,16 @@ def _parse_number(cell: str, path: Path, line: int, column: str, allow_missing: 
     return value
 
 
+def _delimiter_hint(columns: Sequence[str]) -> str:
+    """What to say when a header is one cell holding another delimiter (a semicolon- or
+    tab-separated export): the layout is comma-separated."""
+    if len(columns) == 1:
+        for delimiter, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars")):
+            if delimiter in columns[0]:
+                return f"; the file seems separated by {name}, the trial layout uses commas"
+    return ""
+
+
 def _check_header(header: list[str], path: Path) -> dict[str, int]:
     columns = [name.strip() for name in header]
     index: dict[str, int] = {}
@@ -241,8 +333,8 @@ def _check_header(header: list[str], path: Path) -> dict[str, int]:
                             f"{','.join(TRIAL_COLUMNS)}", path, 1, name)
     for name in ("t", *LEADER_COLUMNS):
         if name not in index:
-            raise DataError(f"missing column {name!r} (header: {','.join(columns)})", path, 1,
-                            name)
+            raise DataError(f"missing column {name!r} (header: {','.join(columns)})"
+                            f"{_delimiter_hint(columns)}", path, 1, name)
     present = [name for name in FOLLOWER_COLUMNS if name in index]
     if present and len(present) != 3:
         missing = [name for name in FOLLOWER_COLUMNS if name not in index]
@@ -285,33 +377,36 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
         an empty trial, millimetre-looking positions.
     """
     path = Path(path)
-    rows = read_csv_rows(path)
-    if not rows:
+    rows = iter_csv_rows(path)
+    first = next(rows, None)
+    if first is None:
         raise DataError("empty file: expected a header row", path, 1)
-    index = _check_header(rows[0], path)
+    header = first[1]
+    index = _check_header(header, path)
     has_follower = FOLLOWER_COLUMNS[0] in index
     wanted = ("t", *LEADER_COLUMNS, *(FOLLOWER_COLUMNS if has_follower else ()))
-    values, lines = [], []
-    for line, row in enumerate(rows[1:], start=2):
+    # Streamed into flat arrays of numbers: memory grows with the samples, not with the text.
+    flat, line_numbers = array.array("d"), array.array("q")
+    previous_t, previous_line = -math.inf, 0
+    for line, row in rows:
         if not row or all(not cell.strip() for cell in row):
             continue
-        if len(row) < len(rows[0]):
-            raise DataError(f"{len(row)} cells, the header has {len(rows[0])}", path, line,
-                            rows[0][len(row)].strip())
-        values.append([_parse_number(row[index[name]], path, line, name, name != "t")
-                       for name in wanted])
-        lines.append(line)
-    if not values:
+        if len(row) < len(header):
+            raise DataError(f"{len(row)} cells, the header has {len(header)}", path, line,
+                            header[len(row)].strip())
+        values = [_parse_number(row[index[name]], path, line, name, name != "t")
+                  for name in wanted]
+        if values[0] <= previous_t:
+            kind = "duplicate" if values[0] == previous_t else "decreasing"
+            raise DataError(f"{kind} timestamp: t={values[0]:g} on line {line} after "
+                            f"t={previous_t:g} on line {previous_line}", path, line, "t")
+        previous_t, previous_line = values[0], line
+        flat.extend(values)
+        line_numbers.append(line)
+    if not line_numbers:
         raise DataError("empty trial: no samples after the header", path, 2)
-    data = np.array(values, dtype=np.float64)
-    lines = np.array(lines)
-    steps = np.diff(data[:, 0])
-    if np.any(steps <= 0):
-        first = int(np.flatnonzero(steps <= 0)[0])
-        kind = "duplicate" if steps[first] == 0 else "decreasing"
-        raise DataError(f"{kind} timestamp: t={data[first + 1, 0]:g} on line "
-                        f"{lines[first + 1]} after t={data[first, 0]:g} on line {lines[first]}",
-                        path, int(lines[first + 1]), "t")
+    data = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(wanted))
+    lines = np.frombuffer(line_numbers, dtype=np.int64)
     _check_millimetres(data[:, 1:], lines, wanted[1:], path)
     follower = data[:, 4:7] if has_follower else None
     if follower is not None and np.all(np.isnan(follower)):
@@ -361,15 +456,17 @@ def read_dataset(root: Path | str) -> Dataset:
         raise DataError("no manifest.csv: not a dataset in the trial layout", root)
     metadata_path = root / "dataset.json"
     metadata = _read_metadata(metadata_path) if metadata_path.is_file() else {}
-    rows = read_csv_rows(manifest)
-    header = [name.strip() for name in rows[0]] if rows else []
+    rows = iter_csv_rows(manifest)
+    first = next(rows, None)
+    header = [name.strip() for name in first[1]] if first is not None else []
     for name in MANIFEST_COLUMNS:
         if name not in header:
             raise DataError(f"missing column {name!r} (header: {','.join(header)})", manifest,
                             1, name)
     column = {name: header.index(name) for name in MANIFEST_COLUMNS}
     trials, seen = [], {}
-    for line, row in enumerate(rows[1:], start=2):
+    inside = root.resolve()
+    for line, row in rows:
         if not row or all(not cell.strip() for cell in row):
             continue
         if len(row) < len(header):
@@ -389,6 +486,11 @@ def read_dataset(root: Path | str) -> Dataset:
         if not entry["subject"]:
             raise DataError("empty subject", manifest, line, "subject")
         trial_path = root / entry["file"]
+        # Refused whether or not the target exists: a manifest names files of its own folder.
+        if entry["file"] and (Path(entry["file"]).is_absolute()
+                              or not trial_path.resolve().is_relative_to(inside)):
+            raise DataError(f"trial file {entry['file']!r} is outside the dataset folder "
+                            f"{root}", manifest, line, "file")
         if not entry["file"] or not trial_path.is_file():
             raise DataError(f"trial file {entry['file']!r} not found in {root}", manifest, line,
                             "file")
