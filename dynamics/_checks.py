@@ -85,8 +85,12 @@ def finite_point(name: str, value, n: int | None = None) -> np.ndarray:
 
 def check_dim(name: str, indices, n_dims: int) -> np.ndarray:
     """Validate a list of dimension indices into ``range(n_dims)``: integers (a fractional
-    index is refused, not truncated), unique, in range, non-empty."""
-    values = np.asarray(indices).reshape(-1)
+    index is refused, not truncated), unique, in range, non-empty; one index or a flat list
+    (a nested list is refused, not flattened)."""
+    values = np.asarray(indices)
+    if values.ndim > 1:
+        raise ValueError(f"{name}: expected a flat list of indices, got shape {values.shape}")
+    values = values.reshape(-1)
     if values.dtype.kind not in "iu" and not (
             values.dtype.kind == "f" and np.all(np.isfinite(values))
             and np.all(values == np.round(values))):

@@ -84,6 +84,33 @@ def _refuse_non_finite(token: str):
                      "(a file from an earlier motor-resonance: retrain it)")
 
 
+#: How the files :func:`read_model` is given begin: a zip archive (an ``.npz``; an empty one
+#: too), a bare ``.npy`` array, a pickle (protocol 2 and later begin with 0x80).
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+_NPY_MAGIC = b"\x93NUMPY"
+_PICKLE_MAGIC = b"\x80"
+
+
+def _check_magic(path: Path) -> None:
+    """Refuse, from its first bytes, a file that is not a zip archive, naming what it is.
+
+    Nothing of it is unpickled or parsed (``np.load`` calls anything that is not zip or
+    ``.npy`` "pickled data", random bytes included)."""
+    with path.open("rb") as stream:
+        head = stream.read(8)
+    if head.startswith(_ZIP_MAGIC):
+        return
+    if not head:
+        raise ModelFileError(path, "not a model file (.npz): the file is empty")
+    if head.startswith(_NPY_MAGIC):
+        raise ModelFileError(path, "not a model file: a bare .npy array, expected .npz")
+    if head.startswith(_PICKLE_MAGIC) and len(head) > 1 and 2 <= head[1] <= 5:
+        raise ModelFileError(path, "not a model file (.npz): a Python pickle, refused unread "
+                                   "(a pickle can run code; model files hold arrays only)")
+    raise ModelFileError(path, f"not a model file (.npz): unrecognised content (begins with "
+                               f"{head[:4].hex(' ')}; an .npz is a zip archive)")
+
+
 def read_model(path, kinds) -> tuple[dict, dict]:
     """Read and check a model file; returns ``(header, arrays)``.
 
@@ -94,12 +121,16 @@ def read_model(path, kinds) -> tuple[dict, dict]:
         The kinds the caller can handle; any other kind is refused.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ModelFileError(path, "is a folder, not a model file")
     if not path.is_file():
         raise ModelFileError(path, "no such model file")
+    _check_magic(path)
     try:
         archive = np.load(path, allow_pickle=False)
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-        raise ModelFileError(path, f"not a model file (.npz) ({error})") from None
+        raise ModelFileError(path, f"not a model file (.npz): a damaged or truncated archive "
+                                   f"({error})") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise ModelFileError(path, "not a model file: a bare .npy array, expected .npz")
     with archive:

@@ -221,6 +221,24 @@ def _table(header: dict, name: str, path) -> dict:
     return table
 
 
+def _settings(header: dict, name: str, record, path) -> dict:
+    """The header's ``name`` table as keyword arguments of ``record`` (a config dataclass):
+    a key it does not have is named, not passed on."""
+    table = _table(header, name, path)
+    unknown = sorted(set(table) - set(record.__dataclass_fields__))
+    if unknown:
+        raise ModelFileError(path, f"unknown setting '{unknown[0]}' in the header's '{name}' "
+                                   "table")
+    return table
+
+
+def _provenance(header: dict, path) -> dict:
+    provenance = header.get("provenance", {})
+    if not isinstance(provenance, dict):
+        raise ModelFileError(path, "the header's 'provenance' is not a table")
+    return provenance
+
+
 def load_handover_model(path) -> HandoverModel:
     """Read and validate a bundle; any problem raises :class:`ModelFileError`."""
     header, arrays = read_model(path, {KIND})
@@ -247,15 +265,16 @@ def load_handover_model(path) -> HandoverModel:
                                reference, likelihood.get("handover_reach_m", np.nan))
         cds = _coupling(coupling, coupling_gmm, leader_h, follower, path)
         return HandoverModel(
-            kalman=KalmanConfig(**_table(header, "kalman", path)),
+            kalman=KalmanConfig(**_settings(header, "kalman", KalmanConfig, path)),
             leader_handover=handover,
             leader_place=LeaderModel(leader_p, likelihood["place_covariance_inflation"],
                                      reference, likelihood.get("place_reach_m", np.nan)),
             cds=cds, coupling_gmm=coupling_gmm,
-            recognizer=RecognizerConfig(**recognizer),
-            gate=GateConfig(**_table(header, "gate", path)),
+            recognizer=RecognizerConfig(**_settings(header, "recognizer", RecognizerConfig,
+                                                    path)),
+            gate=GateConfig(**_settings(header, "gate", GateConfig, path)),
             max_command_speed=header.get("max_command_speed", np.nan),
-            provenance=header.get("provenance", {}),
+            provenance=_provenance(header, path),
             grip_offset=coupling["grip_offset"] if kind == "paper" else None)
     except ModelFileError:
         raise
