@@ -188,6 +188,8 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
         lines.append(line)
     if not times:
         raise DataError("no frames after the header", path, frame_line + 2)
+    _check_complete(path, metadata, rows, len(header["axis"]), len(times), lines[-1],
+                    header["axis"])
     t = np.array(times)
     steps = np.diff(t)
     if np.any(steps <= 0):
@@ -206,6 +208,25 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
                             f"export {declared}: re-export in metres, or fix 'Length Units'",
                             path, 1, f"{names[who]}")
     return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"))
+
+
+def _check_complete(path: Path, metadata: dict, rows: list[list[str]], width: int,
+                    n_frames: int, last_line: int, axis: list[str]) -> None:
+    """Refuse an export cut short: fewer frames than its ``Total Exported Frames``, or a last
+    row with fewer cells than the header and no line end (a copy or a recording that stopped
+    mid-line; a short row elsewhere is Motive leaving out trailing occluded cells)."""
+    declared = metadata.get("Total Exported Frames", "")
+    if declared.isdigit() and n_frames < int(declared):
+        raise DataError(f"cut short: {n_frames} frames, the export declares {declared} "
+                        "(Total Exported Frames)", path, last_line + 1)
+    last = rows[-1]
+    if len(last) < width:
+        with path.open("rb") as stream:
+            stream.seek(-1, 2)
+            ends_a_line = stream.read(1) in (b"\n", b"\r")
+        if not ends_a_line:
+            raise DataError(f"cut short: the last frame has {len(last)} cells, the header "
+                            f"{width}", path, last_line, axis[len(last)] or None)
 
 
 def _trial_id(path: Path) -> str:
