@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from dynamics.errors import MotorResonanceError
+from sim.commands.arguments import minutes, rate_hz, seconds
 from sim.commands.outputs import FILE
 
 
@@ -38,15 +39,15 @@ def register(subparsers) -> None:
 
     live = targets.add_parser("live", help="a live session on loopback LSL, against budgets")
     live.add_argument("--model", type=Path, required=True, metavar="MODEL")
-    live.add_argument("--seconds", type=float, default=60.0, help="session length (60)")
-    live.add_argument("--rate", type=float, default=120.0, help="stream rate, Hz (120)")
+    live.add_argument("--seconds", type=seconds, default=60.0, help="session length (60)")
+    live.add_argument("--rate", type=rate_hz, default=120.0, help="stream rate, Hz (120)")
     live.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     live.set_defaults(run=run_live, outputs={"json": FILE})
 
     soak = targets.add_parser("soak", help="a long live session at 240 Hz: memory, misses")
     soak.add_argument("--model", type=Path, required=True, metavar="MODEL")
-    soak.add_argument("--minutes", type=float, default=10.0, help="session length (10)")
-    soak.add_argument("--rate", type=float, default=240.0, help="stream rate, Hz (240)")
+    soak.add_argument("--minutes", type=minutes, default=10.0, help="session length (10)")
+    soak.add_argument("--rate", type=rate_hz, default=240.0, help="stream rate, Hz (240)")
     soak.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     soak.set_defaults(run=run_soak, outputs={"json": FILE})
 

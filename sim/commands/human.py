@@ -7,6 +7,8 @@ import signal
 import sys
 from pathlib import Path
 
+from sim.commands.arguments import seconds_or_zero
+
 DEFAULT_STREAM = "motor-resonance-wrist"
 
 
@@ -24,7 +26,7 @@ def register(subparsers) -> None:
     parser.add_argument("--rate", type=float, default=None, metavar="HZ",
                         help="resample to this rate (default: the recording's)")
     parser.add_argument("--loop", action="store_true", help="repeat until stopped")
-    parser.add_argument("--wait", type=float, default=0.0, metavar="S",
+    parser.add_argument("--wait", type=seconds_or_zero, default=0.0, metavar="S",
                         help="wait up to S seconds for a consumer before the first sample "
                              "(default: publish at once, as a capture system does)")
     parser.set_defaults(run=run)

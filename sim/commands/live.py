@@ -35,6 +35,7 @@ import sys
 import time
 from pathlib import Path
 
+from sim.commands.arguments import seconds
 from sim.commands.outputs import FILE
 
 #: How long (s) a session started with --human runs on after the publisher has finished.
@@ -58,10 +59,10 @@ def register(subparsers) -> None:
                              "root2task (where the robot stands)")
     parser.add_argument("--sim", action="store_true", help="drive the simulated iCub")
     parser.add_argument("--gui", action="store_true", help="PyBullet's GUI (needs a display)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
+    parser.add_argument("--duration", type=seconds, default=None, metavar="S",
                         help="stop after this many seconds (default: until the --human "
                              "publisher ends, or Ctrl-C)")
-    parser.add_argument("--timeout", type=float, default=5.0, metavar="S",
+    parser.add_argument("--timeout", type=seconds, default=5.0, metavar="S",
                         help="how long to wait for the stream to appear (default 5 s)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
     parser.add_argument("--record", type=Path, metavar="F.csv",

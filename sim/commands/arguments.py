@@ -1,0 +1,60 @@
+"""Argument types of the ``resonance`` sub-commands for durations and rates: a value that is
+not a finite number in range is refused by the parser (exit code 2, one line), before any
+work, instead of a session that never ends (``--duration nan``: ``t >= nan`` is never true) or
+a publisher that divides by zero (``--rate 0``)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+__all__ = ["seconds", "seconds_or_zero", "minutes", "rate_hz"]
+
+#: Longest duration (s) any option takes: a day.
+MAX_SECONDS = 86_400.0
+#: Stream rates (Hz) a publisher or a benchmark takes.
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 2000.0
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def seconds(text: str) -> float:
+    """A duration (s) in ``(0, MAX_SECONDS]``."""
+    value = _number(text)
+    if not 0.0 < value <= MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_SECONDS:g}] s, got {text}")
+    return value
+
+
+def seconds_or_zero(text: str) -> float:
+    """A duration (s) in ``[0, MAX_SECONDS]``."""
+    value = _number(text)
+    if not 0.0 <= value <= MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_SECONDS:g}] s, got {text}")
+    return value
+
+
+def minutes(text: str) -> float:
+    """A duration (min) in ``(0, MAX_SECONDS / 60]``."""
+    value = _number(text)
+    if not 0.0 < value <= MAX_SECONDS / 60.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_SECONDS / 60.0:g}] min, got "
+                                         f"{text}")
+    return value
+
+
+def rate_hz(text: str) -> float:
+    """A stream rate (Hz) in ``[MIN_RATE_HZ, MAX_RATE_HZ]``."""
+    value = _number(text)
+    if not MIN_RATE_HZ <= value <= MAX_RATE_HZ:
+        raise argparse.ArgumentTypeError(f"must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, "
+                                         f"got {text}")
+    return value
