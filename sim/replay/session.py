@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynamics.errors import DataError
 from dynamics.meeting import meeting_fractions, meeting_path
 from intent.bundle import HandoverModel
 from intent.kalman import rts_smooth
@@ -79,10 +80,15 @@ def _filled(positions: np.ndarray) -> np.ndarray:
 
 
 def build_stream(model: HandoverModel, trials, scene: SceneConfig) -> Stream:
-    """The continuous stream of ``trials`` (see the module docstring)."""
+    """The continuous stream of ``trials`` (see the module docstring); a trial without a
+    single leader sample raises :class:`~dynamics.errors.DataError`."""
     times, raws, wrists, segments = [], [], [], []
     clock = 0.0
     for k, trial in enumerate(trials):
+        if not np.any(np.all(np.isfinite(trial.leader), axis=1)):
+            # Nowhere to put the person's hand: a trial read from a file never gets here.
+            raise DataError("no leader sample: every leader position is missing", trial.where,
+                            field="leader")
         dt = float(np.median(np.diff(trial.t))) if trial.n_steps > 1 else 1.0 / 120.0
         smooth = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
         if k:
