@@ -2,21 +2,24 @@
 
 ::
 
-    idle --(hand starts moving)--> observing --(decision handover)--> handover (coupling engaged)
-                                       |  ^                              |
-                                       |  +---(decision place)--- place <+ (decision place)
+    idle --(hand starts moving)--> observing --(decision handover, approaching)--> handover
+                                       |  ^  ^                                   | (engaged)
+                                       |  |  +----(no longer approaching)--------+
+                                       |  +---(decision place)--- place <-(decision place)
                                        +------(decision place)----> place
     any --(hand back at rest near where the movement began, or stream lost)--> idle (reset)
 
 Only the ``handover`` phase engages the coupling: the robot never reaches out while the decision
-is ``undecided`` or ``place``. The recognizer's two thresholds give the hysteresis (a decision
-flips only when the evidence crosses the *other* threshold); the gate adds that a movement ends,
-and the evidence is reset, only when the hand has been still for ``rest_time_s`` within
-``rest_radius_m`` of the point where the movement began, or when no sample has arrived for
-``stream_timeout_s``. A hand that stops at the handover point therefore stays engaged. A
-movement that is not engaged and comes to rest elsewhere (a placement, done) is *settled*: the
-evidence is frozen until the hand is back where the movement began, so that the person
-bringing the object back from the tower cannot add up to a handover.
+is ``undecided`` or ``place``, nor while the hand is no nearer the handover point than where its
+movement began (``approaching`` false: a hand drawn back toward the person, whatever the
+evidence says, is not handing anything over). The recognizer's two thresholds give the
+hysteresis (a decision flips only when the evidence crosses the *other* threshold); the gate
+adds that a movement ends, and the evidence is reset, only when the hand has been still for
+``rest_time_s`` within ``rest_radius_m`` of the point where the movement began, or when no
+sample has arrived for ``stream_timeout_s``. A hand that stops at the handover point therefore
+stays engaged. A movement that is not engaged and comes to rest elsewhere (a placement, done) is
+*settled*: the evidence is frozen until the hand is back where the movement began, so that the
+person bringing the object back from the tower cannot add up to a handover.
 """
 
 from __future__ import annotations
@@ -93,7 +96,8 @@ def gate_initial_state() -> GateState:
 
 
 def gate_step(config: GateConfig, state: GateState, t: float, position, speed: float,
-              decision: str, time_since_sample: float) -> tuple[GateState, bool]:
+              decision: str, time_since_sample: float,
+              approaching: bool = True) -> tuple[GateState, bool]:
     """Advance the gate by one sample.
 
     Parameters
@@ -108,6 +112,9 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
         The recognizer's current decision.
     time_since_sample : float
         Time (s) since the last accepted measurement.
+    approaching : bool
+        Whether the hand is nearer the handover point than where the movement began (the
+        caller's test); a ``handover`` decision engages only while it is.
 
     Returns
     -------
@@ -132,7 +139,8 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     rested = not np.isnan(still_since) and t - still_since >= config.rest_time_s
     if near_origin and rested:
         return GateState(), True
-    phase = "observing" if decision == "undecided" else decision
+    phase = ("observing" if decision == "undecided" or (decision == "handover"
+                                                        and not approaching) else decision)
     # A movement that is not a handover and has come to rest away from where it began is
     # over: what the hand does next (bringing a placed object back, say) is not more of it.
     settled = state.settled or (rested and phase != "handover")

@@ -1,17 +1,18 @@
 """The follower pipeline: one pure streaming step from a wrist sample to a velocity command.
 
 ``pipeline_step(model, state, t, sample, follower_position)`` runs, in order: the Kalman filter
-(:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the gate
-(:mod:`intent.gate`), the model's coupling (:mod:`dynamics.couplings`), computed every step for
-tracing: the meeting coupling's desired follower position ``x_F0 + lambda c + mu |c| u_c`` on
-the line ``c = x_L + delta - x_F0``, with ``[lambda, mu] = E[lambda, mu | Psi]`` and ``x_F0``
-where the follower's hand was when the leader's movement began, or the paper's ``E[x_F | Psi]``
-with ``Psi = [proximity, height]`` about the handover point; and, only while the gate is
-engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
-``max_command_speed``. It returns
-the new state and a frozen :class:`StepRecord` of every intermediate value. Evidence is added only
-for samples the filter accepted while the hand moves. :func:`run_trial` runs the same step over a
-recorded trial and integrates the follower's hand with the commands.
+(:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the
+gate (:mod:`intent.gate`; a handover decision engages it only while the hand is nearer the
+handover point than where its movement began), the model's coupling (:mod:`dynamics.couplings`),
+computed every step for tracing: the meeting coupling's desired follower position ``x_F0 +
+lambda c + mu |c| u_c`` on the line ``c = x_L + delta - x_F0``, with ``[lambda, mu] = E[lambda,
+mu | Psi]`` and ``x_F0`` where the follower's hand was when the leader's movement began, or the
+paper's ``E[x_F | Psi]`` with ``Psi = [proximity, height]`` about the handover point; and, only
+while the gate is engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
+``max_command_speed``. It returns the new state and a frozen :class:`StepRecord` of every
+intermediate value. Evidence is added only for samples the filter accepted while the hand moves.
+:func:`run_trial` runs the same step over a recorded trial and integrates the follower's hand
+with the commands.
 """
 
 from __future__ import annotations
@@ -156,8 +157,13 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     recognizer, increment = recognizer_step(model.recognizer, state.recognizer, ll_h, ll_p,
                                             moving, phase, truncate=arrived)
     time_since = t - last_t if np.isfinite(last_t) else np.inf
+    # Engaged only while the hand is nearer the handover point than where the movement began
+    # (the meeting coupling's progress is positive): a hand drawn back is handing nothing over.
+    handover_point = model.handover_point
+    approaching = bool(np.linalg.norm(position - handover_point)
+                       < np.linalg.norm(origin - handover_point))
     gate, reset = gate_step(model.gate, state.gate, t, position, speed, recognizer.decision,
-                            time_since)
+                            time_since, approaching)
     if reset or gate.phase == "idle":
         recognizer = recognizer_initial_state()
     psi, desired = coupling_desired_one(model.cds, position, velocity,
