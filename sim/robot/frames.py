@@ -112,7 +112,10 @@ def read_calibration(path, key: str = "root2task") -> RootToTask:
     """
     path = Path(path)
     try:
-        spec = json.loads(path.read_text(encoding="utf-8"))[key]
+        content = json.loads(path.read_text(encoding="utf-8"))
+        spec = content[key] if isinstance(content, dict) else None
+        if spec is None:
+            raise KeyError(key)
         quaternion = np.asarray(spec["rotation_xyzw"], dtype=float)
         translation = spec["translation_m"]
     except FileNotFoundError:
