@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test robustness lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check dynamics intent sim tests
 	$(BIN)/python -m pytest -q
+
+# The robustness properties with ten times the examples (new ones every run), then the
+# envelope's figures: completion under noise, gaps and other rates (about 15 minutes here).
+robustness: $(STAMP)
+	HYPOTHESIS_PROFILE=robustness $(BIN)/python -m pytest -q tests/test_robustness.py \
+		--hypothesis-show-statistics
+	PYTHONPATH=. $(BIN)/python tests/robustness_envelope.py --sim
 
 bench: $(STAMP)
 	$(BIN)/resonance bench gmr

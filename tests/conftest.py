@@ -9,8 +9,13 @@ from hypothesis import settings
 from sim.runtime import numeric_runtime
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# ``ci`` (make test): a few minutes, the same examples every run. ``robustness`` (make
+# robustness, HYPOTHESIS_PROFILE=robustness): ten times the examples, new ones every run (a
+# failure found is replayed from .hypothesis/ until fixed, then kept as an @example).
 settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
-settings.load_profile("ci")
+settings.register_profile("robustness", deadline=None, max_examples=600, derandomize=False,
+                          print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture
