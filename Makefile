@@ -20,11 +20,12 @@ test: $(STAMP)
 	$(BIN)/ruff check dynamics intent sim tests
 	$(BIN)/python -m pytest -q
 
-# The robustness properties with ten times the examples (new ones every run), then the
-# envelope's figures: completion under noise, gaps and other rates (about 15 minutes here).
+# The robustness properties and the command-line fuzz with ten times the examples (new ones
+# every run), then the envelope's figures: completion under noise, gaps and other rates, and
+# through the simulated iCub (about 25 minutes here).
 robustness: $(STAMP)
 	HYPOTHESIS_PROFILE=robustness $(BIN)/python -m pytest -q tests/test_robustness.py \
-		--hypothesis-show-statistics
+		tests/test_cli_fuzz.py --hypothesis-show-statistics
 	PYTHONPATH=. $(BIN)/python tests/robustness_envelope.py --sim
 
 bench: $(STAMP)

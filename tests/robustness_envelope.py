@@ -107,11 +107,12 @@ def _sim(model, base) -> None:
     from sim.robot.config import RobotConfig
     from sim.robot.embodiment import prepare_robot
 
-    print("simulated iCub (PyBullet), 2 mm noise and a 0.2 s gap at 40 % of the reach:")
+    print("simulated iCub (PyBullet), the envelope's corner: 1 mm noise and a 0.3 s gap at "
+          "40 % of the reach:")
     with prepare_robot(model, RobotConfig(), np.random.default_rng(0)) as kit:
         outcomes = []
         for tr in base:
-            t, x = perturb(trial_stream(tr), [("noise", 0.002, 0), gap_in_reach(tr, 0.2, 0.4)])
+            t, x = perturb(trial_stream(tr), [("noise", 0.001, 0), gap_in_reach(tr, 0.3, 0.4)])
             trial = Trial(tr.trial_id, tr.label, tr.subject, t, x, tr.follower)
             clean = replay_trials(model, [tr], kit=kit)["outcome"]
             outcomes.append((clean, replay_trials(model, [trial], kit=kit)["outcome"]))
