@@ -25,7 +25,7 @@ from dynamics.cds import slave_command
 from dynamics.couplings import coupling_desired_one
 
 from .bundle import HandoverModel
-from .gate import GateState, gate_initial_state, gate_step
+from .gate import MAX_MOVING_SPEED_M_S, GateState, gate_initial_state, gate_step
 from .kalman import KalmanState, kalman_initial_state, kalman_step
 from .recognizer import (
     RecognizerState,
@@ -112,6 +112,16 @@ class StepRecord:
 RECORD_FIELDS = tuple(StepRecord.__dataclass_fields__)
 
 
+def _could_move(state: PipelineState, kalman: KalmanState, t: float) -> bool:
+    """Whether a hand could have moved from the filter's previous position to its new one in
+    the time since the last accepted measurement, at the fastest a gate counts as moving
+    (:data:`intent.gate.MAX_MOVING_SPEED_M_S`)."""
+    if not state.kalman.initialised or not np.isfinite(state.last_measurement_t):
+        return True
+    jump = float(np.linalg.norm(kalman.position() - state.kalman.position()))
+    return jump <= MAX_MOVING_SPEED_M_S * (t - state.last_measurement_t)
+
+
 def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                   follower_position) -> tuple[PipelineState, StepRecord]:
     """Advance the follower pipeline to time ``t`` (s).
@@ -130,6 +140,12 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
         # The sender's clock went back (or stood still): nothing timed on the old clock can be
         # trusted, so the movement, its evidence and the engagement end here.
         state = PipelineState(state.kalman, recognizer_initial_state(), gate_initial_state())
+    elif kout.event == "reinit" and not _could_move(state, kalman, t):
+        # The filter re-initialised further from where it was than a hand moves in the time
+        # (another marker, a stretch in millimetres): where the movement began, and its
+        # evidence, were another hand's.
+        state = PipelineState(state.kalman, recognizer_initial_state(), gate_initial_state(),
+                              state.last_measurement_t, state.follower_start)
     # The follower's hand when the movement began: wherever it is while the gate is idle.
     follower_start = follower if state.gate.phase == "idle" else state.follower_start
     accepted = kout.event in _ACCEPTED or (kout.event == "restart" and kalman.initialised)
