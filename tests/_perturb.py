@@ -71,7 +71,10 @@ def _resample(t, x, rate_hz, jitter, seed):
                            for i in range(3)])
     gone = np.interp(new_t, t, missing.astype(float)) > 0
     out[gone] = np.nan
-    return new_t, out
+    # Between two extreme values the interpolation can overflow: a stream carries finite
+    # numbers only.
+    largest = np.finfo(float).max
+    return new_t, np.clip(out, -largest, largest)
 
 
 def perturb(stream, perturbations):

@@ -34,14 +34,17 @@ def check_covariance(kalman) -> None:
 
 def check_step(model, previous_phase: str, record) -> None:
     """One step's record: a finite command within the model's bound, zero unless engaged; a
-    legal gate transition (a restart of the filter may end any phase first)."""
+    legal gate transition (a restart or re-initialisation of the filter ends any phase
+    first)."""
     command = record.command
     assert command.shape == (3,) and np.all(np.isfinite(command)), command
     assert np.linalg.norm(command) <= model.max_command_speed * (1 + 1e-12), command
     if not record.engaged:
         assert np.all(command == 0.0), command
     assert record.engaged == (record.gate_phase == "handover")
-    before = "idle" if record.kalman_event == "restart" else previous_phase
+    # A restart, or a re-initialisation further than a hand moves, ends the phase first.
+    before = ("idle" if record.kalman_event in ("restart", "reinit") and
+              record.gate_phase in ("idle", "observing") else previous_phase)
     assert record.gate_phase in LEGAL[before], (previous_phase, record.gate_phase,
                                                 record.kalman_event)
     assert record.decision in ("undecided", "handover", "place")

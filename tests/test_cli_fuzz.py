@@ -271,7 +271,7 @@ def _with_defect(argv, defect, outputs, command_words):
                  "bench gmr": ["--queries", "0"], "bench ik": ["--seed", "x"],
                  "bench live": ["--seconds", "nan"], "bench soak": ["--minutes", "-1"],
                  "replay": ["--workers", "x"], "human": ["--wait", "nan"],
-                 }[" ".join(command_words)]
+                 }.get(" ".join(command_words), ["--bogus"])
     elif defect in ("missing", "not-a-dataset") and inputs:
         argv[inputs[0]] = "in/nope" if defect == "missing" else "in/random.bin"
     elif defect == "folder-for-file":
@@ -331,7 +331,7 @@ _COMMANDS = {"dataset", "bench"}
 @given(data=st.data())
 def test_every_subcommand_exits_0_or_2_without_a_traceback_or_a_stray_file(workspace, command,
                                                                           data):
-    _check(workspace, data.draw(command_lines(command), label="line"))
+    _check(workspace, data.draw(command_lines(command), label="line"), command.split())
 
 
 @pytest.mark.parametrize("line", [
@@ -350,12 +350,13 @@ def test_shrunk_and_chosen_command_lines(workspace, line):
     _check(workspace, line)
 
 
-def _check(workspace, line):
-    """Run one command line; exit code 0 or 2, one error line, no traceback, no stray file."""
+def _check(workspace, line, words=None):
+    """Run one command line (``words``: its sub-command's, e.g. ``["bench", "ik"]``); exit
+    code 0 or 2, one error line, no traceback, no stray file."""
     argv, defect, outputs = line
-    words = argv[:2] if argv[0] in _COMMANDS and len(argv) > 1 else argv[:1]
-    if argv[:3] == ["dataset", "import", "motive"] or argv[:3] == ["dataset", "import", "kth"]:
-        words = argv[:3]
+    if words is None:
+        words = argv[:3] if argv[:2] == ["dataset", "import"] else (
+            argv[:2] if argv[0] in _COMMANDS else argv[:1])
     if defect is not None:
         argv = _with_defect(argv, defect, outputs, words)
     _prepare(workspace, outputs)

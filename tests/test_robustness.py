@@ -103,6 +103,9 @@ def test_no_stream_breaks_the_pipeline(ctx, index, perturbations):
 @example(index=0, moving=True, perturbations=[("nan", 0.2297, 0.2297)])
 @example(index=22, moving=True, perturbations=[("nan", 0.2297, 0.2297),
                                                ("millimetres", 0.7398, 1e-38)])
+# ... and one moving away whose first half came in millimetres: the filter re-initialised on
+# the real hand, the gate kept the movement's origin a kilometre away and engaged.
+@example(index=7, moving=True, perturbations=[("millimetres", 0.0, 0.5)])
 @example(index=1, moving=False, perturbations=[("outliers", 0.3, 30, 0.0, 0.4, 0.1)])
 @example(index=1, moving=True, perturbations=[("millimetres", 0.5, 1.0)])
 @example(index=8, moving=False, perturbations=[("rate", 30.0, 0.5, 3), ("noise", 0.05, 1)])
@@ -158,6 +161,7 @@ def test_the_arm_stays_within_its_limits_whatever_the_stream(ctx, arm_kit,
 @given(index=_TRIAL, perturbations=_MANY)
 @example(index=0, perturbations=[("noise", 0.04, 372), ("nan", 0.0, 1.0),
                                  ("extreme", 0.06, 3, 1e15, 0)])
+@example(index=0, perturbations=[("extreme", 0.0, 5, EXTREMES[0], 0), ("rate", 30.0, 0.0, 0)])
 def test_a_replay_of_any_recording_runs_or_is_refused_by_name(ctx, index,
                                                                perturbations):
     """``replay`` (the pipeline and an ideal hand, ``sim=False``) of a perturbed recording:
