@@ -22,7 +22,7 @@ test: $(STAMP)
 
 # The robustness properties and the command-line fuzz with ten times the examples (new ones
 # every run), then the envelope's figures: completion under noise, gaps and other rates, and
-# through the simulated iCub (about 25 minutes here).
+# through the simulated iCub (about 12 minutes here).
 robustness: $(STAMP)
 	HYPOTHESIS_PROFILE=robustness $(BIN)/python -m pytest -q tests/test_robustness.py \
 		tests/test_cli_fuzz.py --hypothesis-show-statistics
