@@ -27,6 +27,10 @@ from hypothesis import strategies as st
 from dynamics.errors import DataError
 from sim.data.recordings import Trial
 
+# Extreme values (1e300, the largest double) overflow inside numpy by design: what the
+# properties check is that nothing non-finite comes out.
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
+
 #: Examples of the ``ci`` profile; every test asks for a share of them.
 _CI_EXAMPLES = 60
 _SCALE = settings().max_examples / _CI_EXAMPLES
