@@ -93,8 +93,10 @@ def workspace(tmp_path_factory, small_model):
 
 
 def _snapshot(root: Path) -> dict:
-    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
-            for p in root.rglob("*") if p.is_file() or p.is_symlink()}
+    """Every file (size and modification time) and folder (its existence) under ``root``."""
+    return {str(p.relative_to(root)): ("dir" if p.is_dir() and not p.is_symlink()
+                                       else (p.lstat().st_size, p.lstat().st_mtime_ns))
+            for p in root.rglob("*")}
 
 
 # --- Argument lists -------------------------------------------------------------------------
@@ -373,7 +375,8 @@ def _check(workspace, line, words=None):
         assert lines and ": error: " in lines[-1], (argv, err)
     after = _snapshot(workspace)
     stray = sorted(name for name in set(before) | set(after)
-                   if before.get(name) != after.get(name) and not name.startswith("out/"))
+                   if before.get(name) != after.get(name) and name != "out"
+                   and not name.startswith("out/"))
     assert not stray, (argv, stray)
 
 
