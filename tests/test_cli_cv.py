@@ -83,3 +83,15 @@ def test_cv_bad_input_is_one_line_before_any_work(tiny_dataset, tmp_path, capsys
         assert "folds.csv, line 3, field 'subject': unknown subject" in capsys.readouterr().err
     finally:
         (tiny_dataset / "folds.csv").unlink()
+
+
+def test_cv_trains_the_papers_coupling_when_asked(tiny_dataset, tmp_path, capsys):
+    from intent.bundle import load_handover_model
+
+    out, models = tmp_path / "cv.json", tmp_path / "models"
+    assert main(["cv", str(tiny_dataset), "--folds", "subject", "--components", "2",
+                 "--coupling", "paper", "--peers", "--workers", "1", "--json", str(out),
+                 "--out", str(models)]) == 0
+    capsys.readouterr()
+    assert json.loads(out.read_text())["settings"]["coupling"] == "paper"
+    assert {load_handover_model(path).coupling_kind for path in models.iterdir()} == {"paper"}

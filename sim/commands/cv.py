@@ -44,6 +44,7 @@ def _positive(value: str) -> int:
 
 def register(subparsers) -> None:
     from sim.commands.evaluate import add_peers_argument
+    from sim.commands.train import add_coupling_arguments
 
     parser = subparsers.add_parser(
         "cv", help="subject-wise cross-validation of ours and the peers, side by side")
@@ -60,6 +61,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
+    add_coupling_arguments(parser)
     add_peers_argument(parser, "trained on each fold's training trials")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     parser.add_argument("-o", "--out", type=Path, metavar="DIR",
@@ -93,7 +95,8 @@ def _specs(args, dataset, folds):
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "version": package_version()}
     return fold_specs(dataset.trials, folds, args.seed,
-                      TrainingOptions(n_components=args.components),
+                      TrainingOptions(n_components=args.components, coupling=args.coupling,
+                                      fit_gain=args.fit_gain),
                       peers if peers.peers else None, provenance)
 
 
@@ -228,6 +231,7 @@ def run(args) -> int:
                   "pooled": pooled,
                   "settings": {"folds": how, "held_out": [list(f) for f in folds],
                                "seed": args.seed, "components": args.components,
+                               "coupling": args.coupling, "fit_gain": args.fit_gain,
                                "peers": list(peers)}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")

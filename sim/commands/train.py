@@ -9,6 +9,17 @@ from pathlib import Path
 from sim.commands.outputs import DIR, FILE
 
 
+def add_coupling_arguments(parser) -> None:
+    """``--coupling`` and ``--fit-gain``, as ``train`` and ``cv`` take them."""
+    parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
+                        help="the follower's coupling: the meeting coupling (default, the more "
+                             "accurate) or the paper's (Psi = proximity and height of the "
+                             "leader's hand about the handover point, alpha = beta = 1)")
+    parser.add_argument("--fit-gain", action=argparse.BooleanOptionalAction, default=None,
+                        help="choose the coupling's speed gain alpha on the training handovers "
+                             "(default: yes for the meeting coupling, no for the paper's)")
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("train", help="fit the handover model bundle to a dataset")
     parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
@@ -19,13 +30,7 @@ def register(subparsers) -> None:
                         help="subjects left out of training (for a held-out evaluation)")
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
-    parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
-                        help="the follower's coupling: the meeting coupling (default, the more "
-                             "accurate) or the paper's (Psi = proximity and height of the "
-                             "leader's hand about the handover point, alpha = beta = 1)")
-    parser.add_argument("--fit-gain", action=argparse.BooleanOptionalAction, default=None,
-                        help="choose the coupling's speed gain alpha on the training handovers "
-                             "(default: yes for the meeting coupling, no for the paper's)")
+    add_coupling_arguments(parser)
     parser.add_argument("--workers", type=_workers, default=None, metavar="N",
                         help="processes the fits run in (default: one per core; 1: this "
                              "process only); the model is the same for any N")
