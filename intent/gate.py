@@ -2,12 +2,14 @@
 
 ::
 
-    idle --(hand starts moving)--> observing --(decision handover, approaching)--> handover
-                                       |  ^  ^                                   | (engaged)
-                                       |  |  +----(no longer approaching)--------+
-                                       |  +---(decision place)--- place <-(decision place)
-                                       +------(decision place)----> place
-    any --(hand back at rest near where the movement began, or stream lost)--> idle (reset)
+    idle      --(hand starts moving)------------------------------> observing
+    observing --(decision handover, hand approaching)-------------> handover (engaged)
+    observing --(decision place)----------------------------------> place
+    handover  --(decision place)----------------------------------> place
+    handover  --(hand no longer approaching)----------------------> observing
+    place     --(decision handover, hand approaching)-------------> handover (engaged)
+    place     --(decision handover, hand not approaching)---------> observing
+    any       --(hand back at rest where the movement began, or stream lost)--> idle (reset)
 
 Only the ``handover`` phase engages the coupling: the robot never reaches out while the decision
 is ``undecided`` or ``place``, nor while the hand is no nearer the handover point than where its

@@ -15,7 +15,7 @@ from intent.pipeline import pipeline_initial_state, pipeline_step
 LEGAL = {"idle": {"idle", "observing"},
          "observing": {"observing", "handover", "place", "idle"},
          "handover": {"handover", "observing", "place", "idle"},
-         "place": {"place", "handover", "idle"}}
+         "place": {"place", "handover", "observing", "idle"}}
 #: The ideal hand integrates a command over at most this long (s): a sender's clock jumping
 #: forward does not move a robot, which runs on its own clock.
 MAX_INTEGRATION_S = 0.1

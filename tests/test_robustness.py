@@ -113,6 +113,9 @@ def test_no_stream_breaks_the_pipeline(ctx, index, perturbations):
 @example(index=1, moving=False, perturbations=[("outliers", 0.3, 30, 0.0, 0.4, 0.1)])
 @example(index=1, moving=True, perturbations=[("millimetres", 0.5, 1.0)])
 @example(index=8, moving=False, perturbations=[("rate", 30.0, 0.5, 3), ("noise", 0.05, 1)])
+# ... and a decision that flips from place to handover on a hand moving away: the gate goes
+# back to observing (not engaged), a transition the table had left out (dyad08_t11's start).
+@example(index=22, moving=True, perturbations=[])
 def test_a_stream_with_no_motion_toward_the_handover_point_never_engages(
         ctx, index, moving, perturbations):
     """A hand at rest where a held-out movement began, or moving straight away from the
