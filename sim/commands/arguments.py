@@ -1,5 +1,5 @@
-"""Argument types of the ``resonance`` sub-commands for durations and rates: a value that is
-not a finite number in range is refused by the parser (exit code 2, one line), before any
+"""Argument types of the ``resonance`` sub-commands for counts, durations and rates: a value
+that is not a number in range is refused by the parser (exit code 2, one line), before any
 work, instead of a session that never ends (``--duration nan``: ``t >= nan`` is never true) or
 a publisher that divides by zero (``--rate 0``)."""
 
@@ -8,12 +8,23 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["seconds", "seconds_or_zero", "minutes", "rate_hz"]
+__all__ = ["count", "seconds", "seconds_or_zero", "minutes", "rate_hz"]
 
 #: Longest duration (s) any option takes: a day.
 MAX_SECONDS = 86_400.0
 #: Stream rates (Hz) a publisher or a benchmark takes.
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 2000.0
+
+
+def count(text: str) -> int:
+    """A whole number, at least 1 (queries, workers)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"need at least 1, got {value}")
+    return value
 
 
 def _number(text: str) -> float:

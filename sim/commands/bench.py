@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
 from pathlib import Path
 
 from dynamics.errors import MotorResonanceError
-from sim.commands.arguments import minutes, rate_hz, seconds
+from sim.commands.arguments import count, minutes, rate_hz, seconds
 from sim.commands.outputs import FILE
 
 
@@ -25,9 +24,9 @@ def register(subparsers) -> None:
     lasa.set_defaults(run=run_lasa, outputs={"json": FILE})
 
     gmr = targets.add_parser("gmr", help="GMR speed against the gmr package")
-    gmr.add_argument("--queries", type=_positive, default=100_000,
+    gmr.add_argument("--queries", type=count, default=100_000,
                      help="batched queries (100000)")
-    gmr.add_argument("--single-queries", type=_positive, default=2_000,
+    gmr.add_argument("--single-queries", type=count, default=2_000,
                      help="single queries timed one by one (2000)")
     gmr.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     gmr.set_defaults(run=run_gmr, outputs={"json": FILE})
@@ -58,13 +57,6 @@ def register(subparsers) -> None:
                           help="trials to stream (default: the shipped datasets/hhi)")
     pipeline.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     pipeline.set_defaults(run=run_pipeline, outputs={"json": FILE})
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
 
 
 def _write_json(path: Path | None, payload: dict) -> None:

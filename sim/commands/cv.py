@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from sim.commands.arguments import count
 from sim.commands.outputs import DIR, FILE
 
 
@@ -23,23 +24,13 @@ def _folds(value: str):
     if value in ("dataset", "subject"):
         return value
     try:
-        count = int(value)
+        n_folds = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected 'dataset', 'subject' or a number of folds, got {value!r}") from None
-    if count < 2:
-        raise argparse.ArgumentTypeError(f"need at least 2 folds, got {count}")
-    return count
-
-
-def _positive(value: str) -> int:
-    try:
-        count = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {value!r}") from None
-    if count < 1:
-        raise argparse.ArgumentTypeError(f"need at least 1, got {count}")
-    return count
+    if n_folds < 2:
+        raise argparse.ArgumentTypeError(f"need at least 2 folds, got {n_folds}")
+    return n_folds
 
 
 def register(subparsers) -> None:
@@ -53,7 +44,7 @@ def register(subparsers) -> None:
                         help="the dataset's folds.csv (default; leave one subject out without "
                              "it), leave one subject out, or N folds balanced by trials")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_positive, default=None, metavar="N",
+    where.add_argument("--workers", type=count, default=None, metavar="N",
                        help="local worker processes (default: one per core, at most one per "
                             "fold)")
     where.add_argument("--scheduler", metavar="ADDRESS",

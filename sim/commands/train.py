@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from sim.commands.arguments import count
 from sim.commands.outputs import DIR, FILE
 
 
@@ -31,7 +32,7 @@ def register(subparsers) -> None:
     parser.add_argument("--components", type=int, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
     add_coupling_arguments(parser)
-    parser.add_argument("--workers", type=_workers, default=None, metavar="N",
+    parser.add_argument("--workers", type=count, default=None, metavar="N",
                         help="processes the fits run in (default: one per core; 1: this "
                              "process only); the model is the same for any N")
     parser.set_defaults(run=run_train, outputs={"out": FILE})
@@ -41,13 +42,6 @@ def register(subparsers) -> None:
     export.add_argument("model", type=Path, metavar="MODEL")
     export.add_argument("-o", "--out", type=Path, required=True, metavar="DIR")
     export.set_defaults(run=run_export, outputs={"out": DIR})
-
-
-def _workers(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
 
 
 def print_summary(summary: dict, workers: int = 1) -> None:
