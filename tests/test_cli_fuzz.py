@@ -203,6 +203,7 @@ def command_lines(draw, command):
                                                                  pick(["c", "a"]))
         argv += _maybe(draw, "--json", out("file")) + _maybe(draw, "--record", out("file"))
         argv += _maybe(draw, "--trace", out("file"))
+        argv += _maybe(draw, "--cpu", pick(["0", "-1", "9999", "x"]))
     elif command == "human":
         argv += ([pick(_TRIALS[:5])] if valid
                  else draw(st.lists(st.sampled_from(_TRIALS[:5]), max_size=2)))

@@ -40,6 +40,12 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     assert main(["live", str(model), "--stream", _name("nobody"), "--timeout", "0.5"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no LSL stream named" in err[0] and "within 0.5 s" in err[0]
+    # A core the process may not run on, before anything is resolved.
+    cores = sorted(os.sched_getaffinity(0))
+    assert main(["live", str(model), "--stream", _name("nobody"), "--cpu",
+                 str(cores[-1] + 1)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
 
 
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
@@ -238,9 +244,99 @@ def test_the_stall_watch_runs_beside_a_session_and_matches_ticks_to_its_stalls()
     watch = StallWatch()
     time.sleep(0.5)
     stalls = watch.stop()
-    assert isinstance(stalls, list) and all(late > 0.004 for _, late in stalls)
-    # A stall from 10.000 s to 10.009 s: a tick starting late at 10.009 s fell on it; one a
-    # tick later did not.
-    stall = [(10.000, 0.009)]
+    assert watch.cpus == sorted(os.sched_getaffinity(0))
+    assert isinstance(stalls, list)
+    assert all(cpu in watch.cpus and late > 0.004 for cpu, _, late in stalls)
+    # A stall of core 1 from 10.000 s to 10.009 s: a tick starting late at 10.009 s fell on it
+    # (on core 1, or on an unknown core), not on core 0; one a tick later did not.
+    stall = [(1, 10.000, 0.009)]
+    assert on_a_stall(10.009, 10.012, stall, cpu=1)
     assert on_a_stall(10.009, 10.012, stall)
-    assert not on_a_stall(10.030, 10.033, stall)
+    assert not on_a_stall(10.009, 10.012, stall, cpu=0)
+    assert not on_a_stall(10.030, 10.033, stall, cpu=1)
+
+
+def test_a_pinned_session_runs_on_its_core_and_is_moved_back():
+    from sim.live.runner import pinned_to
+
+    cores = os.sched_getaffinity(0)
+    with pinned_to(max(cores)) as cpu:
+        assert os.sched_getaffinity(0) == {cpu}
+    assert os.sched_getaffinity(0) == cores
+    with pytest.raises(ValueError, match="not one this process may run on"):
+        with pinned_to(max(cores) + 1000):
+            pass
+
+
+def test_a_live_command_goes_first_and_the_physics_it_has_no_time_for_waits(trained_model):
+    from sim.robot.config import RobotConfig
+    from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+    kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
+    start = trained_model.leader_handover.onset_reference
+    follower = EmbodiedFollower(trained_model, kit, float(start[2]), start)
+    dt = 1.0 / RobotConfig().physics_hz
+    try:
+        follower.start_clock(0.0)
+        steps_at_command = []
+        follower.on_command(lambda: steps_at_command.append(follower.physics_steps))
+        # No time left: the command goes out, no physics, the world lags the whole tick.
+        follower.live_command(start)
+        lag = follower.catch_up(0.05, lambda: True)
+        assert steps_at_command == [0] and follower.physics_steps == 0
+        assert lag == pytest.approx(0.05)
+        # Time for three steps.
+        budget = iter([False, False, False, True])
+        follower.live_command(start)
+        lag = follower.catch_up(0.06, lambda: next(budget))
+        assert steps_at_command == [0, 0] and follower.physics_steps == 3
+        assert lag == pytest.approx(0.06 - 3 * dt)
+        # Time enough: the world catches up to within a step, after the command.
+        follower.live_command(start)
+        lag = follower.catch_up(0.07)
+        assert steps_at_command == [0, 0, 3] and 0.0 <= lag < dt
+        assert follower.physics_steps == int(0.07 / dt + 1e-9)
+    finally:
+        follower.close()
+        kit.close()
+
+
+def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_model):
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    class SlowOnce(IdealFollower):
+        """The 20th tick's world takes 35 ms: the deadlines 10 and 20 ms after its own pass
+        with no tick; the one 30 ms after it gets its tick at once, 5 ms late, in time."""
+
+        calls = 0
+
+        def catch_up(self, t, out_of_time=None):
+            SlowOnce.calls += 1
+            if SlowOnce.calls == 20:
+                time.sleep(0.035)
+            return super().catch_up(t, out_of_time)
+
+    session = LiveSession(SlowOnce(small_model, small_model.cds.slave.attractor))
+    session.on_sample(pylsl.local_clock(), np.zeros(3))
+    session.run(duration_s=0.5)
+    slow = [tick for tick in session.report(_Received())["missed_ticks"]
+            if tick["work_ms"] > 30.0]
+    assert len(slow) == 1 and slow[0]["skipped_after"] >= 2
+    skipped = sum(session.figures.skips.values())
+    assert skipped >= 2 and session.figures.misses >= skipped
+    # The tick after the skipped ones ran late, at once, not at the next deadline ahead.
+    after = int(np.flatnonzero(np.asarray(session.figures.tick_work) > 0.03)[0]) + 1
+    assert session.figures.tick_lateness[after] > 0.002
+
+
+class _Received:
+    """What :meth:`LiveSession.report` reads of a receiver."""
+
+    received = lost = backward = 0
+    rate_hz = 100.0
+
+    class layout:
+        unit = "meters"
+        labels = ["x", "y", "z"]
+        indices = [0, 1, 2]

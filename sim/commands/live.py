@@ -6,23 +6,28 @@ JSON (``--json``)::
     {"samples": {"received", "lost", "backward", "rate_hz", "unit", "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
      "tick_start_lateness_ms": {...}, "tick_command_ms": {...}, "tick_work_ms": {...},
-     "ticks", "deadline_misses", "overruns",
-     "missed_ticks": [{"t", "late_ms", "command_ms", "work_ms", "missed"}], "scheduling",
+     "ticks", "deadline_misses", "skipped_deadlines", "overruns",
+     "world_lag_ms": {...},
+     "missed_ticks": [{"t", "late_ms", "command_ms", "work_ms", "missed",
+                       "skipped_after"}], "scheduling",
+     "session_cpu",
      "budget_ms": {"per_sample", "per_tick"},
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
      "max_hand_from_rest_m", "session_start_lsl_s", "duration_s"}
 
-(times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to
-line the session up with other logs of the same machine. A deadline miss is a tick whose
-command reached the arm after the next tick's deadline, an overrun one whose whole work ended
-after it; ``missed_ticks`` lists both kinds. A movement is one gate cycle, from the hand
-starting to move to its coming back to rest where it began; a movement decided ``place`` whose
-``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed through, one decided
-``handover`` is ``taken`` if the object passed to the robot during it. ``outcome``: the first
-contact or drop, else ``success`` if every handover was taken, else ``timeout``; ``stayed`` or
-``reached`` for placements only.)
+(times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
+the session up with other logs of the same machine. A deadline miss is a tick whose command
+reached the arm after the next tick's deadline, an overrun one whose whole work ended after it;
+``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated world's physics,
+which stops 2 ms before the next deadline and catches up at the next tick, lagged the session's
+clock; ``session_cpu``: the core the control loop was pinned to, or null. A movement is one
+gate cycle, from the hand starting to move to its coming back to rest where it began; a
+movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the
+robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
+during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
+taken, else ``timeout``; ``stayed`` or ``reached`` for placements only.)
 """
 
 from __future__ import annotations
@@ -68,6 +73,10 @@ def register(subparsers) -> None:
     parser.add_argument("--record", type=Path, metavar="F.csv",
                         help="every received sample, in the trial layout")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
+    parser.add_argument("--cpu", type=int, default=None, metavar="N",
+                        help="run the session (its control loop, the receiver's and liblsl's "
+                             "threads) on this core only (default: wherever the system puts "
+                             "it)")
     parser.add_argument("--human", nargs=argparse.REMAINDER, metavar="...",
                         help="start `resonance human ...` as a child for a one-command "
                              "session (the rest of the line is its arguments)")
@@ -109,7 +118,8 @@ def print_report(report: dict) -> None:
     if tick["p50"] is not None:
         print(f"control tick: period p50 {tick['p50']:.2f} ms, p99 {tick['p99']:.2f} ms; "
               f"{report['deadline_misses']} deadline misses (command after the next "
-              f"deadline) and {report['overruns']} overruns (whole work after it) in "
+              f"deadline, {report['skipped_deadlines']} of them deadlines with no tick) and "
+              f"{report['overruns']} overruns (whole work after it) in "
               f"{report['ticks']} ticks (budget {budget['per_tick']:.0f} ms)")
         late, command, work = (report[key] for key in ("tick_start_lateness_ms",
                                                        "tick_command_ms", "tick_work_ms"))
@@ -119,9 +129,11 @@ def print_report(report: dict) -> None:
               f"ms; its whole work: p50 {work['p50']:.2f}, p99 {work['p99']:.2f}, max "
               f"{work['max']:.2f} ms")
         for tick in report["missed_ticks"]:
+            skipped = (f", {tick['skipped_after']} deadlines with no tick after it"
+                       if tick["skipped_after"] else "")
             print(f"  {'missed' if tick['missed'] else 'overran'} at {tick['t']:.2f} s: "
                   f"started {tick['late_ms']:.2f} ms late, command at {tick['command_ms']:.2f}"
-                  f" ms, work {tick['work_ms']:.2f} ms")
+                  f" ms, work {tick['work_ms']:.2f} ms{skipped}")
     for fault in report["faults"]:
         print(f"  fault at {fault['t']:.2f} s: {fault['kind']}: {fault['detail']}")
     for m in report["movements"]:
@@ -142,6 +154,10 @@ def run(args) -> int:
 
     if args.human is None and args.stream is None:
         raise DataError("give --stream NAME, or --human ... to start a publisher")
+    cores = os.sched_getaffinity(0)
+    if args.cpu is not None and args.cpu not in cores:
+        raise DataError(f"--cpu {args.cpu}: not a core this process may run on "
+                        f"({', '.join(map(str, sorted(cores)))})")
     model = load_handover_model(args.model)
     capture2task = root2task = None
     if args.frame is not None:
@@ -158,7 +174,7 @@ def run(args) -> int:
                              capture2task=capture2task, root2task=root2task, gui=args.gui,
                              duration_s=args.duration, timeout_s=args.timeout,
                              trace=args.trace, record=args.record, child=child,
-                             rng=np.random.default_rng(0))
+                             rng=np.random.default_rng(0), cpu=args.cpu)
     finally:
         stop_child(child)
     print_report(report)
@@ -170,13 +186,15 @@ def run(args) -> int:
 
 def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                 root2task=None, gui: bool = False, duration_s=None, timeout_s: float = 5.0,
-                trace=None, record=None, child=None, rng=None) -> dict:
+                trace=None, record=None, child=None, rng=None, cpu=None) -> dict:
     """Resolve ``stream``, run a live session (see :mod:`sim.live.runner`) and return its
-    report; ``child`` (a publisher process) ending ends the session ``AFTER_HUMAN_S`` later."""
+    report; ``child`` (a publisher process) ending ends the session ``AFTER_HUMAN_S`` later;
+    ``cpu``: the one core the session runs on, its control loop, the receiver's and liblsl's
+    threads (:func:`sim.live.runner.pinned_to`)."""
     import numpy as np
 
     from sim.live.consumer import WristReceiver
-    from sim.live.runner import LiveSession, realtime_scheduling
+    from sim.live.runner import LiveSession, pinned_to, realtime_scheduling
     from sim.replay.session import IdealFollower
 
     tracer = kit = follower = None
@@ -205,7 +223,8 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             follower = IdealFollower(model, model.cds.slave.attractor, tracer)
         session = LiveSession(follower, tracer=tracer, record=record)
         try:
-            with realtime_scheduling() as session.scheduling:
+            with realtime_scheduling() as session.scheduling, \
+                    pinned_to(cpu) as session.session_cpu:
                 receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
                                          capture2task, resolve_timeout_s=timeout_s)
                 receiver.start()

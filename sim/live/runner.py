@@ -6,6 +6,11 @@ pipeline alone with an ideal hand) under one lock: the receiver's (:mod:`sim.liv
 runs a pipeline step on each sample the moment it arrives; this module's loop runs the control
 ticks on deadlines from the start time, ``t0 + k / control_hz`` on LSL's monotonic clock (never
 ``sleep(dt)`` in a loop, which drifts). The session's clock is LSL's, shifted to start at 0.
+Each tick sends its command first and then lets the simulated world's physics catch up, within
+a budget. Under real-time scheduling the priorities are rate-monotonic: the control loop's
+command above the receiver's pipeline steps above the simulated physics
+(:data:`CONTROL_PRIORITY`, :data:`REALTIME_PRIORITY`, :data:`PHYSICS_PRIORITY`), and a session
+can be given a core of its own (:func:`pinned_to`).
 
 **Watchdog** (wall time since the last sample): a command is used for at most
 ``command_fresh_s`` after its sample, then the hand holds where it is; at ``hold_s`` (200 ms)
@@ -18,9 +23,12 @@ restarts and the gate resets, :mod:`intent.kalman`). Every fault goes to the JSO
 **Measured**: samples received and lost (gaps between timestamps at the nominal rate),
 stream-to-command latency (from a sample's timestamp, on this machine's clock, to the end of
 the pipeline step it fed), the control tick's period, its deadline misses (a tick whose
-command reaches the arm after the next tick's deadline) and overruns (a tick whose whole work,
-the simulated world's physics after the command included, ends after it), and the outcome as
-in replay.
+command reaches the arm after the next tick's deadline, and each deadline that passed with no
+tick at all while one overran: ``skipped_deadlines``) and overruns (a tick whose whole work,
+the simulated world's physics after the command included, ends after it), how far the simulated
+world lags the clock (its physics stops :data:`PHYSICS_RESERVE_S` before the next deadline and
+catches up at the next tick; lagging more than :data:`WORLD_BEHIND_S` is a fault), and the
+outcome as in replay.
 """
 
 from __future__ import annotations
@@ -43,9 +51,17 @@ from intent.pipeline import pipeline_initial_state
 
 from .lsl import pylsl
 
-__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder", "realtime_scheduling", "sleep_until"]
+__all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder", "pinned_to", "realtime_scheduling",
+           "sleep_until", "thread_priority"]
 
 RECORD_FLUSH_S = 0.1
+#: A tick's physics stops this long (s) before the next tick's deadline (a physics step takes
+#: 0.4 ms median, under 1 ms at most, in the demo's replays), so that the simulated world's
+#: catching up cannot make the next tick start late; the rest is stepped at the next tick.
+PHYSICS_RESERVE_S = 0.002
+#: A simulated world lagging the clock by more than this (s) is a fault (reported once per
+#: episode): its physics does not keep up.
+WORLD_BEHIND_S = 0.1
 
 
 class SampleRecorder:
@@ -97,7 +113,10 @@ class _Figures:
     tick_lateness: array = field(default_factory=lambda: array("d"))
     tick_work: array = field(default_factory=lambda: array("d"))
     tick_command: array = field(default_factory=lambda: array("d"))
+    world_lag: array = field(default_factory=lambda: array("d"))
     misses: int = 0
+    #: Deadlines that passed with no tick, by the index of the tick that overran them.
+    skips: dict = field(default_factory=dict)
     overruns: int = 0
     transfers: list = field(default_factory=list)
     faults: list = field(default_factory=list)
@@ -115,7 +134,8 @@ def _quantiles_ms(values) -> dict:
 def _missed_ticks(figures: _Figures, period: float, t0: float) -> list:
     """Each tick that missed its deadline or overran: its start (session clock, s), its
     start's lateness, when it sent the command and its whole work (ms from its start), which
-    tell a tick started late by the machine from one whose own work took too long."""
+    tell a tick started late by the machine from one whose own work took too long, whether its
+    command missed, and how many deadlines passed with no tick after it (``skipped_after``)."""
     lateness = np.asarray(figures.tick_lateness)
     work = np.asarray(figures.tick_work)
     command = np.asarray(figures.tick_command)
@@ -123,31 +143,74 @@ def _missed_ticks(figures: _Figures, period: float, t0: float) -> list:
     starts = np.asarray(figures.tick_starts)[:lateness.size] - t0
     return [{"t": float(starts[i]), "late_ms": 1e3 * float(lateness[i]),
              "command_ms": 1e3 * float(command[i]), "work_ms": 1e3 * float(work[i]),
-             "missed": bool(lateness[i] + command[i] > period)} for i in late]
+             "missed": bool(lateness[i] + command[i] > period),
+             "skipped_after": figures.skips.get(int(i), 0)} for i in late]
 
 
 #: The real-time priority asked for (SCHED_FIFO; 1-99, low: above every normal process, below
-#: the kernel's own real-time threads).
+#: the kernel's own real-time threads): the session's, its receiver's and liblsl's threads.
 REALTIME_PRIORITY = 10
+#: Within a session (rate-monotonic: the tightest deadline first): the control loop above the
+#: receiver, so that a backlog of samples after a stall cannot keep a tick from starting on
+#: time on a shared core; the simulated world's physics below it, so that a sample arriving
+#: during the physics is stepped at once.
+CONTROL_PRIORITY = REALTIME_PRIORITY + 1
+PHYSICS_PRIORITY = REALTIME_PRIORITY - 1
 
 
 @contextmanager
-def realtime_scheduling():
-    """Real-time scheduling (``SCHED_FIFO``, :data:`REALTIME_PRIORITY`) for the calling thread
-    and every thread it starts inside the block (threads inherit it: the receiver's and
-    liblsl's own, so that a normal process cannot hold up a thread the control loop waits for,
-    through the interpreter's lock); the previous policy is restored after. A system that does
-    not permit it keeps the normal scheduler. Yields which one runs."""
+def realtime_scheduling(priority: int = REALTIME_PRIORITY):
+    """Real-time scheduling (``SCHED_FIFO``, ``priority``) for the calling thread and every
+    thread it starts inside the block (threads inherit it: the receiver's and liblsl's own, so
+    that a normal process cannot hold up a thread the control loop waits for, through the
+    interpreter's lock); the previous policy is restored after. A system that does not permit
+    it keeps the normal scheduler. Yields which one runs."""
     try:
         previous = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (AttributeError, PermissionError, OSError):
         yield "normal (real-time scheduling not permitted)"
         return
     try:
-        yield f"SCHED_FIFO, priority {REALTIME_PRIORITY}"
+        yield f"SCHED_FIFO, priority {priority}"
     finally:
         os.sched_setscheduler(0, *previous)
+
+
+@contextmanager
+def thread_priority(priority: int):
+    """The calling thread's real-time priority ``priority`` inside the block, the previous one
+    after (nothing changes for a thread not under ``SCHED_FIFO``)."""
+    if os.sched_getscheduler(0) != os.SCHED_FIFO:
+        yield
+        return
+    previous = os.sched_getparam(0)
+    os.sched_setparam(0, os.sched_param(priority))
+    try:
+        yield
+    finally:
+        os.sched_setparam(0, previous)
+
+
+@contextmanager
+def pinned_to(cpu: int | None):
+    """The calling thread, and every thread it starts inside the block (the receiver's,
+    liblsl's), on core ``cpu`` only (None: wherever the system puts them), as a real-time
+    controller is given a core of its own: a thread the control loop waits for (through the
+    interpreter's lock) is then never held up on another core. The calling thread's previous
+    cores are restored after. Raises ValueError for a core this process may not run on."""
+    if cpu is None:
+        yield None
+        return
+    previous = os.sched_getaffinity(0)
+    if cpu not in previous:
+        raise ValueError(f"core {cpu} is not one this process may run on "
+                         f"({', '.join(map(str, sorted(previous)))})")
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield cpu
+    finally:
+        os.sched_setaffinity(0, previous)
 
 
 def sleep_until(deadline: float) -> None:
@@ -200,12 +263,13 @@ class LiveSession:
         self.lock = threading.Lock()
         self.t0 = pylsl.local_clock()
         self.figures = _Figures()
-        #: Which scheduler the session ran under (set by whoever started it, see
-        #: :func:`realtime_scheduling`).
+        #: Which scheduler the session ran under and the core it was pinned to (set by
+        #: whoever started it, see :func:`realtime_scheduling` and :func:`pinned_to`).
         self.scheduling = "normal"
+        self.session_cpu = None
         self._last_sample_wall = None
         self._wrist = None
-        self._stalled = self._rested = False
+        self._stalled = self._rested = self._behind = False
         self._phase = "idle"
         self._movement_start = None
         self._decided = "undecided"
@@ -276,6 +340,10 @@ class LiveSession:
         gc.freeze()
         # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
         sys.setswitchinterval(0.001)
+        with thread_priority(CONTROL_PRIORITY):
+            self._loop(period, duration_s, should_stop)
+
+    def _loop(self, period: float, duration_s, should_stop) -> None:
         # The first deadline is the first one ahead (setting up and resolving the stream took
         # time since t0).
         k = int(math.ceil((pylsl.local_clock() - self.t0) / period))
@@ -290,7 +358,7 @@ class LiveSession:
             if should_stop is not None and should_stop():
                 return
             self._commanded = None
-            self._tick(now, start)
+            self._tick(now, start, deadline)
             end = pylsl.local_clock()
             commanded = end if self._commanded is None else self._commanded
             self.figures.tick_lateness.append(start - deadline)
@@ -298,11 +366,16 @@ class LiveSession:
             self.figures.tick_command.append(commanded - start)
             self.figures.misses += commanded > deadline + period
             self.figures.overruns += end > deadline + period
-            k += 1
-            # A tick that overran: the next deadline is the first one still ahead.
-            k = max(k, int(math.ceil((pylsl.local_clock() - self.t0) / period)))
+            # A tick that overran: the next tick is the latest deadline's that has passed, at
+            # once (late, it can still command before the deadline after it); each deadline
+            # before that one, passed with no command at all, is a miss.
+            ahead = max(k + 1, int(math.floor((pylsl.local_clock() - self.t0) / period)))
+            if ahead > k + 1:
+                self.figures.skips[len(self.figures.tick_work) - 1] = ahead - (k + 1)
+                self.figures.misses += ahead - (k + 1)
+            k = ahead
 
-    def _tick(self, now: float, wall: float) -> None:
+    def _tick(self, now: float, wall: float, deadline: float) -> None:
         with self.lock:
             if self._last_sample_wall is None or self._wrist is None:
                 return
@@ -320,9 +393,20 @@ class LiveSession:
             hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
             wrist = self._wrist
         # The control itself under the lock (it reads the pipeline's command, the pipeline
-        # reads its target), the simulated world's physics outside it: a sample that arrives
-        # meanwhile is stepped at once, not after the tick.
-        self.follower.advance(now, wrist, hold=hold, guard=self.lock)
+        # reads its target), the simulated world's physics outside it (a sample that arrives
+        # meanwhile is stepped at once, not after the tick) and only until PHYSICS_RESERVE_S
+        # before the next deadline: the rest waits for the next tick, not its command.
+        self.follower.live_command(wrist, hold=hold, guard=self.lock)
+        stop_physics = deadline + 1.0 / self.watchdog.control_hz - PHYSICS_RESERVE_S
+        with thread_priority(PHYSICS_PRIORITY):
+            lag = self.follower.catch_up(now, lambda: pylsl.local_clock() > stop_physics)
+        self.figures.world_lag.append(lag)
+        behind = lag > WORLD_BEHIND_S
+        if behind and not self._behind:
+            self.fault("world behind", f"the simulated world lags the clock by more than "
+                                       f"{1e3 * WORLD_BEHIND_S:.0f} ms: its physics does not "
+                                       "keep up on this machine")
+        self._behind = behind
         with self.lock:
             scene = getattr(self.follower, "scene", None)
             if scene is not None and self._phase != "idle":
@@ -368,12 +452,14 @@ class LiveSession:
             "tick_start_lateness_ms": _quantiles_ms(self.figures.tick_lateness),
             "tick_work_ms": _quantiles_ms(self.figures.tick_work),
             "tick_command_ms": _quantiles_ms(self.figures.tick_command),
+            "world_lag_ms": _quantiles_ms(self.figures.world_lag),
             "session_start_lsl_s": self.t0,
             "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
+            "skipped_deadlines": sum(self.figures.skips.values()),
             "overruns": self.figures.overruns,
             "missed_ticks": _missed_ticks(self.figures, period=1.0 / self.watchdog.control_hz,
                                          t0=self.t0),
-            "scheduling": self.scheduling,
+            "scheduling": self.scheduling, "session_cpu": self.session_cpu,
             "budget_ms": {"per_sample": 1e3 / receiver.rate_hz if receiver.rate_hz else None,
                           "per_tick": 1e3 / self.watchdog.control_hz},
             "faults": self.figures.faults,

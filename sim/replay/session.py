@@ -208,6 +208,7 @@ class IdealFollower:
         self.hand = np.asarray(start, dtype=float)
         self.t = 0.0
         self.physics_steps = 0
+        self._hold = False
 
     def __enter__(self):
         return self
@@ -231,13 +232,25 @@ class IdealFollower:
     def start_clock(self, t: float) -> None:
         self.t = float(t)
 
-    def advance(self, t: float, wrist, hold: bool = False, guard=None) -> None:
-        """Move the hand by the last command up to ``t`` (s). ``guard`` (the live session's
-        lock) is not needed: the record is read once."""
+    def advance(self, t: float, wrist, hold: bool = False) -> None:
+        """Move the hand by the last command up to ``t`` (s) (``hold``: keep it where it
+        is)."""
         record = self.record
         if record is not None and not hold:
             self.hand = self.hand + (t - self.t) * record.command
         self.t = t
+
+    def live_command(self, wrist, hold: bool = False, guard=None) -> None:
+        """A live session's tick (the interface of
+        :meth:`sim.robot.embodiment.EmbodiedFollower.live_command`): nothing to command, the
+        hand moves in :meth:`catch_up`; ``hold`` is kept for it."""
+        self._hold = hold
+
+    def catch_up(self, t: float, out_of_time=None) -> float:
+        """:meth:`advance` to ``t`` (s), which reads the record once (no lock needed) and has
+        no physics to budget. Returns the world's lag, 0."""
+        self.advance(t, None, self._hold)
+        return 0.0
 
 
 def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None = None,

@@ -8,17 +8,19 @@ wall clock):
 - :meth:`sample` runs one pipeline step on a wrist sample (the follower's position given to
   the pipeline is the controller's hand target, the DS state);
 - :meth:`advance` moves the person's hand and runs physics steps (``physics_hz``) and control
-  ticks (``control_hz``) up to a time.
+  ticks (``control_hz``) up to a time (replay);
+- :meth:`live_command` runs one control tick at once and :meth:`catch_up` the physics up to a
+  time within a budget (a live session: the command never waits for the simulated world).
 
 At each control tick the robot does one of: hold the object while the person still holds it
-too, then bring it back toward the robot once the person has let go; follow
-the coupling's command while the gate is engaged (the hand closes on the object when it is
-within the grasp distance); hold still while the caller says the stream is stale
-(``hold=True``: the live watchdog); otherwise go back to rest. Only an engaged handover moves
-the hand away from rest. The person lets go of the object once the robot has held it for
+too, then bring it back toward the robot once the person has let go; follow the coupling's
+command while the gate is engaged (the hand closes on the object when it is within the grasp
+distance); hold still while the caller says the stream is stale (``hold=True`` in
+:meth:`live_command`: the live watchdog); otherwise go back to rest. Only an engaged handover
+moves the hand away from rest. The person lets go of the object once the robot has held it for
 ``release_after_s``, takes back an object set down on the tower after resting at it
-``pick_up_after_s`` more (the paper's place and pick-up), and puts it down on the tower
-when resting with it just above the tower's top.
+``pick_up_after_s`` more (the paper's place and pick-up), and puts it down on the tower when
+resting with it just above the tower's top.
 """
 
 from __future__ import annotations
@@ -174,25 +176,51 @@ class EmbodiedFollower:
             observe(self.record)
         return self.record
 
-    def advance(self, t: float, wrist, hold: bool = False, guard=None) -> None:
+    def advance(self, t: float, wrist) -> None:
         """Run physics and control up to ``t`` (s) with the person's wrist at ``wrist (3,)``
-        (m); ``hold`` keeps the hand where it is instead of going back to rest when not
-        engaged (the live watchdog's hold). ``guard``: a lock held for each control tick
-        (which reads the pipeline's record and moves the target the pipeline reads), not for
-        the physics, when another thread steps the pipeline (a live session)."""
+        (m): replay's clock, each control tick at its own time between the physics steps."""
         physics_dt = 1.0 / self.robot_config.physics_hz
         wrist = np.asarray(wrist, dtype=float)
-        guard = guard if guard is not None else nullcontext()
         while self.t + physics_dt <= t + 1e-12:
-            self.t += physics_dt
-            self._wrist = wrist
-            self.scene.move_person(wrist)
+            self._move_person(physics_dt, wrist)
             if self.t + 1e-12 >= self._next_tick:
-                with guard:
-                    self._control_tick(hold)
+                self._control_tick(hold=False)
                 self._next_tick += 1.0 / self.robot_config.control_hz
-            self.scene.step()
-            self.physics_steps += 1
+            self._step_physics()
+
+    def live_command(self, wrist, hold: bool = False, guard=None) -> None:
+        """A live session's control tick, at once, on the simulated world as it stands, with
+        the person's wrist at ``wrist (3,)`` (m). ``hold`` keeps the hand where it is instead
+        of going back to rest when not engaged (the watchdog's hold); ``guard`` is held for it
+        (it reads the pipeline's record and moves the target the pipeline reads: the
+        receiver's thread steps the pipeline). The physics follows in :meth:`catch_up`."""
+        self._wrist = np.asarray(wrist, dtype=float)
+        self.scene.move_person(self._wrist)
+        with guard if guard is not None else nullcontext():
+            self._control_tick(hold)
+
+    def catch_up(self, t: float, out_of_time=None) -> float:
+        """The simulated world's physics up to ``t`` (s), the person's hand where
+        :meth:`live_command` put it, for as long as ``out_of_time()`` is false (asked before
+        each step): what is left is stepped next time, so that the world may lag the session's
+        clock by a few steps but never delays a command. Returns the lag (s)."""
+        physics_dt = 1.0 / self.robot_config.physics_hz
+        while self.t + physics_dt <= t + 1e-12:
+            if out_of_time is not None and out_of_time():
+                break
+            self._move_person(physics_dt, self._wrist)
+            self._step_physics()
+        return t - self.t
+
+    def _move_person(self, dt: float, wrist: np.ndarray) -> None:
+        """The world's clock ``dt`` (s) on, the person's hand at ``wrist (3,)`` (m)."""
+        self.t += dt
+        self._wrist = wrist
+        self.scene.move_person(wrist)
+
+    def _step_physics(self) -> None:
+        self.scene.step()
+        self.physics_steps += 1
 
     def on_command(self, callback) -> None:
         """Call ``callback()`` each time a control tick has sent the arm its joint targets,
