@@ -6,9 +6,11 @@ loopback, with the real liblsl, measured against the budgets.
 budgets (8.3 ms per sample at 120 Hz, 10 ms per control tick). ``soak``: the same at 240 Hz for
 ``minutes``, the session's resident memory sampled every 10 s (growth from the first minute's
 end, when every buffer and cache is warm, to the last sample), with the misses and the lost
-samples. Both run :class:`sim.bench.stalls.StallWatch` beside the session, a bare real-time
-loop that measures the machine's own stalls, and mark each missed tick that fell on one
-(``machine_stalled``).
+samples. Both run the session (its control loop, the receiver's and liblsl's threads) on the
+last core this process may run on (the publisher goes where the system puts it), run
+:class:`sim.bench.stalls.StallWatch` beside the session, a bare real-time loop on each core
+that measures the machine's own stalls, and mark each missed tick that fell on a stall of the
+session's core (``machine_stalled``).
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
     from sim.commands.live import run_session, start_human, stop_child
 
     stream = f"motor-resonance-bench-{os.getpid()}"
+    session_cpu = max(os.sched_getaffinity(0))
     watch = StallWatch()
     child = start_human(["--synthetic", "session", "--seed", str(seed), "--loop", "--rate",
                          f"{rate_hz:g}"], stream)
@@ -57,7 +60,7 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
         if memory:
             sampler.start()
         report = run_session(model, stream, sim=sim, duration_s=seconds,
-                             rng=np.random.default_rng(seed))
+                             rng=np.random.default_rng(seed), cpu=session_cpu)
     finally:
         done.set()
         stop_child(child)
@@ -65,11 +68,13 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
     start = report["session_start_lsl_s"]
     for tick in report["missed_ticks"]:
         begin = start + tick["t"]
-        tick["machine_stalled"] = on_a_stall(begin, begin + 1e-3 * tick["work_ms"], stalls)
+        tick["machine_stalled"] = on_a_stall(begin, begin + 1e-3 * tick["work_ms"], stalls,
+                                             cpu=session_cpu)
     report["machine_stalls"] = {
-        "threshold_ms": 1e3 * STALL_S, "count": len(stalls),
-        "max_ms": max((1e3 * late for _, late in stalls), default=None),
-        "stalls": [{"t": deadline - start, "late_ms": 1e3 * late} for deadline, late in stalls]}
+        "threshold_ms": 1e3 * STALL_S, "cores": watch.cpus, "count": len(stalls),
+        "max_ms": max((1e3 * late for _, _, late in stalls), default=None),
+        "stalls": [{"cpu": cpu, "t": deadline - start, "late_ms": 1e3 * late}
+                   for cpu, deadline, late in stalls]}
     if memory:
         sampler.join(timeout=1.0)
         warm = [mb for t, mb in samples if t >= 60.0] or [mb for _, mb in samples]

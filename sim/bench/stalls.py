@@ -1,15 +1,19 @@
 """The machine's own stalls, measured beside a live benchmark.
 
-A bare loop in a process of its own, under the same scheduler as the session
-(:func:`sim.live.runner.realtime_scheduling`), sleeps to 100 Hz deadlines on the same clock
-and does nothing else; every start later than :data:`STALL_S` is a stall of the machine (its
-scheduler, or the host of a virtual machine taking its vCPUs), not of this project's code. A
-missed tick of the session that falls on such a stall was the machine's.
+One bare loop per core, each in a process of its own pinned to its core, under real-time
+scheduling above every thread of the session's (:func:`sim.live.runner.realtime_scheduling`: the
+session's threads on the same core cannot hold it up, and its few microseconds of work a
+period do not hold them up), sleeps to 100 Hz deadlines on the same clock (half a period
+after the session's) and does nothing else; every start later than
+:data:`STALL_S` is a stall of that core (the machine's scheduler, or the host of a virtual
+machine taking the vCPU away), not of this project's code. A missed tick of a session whose
+control loop is pinned to a core, falling on a stall of that core, was the machine's.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 
 __all__ = ["STALL_S", "StallWatch", "on_a_stall"]
 
@@ -18,48 +22,58 @@ STALL_S = 0.004
 PERIOD_S = 0.01
 
 
-def _watch(stop, connection) -> None:
+def _watch(cpu: int, stop, connection) -> None:
     from sim.live.lsl import pylsl
-    from sim.live.runner import realtime_scheduling, sleep_until
+    from sim.live.runner import CONTROL_PRIORITY, realtime_scheduling, sleep_until
 
+    os.sched_setaffinity(0, {cpu})
     stalls = []
-    with realtime_scheduling():
-        start = pylsl.local_clock()
+    with realtime_scheduling(CONTROL_PRIORITY + 1):
+        start = pylsl.local_clock() + 0.5 * PERIOD_S
         k = 1
         while not stop.is_set():
             deadline = start + k * PERIOD_S
             sleep_until(deadline)
             late = pylsl.local_clock() - deadline
             if late > STALL_S:
-                stalls.append((deadline, late))
+                stalls.append((cpu, deadline, late))
             k = max(k + 1, int((pylsl.local_clock() - start) / PERIOD_S) + 1)
     connection.send(stalls)
     connection.close()
 
 
 class StallWatch:
-    """The bare loop in a spawned process, from construction to :meth:`stop`, which returns
-    its stalls, ``[(deadline on LSL's clock, lateness), ...]`` (s)."""
+    """A bare loop on each of ``cpus`` (default: every core this process may run on), each in
+    a spawned process, from construction to :meth:`stop`, which returns their stalls,
+    ``[(core, deadline on LSL's clock, lateness), ...]`` (s), in time order."""
 
-    def __init__(self):
+    def __init__(self, cpus=None):
         context = multiprocessing.get_context("spawn")
+        self.cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
         self._stop = context.Event()
-        self._receive, send = context.Pipe(duplex=False)
-        self._process = context.Process(target=_watch, args=(self._stop, send), daemon=True)
-        self._process.start()
-        send.close()
+        self._watchers = []
+        for cpu in self.cpus:
+            receive, send = context.Pipe(duplex=False)
+            process = context.Process(target=_watch, args=(cpu, self._stop, send), daemon=True)
+            process.start()
+            send.close()
+            self._watchers.append((process, receive))
 
-    def stop(self, timeout_s: float = 10.0) -> list[tuple[float, float]]:
+    def stop(self, timeout_s: float = 10.0) -> list[tuple[int, float, float]]:
         self._stop.set()
-        stalls = self._receive.recv() if self._receive.poll(timeout_s) else []
-        self._process.join(timeout=1.0)
-        if self._process.is_alive():
-            self._process.kill()
-        return stalls
+        stalls = []
+        for process, receive in self._watchers:
+            stalls += receive.recv() if receive.poll(timeout_s) else []
+            process.join(timeout=1.0)
+            if process.is_alive():
+                process.kill()
+        return sorted(stalls, key=lambda stall: stall[1])
 
 
-def on_a_stall(tick_start: float, tick_end: float, stalls, margin_s: float = PERIOD_S) -> bool:
+def on_a_stall(tick_start: float, tick_end: float, stalls, cpu: int | None = None,
+               margin_s: float = PERIOD_S) -> bool:
     """Whether a tick that ran from ``tick_start`` to ``tick_end`` (LSL clock, s), or the
-    ``margin_s`` before it, overlaps a stall of the bare loop (its deadline to its start)."""
+    ``margin_s`` before it, overlaps a stall of the bare loop on ``cpu`` (any core when None):
+    from the loop's deadline to its start."""
     return any(deadline < tick_end and deadline + late > tick_start - margin_s
-               for deadline, late in stalls)
+               for core, deadline, late in stalls if cpu is None or core == cpu)

@@ -169,12 +169,17 @@ def run_live(args) -> int:
 
 def _print_stalls(report: dict) -> None:
     stalls = report["machine_stalls"]
-    worst = "" if stalls["max_ms"] is None else f", the worst {stalls['max_ms']:.1f} ms"
-    late = [tick for tick in report["missed_ticks"] if tick["missed"]]
-    print(f"the machine, a bare real-time loop beside the session: {stalls['count']} starts "
-          f"more than {stalls['threshold_ms']:g} ms late{worst}; "
-          f"{sum(tick['machine_stalled'] for tick in late)} of the {len(late)} deadline "
-          f"misses fell on one")
+    cpu = report["session_cpu"]
+    own = [stall for stall in stalls["stalls"] if stall["cpu"] == cpu]
+    worst = max((stall["late_ms"] for stall in own), default=None)
+    on_stall = sum(tick["missed"] + tick["skipped_after"] for tick in report["missed_ticks"]
+                   if tick["machine_stalled"])
+    print(f"the machine, a bare real-time loop on each core ({', '.join(map(str, stalls['cores']))}"
+          f") beside the session: {stalls['count']} starts more than "
+          f"{stalls['threshold_ms']:g} ms late, {len(own)} on the session's core {cpu}"
+          + ("" if worst is None else f" (the worst {worst:.1f} ms)")
+          + f"; {on_stall} of the {report['deadline_misses']} deadline misses came with one of "
+          f"those")
 
 
 def run_soak(args) -> int:
