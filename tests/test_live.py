@@ -247,13 +247,14 @@ def test_the_stall_watch_runs_beside_a_session_and_matches_ticks_to_its_stalls()
     assert watch.cpus == sorted(os.sched_getaffinity(0))
     assert isinstance(stalls, list)
     assert all(cpu in watch.cpus and late > 0.004 for cpu, _, late in stalls)
-    # A stall of core 1 from 10.000 s to 10.009 s: a tick starting late at 10.009 s fell on it
-    # (on core 1, or on an unknown core), not on core 0; one a tick later did not.
+    # A stall of core 1 from 10.000 s to 10.009 s: a tick due at 10.005 s (it started late at
+    # 10.009 s) fell on it (on core 1, or on an unknown core), not on core 0; one a tick later
+    # did not.
     stall = [(1, 10.000, 0.009)]
-    assert on_a_stall(10.009, 10.012, stall, cpu=1)
-    assert on_a_stall(10.009, 10.012, stall)
-    assert not on_a_stall(10.009, 10.012, stall, cpu=0)
-    assert not on_a_stall(10.030, 10.033, stall, cpu=1)
+    assert on_a_stall(10.005, 10.012, stall, cpu=1)
+    assert on_a_stall(10.005, 10.012, stall)
+    assert not on_a_stall(10.005, 10.012, stall, cpu=0)
+    assert not on_a_stall(10.015, 10.018, stall, cpu=1)
 
 
 def test_a_pinned_session_runs_on_its_core_and_is_moved_back():

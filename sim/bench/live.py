@@ -68,7 +68,8 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
     start = report["session_start_lsl_s"]
     for tick in report["missed_ticks"]:
         begin = start + tick["t"]
-        tick["machine_stalled"] = on_a_stall(begin, begin + 1e-3 * tick["work_ms"], stalls,
+        tick["machine_stalled"] = on_a_stall(begin - 1e-3 * tick["late_ms"],
+                                             begin + 1e-3 * tick["work_ms"], stalls,
                                              cpu=session_cpu)
     report["machine_stalls"] = {
         "threshold_ms": 1e3 * STALL_S, "cores": watch.cpus, "count": len(stalls),

@@ -1,39 +1,42 @@
 """The machine's own stalls, measured beside a live benchmark.
 
 One bare loop per core, each in a process of its own pinned to its core, under real-time
-scheduling above every thread of the session's (:func:`sim.live.runner.realtime_scheduling`: the
+scheduling above every thread of the session (:func:`sim.live.runner.realtime_scheduling`: the
 session's threads on the same core cannot hold it up, and its few microseconds of work a
-period do not hold them up), sleeps to 100 Hz deadlines on the same clock (half a period
-after the session's) and does nothing else; every start later than
-:data:`STALL_S` is a stall of that core (the machine's scheduler, or the host of a virtual
-machine taking the vCPU away), not of this project's code. A missed tick of a session whose
-control loop is pinned to a core, falling on a stall of that core, was the machine's.
+period do not hold them up), sleeps to deadlines every 2 ms on the same clock and does
+nothing else; every start later than :data:`STALL_S` is a stall of that core (the machine's
+scheduler, or the host of a virtual machine taking the vCPU away), not of this project's
+code. At a deadline every 2 ms (about 1 % of a core here), a stall of that core longer than
+6 ms cannot go unseen (at 100 Hz, a 10 ms stall was seen only when a deadline fell in its
+first 6 ms). A missed tick of a session pinned to a core, that overlaps a stall of that core,
+was the machine's.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import time
 
 __all__ = ["STALL_S", "StallWatch", "on_a_stall"]
 
 #: A start this late (s) is a stall (a bare loop's p99 lateness here is under 0.2 ms).
 STALL_S = 0.004
-PERIOD_S = 0.01
+PERIOD_S = 0.002
 
 
 def _watch(cpu: int, stop, connection) -> None:
     from sim.live.lsl import pylsl
-    from sim.live.runner import CONTROL_PRIORITY, realtime_scheduling, sleep_until
+    from sim.live.runner import CONTROL_PRIORITY, realtime_scheduling
 
     os.sched_setaffinity(0, {cpu})
     stalls = []
     with realtime_scheduling(CONTROL_PRIORITY + 1):
-        start = pylsl.local_clock() + 0.5 * PERIOD_S
+        start = pylsl.local_clock()
         k = 1
         while not stop.is_set():
             deadline = start + k * PERIOD_S
-            sleep_until(deadline)
+            time.sleep(max(deadline - pylsl.local_clock(), 0.0))
             late = pylsl.local_clock() - deadline
             if late > STALL_S:
                 stalls.append((cpu, deadline, late))
@@ -70,10 +73,9 @@ class StallWatch:
         return sorted(stalls, key=lambda stall: stall[1])
 
 
-def on_a_stall(tick_start: float, tick_end: float, stalls, cpu: int | None = None,
-               margin_s: float = PERIOD_S) -> bool:
-    """Whether a tick that ran from ``tick_start`` to ``tick_end`` (LSL clock, s), or the
-    ``margin_s`` before it, overlaps a stall of the bare loop on ``cpu`` (any core when None):
-    from the loop's deadline to its start."""
-    return any(deadline < tick_end and deadline + late > tick_start - margin_s
+def on_a_stall(tick_deadline: float, tick_end: float, stalls, cpu: int | None = None) -> bool:
+    """Whether a tick, from its deadline to its end (LSL clock, s), overlaps a stall of the bare
+    loop on ``cpu`` (any core when None): from the loop's deadline to its start, give or take
+    one of its periods."""
+    return any(deadline - PERIOD_S < tick_end and deadline + late + PERIOD_S > tick_deadline
                for core, deadline, late in stalls if cpu is None or core == cpu)
