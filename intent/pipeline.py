@@ -30,6 +30,7 @@ from .kalman import KalmanState, kalman_initial_state, kalman_step
 from .recognizer import (
     RecognizerState,
     leader_log_likelihood,
+    forced_decision,
     recognizer_initial_state,
     recognizer_step,
     travelled_fraction,
@@ -80,7 +81,10 @@ class StepRecord:
     reach_phase : float           travelled part w_h of the handover reach (selects the
                                   evidence calibration, recognizer.calibrated_evidence)
     llr_increment, llr : float    evidence added this step, accumulated evidence S
+    llr_total : float             the same evidence summed without S's bounds, L
     decision : str                undecided / handover / place
+    forced : str                  handover / place: the decision if forced now, read as the
+                                  model's forced_readout (recognizer.forced_decision)
     gate_phase : str              idle / observing / handover / place
     engaged : bool
     psi : (2,)                    coupling inputs: [progress, speed] of the leader's reach
@@ -101,7 +105,9 @@ class StepRecord:
     reach_phase: float
     llr_increment: float
     llr: float
+    llr_total: float
     decision: str
+    forced: str
     gate_phase: str
     engaged: bool
     psi: np.ndarray
@@ -153,7 +159,8 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     innovation = _NAN3 if kout.innovation is None else kout.innovation
     if not kalman.initialised:
         record = StepRecord(t, raw, _NAN3, _NAN3, kout.event, innovation, kout.mahalanobis2,
-                            np.nan, np.nan, np.nan, 0.0, 0.0, "undecided", "idle", False,
+                            np.nan, np.nan, np.nan, 0.0, 0.0, 0.0, "undecided", "place",
+                            "idle", False,
                             np.full(2, np.nan), _NAN3, _ZERO3)
         return PipelineState(kalman, recognizer_initial_state(), gate_initial_state(),
                              last_t, follower_start), record
@@ -195,7 +202,9 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     else:
         command = _ZERO3
     record = StepRecord(t, raw, position, velocity, kout.event, innovation, kout.mahalanobis2,
-                        ll_h, ll_p, phase, increment, recognizer.llr, recognizer.decision,
+                        ll_h, ll_p, phase, increment, recognizer.llr, recognizer.total,
+                        recognizer.decision,
+                        forced_decision(recognizer, model.recognizer.forced_readout),
                         gate.phase, gate.engaged, psi, desired, command)
     return PipelineState(kalman, recognizer, gate, last_t, follower_start), record
 

@@ -51,6 +51,18 @@ is decided only once the hand has travelled ``handover_min_phase`` of the handov
 ``upper`` but the decision waits (held out on the shipped dataset, the placements taken for
 handovers crossed ``upper`` at 26-30 % of the reach, the handovers mostly after 30 %).
 
+A *forced* decision (what the recognizer answers when asked before it has decided, as the
+evaluation asks at 10 %, ..., 100 % of the motion) is read from the state by
+:func:`forced_decision`, in one of ``FORCED_READOUTS``: ``decision``, the decision if one was
+reached (a provisional ``place`` included), else the sign of ``S``; ``bounded``, ``handover``
+if one was decided, else the sign of ``S`` (a provisional ``place`` and the wait before a
+handover ignored); ``unbounded``, ``handover`` if one was decided, else the sign of the same
+scaled evidence summed without the bounds ``[lower, upper]`` (``L_n = L_{n-1} +
+evidence_scale * g_j(n) * (d_n + b_j(n))``, the calibrated log-likelihood ratio, whose sign
+is the Bayes decision for equal priors; the floor that lets a handover recover quickly also
+forgets a placement's negative evidence). Training chooses the readout (see
+:func:`intent.training.choose_forced_readout`); it changes nothing the robot does.
+
 Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Statist. 16(2),
 1945.
 """
@@ -70,6 +82,7 @@ from .gate import MAX_MOVING_SPEED_M_S
 
 __all__ = [
     "DECISIONS",
+    "FORCED_READOUTS",
     "LeaderModel",
     "RecognizerConfig",
     "RecognizerState",
@@ -83,9 +96,12 @@ __all__ = [
     "integrated_autocorrelation_time",
     "recognizer_initial_state",
     "recognizer_step",
+    "forced_decision",
 ]
 
 DECISIONS = ("undecided", "handover", "place")
+#: How :func:`forced_decision` reads a state (the first: the readout of models before it).
+FORCED_READOUTS = ("decision", "bounded", "unbounded")
 #: Bounds of the settings a model may carry: thresholds, clip (nats), reach (m), speed (m/s)
 #: and covariance inflation (training tries up to 64).
 MAX_EVIDENCE_NATS = 100.0
@@ -239,6 +255,9 @@ class RecognizerConfig:
     handover_min_phase : float
         In [0, 1): the travelled part ``w_h`` of the handover reach before which ``S >=
         upper`` does not yet decide a handover (0: no such wait, as models before it).
+    forced_readout : str
+        One of ``FORCED_READOUTS``: how :func:`forced_decision` reads the state (``decision``
+        in models before it).
     """
 
     evidence_scale: float
@@ -251,6 +270,7 @@ class RecognizerConfig:
     phase_gains: tuple = (1.0,)
     phase_offsets: tuple = (0.0,)
     handover_min_phase: float = 0.0
+    forced_readout: str = "decision"
 
     def __post_init__(self):
         checks = {"evidence_scale": (0.0, 1.0), "clip": (0.0, MAX_EVIDENCE_NATS),
@@ -263,6 +283,9 @@ class RecognizerConfig:
                                                         0.0, high_open=True))
         object.__setattr__(self, "handover_min_phase", finite_number(
             "handover_min_phase", self.handover_min_phase, 0.0, 1.0, high_open=True))
+        if self.forced_readout not in FORCED_READOUTS:
+            raise ValueError(f"forced_readout must be one of {FORCED_READOUTS}, got "
+                             f"{self.forced_readout!r}")
         for name in ("phase_edges", "phase_gains", "phase_offsets"):
             values = getattr(self, name)
             if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
@@ -304,11 +327,14 @@ def calibrated_evidence_one(config: RecognizerConfig, raw: float, phase: float) 
 
 @dataclass(frozen=True, eq=False)
 class RecognizerState:
-    """``llr`` = ``S`` (nats), the current decision, and how many samples gave evidence."""
+    """``llr`` = ``S`` (nats), the current decision, how many samples gave evidence, and
+    ``total`` = ``L`` (nats): the same scaled evidence summed without the bounds ``[lower,
+    upper]``."""
 
     llr: float = 0.0
     decision: str = "undecided"
     n_evidence: int = 0
+    total: float = 0.0
 
 
 def recognizer_initial_state() -> RecognizerState:
@@ -331,7 +357,7 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
     """
     raw = log_lik_handover - log_lik_place
     if truncate and state.decision == "undecided":
-        return RecognizerState(state.llr, "place", state.n_evidence), 0.0
+        return RecognizerState(state.llr, "place", state.n_evidence, state.total), 0.0
     if not moving or not np.isfinite(raw):
         return state, 0.0
     evidence = calibrated_evidence_one(config, float(raw), float(phase))
@@ -345,4 +371,16 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
         decision = "handover"
     elif llr <= config.lower:
         decision = "place"
-    return RecognizerState(llr, decision, state.n_evidence + 1), increment
+    return RecognizerState(llr, decision, state.n_evidence + 1, state.total + step), increment
+
+
+def forced_decision(state: RecognizerState, readout: str = "decision") -> str:
+    """``handover`` or ``place``: the answer of a recognizer in ``state`` forced to decide now,
+    read as ``readout`` (one of ``FORCED_READOUTS``, see the module docstring). No evidence
+    (``S = L = 0``) reads as ``place``."""
+    if readout not in FORCED_READOUTS:
+        raise ValueError(f"readout must be one of {FORCED_READOUTS}, got {readout!r}")
+    if state.decision == "handover" or (readout == "decision" and state.decision == "place"):
+        return state.decision
+    evidence = state.total if readout == "unbounded" else state.llr
+    return "handover" if evidence > 0.0 else "place"

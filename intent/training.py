@@ -45,7 +45,10 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    tau``, the place threshold among Wald's and ``lower_candidates`` and the wait before a
    handover among 0 and ``handover_min_phases`` come from replaying the SPRT on it
    (:func:`choose_stopping_rule`): the fewest missed handovers whose held-out rate of
-   placements taken for handovers stays at ``alpha``, then the earliest median decision.
+   placements taken for handovers stays at ``alpha``, then the earliest median decision. The
+   readout of a forced decision (:func:`intent.recognizer.forced_decision`) is the one of
+   ``FORCED_READOUTS`` with the highest forced accuracy on the same cross-fitted evidence,
+   replayed with the chosen stopping rule (:func:`choose_forced_readout`).
 """
 
 from __future__ import annotations
@@ -73,23 +76,32 @@ from .bundle import HandoverModel
 from .gate import GateConfig
 from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
 from .recognizer import (
+    FORCED_READOUTS,
+    MAX_EVIDENCE_NATS,
     LeaderModel,
     RecognizerConfig,
     calibrated_evidence,
+    forced_decision,
     integrated_autocorrelation_time,
     leader_log_likelihood_batch,
     onset_frame,
+    recognizer_initial_state,
+    recognizer_step,
     sprt_thresholds,
     travelled_fraction,
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "cross_fitted_evidence", "held_out_sprt",
-           "choose_stopping_rule", "choose_coupling_gain", "coupling_tracks", "coupling_rows",
+           "choose_stopping_rule", "held_out_forced", "choose_forced_readout",
+           "choose_coupling_gain", "coupling_tracks", "coupling_rows",
            "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
+#: Parts of each held-out trial's moving samples at which a forced decision is scored
+#: (:func:`held_out_forced`).
+FORCED_FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: Candidate covariance inflations of the likelihood readouts.
 INFLATIONS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 #: Candidate speed gains ``alpha`` of the coupled DS (the paper uses 1).
@@ -652,6 +664,51 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     return best["scale"], best["lower"], best["min_phase"], trials
 
 
+def held_out_forced(evidence, recognizer: RecognizerConfig, fractions=FORCED_FRACTIONS
+                    ) -> dict:
+    """Forced accuracy of every readout of ``FORCED_READOUTS`` on held-out evidence.
+
+    Each trial of ``evidence`` (``[(label, e (n,), phase (n,))]``: calibrated evidence of the
+    moving samples in time order, bins of gain 0 left out, and each sample's travelled part
+    ``w_h`` of the handover reach) is streamed through :func:`intent.recognizer.recognizer_step`
+    with the stopping rule of ``recognizer`` (its ``evidence_scale``, ``upper``, ``lower`` and
+    ``handover_min_phase``; ``e`` counted as calibrated, without a second calibration), and
+    forced to decide (:func:`intent.recognizer.forced_decision`) once ``round(f n)`` of its
+    ``n`` samples are seen, for each ``f`` of ``fractions`` (in (0, 1]; none seen: ``place``).
+
+    Returns ``{readout: {"accuracy": mean over trials and fractions, "by_fraction": {"0.1":
+    accuracy, ...}}}``.
+    """
+    replay = dataclasses.replace(recognizer, clip=MAX_EVIDENCE_NATS, phase_edges=(0.0, 1.0),
+                                 phase_gains=(1.0,), phase_offsets=(0.0,))
+    hits = {readout: np.zeros(len(fractions)) for readout in FORCED_READOUTS}
+    for label, e, phase in evidence:
+        states, state = [recognizer_initial_state()], recognizer_initial_state()
+        for value, w in zip(e, phase, strict=True):
+            state, _ = recognizer_step(replay, state, float(value), 0.0, True, float(w))
+            states.append(state)
+        for j, f in enumerate(fractions):
+            seen = states[int(round(f * len(e)))]
+            for readout in FORCED_READOUTS:
+                hits[readout][j] += forced_decision(seen, readout) == label
+    n = max(len(evidence), 1)
+    return {readout: {"accuracy": float(hits[readout].mean() / n),
+                      "by_fraction": {str(f): float(h / n) for f, h in zip(
+                          fractions, hits[readout], strict=True)}}
+            for readout in FORCED_READOUTS}
+
+
+def choose_forced_readout(evidence, recognizer: RecognizerConfig) -> tuple[str, dict]:
+    """The readout of ``FORCED_READOUTS`` with the highest forced accuracy on held-out evidence
+    (:func:`held_out_forced`, mean over the fractions 0.1, ..., 1.0 of each trial's moving
+    samples), the earlier in ``FORCED_READOUTS`` on a tie; returns it and every readout's
+    scores. Only what the recognizer answers when forced depends on it."""
+    scores = held_out_forced(evidence, recognizer)
+    best = max(FORCED_READOUTS, key=lambda r: (scores[r]["accuracy"],
+                                               -FORCED_READOUTS.index(r)))
+    return best, scores
+
+
 def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions,
                           without=None) -> tuple[list, bool]:
     """The held-out evidence as a recognizer calibrated *without* it counts it:
@@ -686,10 +743,11 @@ def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: Train
 
 def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
                            handover_reach: float, without=None
-                           ) -> tuple[RecognizerConfig, float, list[dict], bool]:
+                           ) -> tuple[RecognizerConfig, float, list[dict], dict, bool]:
     """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
     fold)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT replays
-    of the candidate evidence scales and whether they were cross-fitted
+    of the candidate evidence scales, every forced readout's held-out scores
+    (:func:`choose_forced_readout`) and whether they were cross-fitted
     (:func:`cross_fitted_evidence`)."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
     if evidence:
@@ -714,8 +772,12 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
     scale, lower, wait, replays = (
         choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha, waits)
         if calibrated else (1.0, lower, 0.0, []))
-    return (dataclasses.replace(recognizer, evidence_scale=scale, lower=lower,
-                                handover_min_phase=wait), tau, replays, crossed)
+    recognizer = dataclasses.replace(recognizer, evidence_scale=scale, lower=lower,
+                                     handover_min_phase=wait)
+    readout, forced = (choose_forced_readout(calibrated, recognizer) if calibrated
+                       else (recognizer.forced_readout, {}))
+    return (dataclasses.replace(recognizer, forced_readout=readout), tau, replays, forced,
+            crossed)
 
 
 class _StageClock:
@@ -875,7 +937,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     handover_reach = summary["models"]["leader_handover"]["reach_m"]
     with clock.stage("calibration on held-out subjects"):
         inflate_h, inflate_p, evidence, without, calib = _calibrate(trials, folds, options)
-        recognizer, tau, replays, crossed = _calibrated_recognizer(
+        recognizer, tau, replays, forced, crossed = _calibrated_recognizer(
             evidence, options, moving_speed, handover_reach, without)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
@@ -889,6 +951,8 @@ def train_handover_model(trials, rng: np.random.Generator,
                               "place_covariance_inflation": inflate_p,
                               "upper": recognizer.upper, "lower": recognizer.lower,
                               "handover_min_phase": recognizer.handover_min_phase,
+                              "forced_readout": recognizer.forced_readout,
+                              "held_out_forced": forced,
                               "moving_speed": moving_speed}
     summary["stages_s"] = dict(clock.seconds)
     summary["total_s"] = time.perf_counter() - start

@@ -422,6 +422,7 @@ def _tampered(small_model, tmp_path, table=None, key=None, value=None, arrays=No
     ("coupling", "offset", [0.0, 0.1], r"offset: expected shape \(3,\)"),
     ("recognizer", "phase_gains", ["1"] * 5, r"phase_gains\[0\] must be a number"),
     ("recognizer", "handover_min_phase", 1.5, r"handover_min_phase must be finite and in \[0, 1\)"),
+    ("recognizer", "forced_readout", "sign", "forced_readout must be one of"),
     ("gate", "rest_time_s", "0.3", "rest_time_s must be a number, got '0.3'"),
     ("kalman", "max_rejections", 6.5, "max_rejections must be an integer"),
     ("kalman", "max_gap_s", True, "max_gap_s must be a number, got True"),
@@ -446,6 +447,29 @@ def test_a_bundle_from_before_the_handover_wait_loads_without_one(small_model, t
     older = load_handover_model(path)
     assert older.recognizer.handover_min_phase == 0.0
     assert older.recognizer.lower == small_model.recognizer.lower
+
+
+def test_a_bundle_from_before_the_forced_readout_reads_forced_decisions_as_it_did(
+        small_model, tmp_path, dataset):
+    import json
+
+    from dynamics.modelfile import HEADER_KEY, read_model
+
+    header, stored = read_model(save_handover_model(tmp_path / "model.npz", small_model),
+                                {"handover-model"})
+    assert header["recognizer"]["forced_readout"] == small_model.recognizer.forced_readout
+    del header["recognizer"]["forced_readout"]
+    path = tmp_path / "older.npz"
+    np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **stored)
+    older = load_handover_model(path)
+    assert older.recognizer.forced_readout == "decision"
+    # The readout of earlier models: the decision if one was reached, else the sign of S.
+    trial = dataset.trials[0]
+    run = run_trial(older, trial.t, trial.leader)
+    decisions, llr = run.column("decision"), run.column("llr")
+    expected = np.where(decisions != "undecided", decisions,
+                        np.where(llr > 0.0, "handover", "place"))
+    np.testing.assert_array_equal(run.column("forced"), expected)
 
 
 def test_a_bundle_with_2d_leader_models_is_refused_on_load(small_model, tmp_path):

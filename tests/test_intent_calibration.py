@@ -19,6 +19,7 @@ from intent.recognizer import (
     RecognizerState,
     calibrated_evidence,
     calibrated_evidence_one,
+    forced_decision,
     leader_log_likelihood,
     onset_frame,
     recognizer_step,
@@ -27,8 +28,10 @@ from intent.recognizer import (
 from intent.training import (
     TrainingOptions,
     choose_coupling_gain,
+    choose_forced_readout,
     choose_stopping_rule,
     cross_fitted_evidence,
+    held_out_forced,
     held_out_sprt,
     phase_calibration,
 )
@@ -232,6 +235,77 @@ def test_a_handover_is_decided_only_once_the_wait_is_over():
     assert early.decision == "place"
     with pytest.raises(ValueError, match="handover_min_phase"):
         dataclasses.replace(config, handover_min_phase=1.0)
+
+
+def test_the_unbounded_evidence_sums_what_the_bounds_of_s_leave_out():
+    config = RecognizerConfig(evidence_scale=0.5, clip=5.0, upper=3.0, lower=-0.5,
+                              moving_speed=0.1)
+    state = RecognizerState()
+    raws = (-2.0, -2.0, 1.0, 7.0, -1.0)
+    for raw in raws:
+        state, _ = recognizer_step(config, state, raw, 0.0, moving=True, phase=0.5)
+    # S is floored at -0.5 twice and climbs from there, L keeps every (clipped, scaled) sample.
+    assert state.llr == pytest.approx(-0.5 + 0.5 + 2.5 - 0.5)
+    assert state.total == pytest.approx(0.5 * (-2.0 - 2.0 + 1.0 + 5.0 - 1.0))
+    stopped, _ = recognizer_step(config, state, 0.0, 0.0, moving=False, phase=0.5)
+    assert stopped.total == state.total
+
+
+@pytest.mark.parametrize("state, answers", [
+    # No evidence yet: a placement, however read.
+    (RecognizerState(), ("place", "place", "place")),
+    # A provisional placement whose S has climbed back above 0 while L is still negative.
+    (RecognizerState(llr=1.5, decision="place", total=-2.0), ("place", "handover", "place")),
+    # The same with L positive: only the decision readout keeps the provisional placement.
+    (RecognizerState(llr=1.5, decision="place", total=2.0), ("place", "handover", "handover")),
+    # Undecided, S and L of opposite signs (S floored while L fell, then rose).
+    (RecognizerState(llr=0.4, decision="undecided", total=-1.0),
+     ("handover", "handover", "place")),
+    # A decided handover stays one, whatever S and L say now.
+    (RecognizerState(llr=-0.2, decision="handover", total=-3.0),
+     ("handover", "handover", "handover")),
+])
+def test_each_forced_readout_reads_the_state_as_documented(state, answers):
+    assert tuple(forced_decision(state, r) for r in ("decision", "bounded", "unbounded")) == (
+        answers)
+    assert forced_decision(state) == answers[0]
+    with pytest.raises(ValueError, match="readout must be one of"):
+        forced_decision(state, "sign")
+    with pytest.raises(ValueError, match="forced_readout must be one of"):
+        RecognizerConfig(evidence_scale=0.5, clip=5.0, upper=3.0, lower=-0.5,
+                         moving_speed=0.1, forced_readout="sign")
+
+
+def test_the_forced_readout_is_the_most_accurate_on_held_out_evidence():
+    config = RecognizerConfig(evidence_scale=1.0, clip=5.0, upper=4.6, lower=-0.5,
+                              moving_speed=0.1)
+    phase = np.linspace(0.0, 1.0, 10)
+    # A handover that looks like a placement for its first half: S is floored and then climbs
+    # to 4.5, short of the threshold, so the decision stays a provisional placement, and L
+    # comes back only to 0.
+    late = ("handover", np.concatenate([np.full(5, -1.0), np.full(5, 1.0)]), phase)
+    # A placement with a positive tail: S climbs above 0 from the floor, L stays below.
+    tail = ("place", np.concatenate([np.full(5, -1.0), np.full(5, 0.8)]), phase)
+    scores = held_out_forced([late], config)
+    # Forced once 1, ..., 10 of the 10 samples are seen: S > 0 from the sixth sample on.
+    assert scores["bounded"]["by_fraction"] == {
+        str(round(0.1 * i, 1)): float(i >= 6) for i in range(1, 11)}
+    assert (scores["decision"]["accuracy"], scores["bounded"]["accuracy"],
+            scores["unbounded"]["accuracy"]) == (0.0, 0.5, 0.0)
+    assert choose_forced_readout([late], config)[0] == "bounded"
+    scores = held_out_forced([tail], config)
+    assert (scores["decision"]["accuracy"], scores["bounded"]["accuracy"],
+            scores["unbounded"]["accuracy"]) == (1.0, 0.5, 1.0)
+    # A tie goes to the earlier readout: the decision, as models before the choice read it.
+    assert choose_forced_readout([tail], config)[0] == "decision"
+    assert choose_forced_readout([late, tail, tail], config)[0] == "decision"
+    # The wait before a handover keeps S at the threshold undecided: S reads it, the
+    # provisional placement does not.
+    early = ("handover", np.concatenate([np.full(2, -1.0), np.full(8, 2.0)]), phase)
+    waiting = dataclasses.replace(config, handover_min_phase=0.95)
+    assert held_out_forced([early], waiting)["decision"]["by_fraction"]["0.9"] == 0.0
+    assert held_out_forced([early], waiting)["bounded"]["by_fraction"]["0.9"] == 1.0
+    assert held_out_forced([early], config)["decision"]["by_fraction"]["0.9"] == 1.0
 
 
 def test_the_evidence_scale_is_chosen_on_evidence_its_calibration_never_saw(rng):

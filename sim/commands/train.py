@@ -64,7 +64,7 @@ def print_summary(summary: dict, workers: int = 1) -> None:
           f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
           f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
           f"handover decided from {c['handover_min_phase']:.0%} of the reach, "
-          f"moving above {c['moving_speed']:.3f} m/s")
+          f"moving above {c['moving_speed']:.3f} m/s, forced readout {c['forced_readout']}")
     folds = c.get("fold_settings", [])
     if folds:
         speeds = [f["moving_speed"] for f in folds]

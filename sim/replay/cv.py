@@ -115,7 +115,7 @@ def _run_fold(spec: FoldSpec) -> dict:
             "peers": peer_summary,
             "calibration": {k: training["calibration"][k]
                             for k in ("tau", "evidence_scale", "upper", "lower",
-                                      "handover_min_phase")},
+                                      "handover_min_phase", "forced_readout")},
             "trials": [{**record, **result.json} for record, result
                        in zip(records, results, strict=True)],
             "forced": [{str(f): d for f, d in result.forced.items()} for result in results],

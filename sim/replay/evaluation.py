@@ -18,9 +18,11 @@ recorded leader (``final_distance_to_leader_m``), beside the same for the record
 (``recorded_final_distance_to_leader_m``, the grip: both hold the object). Either coupling of
 :mod:`dynamics.couplings` is evaluated the same way.
 
-Forced decisions at 10 %, 20 %, ..., 100 % of the motion (the decision if one was reached, else
-the sign of the evidence) are compared with a baseline that knows no dynamics: the attractor
-nearest to the filtered hand position.
+Forced decisions at 10 %, 20 %, ..., 100 % of the motion (the pipeline's ``forced`` readout
+there, :func:`intent.recognizer.forced_decision` as the model's ``forced_readout`` reads it;
+``decision``, in models before it: the decision if one was reached, else the sign of the
+evidence) are compared with a baseline that knows no dynamics: the attractor nearest to the
+filtered hand position.
 """
 
 from __future__ import annotations
@@ -114,7 +116,7 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     start = None if follower is None else _first_finite(follower)
     run = run_trial(model, t, trial.leader, start)
     decisions = run.column("decision")
-    llr = run.column("llr")
+    forced_column = run.column("forced")
     positions = run.column("position")
     # What the robot did: a trial is a handover as soon as the coupling engaged; otherwise the
     # decision standing at its end. Its time is when that decision was first reached.
@@ -143,10 +145,7 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     forced, baseline = {}, {}
     for f in FRACTIONS:
         i = min(int(np.searchsorted(t, segment.onset_t + f * span)), t.size - 1)
-        if decisions[i] != "undecided":
-            forced[f] = str(decisions[i])
-        else:
-            forced[f] = "handover" if llr[i] > 0 else "place"
+        forced[f] = str(forced_column[i])
         p = positions[i]
         near_handover = (np.linalg.norm(p - model.handover_point)
                          < np.linalg.norm(p - model.place_point))
