@@ -29,8 +29,8 @@ from .gate import MAX_MOVING_SPEED_M_S, GateState, gate_initial_state, gate_step
 from .kalman import KalmanState, kalman_initial_state, kalman_step
 from .recognizer import (
     RecognizerState,
-    leader_log_likelihood,
     forced_decision,
+    leader_log_likelihood,
     recognizer_initial_state,
     recognizer_step,
     travelled_fraction,

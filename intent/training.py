@@ -756,8 +756,8 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
                            ) -> tuple[RecognizerConfig, float, list[dict], dict, bool]:
     """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
     fold)]`` (step 7 of the module docstring; ``sample_interval_s``, s, the training streams'
-    median sample interval, see :func:`sample_interval`): returns it, ``tau``, the held-out SPRT replays
-    of the candidate evidence scales, every forced readout's held-out scores
+    median sample interval, see :func:`sample_interval`): returns it, ``tau``, the held-out
+    SPRT replays of the candidate evidence scales, every forced readout's held-out scores
     (:func:`choose_forced_readout`) and whether they were cross-fitted
     (:func:`cross_fitted_evidence`)."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
