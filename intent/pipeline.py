@@ -177,10 +177,8 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     arrived = (state.gate.phase == "observing" and speed < model.gate.rest_speed
                and np.linalg.norm(position - state.gate.origin) > model.gate.rest_radius_m)
     phase = float(travelled_fraction(position, origin, model.recognizer.phase_reach_m))
-    # The time since the previous accepted measurement weighs this sample's evidence.
     recognizer, increment = recognizer_step(model.recognizer, state.recognizer, ll_h, ll_p,
-                                            moving, phase, truncate=arrived,
-                                            dt=t - state.last_measurement_t)
+                                            moving, phase, truncate=arrived)
     time_since = t - last_t if np.isfinite(last_t) else np.inf
     # Engaged only while the hand is nearer the handover point than where the movement began
     # (the meeting coupling's progress is positive): a hand drawn back is handing nothing over.

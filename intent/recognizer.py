@@ -17,10 +17,9 @@ place on the table). (A model without ``o_ref`` reads world positions, ``x' = x`
 The evidence of one sample is the clipped difference ``d = clip(l_h - l_p, -clip, clip)``,
 calibrated by the part of the reach travelled, ``w_h = min(|x - o| / r_h, 1)`` (``r_h`` the
 handover reach): in the bin ``j`` of ``w_h`` it counts ``g_j (d + b_j)``. It is accumulated
-only while the hand moves, after multiplication by ``evidence_scale`` and by the sample's
-weight ``u_n`` (below; 1 at the training rate):
+only while the hand moves, after multiplication by ``evidence_scale``:
 
-    S_n = S_{n-1} + evidence_scale * u_n * g_j(n) * (d_n + b_j(n)).
+    S_n = S_{n-1} + evidence_scale * g_j(n) * (d_n + b_j(n)).
 
 Gain and offset are the logistic-regression calibration of a likelihood ratio (as in forensic
 speaker recognition, Brummer & du Preez 2006), fitted per bin on held-out trials, classes and
@@ -52,15 +51,6 @@ is decided only once the hand has travelled ``handover_min_phase`` of the handov
 ``upper`` but the decision waits (held out on the shipped dataset, the placements taken for
 handovers crossed ``upper`` at 26-30 % of the reach, the handovers mostly after 30 %).
 
-A sample counts as ``u_n = min(dt / dt_ref, MAX_SAMPLE_WEIGHT)`` samples of the training streams,
-``dt`` the time since the previous measurement and ``dt_ref`` the training streams' median
-sample interval (``sample_interval_s``; a model without it counts every sample once): the
-evidence then accumulates per second, not per sample, so that a stream at a quarter of the
-training rate gathers as much evidence in a reach as the training streams did (to first
-order: successive samples at either rate are much closer than the evidence's correlation
-time, ``tau`` training samples). The bound keeps the first sample after a gap from counting
-for the whole gap: the filter's velocity there is the least certain of the movement.
-
 A *forced* decision (what the recognizer answers when asked before it has decided, as the
 evaluation asks at 10 %, ..., 100 % of the motion) is read from the state by
 :func:`forced_decision`, in one of ``FORCED_READOUTS``: ``decision``, the decision if one was
@@ -68,7 +58,7 @@ reached (a provisional ``place`` included), else the sign of ``S``; ``bounded``,
 if one was decided, else the sign of ``S`` (a provisional ``place`` and the wait before a
 handover ignored); ``unbounded``, ``handover`` if one was decided, else the sign of the same
 scaled evidence summed without the bounds ``[lower, upper]`` (``L_n = L_{n-1} +
-evidence_scale * u_n * g_j(n) * (d_n + b_j(n))``, the calibrated log-likelihood ratio, whose sign
+evidence_scale * g_j(n) * (d_n + b_j(n))``, the calibrated log-likelihood ratio, whose sign
 is the Bayes decision for equal priors; the floor that lets a handover recover quickly also
 forgets a placement's negative evidence). Training chooses the readout (see
 :func:`intent.training.choose_forced_readout`); it changes nothing the robot does.
@@ -107,7 +97,6 @@ __all__ = [
     "recognizer_initial_state",
     "recognizer_step",
     "forced_decision",
-    "sample_weight",
 ]
 
 DECISIONS = ("undecided", "handover", "place")
@@ -118,11 +107,6 @@ FORCED_READOUTS = ("decision", "bounded", "unbounded")
 MAX_EVIDENCE_NATS = 100.0
 MAX_REACH_M = 5.0
 MAX_INFLATION = 1e3
-#: The most training samples one sample's evidence counts for (a stream at a quarter of the
-#: training rate, 30 Hz for 120 Hz, is made whole; the sample after a longer gap counts 4).
-MAX_SAMPLE_WEIGHT = 4.0
-#: The longest training sample interval (s) a model may carry.
-MAX_SAMPLE_INTERVAL_S = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -274,9 +258,6 @@ class RecognizerConfig:
     forced_readout : str
         One of ``FORCED_READOUTS``: how :func:`forced_decision` reads the state (``decision``
         in models before it).
-    sample_interval_s : float
-        ``dt_ref`` (s): the training streams' median sample interval, by which
-        :func:`sample_weight` counts a sample; 0: every sample counts once (models before it).
     """
 
     evidence_scale: float
@@ -290,7 +271,6 @@ class RecognizerConfig:
     phase_offsets: tuple = (0.0,)
     handover_min_phase: float = 0.0
     forced_readout: str = "decision"
-    sample_interval_s: float = 0.0
 
     def __post_init__(self):
         checks = {"evidence_scale": (0.0, 1.0), "clip": (0.0, MAX_EVIDENCE_NATS),
@@ -303,8 +283,6 @@ class RecognizerConfig:
                                                         0.0, high_open=True))
         object.__setattr__(self, "handover_min_phase", finite_number(
             "handover_min_phase", self.handover_min_phase, 0.0, 1.0, high_open=True))
-        object.__setattr__(self, "sample_interval_s", finite_number(
-            "sample_interval_s", self.sample_interval_s, 0.0, MAX_SAMPLE_INTERVAL_S))
         if self.forced_readout not in FORCED_READOUTS:
             raise ValueError(f"forced_readout must be one of {FORCED_READOUTS}, got "
                              f"{self.forced_readout!r}")
@@ -363,23 +341,13 @@ def recognizer_initial_state() -> RecognizerState:
     return RecognizerState()
 
 
-def sample_weight(config: RecognizerConfig, dt: float) -> float:
-    """How many training samples one sample counts for, ``dt`` (s) after the previous
-    measurement: ``min(dt / sample_interval_s, MAX_SAMPLE_WEIGHT)``; 1 for a model without
-    ``sample_interval_s`` or a ``dt`` that is not finite and positive (the first sample)."""
-    if config.sample_interval_s <= 0.0 or not (np.isfinite(dt) and dt > 0.0):
-        return 1.0
-    return min(dt / config.sample_interval_s, MAX_SAMPLE_WEIGHT)
-
-
 def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_handover: float,
-                    log_lik_place: float, moving: bool, phase: float, truncate: bool = False,
-                    dt: float = float("nan")) -> tuple[RecognizerState, float]:
+                    log_lik_place: float, moving: bool, phase: float, truncate: bool = False
+                    ) -> tuple[RecognizerState, float]:
     """Add one sample's evidence; returns the new state and the increment added to ``S``.
 
-    The increment is ``evidence_scale`` times the :func:`sample_weight` of ``dt`` (s, the time
-    since the previous measurement) times the :func:`calibrated_evidence` of ``l_h - l_p`` at
-    ``phase`` (the travelled part ``w_h`` of the handover reach) while ``moving`` and 0
+    The increment is ``evidence_scale`` times the :func:`calibrated_evidence` of ``l_h - l_p``
+    at ``phase`` (the travelled part ``w_h`` of the handover reach) while ``moving`` and 0
     otherwise, less whatever would take ``S`` beyond ``[lower, upper]``. Non-finite likelihoods
     (e.g. both underflowing far from every demonstration) and bins of gain 0 add nothing.
     ``S`` reaching ``upper`` decides ``handover`` only from ``phase >= handover_min_phase`` on.
@@ -395,7 +363,7 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
     evidence = calibrated_evidence_one(config, float(raw), float(phase))
     if not np.isfinite(evidence):
         return state, 0.0
-    step = config.evidence_scale * sample_weight(config, dt) * evidence
+    step = config.evidence_scale * evidence
     llr = min(max(state.llr + step, config.lower), config.upper)
     increment = llr - state.llr
     decision = state.decision

@@ -48,10 +48,7 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    placements taken for handovers stays at ``alpha``, then the earliest median decision. The
    readout of a forced decision (:func:`intent.recognizer.forced_decision`) is the one of
    ``FORCED_READOUTS`` with the highest forced accuracy on the same cross-fitted evidence,
-   replayed with the chosen stopping rule (:func:`choose_forced_readout`). The recognizer's
-   ``sample_interval_s``, by which it weighs each sample's evidence, is the median sample
-   interval of the training trials (:func:`sample_interval`; the held-out evidence is counted
-   per sample, at that rate).
+   replayed with the chosen stopping rule (:func:`choose_forced_readout`).
 """
 
 from __future__ import annotations
@@ -97,7 +94,7 @@ from .recognizer import (
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "cross_fitted_evidence", "held_out_sprt",
            "choose_stopping_rule", "held_out_forced", "choose_forced_readout",
-           "sample_interval", "choose_coupling_gain", "coupling_tracks", "coupling_rows",
+           "choose_coupling_gain", "coupling_tracks", "coupling_rows",
            "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
@@ -712,13 +709,6 @@ def choose_forced_readout(evidence, recognizer: RecognizerConfig) -> tuple[str, 
     return best, scores
 
 
-def sample_interval(trials) -> float:
-    """The median interval (s) between successive samples of the trials' clocks (``t (n,)``
-    each; a missing position still has its time)."""
-    return float(np.median(np.concatenate([np.diff(np.asarray(tr.t, dtype=float))
-                                           for tr in trials])))
-
-
 def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions,
                           without=None) -> tuple[list, bool]:
     """The held-out evidence as a recognizer calibrated *without* it counts it:
@@ -752,12 +742,11 @@ def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: Train
 
 
 def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
-                           handover_reach: float, sample_interval_s: float, without=None
+                           handover_reach: float, without=None
                            ) -> tuple[RecognizerConfig, float, list[dict], dict, bool]:
     """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
-    fold)]`` (step 7 of the module docstring; ``sample_interval_s``, s, the training streams'
-    median sample interval, see :func:`sample_interval`): returns it, ``tau``, the held-out
-    SPRT replays of the candidate evidence scales, every forced readout's held-out scores
+    fold)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT replays
+    of the candidate evidence scales, every forced readout's held-out scores
     (:func:`choose_forced_readout`) and whether they were cross-fitted
     (:func:`cross_fitted_evidence`)."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
@@ -770,8 +759,7 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
         phases = {}
     recognizer = RecognizerConfig(evidence_scale=1.0, clip=options.clip, upper=upper,
                                   lower=lower, moving_speed=moving_speed,
-                                  phase_reach_m=handover_reach,
-                                  sample_interval_s=sample_interval_s, **phases)
+                                  phase_reach_m=handover_reach, **phases)
     # The held-out evidence as a recognizer calibrated without it counts it, bins of gain 0
     # left out; its autocorrelation is measured within the runs of counted samples.
     counted, crossed = cross_fitted_evidence(evidence, recognizer, options, without)
@@ -950,7 +938,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     with clock.stage("calibration on held-out subjects"):
         inflate_h, inflate_p, evidence, without, calib = _calibrate(trials, folds, options)
         recognizer, tau, replays, forced, crossed = _calibrated_recognizer(
-            evidence, options, moving_speed, handover_reach, sample_interval(trials), without)
+            evidence, options, moving_speed, handover_reach, without)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
     summary["kalman"] = {"accel_sd": kalman.accel_sd, "measurement_sd": kalman.measurement_sd}
@@ -964,7 +952,6 @@ def train_handover_model(trials, rng: np.random.Generator,
                               "upper": recognizer.upper, "lower": recognizer.lower,
                               "handover_min_phase": recognizer.handover_min_phase,
                               "forced_readout": recognizer.forced_readout,
-                              "sample_interval_s": recognizer.sample_interval_s,
                               "held_out_forced": forced,
                               "moving_speed": moving_speed}
     summary["stages_s"] = dict(clock.seconds)

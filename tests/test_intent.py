@@ -21,7 +21,6 @@ from intent.recognizer import (
     calibrated_evidence,
     integrated_autocorrelation_time,
     recognizer_step,
-    sample_weight,
     sprt_thresholds,
     travelled_fraction,
 )
@@ -138,15 +137,6 @@ def test_trial_llr_is_the_sum_of_its_increments(small_model, dataset):
     assert np.all(np.isfinite(run.column("log_lik_handover")[active]))
 
 
-def _sample_weights(config, run) -> np.ndarray:
-    """Each step's sample_weight: the time since the previous accepted measurement."""
-    t = run.column("t")
-    accepted = np.isin(run.column("kalman_event"), ("init", "update", "reinit", "reset"))
-    previous = np.concatenate([[np.nan], np.where(accepted, t, np.nan)[:-1]])
-    last = np.fmax.accumulate(previous)
-    return np.array([sample_weight(config, dt) for dt in t - last])
-
-
 def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, dataset):
     # What training replays (batched likelihoods, calibrated_evidence at the travelled part of
     # the handover reach from the gate's origin) is what the live step adds.
@@ -162,7 +152,7 @@ def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, da
         travelled_fraction(positions[start:start + 60], origin, config.phase_reach_m))
     assert config.phase_reach_m == small_model.leader_handover.reach_m
     llr, inc = run.column("llr"), run.column("llr_increment")
-    expected = config.evidence_scale * _sample_weights(config, run) * calibrated_evidence(
+    expected = config.evidence_scale * calibrated_evidence(
         config, run.column("log_lik_handover") - run.column("log_lik_place"),
         run.column("reach_phase"))
     inside = (np.abs(inc) > 0) & (llr > config.lower) & (llr < config.upper)
@@ -459,22 +449,6 @@ def test_a_bundle_from_before_the_handover_wait_loads_without_one(small_model, t
     assert older.recognizer.lower == small_model.recognizer.lower
 
 
-def test_the_pipeline_weighs_each_sample_by_its_interval(small_model, dataset):
-    config = small_model.recognizer
-    assert config.sample_interval_s == pytest.approx(1 / 120, rel=0.01)
-    trial = dataset.with_label("handover")[1]
-    # Every other sample: each counts for two of the training stream's.
-    run = run_trial(small_model, trial.t[::2], trial.leader[::2])
-    weights = _sample_weights(config, run)
-    llr, inc = run.column("llr"), run.column("llr_increment")
-    expected = config.evidence_scale * weights * calibrated_evidence(
-        config, run.column("log_lik_handover") - run.column("log_lik_place"),
-        run.column("reach_phase"))
-    inside = (np.abs(inc) > 0) & (llr > config.lower) & (llr < config.upper)
-    assert inside.sum() > 10 and np.all(weights[inside] > 1.9)
-    np.testing.assert_allclose(inc[inside], expected[inside], rtol=1e-9)
-
-
 def test_a_bundle_from_before_the_forced_readout_reads_forced_decisions_as_it_did(
         small_model, tmp_path, dataset):
     import json
@@ -484,12 +458,11 @@ def test_a_bundle_from_before_the_forced_readout_reads_forced_decisions_as_it_di
     header, stored = read_model(save_handover_model(tmp_path / "model.npz", small_model),
                                 {"handover-model"})
     assert header["recognizer"]["forced_readout"] == small_model.recognizer.forced_readout
-    del header["recognizer"]["forced_readout"], header["recognizer"]["sample_interval_s"]
+    del header["recognizer"]["forced_readout"]
     path = tmp_path / "older.npz"
     np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **stored)
     older = load_handover_model(path)
     assert older.recognizer.forced_readout == "decision"
-    assert older.recognizer.sample_interval_s == 0.0
     # The readout of earlier models: the decision if one was reached, else the sign of S.
     trial = dataset.trials[0]
     run = run_trial(older, trial.t, trial.leader)

@@ -23,7 +23,6 @@ from intent.recognizer import (
     leader_log_likelihood,
     onset_frame,
     recognizer_step,
-    sample_weight,
     sprt_thresholds,
 )
 from intent.training import (
@@ -35,7 +34,6 @@ from intent.training import (
     held_out_forced,
     held_out_sprt,
     phase_calibration,
-    sample_interval,
 )
 
 points = arrays(np.float64, 3, elements=st.floats(-1.0, 1.0))
@@ -237,39 +235,6 @@ def test_a_handover_is_decided_only_once_the_wait_is_over():
     assert early.decision == "place"
     with pytest.raises(ValueError, match="handover_min_phase"):
         dataclasses.replace(config, handover_min_phase=1.0)
-
-
-def test_a_sample_counts_for_the_training_samples_in_its_interval():
-    config = RecognizerConfig(evidence_scale=0.1, clip=5.0, upper=4.0, lower=-4.0,
-                              moving_speed=0.1, sample_interval_s=1 / 120)
-    assert sample_weight(config, 1 / 120) == pytest.approx(1.0)
-    assert sample_weight(config, 1 / 60) == pytest.approx(2.0)
-    # A sample after a gap counts for at most four.
-    assert sample_weight(config, 0.3) == 4.0
-    for dt in (float("nan"), 0.0, -0.01, float("inf")):
-        assert sample_weight(config, dt) == 1.0
-    assert sample_weight(dataclasses.replace(config, sample_interval_s=0.0), 1 / 30) == 1.0
-    # The same second of evidence at 30 Hz and at 120 Hz reaches the same S.
-    rates = {}
-    for hz in (30, 120):
-        state = RecognizerState()
-        for _ in range(hz):
-            state, _ = recognizer_step(config, state, 0.25, 0.0, moving=True, phase=0.5,
-                                       dt=1 / hz)
-        rates[hz] = state
-    assert rates[30].llr == pytest.approx(rates[120].llr) == pytest.approx(3.0)
-    assert rates[30].total == pytest.approx(3.0)
-    with pytest.raises(ValueError, match="sample_interval_s must be finite"):
-        dataclasses.replace(config, sample_interval_s=-1.0)
-
-
-def test_the_sample_interval_is_the_median_of_the_trials_clocks():
-    class Clock:
-        def __init__(self, t):
-            self.t = np.asarray(t)
-
-    trials = [Clock([0.0, 0.01, 0.02, 0.05]), Clock(np.arange(4) * 0.01 + 3.0)]
-    assert sample_interval(trials) == pytest.approx(0.01)
 
 
 def test_the_unbounded_evidence_sums_what_the_bounds_of_s_leave_out():
