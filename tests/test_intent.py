@@ -180,7 +180,7 @@ PINNED_SUMMARY = {
     "alpha": 3.0,
     "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
     "tau": 18.56251228370344, "evidence_scale": 0.21548807288934235, "lower": -1.0,
-    "handover_min_phase": 0.5,
+    "handover_min_phase": 0.5, "forced_readout": "decision",
     "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
     "phase_gains": [0.011324076059048862, 0.21365590914096222, 0.5085393155429225,
                     0.7887856543443967, 1.0],
@@ -211,6 +211,7 @@ def test_training_summary_is_pinned(trained_model):
     assert calibration["evidence_scale"] == pytest.approx(pinned["evidence_scale"], rel=3e-2)
     assert calibration["lower"] == pinned["lower"] and calibration["cross_fitted"]
     assert calibration["handover_min_phase"] == pinned["handover_min_phase"]
+    assert calibration["forced_readout"] == pinned["forced_readout"]
     assert (calibration["handover_covariance_inflation"],
             calibration["place_covariance_inflation"]) == pinned["inflation"]
     assert calibration["moving_speed"] == pytest.approx(pinned["moving_speed"], rel=1e-12)
