@@ -44,8 +44,8 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    threshold follows from ``alpha`` and ``beta`` (Wald's), and the scale among ``2^(k/2) /
    tau``, the place threshold among Wald's and ``lower_candidates`` and the wait before a
    handover among 0 and ``handover_min_phases`` come from replaying the SPRT on it
-   (:func:`choose_stopping_rule`): the fewest missed handovers whose held-out rate of
-   placements taken for handovers stays at ``alpha``, then the earliest median decision. The
+   (:func:`choose_stopping_rule`): among those whose held-out rate of placements taken for
+   handovers stays at ``alpha``, the highest held-out HM of accuracy and earliness. The
    readout of a forced decision (:func:`intent.recognizer.forced_decision`) is the one of
    ``FORCED_READOUTS`` with the highest forced accuracy on the same cross-fitted evidence,
    replayed with the chosen stopping rule (:func:`choose_forced_readout`).
@@ -92,7 +92,7 @@ from .recognizer import (
 )
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
-           "phase_calibration", "cross_fitted_evidence", "held_out_sprt",
+           "phase_calibration", "cross_fitted_evidence", "held_out_sprt", "harmonic_mean",
            "choose_stopping_rule", "held_out_forced", "choose_forced_readout",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows",
            "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
@@ -594,10 +594,11 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float,
     whose phase is at least ``min_phase`` (the robot would have engaged), else as a placement.
 
     Returns the rates of placements taken for handovers and of missed handovers, the median
-    fraction of the moving samples seen when a handover was recognised, and the median over
-    every trial of the fraction seen at its final decision, as ``resonance evaluate`` times it
-    (a handover when it is decided; a placement when ``S`` first reaches ``lower``, or at the
-    end of the movement if it never does).
+    fraction of the moving samples seen when a handover was recognised, the median and the
+    mean over every trial of the fraction seen at its final decision, as ``resonance
+    evaluate`` times it (a handover when it is decided; a placement when ``S`` first reaches
+    ``lower``, or at the end of the movement if it never does), and the :func:`harmonic_mean`
+    of the accuracy and that mean.
     """
     false, missed, fractions, decisions = [], [], [], []
     for item in evidence:
@@ -624,11 +625,24 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float,
             final = reached if reached is not None else (placed if placed is not None
                                                          else d.size - 1)
             decisions.append((final + 1) / d.size)
+    wrong = sum(false) + sum(missed)
+    accuracy = 1.0 - wrong / len(evidence) if evidence else 1.0
+    mean_decision = float(np.mean(decisions)) if decisions else 1.0
     return {"scale": scale, "lower": lower, "min_phase": min_phase,
             "false_handover": float(np.mean(false)) if false else 0.0,
             "missed_handover": float(np.mean(missed)) if missed else 0.0,
             "median_fraction": float(np.median(fractions)) if fractions else 1.0,
-            "median_decision": float(np.median(decisions)) if decisions else 1.0}
+            "median_decision": float(np.median(decisions)) if decisions else 1.0,
+            "mean_decision": mean_decision,
+            "hm": harmonic_mean(accuracy, mean_decision)}
+
+
+def harmonic_mean(accuracy: float, earliness: float) -> float:
+    """``HM = 2 acc (1 - e) / (acc + 1 - e)`` of an accuracy and an earliness ``e`` (the mean
+    fraction seen at the decision), both in [0, 1]; 0 where both terms are 0 (the early
+    classification literature's summary, as :mod:`sim.replay.compare` reports it)."""
+    total = accuracy + 1.0 - earliness
+    return 2.0 * accuracy * (1.0 - earliness) / total if total > 0.0 else 0.0
 
 
 def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: float,
@@ -648,9 +662,12 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     before deciding a handover keeps such a placement from engaging the robot early in the
     reach, where the actions are told apart least, and so lets a larger scale be safe. Among
     the candidates whose held-out rate of placements taken for handovers is at most
-    ``alpha``: the fewest missed handovers, then the earliest median decision, then the
-    largest scale, the deepest threshold and the shortest wait; ``(1 / tau, lowers[0],
-    min_phases[0])`` when none is. Returns them and every candidate's replay.
+    ``alpha``: the highest held-out HM (the :func:`harmonic_mean` of accuracy and the mean
+    fraction seen at the decision: an earlier decision may cost a held-out handover if it
+    gains more earliness than that costs accuracy), then the fewest missed handovers, the
+    earliest median decision, the largest scale, the deepest threshold and the shortest wait;
+    ``(1 / tau, lowers[0], min_phases[0])`` when none is. Returns them and every candidate's
+    replay.
     """
     lowers = [float(v) for v in lowers]
     min_phases = [float(v) for v in min_phases]
@@ -659,7 +676,7 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     feasible = [t for t in trials if t["false_handover"] <= alpha]
     if not feasible:
         return 1.0 / tau, lowers[0], min_phases[0], trials
-    best = min(feasible, key=lambda t: (t["missed_handover"], t["median_decision"],
+    best = min(feasible, key=lambda t: (-t["hm"], t["missed_handover"], t["median_decision"],
                                         -t["scale"], t["lower"], t["min_phase"]))
     return best["scale"], best["lower"], best["min_phase"], trials
 

@@ -31,6 +31,7 @@ from intent.training import (
     choose_forced_readout,
     choose_stopping_rule,
     cross_fitted_evidence,
+    harmonic_mean,
     held_out_forced,
     held_out_sprt,
     phase_calibration,
@@ -217,6 +218,39 @@ def test_waiting_for_a_part_of_the_reach_keeps_an_early_lookalike_from_engaging(
     assert held_out_sprt(evidence, 0.8, upper, wald, 0.1)["false_handover"] == 1.0
     with pytest.raises(ValueError, match="needs each sample's phase"):
         held_out_sprt([(label, d) for label, d, _ in evidence], 0.8, upper, wald, 0.2)
+
+
+def test_the_stopping_rule_trades_a_held_out_handover_for_earliness_by_hm():
+    upper, wald = sprt_thresholds(0.01, 0.02)
+
+    def steps(*parts):
+        return np.concatenate([np.full(n, value) for value, n in parts])
+
+    # Three clear handovers; one that dips for three samples and then gives ten of +1: caught
+    # at scale 0.71 (with Wald's place threshold), missed at 0.5; three weak placements,
+    # declared at once with -0.5 and only after a third of the motion with Wald's threshold;
+    # and one with a positive stretch that engages the robot at 0.71 with -0.5 (so that
+    # candidate is unsafe).
+    evidence = ([("handover", steps((1.0, 50)))] * 3
+                + [("handover", steps((-1.0, 3), (1.0, 10), (-1.0, 37)))]
+                + [("place", steps((-0.3, 50)))] * 3
+                + [("place", steps((-1.0, 5), (1.0, 9), (-1.0, 36)))])
+    replays = {(round(r["scale"], 2), r["lower"]): r
+               for r in choose_stopping_rule(evidence, 2.0, upper, (wald, -0.5), 0.01,
+                                             steps=2)[3]}
+    assert replays[(0.71, -0.5)]["false_handover"] == 0.25
+    caught, early = replays[(0.71, wald)], replays[(0.5, -0.5)]
+    assert (caught["missed_handover"], early["missed_handover"]) == (0.0, 0.25)
+    assert early["mean_decision"] == pytest.approx(0.11)
+    assert caught["hm"] == pytest.approx(harmonic_mean(1.0, caught["mean_decision"]))
+    assert early["hm"] == pytest.approx(harmonic_mean(7 / 8, 0.11))
+    assert early["hm"] > caught["hm"]
+    # One held-out handover missed (7 of 8 right) for decisions at a mean 11 % of the motion
+    # instead of 29 %: the higher HM wins.
+    assert choose_stopping_rule(evidence, 2.0, upper, (wald, -0.5), 0.01, steps=2)[:3] == (
+        0.5, -0.5, 0.0)
+    assert harmonic_mean(1.0, 0.0) == 1.0 and harmonic_mean(0.0, 1.0) == 0.0
+    assert harmonic_mean(0.5, 0.5) == pytest.approx(0.5)
 
 
 def test_a_handover_is_decided_only_once_the_wait_is_over():
