@@ -180,7 +180,7 @@ PINNED_SUMMARY = {
     "alpha": 3.0,
     "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
     "tau": 18.56251228370344, "evidence_scale": 0.21548807288934235, "lower": -1.0,
-    "handover_min_phase": 0.5,
+    "handover_min_phase": 0.5, "forced_readout": "decision",
     "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
     "phase_gains": [0.011324076059048862, 0.21365590914096222, 0.5085393155429225,
                     0.7887856543443967, 1.0],
@@ -211,6 +211,7 @@ def test_training_summary_is_pinned(trained_model):
     assert calibration["evidence_scale"] == pytest.approx(pinned["evidence_scale"], rel=3e-2)
     assert calibration["lower"] == pinned["lower"] and calibration["cross_fitted"]
     assert calibration["handover_min_phase"] == pinned["handover_min_phase"]
+    assert calibration["forced_readout"] == pinned["forced_readout"]
     assert (calibration["handover_covariance_inflation"],
             calibration["place_covariance_inflation"]) == pinned["inflation"]
     assert calibration["moving_speed"] == pytest.approx(pinned["moving_speed"], rel=1e-12)
@@ -422,6 +423,7 @@ def _tampered(small_model, tmp_path, table=None, key=None, value=None, arrays=No
     ("coupling", "offset", [0.0, 0.1], r"offset: expected shape \(3,\)"),
     ("recognizer", "phase_gains", ["1"] * 5, r"phase_gains\[0\] must be a number"),
     ("recognizer", "handover_min_phase", 1.5, r"handover_min_phase must be finite and in \[0, 1\)"),
+    ("recognizer", "forced_readout", "sign", "forced_readout must be one of"),
     ("gate", "rest_time_s", "0.3", "rest_time_s must be a number, got '0.3'"),
     ("kalman", "max_rejections", 6.5, "max_rejections must be an integer"),
     ("kalman", "max_gap_s", True, "max_gap_s must be a number, got True"),
@@ -446,6 +448,29 @@ def test_a_bundle_from_before_the_handover_wait_loads_without_one(small_model, t
     older = load_handover_model(path)
     assert older.recognizer.handover_min_phase == 0.0
     assert older.recognizer.lower == small_model.recognizer.lower
+
+
+def test_a_bundle_from_before_the_forced_readout_reads_forced_decisions_as_it_did(
+        small_model, tmp_path, dataset):
+    import json
+
+    from dynamics.modelfile import HEADER_KEY, read_model
+
+    header, stored = read_model(save_handover_model(tmp_path / "model.npz", small_model),
+                                {"handover-model"})
+    assert header["recognizer"]["forced_readout"] == small_model.recognizer.forced_readout
+    del header["recognizer"]["forced_readout"]
+    path = tmp_path / "older.npz"
+    np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **stored)
+    older = load_handover_model(path)
+    assert older.recognizer.forced_readout == "decision"
+    # The readout of earlier models: the decision if one was reached, else the sign of S.
+    trial = dataset.trials[0]
+    run = run_trial(older, trial.t, trial.leader)
+    decisions, llr = run.column("decision"), run.column("llr")
+    expected = np.where(decisions != "undecided", decisions,
+                        np.where(llr > 0.0, "handover", "place"))
+    np.testing.assert_array_equal(run.column("forced"), expected)
 
 
 def test_a_bundle_with_2d_leader_models_is_refused_on_load(small_model, tmp_path):
