@@ -20,8 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from intent.training import harmonic_mean
 from sim.replay.evaluation import FRACTIONS, TrialResult
-from sim.replay.peers import harmonic_mean, leader_series, observed_fraction
+from sim.replay.peers import leader_series, observed_fraction
 
 __all__ = ["METHODS", "method_records", "summarise_methods"]
 

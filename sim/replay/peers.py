@@ -45,12 +45,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dynamics.errors import NotFittedError
+from intent.training import harmonic_mean
 
 if TYPE_CHECKING:
     from intent.kalman import KalmanConfig
 
 __all__ = ["LeaderSeries", "leader_series", "ProMPRecognizer", "TEASERRecognizer",
-           "PeerOptions", "choose_thresholds", "threshold_decision", "harmonic_mean",
+           "PeerOptions", "choose_thresholds", "threshold_decision",
            "observed_fraction", "fit_peers", "PEERS", "peer_dependencies_missing"]
 
 #: The peers, in the order they are reported, and the package each needs.
@@ -159,14 +160,6 @@ def choose_thresholds(sequences, alpha: float) -> tuple[float, float, float]:
             if best is None or key > best[0]:
                 best = (key, upper, -lower, hm)
     return best[1], best[2], best[3]
-
-
-def harmonic_mean(accuracy: float, earliness: float) -> float:
-    """``HM = 2 acc (1 - e) / (acc + 1 - e)``: the early-classification summary of accuracy and
-    earliness ``e`` (the part of the series seen when deciding, in [0, 1]); 0 when both
-    terms are."""
-    denominator = accuracy + 1.0 - earliness
-    return 2.0 * accuracy * (1.0 - earliness) / denominator if denominator > 0 else 0.0
 
 
 def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, cov: np.ndarray,
