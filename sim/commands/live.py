@@ -19,15 +19,17 @@ JSON (``--json``)::
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
 the session up with other logs of the same machine. A deadline miss is a tick whose command
-reached the arm after the next tick's deadline, an overrun one whose whole work ended after it;
-``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated world's physics,
-which stops 2 ms before the next deadline and catches up at the next tick, lagged the session's
-clock; ``session_cpu``: the core the control loop was pinned to, or null. A movement is one
-gate cycle, from the hand starting to move to its coming back to rest where it began; a
-movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the
-robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
-during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
-taken, else ``timeout``; ``stayed`` or ``reached`` for placements only.)
+reached the arm after the next tick's deadline, or a deadline that passed with no tick at all
+while one before it ran long (``skipped_deadlines``; each listed tick's ``skipped_after``); an
+overrun is a tick whose whole work ended after it; ``missed_ticks`` lists both kinds.
+``world_lag_ms``: how far the simulated world's physics, which stops 2 ms before the next
+deadline and catches up at the next tick, lagged the session's clock; ``session_cpu``: the core
+the session ran on (``--cpu``), or null. A movement is one gate cycle, from the hand starting
+to move to its coming back to rest where it began; a movement decided ``place`` whose
+``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed through, one decided
+``handover`` is ``taken`` if the object passed to the robot during it. ``outcome``: the first
+contact or drop, else ``success`` if every handover was taken, else ``timeout``; ``stayed`` or
+``reached`` for placements only.)
 """
 
 from __future__ import annotations
