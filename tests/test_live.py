@@ -321,11 +321,11 @@ def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_m
     session = LiveSession(SlowOnce(small_model, small_model.cds.slave.attractor))
     session.on_sample(pylsl.local_clock(), np.zeros(3))
     session.run(duration_s=0.5)
-    slow = [tick for tick in session.report(_Received())["missed_ticks"]
-            if tick["work_ms"] > 30.0]
+    report = session.report(_Received())
+    slow = [tick for tick in report["missed_ticks"] if tick["work_ms"] > 30.0]
     assert len(slow) == 1 and slow[0]["skipped_after"] >= 2
-    skipped = sum(session.figures.skips.values())
-    assert skipped >= 2 and session.figures.misses >= skipped
+    skipped = report["skipped_deadlines"]
+    assert skipped >= 2 and report["deadline_misses"] >= skipped
     # The tick after the skipped ones ran late, at once, not at the next deadline ahead.
     after = int(np.flatnonzero(np.asarray(session.figures.tick_work) > 0.03)[0]) + 1
     assert session.figures.tick_lateness[after] > 0.002

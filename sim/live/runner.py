@@ -114,10 +114,8 @@ class _Figures:
     tick_work: array = field(default_factory=lambda: array("d"))
     tick_command: array = field(default_factory=lambda: array("d"))
     world_lag: array = field(default_factory=lambda: array("d"))
-    misses: int = 0
     #: Deadlines that passed with no tick, by the index of the tick that overran them.
     skips: dict = field(default_factory=dict)
-    overruns: int = 0
     transfers: list = field(default_factory=list)
     faults: list = field(default_factory=list)
     movements: list = field(default_factory=list)
@@ -129,6 +127,15 @@ def _quantiles_ms(values) -> dict:
         return {"p50": None, "p99": None, "max": None}
     return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
             "max": float(values.max())}
+
+
+def _misses_and_overruns(figures: _Figures, period: float) -> tuple[int, int]:
+    """Deadline misses (ticks whose command came after the next deadline, and deadlines that
+    passed with no tick) and overruns (ticks whose whole work ended after it)."""
+    lateness = np.asarray(figures.tick_lateness)
+    missed = int(np.count_nonzero(lateness + np.asarray(figures.tick_command) > period))
+    overran = int(np.count_nonzero(lateness + np.asarray(figures.tick_work) > period))
+    return missed + sum(figures.skips.values()), overran
 
 
 def _missed_ticks(figures: _Figures, period: float, t0: float) -> list:
@@ -364,15 +371,12 @@ class LiveSession:
             self.figures.tick_lateness.append(start - deadline)
             self.figures.tick_work.append(end - start)
             self.figures.tick_command.append(commanded - start)
-            self.figures.misses += commanded > deadline + period
-            self.figures.overruns += end > deadline + period
             # A tick that overran: the next tick is the latest deadline's that has passed, at
             # once (late, it can still command before the deadline after it); each deadline
             # before that one, passed with no command at all, is a miss.
             ahead = max(k + 1, int(math.floor((pylsl.local_clock() - self.t0) / period)))
             if ahead > k + 1:
                 self.figures.skips[len(self.figures.tick_work) - 1] = ahead - (k + 1)
-                self.figures.misses += ahead - (k + 1)
             k = ahead
 
     def _tick(self, now: float, wall: float, deadline: float) -> None:
@@ -427,6 +431,8 @@ class LiveSession:
     def report(self, receiver) -> dict:
         """The live JSON (see :mod:`sim.commands.live`)."""
         periods = np.diff(np.asarray(self.figures.tick_starts))
+        period = 1.0 / self.watchdog.control_hz
+        misses, overruns = _misses_and_overruns(self.figures, period)
         monitor = getattr(self.follower, "monitor", None)
         if monitor is not None:
             self.follower.end_trial()
@@ -454,11 +460,9 @@ class LiveSession:
             "tick_command_ms": _quantiles_ms(self.figures.tick_command),
             "world_lag_ms": _quantiles_ms(self.figures.world_lag),
             "session_start_lsl_s": self.t0,
-            "ticks": len(self.figures.tick_starts), "deadline_misses": self.figures.misses,
-            "skipped_deadlines": sum(self.figures.skips.values()),
-            "overruns": self.figures.overruns,
-            "missed_ticks": _missed_ticks(self.figures, period=1.0 / self.watchdog.control_hz,
-                                         t0=self.t0),
+            "ticks": len(self.figures.tick_starts), "deadline_misses": misses,
+            "skipped_deadlines": sum(self.figures.skips.values()), "overruns": overruns,
+            "missed_ticks": _missed_ticks(self.figures, period, t0=self.t0),
             "scheduling": self.scheduling, "session_cpu": self.session_cpu,
             "budget_ms": {"per_sample": 1e3 / receiver.rate_hz if receiver.rate_hz else None,
                           "per_tick": 1e3 / self.watchdog.control_hz},
