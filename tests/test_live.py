@@ -141,7 +141,16 @@ def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model)
 
     receiver = WristReceiver(name, on_sample, session.fault).start()
     try:
-        runner = threading.Thread(target=session.run, args=(5.0,), daemon=True)
+        # Until 1.5 s after the watchdog has reset the pipeline (how long the stream takes to
+        # be found varies by most of a second), at most 10 s.
+        reset_at = []
+
+        def reset():
+            if any(engaged) and follower.record is None and not reset_at:
+                reset_at.append(time.monotonic())
+            return bool(reset_at) and time.monotonic() - reset_at[0] > 1.5
+
+        runner = threading.Thread(target=session.run, args=(10.0, reset), daemon=True)
         runner.start()
         deadline = time.monotonic() + 8.0
         while not any(engaged) and time.monotonic() < deadline:
