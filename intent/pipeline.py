@@ -11,12 +11,18 @@ paper's ``E[x_F | Psi]`` with ``Psi = [proximity, height]`` about the handover p
 while the gate is engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
 ``max_command_speed``. It returns the new state and a frozen :class:`StepRecord` of every
 intermediate value. Evidence is added only for samples the filter accepted while the hand moves.
+With a model that adapts to its partner (``recognizer.partner_prior``), each movement that comes
+to rest away from where it began (where the recognizer ends its test) is counted into the
+partner's statistics, labelled by where it stopped (:mod:`intent.partner`), and the next
+movements' evidence is shifted by them; the state keeps them for the session (a stream whose
+clock goes back starts a new one).
 :func:`run_trial` runs the same step over a recorded trial and integrates the follower's hand
 with the commands.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,10 +33,12 @@ from dynamics.couplings import coupling_desired_one
 from .bundle import HandoverModel
 from .gate import MAX_MOVING_SPEED_M_S, GateState, gate_initial_state, gate_step
 from .kalman import KalmanState, kalman_initial_state, kalman_step
+from .partner import PartnerState, end_point_label, partner_initial_state, partner_update
 from .recognizer import (
     RecognizerState,
     forced_decision,
     leader_log_likelihood,
+    phase_bin,
     recognizer_initial_state,
     recognizer_step,
     travelled_fraction,
@@ -49,14 +57,16 @@ _ACCEPTED = ("init", "update", "reinit", "reset")
 @dataclass(frozen=True, eq=False)
 class PipelineState:
     """Explicit streaming state: the filter's, the recognizer's, the gate's, the time (s) of the
-    last accepted measurement (NaN before the first) and where the follower's hand was when the
-    leader's movement began (m; NaN before the first step)."""
+    last accepted measurement (NaN before the first), where the follower's hand was when the
+    leader's movement began (m; NaN before the first step) and the partner's statistics
+    (:mod:`intent.partner`; empty unless the model adapts)."""
 
     kalman: KalmanState
     recognizer: RecognizerState
     gate: GateState
     last_measurement_t: float = float("nan")
     follower_start: np.ndarray = field(default_factory=lambda: _NAN3)
+    partner: PartnerState = field(default_factory=partner_initial_state)
 
 
 def pipeline_initial_state() -> PipelineState:
@@ -87,6 +97,8 @@ class StepRecord:
                                   model's forced_readout (recognizer.forced_decision)
     gate_phase : str              idle / observing / handover / place
     engaged : bool
+    evidence_shift : float        the partner's shift c_j of this sample's bin (nats, 0 without)
+    partner_movements : int       the partner's movements counted so far
     psi : (2,)                    coupling inputs: [progress, speed] of the leader's reach
                                   (meeting) or [proximity, height] of its hand (paper)
     desired : (3,)                x_F^d of the coupling
@@ -110,12 +122,22 @@ class StepRecord:
     forced: str
     gate_phase: str
     engaged: bool
+    evidence_shift: float
+    partner_movements: int
     psi: np.ndarray
     desired: np.ndarray
     command: np.ndarray
 
 
 RECORD_FIELDS = tuple(StepRecord.__dataclass_fields__)
+
+
+def _came_to_rest(model: HandoverModel, gate: GateState, position, speed: float) -> bool:
+    """Whether the movement has come to rest away from where it began, as the recognizer ends
+    its test: slower than the gate's ``rest_speed`` further than ``rest_radius_m`` from its
+    origin (the reach is over)."""
+    return (gate.phase != "idle" and speed < model.gate.rest_speed
+            and bool(np.linalg.norm(position - gate.origin) > model.gate.rest_radius_m))
 
 
 def _could_move(state: PipelineState, kalman: KalmanState, t: float) -> bool:
@@ -151,7 +173,7 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
         # (another marker, a stretch in millimetres): where the movement began, and its
         # evidence, were another hand's.
         state = PipelineState(state.kalman, recognizer_initial_state(), gate_initial_state(),
-                              state.last_measurement_t, state.follower_start)
+                              state.last_measurement_t, state.follower_start, state.partner)
     # The follower's hand when the movement began: wherever it is while the gate is idle.
     follower_start = follower if state.gate.phase == "idle" else state.follower_start
     accepted = kout.event in _ACCEPTED or (kout.event == "restart" and kalman.initialised)
@@ -160,10 +182,10 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     if not kalman.initialised:
         record = StepRecord(t, raw, _NAN3, _NAN3, kout.event, innovation, kout.mahalanobis2,
                             np.nan, np.nan, np.nan, 0.0, 0.0, 0.0, "undecided", "place",
-                            "idle", False,
+                            "idle", False, 0.0, state.partner.movements,
                             np.full(2, np.nan), _NAN3, _ZERO3)
         return PipelineState(kalman, recognizer_initial_state(), gate_initial_state(),
-                             last_t, follower_start), record
+                             last_t, follower_start, state.partner), record
     position, velocity = kalman.position(), kalman.velocity()
     speed = float(np.linalg.norm(velocity))
     # Where this movement began: the gate's origin, or here if the movement starts now.
@@ -177,8 +199,10 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     arrived = (state.gate.phase == "observing" and speed < model.gate.rest_speed
                and np.linalg.norm(position - state.gate.origin) > model.gate.rest_radius_m)
     phase = float(travelled_fraction(position, origin, model.recognizer.phase_reach_m))
+    partner, prior = state.partner, model.recognizer.partner_prior
+    shifts = partner.shifts if prior is not None else ()
     recognizer, increment = recognizer_step(model.recognizer, state.recognizer, ll_h, ll_p,
-                                            moving, phase, truncate=arrived)
+                                            moving, phase, truncate=arrived, shifts=shifts)
     time_since = t - last_t if np.isfinite(last_t) else np.inf
     # Engaged only while the hand is nearer the handover point than where the movement began
     # (the meeting coupling's progress is positive): a hand drawn back is handing nothing over.
@@ -187,6 +211,12 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                        < np.linalg.norm(origin - handover_point))
     gate, reset = gate_step(model.gate, state.gate, t, position, speed, recognizer.decision,
                             time_since, approaching)
+    if (prior is not None and recognizer.n_evidence and not recognizer.partner_counted
+            and _came_to_rest(model, gate, position, speed)):
+        partner = partner_update(partner, end_point_label(position, handover_point,
+                                                          model.place_point),
+                                 recognizer.bin_means(), prior)
+        recognizer = dataclasses.replace(recognizer, partner_counted=True)
     if reset or gate.phase == "idle":
         recognizer = recognizer_initial_state()
     psi, desired = coupling_desired_one(model.cds, position, velocity,
@@ -205,33 +235,42 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
                         ll_h, ll_p, phase, increment, recognizer.llr, recognizer.total,
                         recognizer.decision,
                         forced_decision(recognizer, model.recognizer.forced_readout),
-                        gate.phase, gate.engaged, psi, desired, command)
-    return PipelineState(kalman, recognizer, gate, last_t, follower_start), record
+                        gate.phase, gate.engaged,
+                        shifts[phase_bin(model.recognizer, phase)] if shifts else 0.0,
+                        partner.movements, psi, desired, command)
+    return PipelineState(kalman, recognizer, gate, last_t, follower_start, partner), record
 
 
 @dataclass(frozen=True, eq=False)
 class TrialRun:
-    """The pipeline over one trial: ``records`` (one per sample) and the follower's hand
-    integrated with the commands (``follower (n, 3)`` m; None when no start was given)."""
+    """The pipeline over one trial: ``records`` (one per sample), the follower's hand
+    integrated with the commands (``follower (n, 3)`` m; None when no start was given) and the
+    partner's statistics at its end (:mod:`intent.partner`)."""
 
     records: tuple
     follower: np.ndarray | None
+    partner: PartnerState = field(default_factory=partner_initial_state)
 
     def column(self, name: str) -> np.ndarray:
         """One record field stacked over the trial, e.g. ``column("llr")`` -> ``(n,)``."""
         return np.array([getattr(r, name) for r in self.records])
 
 
-def run_trial(model: HandoverModel, t, leader, follower_start=None) -> TrialRun:
+def run_trial(model: HandoverModel, t, leader, follower_start=None,
+              partner: PartnerState | None = None) -> TrialRun:
     """Stream a recorded leader track ``t (n,)``, ``leader (n, 3)`` through the pipeline.
 
     With ``follower_start (3,)`` the follower's hand starts there and moves by explicit Euler
     with each step's command over the time to the next sample (a perfect velocity-controlled
     hand); otherwise the follower is held at the handover DS's attractor and not integrated.
+    ``partner``: what the session has learnt of this partner before the trial (the previous
+    trial's ``TrialRun.partner``; none by default).
     """
     t = np.asarray(t, dtype=float)
     leader = np.asarray(leader, dtype=float)
     state = pipeline_initial_state()
+    if partner is not None:
+        state = dataclasses.replace(state, partner=partner)
     x_f = (np.array(follower_start, dtype=float) if follower_start is not None
            else np.array(model.cds.slave.attractor))
     follower = np.empty((t.size, 3)) if follower_start is not None else None
@@ -244,4 +283,4 @@ def run_trial(model: HandoverModel, t, leader, follower_start=None) -> TrialRun:
             follower[i] = x_f
             if i + 1 < t.size and t[i + 1] > t[i]:
                 x_f = x_f + (t[i + 1] - t[i]) * record.command
-    return TrialRun(tuple(records), follower)
+    return TrialRun(tuple(records), follower, state.partner)

@@ -63,12 +63,18 @@ is the Bayes decision for equal priors; the floor that lets a handover recover q
 forgets a placement's negative evidence). Training chooses the readout (see
 :func:`intent.training.choose_forced_readout`); it changes nothing the robot does.
 
+Over a session with one partner, a model with a ``partner_prior`` counts ``e - c_j`` instead of
+a sample's calibrated evidence ``e`` in bin ``j``: ``c_j`` recentres the evidence where this
+partner's actions separate, learnt from the partner's completed movements (:mod:`intent.partner`).
+The state keeps the current movement's calibrated evidence per bin for that.
+
 Reference: A. Wald, "Sequential tests of statistical hypotheses", Ann. Math. Statist. 16(2),
 1945.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from bisect import bisect_right
 from dataclasses import dataclass, field
 
@@ -91,6 +97,7 @@ __all__ = [
     "travelled_fraction",
     "calibrated_evidence",
     "calibrated_evidence_one",
+    "phase_bin",
     "leader_log_likelihood_batch",
     "sprt_thresholds",
     "integrated_autocorrelation_time",
@@ -107,6 +114,8 @@ FORCED_READOUTS = ("decision", "bounded", "unbounded")
 MAX_EVIDENCE_NATS = 100.0
 MAX_REACH_M = 5.0
 MAX_INFLATION = 1e3
+#: Largest prior weight (movements) of the adaptation to a partner (training tries up to 8).
+MAX_PARTNER_PRIOR = 1e3
 
 
 @dataclass(frozen=True, eq=False)
@@ -258,6 +267,9 @@ class RecognizerConfig:
     forced_readout : str
         One of ``FORCED_READOUTS``: how :func:`forced_decision` reads the state (``decision``
         in models before it).
+    partner_prior : float or None
+        ``N0`` (movements, in ``(0, MAX_PARTNER_PRIOR]``) of the adaptation to a partner over a
+        session (:mod:`intent.partner`); None: no adaptation (models before it).
     """
 
     evidence_scale: float
@@ -271,6 +283,7 @@ class RecognizerConfig:
     phase_offsets: tuple = (0.0,)
     handover_min_phase: float = 0.0
     forced_readout: str = "decision"
+    partner_prior: float | None = None
 
     def __post_init__(self):
         checks = {"evidence_scale": (0.0, 1.0), "clip": (0.0, MAX_EVIDENCE_NATS),
@@ -283,6 +296,9 @@ class RecognizerConfig:
                                                         0.0, high_open=True))
         object.__setattr__(self, "handover_min_phase", finite_number(
             "handover_min_phase", self.handover_min_phase, 0.0, 1.0, high_open=True))
+        if self.partner_prior is not None:
+            object.__setattr__(self, "partner_prior", finite_number(
+                "partner_prior", self.partner_prior, 0.0, MAX_PARTNER_PRIOR, low_open=True))
         if self.forced_readout not in FORCED_READOUTS:
             raise ValueError(f"forced_readout must be one of {FORCED_READOUTS}, got "
                              f"{self.forced_readout!r}")
@@ -316,9 +332,15 @@ def calibrated_evidence(config: RecognizerConfig, raw, phase):
     return np.where(gains > 0.0, evidence, np.nan)
 
 
+def phase_bin(config: RecognizerConfig, phase: float) -> int:
+    """The calibration bin ``j`` of a travelled part ``phase`` of the handover reach (the last
+    bin takes everything beyond it)."""
+    return min(max(bisect_right(config.phase_edges, phase) - 1, 0), len(config.phase_gains) - 1)
+
+
 def calibrated_evidence_one(config: RecognizerConfig, raw: float, phase: float) -> float:
     """Single-sample :func:`calibrated_evidence` (plain floats: the live loop's path)."""
-    j = min(max(bisect_right(config.phase_edges, phase) - 1, 0), len(config.phase_gains) - 1)
+    j = phase_bin(config, phase)
     gain = config.phase_gains[j]
     if gain <= 0.0:
         return float("nan")
@@ -327,14 +349,24 @@ def calibrated_evidence_one(config: RecognizerConfig, raw: float, phase: float) 
 
 @dataclass(frozen=True, eq=False)
 class RecognizerState:
-    """``llr`` = ``S`` (nats), the current decision, how many samples gave evidence, and
-    ``total`` = ``L`` (nats): the same scaled evidence summed without the bounds ``[lower,
-    upper]``."""
+    """``llr`` = ``S`` (nats), the current decision, how many samples gave evidence, ``total``
+    = ``L`` (nats): the same scaled evidence summed without the bounds ``[lower, upper]``; and,
+    for the adaptation to a partner, the movement's calibrated evidence (before any shift and
+    the scale) summed per bin and counted (``bin_sums``, ``bin_counts``: empty before the first
+    sample) and whether the movement was counted into the partner's statistics."""
 
     llr: float = 0.0
     decision: str = "undecided"
     n_evidence: int = 0
     total: float = 0.0
+    bin_sums: tuple = ()
+    bin_counts: tuple = ()
+    partner_counted: bool = False
+
+    def bin_means(self) -> tuple:
+        """The movement's mean calibrated evidence per bin (nats; NaN where it gave none)."""
+        return tuple(s / n if n else float("nan")
+                     for s, n in zip(self.bin_sums, self.bin_counts, strict=True))
 
 
 def recognizer_initial_state() -> RecognizerState:
@@ -342,12 +374,13 @@ def recognizer_initial_state() -> RecognizerState:
 
 
 def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_handover: float,
-                    log_lik_place: float, moving: bool, phase: float, truncate: bool = False
-                    ) -> tuple[RecognizerState, float]:
+                    log_lik_place: float, moving: bool, phase: float, truncate: bool = False,
+                    shifts: tuple = ()) -> tuple[RecognizerState, float]:
     """Add one sample's evidence; returns the new state and the increment added to ``S``.
 
     The increment is ``evidence_scale`` times the :func:`calibrated_evidence` of ``l_h - l_p``
-    at ``phase`` (the travelled part ``w_h`` of the handover reach) while ``moving`` and 0
+    at ``phase`` (the travelled part ``w_h`` of the handover reach), less the partner's shift
+    of its bin (``shifts``, one per bin, nats; empty: none), while ``moving`` and 0
     otherwise, less whatever would take ``S`` beyond ``[lower, upper]``. Non-finite likelihoods
     (e.g. both underflowing far from every demonstration) and bins of gain 0 add nothing.
     ``S`` reaching ``upper`` decides ``handover`` only from ``phase >= handover_min_phase`` on.
@@ -357,13 +390,18 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
     """
     raw = log_lik_handover - log_lik_place
     if truncate and state.decision == "undecided":
-        return RecognizerState(state.llr, "place", state.n_evidence, state.total), 0.0
+        return dataclasses.replace(state, decision="place"), 0.0
     if not moving or not np.isfinite(raw):
         return state, 0.0
     evidence = calibrated_evidence_one(config, float(raw), float(phase))
     if not np.isfinite(evidence):
         return state, 0.0
-    step = config.evidence_scale * evidence
+    j = phase_bin(config, float(phase))
+    sums = list(state.bin_sums) or [0.0] * len(config.phase_gains)
+    counts = list(state.bin_counts) or [0] * len(config.phase_gains)
+    sums[j] += evidence
+    counts[j] += 1
+    step = config.evidence_scale * (evidence - shifts[j] if shifts else evidence)
     llr = min(max(state.llr + step, config.lower), config.upper)
     increment = llr - state.llr
     decision = state.decision
@@ -371,7 +409,8 @@ def recognizer_step(config: RecognizerConfig, state: RecognizerState, log_lik_ha
         decision = "handover"
     elif llr <= config.lower:
         decision = "place"
-    return RecognizerState(llr, decision, state.n_evidence + 1, state.total + step), increment
+    return RecognizerState(llr, decision, state.n_evidence + 1, state.total + step, tuple(sums),
+                           tuple(counts), state.partner_counted), increment
 
 
 def forced_decision(state: RecognizerState, readout: str = "decision") -> str:

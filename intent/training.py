@@ -75,6 +75,7 @@ from dynamics.seds import SEDSParams, seds_fit, seds_initial_rows
 from .bundle import HandoverModel
 from .gate import GateConfig
 from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
+from .partner import adapted_evidence
 from .recognizer import (
     FORCED_READOUTS,
     MAX_EVIDENCE_NATS,
@@ -94,6 +95,7 @@ from .recognizer import (
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "cross_fitted_evidence", "held_out_sprt", "harmonic_mean",
            "choose_stopping_rule", "held_out_forced", "choose_forced_readout",
+           "evidence_forced_accuracy", "choose_partner_prior",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows",
            "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
 
@@ -152,6 +154,9 @@ class TrainingOptions:
     handover_min_phases : tuple of float
         Parts of the handover reach (in (0, 1)) tried besides 0 as the wait before a handover
         is decided (:func:`choose_stopping_rule`).
+    partner_priors : tuple of float
+        Prior weights ``N0`` (movements) of the adaptation to a partner tried besides none
+        (:func:`choose_partner_prior`); empty: a model that does not adapt.
     moving_fraction, rest_fraction : float
         Speeds above which the hand counts as moving (evidence accumulates, the gate starts
         observing) and below which it counts as still, as fractions of the median peak leader
@@ -175,6 +180,7 @@ class TrainingOptions:
     phase_edges: tuple = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
     calibration_folds: int = 4
     lower_candidates: tuple = (-2.0, -1.0, -0.5)
+    partner_priors: tuple = (8.0, 4.0, 2.0, 1.0)
     handover_min_phases: tuple = (0.1, 0.2, 0.3, 0.4, 0.5)
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
@@ -460,8 +466,9 @@ def _start_calibration_fits(trials, options: TrainingOptions, rng, executor
 def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
     """Held-out covariance inflations and evidence (see the module docstring) from the folds of
     :func:`_start_calibration_fits`: returns both inflations, ``[(label, d (n,), phase (n,),
-    fold)]`` per held-out trial (clipped raw evidence of its moving samples, their travelled
-    part of the fold's handover reach, and the index of the fold that held it out), the same
+    fold, session)]`` per held-out trial (clipped raw evidence of its moving samples, their
+    travelled part of the fold's handover reach, the index of the fold that held it out and
+    ``(subject, (start time, trial id))``, its partner and when it was recorded), the same
     evidence with the inflations chosen without each fold (``{fold: [...]}``) and a
     summary. Each held-out trial is read as its fold's recognizer would read it: through the
     fold's filter, moving above the fold's moving speed, in the fold's onset frame."""
@@ -475,14 +482,15 @@ def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
                                                        strict=True):
             origin = movement_origin(positions, velocities, front["moving_speed"])
             moving = (np.linalg.norm(velocities, axis=1) > front["moving_speed"]) & updated
+            session = (trials[i].subject, (float(trials[i].t[0]), trials[i].trial_id))
             held_out[trials[i].label].append((positions[moving], velocities[moving], origin,
-                                              models, front["onset_reference"], k))
+                                              models, front["onset_reference"], k, session))
     # Each readout's inflation: the best held-out log-likelihood of its own action's samples,
     # pooled over the folds (the model's), and without each fold in turn (for the cross-fitted
     # evidence the stopping rule is chosen on: not even the inflation has seen that fold).
     scores = {label: np.zeros((len(folds), len(INFLATIONS))) for label in held_out}
     for label, items in held_out.items():
-        for pos, vel, origin, models, reference, k in items:
+        for pos, vel, origin, models, reference, k, _ in items:
             if pos.shape[0]:
                 for j, c in enumerate(INFLATIONS):
                     ll = leader_log_likelihood_batch(
@@ -498,7 +506,7 @@ def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
     def evidence_with(inflations) -> list:
         evidence = []
         for label in ("handover", "place"):
-            for pos, vel, origin, models, reference, k in held_out[label]:
+            for pos, vel, origin, models, reference, k, session in held_out[label]:
                 if pos.shape[0] > 2:
                     readouts = [LeaderModel(models[name][0], c, reference, models[name][1])
                                 for name, c in zip(("handover", "place"), inflations,
@@ -508,7 +516,7 @@ def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
                     ok = np.isfinite(d)
                     phase = travelled_fraction(pos, origin, models["handover"][1])
                     evidence.append((label, np.clip(d[ok], -options.clip, options.clip),
-                                     phase[ok], k))
+                                     phase[ok], k, session))
         return evidence
 
     best = chosen()
@@ -699,7 +707,7 @@ def held_out_forced(evidence, recognizer: RecognizerConfig, fractions=FORCED_FRA
     replay = dataclasses.replace(recognizer, clip=MAX_EVIDENCE_NATS, phase_edges=(0.0, 1.0),
                                  phase_gains=(1.0,), phase_offsets=(0.0,))
     hits = {readout: np.zeros(len(fractions)) for readout in FORCED_READOUTS}
-    for label, e, phase in evidence:
+    for label, e, phase, *_ in evidence:
         states, state = [recognizer_initial_state()], recognizer_initial_state()
         for value, w in zip(e, phase, strict=True):
             state, _ = recognizer_step(replay, state, float(value), 0.0, True, float(w))
@@ -726,20 +734,49 @@ def choose_forced_readout(evidence, recognizer: RecognizerConfig) -> tuple[str, 
     return best, scores
 
 
+def evidence_forced_accuracy(evidence, fractions=FORCED_FRACTIONS) -> float:
+    """Forced accuracy of the sign of the summed evidence alone (no stopping rule: ``L``'s
+    sign, the readout whose answer no threshold or scale changes) on held-out evidence
+    ``[(label, e (n,), ...)]``, read once ``round(f n)`` of each trial's ``n`` samples are
+    seen, mean over ``fractions`` and trials (none seen, or a sum of 0: ``place``)."""
+    hits = 0
+    for label, e, *_ in evidence:
+        total = np.concatenate([[0.0], np.cumsum(e)])
+        hits += sum((total[int(round(f * e.size))] > 0.0) == (label == "handover")
+                    for f in fractions)
+    return float(hits / max(len(evidence) * len(fractions), 1))
+
+
+def choose_partner_prior(evidence, edges, priors) -> tuple[float | None, dict]:
+    """The adaptation to a partner (:mod:`intent.partner`): ``None`` (none) or one of
+    ``priors`` (``N0``, movements), the one whose adapted held-out evidence
+    (:func:`intent.partner.adapted_evidence`, ``[(label, e (n,), phase (n,), (partner,
+    order))]``, each held-out partner's trials in the order they were recorded) tells the
+    actions apart best: the highest :func:`evidence_forced_accuracy`, a tie to no adaptation,
+    then to the larger prior (the less adaptation). Returns it and every candidate's score
+    (``"none"`` for no adaptation)."""
+    candidates = [None, *sorted((float(p) for p in priors), reverse=True)]
+    scores = {c: evidence_forced_accuracy(adapted_evidence(evidence, edges, c))
+              for c in candidates}
+    best = max(candidates, key=lambda c: (scores[c], -candidates.index(c)))
+    return best, {("none" if c is None else f"{c:g}"): score for c, score in scores.items()}
+
+
 def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: TrainingOptions,
                           without=None) -> tuple[list, bool]:
     """The held-out evidence as a recognizer calibrated *without* it counts it:
-    ``[(label, e (n,), phase (n,))]`` fold by fold (in increasing fold order), ``e`` the
+    ``[(label, e (n,), phase (n,), session)]`` fold by fold (in increasing fold order), ``e`` the
     :func:`intent.recognizer.calibrated_evidence` of each trial (NaN in bins of gain 0) under
     the gains and offsets of :func:`phase_calibration` fitted to the other calibration folds'
-    evidence only (``evidence``: ``[(label, d, phase, fold)]``; ``without``, optional:
+    evidence only (``evidence``: ``[(label, d, phase, fold, session)]``, what
+    :func:`_calibrate` returns, ``session`` kept in the result; ``without``, optional:
     ``{fold: evidence}``, the evidence as read with the covariance inflations chosen without
     that fold, used for that fold and its complement). The evidence scale (and ``tau``) are
     then chosen on evidence whose calibration never saw it, not on the evidence the gains and
     offsets were fitted to. Returns it and whether every fold could be so calibrated (a fold
     whose complement does not separate the actions takes the calibration of all folds, and
     the flag is False)."""
-    folds = sorted({fold for *_, fold in evidence})
+    folds = sorted({item[3] for item in evidence})
     counted, crossed = [], len(folds) > 1
     for k in folds:
         source = evidence if without is None else without[k]
@@ -747,14 +784,14 @@ def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: Train
         if len(folds) > 1:
             try:
                 gains, offsets = phase_calibration(
-                    [(label, d, phase) for label, d, phase, fold in source if fold != k],
+                    [(label, d, phase) for label, d, phase, fold, *_ in source if fold != k],
                     options.clip, options.phase_edges)
                 config = dataclasses.replace(recognizer, phase_gains=gains,
                                              phase_offsets=offsets)
             except DataError:
                 crossed = False
-        counted += [(label, calibrated_evidence(config, d, phase), phase)
-                    for label, d, phase, fold in source if fold == k]
+        counted += [(label, calibrated_evidence(config, d, phase), phase, *rest)
+                    for label, d, phase, fold, *rest in source if fold == k]
     return counted, crossed
 
 
@@ -762,13 +799,13 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
                            handover_reach: float, without=None
                            ) -> tuple[RecognizerConfig, float, list[dict], dict, bool]:
     """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
-    fold)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT replays
-    of the candidate evidence scales, every forced readout's held-out scores
-    (:func:`choose_forced_readout`) and whether they were cross-fitted
-    (:func:`cross_fitted_evidence`)."""
+    fold, session)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT
+    replays of the candidate evidence scales, every forced readout's held-out scores
+    (:func:`choose_forced_readout`), every partner prior's (:func:`choose_partner_prior`) and
+    whether they were cross-fitted (:func:`cross_fitted_evidence`)."""
     upper, lower = sprt_thresholds(options.alpha, options.beta)
     if evidence:
-        gains, offsets = phase_calibration([(label, d, phase) for label, d, phase, _ in evidence],
+        gains, offsets = phase_calibration([(label, d, phase) for label, d, phase, *_ in evidence],
                                            options.clip, options.phase_edges)
         phases = {"phase_edges": tuple(options.phase_edges), "phase_gains": gains,
                   "phase_offsets": offsets}
@@ -780,21 +817,26 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
     # The held-out evidence as a recognizer calibrated without it counts it, bins of gain 0
     # left out; its autocorrelation is measured within the runs of counted samples.
     counted, crossed = cross_fitted_evidence(evidence, recognizer, options, without)
-    calibrated = [(label, e[np.isfinite(e)], phase[np.isfinite(e)])
-                  for label, e, phase in counted]
+    calibrated = [(label, e[np.isfinite(e)], phase[np.isfinite(e)], *rest)
+                  for label, e, phase, *rest in counted]
     tau = max(integrated_autocorrelation_time(
-        [e[a:b] for _, e, _ in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
+        [e[a:b] for _, e, *_ in counted for a, b in true_runs(np.isfinite(e))]), 1.0)
+    # Adapting to each held-out partner over their trials, if that tells the actions apart
+    # better; the stopping rule and the forced readout are chosen on the evidence as counted.
+    prior, partner_scores = choose_partner_prior(calibrated, recognizer.phase_edges,
+                                                 options.partner_priors)
+    calibrated = adapted_evidence(calibrated, recognizer.phase_edges, prior)
     lowers = (lower, *(v for v in options.lower_candidates if v != lower))
     waits = (0.0, *(v for v in options.handover_min_phases if v != 0.0))
     scale, lower, wait, replays = (
         choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha, waits)
         if calibrated else (1.0, lower, 0.0, []))
     recognizer = dataclasses.replace(recognizer, evidence_scale=scale, lower=lower,
-                                     handover_min_phase=wait)
+                                     handover_min_phase=wait, partner_prior=prior)
     readout, forced = (choose_forced_readout(calibrated, recognizer) if calibrated
                        else (recognizer.forced_readout, {}))
     return (dataclasses.replace(recognizer, forced_readout=readout), tau, replays, forced,
-            crossed)
+            partner_scores, crossed)
 
 
 class _StageClock:
@@ -954,7 +996,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     handover_reach = summary["models"]["leader_handover"]["reach_m"]
     with clock.stage("calibration on held-out subjects"):
         inflate_h, inflate_p, evidence, without, calib = _calibrate(trials, folds, options)
-        recognizer, tau, replays, forced, crossed = _calibrated_recognizer(
+        recognizer, tau, replays, forced, partner, crossed = _calibrated_recognizer(
             evidence, options, moving_speed, handover_reach, without)
     gate = GateConfig(moving_speed=moving_speed,
                       rest_speed=options.rest_fraction * float(np.median(peaks)))
@@ -970,6 +1012,8 @@ def train_handover_model(trials, rng: np.random.Generator,
                               "handover_min_phase": recognizer.handover_min_phase,
                               "forced_readout": recognizer.forced_readout,
                               "held_out_forced": forced,
+                              "partner_prior": recognizer.partner_prior,
+                              "held_out_partner": partner,
                               "moving_speed": moving_speed}
     summary["stages_s"] = dict(clock.seconds)
     summary["total_s"] = time.perf_counter() - start

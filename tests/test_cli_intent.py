@@ -34,6 +34,21 @@ def test_train_writes_a_model_and_prints_a_summary(trained, capsys):
     assert summary["models"]["leader_handover"]["max_sym_eig"] < 0
 
 
+def test_train_no_adapt_writes_a_model_that_reads_every_movement_alone(small_dataset, tmp_path,
+                                                                        capsys):
+    from intent.bundle import load_handover_model
+
+    path = tmp_path / "plain.npz"
+    assert main(["train", str(small_dataset), "-o", str(path), "--components", "2",
+                 "--holdout", "dyad03", "--no-adapt"]) == 0
+    assert "no adaptation to the partner" in capsys.readouterr().out
+    model = load_handover_model(path)
+    assert model.recognizer.partner_prior is None
+    # Only "none" was tried.
+    assert list(model.provenance["training_summary"]["calibration"]["held_out_partner"]) == [
+        "none"]
+
+
 def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "dyad03",

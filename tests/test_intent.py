@@ -179,8 +179,8 @@ PINNED_SUMMARY = {
     "offset_m": [9.16695343784314e-05, 0.12642095864491154, -0.0018689699216491286],
     "alpha": 3.0,
     "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
-    "tau": 18.56251228370344, "evidence_scale": 0.21548807288934235, "lower": -1.0,
-    "handover_min_phase": 0.5, "forced_readout": "decision",
+    "tau": 18.56251228370344, "evidence_scale": 0.15237307760487503, "lower": -0.5,
+    "handover_min_phase": 0.5, "forced_readout": "decision", "partner_prior": 2.0,
     "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
     "phase_gains": [0.011324076059048862, 0.21365590914096222, 0.5085393155429225,
                     0.7887856543443967, 1.0],
@@ -212,6 +212,7 @@ def test_training_summary_is_pinned(trained_model):
     assert calibration["lower"] == pinned["lower"] and calibration["cross_fitted"]
     assert calibration["handover_min_phase"] == pinned["handover_min_phase"]
     assert calibration["forced_readout"] == pinned["forced_readout"]
+    assert calibration["partner_prior"] == pinned["partner_prior"]
     assert (calibration["handover_covariance_inflation"],
             calibration["place_covariance_inflation"]) == pinned["inflation"]
     assert calibration["moving_speed"] == pytest.approx(pinned["moving_speed"], rel=1e-12)
@@ -424,6 +425,8 @@ def _tampered(small_model, tmp_path, table=None, key=None, value=None, arrays=No
     ("recognizer", "phase_gains", ["1"] * 5, r"phase_gains\[0\] must be a number"),
     ("recognizer", "handover_min_phase", 1.5, r"handover_min_phase must be finite and in \[0, 1\)"),
     ("recognizer", "forced_readout", "sign", "forced_readout must be one of"),
+    ("recognizer", "partner_prior", -1.0, r"partner_prior must be finite and in \(0, 1000\]"),
+    ("recognizer", "partner_prior", "2", "partner_prior must be a number"),
     ("gate", "rest_time_s", "0.3", "rest_time_s must be a number, got '0.3'"),
     ("kalman", "max_rejections", 6.5, "max_rejections must be an integer"),
     ("kalman", "max_gap_s", True, "max_gap_s must be a number, got True"),

@@ -96,8 +96,8 @@ def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_
         rows[str(chunk.entity_path).lstrip("/")] += chunk.num_rows
     ticks = round((handover.t[-1] - handover.t[0] + SceneConfig().settle_s) * 100)
     samples = handover.n_steps + round(SceneConfig().settle_s * 120)
-    for entity in (paths.EVIDENCE, paths.GATE, paths.DECISION, paths.DESIRED,
-                   paths.PERSON_FILTERED):
+    for entity in (paths.EVIDENCE, paths.PARTNER_SHIFT, paths.GATE, paths.DECISION,
+                   paths.DESIRED, paths.PERSON_FILTERED):
         assert abs(rows[entity] - samples) <= 2, entity
     for entity in (paths.OBJECT, paths.HAND_TARGET, paths.robot_link("r_hand"),
                    paths.joint_series("r_elbow")):

@@ -35,7 +35,7 @@ def _folds(value: str):
 
 def register(subparsers) -> None:
     from sim.commands.evaluate import add_peers_argument
-    from sim.commands.train import add_coupling_arguments
+    from sim.commands.train import add_model_arguments
 
     parser = subparsers.add_parser(
         "cv", help="subject-wise cross-validation of ours and the peers, side by side")
@@ -50,9 +50,7 @@ def register(subparsers) -> None:
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="run the folds on this Dask scheduler (e.g. tcp://host:8786)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
-    parser.add_argument("--components", type=int, default=None, metavar="K",
-                        help="K of every SEDS model (default: BIC)")
-    add_coupling_arguments(parser)
+    add_model_arguments(parser)
     add_peers_argument(parser, "trained on each fold's training trials")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     parser.add_argument("-o", "--out", type=Path, metavar="DIR",
@@ -75,8 +73,8 @@ def _ours_row(name: str, s: dict) -> str:
 
 
 def _specs(args, dataset, folds):
-    from intent.training import TrainingOptions
     from sim.commands.evaluate import wanted_peers
+    from sim.commands.train import training_options
     from sim.data.recordings import dataset_hash
     from sim.replay.cv import fold_specs
     from sim.replay.peers import PeerOptions
@@ -86,8 +84,7 @@ def _specs(args, dataset, folds):
     provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
                   "version": package_version()}
     return fold_specs(dataset.trials, folds, args.seed,
-                      TrainingOptions(n_components=args.components, coupling=args.coupling,
-                                      fit_gain=args.fit_gain),
+                      training_options(args),
                       peers if peers.peers else None, provenance)
 
 
@@ -223,6 +220,7 @@ def run(args) -> int:
                   "settings": {"folds": how, "held_out": [list(f) for f in folds],
                                "seed": args.seed, "components": args.components,
                                "coupling": args.coupling, "fit_gain": args.fit_gain,
+                               "adapt": args.adapt,
                                "peers": list(peers)}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")

@@ -101,7 +101,7 @@ def _handover_stack(args, dataset) -> None:
     from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, split_by_subject
     from sim.plots.model import plot_model
-    from sim.replay.evaluation import evaluate_trial, summarise_evaluation
+    from sim.replay.evaluation import evaluate_trials, summarise_evaluation
     from sim.version import package_version
 
     train, test = split_by_subject(dataset, list(DEMO_HOLDOUT))
@@ -125,7 +125,7 @@ def _handover_stack(args, dataset) -> None:
             train.trials, np.random.default_rng(args.seed), TrainingOptions(coupling="paper"),
             provenance=provenance, progress=progress, executor=pool)
     print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
-    results = [evaluate_trial(model, trial) for trial in test.trials]
+    results = evaluate_trials(model, test.trials)
     evaluation = summarise_evaluation(results)
     print(f"\nheld-out evaluation ({len(results)} trials of {', '.join(DEMO_HOLDOUT)}):")
     print_evaluation(evaluation)
@@ -137,7 +137,7 @@ def _handover_stack(args, dataset) -> None:
         print(f"wrote {path}")
     print(f"wrote {save_handover_model(args.out / 'handover_model_paper.npz', paper)}")
     _compare_couplings(evaluation, summarise_evaluation(
-        [evaluate_trial(paper, trial) for trial in test.trials]))
+        evaluate_trials(paper, test.trials)))
     for path in plot_model(paper, test, args.out / "model_paper"):
         print(f"wrote {path}")
     export = args.out / "cds"

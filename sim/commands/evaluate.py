@@ -147,7 +147,7 @@ def run(args) -> int:
     from sim.data.recordings import read_dataset, select_subjects
     from sim.data.stats import segment_wrist
     from sim.replay.compare import method_records, summarise_methods
-    from sim.replay.evaluation import evaluate_trial, summarise_evaluation
+    from sim.replay.evaluation import evaluate_trials, summarise_evaluation
 
     model = load_handover_model(args.model)
     dataset = read_dataset(args.dataset)
@@ -160,10 +160,8 @@ def run(args) -> int:
     segments = [segment_wrist(trial)[0] for trial in dataset.trials]
     peers = train_peers(model, wanted_peers(args.peers, "evaluate"))
     progress = Progress(len(dataset), "trial")
-    results = []
-    for trial, segment in zip(dataset.trials, segments, strict=True):
-        results.append(evaluate_trial(model, trial, segment))
-        progress.step(trial.trial_id)
+    results = evaluate_trials(model, dataset.trials, segments,
+                              lambda trial: progress.step(trial.trial_id))
     summary = summarise_evaluation(results)
     records = method_records(dataset.trials, segments, results, model, peers)
     summary["methods"] = summarise_methods(records)

@@ -10,8 +10,11 @@ from sim.commands.arguments import count
 from sim.commands.outputs import DIR, FILE
 
 
-def add_coupling_arguments(parser) -> None:
-    """``--coupling`` and ``--fit-gain``, as ``train`` and ``cv`` take them."""
+def add_model_arguments(parser) -> None:
+    """``--components``, ``--coupling``, ``--fit-gain`` and ``--adapt``, as ``train`` and
+    ``cv`` take them (:func:`training_options` reads them)."""
+    parser.add_argument("--components", type=int, default=None, metavar="K",
+                        help="K of every SEDS model (default: BIC)")
     parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
                         help="the follower's coupling: the meeting coupling (default, the more "
                              "accurate) or the paper's (Psi = proximity and height of the "
@@ -19,6 +22,20 @@ def add_coupling_arguments(parser) -> None:
     parser.add_argument("--fit-gain", action=argparse.BooleanOptionalAction, default=None,
                         help="choose the coupling's speed gain alpha on the training handovers "
                              "(default: yes for the meeting coupling, no for the paper's)")
+    parser.add_argument("--adapt", action=argparse.BooleanOptionalAction, default=True,
+                        help="let the model adapt its evidence to each partner over a session "
+                             "if, on the training subjects, that tells the actions apart "
+                             "better (default); --no-adapt: every movement is read as a new "
+                             "partner's")
+
+
+def training_options(args):
+    """The :class:`intent.training.TrainingOptions` of :func:`add_model_arguments`' flags."""
+    from intent.training import TrainingOptions
+
+    return TrainingOptions(n_components=args.components, coupling=args.coupling,
+                           fit_gain=args.fit_gain,
+                           **({} if args.adapt else {"partner_priors": ()}))
 
 
 def register(subparsers) -> None:
@@ -29,9 +46,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
     parser.add_argument("--holdout", nargs="+", default=(), metavar="SUBJECT",
                         help="subjects left out of training (for a held-out evaluation)")
-    parser.add_argument("--components", type=int, default=None, metavar="K",
-                        help="K of every SEDS model (default: BIC)")
-    add_coupling_arguments(parser)
+    add_model_arguments(parser)
     parser.add_argument("--workers", type=count, default=None, metavar="N",
                         help="processes the fits run in (default: one per core; 1: this "
                              "process only); the model is the same for any N")
@@ -64,7 +79,9 @@ def print_summary(summary: dict, workers: int = 1) -> None:
           f"covariance inflation handover {c['handover_covariance_inflation']:g} / place "
           f"{c['place_covariance_inflation']:g}, thresholds {c['lower']:.2f} / {c['upper']:.2f}, "
           f"handover decided from {c['handover_min_phase']:.0%} of the reach, "
-          f"moving above {c['moving_speed']:.3f} m/s, forced readout {c['forced_readout']}")
+          f"moving above {c['moving_speed']:.3f} m/s, forced readout {c['forced_readout']}, "
+          + ("no adaptation to the partner" if c.get("partner_prior") is None else
+             f"adapting to the partner with a prior of {c['partner_prior']:g} movements"))
     folds = c.get("fold_settings", [])
     if folds:
         speeds = [f["moving_speed"] for f in folds]
@@ -102,7 +119,7 @@ def run_train(args) -> int:
     import numpy as np
 
     from intent.bundle import save_handover_model
-    from intent.training import TrainingOptions, train_handover_model
+    from intent.training import train_handover_model
     from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
     from sim.version import package_version
@@ -118,8 +135,7 @@ def run_train(args) -> int:
                       "seed": args.seed, "version": package_version(), "workers": workers}
         model, summary = train_handover_model(
             dataset.trials, np.random.default_rng(args.seed),
-            TrainingOptions(n_components=args.components, coupling=args.coupling,
-                            fit_gain=args.fit_gain), provenance,
+            training_options(args), provenance,
             progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
             executor=pool)
     path = save_handover_model(args.out, model)

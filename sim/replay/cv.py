@@ -3,7 +3,8 @@
 Each fold trains our model (:func:`intent.training.train_handover_model`, seeded as
 ``resonance train --seed`` is) and the peers (:func:`sim.replay.peers.fit_peers`) on the trials
 of the subjects it does not hold out, and evaluates every method on the held-out subjects'
-trials (:func:`sim.replay.evaluation.evaluate_trial`, :func:`sim.replay.compare.method_records`).
+trials, each subject's as one session (:func:`sim.replay.evaluation.evaluate_trials`,
+:func:`sim.replay.compare.method_records`).
 :func:`run_fold` is a plain function of picklable values, so that folds run in worker
 processes or on a Dask cluster alike; :func:`pool_folds` pools the held-out trials of every
 fold into the same summaries.
@@ -88,7 +89,7 @@ def _run_fold(spec: FoldSpec) -> dict:
     from intent.training import train_handover_model
     from sim.data.stats import segment_wrist
     from sim.replay.compare import method_records, summarise_methods
-    from sim.replay.evaluation import evaluate_trial, summarise_evaluation
+    from sim.replay.evaluation import evaluate_trials, summarise_evaluation
     from sim.replay.peers import fit_peers
 
     def report(label: str) -> None:
@@ -106,8 +107,7 @@ def _run_fold(spec: FoldSpec) -> dict:
                                         model.gate.moving_speed, spec.peers,
                                         np.random.default_rng([spec.seed, 1]), report)
     segments = [segment_wrist(trial)[0] for trial in spec.test]
-    results = [evaluate_trial(model, trial, segment)
-               for trial, segment in zip(spec.test, segments, strict=True)]
+    results = evaluate_trials(model, spec.test, segments)
     records = method_records(spec.test, segments, results, model, peers)
     return {"index": spec.index, "held_out": list(spec.held_out),
             "summary": summarise_evaluation(results),
@@ -115,7 +115,8 @@ def _run_fold(spec: FoldSpec) -> dict:
             "peers": peer_summary,
             "calibration": {k: training["calibration"][k]
                             for k in ("tau", "evidence_scale", "upper", "lower",
-                                      "handover_min_phase", "forced_readout")},
+                                      "handover_min_phase", "forced_readout",
+                                      "partner_prior")},
             "trials": [{**record, **result.json} for record, result
                        in zip(records, results, strict=True)],
             "forced": [{str(f): d for f, d in result.forced.items()} for result in results],

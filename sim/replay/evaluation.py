@@ -34,12 +34,13 @@ import numpy as np
 from dynamics.couplings import coupled_rollout
 from intent.bundle import HandoverModel
 from intent.kalman import filter_track
+from intent.partner import PartnerState
 from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
 
-__all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "follower_reference",
-           "summarise_evaluation", "TrialResult"]
+__all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "evaluate_trials", "session_order",
+           "follower_reference", "summarise_evaluation", "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -106,15 +107,16 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
 
 
-def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = None
-                   ) -> TrialResult:
+def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = None,
+                   partner: PartnerState | None = None) -> TrialResult:
     """Stream one trial's leader through the pipeline and score it (see the module docstring);
     ``segment`` is the leader's :func:`sim.data.stats.segment_wrist`, found here if not
-    given."""
+    given; ``partner``, what the session learnt of the partner before it (none: a new
+    partner)."""
     t = trial.t
     follower = trial.follower
     start = None if follower is None else _first_finite(follower)
-    run = run_trial(model, t, trial.leader, start)
+    run = run_trial(model, t, trial.leader, start, partner)
     decisions = run.column("decision")
     forced_column = run.column("forced")
     positions = run.column("position")
@@ -151,6 +153,34 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
                          < np.linalg.norm(p - model.place_point))
         baseline[f] = "handover" if near_handover else "place"
     return TrialResult(record, forced, baseline, run)
+
+
+def session_order(trials) -> list[int]:
+    """Indices of ``trials`` as sessions: grouped by subject (the partner), each subject's in
+    the order they were recorded (first timestamp, then trial id)."""
+    return sorted(range(len(trials)), key=lambda i: (trials[i].subject, float(trials[i].t[0]),
+                                                     trials[i].trial_id))
+
+
+def evaluate_trials(model: HandoverModel, trials, segments=None, progress=None
+                    ) -> list[TrialResult]:
+    """:func:`evaluate_trial` of every trial, each subject's trials as one session with that
+    partner (:func:`session_order`): each trial starts with what the model learnt of the
+    partner from the earlier ones (a model that does not adapt learns nothing). ``segments``:
+    each trial's :func:`sim.data.stats.segment_wrist`, found here if not given;
+    ``progress(trial)``, optional, after each trial. Results in the order of ``trials``."""
+    trials = list(trials)
+    results: list = [None] * len(trials)
+    partner, subject = None, None
+    for i in session_order(trials):
+        if trials[i].subject != subject:
+            partner, subject = None, trials[i].subject
+        results[i] = evaluate_trial(model, trials[i], None if segments is None else segments[i],
+                                    partner)
+        partner = results[i].run.partner
+        if progress is not None:
+            progress(trials[i])
+    return results
 
 
 def _quartiles(values) -> list | None:

@@ -3,9 +3,10 @@
 3-D, in the task frame (``world``, z up, m): the iCub's links and meshes, the person's raw and
 filtered wrist and hand, the object, the table and tower, the robot's hand point, its target and
 the coupling's desired position ``x_F^d``. Time series: the evidence ``S`` with both
-thresholds, the decision and the gate phase, ``Psi``, the follower command, the arm's joint
-angles. Events (decisions, gate changes, filter restarts, grasp, transfer, contact, faults) go
-to one text log.
+thresholds and the partner's shift of the current sample's evidence, the decision and the gate
+phase, ``Psi``, the follower command, the arm's joint angles. Events (decisions, gate changes,
+filter restarts, movements counted into the partner's statistics, grasp, transfer, contact,
+faults) go to one text log.
 """
 
 WORLD = "world"
@@ -23,6 +24,7 @@ DESIRED = "world/follower/desired"
 EVIDENCE = "plots/evidence/S"
 UPPER = "plots/evidence/upper"
 LOWER = "plots/evidence/lower"
+PARTNER_SHIFT = "plots/evidence/partner_shift"
 DECISION = "plots/decision"
 GATE = "plots/gate"
 PSI = "plots/psi"

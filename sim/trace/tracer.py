@@ -49,6 +49,7 @@ class Tracer:
         self._moving_links: list[tuple[str, int]] = []
         self._last_gate = None
         self._last_decision = None
+        self._partner_movements = 0
         self._events_seen: dict[str, float] = {}
         self._arm_names: tuple[str, ...] = ()
 
@@ -129,6 +130,11 @@ class Tracer:
             self.rec.log(paths.DESIRED, rr.Points3D([record.desired], radii=0.01,
                                                     colors=[_DESIRED_RGB]))
         self.rec.log(paths.EVIDENCE, rr.Scalars(record.llr))
+        self.rec.log(paths.PARTNER_SHIFT, rr.Scalars(record.evidence_shift))
+        if record.partner_movements > self._partner_movements:
+            self.rec.log(paths.EVENTS, rr.TextLog(
+                f"partner: {record.partner_movements} movements learnt from"))
+        self._partner_movements = record.partner_movements
         self.rec.log(paths.DECISION, rr.Scalars(DECISIONS.index(record.decision)))
         self.rec.log(paths.GATE, rr.Scalars(PHASES.index(record.gate_phase)))
         if np.all(np.isfinite(record.psi)):
