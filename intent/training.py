@@ -48,7 +48,11 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    handovers stays at ``alpha``, the highest held-out HM of accuracy and earliness. The
    readout of a forced decision (:func:`intent.recognizer.forced_decision`) is the one of
    ``FORCED_READOUTS`` with the highest forced accuracy on the same cross-fitted evidence,
-   replayed with the chosen stopping rule (:func:`choose_forced_readout`).
+   replayed with the chosen stopping rule (:func:`choose_forced_readout`). Before both, the
+   adaptation to a partner over a session (:mod:`intent.partner`): none or a prior weight of
+   ``partner_priors``, the one whose adapted evidence, each held-out subject's trials replayed
+   in the order recorded, tells the actions apart best (:func:`choose_partner_prior`); the
+   stopping rule and the readout are chosen on the evidence as adapted.
 """
 
 from __future__ import annotations
@@ -797,7 +801,7 @@ def cross_fitted_evidence(evidence, recognizer: RecognizerConfig, options: Train
 
 def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: float,
                            handover_reach: float, without=None
-                           ) -> tuple[RecognizerConfig, float, list[dict], dict, bool]:
+                           ) -> tuple[RecognizerConfig, float, list[dict], dict, dict, bool]:
     """The recognizer calibrated on the held-out evidence ``[(label, d (n,), phase (n,),
     fold, session)]`` (step 7 of the module docstring): returns it, ``tau``, the held-out SPRT
     replays of the candidate evidence scales, every forced readout's held-out scores

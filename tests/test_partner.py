@@ -202,3 +202,16 @@ def test_a_bundle_keeps_its_partner_prior_and_one_from_before_it_does_not_adapt(
     path = tmp_path / "older.npz"
     np.savez(path, **{HEADER_KEY: np.array(json.dumps(header))}, **stored)
     assert load_handover_model(path).recognizer.partner_prior is None
+
+
+def test_a_dataset_replay_carries_the_partner_from_one_trial_to_the_next(small_model, dataset):
+    from sim.data.recordings import split_by_subject
+    from sim.replay.session import replay_partner_session
+
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    trials = [tr for tr in test.trials if tr.subject == TEST_SUBJECTS[1]][:3]
+    segments = replay_partner_session(_adapting(small_model), list(reversed(trials)), sim=False)
+    assert [s["trial_id"] for s in segments] == [tr.trial_id for tr in trials]
+    assert [s["partner_movements"] for s in segments] == [0, 1, 2]
+    plain = replay_partner_session(_adapting(small_model, None), trials, sim=False)
+    assert [s["partner_movements"] for s in plain] == [0, 0, 0]

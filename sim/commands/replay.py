@@ -2,8 +2,10 @@
 with ``--sim``, the simulated iCub.
 
 Trial files are played back to back as one session (the paper's HRI experiment: place,
-pick up, hand over); a dataset folder replays every trial on its own, on the local cores,
-with the HandoverSim-style table.
+pick up, hand over); a dataset folder replays every trial on its own (its own stream and
+scene), on the local cores, each subject's in one worker in the order recorded so that a model
+that adapts to its partner carries what it learnt from one trial to the next, with the
+HandoverSim-style table.
 """
 
 from __future__ import annotations
@@ -172,11 +174,11 @@ def _start_worker(model_path, calibration, seed, sim) -> None:
     _WORKER.update(model=model, kit=kit, sim=sim)
 
 
-def _replay_one(trial) -> dict:
-    from sim.replay.session import replay_trials
+def _replay_partner(trials) -> list[dict]:
+    from sim.replay.session import replay_partner_session
 
-    result = replay_trials(_WORKER["model"], [trial], kit=_WORKER["kit"], sim=_WORKER["sim"])
-    return result["segments"][0]
+    return replay_partner_session(_WORKER["model"], trials, kit=_WORKER["kit"],
+                                  sim=_WORKER["sim"])
 
 
 def _replay_dataset(args, trials, calibration) -> list[dict]:
@@ -186,14 +188,18 @@ def _replay_dataset(args, trials, calibration) -> list[dict]:
     from sim.commands.progress import Progress
 
     workers = args.workers or min(2, os.cpu_count() or 1)
-    progress = Progress(len(trials), "trial")
+    subjects = sorted({trial.subject for trial in trials})
+    progress = Progress(len(subjects), "partner")
     context = multiprocessing.get_context("spawn")
     records = {}
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
                              initargs=(args.model, calibration, args.seed, args.sim)) as pool:
-        futures = {pool.submit(_replay_one, trial): trial for trial in trials}
+        # One partner's trials in one worker, in the order recorded: each replayed alone, the
+        # recognizer carrying what it learnt of the partner from one to the next.
+        futures = {pool.submit(_replay_partner, [tr for tr in trials if tr.subject == subject]):
+                   subject for subject in subjects}
         for future in futures:
-            trial = futures[future]
-            records[trial.trial_id] = future.result()
-            progress.step(trial.trial_id)
+            segments = future.result()
+            records.update((record["trial_id"], record) for record in segments)
+            progress.step(f"{futures[future]} ({len(segments)} trials)")
     return [records[trial.trial_id] for trial in trials]

@@ -132,6 +132,7 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
               "decision": decision, "decision_time": decision_time,
               "decision_fraction": fraction, "engaged": bool(run.column("engaged").any()),
+              "partner_movements": int(run.records[0].partner_movements),
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
               "recorded_final_distance_to_leader_m": None}

@@ -34,6 +34,7 @@ lengths, reported as ``path_scale``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ from dynamics.errors import DataError
 from dynamics.meeting import meeting_fractions, meeting_path
 from intent.bundle import HandoverModel
 from intent.kalman import rts_smooth
+from intent.partner import PartnerState
 from intent.pipeline import pipeline_initial_state, pipeline_step
 from sim.data.sessions import rest_between
 from sim.data.stats import segment_wrist
@@ -52,7 +54,8 @@ from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
 from sim.robot.embodiment import ArmKit, EmbodiedFollower, prepare_robot
 from sim.robot.frames import RootToTask
 
-__all__ = ["Stream", "build_stream", "IdealFollower", "replay_trials", "summarise_replays"]
+__all__ = ["Stream", "build_stream", "IdealFollower", "replay_trials", "replay_partner_session",
+           "summarise_replays"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,7 +177,8 @@ def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
     decision, reached = _decision(records)
     head = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
             "decision": decision,
-            "decision_time": None if reached is None else float(times[reached] - offset)}
+            "decision_time": None if reached is None else float(times[reached] - offset),
+            "partner_movements": int(records[0].partner_movements) if records else 0}
     if monitor is None:
         return {**head, **dict.fromkeys(_ROBOT_FIELDS)}
     onset = segment_wrist(trial)[0].onset_t
@@ -269,6 +273,31 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
     first segment's fields also at the top level when there is one trial (times on each
     trial's own clock, s; distances m).
     """
+    return _replay(model, trials, robot_config, scene_config, outcome_config, calibration,
+                   realtime, gui, tracer, seed, kit, sim)[0]
+
+
+def replay_partner_session(model: HandoverModel, trials, kit: ArmKit | None = None,
+                           sim: bool = True) -> list[dict]:
+    """One partner's trials in the order they were recorded, each replayed alone (its own
+    stream and scene, the robot from rest, as :func:`replay_trials` replays one trial) but
+    with what the recognizer learnt of the partner from the earlier ones
+    (:mod:`intent.partner`; nothing for a model that does not adapt). Returns each trial's
+    segment, in that order."""
+    segments, partner = [], None
+    for trial in sorted(trials, key=lambda tr: (float(tr.t[0]), tr.trial_id)):
+        result, partner = _replay(model, [trial], kit=kit, sim=sim, partner=partner)
+        segments.append(result["segments"][0])
+    return segments
+
+
+def _replay(model: HandoverModel, trials, robot_config: RobotConfig | None = None,
+            scene_config: SceneConfig | None = None, outcome_config: OutcomeConfig | None = None,
+            calibration: RootToTask | None = None, realtime: bool = False, gui: bool = False,
+            tracer=None, seed: int = 0, kit: ArmKit | None = None, sim: bool = True,
+            partner: PartnerState | None = None) -> tuple[dict, PartnerState]:
+    """:func:`replay_trials`, the pipeline starting with ``partner`` (none: a new partner);
+    returns its JSON and the partner's statistics at the end."""
     robot_config = robot_config or RobotConfig()
     scene_config = scene_config or SceneConfig()
     trials = list(trials)
@@ -286,6 +315,8 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
         if own_kit:
             kit.close()
         raise
+    if partner is not None:
+        follower.state = dataclasses.replace(follower.state, partner=partner)
     observers = () if tracer is None else (tracer if isinstance(tracer, tuple) else (tracer,))
     with follower:
         for observer in observers:
@@ -312,6 +343,7 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
             segments.append(_segment_json(model, trial, records, stream.t[first:last], offset,
                                           monitor, rest))
         steps = follower.physics_steps
+        partner = follower.state.partner
     result = {"segments": segments, "steps": steps,
               "duration_s": float(stream.t[-1] - stream.t[0]), "sim": sim}
     if sim:
@@ -321,7 +353,7 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
         kit.close()
     if len(segments) == 1:
         result = {**segments[0], **result}
-    return result
+    return result, partner
 
 
 def _rate(values) -> float | None:
