@@ -115,10 +115,12 @@ def _sim(model, base) -> None:
             t, x = perturb(trial_stream(tr), [("noise", 0.001, 0), gap_in_reach(tr, 0.3, 0.4)])
             trial = Trial(tr.trial_id, tr.label, tr.subject, t, x, tr.follower)
             clean = replay_trials(model, [tr], kit=kit)["outcome"]
-            outcomes.append((clean, replay_trials(model, [trial], kit=kit)["outcome"]))
-    done = [perturbed for clean, perturbed in outcomes if clean == "success"]
+            outcomes.append((tr.trial_id, clean,
+                             replay_trials(model, [trial], kit=kit)["outcome"]))
+    done = [(name, perturbed) for name, clean, perturbed in outcomes if clean == "success"]
     print(f"  successes unperturbed {len(done)}/{len(outcomes)}, perturbed "
-          f"{sum(o == 'success' for o in done)}/{len(done)} of those")
+          f"{sum(o == 'success' for _, o in done)}/{len(done)} of those"
+          + "".join(f"; {name}: {o}" for name, o in done if o != "success"))
 
 
 if __name__ == "__main__":
