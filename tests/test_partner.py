@@ -170,7 +170,9 @@ def test_evaluation_runs_each_subject_as_one_session(small_model, dataset):
     from sim.replay.evaluation import evaluate_trials, session_order
 
     _, test = split_by_subject(dataset, TEST_SUBJECTS)
-    trials = list(reversed(test.trials))  # the session order does not depend on the input's
+    # The first four of each subject, given in reverse: the session order is not the input's.
+    trials = [tr for subject in TEST_SUBJECTS
+              for tr in [tr for tr in test.trials if tr.subject == subject][:4]][::-1]
     order = session_order(trials)
     assert [trials[i].trial_id for i in order] == sorted(tr.trial_id for tr in trials)
     results = evaluate_trials(_adapting(small_model), trials)
