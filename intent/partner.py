@@ -35,7 +35,7 @@ import numpy as np
 from dynamics._checks import finite_number
 
 __all__ = ["MAX_SHIFT_NATS", "PartnerState", "partner_initial_state", "partner_update",
-           "end_point_label", "adapted_evidence"]
+           "end_point_label", "session_key", "adapted_evidence"]
 
 #: Bound on one bin's shift (nats of calibrated evidence, per sample).
 MAX_SHIFT_NATS = 5.0
@@ -97,6 +97,13 @@ def end_point_label(position, handover_point, place_point) -> str:
     position = np.asarray(position, dtype=float)
     near = np.linalg.norm(position - handover_point) < np.linalg.norm(position - place_point)
     return "handover" if near else "place"
+
+
+def session_key(trial) -> tuple:
+    """``(partner, (first timestamp, trial id))`` of a recorded trial (anything with
+    ``subject``, ``t`` and ``trial_id``): sorted by it, trials fall into one session per
+    partner, each in the order recorded."""
+    return trial.subject, (float(trial.t[0]), trial.trial_id)
 
 
 def adapted_evidence(evidence, edges, prior: float | None) -> list:

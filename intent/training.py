@@ -79,7 +79,7 @@ from dynamics.seds import SEDSParams, seds_fit, seds_initial_rows
 from .bundle import HandoverModel
 from .gate import GateConfig
 from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
-from .partner import adapted_evidence
+from .partner import adapted_evidence, session_key
 from .recognizer import (
     FORCED_READOUTS,
     MAX_EVIDENCE_NATS,
@@ -486,7 +486,7 @@ def _calibrate(trials, folds: list[_CalibrationFold], options: TrainingOptions):
                                                        strict=True):
             origin = movement_origin(positions, velocities, front["moving_speed"])
             moving = (np.linalg.norm(velocities, axis=1) > front["moving_speed"]) & updated
-            session = (trials[i].subject, (float(trials[i].t[0]), trials[i].trial_id))
+            session = session_key(trials[i])
             held_out[trials[i].label].append((positions[moving], velocities[moving], origin,
                                               models, front["onset_reference"], k, session))
     # Each readout's inflation: the best held-out log-likelihood of its own action's samples,

@@ -34,7 +34,7 @@ import numpy as np
 from dynamics.couplings import coupled_rollout
 from intent.bundle import HandoverModel
 from intent.kalman import filter_track
-from intent.partner import PartnerState
+from intent.partner import PartnerState, session_key
 from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
@@ -159,8 +159,7 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
 def session_order(trials) -> list[int]:
     """Indices of ``trials`` as sessions: grouped by subject (the partner), each subject's in
     the order they were recorded (first timestamp, then trial id)."""
-    return sorted(range(len(trials)), key=lambda i: (trials[i].subject, float(trials[i].t[0]),
-                                                     trials[i].trial_id))
+    return sorted(range(len(trials)), key=lambda i: session_key(trials[i]))
 
 
 def evaluate_trials(model: HandoverModel, trials, segments=None, progress=None

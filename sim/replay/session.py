@@ -45,7 +45,7 @@ from dynamics.errors import DataError
 from dynamics.meeting import meeting_fractions, meeting_path
 from intent.bundle import HandoverModel
 from intent.kalman import rts_smooth
-from intent.partner import PartnerState
+from intent.partner import PartnerState, session_key
 from intent.pipeline import pipeline_initial_state, pipeline_step
 from sim.data.sessions import rest_between
 from sim.data.stats import segment_wrist
@@ -285,7 +285,7 @@ def replay_partner_session(model: HandoverModel, trials, kit: ArmKit | None = No
     (:mod:`intent.partner`; nothing for a model that does not adapt). Returns each trial's
     segment, in that order."""
     segments, partner = [], None
-    for trial in sorted(trials, key=lambda tr: (float(tr.t[0]), tr.trial_id)):
+    for trial in sorted(trials, key=session_key):
         result, partner = _replay(model, [trial], kit=kit, sim=sim, partner=partner)
         segments.append(result["segments"][0])
     return segments
