@@ -348,6 +348,12 @@ def test_every_subcommand_exits_0_or_2_without_a_traceback_or_a_stray_file(works
     (["human", "in/short.csv", "--stream", f"fuzz-human-{os.getpid()}"], None, []),
     (["dataset", "import", "motive", "in/take.csv", "-o", "out/m", "--leader", "LeaderWrist",
       "--follower", "FollowerWrist", "--label", "handover"], None, []),
+    # A negative seed reached numpy's generator (found by make robustness), as did K = 0 and
+    # a negative worker count.
+    (["dataset", "synth", "out/a", "--dyads", "1", "--trials-per-label", "1", "--seed", "-1"],
+     None, [("out/a", "fresh", "dir")]),
+    (["train", "in/data", "-o", "out/m.npz", "--components", "0"], None, []),
+    (["replay", "in/model.npz", "in/data", "--workers", "-1"], None, []),
 ])
 def test_shrunk_and_chosen_command_lines(workspace, line):
     _check(workspace, line)

@@ -1,4 +1,4 @@
-"""Argument types of the ``resonance`` sub-commands for counts, durations and rates: a value
+"""Argument types of the ``resonance`` sub-commands for counts, seeds, durations and rates: a value
 that is not a number in range is refused by the parser (exit code 2, one line), before any
 work, instead of a session that never ends (``--duration nan``: ``t >= nan`` is never true) or
 a publisher that divides by zero (``--rate 0``)."""
@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["count", "seconds", "seconds_or_zero", "minutes", "rate_hz"]
+__all__ = ["count", "seed", "seconds", "seconds_or_zero", "minutes", "rate_hz"]
 
 #: Longest duration (s) any option takes: a day.
 MAX_SECONDS = 86_400.0
@@ -24,6 +24,17 @@ def count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"need at least 1, got {value}")
+    return value
+
+
+def seed(text: str) -> int:
+    """A seed of numpy's random generators: a whole number, at least 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a seed is at least 0, got {value}")
     return value
 
 

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from dynamics.errors import MotorResonanceError
-from sim.commands.arguments import count, minutes, rate_hz, seconds
+from sim.commands.arguments import count, minutes, rate_hz, seconds, seed
 from sim.commands.outputs import FILE
 
 
@@ -19,7 +19,7 @@ def register(subparsers) -> None:
     lasa = targets.add_parser("lasa", help="SEDS on the LASA handwriting set (ds-opt protocol)")
     lasa.add_argument("--shapes", nargs="+", metavar="NAME",
                       help="shapes to run (default: the 26 single-pattern shapes)")
-    lasa.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
+    lasa.add_argument("--seed", type=seed, default=0, help="seed of the fits (default 0)")
     lasa.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     lasa.set_defaults(run=run_lasa, outputs={"json": FILE})
 
@@ -32,7 +32,7 @@ def register(subparsers) -> None:
     gmr.set_defaults(run=run_gmr, outputs={"json": FILE})
 
     ik = targets.add_parser("ik", help="the arm's IK solvers on the same grid of targets")
-    ik.add_argument("--seed", type=int, default=0, help="seed of the workspace map (default 0)")
+    ik.add_argument("--seed", type=seed, default=0, help="seed of the workspace map (default 0)")
     ik.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     ik.set_defaults(run=run_ik, outputs={"json": FILE})
 

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.commands.arguments import count
+from sim.commands.arguments import count, seed
 from sim.commands.outputs import DIR, FILE
 
 
@@ -49,7 +49,7 @@ def register(subparsers) -> None:
                             "fold)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="run the folds on this Dask scheduler (e.g. tcp://host:8786)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of every fit (default 0)")
     add_model_arguments(parser)
     add_peers_argument(parser, "trained on each fold's training trials")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")

@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from sim.commands.arguments import seed
 from sim.commands.outputs import DIR, FILE
 
 DEFAULT_SEED = 7
@@ -26,7 +27,7 @@ def register(subparsers) -> None:
 
     synth = jobs.add_parser("synth", help="generate the synthetic human-human dataset")
     synth.add_argument("out", type=Path, metavar="OUT", help="output folder")
-    synth.add_argument("--seed", type=int, default=DEFAULT_SEED,
+    synth.add_argument("--seed", type=seed, default=DEFAULT_SEED,
                        help=f"random seed (default {DEFAULT_SEED}, the shipped datasets/hhi)")
     synth.add_argument("--dyads", type=positive_count, default=DEFAULT_DYADS,
                        help=f"number of dyads (default {DEFAULT_DYADS})")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from sim.commands.arguments import seed
 from sim.commands.outputs import DIR
 
 #: The shipped synthetic human-human dataset, beside the packages in a source checkout.
@@ -33,7 +34,7 @@ def register(subparsers) -> None:
                         help="human-human dataset to draw (default: the shipped datasets/hhi)")
     parser.add_argument("-o", "--out", type=Path, default=Path("out/demo"), metavar="DIR",
                         help="output folder (default out/demo)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the fits (default 0)")
     parser.add_argument("--skip-handover", action="store_true",
                         help="only the LASA part (the two handover models take about a minute)")
     parser.set_defaults(run=run, outputs={"out": DIR})

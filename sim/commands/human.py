@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from sim.commands.arguments import seconds_or_zero
+from sim.commands.arguments import seconds_or_zero, seed
 
 DEFAULT_STREAM = "motor-resonance-wrist"
 
@@ -19,7 +19,7 @@ def register(subparsers) -> None:
     parser.add_argument("--synthetic", choices=("handover", "place", "session"),
                         help="fresh motions from the generator (a session: place, pick up, "
                              "hand over)")
-    parser.add_argument("--seed", type=int, default=None,
+    parser.add_argument("--seed", type=seed, default=None,
                         help="seed of the synthetic partner (default: a fresh one, printed)")
     parser.add_argument("--stream", default=DEFAULT_STREAM, metavar="NAME",
                         help=f"the stream's name (default {DEFAULT_STREAM})")

@@ -15,6 +15,7 @@ import os
 import sys
 from pathlib import Path
 
+from sim.commands.arguments import count, seed
 from sim.commands.outputs import FILE
 
 
@@ -37,9 +38,9 @@ def register(subparsers) -> None:
     parser.add_argument("--frame", type=Path, metavar="CALIB.json",
                         help="where the robot stands (default: facing the leader, its "
                              "handover point on the learned one)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
+    parser.add_argument("--workers", type=count, default=None, metavar="N",
                         help="processes for a dataset (default: the cores, at most 2)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=seed, default=0,
                         help="seed of the workspace map (default 0)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd",
                         help="write a Rerun trace of the session (trial files)")

@@ -6,14 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from sim.commands.arguments import count
+from sim.commands.arguments import count, seed
 from sim.commands.outputs import DIR, FILE
 
 
 def add_model_arguments(parser) -> None:
     """``--components``, ``--coupling``, ``--fit-gain`` and ``--adapt``, as ``train`` and
     ``cv`` take them (:func:`training_options` reads them)."""
-    parser.add_argument("--components", type=int, default=None, metavar="K",
+    parser.add_argument("--components", type=count, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
     parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
                         help="the follower's coupling: the meeting coupling (default, the more "
@@ -43,7 +43,7 @@ def register(subparsers) -> None:
     parser.add_argument("dataset", type=Path, metavar="DATASET", help="a dataset folder")
     parser.add_argument("-o", "--out", type=Path, required=True, metavar="MODEL",
                         help="the model file to write (.npz)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of every fit (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of every fit (default 0)")
     parser.add_argument("--holdout", nargs="+", default=(), metavar="SUBJECT",
                         help="subjects left out of training (for a held-out evaluation)")
     add_model_arguments(parser)
