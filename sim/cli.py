@@ -40,9 +40,17 @@ COMMAND_MODULES = (
 EXIT_USAGE = 2
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose error stays one line: control characters in the arguments it
+    quotes (a carriage return, a newline) are written escaped (``\\r``)."""
+
+    def error(self, message):
+        super().error("".join(c if c.isprintable() else repr(c)[1:-1] for c in message))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``resonance`` with every registered sub-command."""
-    parser = argparse.ArgumentParser(
+    parser = _OneLineParser(
         prog="resonance",
         description="Handover intent recognition and coupled reaching with dynamical systems.",
     )

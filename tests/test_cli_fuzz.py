@@ -354,6 +354,9 @@ def test_every_subcommand_exits_0_or_2_without_a_traceback_or_a_stray_file(works
      None, [("out/a", "fresh", "dir")]),
     (["train", "in/data", "-o", "out/m.npz", "--components", "0"], None, []),
     (["replay", "in/model.npz", "in/data", "--workers", "-1"], None, []),
+    # A carriage return among the arguments split argparse's one error line in two (found by
+    # make robustness).
+    (["bench", "lasa", "\r", "--bogus-option"], None, []),
 ])
 def test_shrunk_and_chosen_command_lines(workspace, line):
     _check(workspace, line)

@@ -143,3 +143,19 @@ def test_replay_dataset_on_two_workers_matches_one_process(trained_model, held_o
         assert record["outcome"] == alone["outcome"]
         assert record["decision_time"] == pytest.approx(alone["decision_time"])
     assert result["summary"]["trials"] == 2
+
+
+def test_a_recording_with_one_leader_sample_still_replays_and_names_an_outcome(
+        trained_model, held_out, kit):
+    """Found by the robustness profile (a jump, then 30 Hz): the replay ran, then its record
+    asked for the leader's onset, which one sample cannot give."""
+    from sim.data.recordings import Trial
+    from sim.robot.outcome import OUTCOMES
+
+    trial = held_out.with_label("handover")[0]
+    leader = np.full_like(trial.leader, np.nan)
+    leader[0] = trial.leader[0]
+    lone = Trial(trial.trial_id, trial.label, trial.subject, trial.t, leader, trial.follower)
+    result = replay_trials(trained_model, [lone], kit=kit)
+    assert result["outcome"] in OUTCOMES and result["onset_to_transfer_s"] is None
+    assert result["arrival_time_difference_s"] is None

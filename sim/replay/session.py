@@ -134,19 +134,30 @@ def _peak_time(t: np.ndarray, positions: np.ndarray) -> float:
     return float(t[ok][int(np.argmax(speed))])
 
 
+def _leader_onset(trial) -> float | None:
+    """When the leader's motion began (s, the trial's clock), None when the recording cannot be
+    segmented (fewer than two valid leader samples: the replay still runs and judges the
+    outcome, but has no onset to time from)."""
+    try:
+        return segment_wrist(trial)[0].onset_t
+    except DataError:
+        return None
+
+
 def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest) -> dict:
     """The reach's timing and path against the recorded follower's (module docstring); None
     values where the robot never took hold of the object or there is no follower."""
     empty = {"arrival_time_difference_s": None, "peak_speed_time_difference_s": None,
              "mapped_path_rmse_m": None, "path_scale": None}
-    if trial.follower is None or math.isnan(monitor.grasp_t) or len(monitor.hand_t) < 3:
+    onset = _leader_onset(trial)
+    if (trial.follower is None or onset is None or math.isnan(monitor.grasp_t)
+            or len(monitor.hand_t) < 3):
         return empty
     hand_t = np.asarray(monitor.hand_t) - offset
     hand = np.asarray(monitor.hand)
     reach = hand_t <= monitor.grasp_t - offset
     follower = trial.follower
     recorded_arrival = arrival_time(trial.t, follower)
-    onset = segment_wrist(trial)[0].onset_t
     robot_arrival = arrival_time(hand_t[reach], hand[reach])
     # The comparison window: from the leader's onset to the recorded follower's arrival.
     window = (trial.t >= onset) & (trial.t <= recorded_arrival)
@@ -181,14 +192,15 @@ def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
             "partner_movements": int(records[0].partner_movements) if records else 0}
     if monitor is None:
         return {**head, **dict.fromkeys(_ROBOT_FIELDS)}
-    onset = segment_wrist(trial)[0].onset_t
+    onset = _leader_onset(trial)
     transfer = monitor.transfer_t - offset if not math.isnan(monitor.transfer_t) else None
     record = {**head, "outcome": monitor.outcome(),
               "closest_hands_m": monitor.closest_m if math.isfinite(monitor.closest_m) else None,
               "closest_hands_time": (monitor.closest_t - offset
                                      if not math.isnan(monitor.closest_t) else None),
               "transfer_time": transfer,
-              "onset_to_transfer_s": None if transfer is None else transfer - onset,
+              "onset_to_transfer_s": None if transfer is None or onset is None
+              else transfer - onset,
               "contact_time": (monitor.contact_t - offset
                                if not math.isnan(monitor.contact_t) else None),
               "max_hand_from_rest_m": monitor.max_from_rest_m,
