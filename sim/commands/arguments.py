@@ -16,26 +16,24 @@ MAX_SECONDS = 86_400.0
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 2000.0
 
 
-def count(text: str) -> int:
-    """A whole number, at least 1 (queries, workers)."""
+def _whole_number(text: str, least: int, too_small: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"need at least 1, got {value}")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"{too_small}, got {value}")
     return value
+
+
+def count(text: str) -> int:
+    """A whole number, at least 1 (queries, workers)."""
+    return _whole_number(text, 1, "need at least 1")
 
 
 def seed(text: str) -> int:
     """A seed of numpy's random generators: a whole number, at least 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"a seed is at least 0, got {value}")
-    return value
+    return _whole_number(text, 0, "a seed is at least 0")
 
 
 def _number(text: str) -> float:
