@@ -183,9 +183,9 @@ class TrainingOptions:
     clip: float = 5.0
     phase_edges: tuple = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
     calibration_folds: int = 4
-    lower_candidates: tuple = (-2.0, -1.0, -0.5, -0.25, -0.125)
+    lower_candidates: tuple = (-2.0, -1.0, -0.5)
     partner_priors: tuple = (8.0, 4.0, 2.0, 1.0)
-    handover_min_phases: tuple = (0.1, 0.2, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
+    handover_min_phases: tuple = (0.1, 0.2, 0.3, 0.4, 0.5)
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5

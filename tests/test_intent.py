@@ -166,8 +166,8 @@ def test_each_increment_is_the_calibrated_evidence_of_its_sample(small_model, da
 #: SEDS fits stop at their iteration limit, so their objectives carry that much numerical noise.
 #: The recognizer's calibration (tau, evidence scale, place threshold, the wait before a
 #: handover is decided, gains and offsets) is the one of calibration folds trained on their own
-#: subjects only and of a stopping rule chosen on cross-fitted evidence (issue 12), among the
-#: wider candidate sets of its fifth phase: changed by design, pinned since.
+#: subjects only and of a stopping rule chosen on cross-fitted evidence (issue 12): changed by
+#: design, pinned since.
 PINNED_SUMMARY = {
     "K": {"leader_handover": 6, "leader_place": 6, "follower": 6, "coupling": 8},
     "samples": {"leader_handover": 3923, "leader_place": 4086, "follower": 3250,
@@ -179,8 +179,8 @@ PINNED_SUMMARY = {
     "offset_m": [9.16695343784314e-05, 0.12642095864491154, -0.0018689699216491286],
     "alpha": 3.0,
     "accel_sd": 2.9854644379261273, "measurement_sd": 0.0007620803088935047,
-    "tau": 18.56251228370344, "evidence_scale": 0.15237307760487503, "lower": -0.125,
-    "handover_min_phase": 0.45, "forced_readout": "bounded", "partner_prior": 2.0,
+    "tau": 18.56251228370344, "evidence_scale": 0.15237307760487503, "lower": -0.5,
+    "handover_min_phase": 0.5, "forced_readout": "decision", "partner_prior": 2.0,
     "inflation": (3.0, 3.0), "moving_speed": 0.1933877302088023,
     "phase_gains": [0.011324076059048862, 0.21365590914096222, 0.5085393155429225,
                     0.7887856543443967, 1.0],
