@@ -387,3 +387,26 @@ def test_the_evidence_scale_is_chosen_on_evidence_its_calibration_never_saw(rng)
     counted, crossed = cross_fitted_evidence(single, config, TrainingOptions(phase_edges=edges))
     assert not crossed
     np.testing.assert_allclose(counted[0][1], calibrated_evidence(config, *evidence[0][1:3]))
+
+
+def test_nested_comparison_of_stopping_rule_candidates_scores_each_design_on_held_out_subjects():
+    # tests/stopping_rule_candidates.py: three subjects, each with four handovers (+0.6 nats a
+    # sample) and four placements (-0.3), 30 samples each. With scale 1 (the largest safe),
+    # a handover is decided at its 8th sample; a placement at its 14th with Wald's threshold
+    # only (-3.90 nats), at its 1st when -0.125 is offered.
+    from stopping_rule_candidates import Design, nested_score
+
+    phase = np.linspace(0.0, 1.0, 30)
+    evidence = [(label, np.full(30, value), phase, (subject, (float(k), f"{subject}_{k}")))
+                for subject in ("a", "b", "c") for k in range(8)
+                for label, value in [("handover" if k % 2 else "place",
+                                      0.6 if k % 2 else -0.3)]]
+    inner = {"evidence": evidence, "edges": (0.0, 0.5, 1.0), "priors": (), "tau": 10.0,
+             "upper": np.log(0.98 / 0.01), "wald": np.log(0.02 / 0.99), "alpha": 0.01}
+    wald_only = nested_score([inner], Design("Wald's", (), ()))
+    shallow = nested_score([inner], Design("shallow", (-0.5, -0.125), ()))
+    for score in (wald_only, shallow):
+        assert (score["trials"], score["false"], score["missed"]) == (24, 0, 0)
+    assert wald_only["mean_decision"] == pytest.approx((8 / 30 + 14 / 30) / 2)
+    assert shallow["mean_decision"] == pytest.approx((8 / 30 + 1 / 30) / 2)
+    assert shallow["hm"] > wald_only["hm"]
