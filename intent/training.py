@@ -45,7 +45,8 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    tau``, the place threshold among Wald's and ``lower_candidates`` and the wait before a
    handover among 0 and ``handover_min_phases`` come from replaying the SPRT on it
    (:func:`choose_stopping_rule`): among those whose held-out rate of placements taken for
-   handovers stays at ``alpha``, the highest held-out HM of accuracy and earliness. The
+   handovers stays at ``alpha``, the highest held-out HM of accuracy and earliness (the scale
+   then lowered by ``scale_backoff`` half-octaves as a margin, none by default). The
    readout of a forced decision (:func:`intent.recognizer.forced_decision`) is the one of
    ``FORCED_READOUTS`` with the highest forced accuracy on the same cross-fitted evidence,
    replayed with the chosen stopping rule (:func:`choose_forced_readout`). Before both, the
@@ -98,7 +99,7 @@ from .recognizer import (
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "cross_fitted_evidence", "held_out_sprt", "harmonic_mean",
-           "choose_stopping_rule", "held_out_forced", "choose_forced_readout",
+           "choose_stopping_rule", "backed_off_scale", "held_out_forced", "choose_forced_readout",
            "evidence_forced_accuracy", "choose_partner_prior",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows",
            "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
@@ -158,6 +159,12 @@ class TrainingOptions:
     handover_min_phases : tuple of float
         Parts of the handover reach (in (0, 1)) tried besides 0 as the wait before a handover
         is decided (:func:`choose_stopping_rule`).
+    scale_backoff : int
+        Half-octave steps by which the chosen evidence scale is lowered, as a margin against
+        the optimism of choosing it on few inner placements (:func:`choose_stopping_rule`;
+        0: none. docs/recognition.md measures 1 with wider candidate sets: as safe on held-out
+        training subjects and earlier, but the two together missed every held-out handover of
+        a small training set, so neither is the default).
     partner_priors : tuple of float
         Prior weights ``N0`` (movements) of the adaptation to a partner tried besides none
         (:func:`choose_partner_prior`); empty: a model that does not adapt.
@@ -186,6 +193,7 @@ class TrainingOptions:
     lower_candidates: tuple = (-2.0, -1.0, -0.5)
     partner_priors: tuple = (8.0, 4.0, 2.0, 1.0)
     handover_min_phases: tuple = (0.1, 0.2, 0.3, 0.4, 0.5)
+    scale_backoff: int = 0
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5
@@ -658,8 +666,8 @@ def harmonic_mean(accuracy: float, earliness: float) -> float:
 
 
 def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: float,
-                         min_phases=(0.0,), steps: int = 9) -> tuple[float, float, float,
-                                                                    list[dict]]:
+                         min_phases=(0.0,), steps: int = 9, backoff: int = 0
+                         ) -> tuple[float, float, float, list[dict]]:
     """The evidence scale, the place threshold and the part of the handover reach before which
     no handover is decided, from the candidates ``2^(k/2) / tau`` (``k = 0 .. steps-1``, at
     most 1: half-octave steps up to 16 / tau), ``lowers`` (nats, negative; the first is
@@ -678,8 +686,11 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     fraction seen at the decision: an earlier decision may cost a held-out handover if it
     gains more earliness than that costs accuracy), then the fewest missed handovers, the
     earliest median decision, the largest scale, the deepest threshold and the shortest wait;
-    ``(1 / tau, lowers[0], min_phases[0])`` when none is. Returns them and every candidate's
-    replay.
+    ``(1 / tau, lowers[0], min_phases[0])`` when none is. The chosen scale is then lowered
+    by ``backoff`` half-octave steps (not below ``1 / tau``): chosen on few inner placements,
+    the safest-looking rule is optimistic for a new subject (with each training subject held
+    out in turn, the rule chosen on the others took 9 of 144 placements for handovers on the
+    shipped dataset; docs/recognition.md). Returns them and every candidate's replay.
     """
     lowers = [float(v) for v in lowers]
     min_phases = [float(v) for v in min_phases]
@@ -690,7 +701,12 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
         return 1.0 / tau, lowers[0], min_phases[0], trials
     best = min(feasible, key=lambda t: (-t["hm"], t["missed_handover"], t["median_decision"],
                                         -t["scale"], t["lower"], t["min_phase"]))
-    return best["scale"], best["lower"], best["min_phase"], trials
+    return backed_off_scale(best["scale"], tau, backoff), best["lower"], best["min_phase"], trials
+
+
+def backed_off_scale(scale: float, tau: float, backoff: int) -> float:
+    """``scale`` lowered by ``backoff`` half-octave steps, not below ``1 / tau``."""
+    return max(scale / 2.0 ** (backoff / 2), 1.0 / tau)
 
 
 def held_out_forced(evidence, recognizer: RecognizerConfig, fractions=FORCED_FRACTIONS
@@ -833,7 +849,8 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
     lowers = (lower, *(v for v in options.lower_candidates if v != lower))
     waits = (0.0, *(v for v in options.handover_min_phases if v != 0.0))
     scale, lower, wait, replays = (
-        choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha, waits)
+        choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha, waits,
+                             backoff=options.scale_backoff)
         if calibrated else (1.0, lower, 0.0, []))
     recognizer = dataclasses.replace(recognizer, evidence_scale=scale, lower=lower,
                                      handover_min_phase=wait, partner_prior=prior)

@@ -27,26 +27,33 @@ from pathlib import Path
 
 import numpy as np
 
-#: The defaults' candidates (``TrainingOptions``), set in the fourth phase and kept.
+#: The fourth phase's candidates (the defaults).
 FOURTH_PHASE_LOWERS = (-2.0, -1.0, -0.5)
 FOURTH_PHASE_WAITS = (0.1, 0.2, 0.3, 0.4, 0.5)
 FINER_WAITS = (0.1, 0.2, 0.3, 0.35, 0.4, 0.45, 0.5)
+#: The fifth phase's, measured and not adopted.
+WIDER_LOWERS = FOURTH_PHASE_LOWERS + (-0.25, -0.125)
+WIDER_WAITS = FINER_WAITS + (0.55, 0.6)
 
 
 @dataclass(frozen=True)
 class Design:
     """Place thresholds and waits offered besides Wald's and 0 (``TrainingOptions``'s
-    ``lower_candidates`` and ``handover_min_phases``), and whether the partner prior is
-    chosen jointly with the stopping rule (by inner HM) instead of before it."""
+    ``lower_candidates`` and ``handover_min_phases``), the half-octave steps the chosen scale
+    is lowered by (``scale_backoff``), and whether the partner prior is chosen jointly with
+    the stopping rule (by inner HM) instead of before it."""
 
     name: str
     lowers: tuple
     waits: tuple
+    backoff: int = 0
     joint_prior: bool = False
 
 
 DESIGNS = (
     Design("-2, -1, -0.5; 0 ... 0.5 (the default)", FOURTH_PHASE_LOWERS, FOURTH_PHASE_WAITS),
+    Design("the same, the scale backed off one half-octave", FOURTH_PHASE_LOWERS,
+           FOURTH_PHASE_WAITS, backoff=1),
     Design("the same, the partner prior chosen jointly with the stopping rule",
            FOURTH_PHASE_LOWERS, FOURTH_PHASE_WAITS, joint_prior=True),
     Design("-2 ... -0.25; 0 ... 0.5", FOURTH_PHASE_LOWERS + (-0.25,), FOURTH_PHASE_WAITS),
@@ -56,12 +63,11 @@ DESIGNS = (
     Design("-2 ... -0.25; 0 ... 0.3, 0.35, ..., 0.5", FOURTH_PHASE_LOWERS + (-0.25,),
            FINER_WAITS),
     Design("-2 ... -0.25; 0 ... 0.6", FOURTH_PHASE_LOWERS + (-0.25,), FINER_WAITS + (0.55, 0.6)),
-    Design("-2 ... -0.125; 0 ... 0.6 (the fifth phase's, not adopted)",
-           FOURTH_PHASE_LOWERS + (-0.25, -0.125), FINER_WAITS + (0.55, 0.6)),
-    Design("-2 ... -0.125; 0 ... 0.7", FOURTH_PHASE_LOWERS + (-0.25, -0.125),
-           FINER_WAITS + (0.55, 0.6, 0.65, 0.7)),
-    Design("-2 ... -0.0625; 0 ... 0.6", FOURTH_PHASE_LOWERS + (-0.25, -0.125, -0.0625),
-           FINER_WAITS + (0.55, 0.6)),
+    Design("-2 ... -0.125; 0 ... 0.6", WIDER_LOWERS, WIDER_WAITS),
+    Design("the same, the scale backed off one half-octave (fifth phase)",
+           WIDER_LOWERS, WIDER_WAITS, backoff=1),
+    Design("-2 ... -0.125; 0 ... 0.7", WIDER_LOWERS, WIDER_WAITS + (0.65, 0.7)),
+    Design("-2 ... -0.0625; 0 ... 0.6", WIDER_LOWERS + (-0.0625,), WIDER_WAITS),
 )
 
 
@@ -94,7 +100,7 @@ def _chosen(train, inner: dict, design: Design):
     """The partner prior and stopping rule ``(scale, lower, wait)`` training would choose on
     ``train`` (a subset of the inner evidence) with the candidates of ``design``."""
     from intent.partner import adapted_evidence
-    from intent.training import choose_partner_prior, choose_stopping_rule
+    from intent.training import backed_off_scale, choose_partner_prior, choose_stopping_rule
 
     lowers = (inner["wald"], *design.lowers)
     waits = (0.0, *design.waits)
@@ -107,6 +113,7 @@ def _chosen(train, inner: dict, design: Design):
             adapted, inner["tau"], inner["upper"], lowers, inner["alpha"], waits)
         replay = next(r for r in replays
                       if (r["scale"], r["lower"], r["min_phase"]) == (scale, lower, wait))
+        scale = backed_off_scale(scale, inner["tau"], design.backoff)
         # A prior none of whose rules is safe only stands if no prior has a safe one.
         key = (replay["false_handover"] <= inner["alpha"], replay["hm"])
         if best is None or key > best[0]:

@@ -410,3 +410,19 @@ def test_nested_comparison_of_stopping_rule_candidates_scores_each_design_on_hel
     assert wald_only["mean_decision"] == pytest.approx((8 / 30 + 14 / 30) / 2)
     assert shallow["mean_decision"] == pytest.approx((8 / 30 + 1 / 30) / 2)
     assert shallow["hm"] > wald_only["hm"]
+
+
+def test_stopping_rule_backoff_lowers_the_chosen_scale_by_half_octaves_down_to_one_over_tau():
+    # Every scale is safe on these clear-cut trials, so the largest, 16 / tau, is the earliest.
+    phase = np.linspace(0.0, 1.0, 40)
+    evidence = [(label, np.full(40, value), phase)
+                for label, value in [("handover", 1.0), ("place", -1.0)] * 3]
+    upper, wald = np.log(0.98 / 0.01), np.log(0.02 / 0.99)
+    chosen = {b: choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01, backoff=b)
+              for b in (0, 1, 2, 40)}
+    assert chosen[0][0] == pytest.approx(0.8)
+    assert chosen[1][0] == pytest.approx(0.8 / np.sqrt(2.0))
+    assert chosen[2][0] == pytest.approx(0.4)
+    assert chosen[40][0] == pytest.approx(1.0 / 20.0)
+    # Only the scale moves: the threshold, the wait and the replays are the unbacked choice's.
+    assert all(c[1:3] == chosen[0][1:3] and c[3] == chosen[0][3] for c in chosen.values())
