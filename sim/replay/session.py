@@ -144,12 +144,13 @@ def _leader_onset(trial) -> float | None:
         return None
 
 
-def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest) -> dict:
-    """The reach's timing and path against the recorded follower's (module docstring); None
-    values where the robot never took hold of the object or there is no follower."""
+def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest,
+                    onset: float | None) -> dict:
+    """The reach's timing and path against the recorded follower's (module docstring), from
+    the leader's ``onset`` (:func:`_leader_onset`); None values where the robot never took hold
+    of the object, there is no follower or no onset."""
     empty = {"arrival_time_difference_s": None, "peak_speed_time_difference_s": None,
              "mapped_path_rmse_m": None, "path_scale": None}
-    onset = _leader_onset(trial)
     if (trial.follower is None or onset is None or math.isnan(monitor.grasp_t)
             or len(monitor.hand_t) < 3):
         return empty
@@ -205,7 +206,7 @@ def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
                                if not math.isnan(monitor.contact_t) else None),
               "max_hand_from_rest_m": monitor.max_from_rest_m,
               "path_length_m": monitor.path_length_m}
-    record.update(_human_likeness(model, trial, offset, monitor, rest))
+    record.update(_human_likeness(model, trial, offset, monitor, rest, onset))
     return record
 
 
