@@ -426,3 +426,59 @@ def test_stopping_rule_backoff_lowers_the_chosen_scale_by_half_octaves_down_to_o
     assert chosen[40][0] == pytest.approx(1.0 / 20.0)
     # Only the scale moves: the threshold, the wait and the replays are the unbacked choice's.
     assert all(c[1:3] == chosen[0][1:3] and c[3] == chosen[0][3] for c in chosen.values())
+
+
+def test_fused_evidence_is_cross_fitted_and_counts_nothing_in_the_first_bin():
+    # tests/evidence_fusion.py: two calibration folds, a feature that tells the actions apart
+    # (d: +1 on handovers, -1 on placements, with noise) and one that does not. Each fold is
+    # read with fits of the other fold only: when the two folds' features point opposite ways,
+    # every trial reads backwards (fits that saw a trial's own fold would read it right). The
+    # first bin's samples are left out.
+    from evidence_fusion import fused_evidence
+
+    rng = np.random.default_rng(3)
+    phase = np.linspace(0.0, 1.0, 50)
+    edges = (0.0, 0.2, 1.0)
+
+    def item(label, fold, sign, k):
+        d = sign * (1.0 if label == "handover" else -1.0) + 0.3 * rng.standard_normal(50)
+        return (label, {"d": d, "noise": rng.standard_normal(50)}, phase, fold,
+                (f"s{fold}", (float(k), f"t{k}")))
+
+    items = [item(label, fold, 1.0, k) for fold in (0, 1) for k, label in
+             enumerate(["handover", "place"] * 4)]
+    for names in (("d",), ("d", "noise")):
+        evidence = fused_evidence(items, names, edges)
+        assert [(e[0], e[3]) for e in evidence] == [(i[0], i[4]) for i in items]
+        for label, e, counted_phase, _ in evidence:
+            assert e.size == np.sum(phase >= 0.2) and np.all(counted_phase >= 0.2)
+            assert (np.sum(e) > 0) == (label == "handover")
+    flipped = [item(label, 0, 1.0, k) for k, label in enumerate(["handover", "place"] * 4)] + [
+        item(label, 1, -1.0, k) for k, label in enumerate(["handover", "place"] * 4)]
+    assert all((np.sum(e) > 0) != (label == "handover")
+               for label, e, *_ in fused_evidence(flipped, ("d",), edges))
+
+
+def test_learning_curve_subsets_are_distinct_training_subjects_of_each_fold():
+    # tests/partner_learning_curve.py: per fold and k, up to `subsets` distinct k-subsets of
+    # the fold's training subjects (every one when there are no more), the test side the
+    # fold's held-out subjects, and k beyond the training subjects skipped.
+    from types import SimpleNamespace
+
+    from partner_learning_curve import _specs
+
+    subjects = ("a", "b", "c", "d", "e")
+    dataset = SimpleNamespace(trials=[SimpleNamespace(subject=s, trial_id=f"{s}{k}")
+                                      for s in subjects for k in range(2)])
+    folds = (("a",), ("b", "c"))
+    specs = _specs(dataset, folds, [2, 3, 4], subsets=2)
+    seen = {}
+    for k, spec in specs:
+        train = {tr.subject for tr in spec.train}
+        assert len(train) == k and not train & set(spec.held_out)
+        assert {tr.subject for tr in spec.test} == set(spec.held_out)
+        assert len(spec.train) == 2 * k and spec.peers is None
+        seen.setdefault((spec.index, k), []).append(frozenset(train))
+    assert {key: len(v) for key, v in seen.items()} == {
+        (0, 2): 2, (0, 3): 2, (0, 4): 1, (1, 2): 2, (1, 3): 1}
+    assert all(len(set(v)) == len(v) for v in seen.values())

@@ -1,0 +1,110 @@
+"""How ours' held-out figures grow with the number of training partners (issue 12): for a lab
+deciding how many partners to record, and to test whether the shipped dataset's remaining
+errors are a matter of too few partners.
+
+For each of the dataset's folds (``folds.csv``) and each number ``k`` of training partners,
+ours is trained (the default training, seed 0, as ``resonance cv`` trains a fold) on ``k`` of
+the fold's training subjects and evaluated on the fold's held-out subjects, each subject's
+trials as one session, exactly as ``resonance cv`` evaluates them; the held-out trials of
+every fold are pooled per ``k``. ``k`` below the number of training subjects is averaged over
+``--subsets`` subsets per fold, drawn without replacement from a seeded generator (seed 0);
+the largest ``k`` is the fold's whole training set, i.e. ``resonance cv --no-peers``. Nothing
+is chosen on the held-out trials: this is a measurement, no setting comes from it. Prints a
+Markdown table:
+
+    PYTHONPATH=. python tests/partner_learning_curve.py [DATASET] [--partners 3 4 5 6]
+        [--subsets 2] [--workers N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+
+def _specs(dataset, folds, partners, subsets: int) -> list[tuple[int, object]]:
+    """``(k, FoldSpec)`` pairs: per fold and ``k``, up to ``subsets`` distinct ``k``-subsets
+    of the fold's training subjects (all of them when there are no more), no peers."""
+    from sim.replay.cv import FoldSpec
+
+    rng = np.random.default_rng(0)
+    specs = []
+    for index, held_out in enumerate(folds):
+        held = set(held_out)
+        training = sorted({tr.subject for tr in dataset.trials if tr.subject not in held})
+        test = tuple(tr for tr in dataset.trials if tr.subject in held)
+        for k in partners:
+            if k > len(training):
+                continue
+            combos = list(itertools.combinations(training, k))
+            chosen = (combos if len(combos) <= subsets
+                      else [combos[i] for i in sorted(rng.choice(len(combos), subsets,
+                                                                  replace=False))])
+            for subjects in chosen:
+                train = tuple(tr for tr in dataset.trials if tr.subject in set(subjects))
+                specs.append((k, FoldSpec(index, tuple(held_out), train, test, peers=None,
+                                          threads=1)))
+    return specs
+
+
+def _run(spec) -> dict:
+    from sim.replay.cv import run_fold
+
+    fold = run_fold(spec)
+    fold.pop("model")
+    return fold
+
+
+def _row(k: int, runs: list[dict]) -> str:
+    """One table row: ``runs`` are fold results; each subset's held-out trials count once."""
+    from sim.replay.cv import pool_folds
+
+    ours = pool_folds(runs)["methods"]["ours"]
+    forced = ours["accuracy_by_fraction"]
+    return (f"| {k} | {len(runs)} | {ours['trials']} | {ours['accuracy']:.3f} | "
+            f"{ours['false_handover_rate']:.3f} | {ours['missed_handover_rate']:.3f} | "
+            f"{ours['decision_fraction_median']:.2f} | {ours['hm']:.3f} | "
+            f"{forced['0.4']:.2f} / {forced['0.5']:.2f} / {forced['0.6']:.2f} |")
+
+
+def main(argv=None) -> int:
+    from sim.commands.demo import SHIPPED_DATASET
+    from sim.data.folds import subject_folds
+    from sim.data.recordings import read_dataset
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("dataset", type=Path, nargs="?", default=SHIPPED_DATASET)
+    parser.add_argument("--partners", type=int, nargs="+", default=[3, 4, 5, 6])
+    parser.add_argument("--subsets", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    start = time.monotonic()
+    dataset = read_dataset(args.dataset)
+    folds, how = subject_folds(dataset)
+    specs = _specs(dataset, folds, sorted(set(args.partners)), args.subsets)
+    print(f"{len(specs)} trainings over {len(folds)} folds ({how})", flush=True)
+    by_k: dict[int, list] = {}
+    with ProcessPoolExecutor(max(args.workers, 1),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        for done, ((k, _), fold) in enumerate(zip(specs, pool.map(_run, [s for _, s in specs]),
+                                                  strict=True), start=1):
+            by_k.setdefault(k, []).append(fold)
+            print(f"  {done}/{len(specs)}: {k} partners, fold {fold['index'] + 1} "
+                  f"({time.monotonic() - start:.0f} s)", flush=True)
+    print("| training partners | trainings | held-out trials | correct | placements taken for "
+          "handovers | missed handovers | median decision | HM | forced 40 / 50 / 60 % |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k in sorted(by_k):
+        print(_row(k, by_k[k]))
+    print(f"({time.monotonic() - start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
