@@ -16,9 +16,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/resonance demo
 
+# The suite on every core, at most four worker processes (pytest-xdist; each worker trains
+# the session's shared models once, so more workers than that mostly repeat them).
 test: $(STAMP)
 	$(BIN)/ruff check dynamics intent sim tests
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
 
 # The robustness properties and the command-line fuzz with ten times the examples (new ones
 # every run), then the envelope's figures: completion under noise, gaps and other rates, and
