@@ -23,8 +23,11 @@ every trial weighted equally), fitted on the other calibration folds and applied
 held-out one (cross-fitted; the first bin counts nothing). Scored by the forced accuracy of
 the sign of the summed fused evidence (:func:`intent.training.evidence_forced_accuracy`, mean
 over 10 ... 100 % of each trial's moving samples, and at 30 ... 60 %), pooled over every
-calibration fold of every outer fold. No outer held-out trial is read. Prints a Markdown
-table:
+calibration fold of every outer fold. The recognizer's ``d`` alone and with the best
+addition are also replayed through the stopping rule as ``tests/stopping_rule_candidates.py``
+replays a design (each training subject held out in turn, the partner prior and the stopping
+rule chosen on the others, the default candidates). No outer held-out trial is read. Prints
+two Markdown tables:
 
     PYTHONPATH=. python tests/evidence_fusion.py [DATASET] [--workers N]
 """

@@ -6,9 +6,9 @@ For each of the dataset's folds (``folds.csv``) and each number ``k`` of trainin
 ours is trained (the default training, seed 0, as ``resonance cv`` trains a fold) on ``k`` of
 the fold's training subjects and evaluated on the fold's held-out subjects, each subject's
 trials as one session, exactly as ``resonance cv`` evaluates them; the held-out trials of
-every fold are pooled per ``k``. ``k`` below the number of training subjects is averaged over
+every fold are pooled per ``k``. ``k`` below the number of training subjects is pooled over
 ``--subsets`` subsets per fold, drawn without replacement from a seeded generator (seed 0);
-the largest ``k`` is the fold's whole training set, i.e. ``resonance cv --no-peers``. Nothing
+the largest ``k`` is the fold's whole training set, i.e. ours in ``resonance cv``. Nothing
 is chosen on the held-out trials: this is a measurement, no setting comes from it. Prints a
 Markdown table:
 
