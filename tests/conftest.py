@@ -45,7 +45,8 @@ def dataset():
 @pytest.fixture(scope="session")
 def trained_model(dataset):
     """The default training on the shipped training split (test dyads held out), on every core
-    as ``resonance train`` runs it: ~30 s, shared by every module that asks for it."""
+    as ``resonance train`` runs it: ~30 s, shared by every module that asks for it (once per
+    pytest-xdist worker)."""
     from intent.training import train_handover_model
     from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import split_by_subject
