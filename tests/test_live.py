@@ -329,7 +329,9 @@ def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_m
 
     session = LiveSession(SlowOnce(small_model, small_model.cds.slave.attractor))
     session.on_sample(pylsl.local_clock(), np.zeros(3))
-    session.run(duration_s=0.5)
+    # Ten ticks past the slow one, however long setting up took (a loaded machine can spend
+    # most of a fixed duration before the first tick, leaving the slow tick the last).
+    session.run(duration_s=10.0, should_stop=lambda: SlowOnce.calls >= 30)
     report = session.report(_Received())
     slow = [tick for tick in report["missed_ticks"] if tick["work_ms"] > 30.0]
     assert len(slow) == 1 and slow[0]["skipped_after"] >= 2
