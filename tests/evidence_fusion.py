@@ -34,11 +34,7 @@ two Markdown tables:
 
 from __future__ import annotations
 
-import argparse
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
@@ -204,22 +200,15 @@ def replayed(inners: list[list], names, edges) -> dict:
 
 
 def main(argv=None) -> int:
-    from intent.training import TrainingOptions
-    from sim.commands.demo import SHIPPED_DATASET
-    from sim.data.folds import subject_folds
-    from sim.data.recordings import read_dataset
+    from stopping_rule_candidates import outer_folds, script_parser, spawn_pool
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dataset", type=Path, nargs="?", default=SHIPPED_DATASET)
-    parser.add_argument("--workers", type=int, default=2)
-    args = parser.parse_args(argv)
+    from intent.training import TrainingOptions
+
+    args = script_parser(__doc__).parse_args(argv)
     start = time.monotonic()
-    dataset = read_dataset(args.dataset)
-    folds, how = subject_folds(dataset)
-    trainings = [[tr for tr in dataset.trials if tr.subject not in set(held)] for held in folds]
+    _, folds, how, trainings = outer_folds(args.dataset)
     edges = TrainingOptions().phase_edges
-    with ProcessPoolExecutor(max(args.workers, 1),
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
+    with spawn_pool(args.workers) as pool:
         inners = list(pool.map(inner_features, trainings))
         print(f"inner features of {len(folds)} trainings ({how}): "
               f"{sum(map(len, inners))} inner trials ({time.monotonic() - start:.0f} s)",

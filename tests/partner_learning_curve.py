@@ -18,12 +18,8 @@ Markdown table:
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
@@ -74,24 +70,18 @@ def _row(k: int, runs: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    from sim.commands.demo import SHIPPED_DATASET
-    from sim.data.folds import subject_folds
-    from sim.data.recordings import read_dataset
+    from stopping_rule_candidates import outer_folds, script_parser, spawn_pool
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dataset", type=Path, nargs="?", default=SHIPPED_DATASET)
+    parser = script_parser(__doc__)
     parser.add_argument("--partners", type=int, nargs="+", default=[3, 4, 5, 6])
     parser.add_argument("--subsets", type=int, default=2)
-    parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
     start = time.monotonic()
-    dataset = read_dataset(args.dataset)
-    folds, how = subject_folds(dataset)
+    dataset, folds, how, _ = outer_folds(args.dataset)
     specs = _specs(dataset, folds, sorted(set(args.partners)), args.subsets)
     print(f"{len(specs)} trainings over {len(folds)} folds ({how})", flush=True)
     by_k: dict[int, list] = {}
-    with ProcessPoolExecutor(max(args.workers, 1),
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
+    with spawn_pool(args.workers) as pool:
         for done, ((k, _), fold) in enumerate(zip(specs, pool.map(_run, [s for _, s in specs]),
                                                   strict=True), start=1):
             by_k.setdefault(k, []).append(fold)

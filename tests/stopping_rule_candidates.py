@@ -151,21 +151,39 @@ def nested_score(inners: list[dict], design: Design) -> dict:
             "hm": harmonic_mean(accuracy, mean_decision)}
 
 
-def main(argv=None) -> int:
+def script_parser(doc: str) -> argparse.ArgumentParser:
+    """The arguments these measurement scripts share: ``DATASET`` (default the shipped one)
+    and ``--workers``; ``doc``, the script's docstring."""
     from sim.commands.demo import SHIPPED_DATASET
+
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("dataset", type=Path, nargs="?", default=SHIPPED_DATASET)
+    parser.add_argument("--workers", type=int, default=2)
+    return parser
+
+
+def outer_folds(path: Path):
+    """The dataset at ``path``, its folds (``folds.csv``, as ``resonance cv`` makes them),
+    how they were made, and each fold's training trials."""
     from sim.data.folds import subject_folds
     from sim.data.recordings import read_dataset
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dataset", type=Path, nargs="?", default=SHIPPED_DATASET)
-    parser.add_argument("--workers", type=int, default=2)
-    args = parser.parse_args(argv)
-    start = time.monotonic()
-    dataset = read_dataset(args.dataset)
+    dataset = read_dataset(path)
     folds, how = subject_folds(dataset)
     trainings = [[tr for tr in dataset.trials if tr.subject not in set(held)] for held in folds]
-    with ProcessPoolExecutor(max(args.workers, 1),
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
+    return dataset, folds, how, trainings
+
+
+def spawn_pool(workers: int) -> ProcessPoolExecutor:
+    """Worker processes started fresh (spawn), at least one."""
+    return ProcessPoolExecutor(max(workers, 1), mp_context=multiprocessing.get_context("spawn"))
+
+
+def main(argv=None) -> int:
+    args = script_parser(__doc__).parse_args(argv)
+    start = time.monotonic()
+    _, folds, how, trainings = outer_folds(args.dataset)
+    with spawn_pool(args.workers) as pool:
         inners = list(pool.map(inner_evidence, trainings))
         print(f"inner evidence of {len(folds)} trainings ({how}): "
               f"{sum(len(inner['evidence']) for inner in inners)} inner trial replays "
