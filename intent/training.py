@@ -45,8 +45,10 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
    tau``, the place threshold among Wald's and ``lower_candidates`` and the wait before a
    handover among 0 and ``handover_min_phases`` come from replaying the SPRT on it
    (:func:`choose_stopping_rule`): among those whose held-out rate of placements taken for
-   handovers stays at ``alpha``, the highest held-out HM of accuracy and earliness (the scale
-   then lowered by ``scale_backoff`` half-octaves as a margin, none by default). The
+   handovers stays at ``alpha`` and whose predicted risk for a new partner stays at its
+   per-partner equivalent (:func:`new_partner_risk`), the highest held-out HM of accuracy
+   and earliness (the scale then lowered by ``scale_backoff`` half-octaves as a margin, none
+   by default). The
    readout of a forced decision (:func:`intent.recognizer.forced_decision`) is the one of
    ``FORCED_READOUTS`` with the highest forced accuracy on the same cross-fitted evidence,
    replayed with the chosen stopping rule (:func:`choose_forced_readout`). Before both, the
@@ -99,8 +101,8 @@ from .recognizer import (
 
 __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "movement_origin",
            "phase_calibration", "cross_fitted_evidence", "held_out_sprt", "harmonic_mean",
-           "choose_stopping_rule", "backed_off_scale", "held_out_forced", "choose_forced_readout",
-           "evidence_forced_accuracy", "choose_partner_prior",
+           "new_partner_risk", "choose_stopping_rule", "backed_off_scale", "held_out_forced",
+           "choose_forced_readout", "evidence_forced_accuracy", "choose_partner_prior",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows",
            "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
 
@@ -165,6 +167,10 @@ class TrainingOptions:
         0: none. docs/recognition.md measures 1 with wider candidate sets: as safe on held-out
         training subjects and earlier, but the two together missed every held-out handover of
         a small training set, so neither is the default).
+    stopping_safety : {"count", "partner"}
+        What makes a stopping rule safe on the inner evidence (:func:`choose_stopping_rule`):
+        its rate of placements taken for handovers, or that and the predicted risk for a new
+        partner (:func:`new_partner_risk`).
     partner_priors : tuple of float
         Prior weights ``N0`` (movements) of the adaptation to a partner tried besides none
         (:func:`choose_partner_prior`); empty: a model that does not adapt.
@@ -194,6 +200,7 @@ class TrainingOptions:
     partner_priors: tuple = (8.0, 4.0, 2.0, 1.0)
     handover_min_phases: tuple = (0.1, 0.2, 0.3, 0.4, 0.5)
     scale_backoff: int = 0
+    stopping_safety: str = "partner"
     moving_fraction: float = 0.3
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5
@@ -617,26 +624,34 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float,
     fraction of the moving samples seen when a handover was recognised, the median and the
     mean over every trial of the fraction seen at its final decision, as ``resonance
     evaluate`` times it (a handover when it is decided; a placement when ``S`` first reaches
-    ``lower``, or at the end of the movement if it never does), and the :func:`harmonic_mean`
-    of the accuracy and that mean.
+    ``lower``, or at the end of the movement if it never does), the :func:`harmonic_mean`
+    of the accuracy and that mean, and ``placement_peaks``: per placement, its partner (the
+    first entry of an item's fourth element, ``(partner, order)``; None without one) and the
+    highest ``S`` it reached once the wait was over, before the cap at ``upper`` (nats; at
+    least ``upper`` for a placement taken for a handover, ``lower`` if it never got past the
+    wait).
     """
-    false, missed, fractions, decisions = [], [], [], []
+    false, missed, fractions, decisions, peaks = [], [], [], [], []
     for item in evidence:
         label, d = item[0], item[1]
         if min_phase > 0.0 and len(item) < 3:
             raise ValueError("a minimum phase needs each sample's phase")
         ready = (np.asarray(item[2]) >= min_phase if min_phase > 0.0
                  else np.ones(d.size, dtype=bool))
-        S, reached, placed = 0.0, None, None
+        S, reached, placed, peak = 0.0, None, None, lower
         for i, value in enumerate(scale * d):
-            S = min(max(S + value, lower), upper)
-            if S >= upper and ready[i]:
-                reached = i
-                break
+            raised = max(S + value, lower)
+            S = min(raised, upper)
+            if ready[i]:
+                peak = max(peak, raised)
+                if S >= upper:
+                    reached = i
+                    break
             if S <= lower and placed is None:
                 placed = i
         if label == "place":
             false.append(reached is not None)
+            peaks.append((item[3][0] if len(item) > 3 else None, peak))
         else:
             missed.append(reached is None)
             if reached is not None:
@@ -654,7 +669,30 @@ def held_out_sprt(evidence, scale: float, upper: float, lower: float,
             "median_fraction": float(np.median(fractions)) if fractions else 1.0,
             "median_decision": float(np.median(decisions)) if decisions else 1.0,
             "mean_decision": mean_decision,
-            "hm": harmonic_mean(accuracy, mean_decision)}
+            "hm": harmonic_mean(accuracy, mean_decision), "placement_peaks": peaks}
+
+
+def new_partner_risk(placement_peaks, upper: float) -> float | None:
+    """The probability that a new partner's placements take ``S`` to ``upper`` at least once,
+    predicted from the held-out partners' (``[(partner, peak)]``, :func:`held_out_sprt`'s
+    ``placement_peaks``): each partner's highest peak is taken as a draw from a normal
+    distribution of unknown mean and spread, and a new partner's as the next draw (Student's
+    t predictive, ``n - 1`` degrees of freedom for ``n`` partners). Counting the placements
+    that crossed cannot tell a rule whose held-out placements all stayed far below the
+    threshold from one whose worst came within a hair of it; this can. None with fewer than
+    three partners (two give a spread of one degree of freedom, a Cauchy predictive that
+    hardly any rule passes: counting decides then)."""
+    from scipy.stats import t as student_t
+
+    worst: dict = {}
+    for partner, peak in placement_peaks:
+        worst[partner] = max(worst.get(partner, -np.inf), peak)
+    n = len(worst)
+    if n < 3 or None in worst:
+        return None
+    values = np.fromiter(worst.values(), dtype=float)
+    spread = max(float(np.std(values, ddof=1)), 1e-9) * np.sqrt(1.0 + 1.0 / n)
+    return float(student_t.sf((upper - float(values.mean())) / spread, df=n - 1))
 
 
 def harmonic_mean(accuracy: float, earliness: float) -> float:
@@ -666,8 +704,8 @@ def harmonic_mean(accuracy: float, earliness: float) -> float:
 
 
 def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: float,
-                         min_phases=(0.0,), steps: int = 9, backoff: int = 0
-                         ) -> tuple[float, float, float, list[dict]]:
+                         min_phases=(0.0,), steps: int = 9, backoff: int = 0,
+                         safety: str = "count") -> tuple[float, float, float, list[dict]]:
     """The evidence scale, the place threshold and the part of the handover reach before which
     no handover is decided, from the candidates ``2^(k/2) / tau`` (``k = 0 .. steps-1``, at
     most 1: half-octave steps up to 16 / tau), ``lowers`` (nats, negative; the first is
@@ -690,13 +728,34 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     by ``backoff`` half-octave steps (not below ``1 / tau``): chosen on few inner placements,
     the safest-looking rule is optimistic for a new subject (with each training subject held
     out in turn, the rule chosen on the others took 9 of 144 placements for handovers on the
-    shipped dataset; docs/recognition.md). Returns them and every candidate's replay.
+    shipped dataset; docs/recognition.md). ``safety="partner"`` asks more of a candidate: its
+    :func:`new_partner_risk` must also be at most ``1 - (1 - alpha)^m``, the chance that a
+    partner with ``m`` placements (the held-out partners' mean count) has one taken for a
+    handover when each is at ``alpha``; when no candidate is safe so, the one of least risk
+    (then the smallest scale, the longest wait, the deepest threshold) is chosen. Returns
+    them and every candidate's replay, each with its ``"partner_risk"`` (None where it is not
+    estimated).
     """
+    if safety not in ("count", "partner"):
+        raise ValueError(f"safety must be 'count' or 'partner', got {safety!r}")
     lowers = [float(v) for v in lowers]
     min_phases = [float(v) for v in min_phases]
     trials = [held_out_sprt(evidence, min(2.0 ** (k / 2) / tau, 1.0), upper, lower, wait)
               for wait in min_phases for lower in lowers for k in range(steps)]
+    peaks = [t.pop("placement_peaks") for t in trials]
+    for t, placements in zip(trials, peaks, strict=True):
+        t["partner_risk"] = (new_partner_risk(placements, upper) if safety == "partner"
+                             else None)
     feasible = [t for t in trials if t["false_handover"] <= alpha]
+    if any(t["partner_risk"] is not None for t in trials):
+        per_partner = len(peaks[0]) / len({partner for partner, _ in peaks[0]})
+        allowed = 1.0 - (1.0 - alpha) ** per_partner
+        feasible = [t for t in feasible if t["partner_risk"] <= allowed]
+        if not feasible:
+            least = min(trials, key=lambda t: (t["partner_risk"], t["scale"], -t["min_phase"],
+                                               t["lower"]))
+            return (backed_off_scale(least["scale"], tau, backoff), least["lower"],
+                    least["min_phase"], trials)
     if not feasible:
         return 1.0 / tau, lowers[0], min_phases[0], trials
     best = min(feasible, key=lambda t: (-t["hm"], t["missed_handover"], t["median_decision"],
@@ -850,7 +909,7 @@ def _calibrated_recognizer(evidence, options: TrainingOptions, moving_speed: flo
     waits = (0.0, *(v for v in options.handover_min_phases if v != 0.0))
     scale, lower, wait, replays = (
         choose_stopping_rule(calibrated, tau, upper, lowers, options.alpha, waits,
-                             backoff=options.scale_backoff)
+                             backoff=options.scale_backoff, safety=options.stopping_safety)
         if calibrated else (1.0, lower, 0.0, []))
     recognizer = dataclasses.replace(recognizer, evidence_scale=scale, lower=lower,
                                      handover_min_phase=wait, partner_prior=prior)
@@ -1027,6 +1086,7 @@ def train_handover_model(trials, rng: np.random.Generator,
                               "phase_gains": list(recognizer.phase_gains),
                               "phase_offsets": list(recognizer.phase_offsets),
                               "held_out_replays": replays, "cross_fitted": crossed,
+                              "stopping_safety": options.stopping_safety,
                               "handover_covariance_inflation": inflate_h,
                               "place_covariance_inflation": inflate_p,
                               "upper": recognizer.upper, "lower": recognizer.lower,

@@ -13,7 +13,7 @@ is chosen on the held-out trials: this is a measurement, no setting comes from i
 Markdown table:
 
     PYTHONPATH=. python tests/partner_learning_curve.py [DATASET] [--partners 3 4 5 6]
-        [--subsets 2] [--workers N]
+        [--subsets 2] [--safety count|partner] [--workers N]
 """
 
 from __future__ import annotations
@@ -24,11 +24,14 @@ import time
 import numpy as np
 
 
-def _specs(dataset, folds, partners, subsets: int) -> list[tuple[int, object]]:
+def _specs(dataset, folds, partners, subsets: int, options=None) -> list[tuple[int, object]]:
     """``(k, FoldSpec)`` pairs: per fold and ``k``, up to ``subsets`` distinct ``k``-subsets
-    of the fold's training subjects (all of them when there are no more), no peers."""
+    of the fold's training subjects (all of them when there are no more), no peers, trained
+    with ``options`` (``TrainingOptions``; None: the defaults)."""
+    from intent.training import TrainingOptions
     from sim.replay.cv import FoldSpec
 
+    options = options or TrainingOptions()
     rng = np.random.default_rng(0)
     specs = []
     for index, held_out in enumerate(folds):
@@ -44,8 +47,8 @@ def _specs(dataset, folds, partners, subsets: int) -> list[tuple[int, object]]:
                                                                   replace=False))])
             for subjects in chosen:
                 train = tuple(tr for tr in dataset.trials if tr.subject in set(subjects))
-                specs.append((k, FoldSpec(index, tuple(held_out), train, test, peers=None,
-                                          threads=1)))
+                specs.append((k, FoldSpec(index, tuple(held_out), train, test,
+                                          training=options, peers=None, threads=1)))
     return specs
 
 
@@ -69,22 +72,44 @@ def _row(k: int, runs: list[dict]) -> str:
             f"{forced['0.4']:.2f} / {forced['0.5']:.2f} / {forced['0.6']:.2f} |")
 
 
+def _training_row(k: int, subjects, fold: dict) -> str:
+    """One training's row: its partners, the stopping rule it chose and its held-out figures."""
+    from sim.replay.cv import pool_folds
+
+    ours = pool_folds([fold])["methods"]["ours"]
+    cal = fold["calibration"]
+    return (f"| {k} | {fold['index'] + 1} | {' '.join(s[-2:] for s in subjects)} | "
+            f"{cal['evidence_scale'] * cal['tau']:.2f} | {cal['lower']:g} | "
+            f"{cal['handover_min_phase']:g} | {ours['accuracy']:.3f} | "
+            f"{ours['false_handover_rate']:.3f} | {ours['missed_handover_rate']:.3f} | "
+            f"{ours['decision_fraction_median']:.2f} |")
+
+
 def main(argv=None) -> int:
     from stopping_rule_candidates import outer_folds, script_parser, spawn_pool
 
     parser = script_parser(__doc__)
     parser.add_argument("--partners", type=int, nargs="+", default=[3, 4, 5, 6])
     parser.add_argument("--subsets", type=int, default=2)
+    parser.add_argument("--safety", choices=("count", "partner"), default=None,
+                        help="TrainingOptions.stopping_safety of every training (default: "
+                             "training's)")
     args = parser.parse_args(argv)
     start = time.monotonic()
     dataset, folds, how, _ = outer_folds(args.dataset)
-    specs = _specs(dataset, folds, sorted(set(args.partners)), args.subsets)
+    from intent.training import TrainingOptions
+
+    specs = _specs(dataset, folds, sorted(set(args.partners)), args.subsets,
+                   TrainingOptions(**({"stopping_safety": args.safety} if args.safety
+                                      else {})))
     print(f"{len(specs)} trainings over {len(folds)} folds ({how})", flush=True)
     by_k: dict[int, list] = {}
+    rows = []
     with spawn_pool(args.workers) as pool:
-        for done, ((k, _), fold) in enumerate(zip(specs, pool.map(_run, [s for _, s in specs]),
+        for done, ((k, spec), fold) in enumerate(zip(specs, pool.map(_run, [s for _, s in specs]),
                                                   strict=True), start=1):
             by_k.setdefault(k, []).append(fold)
+            rows.append(_training_row(k, sorted({tr.subject for tr in spec.train}), fold))
             print(f"  {done}/{len(specs)}: {k} partners, fold {fold['index'] + 1} "
                   f"({time.monotonic() - start:.0f} s)", flush=True)
     print("| training partners | trainings | held-out trials | correct | placements taken for "
@@ -92,6 +117,11 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|")
     for k in sorted(by_k):
         print(_row(k, by_k[k]))
+    print("\n| training partners | fold | partners (dyad numbers) | evidence scale x tau | "
+          "place threshold | wait | correct | placements taken for handovers | "
+          "missed handovers | median decision |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
     print(f"({time.monotonic() - start:.0f} s)")
     return 0
 

@@ -14,6 +14,7 @@ chooses them, and replayed on that subject's trials, adapting over them in the o
 every outer fold. No outer held-out trial is read. Prints a Markdown table:
 
     PYTHONPATH=. python tests/stopping_rule_candidates.py [DATASET] [--workers N]
+        [--designs I ...]
 """
 
 from __future__ import annotations
@@ -40,18 +41,23 @@ WIDER_WAITS = FINER_WAITS + (0.55, 0.6)
 class Design:
     """Place thresholds and waits offered besides Wald's and 0 (``TrainingOptions``'s
     ``lower_candidates`` and ``handover_min_phases``), the half-octave steps the chosen scale
-    is lowered by (``scale_backoff``), and whether the partner prior is chosen jointly with
-    the stopping rule (by inner HM) instead of before it."""
+    is lowered by (``scale_backoff``), whether the partner prior is chosen jointly with
+    the stopping rule (by inner HM) instead of before it, and what makes a rule safe
+    (``stopping_safety``; the fifth phase's rows were measured safe by the count)."""
 
     name: str
     lowers: tuple
     waits: tuple
     backoff: int = 0
     joint_prior: bool = False
+    safety: str = "count"
 
 
 DESIGNS = (
-    Design("-2, -1, -0.5; 0 ... 0.5 (the default)", FOURTH_PHASE_LOWERS, FOURTH_PHASE_WAITS),
+    Design("-2, -1, -0.5; 0 ... 0.5, safe by the count (the fourth phase's default)",
+           FOURTH_PHASE_LOWERS, FOURTH_PHASE_WAITS),
+    Design("the same, safe also by the predicted risk for a new partner (the default)",
+           FOURTH_PHASE_LOWERS, FOURTH_PHASE_WAITS, safety="partner"),
     Design("the same, the scale backed off one half-octave", FOURTH_PHASE_LOWERS,
            FOURTH_PHASE_WAITS, backoff=1),
     Design("the same, the partner prior chosen jointly with the stopping rule",
@@ -110,7 +116,8 @@ def _chosen(train, inner: dict, design: Design):
     for prior in priors:
         adapted = adapted_evidence(train, inner["edges"], prior)
         scale, lower, wait, replays = choose_stopping_rule(
-            adapted, inner["tau"], inner["upper"], lowers, inner["alpha"], waits)
+            adapted, inner["tau"], inner["upper"], lowers, inner["alpha"], waits,
+            safety=design.safety)
         replay = next(r for r in replays
                       if (r["scale"], r["lower"], r["min_phase"]) == (scale, lower, wait))
         scale = backed_off_scale(scale, inner["tau"], design.backoff)
@@ -180,7 +187,11 @@ def spawn_pool(workers: int) -> ProcessPoolExecutor:
 
 
 def main(argv=None) -> int:
-    args = script_parser(__doc__).parse_args(argv)
+    parser = script_parser(__doc__)
+    parser.add_argument("--designs", type=int, nargs="+", metavar="I",
+                        help="only these rows of the table (from 0; default: all)")
+    args = parser.parse_args(argv)
+    designs = [DESIGNS[i] for i in args.designs] if args.designs else list(DESIGNS)
     start = time.monotonic()
     _, folds, how, trainings = outer_folds(args.dataset)
     with spawn_pool(args.workers) as pool:
@@ -188,11 +199,11 @@ def main(argv=None) -> int:
         print(f"inner evidence of {len(folds)} trainings ({how}): "
               f"{sum(len(inner['evidence']) for inner in inners)} inner trial replays "
               f"({time.monotonic() - start:.0f} s)", flush=True)
-        scores = pool.map(nested_score, [inners] * len(DESIGNS), DESIGNS)
+        scores = pool.map(nested_score, [inners] * len(designs), designs)
         print("| candidate sets (place thresholds; waits) | inner placements taken for "
               "handovers | inner missed | inner mean decision | inner HM |")
         print("|---|---|---|---|---|")
-        for design, score in zip(DESIGNS, scores, strict=True):
+        for design, score in zip(designs, scores, strict=True):
             print(f"| {design.name} | {score['false']} | {score['missed']} | "
                   f"{score['mean_decision']:.3f} | {score['hm']:.3f} |", flush=True)
     print(f"({time.monotonic() - start:.0f} s)")

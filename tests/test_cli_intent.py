@@ -32,6 +32,9 @@ def test_train_writes_a_model_and_prints_a_summary(trained, capsys):
     assert len(model.provenance["dataset_sha256"]) == 64
     summary = model.provenance["training_summary"]
     assert summary["models"]["leader_handover"]["max_sym_eig"] < 0
+    assert summary["calibration"]["stopping_safety"] == "partner"
+    # Two training partners: too few to predict a new one's risk, so the count decided.
+    assert all(r["partner_risk"] is None for r in summary["calibration"]["held_out_replays"])
 
 
 def test_train_no_adapt_writes_a_model_that_reads_every_movement_alone(small_dataset, tmp_path,
@@ -40,13 +43,16 @@ def test_train_no_adapt_writes_a_model_that_reads_every_movement_alone(small_dat
 
     path = tmp_path / "plain.npz"
     assert main(["train", str(small_dataset), "-o", str(path), "--components", "2",
-                 "--holdout", "dyad03", "--no-adapt"]) == 0
-    assert "no adaptation to the partner" in capsys.readouterr().out
+                 "--holdout", "dyad03", "--no-adapt", "--safety", "count"]) == 0
+    out = capsys.readouterr().out
+    assert "no adaptation to the partner" in out and "risk for a new partner" not in out
     model = load_handover_model(path)
     assert model.recognizer.partner_prior is None
-    # Only "none" was tried.
-    assert list(model.provenance["training_summary"]["calibration"]["held_out_partner"]) == [
-        "none"]
+    calibration = model.provenance["training_summary"]["calibration"]
+    # Only "none" was tried; safety by the count alone, no risk estimated.
+    assert list(calibration["held_out_partner"]) == ["none"]
+    assert calibration["stopping_safety"] == "count"
+    assert all(r["partner_risk"] is None for r in calibration["held_out_replays"])
 
 
 def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):

@@ -34,6 +34,7 @@ from intent.training import (
     harmonic_mean,
     held_out_forced,
     held_out_sprt,
+    new_partner_risk,
     phase_calibration,
 )
 
@@ -482,3 +483,47 @@ def test_learning_curve_subsets_are_distinct_training_subjects_of_each_fold():
     assert {key: len(v) for key, v in seen.items()} == {
         (0, 2): 2, (0, 3): 2, (0, 4): 1, (1, 2): 2, (1, 3): 1}
     assert all(len(set(v)) == len(v) for v in seen.values())
+
+
+def test_the_risk_for_a_new_partner_is_a_student_t_predictive_of_their_worst_placements():
+    upper = 4.0
+    # Worst peaks centred on the threshold: a new partner's is as likely above it as below.
+    assert new_partner_risk([("a", 2.0), ("a", 3.0), ("b", 5.0), ("c", 4.0)], upper) == (
+        pytest.approx(0.5))
+    # Three partners whose worst placements came within 0.5-1.5 nats of the threshold are a
+    # risk that three who stayed 4-5 nats below it are not, though none of them crossed.
+    near = new_partner_risk([("a", 3.5), ("b", 2.5), ("c", 3.0)], upper)
+    far = new_partner_risk([("a", 0.0), ("b", -1.0), ("c", -0.5)], upper)
+    assert near > 0.1 and far < 0.01
+    assert new_partner_risk([("a", 1.0), ("a", 2.0), ("b", 3.0)], upper) is None
+    assert new_partner_risk([(None, 1.0), (None, 2.0), (None, 3.0)], upper) is None
+
+
+def test_partner_safety_keeps_the_worst_placement_further_below_the_threshold_than_counting():
+    # One placement per partner: partner a's looks like a handover for 8 samples (S peaks at
+    # 2 s), b's and c's never do (their peaks, -s, are their first sample's). None crosses at
+    # any candidate scale up to 0.8, so counting takes 0.8. Their worst peaks 2 s, -s, -s have
+    # mean 0 and a predictive spread of 2 s (Student's t, 2 degrees of freedom): a new
+    # partner's risk t.sf(4.585 / 2 s) is at most 1 % (one placement each) for s <= 0.329, and
+    # the largest candidate below that, 0.283, is chosen.
+    upper, wald = sprt_thresholds(0.01, 0.02)
+    place_a = np.concatenate([np.full(8, 0.25), np.full(42, -1.0)])
+    evidence = ([("handover", np.full(50, 1.0), np.linspace(0, 1, 50), (p, 0)) for p in "abc"]
+                + [("place", place_a, np.linspace(0, 1, 50), ("a", 1))]
+                + [("place", np.full(50, -1.0), np.linspace(0, 1, 50), (p, 1)) for p in "bc"])
+    assert choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01)[0] == pytest.approx(0.8)
+    scale, lower, wait, replays = choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01,
+                                                       safety="partner")
+    assert (scale, lower, wait) == (pytest.approx(2 ** 2.5 / 20), wald, 0.0)
+    risk = {round(r["scale"], 3): r["partner_risk"] for r in replays}
+    assert risk[0.283] <= 0.01 < risk[0.4]
+    peaks = held_out_sprt(evidence, scale, upper, wald)["placement_peaks"]
+    assert sorted(peaks) == [("a", pytest.approx(2 * scale)), ("b", pytest.approx(-scale)),
+                             ("c", pytest.approx(-scale))]
+    # No candidate safe (every placement engages at its first sample): of the least risk
+    # (all certain), the smallest scale and the deepest place threshold.
+    engaging = [(label, np.full(50, 100.0), phase, who) for label, _, phase, who in evidence]
+    assert choose_stopping_rule(engaging, 20.0, upper, (-0.5, wald), 0.01,
+                                safety="partner")[:3] == (0.05, wald, 0.0)
+    with pytest.raises(ValueError, match="safety"):
+        choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01, safety="margin")

@@ -17,7 +17,11 @@ from intent.training import COUPLING_GAINS, TrainingOptions, train_handover_mode
 from sim.commands.demo import SHIPPED_DATASET
 from sim.data.recordings import read_dataset
 
-SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2)
+#: A small, fast model. Safe by the count: with four training partners the predicted risk for
+#: a new one makes the stopping rule too cautious to engage on dyad07's handovers, and these
+#: tests are about the couplings, not the stopping rule.
+SMALL = TrainingOptions(n_components=2, coupling_components=3, calibration_folds=2,
+                        stopping_safety="count")
 
 
 @pytest.fixture(scope="module")

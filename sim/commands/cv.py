@@ -220,7 +220,7 @@ def run(args) -> int:
                   "settings": {"folds": how, "held_out": [list(f) for f in folds],
                                "seed": args.seed, "components": args.components,
                                "coupling": args.coupling, "fit_gain": args.fit_gain,
-                               "adapt": args.adapt,
+                               "adapt": args.adapt, "safety": args.safety,
                                "peers": list(peers)}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")

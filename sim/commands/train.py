@@ -11,8 +11,8 @@ from sim.commands.outputs import DIR, FILE
 
 
 def add_model_arguments(parser) -> None:
-    """``--components``, ``--coupling``, ``--fit-gain`` and ``--adapt``, as ``train`` and
-    ``cv`` take them (:func:`training_options` reads them)."""
+    """``--components``, ``--coupling``, ``--fit-gain``, ``--adapt`` and ``--safety``, as
+    ``train`` and ``cv`` take them (:func:`training_options` reads them)."""
     parser.add_argument("--components", type=count, default=None, metavar="K",
                         help="K of every SEDS model (default: BIC)")
     parser.add_argument("--coupling", choices=("meeting", "paper"), default="meeting",
@@ -27,6 +27,11 @@ def add_model_arguments(parser) -> None:
                              "if, on the training subjects, that tells the actions apart "
                              "better (default); --no-adapt: every movement is read as a new "
                              "partner's")
+    parser.add_argument("--safety", choices=("partner", "count"), default="partner",
+                        help="what makes a stopping rule safe on the training subjects' "
+                             "held-out evidence: no placement taken for a handover and a "
+                             "predicted risk for a new partner at alpha's per-partner "
+                             "equivalent (default), or the count alone (models before it)")
 
 
 def training_options(args):
@@ -34,8 +39,17 @@ def training_options(args):
     from intent.training import TrainingOptions
 
     return TrainingOptions(n_components=args.components, coupling=args.coupling,
-                           fit_gain=args.fit_gain,
+                           fit_gain=args.fit_gain, stopping_safety=args.safety,
                            **({} if args.adapt else {"partner_priors": ()}))
+
+
+def _safety_note(calibration: dict) -> str:
+    """What made the chosen stopping rule safe, for the summary's calibration line."""
+    if any(r.get("partner_risk") is not None for r in calibration.get("held_out_replays", [])):
+        return ", safe also by the predicted risk for a new partner"
+    if calibration.get("stopping_safety") == "partner":
+        return ", safe by the count (too few partners to predict a new one's risk)"
+    return ""
 
 
 def register(subparsers) -> None:
@@ -89,7 +103,8 @@ def print_summary(summary: dict, workers: int = 1) -> None:
               f"only (moving speed {min(speeds):.3f}-{max(speeds):.3f} m/s, K "
               + ", ".join(f"{f['K']['handover']}/{f['K']['place']}" for f in folds)
               + "); scale, place threshold and wait chosen on "
-              + ("cross-fitted" if c.get("cross_fitted") else "in-sample") + " evidence")
+              + ("cross-fitted" if c.get("cross_fitted") else "in-sample") + " evidence"
+              + _safety_note(c))
     edges = c["phase_edges"]
     print("evidence by part of the handover reach (gain, offset nats): " + ", ".join(
         f"{lo:.0%}-{hi:.0%} {g:.2f} {b:+.2f}" for lo, hi, g, b in zip(
