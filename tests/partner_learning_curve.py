@@ -88,6 +88,8 @@ def _training_row(k: int, subjects, fold: dict) -> str:
 def main(argv=None) -> int:
     from stopping_rule_candidates import outer_folds, script_parser, spawn_pool
 
+    from intent.training import TrainingOptions
+
     parser = script_parser(__doc__)
     parser.add_argument("--partners", type=int, nargs="+", default=[3, 4, 5, 6])
     parser.add_argument("--subsets", type=int, default=2)
@@ -97,11 +99,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     start = time.monotonic()
     dataset, folds, how, _ = outer_folds(args.dataset)
-    from intent.training import TrainingOptions
-
     specs = _specs(dataset, folds, sorted(set(args.partners)), args.subsets,
-                   TrainingOptions(**({"stopping_safety": args.safety} if args.safety
-                                      else {})))
+                   TrainingOptions(stopping_safety=args.safety) if args.safety else None)
     print(f"{len(specs)} trainings over {len(folds)} folds ({how})", flush=True)
     by_k: dict[int, list] = {}
     rows = []
