@@ -728,13 +728,13 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     by ``backoff`` half-octave steps (not below ``1 / tau``): chosen on few inner placements,
     the safest-looking rule is optimistic for a new subject (with each training subject held
     out in turn, the rule chosen on the others took 9 of 144 placements for handovers on the
-    shipped dataset; docs/recognition.md). ``safety="partner"`` asks more of a candidate: its
-    :func:`new_partner_risk` must also be at most ``1 - (1 - alpha)^m``, the chance that a
-    partner with ``m`` placements (the held-out partners' mean count) has one taken for a
-    handover when each is at ``alpha``; when no candidate is safe so, the one of least risk
-    (then the smallest scale, the longest wait, the deepest threshold) is chosen. Returns
-    them and every candidate's replay, each with its ``"partner_risk"`` (None where it is not
-    estimated).
+    shipped dataset, 3 with ``safety="partner"``; docs/recognition.md). ``safety="partner"``
+    asks more of a candidate: its :func:`new_partner_risk` must also be at most
+    ``1 - (1 - alpha)^m``, the chance that a partner with ``m`` placements (the held-out
+    partners' mean count) has one taken for a handover when each is at ``alpha``; when no
+    candidate is safe so, the one of least risk (then the smallest scale, the longest wait,
+    the deepest threshold) is chosen. Returns them and every candidate's replay, each with
+    its ``"partner_risk"`` (None where it is not estimated).
     """
     if safety not in ("count", "partner"):
         raise ValueError(f"safety must be 'count' or 'partner', got {safety!r}")
