@@ -23,11 +23,11 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
 
 # The robustness properties and the command-line fuzz with ten times the examples (new ones
-# every run), then the envelope's figures: completion under noise, gaps and other rates, and
-# through the simulated iCub (about 12 minutes here).
+# every run), on every core as `test` runs, then the envelope's figures: completion under
+# noise, gaps and other rates, and through the simulated iCub (about 8 minutes here).
 robustness: $(STAMP)
-	HYPOTHESIS_PROFILE=robustness $(BIN)/python -m pytest -q tests/test_robustness.py \
-		tests/test_cli_fuzz.py --hypothesis-show-statistics
+	HYPOTHESIS_PROFILE=robustness $(BIN)/python -m pytest -q -n auto --maxprocesses 4 \
+		tests/test_robustness.py tests/test_cli_fuzz.py --hypothesis-show-statistics
 	PYTHONPATH=. $(BIN)/python tests/robustness_envelope.py --sim
 
 bench: $(STAMP)
