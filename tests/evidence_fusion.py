@@ -180,8 +180,9 @@ def score(inners: list[list], names, edges) -> dict:
 
 def replayed(inners: list[list], names, edges) -> dict:
     """The stopping rule's nested replay of the fused evidence
-    (:func:`stopping_rule_candidates.nested_score` with the default candidates): inner
-    placements taken for handovers, missed handovers, mean decision, HM."""
+    (:func:`stopping_rule_candidates.nested_score` with the default candidates, safe by the
+    count as when the sixth phase measured it): inner placements taken for handovers, missed
+    handovers, mean decision, HM."""
     from stopping_rule_candidates import DESIGNS, nested_score
 
     from intent.recognizer import integrated_autocorrelation_time, sprt_thresholds
@@ -200,7 +201,12 @@ def replayed(inners: list[list], names, edges) -> dict:
 
 
 def main(argv=None) -> int:
-    from stopping_rule_candidates import outer_folds, script_parser, spawn_pool
+    from stopping_rule_candidates import (
+        outer_folds,
+        print_nested_scores,
+        script_parser,
+        spawn_pool,
+    )
 
     from intent.training import TrainingOptions
 
@@ -221,12 +227,10 @@ def main(argv=None) -> int:
             print(f"| {', '.join(names)} | {result['mean']:.4f} | {at} |", flush=True)
         replays = pool.map(replayed, [inners] * len(REPLAYED), REPLAYED,
                            [edges] * len(REPLAYED))
-        print("\n| features, through the stopping rule | inner placements taken for handovers "
-              "| inner missed | inner mean decision | inner HM |")
-        print("|---|---|---|---|---|")
-        for names, result in zip(REPLAYED, replays, strict=True):
-            print(f"| {', '.join(names)} | {result['false']} | {result['missed']} | "
-                  f"{result['mean_decision']:.3f} | {result['hm']:.3f} |", flush=True)
+        print()
+        print_nested_scores("features, through the stopping rule",
+                            ((", ".join(names), result) for names, result
+                             in zip(REPLAYED, replays, strict=True)))
     print(f"({time.monotonic() - start:.0f} s)")
     return 0
 

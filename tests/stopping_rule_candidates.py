@@ -158,6 +158,17 @@ def nested_score(inners: list[dict], design: Design) -> dict:
             "hm": harmonic_mean(accuracy, mean_decision)}
 
 
+def print_nested_scores(label: str, rows) -> None:
+    """A Markdown table of :func:`nested_score` results: ``rows`` are ``(name, score)``, the
+    first column headed ``label``."""
+    print(f"| {label} | inner placements taken for handovers | inner missed | "
+          "inner mean decision | inner HM |")
+    print("|---|---|---|---|---|")
+    for name, score in rows:
+        print(f"| {name} | {score['false']} | {score['missed']} | "
+              f"{score['mean_decision']:.3f} | {score['hm']:.3f} |", flush=True)
+
+
 def script_parser(doc: str) -> argparse.ArgumentParser:
     """The arguments these measurement scripts share: ``DATASET`` (default the shipped one)
     and ``--workers``; ``doc``, the script's docstring."""
@@ -200,12 +211,9 @@ def main(argv=None) -> int:
               f"{sum(len(inner['evidence']) for inner in inners)} inner trial replays "
               f"({time.monotonic() - start:.0f} s)", flush=True)
         scores = pool.map(nested_score, [inners] * len(designs), designs)
-        print("| candidate sets (place thresholds; waits) | inner placements taken for "
-              "handovers | inner missed | inner mean decision | inner HM |")
-        print("|---|---|---|---|---|")
-        for design, score in zip(designs, scores, strict=True):
-            print(f"| {design.name} | {score['false']} | {score['missed']} | "
-                  f"{score['mean_decision']:.3f} | {score['hm']:.3f} |", flush=True)
+        print_nested_scores("candidate sets (place thresholds; waits)",
+                            ((design.name, score) for design, score
+                             in zip(designs, scores, strict=True)))
     print(f"({time.monotonic() - start:.0f} s)")
     return 0
 
