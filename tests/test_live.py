@@ -89,6 +89,16 @@ def test_an_unknown_channel_label_lists_the_streams_channels():
         WristReceiver(name, print, print, channels=("hand_x", "hand_y", "hand_z"))
 
 
+def _wait_until(condition, timeout_s: float) -> bool:
+    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restarts(small_model):
     from sim.live.consumer import WristReceiver
     from sim.live.runner import LiveSession
@@ -99,24 +109,39 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     follower = IdealFollower(small_model, small_model.cds.slave.attractor)
     session = LiveSession(follower)
     receiver = WristReceiver(name, session.on_sample, session.fault).start()
+    faults = session.figures.faults
+
+    def seen(kind: str, detail_start: str = "") -> bool:
+        return any(f["kind"] == kind and f["detail"].startswith(detail_start) for f in faults)
+
+    # Bounded by events, not by a fixed session length: how long liblsl takes to find a
+    # stream again varies by seconds on a loaded machine.
+    stop = threading.Event()
     try:
-        runner = threading.Thread(target=session.run, args=(9.0,), daemon=True)
+        runner = threading.Thread(target=session.run, args=(60.0, stop.is_set), daemon=True)
         runner.start()
         first.join()
-        time.sleep(1.6)  # silent for 1.6 s: held, then rested
-        second = _publish_in_thread(_still([0.17, -0.3, 0.78], 2.0), name, wait_s=5.0)
+        assert _wait_until(lambda: seen("stream lost", "no sample for"), 10.0), \
+            "the watchdog never rested the hand"
+        second = _publish_in_thread(_still([0.17, -0.3, 0.78], 2.0), name, wait_s=20.0)
         second.join()
-        runner.join()
+        assert _wait_until(lambda: seen("stream resumed"), 10.0), "the session never resumed"
     finally:
+        stop.set()
         receiver.stop()
-    faults = session.figures.faults
-    kinds = [fault["kind"] for fault in faults]
-    # The sender vanishes; 200 ms later the hand holds, 1 s later it rests; the restarted
-    # sender is found again and the session resumes (then it, too, ends).
-    assert kinds[:5] == ["stream lost", "stream stalled", "stream lost", "stream back",
-                         "stream resumed"]
-    assert faults[2]["t"] - faults[1]["t"] == pytest.approx(0.8, abs=0.15)
-    assert receiver.received > 300  # samples from both publishers
+    runner.join()
+    # The sender vanishes (the receiver reports it); 200 ms after its last sample the hand
+    # holds, 1 s after it rests; the restarted sender is found again and the session resumes.
+    # The receiver's report and the watchdog's run on two threads: only each one's order holds.
+    order = [(f["kind"], f["detail"].split(" ")[0]) for f in faults]
+    vanished = order.index(("stream lost", "the"))
+    stalled = order.index(("stream stalled", "no"))
+    rested = order.index(("stream lost", "no"))
+    back = order.index(("stream back", f"{name!r}"))
+    resumed = order.index(("stream resumed", "samples"))
+    assert stalled < rested < back < resumed and vanished < back
+    assert faults[rested]["t"] - faults[stalled]["t"] == pytest.approx(0.8, abs=0.15)
+    assert receiver.received > 300  # samples from both publishers (of 120 and 240)
 
 
 def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model):
