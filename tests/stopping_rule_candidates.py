@@ -74,6 +74,10 @@ DESIGNS = (
            WIDER_LOWERS, WIDER_WAITS, backoff=1),
     Design("-2 ... -0.125; 0 ... 0.7", WIDER_LOWERS, WIDER_WAITS + (0.65, 0.7)),
     Design("-2 ... -0.0625; 0 ... 0.6", WIDER_LOWERS + (-0.0625,), WIDER_WAITS),
+    Design("-2 ... -0.125; 0 ... 0.6, safe also by the predicted risk (eighth phase)",
+           WIDER_LOWERS, WIDER_WAITS, safety="partner"),
+    Design("-2 ... -0.25; 0 ... 0.6, safe also by the predicted risk",
+           FOURTH_PHASE_LOWERS + (-0.25,), FINER_WAITS + (0.55, 0.6), safety="partner"),
 )
 
 
