@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from sim.live.lsl import pylsl, wrist_stream_info
-from sim.live.publisher import WristStream, publish, synthetic_stream
+from sim.live.publisher import SETTLE_S, WristStream, publish, synthetic_stream
 
 
 def _name(tag: str) -> str:
@@ -30,6 +30,16 @@ def _publish_in_thread(stream: WristStream, name: str, **kwargs) -> threading.Th
 def _still(position, seconds: float, rate: float = 120.0) -> WristStream:
     n = int(seconds * rate)
     return WristStream(np.arange(n) / rate, np.tile(position, (n, 1)))
+
+
+def _wait_until(condition, timeout_s: float) -> bool:
+    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, capsys):
@@ -66,15 +76,16 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
                              lambda kind, detail: faults.append(kind),
                              channels=("RWrist_x", "RWrist_y", "RWrist_z")).start()
     try:
-        time.sleep(0.3)
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
         for k in range(50):
             outlet.push_sample([1.0, 2.0, 3.0, 100.0 + k, -250.0, 900.0])
             time.sleep(0.005)
-        time.sleep(0.3)
+        assert _wait_until(lambda: len(received) == 50, 5.0), f"{len(received)} of 50 arrived"
     finally:
         receiver.stop()
     assert receiver.layout.unit == "millimeters" and receiver.layout.indices == (3, 4, 5)
-    assert len(received) >= 40 and not faults
+    assert not faults
     np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
 
 
@@ -87,16 +98,6 @@ def test_an_unknown_channel_label_lists_the_streams_channels():
     with pytest.raises(MotorResonanceError, match=r"no channel labelled 'hand_x'; its channels: "
                                                   r"wrist_x, wrist_y, wrist_z"):
         WristReceiver(name, print, print, channels=("hand_x", "hand_y", "hand_z"))
-
-
-def _wait_until(condition, timeout_s: float) -> bool:
-    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passes (False)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restarts(small_model):
