@@ -112,8 +112,10 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     receiver = WristReceiver(name, session.on_sample, session.fault).start()
     faults = session.figures.faults
 
-    def seen(kind: str, detail_start: str = "") -> bool:
-        return any(f["kind"] == kind and f["detail"].startswith(detail_start) for f in faults)
+    def index_of(kind: str, detail_start: str = "") -> int | None:
+        """The index of the first fault of ``kind`` whose detail starts so, or None."""
+        return next((i for i, f in enumerate(faults)
+                     if f["kind"] == kind and f["detail"].startswith(detail_start)), None)
 
     # Bounded by events, not by a fixed session length: how long liblsl takes to find a
     # stream again varies by seconds on a loaded machine.
@@ -122,11 +124,12 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
         runner = threading.Thread(target=session.run, args=(60.0, stop.is_set), daemon=True)
         runner.start()
         first.join()
-        assert _wait_until(lambda: seen("stream lost", "no sample for"), 10.0), \
+        assert _wait_until(lambda: index_of("stream lost", "no sample") is not None, 10.0), \
             "the watchdog never rested the hand"
         second = _publish_in_thread(_still([0.17, -0.3, 0.78], 2.0), name, wait_s=20.0)
         second.join()
-        assert _wait_until(lambda: seen("stream resumed"), 10.0), "the session never resumed"
+        assert _wait_until(lambda: index_of("stream resumed") is not None, 10.0), \
+            "the session never resumed"
     finally:
         stop.set()
         receiver.stop()
@@ -134,15 +137,13 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     # The sender vanishes (the receiver reports it); 200 ms after its last sample the hand
     # holds, 1 s after it rests; the restarted sender is found again and the session resumes.
     # The receiver's report and the watchdog's run on two threads: only each one's order holds.
-    order = [(f["kind"], f["detail"].split(" ")[0]) for f in faults]
-    vanished = order.index(("stream lost", "the"))
-    stalled = order.index(("stream stalled", "no"))
-    rested = order.index(("stream lost", "no"))
-    back = order.index(("stream back", f"{name!r}"))
-    resumed = order.index(("stream resumed", "samples"))
+    vanished, back = index_of("stream lost", "the sender"), index_of("stream back")
+    stalled, rested = index_of("stream stalled"), index_of("stream lost", "no sample")
+    resumed = index_of("stream resumed")
+    assert None not in (vanished, back, stalled, rested, resumed), faults
     assert stalled < rested < back < resumed and vanished < back
     assert faults[rested]["t"] - faults[stalled]["t"] == pytest.approx(0.8, abs=0.15)
-    assert receiver.received > 300  # samples from both publishers (of 120 and 240)
+    assert receiver.received == 120 + 240  # every sample of both publishers
 
 
 def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model):

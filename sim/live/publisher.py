@@ -113,6 +113,13 @@ def synthetic_stream(kind: str, seed: int) -> WristStream:
 #: so that the consumer's clock synchronisation and flush do not drop the session's start.
 SETTLE_S = 1.0
 
+#: After the last sample, the outlet stays this long (s) before it is destroyed, so that its
+#: consumers receive every sample and liblsl's send threads are idle when it goes. Destroyed
+#: at once on a loaded machine, the last sample was lost in half the runs, and liblsl 1.18 can
+#: crash destroying an outlet it is still serving (a segfault in ``lsl_destroy_outlet``;
+#: sccn/liblsl#218); docs/live.md has the counts.
+DRAIN_S = 0.25
+
 
 def _looped(stream: WristStream) -> WristStream:
     """``stream`` with the hand brought back to where it began (:data:`GAP_TIMES_S`), so that
@@ -130,12 +137,21 @@ def publish(stream: WristStream, name: str, source_id: str, loop: bool = False,
     """Push ``stream`` on an LSL outlet named ``name``, each sample at its deadline and
     stamped with it; returns the number of samples pushed. With ``wait_s`` it first waits up
     to that long for a consumer (then :data:`SETTLE_S` more). ``stop()`` (optional) ends it
-    early; ``on_sample(k, timestamp)`` is called after each push."""
+    early; ``on_sample(k, timestamp)`` is called after each push. The outlet outlives the
+    last sample by :data:`DRAIN_S` while it has consumers."""
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, stream.rate_hz, source_id))
-    if wait_s > 0.0 and outlet.wait_for_consumers(wait_s):
-        time.sleep(SETTLE_S)
-    if loop:
-        stream = _looped(stream)
+    try:
+        if wait_s > 0.0 and outlet.wait_for_consumers(wait_s):
+            time.sleep(SETTLE_S)
+        return _push_all(outlet, _looped(stream) if loop else stream, loop, stop, on_sample)
+    finally:
+        if outlet.have_consumers():
+            time.sleep(DRAIN_S)
+        del outlet  # destroyed here, with nothing left in flight
+
+
+def _push_all(outlet, stream: WristStream, loop: bool, stop, on_sample) -> int:
+    """:func:`publish`'s samples, each at its deadline (laps of ``stream`` with ``loop``)."""
     span = stream.t[-1] - stream.t[0] + 1.0 / stream.rate_hz
     start = pylsl.local_clock() + 0.05
     pushed = 0
