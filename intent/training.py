@@ -695,12 +695,16 @@ def new_partner_risk(placement_peaks, upper: float) -> float | None:
     return float(student_t.sf((upper - float(values.mean())) / spread, df=n - 1))
 
 
-def harmonic_mean(accuracy: float, earliness: float) -> float:
+def harmonic_mean(accuracy, earliness):
     """``HM = 2 acc (1 - e) / (acc + 1 - e)`` of an accuracy and an earliness ``e`` (the mean
     fraction seen at the decision), both in [0, 1]; 0 where both terms are 0 (the early
-    classification literature's summary, as :mod:`sim.replay.compare` reports it)."""
+    classification literature's summary, as :mod:`sim.replay.compare` reports it). Floats
+    give a float; arrays (broadcast together) an array, elementwise."""
+    accuracy, earliness = np.asarray(accuracy, float), np.asarray(earliness, float)
     total = accuracy + 1.0 - earliness
-    return 2.0 * accuracy * (1.0 - earliness) / total if total > 0.0 else 0.0
+    hm = np.divide(2.0 * accuracy * (1.0 - earliness), total,
+                   out=np.zeros(np.broadcast(accuracy, earliness).shape), where=total > 0.0)
+    return float(hm) if hm.ndim == 0 else hm
 
 
 def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: float,

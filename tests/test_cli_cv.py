@@ -63,6 +63,13 @@ def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys):
         assert (method["hm"] is None) == (name == "nearest_end_point")
     assert 0.0 <= pooled["ours"]["accuracy"] <= 1.0
     assert result["pooled"]["summary"]["trials"] == 12
+    # The subject bootstrap: two held-out subjects, ours against each other method.
+    intervals = result["pooled"]["intervals"]
+    assert intervals["subjects"] == 2 and set(intervals["ours_minus"]) == {"nearest_end_point",
+                                                                          "promp"}
+    low, high = intervals["methods"]["ours"]["accuracy"]
+    assert low <= pooled["ours"]["accuracy"] <= high
+    assert "ours minus each method, 95% interval" in captured.out
     files = sorted(models.iterdir())
     assert [f.name for f in files] == ["fold1_dyad01.npz", "fold2_dyad02.npz"]
     for path, subjects in zip(files, held, strict=True):

@@ -72,6 +72,31 @@ def _ours_row(name: str, s: dict) -> str:
             f"{quartiles:>20}{rmse:>17}")
 
 
+def print_intervals(intervals: dict) -> None:
+    """Ours minus each other method, with its subject-bootstrap interval: own accuracy and HM
+    (methods that decide on their own), forced accuracy by observed fraction of the motion."""
+    from sim.replay.evaluation import FRACTIONS
+
+    others = intervals["ours_minus"]
+    if not others:
+        return
+    print(f"\nours minus each method, {intervals['level']:.0%} interval from "
+          f"{intervals['resamples']} resamples of the {intervals['subjects']} held-out subjects:")
+    print(f"{'':<18}" + "".join(f"{name:>26}" for name in others))
+    rows = [("correct", "accuracy"), ("HM", "hm")] + [
+        (f"forced at {f:.0%}", ("accuracy_by_fraction", str(f))) for f in FRACTIONS]
+    for title, key in rows:
+        cells = []
+        for entry in others.values():
+            cell = (entry[key[0]][key[1]] if isinstance(key, tuple) else entry.get(key))
+            if cell is None or cell["interval"] is None:
+                cells.append("-")
+            else:
+                low, high = cell["interval"]
+                cells.append(f"{cell['value']:+.2f} [{low:+.2f}, {high:+.2f}]")
+        print(f"{title:<18}" + "".join(f"{c:>26}" for c in cells))
+
+
 def _specs(args, dataset, folds):
     from sim.commands.evaluate import wanted_peers
     from sim.commands.train import training_options
@@ -206,6 +231,7 @@ def run(args) -> int:
     print(_ours_row(f"all {pooled['trials']} trials", pooled["summary"]))
     print(f"\npooled over the {len(results)} folds:")
     print_summary({**pooled["summary"], "methods": pooled["methods"]})
+    print_intervals(pooled["intervals"])
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         for fold in results:

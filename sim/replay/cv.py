@@ -147,9 +147,11 @@ def run_fold(spec: FoldSpec) -> dict:
 
 def pool_folds(folds: list[dict]) -> dict:
     """The pooled summaries over every fold's held-out trials: ``{"trials", "summary",
-    "methods"}`` (ours' evaluation summary and every method's, as per fold)."""
+    "methods", "intervals"}`` (ours' evaluation summary and every method's, as per fold, and
+    their subject-bootstrap intervals, :func:`sim.replay.intervals.subject_intervals`)."""
     from sim.replay.compare import summarise_methods
     from sim.replay.evaluation import FRACTIONS, TrialResult, summarise_evaluation
+    from sim.replay.intervals import subject_intervals
 
     keys = list(FRACTIONS)
     results, records = [], []
@@ -161,4 +163,4 @@ def pool_folds(folds: list[dict]) -> dict:
                                        {f: baseline[str(f)] for f in keys}, None))
             records.append(trial)
     return {"trials": len(records), "summary": summarise_evaluation(results),
-            "methods": summarise_methods(records)}
+            "methods": summarise_methods(records), "intervals": subject_intervals(records)}
