@@ -84,6 +84,12 @@ def test_cv_bad_input_is_one_line_before_any_work(tiny_dataset, tmp_path, capsys
     (tmp_path / "taken").mkdir()
     assert main(["cv", str(tiny_dataset), "--json", str(tmp_path / "taken")]) == 2
     assert "is a folder; expected a file name" in capsys.readouterr().err
+    # A malformed scheduler address is refused by the parser, before any work.
+    for address in ("bogus", "tcp://host", "http://host:80", "tcp://host:port"):
+        with pytest.raises(SystemExit) as stopped:
+            main(["cv", str(tiny_dataset), "--scheduler", address])
+        assert stopped.value.code == 2
+        assert "is not a Dask scheduler address" in capsys.readouterr().err
     (tiny_dataset / "folds.csv").write_text("subject,fold\ndyad01,a\nnobody,b\n")
     try:
         assert main(["cv", str(tiny_dataset)]) == 2

@@ -33,6 +33,27 @@ def _folds(value: str):
     return n_folds
 
 
+def _scheduler(value: str) -> str:
+    """A Dask scheduler address (``tcp://host:port``, ``inproc://...``, ...), checked before
+    any work: the scheme must be one Dask knows, a network address must have a port."""
+    try:
+        from distributed.comm.addressing import parse_address, parse_host_port
+        from distributed.comm.registry import get_backend
+    except ImportError:
+        raise argparse.ArgumentTypeError(
+            "needs dask.distributed (pip install 'motor-resonance[peers]')") from None
+    try:
+        scheme, location = parse_address(value)
+        get_backend(scheme)
+        if scheme != "inproc":
+            parse_host_port(location)
+    except (ValueError, TypeError) as error:
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not a Dask scheduler address ({error}); e.g. tcp://host:8786"
+        ) from None
+    return value
+
+
 def register(subparsers) -> None:
     from sim.commands.evaluate import add_peers_argument
     from sim.commands.train import add_model_arguments
@@ -47,7 +68,7 @@ def register(subparsers) -> None:
     where.add_argument("--workers", type=count, default=None, metavar="N",
                        help="local worker processes (default: one per core, at most one per "
                             "fold)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
+    where.add_argument("--scheduler", type=_scheduler, metavar="ADDRESS",
                        help="run the folds on this Dask scheduler (e.g. tcp://host:8786)")
     parser.add_argument("--seed", type=seed, default=0, help="seed of every fit (default 0)")
     add_model_arguments(parser)
@@ -69,7 +90,7 @@ def _ours_row(name: str, s: dict) -> str:
             if s["coupling_rmse_m"] else "-")
     return (f"{name:<26}{s['trials']:>7}{s['accuracy']:>9.2f}"
             f"{_fmt(s['false_handover_rate'], '.3f'):>10}{_fmt(s['missed_handover_rate']):>8}"
-            f"{quartiles:>20}{rmse:>17}")
+            f"{quartiles:>22}{rmse:>19}")
 
 
 def print_intervals(intervals: dict) -> None:
@@ -225,7 +246,7 @@ def run(args) -> int:
     results.sort(key=lambda fold: fold["index"])
     pooled = pool_folds(results)
     print(f"\n{'held out':<26}{'trials':>7}{'correct':>9}{'false h.':>10}{'missed':>8}"
-          f"{'decision q25/q50/q75':>20}{'RMSE gated/thr. m':>17}")
+          f"{'decision q25/q50/q75':>22}{'RMSE gated/thr. m':>19}")
     for fold in results:
         print(_ours_row(", ".join(fold["held_out"]), fold["summary"]))
     print(_ours_row(f"all {pooled['trials']} trials", pooled["summary"]))
