@@ -74,7 +74,13 @@ RECORDINGS = [
     ("a huge cell", HEADER.encode() + b"1" * 200_000 + b",0,0,0,,,\n",
      r"a.csv, line 2: malformed CSV \(field larger than field limit"),
     ("an open quote", (HEADER + '0,"0.1,0.2,0.9,,,\n1,2,3,4,5,6,7\n').encode(),
-     r"a.csv, line 3, field 'leader_y': 2 cells, the header has 7"),
+     r"a.csv, line 2, field 'leader_y': 2 cells, the header has 7"),
+    ("a stray delimiter", (HEADER + _good_rows(5) + "0.5,,0.1,0.2,0.9,0.1,0.8,0.9\n").encode(),
+     r"a.csv, line 7: 8 cells, the header has 7 \(a stray delimiter would shift"),
+    ("a trailing delimiter", (HEADER + _good_rows(5) + "0.5,0.1,0.2,0.9,0.1,0.8,0.9,\n").encode(),
+     r"a.csv, line 7: 8 cells, the header has 7"),
+    ("an underscore in a number", (HEADER + _good_rows(5) + "0.5,0.1,0_2,0.9,,,\n").encode(),
+     r"a.csv, line 7, field 'leader_y': not a number: '0_2'"),
     ("renamed column", (HEADER.replace("leader_y", "leader_Y") + _good_rows()).encode(),
      r"a.csv, line 1, field 'leader_Y': unknown column 'leader_Y'"),
     ("missing column", (HEADER.replace("leader_z", "height") + _good_rows()).encode(),
@@ -129,6 +135,8 @@ MANIFESTS = [
     ("header only", "trial_id,label,subject,file\n", r"manifest.csv, line 2: the manifest lists "
      r"no trials"),
     ("binary", "\x00\x01", r"manifest.csv, line 1, field 'trial_id': missing column"),
+    ("an extra cell", "trial_id,label,subject,file\na,handover,s1,x,trials/a.csv\n",
+     r"manifest.csv, line 2: 5 cells, the header has 4"),
     ("unknown label", "trial_id,label,subject,file\na,give,s1,trials/a.csv\n",
      r"manifest.csv, line 2, field 'label': unknown label 'give'"),
 ]

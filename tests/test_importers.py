@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -108,6 +109,8 @@ def _copy_kth(kth_source, folder):
      r"line 3, field 'y': not a number: 'two'"),
     (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,z\n1,2\n"),
      r"line 2, field 'z': 2 cells"),
+    (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,z\n1,2,3\n1,,2,3\n"),
+     r"line 3: 4 cells, the header has 3 \(a stray delimiter"),
     (lambda f: (f / "giver_RHand_pose_saved.csv").write_text("x,y,z\n"),
      r"line 2: no samples"),
     (lambda f: (f / "taker_RHand_pose_saved.csv").write_text("x,y,z\n1,2,3\n"),
@@ -239,11 +242,13 @@ def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
     (lambda text: text.replace("Frame,Time (Seconds)", "Frame,Clock", 1),
      r"line 7, field 'Time \(Seconds\)': no 'Time \(Seconds\)' column"),
     (lambda text: text.replace("\r\n3,0.025000,", "\r\n3,,", 1),
-     r"line 11, field 'Time \(Seconds\)': missing time"),
+     r"line 11, field 'Time \(Seconds\)': missing value"),
+    (lambda text: text.replace("\r\n3,0.025000,", "\r\n3,,0.025000,", 1),
+     r"line 11: \d+ cells, the header has \d+ \(a stray delimiter"),
     (lambda text: text.replace("\r\n3,0.025000,", "\r\n3,0.010000,", 1),
      r"line 11, field 'Time \(Seconds\)': time 0.01 on line 11 does not increase"),
-    (lambda text: text.replace("\r\n3,0.025000,0.0,0.0,0.0,1.0,", "\r\n3,0.025000,0.0,0.0,0.0,"
-                               "1.0,oops,", 1),
+    (lambda text: re.sub(r"\r\n3,0\.025000,0\.0,0\.0,0\.0,1\.0,[^,]*,",
+                         "\r\n3,0.025000,0.0,0.0,0.0,1.0,oops,", text, count=1),
      r"line 11, field 'LeaderWrist:X': not a number: 'oops'"),
     (lambda text: text.split("\r\n0,0.000000")[0],
      r"line 8: no frames after the header"),

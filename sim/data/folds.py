@@ -19,7 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dynamics.errors import DataError
-from sim.data.recordings import Dataset, read_csv_rows
+from sim.data.recordings import Dataset, check_row_width, read_csv_rows
 
 __all__ = ["FOLDS_FILE", "read_dataset_folds", "leave_one_subject_out", "balanced_folds",
            "subject_folds"]
@@ -62,8 +62,7 @@ def read_dataset_folds(root: Path | str, subjects) -> tuple[tuple[str, ...], ...
     for line, row in enumerate(rows[1:], start=2):
         if not any(cell.strip() for cell in row):
             continue
-        if len(row) < len(header):
-            raise DataError(f"{len(row)} fields, the header has {len(header)}", path, line)
+        check_row_width(row, header, path, line)
         cells = {name: row[i].strip() for name, i in index.items()}
         for name, value in cells.items():
             if not value:

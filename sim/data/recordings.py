@@ -43,6 +43,8 @@ __all__ = [
     "read_text",
     "iter_csv_rows",
     "read_csv_rows",
+    "check_row_width",
+    "parse_number",
     "read_trial",
     "read_dataset",
     "write_dataset",
@@ -245,8 +247,9 @@ def read_text(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> str:
 
 def iter_csv_rows(path: Path | str, encoding: str = "utf-8"):
     """Stream the rows of a CSV file: yields ``(line, row)``, ``line`` the physical line (from
-    1) on which the row ends, ``row`` a list of str. Memory stays bounded by the longest line
-    whatever the file's size (a UTF-8 byte-order mark is dropped).
+    1) on which the row begins (where an unclosed quote opened), ``row`` a list of str.
+    Memory stays bounded by the longest line whatever the file's size (a UTF-8 byte-order
+    mark is dropped).
 
     Raises
     ------
@@ -274,8 +277,10 @@ def iter_csv_rows(path: Path | str, encoding: str = "utf-8"):
 
         reader = csv.reader(lines())
         try:
+            begins = 1
             for row in reader:
-                yield reader.line_num, row
+                yield begins, row
+                begins = reader.line_num + 1
         except UnicodeDecodeError:
             raise _decode_error(path, encoding) from None
         except csv.Error as error:
@@ -294,13 +299,47 @@ def read_csv_rows(path: Path | str, encodings: Sequence[str] = ("utf-8",)) -> li
     raise ValueError("read_csv_rows needs at least one encoding")
 
 
-def _parse_number(cell: str, path: Path, line: int, column: str, allow_missing: bool) -> float:
+def check_row_width(row: Sequence[str], header: Sequence[str], path, line: int,
+                    needed: int | None = None, trailing_empty: bool = False) -> None:
+    """Refuse a data row whose cells do not line up with its ``header``: fewer than ``needed``
+    (default: one per header column), or more than the header has. A stray or a missing
+    delimiter shifts every later value into the wrong column, so neither is read. With
+    ``trailing_empty``, extra cells that are all empty (a trailing delimiter, as some
+    exporters write) are allowed.
+
+    Raises
+    ------
+    DataError
+        File and line; for a short row, the first column missing.
+    """
+    needed = len(header) if needed is None else needed
+    if len(row) < needed:
+        raise DataError(f"{len(row)} cells, the header has {len(header)}", path, line,
+                        str(header[len(row)]).strip())
+    extra = row[len(header):]
+    if extra and not (trailing_empty and not any(cell.strip() for cell in extra)):
+        raise DataError(f"{len(row)} cells, the header has {len(header)} (a stray delimiter "
+                        "would shift the values after it into the wrong columns)", path, line)
+
+
+def parse_number(cell: str, path, line: int, column: str, allow_missing: bool = True) -> float:
+    """One numeric cell: a decimal number (``1.5``, ``-2e-3``), or NaN for a missing one
+    (empty, ``nan``) where ``allow_missing``.
+
+    Raises
+    ------
+    DataError
+        File, line and column: not a number (Python's own spellings beyond plain decimals,
+        such as ``1_000``, included), an infinite value, a missing value where none may be.
+    """
     text = cell.strip()
     if text in MISSING_CELLS:
         if allow_missing:
             return math.nan
         raise DataError("missing value (times may not be empty)", path, line, column)
     try:
+        if "_" in text:
+            raise ValueError(text)
         value = float(text)
     except ValueError:
         raise DataError(f"not a number: {text!r}", path, line, column) from None
@@ -391,10 +430,8 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     for line, row in rows:
         if not row or all(not cell.strip() for cell in row):
             continue
-        if len(row) < len(header):
-            raise DataError(f"{len(row)} cells, the header has {len(header)}", path, line,
-                            header[len(row)].strip())
-        values = [_parse_number(row[index[name]], path, line, name, name != "t")
+        check_row_width(row, header, path, line)
+        values = [parse_number(row[index[name]], path, line, name, name != "t")
                   for name in wanted]
         if values[0] <= previous_t:
             kind = "duplicate" if values[0] == previous_t else "decreasing"
@@ -469,9 +506,7 @@ def read_dataset(root: Path | str) -> Dataset:
     for line, row in rows:
         if not row or all(not cell.strip() for cell in row):
             continue
-        if len(row) < len(header):
-            raise DataError(f"{len(row)} cells, the header has {len(header)}", manifest, line,
-                            header[len(row)])
+        check_row_width(row, header, manifest, line)
         entry = {name: row[column[name]].strip() for name in MANIFEST_COLUMNS}
         if not TRIAL_ID_PATTERN.match(entry["trial_id"]):
             raise DataError(f"invalid trial id {entry['trial_id']!r}", manifest, line,

@@ -24,7 +24,7 @@ import numpy as np
 
 from dynamics.errors import DataError
 from sim.data.importers.frames import frame_metadata, yaw_alignment
-from sim.data.recordings import Trial, read_csv_rows, write_dataset
+from sim.data.recordings import Trial, check_row_width, parse_number, read_csv_rows, write_dataset
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
            "import_kth"]
@@ -93,17 +93,10 @@ def read_pose(path: Path) -> np.ndarray:
     for line, row in enumerate(rows[1:], start=2):
         if not row:
             continue
-        if len(row) <= max(columns):
-            raise DataError(f"{len(row)} cells, expected at least {max(columns) + 1}", path,
-                            line, header[len(row)])
-        sample = []
-        for name, column in zip(POSE_COLUMNS, columns, strict=True):
-            text = row[column].strip()
-            try:
-                sample.append(float(text) if text not in ("", "nan", "NaN") else np.nan)
-            except ValueError:
-                raise DataError(f"not a number: {text!r}", path, line, name) from None
-        values.append(sample)
+        check_row_width(row, header, path, line, needed=max(columns) + 1,
+                        trailing_empty=True)
+        values.append([parse_number(row[column], path, line, name)
+                       for name, column in zip(POSE_COLUMNS, columns, strict=True)])
     if not values:
         raise DataError("no samples after the header", path, 2)
     return np.array(values, dtype=np.float64)

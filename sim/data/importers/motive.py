@@ -35,6 +35,8 @@ from sim.data.importers.frames import frame_metadata, yaw_alignment
 from sim.data.recordings import (
     MILLIMETRE_SUSPICION_M,
     Trial,
+    check_row_width,
+    parse_number,
     read_csv_rows,
     read_dataset,
     write_dataset,
@@ -167,24 +169,14 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     for line, row in enumerate(rows[frame_line + 1:], start=frame_line + 2):
         if not row or all(not cell.strip() for cell in row):
             continue
+        check_row_width(row, header["axis"], path, line, needed=0, trailing_empty=True)
         needed = max(time_column, *(max(columns) for columns in selected.values()))
         row = row + [""] * (needed + 1 - len(row))
-        text = row[time_column].strip()
-        try:
-            times.append(float(text))
-        except ValueError:
-            reason = "missing time" if not text else f"not a number: {text!r}"
-            raise DataError(reason, path, line, header["axis"][time_column]) from None
+        times.append(parse_number(row[time_column], path, line, header["axis"][time_column],
+                                  allow_missing=False))
         for who, columns in selected.items():
-            sample = []
-            for axis, column in zip("XYZ", columns, strict=True):
-                cell = row[column].strip()
-                try:
-                    sample.append(float(cell) if cell else np.nan)
-                except ValueError:
-                    raise DataError(f"not a number: {cell!r}", path, line,
-                                    f"{names[who]}:{axis}") from None
-            tracks[who].append(sample)
+            tracks[who].append([parse_number(row[column], path, line, f"{names[who]}:{axis}")
+                                for axis, column in zip("XYZ", columns, strict=True)])
         lines.append(line)
     if not times:
         raise DataError("no frames after the header", path, frame_line + 2)
