@@ -44,3 +44,17 @@ def test_demo_writes_model_and_figures(tmp_path, capsys):
     from dynamics.modelfile import load_seds
 
     assert load_seds(tmp_path / "seds_Line.npz").max_sym_eigenvalue < 0
+
+
+def test_demo_refuses_a_dataset_it_cannot_read_before_any_work(tmp_path, capsys):
+    # A --dataset that is not there, or not a dataset, stops the demo with one line and
+    # exit code 2 before the LASA fit writes anything (it used to be skipped with exit 0).
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "manifest.csv").write_text("trial_id,label\n")
+    for dataset in (tmp_path / "missing", bad):
+        out = tmp_path / f"out_{dataset.name}"
+        assert main(["demo", "--dataset", str(dataset), "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(dataset) in err[0]
+        assert not out.exists()

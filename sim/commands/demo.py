@@ -46,6 +46,7 @@ def run(args) -> int:
     import numpy as np
 
     from dynamics.ds import rollout
+    from dynamics.errors import DataError
     from dynamics.modelfile import save_seds
     from dynamics.seds import seds_velocity
     from sim.bench import lasa
@@ -53,6 +54,13 @@ def run(args) -> int:
     from sim.plots.dataset import plot_dataset
     from sim.plots.ds import plot_seds_2d
 
+    # The dataset is read first: a bad one stops the demo before any fit. Only the default
+    # may be absent (an installed package has no source checkout beside it).
+    dataset = None
+    if args.dataset.is_dir() or args.dataset != SHIPPED_DATASET:
+        if not args.dataset.is_dir():
+            raise DataError("no dataset folder here", args.dataset)
+        dataset = read_dataset(args.dataset)
     demos = lasa.load_lasa_shape(args.shape)
     train = [demos.positions[i] for i in lasa.TRAIN_DEMOS]
     test = [demos.positions[i] for i in lasa.TEST_DEMOS]
@@ -78,10 +86,9 @@ def run(args) -> int:
           f"{lasa.CONVERGED_MM:g} mm of the target: {record['converged']}")
     print(f"wrote {model_path}")
     print(f"wrote {figure}")
-    if not args.dataset.is_dir():
+    if dataset is None:
         print(f"no dataset at {args.dataset}: skipped the handover stack", file=sys.stderr)
         return 0
-    dataset = read_dataset(args.dataset)
     for path in plot_dataset(dataset, args.out / "dataset"):
         print(f"wrote {path}")
     if not args.skip_handover:
