@@ -215,6 +215,19 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
     merged = read_dataset(tmp_path / "o")
     assert [t.label for t in merged.trials] == ["place", "place", "handover"]
     np.testing.assert_allclose(merged.trials[2].leader, trial.leader, atol=1e-5)
+    # The same file again, a folder with no export, a folder already holding a dataset.
+    again = ["dataset", "import", "motive", str(tmp_path / "h3.csv"), "-o", str(tmp_path / "o"),
+             "--leader", "LeaderWrist", "--no-align", "--label", "place"]
+    assert main([*again, "--append"]) == 2
+    assert (f"h3.csv, field 'trial_id': its trial id 'h3' is already taken by the dataset in "
+            f"the output folder") in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main([*again[:3], str(tmp_path / "empty"), *again[4:]]) == 2
+    assert "empty: no Motive CSV file (*.csv) in this folder" in capsys.readouterr().err
+    assert main(again) == 2
+    assert "already holds a dataset; --overwrite replaces it (--append adds to it)" in (
+        capsys.readouterr().err)
+    assert len(read_dataset(tmp_path / "o")) == 3
 
 
 def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):

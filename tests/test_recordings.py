@@ -130,6 +130,10 @@ def test_manifest_errors(tmp_path, manifest, message):
     ('{"units": "m",\n "rate_hz": }', r"dataset.json, line 2: invalid JSON"),
     ("[1, 2]", r"dataset.json, line 1: expected a JSON object"),
     ('{"units": "mm"}', r"dataset.json, field 'units': units 'mm'"),
+    ('{"rate_hz": 0}', r"dataset.json, field 'rate_hz': rate_hz 0: expected a positive number"),
+    ('{"rate_hz": -5}', r"dataset.json, field 'rate_hz': rate_hz -5"),
+    ('{"rate_hz": "abc"}', r"dataset.json, field 'rate_hz': rate_hz 'abc'"),
+    ('{"rate_hz": true}', r"dataset.json, field 'rate_hz': rate_hz True"),
 ])
 def test_dataset_json_errors(tmp_path, metadata, message):
     write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", metadata=metadata)

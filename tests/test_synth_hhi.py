@@ -34,6 +34,22 @@ def test_regenerating_with_the_shipped_seed_reproduces_it_byte_for_byte(tmp_path
     assert (tmp_path / "hhi" / "truth.csv").read_bytes() == (SHIPPED / "truth.csv").read_bytes()
 
 
+def test_a_folder_holding_a_dataset_is_replaced_only_when_asked(tmp_path, capsys):
+    out = tmp_path / "hhi"
+    small = ["dataset", "synth", str(out), "--dyads", "1", "--trials-per-label", "1"]
+    assert main(["dataset", "synth", str(out), "--dyads", "2", "--trials-per-label", "1"]) == 0
+    (out / "folds.csv").write_text("subject,fold\ndyad01,1\ndyad02,2\n")
+    before = dataset_hash(out)
+    assert main(small) == 2
+    assert "already holds a dataset; --overwrite replaces it" in capsys.readouterr().err
+    assert dataset_hash(out) == before
+    assert main([*small, "--overwrite"]) == 0
+    assert "removed 2 trial files" in capsys.readouterr().err
+    assert sorted(p.name for p in (out / "trials").iterdir()) == ["dyad01_t01.csv",
+                                                                   "dyad01_t02.csv"]
+    assert len(read_dataset(out)) == 2 and (out / "folds.csv").is_file()
+
+
 def test_other_seeds_give_other_data():
     first, _, _ = synthesize_dataset(1, n_dyads=1, trials_per_label=1)
     second, _, _ = synthesize_dataset(2, n_dyads=1, trials_per_label=1)

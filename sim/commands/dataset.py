@@ -1,10 +1,15 @@
 """``resonance dataset``: generate the synthetic dataset, import recordings, describe a dataset.
 
-    resonance dataset synth OUT [--seed N] [--dyads N] [--trials-per-label N]
+    resonance dataset synth OUT [--seed N] [--dyads N] [--trials-per-label N] [--overwrite]
     resonance dataset import motive SRC... -o OUT --leader NAME [--follower NAME]
                                     --label handover|place [--subject NAME] [--no-align]
-                                    [--up y|z] [--append]
-    resonance dataset import kth SRC -o OUT [--subject NAME]
+                                    [--up y|z] [--append | --overwrite]
+    resonance dataset import kth SRC -o OUT [--subject NAME] [--overwrite]
+
+A folder that already holds a dataset (a ``manifest.csv``) is written into only with
+``--overwrite`` (or, for Motive, ``--append``): the new dataset replaces the old one's
+manifest, ``dataset.json`` and trial files (the old trial files the new manifest does not list
+are removed); other files, such as ``folds.csv`` or a README, are left as they are.
     resonance dataset stats DIR [--json FILE]
 """
 
@@ -33,6 +38,7 @@ def register(subparsers) -> None:
                        help=f"number of dyads (default {DEFAULT_DYADS})")
     synth.add_argument("--trials-per-label", type=positive_count, default=6,
                        help="handover trials and place trials per dyad (default 6)")
+    add_overwrite_argument(synth)
     synth.set_defaults(run=run_synth, outputs={"out": DIR})
 
     importer = jobs.add_parser("import", help="convert recordings into the trial layout")
@@ -50,20 +56,66 @@ def register(subparsers) -> None:
                         help="keep Motive's horizontal axes (only convert Y up to z up)")
     motive.add_argument("--up", choices=("y", "z"), default="y",
                         help="the export's up axis (default y, Motive's default)")
-    motive.add_argument("--append", action="store_true",
-                        help="add to the dataset already in OUT, with its frame")
+    existing = motive.add_mutually_exclusive_group()
+    existing.add_argument("--append", action="store_true",
+                          help="add to the dataset already in OUT, with its frame")
+    add_overwrite_argument(existing)
     motive.set_defaults(run=run_import_motive, outputs={"out": DIR})
     kth = formats.add_parser("kth", help="KTH handovers dataset (Khanna et al.)")
     kth.add_argument("source", type=Path, metavar="SRC",
                      help="one handover folder, or a folder of handover folders")
     kth.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     kth.add_argument("--subject", default="kth", help="subject name (default 'kth')")
+    add_overwrite_argument(kth)
     kth.set_defaults(run=run_import_kth, outputs={"out": DIR})
 
     stats = jobs.add_parser("stats", help="describe a dataset in the trial layout")
-    stats.add_argument("dataset", type=Path, metavar="DIR")
+    stats.add_argument("dataset", type=Path, metavar="DIR", help="a dataset folder")
     stats.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
     stats.set_defaults(run=run_stats, outputs={"json": FILE})
+
+
+def add_overwrite_argument(parser) -> None:
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the dataset the output folder already holds")
+
+
+def _replaceable(out: Path, overwrite: bool, append: bool | None = None) -> set[Path]:
+    """The trial files of the dataset ``out`` already holds, checked before any work: a
+    folder holding a dataset is refused unless ``overwrite`` (or ``append``, where the
+    command offers it: not None)."""
+    from dynamics.errors import DataError
+    from sim.data.recordings import read_csv_rows
+
+    manifest = out / "manifest.csv"
+    if append or not manifest.is_file():
+        return set()
+    if not overwrite:
+        raise DataError("the output folder already holds a dataset; --overwrite replaces it"
+                        + ("" if append is None else " (--append adds to it)"), manifest)
+    return _listed_files(out, read_csv_rows(manifest))
+
+
+def _listed_files(out: Path, rows) -> set[Path]:
+    """The trial files a manifest's ``rows`` list, resolved, those inside ``out`` only."""
+    header = [name.strip() for name in rows[0]] if rows else []
+    if "file" not in header:
+        return set()
+    column, inside = header.index("file"), out.resolve()
+    listed = {(out / row[column].strip()).resolve() for row in rows[1:] if len(row) > column}
+    return {path for path in listed if path.is_relative_to(inside)}
+
+
+def _remove_stale(out: Path, old: set[Path]) -> None:
+    """Remove the old dataset's trial files the new manifest does not list."""
+    from sim.data.recordings import read_csv_rows
+
+    stale = sorted(path for path in old - _listed_files(out, read_csv_rows(out / "manifest.csv"))
+                   if path.is_file())
+    for path in stale:
+        path.unlink()
+    if stale:
+        print(f"removed {len(stale)} trial files of the dataset replaced", file=sys.stderr)
 
 
 def positive_count(text: str) -> int:
@@ -77,24 +129,32 @@ def run_synth(args) -> int:
     from sim.commands.progress import Progress
     from sim.data.synthetic import write_synthetic_dataset
 
+    old = _replaceable(args.out, args.overwrite)
     progress = Progress(args.dyads, "dyad")
     out = write_synthetic_dataset(args.out, args.seed, args.dyads, args.trials_per_label,
                                   on_dyad=progress.step)
+    _remove_stale(out, old)
     print(out)
     return 0
 
 
 def run_import_motive(args) -> int:
+    from dynamics.errors import DataError
     from sim.commands.progress import Progress
     from sim.data.importers.motive import import_motive
 
     files = []
     for source in args.sources:
-        files += sorted(source.glob("*.csv")) if source.is_dir() else [source]
+        found = sorted(source.glob("*.csv")) if source.is_dir() else [source]
+        if not found:
+            raise DataError("no Motive CSV file (*.csv) in this folder", source)
+        files += found
+    old = _replaceable(args.out, args.overwrite, args.append)
     progress = Progress(len(files), "file")
     out = import_motive(files, args.out, leader=args.leader, follower=args.follower,
                         label=args.label, subject=args.subject, align=not args.no_align,
                         up_axis=args.up, append=args.append, on_file=progress.step)
+    _remove_stale(out, old)
     print(out)
     return 0
 
@@ -103,9 +163,11 @@ def run_import_kth(args) -> int:
     from sim.commands.progress import Progress
     from sim.data.importers.kth import find_handovers, import_kth
 
+    old = _replaceable(args.out, args.overwrite)
     folders = find_handovers(args.source)
     progress = Progress(len(folders), "handover")
     out = import_kth(args.source, args.out, subject=args.subject, on_handover=progress.step)
+    _remove_stale(out, old)
     print(out)
     return 0
 

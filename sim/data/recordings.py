@@ -464,6 +464,11 @@ def _read_metadata(path: Path) -> dict:
     if units != "m":
         raise DataError(f"units {units!r}: the trial layout is in metres ('m')", path,
                         field="units")
+    rate = metadata.get("rate_hz")
+    if rate is not None and not (isinstance(rate, int | float) and not isinstance(rate, bool)
+                                 and math.isfinite(rate) and rate > 0):
+        raise DataError(f"rate_hz {rate!r}: expected a positive number of samples per second",
+                        path, field="rate_hz")
     return metadata
 
 

@@ -291,7 +291,14 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
                      f"{len(takes)} Motive file(s)")
     source2dataset = rotation @ to_zup
     trials = [] if existing is None else list(existing.trials)
+    # A trial id is the file's name: say which file, or the dataset, took it first.
+    taken = {trial.trial_id: "the dataset in the output folder" for trial in trials}
     for take in takes:
+        trial_id = _trial_id(take.path)
+        if trial_id in taken:
+            raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}",
+                            take.path, field="trial_id")
+        taken[trial_id] = str(take.path)
         name = subject or take.path.resolve().parent.name or "subject"
         trials.append(Trial(_trial_id(take.path), label, name, take.t,
                             take.leader @ source2dataset.T,
