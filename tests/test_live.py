@@ -1,6 +1,7 @@
 """sim.live with the real liblsl on loopback: stream discovery and layout, millimetres converted,
 the watchdog with a publisher that stops and restarts, a publisher killed mid-handover, the
-recording of a killed consumer, the recording replaying to the live decisions, no stream."""
+recording of a killed consumer, the recording replaying to the live decisions, no stream, a
+--human child that fails."""
 
 import os
 import signal
@@ -56,6 +57,42 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
                  str(cores[-1] + 1)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
+
+
+@pytest.mark.parametrize("human", [["--synthetic", "bogus"], ["missing.csv"]])
+def test_a_human_child_that_fails_ends_live_at_once_with_its_own_error(small_model, tmp_path,
+                                                                     capfd, monkeypatch,
+                                                                     human):
+    """The child publisher's error, then one line of the parent's, as soon as the child has
+    exited: not after the resolve timeout (60 s here), and not that no stream appeared."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.commands import live
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    exited_at, start_human = [], live.start_human
+
+    def start_and_watch(arguments, stream):
+        child = start_human(arguments, stream)
+
+        def watch():
+            # Wait for the child's exit without reaping it (the command polls it).
+            os.waitid(os.P_PID, child.pid, os.WEXITED | os.WNOWAIT)
+            exited_at.append(time.monotonic())
+
+        threading.Thread(target=watch, daemon=True).start()
+        return child
+
+    monkeypatch.setattr(live, "start_human", start_and_watch)
+    capfd.readouterr()
+    assert main(["live", str(model), "--timeout", "60", "--human", *human]) == 2
+    returned_at = time.monotonic()
+    assert exited_at and returned_at - exited_at[0] < 2.0
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1] == ("resonance live: error: the --human publisher exited with code 2 "
+                       "before its stream appeared")
+    assert err[-2].startswith("resonance human: error: ")
+    assert not any("no LSL stream" in line for line in err)
 
 
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():

@@ -228,7 +228,9 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             with realtime_scheduling() as session.scheduling, \
                     pinned_to(cpu) as session.session_cpu:
                 receiver = WristReceiver(stream, session.on_sample, session.fault, channels,
-                                         capture2task, resolve_timeout_s=timeout_s)
+                                         capture2task, resolve_timeout_s=timeout_s,
+                                         give_up=None if child is None
+                                         else _child_exited(child))
                 receiver.start()
                 try:
                     session.run(duration_s, _after_child(child))
@@ -249,6 +251,19 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             kit.close()
         if tracer is not None:
             tracer.close()
+
+
+def _child_exited(child: subprocess.Popen):
+    """``give_up()`` for resolving the stream of the publisher ``child``: why its stream will
+    never appear once it has exited (it has printed its own error), else None."""
+
+    def give_up() -> str | None:
+        if child.poll() is None:
+            return None
+        return f"the --human publisher exited with code {child.returncode} before its stream " \
+               f"appeared"
+
+    return give_up
 
 
 def _after_child(child):

@@ -47,6 +47,10 @@ class WristReceiver:
     resolve_timeout_s, retry_s : float
         How long the first resolve waits (then :class:`sim.live.lsl.StreamNotFound`), and
         the period of re-resolving a lost stream.
+    give_up : callable ``() -> str or None``, optional
+        Ends the first resolve at once when it gives a reason (the error's message), e.g. the
+        publisher that was to send the stream has exited (see
+        :func:`sim.live.lsl.resolve_named`).
 
     Attributes
     ----------
@@ -58,11 +62,11 @@ class WristReceiver:
 
     def __init__(self, name: str, on_sample: Callable, on_fault: Callable, channels=None,
                  capture2task=None,
-                 resolve_timeout_s: float = 5.0, retry_s: float = 0.5):
+                 resolve_timeout_s: float = 5.0, retry_s: float = 0.5, give_up=None):
         self.name, self.on_sample, self.on_fault = name, on_sample, on_fault
         self.channels, self.capture2task = channels, capture2task
         self.retry_s = retry_s
-        info, notes = resolve_named(name, resolve_timeout_s)
+        info, notes = resolve_named(name, resolve_timeout_s, give_up=give_up)
         for note in notes:
             on_fault("duplicate stream", note)
         try:

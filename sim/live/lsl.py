@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,10 +38,13 @@ CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
 UNIT_SCALES = {"meters": 1.0, "m": 1.0, "metres": 1.0, "centimeters": 0.01, "cm": 0.01,
                "millimeters": 0.001, "mm": 0.001, "millimetres": 0.001}
 DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
+#: How often (s) :func:`resolve_named` asks its ``give_up`` condition (a short resolve finds a
+#: stream on this machine in milliseconds).
+GIVE_UP_POLL_S = 0.2
 
 
 class StreamNotFound(MotorResonanceError):
-    """No stream of the name appeared within the timeout."""
+    """No stream of the name appeared within the timeout (or it was given up on)."""
 
 
 def child_environment() -> dict:
@@ -124,25 +128,32 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
 
 
-def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None
+def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
+                  give_up: Callable[[], str | None] | None = None
                   ) -> tuple[pylsl.StreamInfo, list[str]]:
     """The stream called ``name`` and a note for each other stream of that name (a second
     sender is reported, not mixed in: the first found is used). ``exclude_uid``: a stream
-    known to have vanished (liblsl may still list it for a while).
+    known to have vanished (liblsl may still list it for a while). ``give_up``: asked every
+    :data:`GIVE_UP_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
+    that exited will never send the stream); None, the default, waits out ``timeout_s``.
 
     Raises
     ------
     StreamNotFound
-        None appeared within ``timeout_s``.
+        None appeared within ``timeout_s``, or ``give_up`` gave a reason (the message).
     """
     deadline = time.monotonic() + timeout_s
     found = []
     while not found:
+        reason = give_up() if give_up is not None else None
+        if reason is not None:
+            raise StreamNotFound(reason)
         remaining = deadline - time.monotonic()
         if remaining <= 0.0:
             raise StreamNotFound(f"no LSL stream named {name!r} appeared within "
                                  f"{timeout_s:g} s (LSLAPICFG={os.environ['LSLAPICFG']})")
-        found = [info for info in pylsl.resolve_byprop("name", name, 1, remaining)
+        wait_s = remaining if give_up is None else min(remaining, GIVE_UP_POLL_S)
+        found = [info for info in pylsl.resolve_byprop("name", name, 1, wait_s)
                  if info.uid() != exclude_uid]
     # Give a second sender of the same name a moment to answer too.
     everyone = [info for info in pylsl.resolve_byprop("name", name, 0, 0.3)
