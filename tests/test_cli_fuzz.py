@@ -401,6 +401,8 @@ def _check(workspace, line, words=None):
      "argument --minutes: must be a finite number, got inf"),
     (["human", "--synthetic", "place", "--wait", "nan"],
      "argument --wait: must be a finite number, got nan"),
+    (["human", "--synthetic", "handover", "--rate", "0"],
+     r"argument --rate: must be in \[1, 2000\] Hz, got 0"),
 ])
 def test_a_duration_or_rate_that_is_not_finite_and_in_range_is_refused(workspace, argv,
                                                                         message):

@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from sim.commands.arguments import seconds_or_zero, seed
+from sim.commands.arguments import rate_hz, seconds_or_zero, seed
 
 DEFAULT_STREAM = "motor-resonance-wrist"
 
@@ -23,7 +23,7 @@ def register(subparsers) -> None:
                         help="seed of the synthetic partner (default: a fresh one, printed)")
     parser.add_argument("--stream", default=DEFAULT_STREAM, metavar="NAME",
                         help=f"the stream's name (default {DEFAULT_STREAM})")
-    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+    parser.add_argument("--rate", type=rate_hz, default=None, metavar="HZ",
                         help="resample to this rate (default: the recording's)")
     parser.add_argument("--loop", action="store_true", help="repeat until stopped")
     parser.add_argument("--wait", type=seconds_or_zero, default=0.0, metavar="S",
@@ -50,8 +50,6 @@ def _stream(args):
         stream = trials_stream([read_trial(path, path.stem.replace(" ", "_"), "handover",
                                            "human") for path in args.trials])
     if args.rate is not None:
-        if not 1.0 <= args.rate <= 2000.0:
-            raise DataError(f"--rate must be in [1, 2000] Hz, got {args.rate:g}")
         stream = stream.resampled(args.rate)
     return stream
 
