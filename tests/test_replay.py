@@ -2,6 +2,7 @@
 the back-to-back session, the stream's construction, the trace read back, the command line."""
 
 import json
+import sys
 from collections import Counter
 
 import numpy as np
@@ -126,6 +127,42 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
     assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
     assert "--trace writes one session" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["replay", "MODEL", "TRIAL", "--sim", "--gui"],
+                                     ["live", "MODEL", "--stream", "x", "--sim", "--gui"],
+                                     ["live", "MODEL", "--gui", "--human", "--synthetic",
+                                      "handover"]])
+@pytest.mark.parametrize("display", [None, ""])
+def test_gui_without_a_display_is_one_line_before_any_work(tmp_path, capsys, monkeypatch,
+                                                          command, display):
+    """On Linux PyBullet's GUI needs X: refused before the model is even read (the model file
+    here does not exist), not with PyBullet's X11 errors and exit code 1."""
+    from sim.commands.demo import SHIPPED_DATASET
+
+    monkeypatch.setattr(sys, "platform", "linux")
+    if display is None:
+        monkeypatch.delenv("DISPLAY", raising=False)
+    else:
+        monkeypatch.setenv("DISPLAY", display)
+    names = {"MODEL": str(tmp_path / "missing.npz"),
+             "TRIAL": str(SHIPPED_DATASET / "trials" / "dyad07_t01.csv")}
+    assert main([names.get(word, word) for word in command]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"resonance {command[0]}: error: --gui needs a display: DISPLAY is not set"]
+
+
+def test_gui_with_a_display_or_off_linux_is_not_refused(monkeypatch):
+    from sim.commands.arguments import check_gui
+
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    check_gui(False)
+    monkeypatch.setenv("DISPLAY", ":0")
+    check_gui(True)
+    monkeypatch.delenv("DISPLAY")
+    monkeypatch.setattr(sys, "platform", "darwin")  # Cocoa, no X
+    check_gui(True)
 
 
 @pytest.mark.parametrize("workers", [2])

@@ -1,14 +1,19 @@
 """Argument types of the ``resonance`` sub-commands for counts, seeds, durations and rates: a value
 that is not a number in range is refused by the parser (exit code 2, one line), before any
 work, instead of a session that never ends (``--duration nan``: ``t >= nan`` is never true) or
-a publisher that divides by zero (``--rate 0``)."""
+a publisher that divides by zero (``--rate 0``). :func:`check_gui` does the same for
+``--gui`` on a machine with no display, first thing in the command's run."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import sys
 
-__all__ = ["count", "seed", "seconds", "seconds_or_zero", "minutes", "rate_hz"]
+from dynamics.errors import DataError
+
+__all__ = ["count", "seed", "seconds", "seconds_or_zero", "minutes", "rate_hz", "check_gui"]
 
 #: Longest duration (s) any option takes: a day.
 MAX_SECONDS = 86_400.0
@@ -78,3 +83,16 @@ def rate_hz(text: str) -> float:
         raise argparse.ArgumentTypeError(f"must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, "
                                          f"got {text}")
     return value
+
+
+def check_gui(gui: bool) -> None:
+    """Refuse ``--gui`` before any work when PyBullet's GUI cannot open: on Linux it needs an
+    X display (``DISPLAY``; XWayland's under Wayland), else it prints X11 errors and exits 1.
+
+    Raises
+    ------
+    DataError
+        ``gui`` on Linux with ``DISPLAY`` unset or empty.
+    """
+    if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise DataError("--gui needs a display: DISPLAY is not set")

@@ -42,7 +42,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.commands.arguments import seconds
+from sim.commands.arguments import check_gui, seconds
 from sim.commands.outputs import FILE
 
 #: How long (s) a session started with --human runs on after the publisher has finished.
@@ -156,6 +156,7 @@ def run(args) -> int:
 
     if args.human is None and args.stream is None:
         raise DataError("give --stream NAME, or --human ... to start a publisher")
+    check_gui(args.gui)
     cores = os.sched_getaffinity(0)
     if args.cpu is not None and args.cpu not in cores:
         raise DataError(f"--cpu {args.cpu}: not a core this process may run on "

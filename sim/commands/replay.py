@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from sim.commands.arguments import count, seed
+from sim.commands.arguments import check_gui, count, seed
 from sim.commands.outputs import FILE
 
 
@@ -119,6 +119,7 @@ def run(args) -> int:
     from sim.replay.session import replay_trials, summarise_replays
     from sim.robot.frames import read_calibration
 
+    check_gui(args.gui)
     model = load_handover_model(args.model)
     calibration = read_calibration(args.frame) if args.frame is not None else None
     dataset_mode = len(args.inputs) == 1 and args.inputs[0].is_dir()
