@@ -1,4 +1,5 @@
-"""train, evaluate, export-cds and bench pipeline end to end on a small slice of the data."""
+"""train, evaluate, export-cds and bench pipeline end to end on a small slice of the data; every
+command's --help."""
 
 import json
 
@@ -96,6 +97,40 @@ def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys)
                  "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["steps"] > 1000 and result["median_us"] > 0
+
+
+def _sub_commands(parser, words=()):
+    """Every (sub-)sub-command's words and parser under ``parser``."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _sub_commands(sub, (*words, name))
+    if words:
+        yield " ".join(words), parser
+
+
+def _commands():
+    from sim.cli import build_parser
+
+    marks = {"dataset stats": pytest.mark.xfail(
+        strict=True, reason="DATASET has no help; sim/commands/dataset.py is edited elsewhere")}
+    return [pytest.param(words, parser, id=words, marks=marks.get(words, ()))
+            for words, parser in _sub_commands(build_parser())]
+
+
+@pytest.mark.parametrize("words, parser", _commands())
+def test_every_argument_of_every_command_has_help(words, parser):
+    """``--help`` explains each argument (export-cds's MODEL and -o, bench live's and soak's
+    --model had none)."""
+    import argparse
+
+    bare = [action.option_strings[0] if action.option_strings else action.metavar
+            for action in parser._actions
+            if not action.help and not isinstance(action, (argparse._HelpAction,
+                                                           argparse._SubParsersAction))]
+    assert not bare, f"resonance {words}: no help for {', '.join(bare)}"
 
 
 def test_bad_inputs_are_one_line_errors(trained, small_dataset, tmp_path, capsys):

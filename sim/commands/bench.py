@@ -37,14 +37,16 @@ def register(subparsers) -> None:
     ik.set_defaults(run=run_ik, outputs={"json": FILE})
 
     live = targets.add_parser("live", help="a live session on loopback LSL, against budgets")
-    live.add_argument("--model", type=Path, required=True, metavar="MODEL")
+    live.add_argument("--model", type=Path, required=True, metavar="MODEL",
+                      help="a trained model file")
     live.add_argument("--seconds", type=seconds, default=60.0, help="session length (60)")
     live.add_argument("--rate", type=rate_hz, default=120.0, help="stream rate, Hz (120)")
     live.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     live.set_defaults(run=run_live, outputs={"json": FILE})
 
     soak = targets.add_parser("soak", help="a long live session at 240 Hz: memory, misses")
-    soak.add_argument("--model", type=Path, required=True, metavar="MODEL")
+    soak.add_argument("--model", type=Path, required=True, metavar="MODEL",
+                      help="a trained model file")
     soak.add_argument("--minutes", type=minutes, default=10.0, help="session length (10)")
     soak.add_argument("--rate", type=rate_hz, default=240.0, help="stream rate, Hz (240)")
     soak.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")

@@ -68,8 +68,10 @@ def register(subparsers) -> None:
 
     export = subparsers.add_parser(
         "export-cds", help="write a model in EPFL's coupled-dynamical-systems text layout")
-    export.add_argument("model", type=Path, metavar="MODEL")
-    export.add_argument("-o", "--out", type=Path, required=True, metavar="DIR")
+    export.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
+    export.add_argument("-o", "--out", type=Path, required=True, metavar="DIR",
+                        help="folder for the text files (masterGMM.txt, slaveGMM.txt, "
+                             "cplGMM.txt or meetingGMM.txt, frames.json)")
     export.set_defaults(run=run_export, outputs={"out": DIR})
 
 
