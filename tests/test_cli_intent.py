@@ -188,6 +188,23 @@ def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, 
     assert list(result["summary"]["methods"]) == ["ours", "nearest_end_point"]
 
 
+def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small_dataset,
+                                                                 tmp_path, capsys):
+    """On the training dataset without --subjects: one warning (12 of the 18 trials are of
+    dyad01 and dyad02, trained on), naming the held-out subject; the held-out trials alone, or
+    a dataset of other content, get none."""
+    argv = ["evaluate", str(trained), str(small_dataset), "--peers"]
+    assert main(argv) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warnings == ["resonance evaluate: warning: 12 of the 18 trials are the model's "
+                        "training trials; for a held-out score give --subjects dyad03"]
+    assert main([*argv, "--subjects", "dyad03"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    other = _subset(small_dataset, tmp_path / "other", lambda tr: tr.trial_id != "dyad01_t01")
+    assert main(["evaluate", str(trained), str(other), "--peers"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "nobody"]) == 2
     assert "unknown subject(s) nobody" in _one_line_error(capsys, "evaluate")

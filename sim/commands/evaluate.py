@@ -1,6 +1,7 @@
 """``resonance evaluate MODEL DATASET [--json FILE]``: stream every trial through the pipeline,
 with the peers beside ours (trained on the model's own training trials, which its provenance
-names: the dataset, its content hash and the subjects held out)."""
+names: the dataset, its content hash and the subjects held out). Trials of the model's own
+training subjects are still scored, with a warning naming the held-out subjects."""
 
 from __future__ import annotations
 
@@ -58,6 +59,26 @@ def _training_trials(model):
     dataset = read_dataset(root)
     holdout = list(provenance.get("holdout_subjects", []))
     return (split_by_subject(dataset, holdout)[0] if holdout else dataset).trials, None
+
+
+def warn_training_trials(model, root: Path, trials) -> None:
+    """One warning line on stderr when ``trials`` include the model's own training trials:
+    ``root`` is its training dataset (the content hash its provenance names) and some trials
+    are of subjects it did not hold out; the line says how many and which subjects to give
+    ``--subjects`` for a held-out score."""
+    from sim.data.recordings import dataset_hash
+
+    provenance = model.provenance
+    if dataset_hash(root) != provenance.get("dataset_sha256"):
+        return
+    holdout = list(provenance.get("holdout_subjects", []))
+    seen = sum(trial.subject not in holdout for trial in trials)
+    if not seen:
+        return
+    advice = (f"for a held-out score give --subjects {' '.join(holdout)}" if holdout
+              else "the model held no subject out")
+    print(f"resonance evaluate: warning: {seen} of the {len(trials)} trials are the model's "
+          f"training trials; {advice}", file=sys.stderr)
 
 
 def train_peers(model, names: tuple, seed: int = 0):
@@ -155,6 +176,7 @@ def run(args) -> int:
         dataset = select_subjects(dataset, args.subjects)
     if not len(dataset):
         raise DataError("no trials to evaluate", path=args.dataset)
+    warn_training_trials(model, args.dataset, dataset.trials)
     # Every trial's motion is found first: a trial too short to score stops the command
     # before any work, naming its file.
     segments = [segment_wrist(trial)[0] for trial in dataset.trials]
