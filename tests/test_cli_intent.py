@@ -1,4 +1,5 @@
-"""train, evaluate, export-cds and bench pipeline end to end on a small slice of the data."""
+"""train, evaluate, export-cds and bench pipeline end to end on a small slice of the data; every
+command's --help."""
 
 import json
 
@@ -98,6 +99,40 @@ def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys)
     assert result["steps"] > 1000 and result["median_us"] > 0
 
 
+def _sub_commands(parser, words=()):
+    """Every (sub-)sub-command's words and parser under ``parser``."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _sub_commands(sub, (*words, name))
+    if words:
+        yield " ".join(words), parser
+
+
+def _commands():
+    from sim.cli import build_parser
+
+    marks = {"dataset stats": pytest.mark.xfail(
+        strict=True, reason="DATASET has no help; sim/commands/dataset.py is edited elsewhere")}
+    return [pytest.param(words, parser, id=words, marks=marks.get(words, ()))
+            for words, parser in _sub_commands(build_parser())]
+
+
+@pytest.mark.parametrize("words, parser", _commands())
+def test_every_argument_of_every_command_has_help(words, parser):
+    """``--help`` explains each argument (export-cds's MODEL and -o, bench live's and soak's
+    --model had none)."""
+    import argparse
+
+    bare = [action.option_strings[0] if action.option_strings else action.metavar
+            for action in parser._actions
+            if not action.help and not isinstance(action, (argparse._HelpAction,
+                                                           argparse._SubParsersAction))]
+    assert not bare, f"resonance {words}: no help for {', '.join(bare)}"
+
+
 def test_bad_inputs_are_one_line_errors(trained, small_dataset, tmp_path, capsys):
     (tmp_path / "junk.npz").write_text("not a model")
     assert main(["evaluate", str(tmp_path / "junk.npz"), str(small_dataset)]) == 2
@@ -151,6 +186,23 @@ def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, 
     result = json.loads(out.read_text())
     assert len(result["trials"]) == 18
     assert list(result["summary"]["methods"]) == ["ours", "nearest_end_point"]
+
+
+def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small_dataset,
+                                                                 tmp_path, capsys):
+    """On the training dataset without --subjects: one warning (12 of the 18 trials are of
+    dyad01 and dyad02, trained on), naming the held-out subject; the held-out trials alone, or
+    a dataset of other content, get none."""
+    argv = ["evaluate", str(trained), str(small_dataset), "--peers"]
+    assert main(argv) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warnings == ["resonance evaluate: warning: 12 of the 18 trials are the model's "
+                        "training trials; for a held-out score give --subjects dyad03"]
+    assert main([*argv, "--subjects", "dyad03"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    other = _subset(small_dataset, tmp_path / "other", lambda tr: tr.trial_id != "dyad01_t01")
+    assert main(["evaluate", str(trained), str(other), "--peers"]) == 0
+    assert "warning" not in capsys.readouterr().err
 
 
 def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):
