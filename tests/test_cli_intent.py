@@ -114,10 +114,8 @@ def _sub_commands(parser, words=()):
 def _commands():
     from sim.cli import build_parser
 
-    marks = {"dataset stats": pytest.mark.xfail(
-        strict=True, reason="DATASET has no help; sim/commands/dataset.py is edited elsewhere")}
-    return [pytest.param(words, parser, id=words, marks=marks.get(words, ()))
-            for words, parser in _sub_commands(build_parser())]
+    return [pytest.param(words, parser, id=words) for words, parser in
+            _sub_commands(build_parser())]
 
 
 @pytest.mark.parametrize("words, parser", _commands())

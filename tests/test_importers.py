@@ -219,8 +219,8 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
     again = ["dataset", "import", "motive", str(tmp_path / "h3.csv"), "-o", str(tmp_path / "o"),
              "--leader", "LeaderWrist", "--no-align", "--label", "place"]
     assert main([*again, "--append"]) == 2
-    assert (f"h3.csv, field 'trial_id': its trial id 'h3' is already taken by the dataset in "
-            f"the output folder") in capsys.readouterr().err
+    assert ("h3.csv, field 'trial_id': its trial id 'h3' is already taken by the dataset in "
+            "the output folder") in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert main([*again[:3], str(tmp_path / "empty"), *again[4:]]) == 2
     assert "empty: no Motive CSV file (*.csv) in this folder" in capsys.readouterr().err
