@@ -14,9 +14,11 @@ from sim.replay.peers import (
     PeerOptions,
     ProMPRecognizer,
     TEASERRecognizer,
+    TwoReadouts,
     _promp_log_likelihood,
     choose_thresholds,
     fit_peers,
+    forced_accuracy,
     harmonic_mean,
     leader_series,
     threshold_decision,
@@ -96,6 +98,14 @@ def test_fit_peers_tunes_the_promps_on_inner_folds_only(reaches):
     assert len(summary["promp"]["candidates"]) == 4
     inner = summary["promp"]["inner_folds"]
     assert sorted(s for fold in inner for s in fold) == ["s0", "s1", "s2"]
+    # Each readout is the candidate best at its own figure on the inner folds.
+    candidates = summary["promp"]["candidates"]
+    assert summary["promp"]["chosen"]["inner_hm"] == max(c["inner_hm"] for c in candidates)
+    assert summary["promp"]["forced"]["inner_forced_accuracy"] == max(
+        c["inner_forced_accuracy"] for c in candidates)
+    forcer = peers["promp"].forcer
+    assert (forcer.n_weights_per_dim, forcer.noise_m) == (
+        summary["promp"]["forced"]["n_weights_per_dim"], summary["promp"]["forced"]["noise_m"])
     _check_recogniser(peers["promp"], test)
 
 
@@ -142,8 +152,36 @@ def test_threshold_decisions_and_their_choice():
     handover = np.array([1, 2, 5, 10, 20, 40, 80, 160, 320, 640], dtype=float)
     sequences = [("place", place, fractions), ("handover", handover, fractions)]
     upper, lower, hm = choose_thresholds(sequences, alpha=0.0)
-    assert upper == 5.0 and lower == -2.0
-    assert hm == pytest.approx(harmonic_mean(1.0, np.mean([0.5, 0.3])))
+    # The placement is decided as soon as its score reaches 0 (at 40 %), the handover at 5.
+    assert upper == 5.0 and lower == 0.0
+    assert hm == pytest.approx(harmonic_mean(1.0, np.mean([0.4, 0.3])))
+
+
+def test_forced_accuracy_reads_the_last_score_by_each_fraction():
+    # Scores at 25 %, 45 % and 65 % of the motion: before 25 % nothing is known (place).
+    fractions = np.array([0.25, 0.45, 0.65])
+    handover = ("handover", np.array([-1.0, 2.0, 3.0]), fractions)
+    place = ("place", np.array([1.0, 0.0, -4.0]), fractions)
+    # The handover is right from 50 % on (6 of 10 fractions); the placement at 10 and 20 %
+    # (nothing seen), wrong at 30 and 40 % (+1), right from 50 % (0 is a tie: place): 8 of 10.
+    assert forced_accuracy([handover]) == pytest.approx(0.6)
+    assert forced_accuracy([place]) == pytest.approx(0.8)
+    assert forced_accuracy([handover, place]) == pytest.approx(0.7)
+
+
+def test_two_readouts_decide_with_one_recogniser_and_force_with_the_other():
+    class Fixed:
+        def __init__(self, answer):
+            self.answer = answer
+
+        def decide(self, series):
+            return self.answer, 7
+
+        def forced(self, series, stop):
+            return self.answer
+
+    peer = TwoReadouts(Fixed("handover"), Fixed("place"))
+    assert peer.decide(None) == ("handover", 7) and peer.forced(None, 3) == "place"
 
 
 def test_the_side_by_side_summary():

@@ -20,7 +20,10 @@ candidate speed (its duration ``T_j``, phase ``z = (t - t_onset) / T_j``), and t
 likelihood is that of the most likely candidate (MAP phase). Its stopping rule, which the paper
 does not have (its robot observes a fixed part of the motion), is a pair of thresholds on the
 log-likelihood ratio, chosen on held-out training subjects like ours (see
-:func:`choose_thresholds`).
+:func:`choose_thresholds`). Its settings (frame, basis functions, observation noise) are
+chosen twice on those subjects, as ours chooses its forced readout apart from its stopping
+rule: for the best harmonic mean of its own decisions, and for the best forced accuracy
+(:func:`forced_accuracy`); :class:`TwoReadouts` answers each question with its own.
 
 **TEASER** (:class:`TEASERRecognizer`; Schäfer and Leser 2020, via ``aeon``): a classifier per
 prefix length, a one-class SVM per prefix that accepts a prediction as safe, and a decision
@@ -52,12 +55,14 @@ if TYPE_CHECKING:
 
 __all__ = ["LeaderSeries", "leader_series", "ProMPRecognizer", "TEASERRecognizer",
            "PeerOptions", "choose_thresholds", "threshold_decision",
-           "observed_fraction", "fit_peers", "PEERS", "peer_dependencies_missing"]
+           "observed_fraction", "fit_peers", "forced_accuracy", "TwoReadouts", "PEERS",
+           "peer_dependencies_missing"]
 
 #: The peers, in the order they are reported, and the package each needs.
 PEERS = {"promp": "movement_primitives", "teaser": "aeon"}
 #: Candidate magnitudes (nats) of the ProMP's decision thresholds.
-THRESHOLDS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0)
+THRESHOLDS = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0,
+              1000.0, 2000.0, 5000.0)
 
 
 def peer_dependencies_missing() -> dict[str, str]:
@@ -160,6 +165,20 @@ def choose_thresholds(sequences, alpha: float) -> tuple[float, float, float]:
             if best is None or key > best[0]:
                 best = (key, upper, -lower, hm)
     return best[1], best[2], best[3]
+
+
+def forced_accuracy(sequences) -> float:
+    """Mean forced accuracy over :data:`sim.replay.evaluation.FRACTIONS` of held-out score
+    sequences ``[(label, scores (n,), fractions (n,))]``: at each fraction, the sign of the
+    last score computed by then (``place`` before any, and on a tie, as :meth:`forced`)."""
+    from sim.replay.evaluation import FRACTIONS
+
+    right = 0
+    for label, scores, fractions in sequences:
+        seen = np.searchsorted(fractions, np.asarray(FRACTIONS) + 1e-9)
+        last = np.where(seen > 0, scores[np.maximum(seen - 1, 0)], 0.0)
+        right += int(np.sum(np.where(last > 0.0, "handover", "place") == label))
+    return right / (len(sequences) * len(FRACTIONS))
 
 
 def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, cov: np.ndarray,
@@ -361,6 +380,25 @@ class ProMPRecognizer:
         return decision, int(stops[k])
 
 
+class TwoReadouts:
+    """A peer whose own decisions come from one fitted recogniser and whose forced decisions
+    from another, each tuned for its own figure (the same object when the tunings agree).
+
+    Parameters
+    ----------
+    decider, forcer : recognisers with ``decide(series)`` and ``forced(series, stop)``
+    """
+
+    def __init__(self, decider, forcer):
+        self.decider, self.forcer = decider, forcer
+
+    def decide(self, series: LeaderSeries) -> tuple[str, int]:
+        return self.decider.decide(series)
+
+    def forced(self, series: LeaderSeries, stop: int) -> str:
+        return self.forcer.forced(series, stop)
+
+
 class TEASERRecognizer:
     """TEASER over the leader's wrist (see the module docstring), from ``aeon``.
 
@@ -468,9 +506,9 @@ class PeerOptions:
         Which peers to run (of :data:`PEERS`).
     """
 
-    promp_weights: tuple = (5, 8, 12, 16)
+    promp_weights: tuple = (5, 8, 12, 16, 20, 24)
     promp_frames: tuple = ("origin", "world")
-    promp_noises_m: tuple = (0.0025, 0.005, 0.01, 0.02)
+    promp_noises_m: tuple = (0.0003125, 0.000625, 0.00125, 0.0025, 0.005, 0.01, 0.02, 0.04)
     inner_folds: int = 3
     alpha: float = 0.01
     teaser_points: int = 20
@@ -508,18 +546,21 @@ def _duration(series: LeaderSeries, segment) -> float:
 
 def _tune_promp(series, labels, segments, subjects, options: PeerOptions) -> dict:
     """The ProMPs' settings and thresholds: for every frame, basis size and noise level, the
-    thresholds of :func:`choose_thresholds` on inner subject-wise folds; the setting of the
-    best inner harmonic mean (ties: the fewest basis functions, then the larger noise). With a
-    single training subject there are no inner folds: the first candidate and the default
-    thresholds."""
+    thresholds of :func:`choose_thresholds` on inner subject-wise folds; ``chosen``, the
+    setting of the best inner harmonic mean, decides; ``forced``, the setting of the best
+    inner :func:`forced_accuracy`, gives the forced decisions (each figure's own choice, as
+    ours chooses its forced readout; ties: the fewest basis functions, then the larger
+    noise). With a single training subject there are no inner folds: the first candidate and
+    the default thresholds, for both."""
     from sim.data.folds import balanced_folds
 
     first = {"n_weights_per_dim": int(options.promp_weights[0]),
              "frame": options.promp_frames[0], "noise_m": float(options.promp_noises_m[0])}
     if len(set(subjects)) < 2:
         defaults = ProMPRecognizer()
-        return {"chosen": {**first, "upper": defaults.upper, "lower": defaults.lower,
-                           "inner_hm": None}, "candidates": [], "inner_folds": []}
+        chosen = {**first, "upper": defaults.upper, "lower": defaults.lower, "inner_hm": None,
+                  "inner_forced_accuracy": None}
+        return {"chosen": chosen, "forced": chosen, "candidates": [], "inner_folds": []}
     folds = balanced_folds(subjects, min(options.inner_folds, len(set(subjects))))
     candidates = []
     for frame in options.promp_frames:
@@ -528,14 +569,19 @@ def _tune_promp(series, labels, segments, subjects, options: PeerOptions) -> dic
             sequences = _promp_sequences(series, labels, segments, subjects, folds, settings,
                                          options.promp_noises_m)
             for j, noise in enumerate(options.promp_noises_m):
-                upper, lower, hm = choose_thresholds(
-                    [(label, scores[:, j], fractions) for label, scores, fractions in sequences],
-                    options.alpha)
+                column = [(label, scores[:, j], fractions)
+                          for label, scores, fractions in sequences]
+                upper, lower, hm = choose_thresholds(column, options.alpha)
                 candidates.append({**settings, "noise_m": float(noise), "upper": upper,
-                                   "lower": lower, "inner_hm": hm})
-    chosen = max(candidates, key=lambda c: (c["inner_hm"], -c["n_weights_per_dim"],
-                                            c["noise_m"]))
-    return {"chosen": chosen, "candidates": candidates, "inner_folds": [list(f) for f in folds]}
+                                   "lower": lower, "inner_hm": hm,
+                                   "inner_forced_accuracy": forced_accuracy(column)})
+
+    def best(figure):
+        return max(candidates, key=lambda c: (c[figure], -c["n_weights_per_dim"],
+                                              c["noise_m"]))
+
+    return {"chosen": best("inner_hm"), "forced": best("inner_forced_accuracy"),
+            "candidates": candidates, "inner_folds": [list(f) for f in folds]}
 
 
 def fit_peers(trials, segments, kalman: KalmanConfig, moving_speed: float,
@@ -578,10 +624,15 @@ def fit_peers(trials, segments, kalman: KalmanConfig, moving_speed: float,
     peers, summary = {}, {}
     if "promp" in options.peers:
         summary["promp"] = _tune_promp(series, labels, kept_segments, subjects, options)
-        chosen = summary["promp"]["chosen"]
-        peers["promp"] = ProMPRecognizer(
-            chosen["n_weights_per_dim"], chosen["frame"], chosen["noise_m"],
-            upper=chosen["upper"], lower=chosen["lower"]).fit(series, labels, durations)
+        fitted = {}
+        for role in ("chosen", "forced"):
+            c = summary["promp"][role]
+            key = (c["n_weights_per_dim"], c["frame"], c["noise_m"], c["upper"], c["lower"])
+            if key not in fitted:
+                fitted[key] = ProMPRecognizer(*key[:3], upper=key[3], lower=key[4]).fit(
+                    series, labels, durations)
+            fitted[role] = fitted[key]
+        peers["promp"] = TwoReadouts(fitted["chosen"], fitted["forced"])
         report("interaction ProMPs")
     if "teaser" in options.peers:
         peers["teaser"] = TEASERRecognizer(
