@@ -109,7 +109,8 @@ def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_
     assert result["outcome"] == "success"
 
 
-def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, capsys):
+def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, capsys,
+                                            monkeypatch):
     model = save_handover_model(tmp_path / "m.npz", trained_model)
     data = write_dataset(tmp_path / "data", held_out.trials[:2], held_out.metadata)
     trials = sorted((data / "trials").glob("*.csv"))
@@ -127,6 +128,13 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
     assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
     assert "--trace writes one session" in capsys.readouterr().err
+    # A dataset's trials are replayed in workers as fast as they go: neither shown nor paced.
+    monkeypatch.setenv("DISPLAY", ":0")
+    for flag, says in (("--gui", "--gui shows one session"),
+                       ("--realtime", "--realtime paces one session")):
+        assert main(["replay", str(model), str(data), "--sim", flag]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0] and "not a dataset" in err[0]
 
 
 @pytest.mark.parametrize("command", [["replay", "MODEL", "TRIAL", "--sim", "--gui"],

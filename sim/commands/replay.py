@@ -124,9 +124,13 @@ def run(args) -> int:
     calibration = read_calibration(args.frame) if args.frame is not None else None
     dataset_mode = len(args.inputs) == 1 and args.inputs[0].is_dir()
     if dataset_mode:
-        if args.trace is not None:
-            raise DataError("--trace writes one session: give trial files, not a dataset",
-                            args.inputs[0])
+        # A dataset is replayed in worker processes, trial by trial as fast as they go:
+        # what shows or paces one session does not apply.
+        for flag, given in (("--trace writes", args.trace is not None),
+                            ("--gui shows", args.gui), ("--realtime paces", args.realtime)):
+            if given:
+                raise DataError(f"{flag} one session: give trial files, not a dataset",
+                                args.inputs[0])
         dataset = read_dataset(args.inputs[0])
         if args.subjects:
             dataset = select_subjects(dataset, args.subjects)
