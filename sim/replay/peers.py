@@ -170,7 +170,8 @@ def choose_thresholds(sequences, alpha: float) -> tuple[float, float, float]:
 def forced_accuracy(sequences) -> float:
     """Mean forced accuracy over :data:`sim.replay.evaluation.FRACTIONS` of held-out score
     sequences ``[(label, scores (n,), fractions (n,))]``: at each fraction, the sign of the
-    last score computed by then (``place`` before any, and on a tie, as :meth:`forced`)."""
+    last score computed by then (``place`` before any, and on a tie, as
+    :meth:`ProMPRecognizer.forced`)."""
     from sim.replay.evaluation import FRACTIONS
 
     right = 0
