@@ -5,12 +5,12 @@
                                     --label handover|place [--subject NAME] [--no-align]
                                     [--up y|z] [--append | --overwrite]
     resonance dataset import kth SRC -o OUT [--subject NAME] [--overwrite]
+    resonance dataset stats DIR [--json FILE]
 
 A folder that already holds a dataset (a ``manifest.csv``) is written into only with
 ``--overwrite`` (or, for Motive, ``--append``): the new dataset replaces the old one's
 manifest, ``dataset.json`` and trial files (the old trial files the new manifest does not list
 are removed); other files, such as ``folds.csv`` or a README, are left as they are.
-    resonance dataset stats DIR [--json FILE]
 """
 
 from __future__ import annotations
