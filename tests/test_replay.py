@@ -160,15 +160,32 @@ def test_gui_without_a_display_is_one_line_before_any_work(tmp_path, capsys, mon
     assert err == [f"resonance {command[0]}: error: --gui needs a display: DISPLAY is not set"]
 
 
-def test_gui_with_a_display_or_off_linux_is_not_refused(monkeypatch):
+def test_gui_with_a_display_or_off_linux_is_not_refused(monkeypatch, tmp_path):
+    """A display whose X server accepts a connection passes (a listening socket stands in
+    for the server); one where nothing listens (DISPLAY=:99 left over from an Xvfb that has
+    exited, a forwarding that is gone) is refused with its name, before PyBullet's X11 errors."""
+    import socket
+
+    from dynamics.errors import DataError
+    from sim.commands import arguments
     from sim.commands.arguments import check_gui
 
     monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.setattr(arguments, "X11_SOCKET_DIR", str(tmp_path))
     monkeypatch.delenv("DISPLAY", raising=False)
     check_gui(False)
-    monkeypatch.setenv("DISPLAY", ":0")
-    check_gui(True)
-    monkeypatch.delenv("DISPLAY")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as server:
+        server.bind(str(tmp_path / "X7"))
+        server.listen()
+        for display in (":7", ":7.0", "unix:7"):
+            monkeypatch.setenv("DISPLAY", display)
+            check_gui(True)
+    for display in (":7", ":8.0", "127.0.0.1:53"):  # the socket closed; port 6053: no server
+        monkeypatch.setenv("DISPLAY", display)
+        with pytest.raises(DataError, match=f"no X server answers on DISPLAY={display}$"):
+            check_gui(True)
+    monkeypatch.setenv("DISPLAY", ":99")
+    check_gui(False)
     monkeypatch.setattr(sys, "platform", "darwin")  # Cocoa, no X
     check_gui(True)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import socket
 import sys
 
 from dynamics.errors import DataError
@@ -85,14 +86,53 @@ def rate_hz(text: str) -> float:
     return value
 
 
+#: Where an X server on this machine listens, one socket per display (``X0`` for ``:0``).
+X11_SOCKET_DIR = "/tmp/.X11-unix"
+#: How long (s) to wait for an X server to accept a connection.
+X11_CONNECT_TIMEOUT_S = 1.0
+
+
+def _x_server_answers(display: str) -> bool:
+    """Whether an X server accepts a connection at ``display`` (``[host]:N[.screen]``): the
+    local socket ``X11_SOCKET_DIR/XN`` (or Linux's abstract one) for no host or ``unix``,
+    else TCP port 6000 + N on the host (an SSH-forwarded ``localhost:10``). A display this
+    does not parse is given the benefit of the doubt."""
+    host, _, rest = display.rpartition(":")
+    number = rest.split(".", 1)[0]
+    if not number.isdigit():
+        return True
+    if host in ("", "unix"):
+        path = f"{X11_SOCKET_DIR}/X{number}"
+        return any(_connects(socket.AF_UNIX, address) for address in (path, "\0" + path))
+    return _connects(socket.AF_INET if ":" not in host else socket.AF_INET6,
+                     (host.strip("[]"), 6000 + int(number)))
+
+
+def _connects(family: int, address) -> bool:
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.settimeout(X11_CONNECT_TIMEOUT_S)
+            probe.connect(address)
+    except OSError:
+        return False
+    return True
+
+
 def check_gui(gui: bool) -> None:
     """Refuse ``--gui`` before any work when PyBullet's GUI cannot open: on Linux it needs an
-    X display (``DISPLAY``; XWayland's under Wayland), else it prints X11 errors and exits 1.
+    X display (``DISPLAY``; XWayland's under Wayland) with a server behind it, else it prints
+    X11 errors and exits 1.
 
     Raises
     ------
     DataError
-        ``gui`` on Linux with ``DISPLAY`` unset or empty.
+        ``gui`` on Linux with ``DISPLAY`` unset or empty, or naming a display where no X
+        server accepts a connection.
     """
-    if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    if not gui or not sys.platform.startswith("linux"):
+        return
+    display = os.environ.get("DISPLAY")
+    if not display:
         raise DataError("--gui needs a display: DISPLAY is not set")
+    if not _x_server_answers(display):
+        raise DataError(f"--gui needs a display: no X server answers on DISPLAY={display}")
