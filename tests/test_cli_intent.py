@@ -131,6 +131,16 @@ def test_every_argument_of_every_command_has_help(words, parser):
     assert not bare, f"resonance {words}: no help for {', '.join(bare)}"
 
 
+def test_live_human_help_is_the_publishers_help(tmp_path, capsys):
+    """``live MODEL --human ... --help`` shows what ``--human`` takes (the child's help went
+    to a discarded stdout: nothing was printed), before the model is read."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["live", str(tmp_path / "missing.npz"), "--human", "--rate", "30", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: resonance human") and "--synthetic" in out
+
+
 def test_bad_inputs_are_one_line_errors(trained, small_dataset, tmp_path, capsys):
     (tmp_path / "junk.npz").write_text("not a model")
     assert main(["evaluate", str(tmp_path / "junk.npz"), str(small_dataset)]) == 2

@@ -81,7 +81,8 @@ def register(subparsers) -> None:
                              "it)")
     parser.add_argument("--human", nargs=argparse.REMAINDER, metavar="...",
                         help="start `resonance human ...` as a child for a one-command "
-                             "session (the rest of the line is its arguments)")
+                             "session (the rest of the line is its arguments; `--human "
+                             "--help` lists them)")
     parser.set_defaults(run=run, outputs={"json": FILE, "trace": FILE, "record": FILE})
 
 
@@ -154,6 +155,10 @@ def run(args) -> int:
     from intent.bundle import load_handover_model
     from sim.commands.human import DEFAULT_STREAM
 
+    if args.human is not None and {"-h", "--help"} & set(args.human):
+        from sim.cli import build_parser
+
+        build_parser().parse_args(["human", "--help"])  # prints the publisher's help, exits 0
     if args.human is None and args.stream is None:
         raise DataError("give --stream NAME, or --human ... to start a publisher")
     check_gui(args.gui)
