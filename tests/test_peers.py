@@ -119,9 +119,16 @@ def test_teaser_tells_the_reaches_apart(reaches):
     _check_recogniser(teaser, test)
 
 
-def test_the_promp_likelihood_is_the_gaussian_of_the_trajectory_distribution(rng):
+@pytest.mark.parametrize("held_from", [None, (2, 4, 6), (0, 0, 0)])
+def test_the_promp_likelihood_is_the_gaussian_of_the_trajectory_distribution(rng, held_from):
+    """Every prefix, noise level and candidate against the dense Gaussian: a basis that
+    changes to the end; candidates whose phase is held at 1 from different observations on
+    (their motion over, the likelihood read through ``x = H w`` from the last of them); and
+    every row the same from the start."""
     n_candidates, n, B = 3, 6, 4
     Phi = rng.random((n_candidates, n, B))
+    for a, k in enumerate(held_from or ()):
+        Phi[a, k:] = Phi[a, -1]
     Y = rng.normal(size=(n, 3))
     mean = rng.normal(size=(3, B))
     W = rng.normal(size=(3 * B, 3 * B))

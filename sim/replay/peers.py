@@ -182,6 +182,43 @@ def forced_accuracy(sequences) -> float:
     return right / (len(sequences) * len(FRACTIONS))
 
 
+def _observe(y: np.ndarray, predicted: np.ndarray, HS: np.ndarray, S: np.ndarray,
+             mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Condition a batch of Gaussian states on one observation ``y = H x + noise``, in place.
+
+    Parameters
+    ----------
+    y : ndarray (3,)
+        The observation (m).
+    predicted, HS, S : ndarray (..., 3), (..., 3, D), (..., 3, 3)
+        ``H mean``, ``H cov`` and ``H cov H^T + sigma^2 I_3`` of each state.
+    mean, cov : ndarray (..., D), (..., D, D)
+        The states, updated: ``mean += W^T z``, ``cov -= W^T W`` with ``S = L L^T``, ``z = L^-1
+        (y - H mean)`` and ``W = L^-1 H cov`` (the Kalman update, symmetric by construction).
+
+    Returns
+    -------
+    ndarray (...)
+        ``log N(y; H mean, S)`` (nats) before the update.
+    """
+    L = np.linalg.cholesky(S)
+    z = np.linalg.solve(L, (y - predicted)[..., None])                       # (..., 3, 1)
+    W = np.linalg.solve(L, HS)                                               # (..., 3, D)
+    Wt = W.swapaxes(-1, -2)
+    mean += (Wt @ z)[..., 0]
+    cov -= Wt @ W
+    return -0.5 * (np.sum(z[..., 0] ** 2, axis=-1) + 3 * np.log(2.0 * np.pi)) - np.sum(
+        np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+
+
+def _saturation(Phi: np.ndarray) -> np.ndarray:
+    """``(n_candidates,)``: the first observation of each candidate from which its basis row
+    no longer changes (its phase held at 1), ``n`` if it changes to the end."""
+    same = np.all(Phi == Phi[:, -1:, :], axis=2)                             # (a, n)
+    constant_tail = np.cumprod(same[:, ::-1], axis=1).sum(axis=1)
+    return Phi.shape[1] - constant_tail
+
+
 def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                           variances: np.ndarray, lengths=None) -> np.ndarray:
     """``log N(vec Y_1:m; A mu_w, A Sigma_w A^T + sigma^2 I)`` for each noise level, prefix
@@ -205,43 +242,51 @@ def _promp_log_likelihood(Phi: np.ndarray, Y: np.ndarray, mean: np.ndarray, cov:
     Returns
     -------
     ndarray (n_noises, n_prefixes, n_candidates)
-        Log-likelihoods (nats), by the chain rule ``log p(y_1:m) = sum_i log p(y_i | y_1:i-1)``:
-        the weights are conditioned on one observation at a time (the ProMP conditioning of
-        Paraschos et al., a Kalman update with ``H_i = I_3 (x) phi_i``), each observation's
-        predictive density ``N(y_i; H_i mu, H_i Sigma H_i^T + sigma^2 I_3)`` summed: 3 x 3
-        solves instead of one 3m x 3m factorisation per prefix.
+        Log-likelihoods (nats), by the chain rule ``log p(y_1:m) = sum_i log p(y_i | y_1:i-1)``
+        in two parts. Up to ``k``, the first observation from which no candidate's basis row
+        changes any more (every phase held at 1: the rest of the trial after the motion), the
+        observations' joint Gaussian, ordered by time: the Cholesky factor of its covariance
+        gives every prefix at once (the leading ``3m`` rows of ``L^-1 (y - A mu)`` and of
+        ``diag L``). From ``k`` on, the observations see the weights only through ``x = H_k
+        w`` (``H_k = I_3 (x) phi_k``): ``x``'s 3-D Gaussian given the first ``k`` is
+        conditioned on one observation at a time (a Kalman update, :func:`_observe`), each
+        observation's predictive density summed. The same densities as conditioning the
+        ``3B``-D weights on each observation in turn (the ProMP conditioning of Paraschos et
+        al.), for a few batched factorisations instead of ``n`` updates of ``3B x 3B``
+        covariances.
     """
     n_candidates, n, B = Phi.shape
     var = np.asarray(variances, dtype=float)
-    wanted = np.zeros(n + 1, dtype=bool)
-    wanted[np.asarray([n] if lengths is None else lengths, dtype=int)] = True
-    shape = (var.size, n_candidates)
-    mu = np.broadcast_to(mean.reshape(-1), shape + (3 * B,)).copy()
-    sigma = np.broadcast_to(cov, shape + (3 * B, 3 * B)).copy()
-    noise = var[:, None, None, None] * np.eye(3)
-    total = np.zeros(shape)
-    out = []
-    for i in range(n):
-        phi = Phi[:, i, :]                                                  # (a, B)
-        # H Sigma: the rows of each dimension's block, weighted by phi.
-        HS = np.einsum("ab,sadbk->sadk", phi, sigma.reshape(shape + (3, B, 3 * B)))
-        S = np.einsum("sadeb,ab->sade", HS.reshape(shape + (3, 3, B)), phi) + noise
-        residual = Y[i] - np.einsum("sadb,ab->sad", mu.reshape(shape + (3, B)), phi)
-        L = np.linalg.cholesky(S)
-        z = np.linalg.solve(L, residual[..., None])[..., 0]
-        total += -0.5 * (np.sum(z * z, axis=-1) + 3 * np.log(2.0 * np.pi)) - np.sum(
-            np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
-        if wanted[i + 1]:
-            out.append(total.copy())
-        # K = Sigma H^T S^-1; mu += K r; Sigma -= K H Sigma.
-        K = np.linalg.solve(S, HS).swapaxes(-1, -2)                         # (s, a, 3B, 3)
-        mu += np.einsum("sakd,sad->sak", K, residual)
-        sigma -= K @ HS
-        sigma = 0.5 * (sigma + sigma.swapaxes(-1, -2))
-    order = np.flatnonzero(wanted)
-    result = np.stack(out, axis=1)                                          # (s, p_sorted, a)
     requested = np.asarray([n] if lengths is None else lengths, dtype=int)
-    return result[:, np.searchsorted(order, requested)]
+    k = int(_saturation(Phi).max())
+    sigma_w = cov.reshape(3, B, 3, B)
+    phi_k = Phi[:, k, :]                                                    # (a, B)
+    x_mean = np.broadcast_to(np.einsum("ab,db->ad", phi_k, mean),
+                             (var.size, n_candidates, 3)).copy()
+    x_cov = np.broadcast_to(np.einsum("ab,dbec,ac->ade", phi_k, sigma_w, phi_k),
+                            (var.size, n_candidates, 3, 3)).copy()
+    steps = np.zeros((var.size, n_candidates, n))        # log p(y_i | y_1:i-1), nats
+    if k:
+        P = Phi[:, :k, :]
+        PS = np.einsum("aib,dbec->aidec", P, sigma_w)                       # (a, k, 3, 3, B)
+        C = np.einsum("aidec,ajc->aidje", PS, P).reshape(n_candidates, 3 * k, 3 * k)
+        C = C + var[:, None, None, None] * np.eye(3 * k)                    # (s, a, 3k, 3k)
+        residual = (Y[:k] - np.einsum("aib,db->aid", P, mean)).reshape(n_candidates, 3 * k)
+        cross = np.einsum("aidec,ac->aide", PS, phi_k).reshape(n_candidates, 3 * k, 3)
+        L = np.linalg.cholesky(C)
+        solved = np.linalg.solve(L, np.broadcast_to(
+            np.concatenate([residual[..., None], cross], axis=-1), C.shape[:-1] + (4,)))
+        z, V = solved[..., 0], solved[..., 1:]                              # L^-1 r, L^-1 C_yx
+        per_row = -0.5 * (z * z + np.log(2.0 * np.pi)) - np.log(
+            np.diagonal(L, axis1=-2, axis2=-1))
+        steps[..., :k] = per_row.reshape(var.size, n_candidates, k, 3).sum(axis=-1)
+        x_mean += np.einsum("sajd,saj->sad", V, z)
+        x_cov -= V.swapaxes(-1, -2) @ V
+    noise = var[:, None, None, None] * np.eye(3)
+    for i in range(k, n):
+        steps[..., i] = _observe(Y[i], x_mean, x_cov, x_cov + noise, x_mean, x_cov)
+    totals = np.cumsum(steps, axis=-1)                                      # (s, a, n)
+    return totals[..., requested - 1].swapaxes(-1, -2)
 
 
 class ProMPRecognizer:
