@@ -55,6 +55,16 @@ def test_round_trip_keeps_values_nan_and_missing_follower(tmp_path):
     assert not loaded.leader.flags.writeable and loaded.leader.dtype == np.float64
 
 
+def test_subjects_with_commas_and_quotes_round_trip(tmp_path):
+    # A Motive import names each subject after its folder, which may hold any character.
+    subjects = ["P01, day 2", 'the "new" rig', "plain"]
+    trials = [make_trial(f"a{k}", subject=subject) for k, subject in enumerate(subjects)]
+    write_dataset(tmp_path, trials)
+    assert [trial.subject for trial in read_dataset(tmp_path).trials] == subjects
+    assert (tmp_path / "manifest.csv").read_text().splitlines()[3] == (
+        "a2,handover,plain,trials/a2.csv")
+
+
 def test_writing_is_deterministic_and_hash_tracks_content(tmp_path):
     write_dataset(tmp_path / "one", [make_trial()])
     write_dataset(tmp_path / "two", [make_trial()])

@@ -582,7 +582,11 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
             raise DataError(f"trial {trial.trial_id}: times collide at {time_decimals} decimals",
                             field="t")
     (root / "trials").mkdir(parents=True, exist_ok=True)
-    manifest_lines = [",".join(MANIFEST_COLUMNS)]
+    # Through the csv module: a subject holding a comma or a quote (a folder named
+    # "P01, day 2") is quoted, not written as a row with one cell too many.
+    manifest = io.StringIO()
+    rows = csv.writer(manifest, lineterminator="\n")
+    rows.writerow(MANIFEST_COLUMNS)
     for trial in dataset.trials:
         relative = f"trials/{trial.trial_id}.csv"
         columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
@@ -594,8 +598,8 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
             cells += [_format_cell(value, position_decimals) for value in row]
             lines.append(",".join(cells))
         (root / relative).write_text("\n".join(lines) + "\n", encoding="utf-8")
-        manifest_lines.append(f"{trial.trial_id},{trial.label},{trial.subject},{relative}")
-    (root / "manifest.csv").write_text("\n".join(manifest_lines) + "\n", encoding="utf-8")
+        rows.writerow((trial.trial_id, trial.label, trial.subject, relative))
+    (root / "manifest.csv").write_text(manifest.getvalue(), encoding="utf-8")
     content = {**dict(dataset.metadata), "units": "m"}
     (root / "dataset.json").write_text(json.dumps(content, indent=2, sort_keys=True) + "\n",
                                        encoding="utf-8")
