@@ -274,6 +274,38 @@ def test_motive_errors(tmp_path, rewrite, message):
         read_motive(path, "LeaderWrist", "FollowerWrist")
 
 
+@pytest.mark.parametrize(("rate", "message"), [
+    ("abc", r"take.csv, line 1, field 'Export Frame Rate': not a number: 'abc'"),
+    ("0", r"take.csv, line 1, field 'Export Frame Rate': frame rate '0': expected a positive"),
+    ("nan", r"take.csv, line 1, field 'Export Frame Rate': frame rate 'nan': expected a posit"),
+])
+def test_motive_frame_rate_that_is_not_a_rate(tmp_path, rate, message):
+    # Once a traceback (float('abc')), or a dataset.json every later command refused.
+    path = motive_export(tmp_path / "take.csv", *motive_tracks())
+    path.write_bytes(path.read_bytes().replace(b"Export Frame Rate,120.000000",
+                                               f"Export Frame Rate,{rate}".encode(), 1))
+    with pytest.raises(DataError, match=message):
+        import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    assert not (tmp_path / "out").exists()
+
+
+def test_motive_dataset_rate_only_when_every_file_agrees(tmp_path):
+    leader, follower = motive_tracks()
+    slow = METADATA_ROW.replace("Export Frame Rate,120.000000", "Export Frame Rate,100.0")
+    motive_export(tmp_path / "a.csv", leader, follower)
+    motive_export(tmp_path / "b.csv", leader, follower, time_step=0.01,
+                  metadata=slow.format(take="b", n=len(leader), units="Millimeters"))
+    import_motive([tmp_path / "a.csv"], tmp_path / "one", "LeaderWrist", "FollowerWrist",
+                  "handover")
+    assert read_dataset(tmp_path / "one").metadata["rate_hz"] == 120.0
+    import_motive([tmp_path / "b.csv"], tmp_path / "one", "LeaderWrist", "FollowerWrist",
+                  "place", append=True)
+    import_motive([tmp_path / "a.csv", tmp_path / "b.csv"], tmp_path / "two", "LeaderWrist",
+                  "FollowerWrist", "place")
+    for name in ("one", "two"):
+        assert "rate_hz" not in read_dataset(tmp_path / name).metadata
+
+
 def test_motive_unknown_name_lists_what_the_export_has(tmp_path):
     path = motive_export(tmp_path / "take.csv", *motive_tracks())
     with pytest.raises(DataError, match=r"line 4, field 'Wrist': no rigid body or marker named "

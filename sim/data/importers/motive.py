@@ -53,6 +53,8 @@ UP_AXES = {
 }
 TYPE_PREFERENCE = ("Rigid Body", "Bone", "Marker", "Rigid Body Marker", "Bone Marker")
 TIME_COLUMNS = ("Time (Seconds)", "Time")
+#: Where an export declares its frame rate (Hz), the first one present.
+RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
 MAX_HEADER_ROWS = 12
 #: Motive runs on Windows: an export is UTF-8 (with a byte-order mark) or, from older versions
 #: and some locales, the Windows-1252 code page (take and asset names with accents).
@@ -73,6 +75,9 @@ class MotiveTake:
     leader : ndarray, shape (n_steps, 3)
         Metres, NaN where occluded.
     follower : ndarray, shape (n_steps, 3) or None
+    rate_hz : float or None
+        The declared ``Export Frame Rate`` (else ``Capture Frame Rate``), frames per second;
+        None when the export declares neither.
     """
 
     path: Path
@@ -80,6 +85,7 @@ class MotiveTake:
     t: np.ndarray
     leader: np.ndarray
     follower: np.ndarray | None
+    rate_hz: float | None = None
 
 
 def _metadata(row: list[str], path: Path) -> dict:
@@ -88,6 +94,18 @@ def _metadata(row: list[str], path: Path) -> dict:
                         "'Format Version'", path, 1, row[0].strip() if row else None)
     cells = [cell.strip() for cell in row]
     return {cells[i]: cells[i + 1] for i in range(0, len(cells) - 1, 2) if cells[i]}
+
+
+def _frame_rate(metadata: dict, path: Path) -> float | None:
+    """The export's declared frame rate (Hz), None when it declares none."""
+    key = next((key for key in RATE_KEYS if key in metadata), None)
+    if key is None:
+        return None
+    rate = parse_number(metadata[key], path, 1, key)
+    if not rate > 0:
+        raise DataError(f"frame rate {metadata[key]!r}: expected a positive number of frames "
+                        "per second", path, 1, key)
+    return rate
 
 
 def _header(rows: list[list[str]], path: Path) -> tuple[int, dict[str, list[str]]]:
@@ -143,9 +161,10 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     Raises
     ------
     DataError
-        Not a Motive export, unknown length units, missing header rows or time column, a name
-        not in the export (the message lists the names that are), short rows, non-numeric
-        cells, empty or non-increasing times, no samples.
+        Not a Motive export, unknown length units, a frame rate that is not a positive
+        number, missing header rows or time column, a name not in the export (the message
+        lists the names that are), short rows, non-numeric cells, empty or non-increasing
+        times, no samples.
     """
     path = Path(path)
     rows = read_csv_rows(path, MOTIVE_ENCODINGS)
@@ -154,6 +173,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     if units not in LENGTH_UNITS:
         raise DataError(f"unknown length units {units!r}; expected one of "
                         f"{', '.join(LENGTH_UNITS)}", path, 1, "Length Units")
+    rate = _frame_rate(metadata, path)
     frame_line, header = _header(rows, path)
     time_column = next((header["axis"].index(name) for name in TIME_COLUMNS
                         if name in header["axis"]), None)
@@ -199,7 +219,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
             raise DataError(f"positions up to {largest:g} m look like millimetres but the "
                             f"export {declared}: re-export in metres, or fix 'Length Units'",
                             path, 1, f"{names[who]}")
-    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"))
+    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"), rate)
 
 
 def _check_complete(path: Path, metadata: dict, rows: list[list[str]], width: int,
@@ -303,8 +323,12 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         trials.append(Trial(_trial_id(take.path), label, name, take.t,
                             take.leader @ source2dataset.T,
                             None if take.follower is None else take.follower @ source2dataset.T))
-    rate = takes[0].metadata.get("Export Frame Rate", takes[0].metadata.get("Capture Frame Rate"))
+    # One rate for the dataset only when every file (and the dataset appended to) agrees.
+    rates = {take.rate_hz for take in takes}
+    if existing is not None:
+        rates.add(existing.metadata.get("rate_hz"))
     metadata = dict(existing.metadata) if existing is not None else {}
+    metadata.pop("rate_hz", None)
     metadata.update({
         "frame": frame_metadata(source2dataset, f"OptiTrack Motive export ({up_axis.upper()} "
                                 "up)", estimated),
@@ -313,6 +337,6 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         "mapping": {"leader": leader, "follower": follower},
         "importer": "resonance dataset import motive",
     })
-    if rate is not None:
-        metadata["rate_hz"] = float(rate)
+    if len(rates) == 1 and None not in rates:
+        metadata["rate_hz"] = rates.pop()
     return write_dataset(out, trials, metadata)
