@@ -256,6 +256,24 @@ def test_output_paths_are_checked_before_any_work(trained, small_dataset, tmp_pa
     assert "done:" not in err and (tmp_path / "FILE").read_text() == "already here"
 
 
+@pytest.mark.parametrize("command", ["stats", "replay"])
+def test_outputs_in_a_new_folder_are_written_there(trained, small_dataset, tmp_path, capsys,
+                                                   command):
+    # The folder was checked as one that can be made, then never made: the write at the end
+    # failed (Rerun's: a traceback) after the work was done.
+    new = tmp_path / "new folder" / "ü"
+    trial = str(small_dataset / "trials" / f"{read_dataset(small_dataset).trials[0].trial_id}"
+                ".csv")
+    argv = {"stats": ["dataset", "stats", str(small_dataset), "--json", str(new / "s.json")],
+            "replay": ["replay", str(trained), trial, "--json", str(new / "r.json"),
+                       "--trace", str(new / "t" / "r.rrd")]}[command]
+    assert main(argv) == 0
+    capsys.readouterr()
+    written = sorted(path.relative_to(new).as_posix() for path in new.rglob("*.*"))
+    assert written == {"stats": ["s.json"], "replay": ["r.json", "t/r.rrd"]}[command]
+    assert json.loads((new / written[0]).read_text())
+
+
 def test_an_unwritable_output_is_one_line(small_dataset, tmp_path, capsys):
     import os
 

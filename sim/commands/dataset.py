@@ -185,6 +185,7 @@ def run_stats(args) -> int:
             for fraction in (0.2, 0.5, 1.0)}
     text = json.dumps(stats, indent=2, sort_keys=True)
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text + "\n", encoding="utf-8")
     sys.stdout.write(text + "\n")
     return 0

@@ -158,6 +158,7 @@ def run(args) -> int:
         if tracer is not None:
             print(f"wrote {args.trace} (open it with: rerun {args.trace})", file=sys.stderr)
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0

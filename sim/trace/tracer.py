@@ -43,6 +43,8 @@ class Tracer:
 
     def __init__(self, path, application_id: str = "motor-resonance"):
         self.path = Path(path)
+        # Rerun does not create folders: an output path in a new folder is made here.
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id)
         self.rec.save(self.path, default_blueprint=replay_blueprint())
         self.offset = 0.0
