@@ -123,6 +123,16 @@ def test_kth_errors(kth_source, tmp_path, edit, message):
         import_kth(folder, tmp_path / "out")
 
 
+def test_kth_folders_that_make_one_trial_id_are_named(kth_source, tmp_path):
+    # "h 1" and "h_1" both make the trial id h_1: once refused without saying which folders.
+    for name in ("h 1", "h_1"):
+        _copy_kth(kth_source, tmp_path / "src" / name)
+    with pytest.raises(DataError, match=r"src/h_1, field 'trial_id': its trial id 'h_1' is "
+                                        r"already taken by .*src/h 1: rename one"):
+        import_kth(tmp_path / "src", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
 def test_kth_source_without_handovers(tmp_path):
     with pytest.raises(DataError, match=r"no KTH handover folder"):
         import_kth(tmp_path, tmp_path / "out")

@@ -175,10 +175,16 @@ def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
         if on_handover is not None:
             on_handover(_trial_id(folder, source))
     source2dataset = yaw_alignment(np.array([handover.direction for handover in handovers]))
-    trials = []
+    trials, taken = [], {}
     for handover in handovers:
+        # A trial id is the folder's path made safe for a file name: two folders can make one.
+        trial_id = _trial_id(handover.folder, source)
+        if trial_id in taken:
+            raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}: "
+                            "rename one of the two folders", handover.folder, field="trial_id")
+        taken[trial_id] = handover.folder
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
-        trials.append(Trial(_trial_id(handover.folder, source), "handover", subject, t,
+        trials.append(Trial(trial_id, "handover", subject, t,
                             handover.giver_hand @ source2dataset.T,
                             handover.taker_hand @ source2dataset.T))
     estimated = ("mean horizontal giver-chest to taker-chest direction over "
