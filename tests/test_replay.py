@@ -129,7 +129,9 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
     assert "--trace writes one session" in capsys.readouterr().err
     # A dataset's trials are replayed in workers as fast as they go: neither shown nor paced.
+    # (A display that answers, so that the refusal is the dataset's, not the display's.)
     monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr("sim.commands.arguments._x_server_answers", lambda display: True)
     for flag, says in (("--gui", "--gui shows one session"),
                        ("--realtime", "--realtime paces one session")):
         assert main(["replay", str(model), str(data), "--sim", flag]) == 2
