@@ -126,6 +126,12 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert main(["replay", str(model), str(loose)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
+    # A lab's file names: once refused as an invalid trial id, without naming the file.
+    named = tmp_path / "Übergabe (1).csv"
+    named.write_bytes(trials[0].read_bytes())
+    assert main(["replay", str(model), str(named), "--label", "place", "--json", str(out)]) == 0
+    capsys.readouterr()
+    assert json.loads(out.read_text())["segments"][0]["trial_id"] == "bergabe_1"
     assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
     assert "--trace writes one session" in capsys.readouterr().err
     # A dataset's trials are replayed in workers as fast as they go: neither shown nor paced.

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -108,7 +109,9 @@ def _trials_from_files(paths, label):
         if label is None:
             raise DataError("not in a dataset's manifest: say its action with --label "
                             "handover|place", path)
-        trials.append(read_trial(path, path.stem.replace(" ", "_"), label, "replay"))
+        # Any file name replays: its id keeps the characters a trial id may hold.
+        trial_id = re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem).strip("_.-") or "trial"
+        trials.append(read_trial(path, trial_id, label, "replay"))
     return trials
 
 
