@@ -143,6 +143,14 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
         assert main(["replay", str(model), str(data), "--sim", flag]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and says in err[0] and "not a dataset" in err[0]
+    # Options of the other mode were silently ignored: a dataset's action is its manifest's,
+    # and trial files are one session, neither selected by subject nor spread over workers.
+    assert main(["replay", str(model), str(data), "--label", "place"]) == 2
+    assert "--label names the action of one session" in capsys.readouterr().err
+    for flag in (["--subjects", "nobody"], ["--workers", "2"]):
+        assert main(["replay", str(model), str(trials[0]), *flag]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{flag[0]} applies to a dataset folder" in err[0]
 
 
 @pytest.mark.parametrize("command", [["replay", "MODEL", "TRIAL", "--sim", "--gui"],

@@ -130,7 +130,8 @@ def run(args) -> int:
         # A dataset is replayed in worker processes, trial by trial as fast as they go:
         # what shows or paces one session does not apply.
         for flag, given in (("--trace writes", args.trace is not None),
-                            ("--gui shows", args.gui), ("--realtime paces", args.realtime)):
+                            ("--gui shows", args.gui), ("--realtime paces", args.realtime),
+                            ("--label names the action of", args.label is not None)):
             if given:
                 raise DataError(f"{flag} one session: give trial files, not a dataset",
                                 args.inputs[0])
@@ -144,6 +145,12 @@ def run(args) -> int:
             print_outcome_table(summary)
         result = {"trials": records, "summary": summary}
     else:
+        # Trial files are one session, replayed here: a dataset's options do not apply.
+        for flag, given in (("--subjects", bool(args.subjects)),
+                            ("--workers", args.workers is not None)):
+            if given:
+                raise DataError(f"{flag} applies to a dataset folder, not to trial files",
+                                args.inputs[0])
         trials = _trials_from_files(args.inputs, args.label)
         tracer = None
         if args.trace is not None:
