@@ -126,6 +126,10 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert main(["replay", str(model), str(loose)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
+    # A missing file was "not in a dataset's manifest: say its action with --label".
+    assert main(["replay", str(model), str(tmp_path / "typo.csv")]) == 2
+    assert f"{tmp_path / 'typo.csv'}: no such trial file or dataset folder" in (
+        capsys.readouterr().err)
     # A lab's file names: once refused as an invalid trial id, without naming the file.
     named = tmp_path / "Übergabe (1).csv"
     named.write_bytes(trials[0].read_bytes())

@@ -98,6 +98,8 @@ def _trials_from_files(paths, label):
     for path in paths:
         if path.is_dir():
             raise DataError("give a dataset folder alone, or trial files", path)
+        if not path.is_file():
+            raise DataError("no such trial file or dataset folder", path)
         root = path.resolve().parent.parent
         known = None
         if (root / "manifest.csv").is_file():
