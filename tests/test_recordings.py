@@ -82,6 +82,17 @@ def test_empty_cells_and_nan_are_missing_samples_and_extra_columns_ignored(tmp_p
     assert trial.follower is None
 
 
+def test_a_walk_up_and_a_ghost_sample_are_not_centimetres(tmp_path):
+    # A giver walking 8 m to the taker, and one stray sample 30 m off (a ghost marker), are
+    # metres: what is refused is a range no wrist covers.
+    walk = np.linspace(-8.0, 0.0, 200)
+    rows = [f"{k / 120:.4f},0.1,{y:.4f},{30.0 if k == 50 else 0.9:.4f},,,"
+            for k, y in enumerate(walk)]
+    trial = read_trial(write_layout(tmp_path, "\n".join([HEADER, *rows]) + "\n") / "trials" /
+                       "a1.csv", "a1", "handover", "s1")
+    assert trial.leader[50, 2] == 30.0 and trial.leader[0, 1] == -8.0
+
+
 def test_follower_columns_absent(tmp_path):
     text = "t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.9\n1,0.1,0.2,0.9\n"
     assert read_dataset(write_layout(tmp_path, text)).trials[0].follower is None
@@ -107,6 +118,13 @@ def test_follower_columns_absent(tmp_path):
     (f"{HEADER}\n0,120.0,250.0,900.0,,,\n", r"line 2, field 'leader_z': position 900 looks "
                                             r"like millimetres.*divide by 1000"),
     (f"{HEADER}\n0,,,,1,1,1\n", r"field 'leader_x': no leader sample"),
+    # Wrong units that stay below the millimetre bound: read as metres and seconds, they gave
+    # 90 m/s wrists, or trials of 0.0 s and coupling figures of 1e150 m.
+    (f"{HEADER}\n0,0.1,-40.0,40.0,,,\n0.01,0.1,-30.0,41.0,,,\n0.02,0.1,-18.0,41.5,,,\n",
+     r"line 4, field 'leader_y': leader_y ranges over 21.* m within the trial: centimetres\? "
+     r".*\(divide by 100\)"),
+    (f"{HEADER}\n0,0.1,0.2,0.9,,,\n8.3,0.1,0.2,0.9,,,\n16.7,0.1,0.2,0.9,,,\n",
+     r"line 3, field 't': samples a median 8.35 s apart: milliseconds\? .*\(divide by 1000\)"),
 ])
 def test_trial_file_errors_name_file_line_and_field(tmp_path, text, message):
     write_layout(tmp_path, text)

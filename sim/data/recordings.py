@@ -36,6 +36,8 @@ from dynamics.errors import DataError
 __all__ = [
     "LABELS",
     "MILLIMETRE_SUSPICION_M",
+    "CENTIMETRE_SUSPICION_M",
+    "MILLISECOND_SUSPICION_S",
     "TRIAL_COLUMNS",
     "Trial",
     "Dataset",
@@ -62,6 +64,12 @@ LEADER_COLUMNS = TRIAL_COLUMNS[1:4]
 FOLLOWER_COLUMNS = TRIAL_COLUMNS[4:7]
 #: A position coordinate beyond this many metres from the capture origin is taken as millimetres.
 MILLIMETRE_SUSPICION_M = 50.0
+#: A wrist coordinate whose 1st-99th percentile range in one trial exceeds this many metres is
+#: taken as centimetres (a handover's wrist, walking up included, stays within a few metres).
+CENTIMETRE_SUSPICION_M = 10.0
+#: A median sample interval above this many seconds is taken as times in milliseconds (motion
+#: capture samples at 30 Hz or faster).
+MILLISECOND_SUSPICION_S = 1.0
 TRIAL_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 MISSING_CELLS = ("", "nan", "NaN", "NAN")
 
@@ -392,6 +400,33 @@ def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequen
                         columns[col])
 
 
+def _check_centimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
+                       path: Path) -> None:
+    """Refuse a wrist coordinate that ranges over more than :data:`CENTIMETRE_SUSPICION_M`
+    (1st to 99th percentile, so that a few stray samples do not count): ``positions``
+    ``(n_steps, n_columns)`` in the file's units, NaN where missing."""
+    valid = ~np.isnan(positions)
+    for col, name in enumerate(columns):
+        values = positions[valid[:, col], col]
+        if values.size < 2:
+            continue
+        low, high = np.percentile(values, [1.0, 99.0])
+        if high - low > CENTIMETRE_SUSPICION_M:
+            row = int(np.flatnonzero(valid[:, col] & (positions[:, col] >= high))[0])
+            raise DataError(f"{name} ranges over {high - low:.3g} m within the trial: "
+                            "centimetres? the trial layout is in metres (divide by 100)",
+                            path, int(lines[row]), name)
+
+
+def _check_seconds(t: np.ndarray, lines: np.ndarray, path: Path) -> None:
+    """Refuse times ``(n_steps,)`` whose median interval exceeds
+    :data:`MILLISECOND_SUSPICION_S`, naming the second sample's line."""
+    if t.size >= 2 and np.median(np.diff(t)) > MILLISECOND_SUSPICION_S:
+        raise DataError(f"samples a median {np.median(np.diff(t)):g} s apart: milliseconds? "
+                        "the trial layout's t is in seconds (divide by 1000)", path,
+                        int(lines[1]), "t")
+
+
 def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Trial:
     """Read one trial file.
 
@@ -413,7 +448,8 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     DataError
         Naming the file, line and field: missing/unknown/duplicate columns, short rows,
         non-numeric or infinite cells, empty times, non-increasing or duplicate timestamps,
-        an empty trial, millimetre-looking positions.
+        an empty trial, millimetre- or centimetre-looking positions, millisecond-looking
+        times.
     """
     path = Path(path)
     rows = iter_csv_rows(path)
@@ -445,6 +481,8 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     data = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(wanted))
     lines = np.frombuffer(line_numbers, dtype=np.int64)
     _check_millimetres(data[:, 1:], lines, wanted[1:], path)
+    _check_centimetres(data[:, 1:], lines, wanted[1:], path)
+    _check_seconds(data[:, 0], lines, path)
     follower = data[:, 4:7] if has_follower else None
     if follower is not None and np.all(np.isnan(follower)):
         follower = None
