@@ -82,8 +82,11 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
     assert summary["methods"]["ours"]["accuracy_by_fraction"] == summary[
         "accuracy_by_fraction"]["ours"]
     assert all(set(r["methods"]) == set(summary["methods"]) for r in result["trials"])
-    printed = capsys.readouterr().out
-    assert "nearest_end_point" in printed and "promp" in printed
+    printed = capsys.readouterr()
+    assert "nearest_end_point" in printed.out and "promp" in printed.out
+    # Minutes of tuning were silent until the first peer was done.
+    assert printed.err.index("training the peers (promp) on the model's 12 training trials") < (
+        printed.err.index("trained peer: interaction ProMPs"))
 
 
 def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys):

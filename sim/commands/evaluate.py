@@ -96,6 +96,10 @@ def train_peers(model, names: tuple, seed: int = 0):
     if trials is None:
         print(f"resonance evaluate: peers left out: {why}", file=sys.stderr)
         return {}
+    # Tuning the peers on inner folds takes minutes: say so before, not only after.
+    print(f"resonance evaluate: training the peers ({', '.join(names)}) on the model's "
+          f"{len(trials)} training trials (minutes; --peers with no name skips them)",
+          file=sys.stderr, flush=True)
     segments = [segment_wrist(trial)[0] for trial in trials]
     peers, _ = fit_peers(trials, segments, model.kalman, model.gate.moving_speed,
                          PeerOptions(peers=names), np.random.default_rng([seed, 1]),
