@@ -176,7 +176,9 @@ def test_train_on_a_dataset_it_cannot_learn_from_is_a_one_line_error(
         small_dataset, tmp_path, capsys, case, keep, match):
     data = _subset(small_dataset, tmp_path / "data", keep)
     assert main(["train", str(data), "-o", str(tmp_path / "m.npz")]) == 2
-    assert match in _one_line_error(capsys, "train")
+    err = _one_line_error(capsys, "train")
+    # The dataset is named (the line once began "field 'label'", naming no folder).
+    assert match in err and err.startswith(f"resonance train: error: {data}, field 'label': ")
     assert not (tmp_path / "m.npz").exists()
 
 
@@ -188,6 +190,11 @@ def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_p
     write_dataset(tmp_path / "data", leaders, dataset.metadata)
     assert main(["train", str(tmp_path / "data"), "-o", str(tmp_path / "m.npz")]) == 2
     assert "(0 with follower data)" in _one_line_error(capsys, "train")
+    # Every subject held out: the dataset is named, not only the field.
+    assert main(["train", str(small_dataset), "-o", str(tmp_path / "m.npz"), "--holdout",
+                 *SUBJECTS]) == 2
+    assert f"{small_dataset}, field 'subject': every subject is in the test set" in (
+        _one_line_error(capsys, "train"))
 
 
 def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, tmp_path):

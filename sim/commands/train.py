@@ -135,6 +135,7 @@ def print_summary(summary: dict, workers: int = 1) -> None:
 def run_train(args) -> int:
     import numpy as np
 
+    from dynamics.errors import DataError
     from intent.bundle import save_handover_model
     from intent.training import train_handover_model
     from sim.commands.workers import available_cores, worker_pool
@@ -144,17 +145,25 @@ def run_train(args) -> int:
     workers = args.workers or available_cores()
     # The workers start while the dataset is read.
     with worker_pool(workers) as pool:
-        dataset = read_dataset(args.dataset)
-        if args.holdout:
-            dataset, _ = split_by_subject(dataset, list(args.holdout))
-        provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
-                      "holdout_subjects": list(args.holdout), "trials": len(dataset),
-                      "seed": args.seed, "version": package_version(), "workers": workers}
-        model, summary = train_handover_model(
-            dataset.trials, np.random.default_rng(args.seed),
-            training_options(args), provenance,
-            progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
-            executor=pool)
+        try:
+            dataset = read_dataset(args.dataset)
+            if args.holdout:
+                dataset, _ = split_by_subject(dataset, list(args.holdout))
+            provenance = {"dataset": str(args.dataset),
+                          "dataset_sha256": dataset_hash(args.dataset),
+                          "holdout_subjects": list(args.holdout), "trials": len(dataset),
+                          "seed": args.seed, "version": package_version(), "workers": workers}
+            model, summary = train_handover_model(
+                dataset.trials, np.random.default_rng(args.seed),
+                training_options(args), provenance,
+                progress=lambda label: print(f"  done: {label}", file=sys.stderr, flush=True),
+                executor=pool)
+        except DataError as error:
+            # An error of the dataset as a whole (too few trials of a label, every subject
+            # held out) names no file: it is the dataset folder's.
+            if error.path is not None:
+                raise
+            raise DataError(error.reason, args.dataset, error.line, error.field) from None
     path = save_handover_model(args.out, model)
     print_summary(summary, workers)
     print(f"wrote {path}")
