@@ -240,6 +240,30 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
     assert len(read_dataset(tmp_path / "o")) == 3
 
 
+def test_motive_append_refuses_another_up_axis(tmp_path, capsys):
+    # The dataset's rotation was applied to exports of the other axis convention, and its
+    # dataset.json then named the wrong one for every trial.
+    leader, follower = motive_tracks()
+    for name in ("a1", "a2"):
+        motive_export(tmp_path / f"{name}.csv", leader, follower)
+    common = ["-o", str(tmp_path / "o"), "--leader", "LeaderWrist", "--follower",
+              "FollowerWrist"]
+    assert main(["dataset", "import", "motive", str(tmp_path / "a1.csv"), *common, "--label",
+                 "handover", "--up", "z"]) == 0
+    capsys.readouterr()
+    assert main(["dataset", "import", "motive", str(tmp_path / "a2.csv"), *common, "--label",
+                 "place", "--append"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("resonance dataset: error: ") and (
+        "o/dataset.json, field 'frame': the dataset was imported from 'OptiTrack Motive export "
+        "(Z up)', these files are read as 'OptiTrack Motive export (Y up)'") in err
+    assert len(read_dataset(tmp_path / "o")) == 1
+    assert main(["dataset", "import", "motive", str(tmp_path / "a2.csv"), *common, "--label",
+                 "place", "--append", "--up", "z"]) == 0
+    assert read_dataset(tmp_path / "o").metadata["frame"]["source_frame"] == (
+        "OptiTrack Motive export (Z up)")
+
+
 def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
     leader, follower = motive_tracks()
     a = read_motive(motive_export(tmp_path / "m.csv", leader, follower, units="Meters"),

@@ -282,7 +282,8 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     ------
     DataError
         Any error of :func:`read_motive`, no file, an unknown up axis or label, a duplicate
-        trial id, or alignment without a follower.
+        trial id, alignment without a follower, or appending with another up axis than the
+        dataset's (or to a dataset not imported from Motive).
     """
     if up_axis not in UP_AXES:
         raise DataError(f"unknown up axis {up_axis!r}; expected y or z", field="up")
@@ -296,6 +297,13 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
             on_file(_trial_id(Path(path)))
     existing = read_dataset(out) if append and (out / "manifest.csv").is_file() else None
     to_zup = UP_AXES[up_axis]
+    source_frame = f"OptiTrack Motive export ({up_axis.upper()} up)"
+    recorded = existing.metadata.get("frame", {}).get("source_frame") if existing else None
+    if recorded is not None and recorded != source_frame:
+        # Its rotation turns exports of that frame, not of this one, into the dataset's.
+        raise DataError(f"the dataset was imported from {recorded!r}, these files are read as "
+                        f"{source_frame!r}: append them with the same --up",
+                        out / "dataset.json", field="frame")
     rotation, estimated = np.eye(3), "not aligned: the export's horizontal axes are kept"
     if existing is not None and "source2dataset" in existing.metadata.get("frame", {}):
         rotation = np.array(existing.metadata["frame"]["source2dataset"]) @ to_zup.T
@@ -330,8 +338,7 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     metadata = dict(existing.metadata) if existing is not None else {}
     metadata.pop("rate_hz", None)
     metadata.update({
-        "frame": frame_metadata(source2dataset, f"OptiTrack Motive export ({up_axis.upper()} "
-                                "up)", estimated),
+        "frame": frame_metadata(source2dataset, source_frame, estimated),
         "source": "OptiTrack Motive CSV export, format version "
                   f"{takes[0].metadata.get('Format Version', '?')}",
         "mapping": {"leader": leader, "follower": follower},
