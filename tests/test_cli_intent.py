@@ -278,6 +278,9 @@ def test_outputs_in_a_new_folder_are_written_there(trained, small_dataset, tmp_p
             "replay": ["replay", str(trained), trial, "--json", str(new / "r.json"),
                        "--trace", str(new / "t" / "r.rrd")]}[command]
     assert main(argv) == 0
+    if command == "replay":
+        # The viewer's command line, to be pasted: the path with a space quoted.
+        assert f"(open it with: rerun '{new / 't' / 'r.rrd'}')" in capsys.readouterr().err
     capsys.readouterr()
     written = sorted(path.relative_to(new).as_posix() for path in new.rglob("*.*"))
     assert written == {"stats": ["s.json"], "replay": ["r.json", "t/r.rrd"]}[command]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -168,7 +169,9 @@ def run(args) -> int:
                 tracer.close()
         _print_segments(result["segments"])
         if tracer is not None:
-            print(f"wrote {args.trace} (open it with: rerun {args.trace})", file=sys.stderr)
+            # Quoted for the shell: the line is there to be pasted.
+            print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
+                  file=sys.stderr)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
