@@ -287,6 +287,34 @@ def test_outputs_in_a_new_folder_are_written_there(trained, small_dataset, tmp_p
     assert json.loads((new / written[0]).read_text())
 
 
+@pytest.mark.parametrize("argv, match", [
+    (["replay", "MODEL", "TRIAL", "--json", "TRIAL"], "TRIAL: is an input of this command"),
+    (["evaluate", "MODEL", "DATA", "--json", "MODEL"], "MODEL: is an input of this command"),
+    (["dataset", "stats", "DATA", "--json", "DATA/manifest.csv"],
+     "DATA/manifest.csv: is a file of the dataset DATA, an input of this command"),
+    (["train", "DATA", "-o", "TRIAL"], "TRIAL: is a file of the dataset DATA, an input"),
+    (["replay", "MODEL", "TRIAL", "--json", "OUT", "--trace", "OUT"],
+     "OUT: is given twice, as --json and as --trace"),
+])
+def test_an_output_that_would_replace_an_input_is_refused(trained, small_dataset, tmp_path,
+                                                          capsys, argv, match):
+    # Each once wrote its results over the recording, the model or the manifest.
+    data = _subset(small_dataset, tmp_path / "data", lambda tr: True)
+    trial = data / "trials" / f"{read_dataset(data).trials[0].trial_id}.csv"
+    model = tmp_path / "model.npz"
+    model.write_bytes(trained.read_bytes())
+    names = {"MODEL": model, "DATA": data, "TRIAL": trial, "OUT": tmp_path / "out"}
+    before = {path: path.read_bytes() for path in (model, trial, data / "manifest.csv")}
+    argv = [a.replace("DATA", str(data)) if a.startswith("DATA") else str(names.get(a, a))
+            for a in argv]
+    assert main(argv) == 2
+    err = _one_line_error(capsys, argv[0])
+    for name, path in names.items():
+        match = match.replace(name, str(path))
+    assert match in err
+    assert all(path.read_bytes() == content for path, content in before.items())
+
+
 def test_an_unwritable_output_is_one_line(small_dataset, tmp_path, capsys):
     import os
 

@@ -1,6 +1,7 @@
 """Output paths checked before any work: a command that will write a file or a folder says so,
 and :func:`prepare_outputs` makes sure it can before the minutes of training or evaluation
-start, so that a typo in ``-o`` costs nothing.
+start, so that a typo in ``-o`` costs nothing; nor may an output file be one the command reads
+(the recording, the model, a dataset's manifest or trial files), which it would replace.
 
 A command declares its outputs with ``parser.set_defaults(outputs={"json": FILE, "out": DIR})``
 (argument name -> kind); ``resonance`` calls :func:`prepare_outputs` on the parsed arguments.
@@ -53,9 +54,59 @@ def output_dir(path: Path) -> Path:
     return path
 
 
+def _read_paths(args) -> list[Path]:
+    """Every path the command was given that is not one of its outputs: what it reads."""
+    outputs = getattr(args, "outputs", {})
+    paths = []
+    for name, value in vars(args).items():
+        if name not in outputs:
+            paths += [item for item in (value if isinstance(value, list) else [value])
+                      if isinstance(item, Path)]
+    return paths
+
+
+def _protected_files(inputs: list[Path]) -> dict[Path, Path]:
+    """The files no output may replace, resolved, each with the input it belongs to: every
+    input file, and a dataset folder's own files (``manifest.csv``, ``dataset.json``,
+    ``folds.csv`` and those under ``trials/``)."""
+    protected = {}
+    for path in inputs:
+        if path.is_file():
+            protected[path.resolve()] = path
+        elif (path / "manifest.csv").is_file():
+            files = [path / name for name in ("manifest.csv", "dataset.json", "folds.csv")]
+            files += (path / "trials").rglob("*") if (path / "trials").is_dir() else []
+            protected.update((file.resolve(), path) for file in files if file.is_file())
+    return protected
+
+
 def prepare_outputs(args) -> None:
-    """Check every output a command declared in ``args.outputs`` (None values are skipped)."""
+    """Check every output a command declared in ``args.outputs`` (None values are skipped),
+    and that no output file would replace what the command reads (a typo that wrote the
+    results over the recording, the model or a dataset's manifest).
+
+    Raises
+    ------
+    OutputError
+        An output that cannot be written, one given twice, or one that is an input file or a
+        file of an input dataset.
+    """
+    protected, written = None, {}
     for name, kind in getattr(args, "outputs", {}).items():
         value = getattr(args, name, None)
-        if value is not None:
-            (output_file if kind == FILE else output_dir)(value)
+        if value is None:
+            continue
+        (output_file if kind == FILE else output_dir)(value)
+        if kind == FILE:
+            target = Path(value).resolve()
+            if target in written:
+                raise OutputError(value, f"is given twice, as --{written[target]} and as "
+                                         f"--{name}: one would replace the other")
+            written[target] = name
+            protected = _protected_files(_read_paths(args)) if protected is None else protected
+            source = protected.get(target)
+            if source is not None:
+                what = "" if source.resolve() == target else (
+                    f"a file of the dataset {source}, ")
+                raise OutputError(value, f"is {what}an input of this command: the output "
+                                         "would replace it")
