@@ -106,6 +106,26 @@ def test_cli_plot_with_a_model_draws_dataset_and_model_figures(trained, tmp_path
     assert sorted(printed) == sorted(str(out / name) for name in DATASET_FIGURES | MODEL_FIGURES)
 
 
+@pytest.mark.parametrize("case", ["no follower", "place only"])
+def test_cli_plot_without_a_handover_follower_leaves_the_coupling_out(trained, tmp_path,
+                                                                        capsys, case):
+    # A human-robot recording (no follower wrist) or placements alone: the coupling figure
+    # was a ValueError traceback (vstack of no demonstrations), exit 1.
+    from sim.data.recordings import Trial
+
+    _, dataset, _, model_path = trained
+    trials = ([Trial(t.trial_id, t.label, t.subject, t.t, t.leader) for t in dataset.trials]
+              if case == "no follower" else list(dataset.with_label("place")))
+    data = write_dataset(tmp_path / "data", trials, dataset.metadata)
+    out = tmp_path / "figs"
+    assert main(["plot", str(model_path), "--dataset", str(data), "-o", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert {path.name for path in out.iterdir()} == (
+        DATASET_FIGURES | MODEL_FIGURES) - {"coupling.png"}
+    assert "coupling.png left out: the dataset has no handover trial with follower data" in (
+        printed.err)
+
+
 def test_cli_plot_with_a_corrupt_model_exits_2_in_one_line(trained, tmp_path, capsys):
     dataset_dir = trained[0]
     corrupt = tmp_path / "model.npz"

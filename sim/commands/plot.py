@@ -3,12 +3,14 @@
 Without MODEL it draws the dataset figures (demonstrations in the proximity-height plane as in
 the paper's Fig. 3(a), speed profiles, top view). With MODEL, a trained handover model bundle,
 it also draws the model figures over the same dataset: the DS GMMs and GMR means (Fig. 3 b-d),
-the coupling GMM (Fig. 4) and the evidence over time of one handover and one placement (see
+the coupling GMM (Fig. 4; left out, with a note, when the dataset has no handover with a
+recorded follower) and the evidence over time of one handover and one placement (see
 :mod:`sim.plots.model`).
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from sim.commands.outputs import DIR
@@ -40,7 +42,11 @@ def run(args) -> int:
     if model is not None:
         from sim.plots.model import plot_model
 
-        written += plot_model(model, dataset, args.out)
+        model_figures = plot_model(model, dataset, args.out)
+        if args.out / "coupling.png" not in model_figures:
+            print("resonance plot: coupling.png left out: the dataset has no handover trial "
+                  "with follower data to draw the coupling over", file=sys.stderr)
+        written += model_figures
     for path in written:
         print(path)
     return 0

@@ -281,6 +281,9 @@ def _draw_coupling_output(axis, model: HandoverModel, demos, dims, x, mean, sd, 
 
 def _coupling_figure(model: HandoverModel, dataset: Dataset):
     trials = _with_follower(dataset.with_label("handover"))
+    # Drawn over handover demonstrations with a follower: without one there is nothing to show.
+    if not trials:
+        return None
     figure, (phase_axis, *output_axes) = plt.subplots(1, 3, figsize=(15, 4.6),
                                                       constrained_layout=True)
     demos, psi_path = _coupling_rows(model, trials)
@@ -441,13 +444,16 @@ def plot_model(model: HandoverModel, dataset: Dataset, out: Path | str,
     Returns
     -------
     list of Path
-        The files written.
+        The files written: ``coupling.png`` only when ``dataset`` has a handover trial with
+        follower data (a human-robot recording has none).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, draw in FIGURES.items():
         figure = draw(model, dataset)
+        if figure is None:
+            continue
         written.append(out / name)
         figure.savefig(written[-1], dpi=dpi)
         plt.close(figure)
