@@ -53,7 +53,10 @@ from dynamics.gmm import GMMParams
 
 from .bundle import HandoverModel
 
-__all__ = ["gmm_text", "epfl_coupling_gmm", "export_note", "cds_text_files"]
+__all__ = ["COUPLING_FILES", "gmm_text", "epfl_coupling_gmm", "export_note", "cds_text_files"]
+
+#: The coupling's file of an export, by coupling: one of them is written.
+COUPLING_FILES = ("cplGMM.txt", "meetingGMM.txt")
 
 #: What a meeting-coupling export leaves out, and why (``frames.json`` and the command say it).
 MEETING_NOTE = ("the meeting coupling is not an EPFL coupling: its Psi = [progress, speed] "

@@ -90,11 +90,17 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
 
 
 def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys):
+    # An earlier export of a paper-coupling model in the folder: its cplGMM.txt was left beside
+    # the new model's DS, where a robot stack would read the two as one model.
+    (tmp_path / "cds").mkdir()
+    (tmp_path / "cds" / "cplGMM.txt").write_text("an earlier model's coupling\n")
     assert main(["export-cds", str(trained), "-o", str(tmp_path / "cds")]) == 0
     # A meeting-coupling model: its DS, and a plain word that its coupling is not EPFL's.
     assert {path.name for path in (tmp_path / "cds").iterdir()} == {
         "masterGMM.txt", "slaveGMM.txt", "meetingGMM.txt", "frames.json"}
-    assert "the meeting coupling is not an EPFL coupling" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "the meeting coupling is not an EPFL coupling" in err
+    assert f"removed {tmp_path / 'cds' / 'cplGMM.txt'} of an earlier export" in err
     out = tmp_path / "bench.json"
     assert main(["bench", "pipeline", "--model", str(trained), "--dataset", str(small_dataset),
                  "--json", str(out)]) == 0

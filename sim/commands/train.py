@@ -172,11 +172,18 @@ def run_train(args) -> int:
 
 def run_export(args) -> int:
     from intent.bundle import load_handover_model
-    from intent.export import cds_text_files, export_note
+    from intent.export import COUPLING_FILES, cds_text_files, export_note
 
     model = load_handover_model(args.model)
     files = cds_text_files(model)
     args.out.mkdir(parents=True, exist_ok=True)
+    # The coupling file of an earlier export of the other coupling would be read beside this
+    # model's DS by a robot stack: removed, not left next to them.
+    for name in sorted(set(COUPLING_FILES) - set(files)):
+        if (args.out / name).is_file():
+            (args.out / name).unlink()
+            print(f"resonance export-cds: removed {args.out / name} of an earlier export",
+                  file=sys.stderr)
     for name, text in files.items():
         (args.out / name).write_text(text)
         print(args.out / name)
