@@ -118,12 +118,14 @@ def test_cli_plot_without_a_handover_follower_leaves_the_coupling_out(trained, t
               if case == "no follower" else list(dataset.with_label("place")))
     data = write_dataset(tmp_path / "data", trials, dataset.metadata)
     out = tmp_path / "figs"
+    out.mkdir()
+    (out / "coupling.png").write_bytes(PNG_SIGNATURE)  # an earlier run's, of another dataset
     assert main(["plot", str(model_path), "--dataset", str(data), "-o", str(out)]) == 0
     printed = capsys.readouterr()
     assert {path.name for path in out.iterdir()} == (
         DATASET_FIGURES | MODEL_FIGURES) - {"coupling.png"}
-    assert "coupling.png left out: the dataset has no handover trial with follower data" in (
-        printed.err)
+    assert ("coupling.png left out: the dataset has no handover trial with follower data to "
+            "draw the coupling over (the earlier coupling.png removed)") in printed.err
 
 
 def test_cli_plot_with_a_corrupt_model_exits_2_in_one_line(trained, tmp_path, capsys):

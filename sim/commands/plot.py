@@ -43,9 +43,15 @@ def run(args) -> int:
         from sim.plots.model import plot_model
 
         model_figures = plot_model(model, dataset, args.out)
-        if args.out / "coupling.png" not in model_figures:
+        stale = args.out / "coupling.png"
+        if stale not in model_figures:
+            # An earlier run's figure would pass for this dataset's.
+            removed = stale.is_file()
+            if removed:
+                stale.unlink()
             print("resonance plot: coupling.png left out: the dataset has no handover trial "
-                  "with follower data to draw the coupling over", file=sys.stderr)
+                  "with follower data to draw the coupling over"
+                  + (" (the earlier coupling.png removed)" if removed else ""), file=sys.stderr)
         written += model_figures
     for path in written:
         print(path)
