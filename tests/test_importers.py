@@ -340,6 +340,24 @@ def test_motive_dataset_rate_only_when_every_file_agrees(tmp_path):
         assert "rate_hz" not in read_dataset(tmp_path / name).metadata
 
 
+def test_a_track_missing_in_every_frame_is_refused_at_import(kth_source, tmp_path):
+    # Imported without a word (Motive with --no-align; KTH), then refused by every reader as
+    # "no leader sample"; with alignment, a NumPy warning and an error naming no file.
+    leader, follower = motive_tracks()
+    path = motive_export(tmp_path / "take.csv", leader, follower, occluded=range(len(leader)))
+    for align in (True, False):
+        with pytest.raises(DataError, match=r"take.csv, line 8, field 'LeaderWrist': no sample "
+                                            r"of 'LeaderWrist' \(leader\): missing in every"):
+            import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist",
+                          "handover", align=align)
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    (folder / "giver_RHand_pose_saved.csv").write_text("x,y,z\n" + "nan,nan,nan\n" * 801)
+    with pytest.raises(DataError, match=r"giver_RHand_pose_saved.csv, line 2, field 'x': no "
+                                        r"sample"):
+        import_kth(folder, tmp_path / "kth")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "kth").exists()
+
+
 def test_motive_unknown_name_lists_what_the_export_has(tmp_path):
     path = motive_export(tmp_path / "take.csv", *motive_tracks())
     with pytest.raises(DataError, match=r"line 4, field 'Wrist': no rigid body or marker named "

@@ -127,7 +127,8 @@ def read_handover(folder: Path | str) -> KthHandover:
     Raises
     ------
     DataError
-        Any missing or malformed file, or files of different lengths.
+        Any missing or malformed file, files of different lengths, or a giver's hand with no
+        sample.
     """
     folder = Path(folder)
     giver, taker = read_pose(folder / LEADER_FILE), read_pose(folder / FOLLOWER_FILE)
@@ -140,6 +141,10 @@ def read_handover(folder: Path | str) -> KthHandover:
     if taker.shape != giver.shape:
         raise DataError(f"{taker.shape[0]} samples, {LEADER_FILE} has {giver.shape[0]}",
                         folder / FOLLOWER_FILE)
+    if np.isnan(giver).all():
+        # It would import as a trial every reader refuses (no leader sample).
+        raise DataError("no sample: every position cell is missing", folder / LEADER_FILE, 2,
+                        "x")
     return KthHandover(folder, giver, taker, baton, direction)
 
 

@@ -164,7 +164,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
         Not a Motive export, unknown length units, a frame rate that is not a positive
         number, missing header rows or time column, a name not in the export (the message
         lists the names that are), short rows, non-numeric cells, empty or non-increasing
-        times, no samples.
+        times, no samples, a leader or follower missing in every frame.
     """
     path = Path(path)
     rows = read_csv_rows(path, MOTIVE_ENCODINGS)
@@ -211,6 +211,11 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
                         header["axis"][time_column])
     scale = LENGTH_UNITS[units]
     positions = {who: np.array(values) * scale for who, values in tracks.items()}
+    for who, values in positions.items():
+        # A track never seen would import as a trial every reader refuses (no leader sample).
+        if np.isnan(values).all():
+            raise DataError(f"no sample of {names[who]!r} ({who}): missing in every frame",
+                            path, frame_line + 2, names[who])
     for who, values in positions.items():
         largest = np.nanmax(np.abs(values)) if not np.all(np.isnan(values)) else 0.0
         if largest > MILLIMETRE_SUSPICION_M:
