@@ -116,7 +116,8 @@ def _handover_stack(args, dataset) -> None:
     print(f"\nhandover model: training on {len(train)} trials "
           f"(held out: {', '.join(DEMO_HOLDOUT)})", flush=True)
     workers = available_cores()
-    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
+    provenance = {"dataset": str(args.dataset.resolve()),
+                  "dataset_sha256": dataset_hash(args.dataset),
                   "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
                   "version": package_version(), "workers": workers}
 

@@ -149,7 +149,8 @@ def run_train(args) -> int:
             dataset = read_dataset(args.dataset)
             if args.holdout:
                 dataset, _ = split_by_subject(dataset, list(args.holdout))
-            provenance = {"dataset": str(args.dataset),
+            # Absolute: evaluate finds the training trials (for the peers) from any folder.
+            provenance = {"dataset": str(args.dataset.resolve()),
                           "dataset_sha256": dataset_hash(args.dataset),
                           "holdout_subjects": list(args.holdout), "trials": len(dataset),
                           "seed": args.seed, "version": package_version(), "workers": workers}
