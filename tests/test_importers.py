@@ -264,6 +264,15 @@ def test_motive_append_refuses_another_up_axis(tmp_path, capsys):
         "OptiTrack Motive export (Z up)")
 
 
+def test_motive_subject_from_a_folder_name_with_spaces(tmp_path):
+    # A folder "P01, day 2 " names the subject: quoted in the manifest, its trailing space
+    # dropped (the manifest's cells are read stripped).
+    (tmp_path / "P01, day 2 ").mkdir()
+    path = motive_export(tmp_path / "P01, day 2 " / "t1.csv", *motive_tracks())
+    import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    assert read_dataset(tmp_path / "out").trials[0].subject == "P01, day 2"
+
+
 def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
     leader, follower = motive_tracks()
     a = read_motive(motive_export(tmp_path / "m.csv", leader, follower, units="Meters"),

@@ -63,6 +63,11 @@ def test_subjects_with_commas_and_quotes_round_trip(tmp_path):
     assert [trial.subject for trial in read_dataset(tmp_path).trials] == subjects
     assert (tmp_path / "manifest.csv").read_text().splitlines()[3] == (
         "a2,handover,plain,trials/a2.csv")
+    # What would not read back as itself (cells are read stripped, a row is a line): refused,
+    # once written and then refused as an empty subject, or read back as another subject.
+    for bad in (" ", "P01 ", "a\nb", "tab\there"):
+        with pytest.raises(DataError, match=r"field 'subject': .*surrounding spaces or control"):
+            make_trial(subject=bad)
 
 
 def test_writing_is_deterministic_and_hash_tracks_content(tmp_path):

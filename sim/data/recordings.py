@@ -96,7 +96,8 @@ class Trial:
     label : {"handover", "place"}
         The leader's action.
     subject : str
-        Who performed it (a dyad or a person); the unit of subject-wise splitting.
+        Who performed it (a dyad or a person); the unit of subject-wise splitting. Not empty,
+        without surrounding spaces or control characters.
     t : ndarray, shape (n_steps,)
         Sample times (s), strictly increasing, finite.
     leader : ndarray, shape (n_steps, 3)
@@ -124,6 +125,11 @@ class Trial:
                             field="label")
         if not self.subject:
             raise DataError(f"trial {self.trial_id}: empty subject", field="subject")
+        # The manifest's cells are read stripped, and one row is one line: a subject that would
+        # not read back as itself is refused.
+        if self.subject != self.subject.strip() or not self.subject.isprintable():
+            raise DataError(f"trial {self.trial_id}: subject {self.subject!r} has surrounding "
+                            "spaces or control characters", field="subject")
         t = _read_only(self.t)
         if t.ndim != 1 or t.size == 0:
             raise DataError(f"trial {self.trial_id}: t must have shape (n_steps,) with "

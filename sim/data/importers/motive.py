@@ -332,7 +332,7 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
             raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}",
                             take.path, field="trial_id")
         taken[trial_id] = str(take.path)
-        name = subject or take.path.resolve().parent.name or "subject"
+        name = subject or take.path.resolve().parent.name.strip() or "subject"
         trials.append(Trial(_trial_id(take.path), label, name, take.t,
                             take.leader @ source2dataset.T,
                             None if take.follower is None else take.follower @ source2dataset.T))
