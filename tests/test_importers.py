@@ -273,6 +273,14 @@ def test_motive_subject_from_a_folder_name_with_spaces(tmp_path):
     assert read_dataset(tmp_path / "out").trials[0].subject == "P01, day 2"
 
 
+def test_motive_times_keep_their_microseconds(tmp_path):
+    # Written at the layout's 0.1 ms, a 360 Hz export's intervals came back 2.7 and 2.8 ms.
+    path = motive_export(tmp_path / "fast.csv", *motive_tracks(), time_step=1 / 360)
+    import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    t = read_dataset(tmp_path / "out").trials[0].t
+    np.testing.assert_allclose(np.diff(t), 1 / 360, atol=2e-6)
+
+
 def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
     leader, follower = motive_tracks()
     a = read_motive(motive_export(tmp_path / "m.csv", leader, follower, units="Meters"),

@@ -56,6 +56,8 @@ TIME_COLUMNS = ("Time (Seconds)", "Time")
 #: Where an export declares its frame rate (Hz), the first one present.
 RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
 MAX_HEADER_ROWS = 12
+#: Decimals of the times written (s): those of Motive's ``Time (Seconds)`` column.
+MOTIVE_TIME_DECIMALS = 6
 #: Motive runs on Windows: an export is UTF-8 (with a byte-order mark) or, from older versions
 #: and some locales, the Windows-1252 code page (take and asset names with accents).
 MOTIVE_ENCODINGS = ("utf-8-sig", "cp1252")
@@ -351,4 +353,6 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     })
     if len(rates) == 1 and None not in rates:
         metadata["rate_hz"] = rates.pop()
-    return write_dataset(out, trials, metadata)
+    # Motive writes its times to the microsecond; the layout's default 0.1 ms would round a
+    # 360 Hz sample interval (2.78 ms) by up to 1.8 %, alternately up and down.
+    return write_dataset(out, trials, metadata, time_decimals=MOTIVE_TIME_DECIMALS)
