@@ -387,6 +387,13 @@ def test_motive_alignment_needs_a_follower(tmp_path):
     path = motive_export(tmp_path / "take.csv", *motive_tracks())
     with pytest.raises(DataError, match=r"field 'follower': .*needs --follower"):
         import_motive([path], tmp_path / "out", "LeaderWrist", None, "handover")
+    # The leader's track given as the follower too: with --no-align it imported a follower
+    # that is the leader's hand, with alignment it failed naming no track.
+    for align in (True, False):
+        with pytest.raises(DataError, match=r"field 'follower': the leader and the follower "
+                                            r"are the same track 'LeaderWrist'"):
+            import_motive([path], tmp_path / "out", "LeaderWrist", "LeaderWrist", "handover",
+                          align=align)
 
 
 def test_motive_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
