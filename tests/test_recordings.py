@@ -70,6 +70,31 @@ def test_subjects_with_commas_and_quotes_round_trip(tmp_path):
             make_trial(subject=bad)
 
 
+def test_a_write_that_fails_leaves_the_dataset_there_as_it_was(tmp_path, monkeypatch):
+    # A full disk (or an interrupt) on the third file of an overwrite left the old manifest
+    # over two new trial files and the old rest: a mix read without a word.
+    import pathlib
+
+    old = [make_trial(f"a{k}", subject="old") for k in range(4)]
+    write_dataset(tmp_path, old)
+    before = {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
+    write_text, calls = pathlib.Path.write_text, []
+
+    def full_disk(self, *args, **kwargs):
+        calls.append(self)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device", str(self))
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(pathlib.Path, "write_text", full_disk)
+    new = [Trial(t.trial_id, t.label, "new", t.t, t.leader + 0.1, t.follower) for t in old]
+    with pytest.raises(OSError, match="No space left"):
+        write_dataset(tmp_path, new)
+    monkeypatch.undo()
+    assert {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()} == before
+    assert {t.subject for t in read_dataset(tmp_path).trials} == {"old"}
+
+
 def test_writing_is_deterministic_and_hash_tracks_content(tmp_path):
     write_dataset(tmp_path / "one", [make_trial()])
     write_dataset(tmp_path / "two", [make_trial()])

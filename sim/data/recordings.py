@@ -23,6 +23,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import re
 import types
 from collections.abc import Iterable, Mapping, Sequence
@@ -600,7 +601,8 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
     Parameters
     ----------
     root : path-like
-        Output folder; created if needed. Existing files of the same names are overwritten.
+        Output folder; created if needed. Existing files of the same names are replaced, once
+        every file is written (a write that fails leaves them as they were).
     trials : iterable of Trial
         Written in this order to ``manifest.csv`` and ``trials/<trial_id>.csv``.
     metadata : mapping, optional
@@ -626,27 +628,44 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
             raise DataError(f"trial {trial.trial_id}: times collide at {time_decimals} decimals",
                             field="t")
     (root / "trials").mkdir(parents=True, exist_ok=True)
+    # Every file is written beside its name and moved there once all are written: a write
+    # that fails (a full disk, an interrupt) leaves the dataset already there as it was, not
+    # its manifest over a mix of old and new trial files.
+    staged: list[tuple[Path, Path]] = []
+
+    def stage(path: Path, text: str) -> None:
+        partial = path.with_name(path.name + ".partial")
+        staged.append((partial, path))
+        partial.write_text(text, encoding="utf-8")
+
     # Through the csv module: a subject holding a comma or a quote (a folder named
     # "P01, day 2") is quoted, not written as a row with one cell too many.
     manifest = io.StringIO()
     rows = csv.writer(manifest, lineterminator="\n")
     rows.writerow(MANIFEST_COLUMNS)
-    for trial in dataset.trials:
-        relative = f"trials/{trial.trial_id}.csv"
-        columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
-        blocks = [trial.leader] if trial.follower is None else [trial.leader, trial.follower]
-        positions = np.hstack(blocks)
-        lines = [",".join(columns)]
-        for time, row in zip(trial.t, positions, strict=True):
-            cells = [_format_cell(time, time_decimals)]
-            cells += [_format_cell(value, position_decimals) for value in row]
-            lines.append(",".join(cells))
-        (root / relative).write_text("\n".join(lines) + "\n", encoding="utf-8")
-        rows.writerow((trial.trial_id, trial.label, trial.subject, relative))
-    (root / "manifest.csv").write_text(manifest.getvalue(), encoding="utf-8")
-    content = {**dict(dataset.metadata), "units": "m"}
-    (root / "dataset.json").write_text(json.dumps(content, indent=2, sort_keys=True) + "\n",
-                                       encoding="utf-8")
+    try:
+        for trial in dataset.trials:
+            relative = f"trials/{trial.trial_id}.csv"
+            columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
+            blocks = [trial.leader] if trial.follower is None else [trial.leader,
+                                                                     trial.follower]
+            positions = np.hstack(blocks)
+            lines = [",".join(columns)]
+            for time, row in zip(trial.t, positions, strict=True):
+                cells = [_format_cell(time, time_decimals)]
+                cells += [_format_cell(value, position_decimals) for value in row]
+                lines.append(",".join(cells))
+            stage(root / relative, "\n".join(lines) + "\n")
+            rows.writerow((trial.trial_id, trial.label, trial.subject, relative))
+        stage(root / "manifest.csv", manifest.getvalue())
+        content = {**dict(dataset.metadata), "units": "m"}
+        stage(root / "dataset.json", json.dumps(content, indent=2, sort_keys=True) + "\n")
+    except BaseException:
+        for partial, _ in staged:
+            partial.unlink(missing_ok=True)
+        raise
+    for partial, path in staged:
+        os.replace(partial, path)
     return root
 
 
