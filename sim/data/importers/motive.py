@@ -289,8 +289,8 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     ------
     DataError
         Any error of :func:`read_motive`, no file, an unknown up axis or label, a duplicate
-        trial id, alignment without a follower, a follower that is the leader, or appending with another up axis than the
-        dataset's (or to a dataset not imported from Motive).
+        trial id, alignment without a follower, a follower that is the leader, or appending
+        with another up axis than the dataset's (or to a dataset not imported from Motive).
     """
     if up_axis not in UP_AXES:
         raise DataError(f"unknown up axis {up_axis!r}; expected y or z", field="up")
