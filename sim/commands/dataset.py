@@ -53,12 +53,14 @@ def register(subparsers) -> None:
                         help="the action in every imported file")
     motive.add_argument("--subject", help="subject name (default: each file's folder name)")
     motive.add_argument("--no-align", action="store_true",
-                        help="keep Motive's horizontal axes (only convert Y up to z up)")
+                        help="keep the export's horizontal axes (only turn its up axis into "
+                             "z; with --append the dataset's frame is used)")
     motive.add_argument("--up", choices=("y", "z"), default="y",
                         help="the export's up axis (default y, Motive's default)")
     existing = motive.add_mutually_exclusive_group()
     existing.add_argument("--append", action="store_true",
-                          help="add to the dataset already in OUT, with its frame")
+                          help="add to the dataset already in OUT, with its frame (give "
+                               "the --up it was imported with)")
     add_overwrite_argument(existing)
     motive.set_defaults(run=run_import_motive, outputs={"out": DIR})
     kth = formats.add_parser("kth", help="KTH handovers dataset (Khanna et al.)")
