@@ -126,6 +126,11 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert main(["replay", str(model), str(loose)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
+    # A --label against the manifest's was ignored without a word.
+    wrong = "place" if result["segments"][0]["label"] == "handover" else "handover"
+    assert main(["replay", str(model), str(trials[0]), "--label", wrong]) == 2
+    assert f"field 'label': its dataset's manifest labels it {result['segments'][0]['label']}" \
+        in capsys.readouterr().err
     # A missing file was "not in a dataset's manifest: say its action with --label".
     assert main(["replay", str(model), str(tmp_path / "typo.csv")]) == 2
     assert f"{tmp_path / 'typo.csv'}: no such trial file or dataset folder" in (

@@ -107,6 +107,10 @@ def _trials_from_files(paths, label):
             known = next((t for t in read_dataset(root).trials
                           if Path(t.source).resolve() == path.resolve()), None)
         if known is not None:
+            if label is not None and label != known.label:
+                raise DataError(f"its dataset's manifest labels it {known.label}; --label "
+                                f"{label} disagrees (the manifest's label is used: drop "
+                                "--label)", path, field="label")
             trials.append(known)
             continue
         if label is None:
