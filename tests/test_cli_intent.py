@@ -299,6 +299,8 @@ def test_outputs_in_a_new_folder_are_written_there(trained, small_dataset, tmp_p
     (["dataset", "stats", "DATA", "--json", "DATA/manifest.csv"],
      "DATA/manifest.csv: is a file of the dataset DATA, an input of this command"),
     (["train", "DATA", "-o", "TRIAL"], "TRIAL: is a file of the dataset DATA, an input"),
+    (["replay", "MODEL", "TRIAL", "--json", "DATA/manifest.csv"],
+     "DATA/manifest.csv: is a file of the dataset DATA, an input"),
     (["replay", "MODEL", "TRIAL", "--json", "OUT", "--trace", "OUT"],
      "OUT: is given twice, as --json and as --trace"),
 ])

@@ -67,16 +67,19 @@ def _read_paths(args) -> list[Path]:
 
 def _protected_files(inputs: list[Path]) -> dict[Path, Path]:
     """The files no output may replace, resolved, each with the input it belongs to: every
-    input file, and a dataset folder's own files (``manifest.csv``, ``dataset.json``,
-    ``folds.csv`` and those under ``trials/``)."""
+    input file, and the own files (``manifest.csv``, ``dataset.json``, ``folds.csv`` and those
+    under ``trials/``) of a dataset folder given, or of the one a trial file given sits in
+    (whose manifest ``replay`` reads)."""
     protected = {}
     for path in inputs:
+        root = path.parent.parent if path.is_file() else path
         if path.is_file():
             protected[path.resolve()] = path
-        elif (path / "manifest.csv").is_file():
-            files = [path / name for name in ("manifest.csv", "dataset.json", "folds.csv")]
-            files += (path / "trials").rglob("*") if (path / "trials").is_dir() else []
-            protected.update((file.resolve(), path) for file in files if file.is_file())
+        if (root / "manifest.csv").is_file():
+            files = [root / name for name in ("manifest.csv", "dataset.json", "folds.csv")]
+            files += (root / "trials").rglob("*") if (root / "trials").is_dir() else []
+            protected.update((file.resolve(), root) for file in files
+                             if file.is_file() and file.resolve() not in protected)
     return protected
 
 
