@@ -82,16 +82,25 @@ def test_evaluate_json_schema(trained, small_dataset, tmp_path, capsys):
     assert summary["methods"]["ours"]["accuracy_by_fraction"] == summary[
         "accuracy_by_fraction"]["ours"]
     assert all(set(r["methods"]) == set(summary["methods"]) for r in result["trials"])
-    printed = capsys.readouterr().out
-    assert "nearest_end_point" in printed and "promp" in printed
+    printed = capsys.readouterr()
+    assert "nearest_end_point" in printed.out and "promp" in printed.out
+    # Minutes of tuning were silent until the first peer was done.
+    assert printed.err.index("training the peers (promp) on the model's 12 training trials") < (
+        printed.err.index("trained peer: interaction ProMPs"))
 
 
 def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys):
+    # An earlier export of a paper-coupling model in the folder: its cplGMM.txt was left beside
+    # the new model's DS, where a robot stack would read the two as one model.
+    (tmp_path / "cds").mkdir()
+    (tmp_path / "cds" / "cplGMM.txt").write_text("an earlier model's coupling\n")
     assert main(["export-cds", str(trained), "-o", str(tmp_path / "cds")]) == 0
     # A meeting-coupling model: its DS, and a plain word that its coupling is not EPFL's.
     assert {path.name for path in (tmp_path / "cds").iterdir()} == {
         "masterGMM.txt", "slaveGMM.txt", "meetingGMM.txt", "frames.json"}
-    assert "the meeting coupling is not an EPFL coupling" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "the meeting coupling is not an EPFL coupling" in err
+    assert f"removed {tmp_path / 'cds' / 'cplGMM.txt'} of an earlier export" in err
     out = tmp_path / "bench.json"
     assert main(["bench", "pipeline", "--model", str(trained), "--dataset", str(small_dataset),
                  "--json", str(out)]) == 0
@@ -173,7 +182,9 @@ def test_train_on_a_dataset_it_cannot_learn_from_is_a_one_line_error(
         small_dataset, tmp_path, capsys, case, keep, match):
     data = _subset(small_dataset, tmp_path / "data", keep)
     assert main(["train", str(data), "-o", str(tmp_path / "m.npz")]) == 2
-    assert match in _one_line_error(capsys, "train")
+    err = _one_line_error(capsys, "train")
+    # The dataset is named (the line once began "field 'label'", naming no folder).
+    assert match in err and err.startswith(f"resonance train: error: {data}, field 'label': ")
     assert not (tmp_path / "m.npz").exists()
 
 
@@ -185,6 +196,11 @@ def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_p
     write_dataset(tmp_path / "data", leaders, dataset.metadata)
     assert main(["train", str(tmp_path / "data"), "-o", str(tmp_path / "m.npz")]) == 2
     assert "(0 with follower data)" in _one_line_error(capsys, "train")
+    # Every subject held out: the dataset is named, not only the field.
+    assert main(["train", str(small_dataset), "-o", str(tmp_path / "m.npz"), "--holdout",
+                 *SUBJECTS]) == 2
+    assert f"{small_dataset}, field 'subject': every subject is in the test set" in (
+        _one_line_error(capsys, "train"))
 
 
 def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, tmp_path):
@@ -256,6 +272,57 @@ def test_output_paths_are_checked_before_any_work(trained, small_dataset, tmp_pa
     assert "done:" not in err and (tmp_path / "FILE").read_text() == "already here"
 
 
+@pytest.mark.parametrize("command", ["stats", "replay"])
+def test_outputs_in_a_new_folder_are_written_there(trained, small_dataset, tmp_path, capsys,
+                                                   command):
+    # The folder was checked as one that can be made, then never made: the write at the end
+    # failed (Rerun's: a traceback) after the work was done.
+    new = tmp_path / "new folder" / "ü"
+    trial = str(small_dataset / "trials" / f"{read_dataset(small_dataset).trials[0].trial_id}"
+                ".csv")
+    argv = {"stats": ["dataset", "stats", str(small_dataset), "--json", str(new / "s.json")],
+            "replay": ["replay", str(trained), trial, "--json", str(new / "r.json"),
+                       "--trace", str(new / "t" / "r.rrd")]}[command]
+    assert main(argv) == 0
+    if command == "replay":
+        # The viewer's command line, to be pasted: the path with a space quoted.
+        assert f"(open it with: rerun '{new / 't' / 'r.rrd'}')" in capsys.readouterr().err
+    capsys.readouterr()
+    written = sorted(path.relative_to(new).as_posix() for path in new.rglob("*.*"))
+    assert written == {"stats": ["s.json"], "replay": ["r.json", "t/r.rrd"]}[command]
+    assert json.loads((new / written[0]).read_text())
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["replay", "MODEL", "TRIAL", "--json", "TRIAL"], "TRIAL: is an input of this command"),
+    (["evaluate", "MODEL", "DATA", "--json", "MODEL"], "MODEL: is an input of this command"),
+    (["dataset", "stats", "DATA", "--json", "DATA/manifest.csv"],
+     "DATA/manifest.csv: is a file of the dataset DATA, an input of this command"),
+    (["train", "DATA", "-o", "TRIAL"], "TRIAL: is a file of the dataset DATA, an input"),
+    (["replay", "MODEL", "TRIAL", "--json", "DATA/manifest.csv"],
+     "DATA/manifest.csv: is a file of the dataset DATA, an input"),
+    (["replay", "MODEL", "TRIAL", "--json", "OUT", "--trace", "OUT"],
+     "OUT: is given twice, as --json and as --trace"),
+])
+def test_an_output_that_would_replace_an_input_is_refused(trained, small_dataset, tmp_path,
+                                                          capsys, argv, match):
+    # Each once wrote its results over the recording, the model or the manifest.
+    data = _subset(small_dataset, tmp_path / "data", lambda tr: True)
+    trial = data / "trials" / f"{read_dataset(data).trials[0].trial_id}.csv"
+    model = tmp_path / "model.npz"
+    model.write_bytes(trained.read_bytes())
+    names = {"MODEL": model, "DATA": data, "TRIAL": trial, "OUT": tmp_path / "out"}
+    before = {path: path.read_bytes() for path in (model, trial, data / "manifest.csv")}
+    argv = [a.replace("DATA", str(data)) if a.startswith("DATA") else str(names.get(a, a))
+            for a in argv]
+    assert main(argv) == 2
+    err = _one_line_error(capsys, argv[0])
+    for name, path in names.items():
+        match = match.replace(name, str(path))
+    assert match in err
+    assert all(path.read_bytes() == content for path, content in before.items())
+
+
 def test_an_unwritable_output_is_one_line(small_dataset, tmp_path, capsys):
     import os
 
@@ -287,6 +354,25 @@ def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, c
     err = _one_line_error(capsys, argv[0])
     assert str(tmp_path / "data" / "trials" / "short_one.csv") in err
     assert "field 'leader'" in err and "1 valid sample" in err
+
+
+def test_a_model_trained_on_a_relative_path_finds_its_dataset_from_anywhere(
+        small_dataset, tmp_path, monkeypatch, capsys):
+    # The provenance kept "data" as typed: evaluate run from another folder left the peers out
+    # ("the model's training dataset 'data' is not here").
+    from intent.bundle import load_handover_model
+
+    data = _subset(small_dataset, tmp_path / "data", lambda tr: tr.subject != "dyad03")
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "data", "-o", "m.npz", "--components", "2", "--no-fit-gain"]) == 0
+    assert load_handover_model(tmp_path / "m.npz").provenance["dataset"] == str(data)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    capsys.readouterr()
+    assert main(["evaluate", "../m.npz", str(small_dataset), "--subjects", "dyad03", "--peers",
+                 "promp"]) == 0
+    err = capsys.readouterr().err
+    assert "peers left out" not in err and "trained peer: interaction ProMPs" in err
 
 
 def test_evaluate_says_when_the_peers_cannot_be_trained(trained, small_dataset, tmp_path,

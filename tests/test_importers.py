@@ -123,6 +123,16 @@ def test_kth_errors(kth_source, tmp_path, edit, message):
         import_kth(folder, tmp_path / "out")
 
 
+def test_kth_folders_that_make_one_trial_id_are_named(kth_source, tmp_path):
+    # "h 1" and "h_1" both make the trial id h_1: once refused without saying which folders.
+    for name in ("h 1", "h_1"):
+        _copy_kth(kth_source, tmp_path / "src" / name)
+    with pytest.raises(DataError, match=r"src/h_1, field 'trial_id': its trial id 'h_1' is "
+                                        r"already taken by .*src/h 1: rename one"):
+        import_kth(tmp_path / "src", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
 def test_kth_source_without_handovers(tmp_path):
     with pytest.raises(DataError, match=r"no KTH handover folder"):
         import_kth(tmp_path, tmp_path / "out")
@@ -230,6 +240,47 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
     assert len(read_dataset(tmp_path / "o")) == 3
 
 
+def test_motive_append_refuses_another_up_axis(tmp_path, capsys):
+    # The dataset's rotation was applied to exports of the other axis convention, and its
+    # dataset.json then named the wrong one for every trial.
+    leader, follower = motive_tracks()
+    for name in ("a1", "a2"):
+        motive_export(tmp_path / f"{name}.csv", leader, follower)
+    common = ["-o", str(tmp_path / "o"), "--leader", "LeaderWrist", "--follower",
+              "FollowerWrist"]
+    assert main(["dataset", "import", "motive", str(tmp_path / "a1.csv"), *common, "--label",
+                 "handover", "--up", "z"]) == 0
+    capsys.readouterr()
+    assert main(["dataset", "import", "motive", str(tmp_path / "a2.csv"), *common, "--label",
+                 "place", "--append"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("resonance dataset: error: ") and (
+        "o/dataset.json, field 'frame': the dataset was imported from 'OptiTrack Motive export "
+        "(Z up)', these files are read as 'OptiTrack Motive export (Y up)'") in err
+    assert len(read_dataset(tmp_path / "o")) == 1
+    assert main(["dataset", "import", "motive", str(tmp_path / "a2.csv"), *common, "--label",
+                 "place", "--append", "--up", "z"]) == 0
+    assert read_dataset(tmp_path / "o").metadata["frame"]["source_frame"] == (
+        "OptiTrack Motive export (Z up)")
+
+
+def test_motive_subject_from_a_folder_name_with_spaces(tmp_path):
+    # A folder "P01, day 2 " names the subject: quoted in the manifest, its trailing space
+    # dropped (the manifest's cells are read stripped).
+    (tmp_path / "P01, day 2 ").mkdir()
+    path = motive_export(tmp_path / "P01, day 2 " / "t1.csv", *motive_tracks())
+    import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    assert read_dataset(tmp_path / "out").trials[0].subject == "P01, day 2"
+
+
+def test_motive_times_keep_their_microseconds(tmp_path):
+    # Written at the layout's 0.1 ms, a 360 Hz export's intervals came back 2.7 and 2.8 ms.
+    path = motive_export(tmp_path / "fast.csv", *motive_tracks(), time_step=1 / 360)
+    import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    t = read_dataset(tmp_path / "out").trials[0].t
+    np.testing.assert_allclose(np.diff(t), 1 / 360, atol=2e-6)
+
+
 def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
     leader, follower = motive_tracks()
     a = read_motive(motive_export(tmp_path / "m.csv", leader, follower, units="Meters"),
@@ -274,6 +325,56 @@ def test_motive_errors(tmp_path, rewrite, message):
         read_motive(path, "LeaderWrist", "FollowerWrist")
 
 
+@pytest.mark.parametrize(("rate", "message"), [
+    ("abc", r"take.csv, line 1, field 'Export Frame Rate': not a number: 'abc'"),
+    ("0", r"take.csv, line 1, field 'Export Frame Rate': frame rate '0': expected a positive"),
+    ("nan", r"take.csv, line 1, field 'Export Frame Rate': frame rate 'nan': expected a posit"),
+])
+def test_motive_frame_rate_that_is_not_a_rate(tmp_path, rate, message):
+    # Once a traceback (float('abc')), or a dataset.json every later command refused.
+    path = motive_export(tmp_path / "take.csv", *motive_tracks())
+    path.write_bytes(path.read_bytes().replace(b"Export Frame Rate,120.000000",
+                                               f"Export Frame Rate,{rate}".encode(), 1))
+    with pytest.raises(DataError, match=message):
+        import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    assert not (tmp_path / "out").exists()
+
+
+def test_motive_dataset_rate_only_when_every_file_agrees(tmp_path):
+    leader, follower = motive_tracks()
+    slow = METADATA_ROW.replace("Export Frame Rate,120.000000", "Export Frame Rate,100.0")
+    motive_export(tmp_path / "a.csv", leader, follower)
+    motive_export(tmp_path / "b.csv", leader, follower, time_step=0.01,
+                  metadata=slow.format(take="b", n=len(leader), units="Millimeters"))
+    import_motive([tmp_path / "a.csv"], tmp_path / "one", "LeaderWrist", "FollowerWrist",
+                  "handover")
+    assert read_dataset(tmp_path / "one").metadata["rate_hz"] == 120.0
+    import_motive([tmp_path / "b.csv"], tmp_path / "one", "LeaderWrist", "FollowerWrist",
+                  "place", append=True)
+    import_motive([tmp_path / "a.csv", tmp_path / "b.csv"], tmp_path / "two", "LeaderWrist",
+                  "FollowerWrist", "place")
+    for name in ("one", "two"):
+        assert "rate_hz" not in read_dataset(tmp_path / name).metadata
+
+
+def test_a_track_missing_in_every_frame_is_refused_at_import(kth_source, tmp_path):
+    # Imported without a word (Motive with --no-align; KTH), then refused by every reader as
+    # "no leader sample"; with alignment, a NumPy warning and an error naming no file.
+    leader, follower = motive_tracks()
+    path = motive_export(tmp_path / "take.csv", leader, follower, occluded=range(len(leader)))
+    for align in (True, False):
+        with pytest.raises(DataError, match=r"take.csv, line 8, field 'LeaderWrist': no sample "
+                                            r"of 'LeaderWrist' \(leader\): missing in every"):
+            import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist",
+                          "handover", align=align)
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    (folder / "giver_RHand_pose_saved.csv").write_text("x,y,z\n" + "nan,nan,nan\n" * 801)
+    with pytest.raises(DataError, match=r"giver_RHand_pose_saved.csv, line 2, field 'x': no "
+                                        r"sample"):
+        import_kth(folder, tmp_path / "kth")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "kth").exists()
+
+
 def test_motive_unknown_name_lists_what_the_export_has(tmp_path):
     path = motive_export(tmp_path / "take.csv", *motive_tracks())
     with pytest.raises(DataError, match=r"line 4, field 'Wrist': no rigid body or marker named "
@@ -286,6 +387,13 @@ def test_motive_alignment_needs_a_follower(tmp_path):
     path = motive_export(tmp_path / "take.csv", *motive_tracks())
     with pytest.raises(DataError, match=r"field 'follower': .*needs --follower"):
         import_motive([path], tmp_path / "out", "LeaderWrist", None, "handover")
+    # The leader's track given as the follower too: with --no-align it imported a follower
+    # that is the leader's hand, with alignment it failed naming no track.
+    for align in (True, False):
+        with pytest.raises(DataError, match=r"field 'follower': the leader and the follower "
+                                            r"are the same track 'LeaderWrist'"):
+            import_motive([path], tmp_path / "out", "LeaderWrist", "LeaderWrist", "handover",
+                          align=align)
 
 
 def test_motive_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):

@@ -55,6 +55,46 @@ def test_round_trip_keeps_values_nan_and_missing_follower(tmp_path):
     assert not loaded.leader.flags.writeable and loaded.leader.dtype == np.float64
 
 
+def test_subjects_with_commas_and_quotes_round_trip(tmp_path):
+    # A Motive import names each subject after its folder, which may hold any character.
+    subjects = ["P01, day 2", 'the "new" rig', "plain"]
+    trials = [make_trial(f"a{k}", subject=subject) for k, subject in enumerate(subjects)]
+    write_dataset(tmp_path, trials)
+    assert [trial.subject for trial in read_dataset(tmp_path).trials] == subjects
+    assert (tmp_path / "manifest.csv").read_text().splitlines()[3] == (
+        "a2,handover,plain,trials/a2.csv")
+    # What would not read back as itself (cells are read stripped, a row is a line): refused,
+    # once written and then refused as an empty subject, or read back as another subject.
+    for bad in (" ", "P01 ", "a\nb", "tab\there"):
+        with pytest.raises(DataError, match=r"field 'subject': .*surrounding spaces or control"):
+            make_trial(subject=bad)
+
+
+def test_a_write_that_fails_leaves_the_dataset_there_as_it_was(tmp_path, monkeypatch):
+    # A full disk (or an interrupt) on the third file of an overwrite left the old manifest
+    # over two new trial files and the old rest: a mix read without a word.
+    import pathlib
+
+    old = [make_trial(f"a{k}", subject="old") for k in range(4)]
+    write_dataset(tmp_path, old)
+    before = {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
+    write_text, calls = pathlib.Path.write_text, []
+
+    def full_disk(self, *args, **kwargs):
+        calls.append(self)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device", str(self))
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(pathlib.Path, "write_text", full_disk)
+    new = [Trial(t.trial_id, t.label, "new", t.t, t.leader + 0.1, t.follower) for t in old]
+    with pytest.raises(OSError, match="No space left"):
+        write_dataset(tmp_path, new)
+    monkeypatch.undo()
+    assert {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()} == before
+    assert {t.subject for t in read_dataset(tmp_path).trials} == {"old"}
+
+
 def test_writing_is_deterministic_and_hash_tracks_content(tmp_path):
     write_dataset(tmp_path / "one", [make_trial()])
     write_dataset(tmp_path / "two", [make_trial()])
@@ -70,6 +110,17 @@ def test_empty_cells_and_nan_are_missing_samples_and_extra_columns_ignored(tmp_p
     trial = read_trial(write_layout(tmp_path, text) / "trials" / "a1.csv", "a1", "place", "s1")
     assert trial.n_steps == 3 and np.isnan(trial.leader[1, 0])
     assert trial.follower is None
+
+
+def test_a_walk_up_and_a_ghost_sample_are_not_centimetres(tmp_path):
+    # A giver walking 8 m to the taker, and one stray sample 30 m off (a ghost marker), are
+    # metres: what is refused is a range no wrist covers.
+    walk = np.linspace(-8.0, 0.0, 200)
+    rows = [f"{k / 120:.4f},0.1,{y:.4f},{30.0 if k == 50 else 0.9:.4f},,,"
+            for k, y in enumerate(walk)]
+    trial = read_trial(write_layout(tmp_path, "\n".join([HEADER, *rows]) + "\n") / "trials" /
+                       "a1.csv", "a1", "handover", "s1")
+    assert trial.leader[50, 2] == 30.0 and trial.leader[0, 1] == -8.0
 
 
 def test_follower_columns_absent(tmp_path):
@@ -97,6 +148,13 @@ def test_follower_columns_absent(tmp_path):
     (f"{HEADER}\n0,120.0,250.0,900.0,,,\n", r"line 2, field 'leader_z': position 900 looks "
                                             r"like millimetres.*divide by 1000"),
     (f"{HEADER}\n0,,,,1,1,1\n", r"field 'leader_x': no leader sample"),
+    # Wrong units that stay below the millimetre bound: read as metres and seconds, they gave
+    # 90 m/s wrists, or trials of 0.0 s and coupling figures of 1e150 m.
+    (f"{HEADER}\n0,0.1,-40.0,40.0,,,\n0.01,0.1,-30.0,41.0,,,\n0.02,0.1,-18.0,41.5,,,\n",
+     r"line 4, field 'leader_y': leader_y ranges over 21.* m within the trial: centimetres\? "
+     r".*\(divide by 100\)"),
+    (f"{HEADER}\n0,0.1,0.2,0.9,,,\n8.3,0.1,0.2,0.9,,,\n16.7,0.1,0.2,0.9,,,\n",
+     r"line 3, field 't': samples a median 8.35 s apart: milliseconds\? .*\(divide by 1000\)"),
 ])
 def test_trial_file_errors_name_file_line_and_field(tmp_path, text, message):
     write_layout(tmp_path, text)

@@ -126,15 +126,40 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert main(["replay", str(model), str(loose)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not in a dataset's manifest" in err[0] and "--label" in err[0]
+    # A --label against the manifest's was ignored without a word.
+    wrong = "place" if result["segments"][0]["label"] == "handover" else "handover"
+    assert main(["replay", str(model), str(trials[0]), "--label", wrong]) == 2
+    assert f"field 'label': its dataset's manifest labels it {result['segments'][0]['label']}" \
+        in capsys.readouterr().err
+    # A missing file was "not in a dataset's manifest: say its action with --label".
+    assert main(["replay", str(model), str(tmp_path / "typo.csv")]) == 2
+    assert f"{tmp_path / 'typo.csv'}: no such trial file or dataset folder" in (
+        capsys.readouterr().err)
+    # A lab's file names: once refused as an invalid trial id, without naming the file.
+    named = tmp_path / "Übergabe (1).csv"
+    named.write_bytes(trials[0].read_bytes())
+    assert main(["replay", str(model), str(named), "--label", "place", "--json", str(out)]) == 0
+    capsys.readouterr()
+    assert json.loads(out.read_text())["segments"][0]["trial_id"] == "bergabe_1"
     assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
     assert "--trace writes one session" in capsys.readouterr().err
     # A dataset's trials are replayed in workers as fast as they go: neither shown nor paced.
+    # (A display that answers, so that the refusal is the dataset's, not the display's.)
     monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr("sim.commands.arguments._x_server_answers", lambda display: True)
     for flag, says in (("--gui", "--gui shows one session"),
                        ("--realtime", "--realtime paces one session")):
         assert main(["replay", str(model), str(data), "--sim", flag]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and says in err[0] and "not a dataset" in err[0]
+    # Options of the other mode were silently ignored: a dataset's action is its manifest's,
+    # and trial files are one session, neither selected by subject nor spread over workers.
+    assert main(["replay", str(model), str(data), "--label", "place"]) == 2
+    assert "--label names the action of one session" in capsys.readouterr().err
+    for flag in (["--subjects", "nobody"], ["--workers", "2"]):
+        assert main(["replay", str(model), str(trials[0]), *flag]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{flag[0]} applies to a dataset folder" in err[0]
 
 
 @pytest.mark.parametrize("command", [["replay", "MODEL", "TRIAL", "--sim", "--gui"],

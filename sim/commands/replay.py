@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -97,18 +99,26 @@ def _trials_from_files(paths, label):
     for path in paths:
         if path.is_dir():
             raise DataError("give a dataset folder alone, or trial files", path)
+        if not path.is_file():
+            raise DataError("no such trial file or dataset folder", path)
         root = path.resolve().parent.parent
         known = None
         if (root / "manifest.csv").is_file():
             known = next((t for t in read_dataset(root).trials
                           if Path(t.source).resolve() == path.resolve()), None)
         if known is not None:
+            if label is not None and label != known.label:
+                raise DataError(f"its dataset's manifest labels it {known.label}; --label "
+                                f"{label} disagrees (the manifest's label is used: drop "
+                                "--label)", path, field="label")
             trials.append(known)
             continue
         if label is None:
             raise DataError("not in a dataset's manifest: say its action with --label "
                             "handover|place", path)
-        trials.append(read_trial(path, path.stem.replace(" ", "_"), label, "replay"))
+        # Any file name replays: its id keeps the characters a trial id may hold.
+        trial_id = re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem).strip("_.-") or "trial"
+        trials.append(read_trial(path, trial_id, label, "replay"))
     return trials
 
 
@@ -127,7 +137,8 @@ def run(args) -> int:
         # A dataset is replayed in worker processes, trial by trial as fast as they go:
         # what shows or paces one session does not apply.
         for flag, given in (("--trace writes", args.trace is not None),
-                            ("--gui shows", args.gui), ("--realtime paces", args.realtime)):
+                            ("--gui shows", args.gui), ("--realtime paces", args.realtime),
+                            ("--label names the action of", args.label is not None)):
             if given:
                 raise DataError(f"{flag} one session: give trial files, not a dataset",
                                 args.inputs[0])
@@ -141,6 +152,12 @@ def run(args) -> int:
             print_outcome_table(summary)
         result = {"trials": records, "summary": summary}
     else:
+        # Trial files are one session, replayed here: a dataset's options do not apply.
+        for flag, given in (("--subjects", bool(args.subjects)),
+                            ("--workers", args.workers is not None)):
+            if given:
+                raise DataError(f"{flag} applies to a dataset folder, not to trial files",
+                                args.inputs[0])
         trials = _trials_from_files(args.inputs, args.label)
         tracer = None
         if args.trace is not None:
@@ -156,8 +173,11 @@ def run(args) -> int:
                 tracer.close()
         _print_segments(result["segments"])
         if tracer is not None:
-            print(f"wrote {args.trace} (open it with: rerun {args.trace})", file=sys.stderr)
+            # Quoted for the shell: the line is there to be pasted.
+            print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
+                  file=sys.stderr)
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0

@@ -23,6 +23,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import re
 import types
 from collections.abc import Iterable, Mapping, Sequence
@@ -36,6 +37,8 @@ from dynamics.errors import DataError
 __all__ = [
     "LABELS",
     "MILLIMETRE_SUSPICION_M",
+    "CENTIMETRE_SUSPICION_M",
+    "MILLISECOND_SUSPICION_S",
     "TRIAL_COLUMNS",
     "Trial",
     "Dataset",
@@ -62,6 +65,12 @@ LEADER_COLUMNS = TRIAL_COLUMNS[1:4]
 FOLLOWER_COLUMNS = TRIAL_COLUMNS[4:7]
 #: A position coordinate beyond this many metres from the capture origin is taken as millimetres.
 MILLIMETRE_SUSPICION_M = 50.0
+#: A wrist coordinate whose 1st-99th percentile range in one trial exceeds this many metres is
+#: taken as centimetres (a handover's wrist, walking up included, stays within a few metres).
+CENTIMETRE_SUSPICION_M = 10.0
+#: A median sample interval above this many seconds is taken as times in milliseconds (motion
+#: capture samples at 30 Hz or faster).
+MILLISECOND_SUSPICION_S = 1.0
 TRIAL_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 MISSING_CELLS = ("", "nan", "NaN", "NAN")
 
@@ -88,7 +97,8 @@ class Trial:
     label : {"handover", "place"}
         The leader's action.
     subject : str
-        Who performed it (a dyad or a person); the unit of subject-wise splitting.
+        Who performed it (a dyad or a person); the unit of subject-wise splitting. Not empty,
+        without surrounding spaces or control characters.
     t : ndarray, shape (n_steps,)
         Sample times (s), strictly increasing, finite.
     leader : ndarray, shape (n_steps, 3)
@@ -116,6 +126,11 @@ class Trial:
                             field="label")
         if not self.subject:
             raise DataError(f"trial {self.trial_id}: empty subject", field="subject")
+        # The manifest's cells are read stripped, and one row is one line: a subject that would
+        # not read back as itself is refused.
+        if self.subject != self.subject.strip() or not self.subject.isprintable():
+            raise DataError(f"trial {self.trial_id}: subject {self.subject!r} has surrounding "
+                            "spaces or control characters", field="subject")
         t = _read_only(self.t)
         if t.ndim != 1 or t.size == 0:
             raise DataError(f"trial {self.trial_id}: t must have shape (n_steps,) with "
@@ -392,6 +407,33 @@ def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequen
                         columns[col])
 
 
+def _check_centimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
+                       path: Path) -> None:
+    """Refuse a wrist coordinate that ranges over more than :data:`CENTIMETRE_SUSPICION_M`
+    (1st to 99th percentile, so that a few stray samples do not count): ``positions``
+    ``(n_steps, n_columns)`` in the file's units, NaN where missing."""
+    valid = ~np.isnan(positions)
+    for col, name in enumerate(columns):
+        values = positions[valid[:, col], col]
+        if values.size < 2:
+            continue
+        low, high = np.percentile(values, [1.0, 99.0])
+        if high - low > CENTIMETRE_SUSPICION_M:
+            row = int(np.flatnonzero(valid[:, col] & (positions[:, col] >= high))[0])
+            raise DataError(f"{name} ranges over {high - low:.3g} m within the trial: "
+                            "centimetres? the trial layout is in metres (divide by 100)",
+                            path, int(lines[row]), name)
+
+
+def _check_seconds(t: np.ndarray, lines: np.ndarray, path: Path) -> None:
+    """Refuse times ``(n_steps,)`` whose median interval exceeds
+    :data:`MILLISECOND_SUSPICION_S`, naming the second sample's line."""
+    if t.size >= 2 and np.median(np.diff(t)) > MILLISECOND_SUSPICION_S:
+        raise DataError(f"samples a median {np.median(np.diff(t)):g} s apart: milliseconds? "
+                        "the trial layout's t is in seconds (divide by 1000)", path,
+                        int(lines[1]), "t")
+
+
 def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Trial:
     """Read one trial file.
 
@@ -413,7 +455,8 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     DataError
         Naming the file, line and field: missing/unknown/duplicate columns, short rows,
         non-numeric or infinite cells, empty times, non-increasing or duplicate timestamps,
-        an empty trial, millimetre-looking positions.
+        an empty trial, millimetre- or centimetre-looking positions, millisecond-looking
+        times.
     """
     path = Path(path)
     rows = iter_csv_rows(path)
@@ -445,6 +488,8 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     data = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(wanted))
     lines = np.frombuffer(line_numbers, dtype=np.int64)
     _check_millimetres(data[:, 1:], lines, wanted[1:], path)
+    _check_centimetres(data[:, 1:], lines, wanted[1:], path)
+    _check_seconds(data[:, 0], lines, path)
     follower = data[:, 4:7] if has_follower else None
     if follower is not None and np.all(np.isnan(follower)):
         follower = None
@@ -556,7 +601,8 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
     Parameters
     ----------
     root : path-like
-        Output folder; created if needed. Existing files of the same names are overwritten.
+        Output folder; created if needed. Existing files of the same names are replaced, once
+        every file is written (a write that fails leaves them as they were).
     trials : iterable of Trial
         Written in this order to ``manifest.csv`` and ``trials/<trial_id>.csv``.
     metadata : mapping, optional
@@ -582,23 +628,44 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
             raise DataError(f"trial {trial.trial_id}: times collide at {time_decimals} decimals",
                             field="t")
     (root / "trials").mkdir(parents=True, exist_ok=True)
-    manifest_lines = [",".join(MANIFEST_COLUMNS)]
-    for trial in dataset.trials:
-        relative = f"trials/{trial.trial_id}.csv"
-        columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
-        blocks = [trial.leader] if trial.follower is None else [trial.leader, trial.follower]
-        positions = np.hstack(blocks)
-        lines = [",".join(columns)]
-        for time, row in zip(trial.t, positions, strict=True):
-            cells = [_format_cell(time, time_decimals)]
-            cells += [_format_cell(value, position_decimals) for value in row]
-            lines.append(",".join(cells))
-        (root / relative).write_text("\n".join(lines) + "\n", encoding="utf-8")
-        manifest_lines.append(f"{trial.trial_id},{trial.label},{trial.subject},{relative}")
-    (root / "manifest.csv").write_text("\n".join(manifest_lines) + "\n", encoding="utf-8")
-    content = {**dict(dataset.metadata), "units": "m"}
-    (root / "dataset.json").write_text(json.dumps(content, indent=2, sort_keys=True) + "\n",
-                                       encoding="utf-8")
+    # Every file is written beside its name and moved there once all are written: a write
+    # that fails (a full disk, an interrupt) leaves the dataset already there as it was, not
+    # its manifest over a mix of old and new trial files.
+    staged: list[tuple[Path, Path]] = []
+
+    def stage(path: Path, text: str) -> None:
+        partial = path.with_name(path.name + ".partial")
+        staged.append((partial, path))
+        partial.write_text(text, encoding="utf-8")
+
+    # Through the csv module: a subject holding a comma or a quote (a folder named
+    # "P01, day 2") is quoted, not written as a row with one cell too many.
+    manifest = io.StringIO()
+    rows = csv.writer(manifest, lineterminator="\n")
+    rows.writerow(MANIFEST_COLUMNS)
+    try:
+        for trial in dataset.trials:
+            relative = f"trials/{trial.trial_id}.csv"
+            columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
+            blocks = [trial.leader] if trial.follower is None else [trial.leader,
+                                                                     trial.follower]
+            positions = np.hstack(blocks)
+            lines = [",".join(columns)]
+            for time, row in zip(trial.t, positions, strict=True):
+                cells = [_format_cell(time, time_decimals)]
+                cells += [_format_cell(value, position_decimals) for value in row]
+                lines.append(",".join(cells))
+            stage(root / relative, "\n".join(lines) + "\n")
+            rows.writerow((trial.trial_id, trial.label, trial.subject, relative))
+        stage(root / "manifest.csv", manifest.getvalue())
+        content = {**dict(dataset.metadata), "units": "m"}
+        stage(root / "dataset.json", json.dumps(content, indent=2, sort_keys=True) + "\n")
+    except BaseException:
+        for partial, _ in staged:
+            partial.unlink(missing_ok=True)
+        raise
+    for partial, path in staged:
+        os.replace(partial, path)
     return root
 
 

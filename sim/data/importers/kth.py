@@ -127,7 +127,8 @@ def read_handover(folder: Path | str) -> KthHandover:
     Raises
     ------
     DataError
-        Any missing or malformed file, or files of different lengths.
+        Any missing or malformed file, files of different lengths, or a giver's hand with no
+        sample.
     """
     folder = Path(folder)
     giver, taker = read_pose(folder / LEADER_FILE), read_pose(folder / FOLLOWER_FILE)
@@ -140,6 +141,10 @@ def read_handover(folder: Path | str) -> KthHandover:
     if taker.shape != giver.shape:
         raise DataError(f"{taker.shape[0]} samples, {LEADER_FILE} has {giver.shape[0]}",
                         folder / FOLLOWER_FILE)
+    if np.isnan(giver).all():
+        # It would import as a trial every reader refuses (no leader sample).
+        raise DataError("no sample: every position cell is missing", folder / LEADER_FILE, 2,
+                        "x")
     return KthHandover(folder, giver, taker, baton, direction)
 
 
@@ -175,10 +180,16 @@ def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
         if on_handover is not None:
             on_handover(_trial_id(folder, source))
     source2dataset = yaw_alignment(np.array([handover.direction for handover in handovers]))
-    trials = []
+    trials, taken = [], {}
     for handover in handovers:
+        # A trial id is the folder's path made safe for a file name: two folders can make one.
+        trial_id = _trial_id(handover.folder, source)
+        if trial_id in taken:
+            raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}: "
+                            "rename one of the two folders", handover.folder, field="trial_id")
+        taken[trial_id] = handover.folder
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
-        trials.append(Trial(_trial_id(handover.folder, source), "handover", subject, t,
+        trials.append(Trial(trial_id, "handover", subject, t,
                             handover.giver_hand @ source2dataset.T,
                             handover.taker_hand @ source2dataset.T))
     estimated = ("mean horizontal giver-chest to taker-chest direction over "

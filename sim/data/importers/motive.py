@@ -53,7 +53,11 @@ UP_AXES = {
 }
 TYPE_PREFERENCE = ("Rigid Body", "Bone", "Marker", "Rigid Body Marker", "Bone Marker")
 TIME_COLUMNS = ("Time (Seconds)", "Time")
+#: Where an export declares its frame rate (Hz), the first one present.
+RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
 MAX_HEADER_ROWS = 12
+#: Decimals of the times written (s): those of Motive's ``Time (Seconds)`` column.
+MOTIVE_TIME_DECIMALS = 6
 #: Motive runs on Windows: an export is UTF-8 (with a byte-order mark) or, from older versions
 #: and some locales, the Windows-1252 code page (take and asset names with accents).
 MOTIVE_ENCODINGS = ("utf-8-sig", "cp1252")
@@ -73,6 +77,9 @@ class MotiveTake:
     leader : ndarray, shape (n_steps, 3)
         Metres, NaN where occluded.
     follower : ndarray, shape (n_steps, 3) or None
+    rate_hz : float or None
+        The declared ``Export Frame Rate`` (else ``Capture Frame Rate``), frames per second;
+        None when the export declares neither.
     """
 
     path: Path
@@ -80,6 +87,7 @@ class MotiveTake:
     t: np.ndarray
     leader: np.ndarray
     follower: np.ndarray | None
+    rate_hz: float | None = None
 
 
 def _metadata(row: list[str], path: Path) -> dict:
@@ -88,6 +96,18 @@ def _metadata(row: list[str], path: Path) -> dict:
                         "'Format Version'", path, 1, row[0].strip() if row else None)
     cells = [cell.strip() for cell in row]
     return {cells[i]: cells[i + 1] for i in range(0, len(cells) - 1, 2) if cells[i]}
+
+
+def _frame_rate(metadata: dict, path: Path) -> float | None:
+    """The export's declared frame rate (Hz), None when it declares none."""
+    key = next((key for key in RATE_KEYS if key in metadata), None)
+    if key is None:
+        return None
+    rate = parse_number(metadata[key], path, 1, key)
+    if not rate > 0:
+        raise DataError(f"frame rate {metadata[key]!r}: expected a positive number of frames "
+                        "per second", path, 1, key)
+    return rate
 
 
 def _header(rows: list[list[str]], path: Path) -> tuple[int, dict[str, list[str]]]:
@@ -143,9 +163,10 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     Raises
     ------
     DataError
-        Not a Motive export, unknown length units, missing header rows or time column, a name
-        not in the export (the message lists the names that are), short rows, non-numeric
-        cells, empty or non-increasing times, no samples.
+        Not a Motive export, unknown length units, a frame rate that is not a positive
+        number, missing header rows or time column, a name not in the export (the message
+        lists the names that are), short rows, non-numeric cells, empty or non-increasing
+        times, no samples, a leader or follower missing in every frame.
     """
     path = Path(path)
     rows = read_csv_rows(path, MOTIVE_ENCODINGS)
@@ -154,6 +175,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     if units not in LENGTH_UNITS:
         raise DataError(f"unknown length units {units!r}; expected one of "
                         f"{', '.join(LENGTH_UNITS)}", path, 1, "Length Units")
+    rate = _frame_rate(metadata, path)
     frame_line, header = _header(rows, path)
     time_column = next((header["axis"].index(name) for name in TIME_COLUMNS
                         if name in header["axis"]), None)
@@ -192,6 +214,11 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     scale = LENGTH_UNITS[units]
     positions = {who: np.array(values) * scale for who, values in tracks.items()}
     for who, values in positions.items():
+        # A track never seen would import as a trial every reader refuses (no leader sample).
+        if np.isnan(values).all():
+            raise DataError(f"no sample of {names[who]!r} ({who}): missing in every frame",
+                            path, frame_line + 2, names[who])
+    for who, values in positions.items():
         largest = np.nanmax(np.abs(values)) if not np.all(np.isnan(values)) else 0.0
         if largest > MILLIMETRE_SUSPICION_M:
             declared = (f"declares Length Units {units!r}" if "Length Units" in metadata
@@ -199,7 +226,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
             raise DataError(f"positions up to {largest:g} m look like millimetres but the "
                             f"export {declared}: re-export in metres, or fix 'Length Units'",
                             path, 1, f"{names[who]}")
-    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"))
+    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"), rate)
 
 
 def _check_complete(path: Path, metadata: dict, rows: list[list[str]], width: int,
@@ -262,12 +289,16 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     ------
     DataError
         Any error of :func:`read_motive`, no file, an unknown up axis or label, a duplicate
-        trial id, or alignment without a follower.
+        trial id, alignment without a follower, a follower that is the leader, or appending
+        with another up axis than the dataset's (or to a dataset not imported from Motive).
     """
     if up_axis not in UP_AXES:
         raise DataError(f"unknown up axis {up_axis!r}; expected y or z", field="up")
     if not files:
         raise DataError("no Motive CSV file to import")
+    if follower is not None and follower == leader:
+        raise DataError(f"the leader and the follower are the same track {leader!r}",
+                        field="follower")
     out = Path(out)
     takes = []
     for path in files:
@@ -276,6 +307,13 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
             on_file(_trial_id(Path(path)))
     existing = read_dataset(out) if append and (out / "manifest.csv").is_file() else None
     to_zup = UP_AXES[up_axis]
+    source_frame = f"OptiTrack Motive export ({up_axis.upper()} up)"
+    recorded = existing.metadata.get("frame", {}).get("source_frame") if existing else None
+    if recorded is not None and recorded != source_frame:
+        # Its rotation turns exports of that frame, not of this one, into the dataset's.
+        raise DataError(f"the dataset was imported from {recorded!r}, these files are read as "
+                        f"{source_frame!r}: append them with the same --up",
+                        out / "dataset.json", field="frame")
     rotation, estimated = np.eye(3), "not aligned: the export's horizontal axes are kept"
     if existing is not None and "source2dataset" in existing.metadata.get("frame", {}):
         rotation = np.array(existing.metadata["frame"]["source2dataset"]) @ to_zup.T
@@ -299,20 +337,25 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
             raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}",
                             take.path, field="trial_id")
         taken[trial_id] = str(take.path)
-        name = subject or take.path.resolve().parent.name or "subject"
+        name = subject or take.path.resolve().parent.name.strip() or "subject"
         trials.append(Trial(_trial_id(take.path), label, name, take.t,
                             take.leader @ source2dataset.T,
                             None if take.follower is None else take.follower @ source2dataset.T))
-    rate = takes[0].metadata.get("Export Frame Rate", takes[0].metadata.get("Capture Frame Rate"))
+    # One rate for the dataset only when every file (and the dataset appended to) agrees.
+    rates = {take.rate_hz for take in takes}
+    if existing is not None:
+        rates.add(existing.metadata.get("rate_hz"))
     metadata = dict(existing.metadata) if existing is not None else {}
+    metadata.pop("rate_hz", None)
     metadata.update({
-        "frame": frame_metadata(source2dataset, f"OptiTrack Motive export ({up_axis.upper()} "
-                                "up)", estimated),
+        "frame": frame_metadata(source2dataset, source_frame, estimated),
         "source": "OptiTrack Motive CSV export, format version "
                   f"{takes[0].metadata.get('Format Version', '?')}",
         "mapping": {"leader": leader, "follower": follower},
         "importer": "resonance dataset import motive",
     })
-    if rate is not None:
-        metadata["rate_hz"] = float(rate)
-    return write_dataset(out, trials, metadata)
+    if len(rates) == 1 and None not in rates:
+        metadata["rate_hz"] = rates.pop()
+    # Motive writes its times to the microsecond; the layout's default 0.1 ms would round a
+    # 360 Hz sample interval (2.78 ms) by up to 1.8 %, alternately up and down.
+    return write_dataset(out, trials, metadata, time_decimals=MOTIVE_TIME_DECIMALS)
