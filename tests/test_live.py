@@ -126,6 +126,39 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
     np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
 
 
+@pytest.mark.parametrize("offset_s, says", [(float("nan"), "stamped nan"),
+                                             (float("inf"), "stamped inf"),
+                                             (-5.0, "5000 ms before this machine's clock"),
+                                             (100.0, "100000 ms after this machine's clock")])
+def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(offset_s, says):
+    """A sample stamped NaN killed the receiver's thread (a traceback, then the session took
+    it for a silent stream); one stamped 5 s ago moved the robot toward where the hand was.
+    Now each is dropped before the pipeline, the first of the run reported, and the current
+    samples after them used again."""
+    from sim.live.consumer import WristReceiver
+
+    name = _name("stale")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    received, faults = [], []
+    receiver = WristReceiver(name, lambda t, p: received.append(t),
+                             lambda kind, detail: faults.append((kind, detail))).start()
+    try:
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
+        for k in range(30):
+            now = pylsl.local_clock()
+            stamp = now + offset_s if 10 <= k < 20 else now
+            outlet.push_sample([0.1, -0.3, 0.8], stamp)
+            time.sleep(0.005)
+        assert _wait_until(lambda: receiver.received == 30, 5.0), \
+            f"{receiver.received} of 30 arrived"
+    finally:
+        receiver.stop()
+    assert len(received) == 20 and receiver.dropped == 10
+    assert all(abs(t - pylsl.local_clock()) < 5.0 for t in received)
+    assert len(faults) == 1 and faults[0][0] == "stale samples" and says in faults[0][1]
+
+
 def test_an_unknown_channel_label_lists_the_streams_channels():
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver
@@ -409,7 +442,7 @@ def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_m
 class _Received:
     """What :meth:`LiveSession.report` reads of a receiver."""
 
-    received = lost = backward = 0
+    received = lost = backward = dropped = 0
     rate_hz = 100.0
 
     class layout:

@@ -11,6 +11,14 @@ clock synchronisation delivers first. A vanished sender (``pylsl.util.LostError`
 the receiver resolves the name again every ``retry_s`` until a sender is back (the same one or
 a restarted one) and resumes.
 
+A sample whose timestamp cannot be trusted is dropped before the pipeline sees it: a
+non-finite one, or one more than ``max_age_s`` (:data:`MAX_SAMPLE_AGE_S`) before or after this
+machine's clock (a backlog delivered late, a sender stamping with a clock of its own): its
+position is where the hand *was*, and moving the robot toward it is driving on old state. The
+first of each run of such samples is reported (``stale samples``); the session's watchdog then
+sees no sample and holds the hand, reports the stall and sends it back to rest, as for a
+stream that went silent.
+
 Positions: the wrist channels (by label, or the first three position channels) times the
 declared unit's metres, then ``capture2task`` (a rigid transform, the lab's calibration,
 :func:`sim.robot.frames.read_calibration`) into the model's task frame.
@@ -18,6 +26,7 @@ declared unit's metres, then ``capture2task`` (a rigid transform, the lab's cali
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 
@@ -25,7 +34,11 @@ import numpy as np
 
 from .lsl import StreamLayout, StreamNotFound, pylsl, resolve_named, stream_layout
 
-__all__ = ["WristReceiver"]
+__all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
+
+#: A sample stamped further than this (s) before or after this machine's clock is dropped
+#: (the latency's p99 is 2 ms, its worst 46 ms on a stall of the machine; docs/live.md).
+MAX_SAMPLE_AGE_S = 0.2
 
 
 class WristReceiver:
@@ -51,21 +64,27 @@ class WristReceiver:
         Ends the first resolve at once when it gives a reason (the error's message), e.g. the
         publisher that was to send the stream has exited (see
         :func:`sim.live.lsl.resolve_named`).
+    max_age_s : float
+        A sample stamped further than this (s) from this machine's clock, or not finite, is
+        dropped (see the module docstring).
 
     Attributes
     ----------
     layout : StreamLayout
-    received, lost, backward : int
+    received, lost, backward, dropped : int
         Samples received; samples missing from the stream, estimated from the gaps between
-        timestamps at the nominal rate; samples whose timestamp did not increase.
+        timestamps at the nominal rate; samples whose timestamp did not increase; samples
+        dropped, their timestamp not finite or further than ``max_age_s`` from this machine's
+        clock (counted in ``received``, not handed on).
     """
 
     def __init__(self, name: str, on_sample: Callable, on_fault: Callable, channels=None,
                  capture2task=None,
-                 resolve_timeout_s: float = 5.0, retry_s: float = 0.5, give_up=None):
+                 resolve_timeout_s: float = 5.0, retry_s: float = 0.5, give_up=None,
+                 max_age_s: float = MAX_SAMPLE_AGE_S):
         self.name, self.on_sample, self.on_fault = name, on_sample, on_fault
         self.channels, self.capture2task = channels, capture2task
-        self.retry_s = retry_s
+        self.retry_s, self.max_age_s = retry_s, max_age_s
         info, notes = resolve_named(name, resolve_timeout_s, give_up=give_up)
         for note in notes:
             on_fault("duplicate stream", note)
@@ -79,8 +98,9 @@ class WristReceiver:
         self.rate_hz = full.nominal_srate()
         self.source_id = full.source_id()
         self._uid = info.uid()
-        self.received = self.lost = self.backward = 0
+        self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
+        self._dropping = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"lsl-{name}", daemon=True)
 
@@ -128,8 +148,29 @@ class WristReceiver:
                 continue
             if sample is None:
                 continue
+            if not self._trusted(t):
+                continue
             self._count(t)
             self.on_sample(t, self._position(sample))
+
+    def _trusted(self, t: float) -> bool:
+        """Whether the sample stamped ``t`` (corrected LSL time, s) is current: finite and
+        within ``max_age_s`` of this machine's clock; the first of a run that is not is
+        reported."""
+        age = pylsl.local_clock() - t
+        if abs(age) <= self.max_age_s:  # false for NaN
+            self._dropping = False
+            return True
+        self.received += 1
+        self.dropped += 1
+        if not self._dropping:
+            self._dropping = True
+            when = (f"stamped {t!r}" if not math.isfinite(t) else
+                    f"stamped {1e3 * abs(age):.0f} ms {'before' if age > 0 else 'after'} this "
+                    f"machine's clock (more than {1e3 * self.max_age_s:.0f} ms)")
+            self.on_fault("stale samples", f"a sample {when}: dropped, and every one after it "
+                                           "until they are current")
+        return False
 
     def _reconnect(self) -> None:
         while not self._stop.is_set():

@@ -450,7 +450,8 @@ class LiveSession:
                 movement["max_hand_from_rest_m"] = None
         return {
             "samples": {"received": receiver.received, "lost": receiver.lost,
-                        "backward": receiver.backward, "rate_hz": receiver.rate_hz,
+                        "backward": receiver.backward, "dropped": receiver.dropped,
+                        "rate_hz": receiver.rate_hz,
                         "unit": receiver.layout.unit,
                         "channels": [receiver.layout.labels[i] for i in receiver.layout.indices]},
             "latency_ms": _quantiles_ms(self.figures.latencies),
