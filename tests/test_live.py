@@ -216,6 +216,58 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     assert receiver.received == 120 + 240  # every sample of both publishers
 
 
+@pytest.mark.parametrize("bad", ["nan", "millimetres"])
+def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(small_model, bad):
+    """Samples that keep arriving without a finite wrist (or, streamed in millimetres declared
+    as metres, hundreds of metres away) kept the watchdog content, and nothing was reported;
+    now they are stepped as missing, the gate's letting go is reported, and after 1 s the hand
+    rests and the pipeline resets, as for a silent stream; a usable wrist resumes it."""
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    follower = IdealFollower(small_model, small_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    faults = session.figures.faults
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    wrong = np.full(3, np.nan) if bad == "nan" else 1000.0 * wrist
+    kinds = lambda: [f["kind"] for f in faults]  # noqa: E731
+    stop = threading.Event()
+    runner = threading.Thread(target=session.run, args=(30.0, stop.is_set), daemon=True)
+    seen = []
+
+    def feed(position, until, timeout_s: float = 10.0) -> bool:
+        """Samples at 100 Hz (the test's own stream) until ``until()`` holds."""
+        deadline = time.monotonic() + timeout_s
+        while not until():
+            if time.monotonic() > deadline:
+                return False
+            session.on_sample(pylsl.local_clock(), None if bad == "nan" and position is wrong
+                              else position)
+            seen.append(follower.record.raw)
+            time.sleep(0.01)
+        return True
+
+    try:
+        start = len(seen)
+        assert feed(wrist, lambda: len(seen) - start >= 20)
+        runner.start()
+        assert feed(wrong, lambda: "stream lost" in kinds()), faults
+        assert feed(wrist, lambda: "stream resumed" in kinds()), faults
+    finally:
+        stop.set()
+        runner.join()
+    assert "stream stalled" not in kinds(), faults  # samples arrived all along
+    expected = ["wrist missing", "stream lost", "stream resumed"]
+    if bad == "millimetres":
+        expected.insert(0, "wrist out of range")
+    assert kinds() == expected, faults
+    assert faults[kinds().index("stream lost")]["detail"].startswith("no usable wrist for 1 s")
+    lost, missing = (faults[kinds().index(k)]["t"] for k in ("stream lost", "wrist missing"))
+    assert lost - missing == pytest.approx(1.0 - small_model.gate.stream_timeout_s, abs=0.15)
+    # The pipeline never saw the wrong positions: each was stepped as missing.
+    assert not any(np.all(np.isfinite(raw)) and np.linalg.norm(raw) > 10.0 for raw in seen)
+
+
 def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model):
     from sim.commands.live import start_human
     from sim.live.consumer import WristReceiver

@@ -16,7 +16,13 @@ can be given a core of its own (:func:`pinned_to`).
 ``command_fresh_s`` after its sample, then the hand holds where it is; at ``hold_s`` (200 ms)
 the stall is reported; at ``rest_s`` (1 s) the hand goes back to rest and the pipeline is
 reset (the gate to idle, the evidence to zero), reported too; when samples return (the same
-sender, or a restarted one: the receiver resolves the name again) the session resumes. A
+sender, or a restarted one: the receiver resolves the name again) the session resumes. Samples
+that arrive without a wrist the session can use, not finite (the marker occluded) or further
+than ``wrist_range_m`` from the model's handover point (read as missing: a unit or a frame
+gone wrong), are stepped as missing: the pipeline coasts over them as over an occlusion and
+its gate disengages after the model's ``gate.stream_timeout_s``, which is reported
+(``wrist missing``); with no measured wrist for ``rest_s`` the hand goes back to rest and the
+pipeline is reset, as for a silent stream. A
 sender whose clock restarts or jumps back is handled by the pipeline itself (the filter
 restarts and the gate resets, :mod:`intent.kalman`). Every fault goes to the JSON and the trace.
 
@@ -95,12 +101,16 @@ class SampleRecorder:
 class WatchdogConfig:
     """Seconds without a sample after which: the last command is no longer applied
     (``command_fresh_s``), the stall is reported (``hold_s``), the hand goes back to rest and
-    the pipeline resets (``rest_s``). ``control_hz``: the control loop's rate."""
+    the pipeline resets (``rest_s``, also without a measured wrist). ``control_hz``: the
+    control loop's rate. ``wrist_range_m``: a wrist further than this (m) from the model's
+    handover point is read as missing (no handover is within 3 m; a wrist streamed in
+    millimetres declared as metres is hundreds of metres away)."""
 
     command_fresh_s: float = 0.05
     hold_s: float = 0.2
     rest_s: float = 1.0
     control_hz: float = 100.0
+    wrist_range_m: float = 3.0
 
 
 @dataclass
@@ -274,9 +284,9 @@ class LiveSession:
         #: whoever started it, see :func:`realtime_scheduling` and :func:`pinned_to`).
         self.scheduling = "normal"
         self.session_cpu = None
-        self._last_sample_wall = None
+        self._last_sample_wall = self._last_measured_wall = None
         self._wrist = None
-        self._stalled = self._rested = self._behind = False
+        self._stalled = self._rested = self._behind = self._unseen = self._far = False
         self._phase = "idle"
         self._movement_start = None
         self._decided = "undecided"
@@ -297,6 +307,7 @@ class LiveSession:
         with self.lock:
             if self._last_sample_wall is None:
                 self.follower.start_clock(t)
+            position = self._in_range(position)
             record = self.follower.sample(t, position)
             if self.recorder is not None:
                 self.recorder.write(t, position)
@@ -305,13 +316,32 @@ class LiveSession:
             self._last_sample_wall = done
             if position is not None:
                 self._wrist = np.asarray(position, dtype=float)
-            if self._stalled or self._rested:
-                self.fault("stream resumed", "samples arrive again")
-                self._stalled = self._rested = False
+                self._last_measured_wall = done
+                if self._stalled or self._rested or self._unseen:
+                    self.fault("stream resumed", "samples arrive again")
+                    self._stalled = self._rested = self._unseen = False
             if record.kalman_event == "restart":
                 self.fault("clock restart", "the sender's clock went back or stood still: "
                                             "filter and gate reset")
             self._track_movement(record)
+
+    def _in_range(self, position):
+        """``position`` (3,) (m), or None when it is missing or further than
+        ``wrist_range_m`` from the model's handover point (the first of each run reported)."""
+        if position is None:
+            return None
+        away = float(np.linalg.norm(np.asarray(position, dtype=float)
+                                    - self.follower.model.handover_point))
+        if away <= self.watchdog.wrist_range_m:
+            self._far = False
+            return position
+        if not self._far:
+            self._far = True
+            self.fault("wrist out of range", f"a wrist {away:.3g} m from the handover point "
+                                             f"(more than {self.watchdog.wrist_range_m:g} m: "
+                                             "the stream's unit, --channels or --frame?): "
+                                             "read as missing")
+        return None
 
     def fault(self, kind: str, detail: str) -> None:
         """Record a fault (any thread) at the session's time."""
@@ -384,15 +414,24 @@ class LiveSession:
             if self._last_sample_wall is None or self._wrist is None:
                 return
             silent = wall - self._last_sample_wall
+            # Samples that arrive with no usable wrist: the pipeline coasts over them, and its
+            # gate lets go after the model's stream timeout.
+            unseen = wall - self._last_measured_wall
+            timeout = self.follower.model.gate.stream_timeout_s
             if silent > self.watchdog.hold_s and not self._stalled:
                 self._stalled = True
                 self.fault("stream stalled", f"no sample for {1e3 * self.watchdog.hold_s:.0f} "
                                              "ms: the hand holds")
-            if silent > self.watchdog.rest_s and not self._rested:
+            elif unseen > timeout and not (self._unseen or self._stalled or self._rested):
+                self._unseen = True
+                self.fault("wrist missing", f"samples arrive, none with a usable wrist for "
+                                            f"{timeout:g} s: the gate lets go")
+            if unseen > self.watchdog.rest_s and not self._rested:
                 self._rested = True
                 self.follower.state = pipeline_initial_state()
                 self.follower.record = None
-                self.fault("stream lost", f"no sample for {self.watchdog.rest_s:g} s: back to "
+                what = "sample" if silent > self.watchdog.rest_s else "usable wrist"
+                self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: back to "
                                           "rest, gate reset")
             hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
             wrist = self._wrist
