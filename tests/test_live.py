@@ -170,6 +170,26 @@ def test_an_unknown_channel_label_lists_the_streams_channels():
         WristReceiver(name, print, print, channels=("hand_x", "hand_y", "hand_z"))
 
 
+def test_a_text_stream_and_a_channel_named_twice_are_refused():
+    """A stream of text reached the receiver's thread, where a sample that is not a number
+    raised (a traceback; the session then reported the stream lost); ``--channels wrist_x
+    wrist_x wrist_z`` read one channel as two axes."""
+    from dynamics.errors import MotorResonanceError
+    from sim.live.consumer import WristReceiver
+
+    name = _name("text")
+    text = pylsl.StreamOutlet(pylsl.StreamInfo(name, "Markers", 3, 100.0,  # noqa: F841
+                                               pylsl.cf_string, name))
+    with pytest.raises(MotorResonanceError, match=r"sends text \(channel format string\); a "
+                                                  r"wrist needs numeric channels"):
+        WristReceiver(name, print, print)
+    name = _name("twice")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
+    with pytest.raises(MotorResonanceError, match=r"wrist_x, wrist_x, wrist_z: each axis needs "
+                                                  r"a channel of its own"):
+        WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
+
+
 def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restarts(small_model):
     from sim.live.consumer import WristReceiver
     from sim.live.runner import LiveSession

@@ -97,8 +97,10 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     Raises
     ------
     MotorResonanceError
-        A wanted label the stream lacks (the message lists those it has), fewer than three
-        channels, an unknown or mixed unit.
+        A wanted label the stream lacks (the message lists those it has), the same label
+        wanted twice, fewer than three channels, channels of text (``cf_string``: not
+        positions; a sample that is not a number would end the receiver), an unknown or
+        mixed unit.
     """
     labels, types, units = [], [], []
     channel = info.desc().child("channels").child("channel")
@@ -110,6 +112,12 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     if info.channel_count() < 3:
         raise MotorResonanceError(f"stream {info.name()!r} has {info.channel_count()} "
                                   f"channels; a wrist needs 3 (x, y, z)")
+    if info.channel_format() == pylsl.cf_string:
+        raise MotorResonanceError(f"stream {info.name()!r} sends text (channel format "
+                                  f"string); a wrist needs numeric channels")
+    if wanted is not None and len(set(wanted)) != len(wanted):
+        raise MotorResonanceError(f"the wrist's channels {', '.join(wanted)}: each axis needs "
+                                  f"a channel of its own")
     if wanted is not None:
         missing = [label for label in wanted if label not in labels]
         if missing:
