@@ -3,6 +3,7 @@ controller's limits and the outcome rules on scripted scenes (PyBullet DIRECT)."
 
 import json
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -152,6 +153,31 @@ def test_calibration_files_round_trip_and_bad_ones_are_named(tmp_path):
         '{"root2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, NaN, 0]}}')
     with pytest.raises(DataError, match="translation must be finite"):
         read_calibration(tmp_path / "nan.json")
+
+
+@pytest.mark.parametrize("text, says", [
+    # A scale is not a rigid transform: ignored, millimetres were read as metres.
+    ('{"capture2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0], '
+     '"scale": 0.001}}', "field 'capture2task.scale': unknown field; expected only "
+                         "capture2task.rotation_xyzw, capture2task.translation_m"),
+    # A misspelt transform: ignored, the robot stood where the default puts it.
+    ('{"capture2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0]}, '
+     '"root2Task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0]}}',
+     "field 'root2Task': unknown field; expected only root2task, capture2task"),
+    # Given twice: json kept the last one.
+    ('{"capture2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0]}, '
+     '"capture2task": {"rotation_xyzw": [0, 0, 1, 0], "translation_m": [0, 0, 0]}}',
+     "field 'capture2task': 'capture2task' is given twice"),
+    # Text and booleans were converted to numbers.
+    ('{"capture2task": {"rotation_xyzw": ["0", "0", "0", "1"], "translation_m": [0, 0, 0]}}',
+     "field 'capture2task.rotation_xyzw': expected a list of numbers"),
+    ('{"capture2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [true, 0, 0]}}',
+     "field 'capture2task.translation_m': expected a list of numbers"),
+])
+def test_a_calibration_holding_anything_but_rigid_transforms_is_refused(tmp_path, text, says):
+    (tmp_path / "c.json").write_text(text)
+    with pytest.raises(DataError, match=re.escape(f"c.json, {says}")):
+        read_calibration(tmp_path / "c.json", "capture2task")
 
 
 def test_the_controller_bounds_the_hand_speed_and_keeps_clear_of_the_wrist(ik, workspace):

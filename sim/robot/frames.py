@@ -38,6 +38,10 @@ from .workspace import Workspace
 
 __all__ = ["RootToTask", "default_calibration", "read_calibration", "write_calibration"]
 
+#: What a calibration file holds: its transforms, and each transform's two fields.
+CALIBRATION_KEYS = ("root2task", "capture2task")
+TRANSFORM_FIELDS = ("rotation_xyzw", "translation_m")
+
 #: The direction from the follower toward the leader in the task frame.
 TOWARD_LEADER = np.array([0.0, -1.0, 0.0])
 
@@ -105,6 +109,11 @@ def read_calibration(path, key: str = "root2task") -> RootToTask:
     (where the robot stands) or, for a live session, ``capture2task`` (the lab's capture frame
     to the model's task frame), each ``{"rotation_xyzw", "translation_m"}``.
 
+    Anything else in the file is refused, not ignored: a key the file names twice (which one
+    holds?), a transform other than those two (``root2Task`` would leave the robot where the
+    default puts it), a field of a transform other than those two (a ``scale`` would make it
+    non-rigid, and a rigid one is all this reads), a number written as text or a boolean.
+
     Raises
     ------
     DataError
@@ -112,12 +121,22 @@ def read_calibration(path, key: str = "root2task") -> RootToTask:
     """
     path = Path(path)
     try:
-        content = json.loads(path.read_text(encoding="utf-8"))
+        content = json.loads(path.read_text(encoding="utf-8"),
+                             object_pairs_hook=_without_duplicates(path))
         spec = content[key] if isinstance(content, dict) else None
         if spec is None:
             raise KeyError(key)
+        _only(content, CALIBRATION_KEYS, path, "")
+        _only(spec, TRANSFORM_FIELDS, path, f"{key}.")
+        for name in TRANSFORM_FIELDS:
+            if not isinstance(spec[name], list) or not all(
+                    isinstance(v, int | float) and not isinstance(v, bool) for v in spec[name]):
+                raise DataError(f"expected a list of numbers, got {spec[name]!r}", path,
+                                field=f"{key}.{name}")
         quaternion = np.asarray(spec["rotation_xyzw"], dtype=float)
         translation = spec["translation_m"]
+    except DataError:
+        raise
     except FileNotFoundError:
         raise DataError("no such calibration file", path) from None
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
@@ -133,6 +152,30 @@ def read_calibration(path, key: str = "root2task") -> RootToTask:
         return RootToTask(Rotation.from_quat(quaternion).as_matrix(), translation)
     except ValueError as error:
         raise DataError(str(error), path, field=f"{key}.translation_m") from None
+
+
+def _without_duplicates(path: Path):
+    """A ``json.loads`` hook refusing an object that names a key twice (json keeps the last)."""
+
+    def pairs(items):
+        names = [name for name, _ in items]
+        for name in names:
+            if names.count(name) > 1:
+                raise DataError(f"{name!r} is given twice", path, field=name)
+        return dict(items)
+
+    return pairs
+
+
+def _only(table, allowed, path: Path, prefix: str) -> None:
+    if not isinstance(table, dict):
+        raise TypeError(f"{prefix.rstrip('.') or 'the file'} is not a JSON object")
+    for name in table:
+        if name not in allowed:
+            raise DataError(f"unknown field; expected only "
+                            f"{', '.join(prefix + a for a in allowed)}"
+                            + (" (a rigid transform)" if prefix else ""),
+                            path, field=f"{prefix}{name}")
 
 
 def write_calibration(path, calibration: RootToTask) -> Path:
