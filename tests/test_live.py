@@ -288,6 +288,35 @@ def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(sm
     assert not any(np.all(np.isfinite(raw)) and np.linalg.norm(raw) > 10.0 for raw in seen)
 
 
+def test_a_live_trace_has_the_evidence_thresholds_beside_the_evidence(small_model, tmp_path):
+    """The live trace had ``plots/evidence/S`` but not the thresholds its blueprint and the
+    docs put beside it (a replay's trace has them)."""
+    import rerun.chunk
+
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+    from sim.trace import paths
+    from sim.trace.tracer import Tracer
+
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    with Tracer(tmp_path / "live.rrd") as tracer:
+        session = LiveSession(IdealFollower(small_model, small_model.cds.slave.attractor,
+                                            tracer), tracer=tracer)
+        t0 = pylsl.local_clock()
+        for k in range(12):
+            session.on_sample(t0 + k / 120.0, wrist)
+        session.close()
+    values = {paths.UPPER: [], paths.LOWER: [], paths.EVIDENCE: []}
+    for chunk in rerun.chunk.RrdReader(tmp_path / "live.rrd").stream():
+        entity = str(chunk.entity_path).lstrip("/")
+        if entity in values:
+            column = next(c for c in chunk.to_record_batch().schema.names if "Scalar" in c)
+            values[entity] += [v[0] for v in chunk.to_record_batch().column(column).to_pylist()]
+    assert len(values[paths.EVIDENCE]) == 12
+    assert values[paths.UPPER] == [small_model.recognizer.upper] * 2
+    assert values[paths.LOWER] == [small_model.recognizer.lower] * 2
+
+
 def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model):
     from sim.commands.live import start_human
     from sim.live.consumer import WristReceiver

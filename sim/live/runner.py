@@ -266,7 +266,9 @@ class LiveSession:
         Started at the person's first sample; its trial is judged as a handover.
     watchdog : WatchdogConfig
     tracer : object, optional
-        Receives ``event(t, text, level)`` for each fault (and the follower's observers).
+        Receives ``event(t, text, level)`` for each fault (and the follower's observers), and
+        ``thresholds(t, upper, lower)`` at the first sample and at :meth:`close` (the SPRT's
+        thresholds beside the evidence, as a replay's trace has them).
     record : path-like, optional
         Record every sample (:class:`SampleRecorder`); :meth:`close` closes it.
     """
@@ -285,6 +287,7 @@ class LiveSession:
         self.scheduling = "normal"
         self.session_cpu = None
         self._last_sample_wall = self._last_measured_wall = None
+        self._last_t = None
         self._wrist = None
         self._stalled = self._rested = self._behind = self._unseen = self._far = False
         self._phase = "idle"
@@ -307,6 +310,8 @@ class LiveSession:
         with self.lock:
             if self._last_sample_wall is None:
                 self.follower.start_clock(t)
+                self._thresholds(t)
+            self._last_t = t
             position = self._in_range(position)
             record = self.follower.sample(t, position)
             if self.recorder is not None:
@@ -462,9 +467,16 @@ class LiveSession:
                     self.figures.transfers.append(now)
                 self._taken = taken
 
+    def _thresholds(self, t: float) -> None:
+        if self.tracer is not None:
+            recognizer = self.follower.model.recognizer
+            self.tracer.thresholds(t, recognizer.upper, recognizer.lower)
+
     def close(self) -> None:
         if self.recorder is not None:
             self.recorder.close()
+        if self._last_t is not None:
+            self._thresholds(self._last_t)
 
     # The report ---------------------------------------------------------------------------
     def report(self, receiver) -> dict:
