@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sim.live.lsl import pylsl, wrist_stream_info
-from sim.live.publisher import SETTLE_S, WristStream, publish, synthetic_stream
+from sim.live.publisher import DRAIN_S, SETTLE_S, WristStream, publish, synthetic_stream
 
 
 def _name(tag: str) -> str:
@@ -188,6 +188,45 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
     with pytest.raises(MotorResonanceError, match=r"wrist_x, wrist_x, wrist_z: each axis needs "
                                                   r"a channel of its own"):
         WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
+
+
+def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
+    """A restarted sender was read with the first one's layout: in millimetres where it had
+    sent metres, a wrist 1000 times too far; with two channels, at its first sample an
+    IndexError in the receiver's thread. Now its layout is read again: the two channels are
+    reported and skipped, the millimetres converted."""
+    from sim.live.consumer import WristReceiver
+
+    name = _name("relayout")
+    received, faults = [], []
+    kinds = lambda: [kind for kind, _ in faults]  # noqa: E731
+    first = _publish_in_thread(_still([0.1, -0.3, 0.8], 0.1, rate=100.0), name, wait_s=10.0)
+    receiver = WristReceiver(name, lambda t, p: received.append(p),
+                             lambda kind, detail: faults.append((kind, detail))).start()
+    try:
+        first.join()
+        assert _wait_until(lambda: "stream lost" in kinds(), 10.0), faults
+        assert len(received) == 10
+        pair = pylsl.StreamOutlet(pylsl.StreamInfo(name, "MoCap", 2, 100.0, pylsl.cf_float32,
+                                                   f"{name}-pair"))
+        assert _wait_until(lambda: "stream refused" in kinds(), 20.0), faults
+        del pair
+        mm = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, f"{name}-mm",
+                                                  unit="millimeters"))
+        assert mm.wait_for_consumers(20.0), faults
+        time.sleep(SETTLE_S)
+        for _ in range(10):
+            mm.push_sample([100.0, -300.0, 800.0])
+            time.sleep(0.005)
+        assert _wait_until(lambda: len(received) == 20, 5.0), f"{len(received)} of 20"
+        time.sleep(DRAIN_S)
+    finally:
+        receiver.stop()
+    np.testing.assert_allclose(received[-1], [0.1, -0.3, 0.8], atol=1e-6)
+    assert kinds() == ["stream lost", "stream refused", "stream back"], faults
+    assert "has 2 channels; a wrist needs 3" in faults[1][1]
+    assert faults[2][1].endswith("now read as channels wrist_x, wrist_y, wrist_z in millimeters")
+    assert receiver.layout.unit == "millimeters"
 
 
 def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restarts(small_model):

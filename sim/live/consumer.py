@@ -32,6 +32,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from dynamics.errors import MotorResonanceError
+
 from .lsl import StreamLayout, StreamNotFound, pylsl, resolve_named, stream_layout
 
 __all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
@@ -173,17 +175,38 @@ class WristReceiver:
         return False
 
     def _reconnect(self) -> None:
+        """Resolve the name again until a sender is back. Its layout is read afresh (a
+        restarted sender may send other channels or units): one the wrist cannot be read
+        from is reported once and skipped, and the search goes on."""
+        refused = set()
         while not self._stop.is_set():
             try:
                 info, notes = resolve_named(self.name, self.retry_s, exclude_uid=self._uid)
+                if info.uid() in refused:
+                    self._stop.wait(self.retry_s)
+                    continue
                 inlet = self._open(info)
+                full = inlet.info(timeout=self.retry_s)
             except (StreamNotFound, pylsl.util.LostError, pylsl.util.TimeoutError):
                 # Not back yet (or the stream found was the one that just vanished).
                 continue
+            try:
+                layout = stream_layout(full, self.channels)
+            except MotorResonanceError as error:
+                refused.add(info.uid())
+                self.on_fault("stream refused", f"{self.name!r} is back from source "
+                                                f"{info.source_id()!r}, but {error}: not read")
+                inlet.close_stream()
+                continue
             for note in notes:
                 self.on_fault("duplicate stream", note)
-            self.inlet = inlet
+            changed = layout != self.layout
+            self.inlet, self.layout = inlet, layout
+            self.rate_hz, self.source_id = full.nominal_srate(), full.source_id()
             self._uid = info.uid()
             self._last_t = None
-            self.on_fault("stream back", f"{self.name!r} from source {info.source_id()!r}")
+            wrist = ", ".join(layout.labels[i] for i in layout.indices)
+            self.on_fault("stream back", f"{self.name!r} from source {info.source_id()!r}"
+                          + (f", now read as channels {wrist} in {layout.unit}" if changed
+                             else ""))
             return
