@@ -59,6 +59,30 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
 
 
+def test_a_one_sample_trial_and_an_empty_stream_name_are_one_line_errors(tmp_path, capsys):
+    """``human`` of a one-sample trial was a ValueError traceback (its rate NaN) and
+    ``--stream ''`` liblsl's RuntimeError; ``live --stream ''`` silently resolved the default
+    name instead."""
+    from sim.cli import main
+
+    one = tmp_path / "one.csv"
+    one.write_text("t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.3\n")
+    two = tmp_path / "two.csv"
+    two.write_text("t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.3\n0.01,0.1,0.2,0.3\n")
+    for command, says in (
+            (["human", str(one)], f"{one}: 1 sample: a trial to publish needs two"),
+            (["human", str(two), "--stream", ""], "argument --stream: a stream needs a name"),
+            (["live", str(tmp_path / "m.npz"), "--stream", " "],
+             "argument --stream: a stream needs a name")):
+        try:
+            code = main(command)
+        except SystemExit as stopped:  # the parser's refusal
+            code = stopped.code
+        assert code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert says in err[-1] and not any("Traceback" in line for line in err), err
+
+
 @pytest.mark.parametrize("human", [["--synthetic", "bogus"], ["missing.csv"]])
 def test_a_human_child_that_fails_ends_live_at_once_with_its_own_error(small_model, tmp_path,
                                                                      capfd, monkeypatch,

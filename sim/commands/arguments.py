@@ -86,6 +86,13 @@ def rate_hz(text: str) -> float:
     return value
 
 
+def stream_name(text: str) -> str:
+    """An LSL stream's name: not empty (liblsl cannot describe a stream without one)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"a stream needs a name, got {text!r}")
+    return text
+
+
 #: Where an X server on this machine listens, one socket per display (``X0`` for ``:0``).
 X11_SOCKET_DIR = "/tmp/.X11-unix"
 #: How long (s) to wait for an X server to accept a connection.

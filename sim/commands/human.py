@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from sim.commands.arguments import rate_hz, seconds_or_zero, seed
+from sim.commands.arguments import rate_hz, seconds_or_zero, seed, stream_name
 
 DEFAULT_STREAM = "motor-resonance-wrist"
 
@@ -21,7 +21,7 @@ def register(subparsers) -> None:
                              "hand over)")
     parser.add_argument("--seed", type=seed, default=None,
                         help="seed of the synthetic partner (default: a fresh one, printed)")
-    parser.add_argument("--stream", default=DEFAULT_STREAM, metavar="NAME",
+    parser.add_argument("--stream", type=stream_name, default=DEFAULT_STREAM, metavar="NAME",
                         help=f"the stream's name (default {DEFAULT_STREAM})")
     parser.add_argument("--rate", type=rate_hz, default=None, metavar="HZ",
                         help="resample to this rate (default: the recording's)")
@@ -47,8 +47,14 @@ def _stream(args):
         print(f"synthetic {args.synthetic}, seed {seed}", file=sys.stderr)
         stream = synthetic_stream(args.synthetic, seed)
     else:
-        stream = trials_stream([read_trial(path, path.stem.replace(" ", "_"), "handover",
-                                           "human") for path in args.trials])
+        trials = [read_trial(path, path.stem.replace(" ", "_"), "handover", "human")
+                  for path in args.trials]
+        for path, trial in zip(args.trials, trials, strict=True):
+            # The stream's rate is the recording's (the median step between its samples).
+            if trial.t.size < 2:
+                raise DataError(f"{trial.t.size} sample: a trial to publish needs two, for "
+                                f"its rate", path)
+        stream = trials_stream(trials)
     if args.rate is not None:
         stream = stream.resampled(args.rate)
     return stream

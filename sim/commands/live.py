@@ -43,7 +43,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.commands.arguments import check_gui, seconds
+from sim.commands.arguments import check_gui, seconds, stream_name
 from sim.commands.outputs import FILE
 
 #: How long (s) a session started with --human runs on after the publisher has finished.
@@ -57,7 +57,7 @@ LIVE_GIVE_BACK_S = 1.0
 def register(subparsers) -> None:
     parser = subparsers.add_parser("live", help="a live session on an LSL wrist stream")
     parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
-    parser.add_argument("--stream", default=None, metavar="NAME",
+    parser.add_argument("--stream", type=stream_name, default=None, metavar="NAME",
                         help="the LSL stream's name (with --human: the child's stream)")
     parser.add_argument("--channels", nargs=3, metavar="LABEL",
                         help="the wrist's x, y, z channels by label (default: the first three "
@@ -74,7 +74,7 @@ def register(subparsers) -> None:
                         help="how long to wait for the stream to appear (default 5 s)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
     parser.add_argument("--record", type=Path, metavar="F.csv",
-                        help="every received sample, in the trial layout")
+                        help="every sample the pipeline saw, in the trial layout")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
     parser.add_argument("--cpu", type=int, default=None, metavar="N",
                         help="run the session (its control loop, the receiver's and liblsl's "
