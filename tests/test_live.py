@@ -351,6 +351,35 @@ def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(sm
     assert not any(np.all(np.isfinite(raw)) and np.linalg.norm(raw) > 10.0 for raw in seen)
 
 
+def test_a_sender_back_within_the_watchdogs_second_does_not_keep_the_old_engagement(
+        trained_model):
+    """A sender that vanished and was back before the watchdog's 1 s (a capture program
+    restarted quickly, or another one of the same name) went on with the engagement and
+    evidence of the movement before it; now its return resets the pipeline."""
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    follower = IdealFollower(trained_model, trained_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    stream = synthetic_stream("handover", 5)
+    t0 = pylsl.local_clock()
+    engaged_at = None
+    for k, (t, position) in enumerate(zip(stream.t, stream.positions, strict=True)):
+        session.on_sample(t0 + t - stream.t[0],
+                          position if np.all(np.isfinite(position)) else None)
+        if follower.record.engaged:
+            engaged_at = k
+            break
+    assert engaged_at is not None, "the synthetic handover never engaged"
+    session.fault("stream lost", "the sender vanished")
+    session.fault("stream back", "from source 'again'")
+    assert follower.record is None and follower.state.gate.phase == "idle"
+    # The rest of the movement is a new one: observed again from its first sample, not engaged.
+    k = engaged_at + 1
+    session.on_sample(t0 + stream.t[k] - stream.t[0] + 0.5, stream.positions[k])
+    assert follower.record.gate_phase in ("idle", "observing") and not follower.record.engaged
+
+
 def test_a_live_trace_has_the_evidence_thresholds_beside_the_evidence(small_model, tmp_path):
     """The live trace had ``plots/evidence/S`` but not the thresholds its blueprint and the
     docs put beside it (a replay's trace has them)."""

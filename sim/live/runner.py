@@ -349,11 +349,24 @@ class LiveSession:
         return None
 
     def fault(self, kind: str, detail: str) -> None:
-        """Record a fault (any thread) at the session's time."""
+        """Record a fault (any thread) at the session's time. A sender back after it
+        vanished (``stream back``, from the receiver's thread, which does not hold the
+        session's lock) resets the pipeline if the watchdog has not already: it may be
+        another sender, or the same one after any time, and nothing of the movement before
+        it (its evidence, the engagement) holds for its samples."""
         t = pylsl.local_clock() - self.t0
         self.figures.faults.append({"t": t, "kind": kind, "detail": detail})
         if self.tracer is not None:
             self.tracer.event(t, f"{kind}: {detail}", level="WARN")
+        if kind == "stream back":
+            with self.lock:
+                if not self._rested:
+                    self._reset_pipeline()
+
+    def _reset_pipeline(self) -> None:
+        """The gate idle, the evidence zero, the partner forgotten (the lock held)."""
+        self.follower.state = pipeline_initial_state()
+        self.follower.record = None
 
     def _track_movement(self, record) -> None:
         if record.gate_phase == self._phase:
@@ -433,8 +446,7 @@ class LiveSession:
                                             f"{timeout:g} s: the gate lets go")
             if unseen > self.watchdog.rest_s and not self._rested:
                 self._rested = True
-                self.follower.state = pipeline_initial_state()
-                self.follower.record = None
+                self._reset_pipeline()
                 what = "sample" if silent > self.watchdog.rest_s else "usable wrist"
                 self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: back to "
                                           "rest, gate reset")
