@@ -196,8 +196,9 @@ def test_an_unknown_channel_label_lists_the_streams_channels():
 
 def test_a_text_stream_and_a_channel_named_twice_are_refused():
     """A stream of text reached the receiver's thread, where a sample that is not a number
-    raised (a traceback; the session then reported the stream lost); ``--channels wrist_x
-    wrist_x wrist_z`` read one channel as two axes."""
+    raised (a traceback; the session then reported the stream lost); a stream of seven
+    untyped channels had its first three read as the wrist; ``--channels wrist_x wrist_x
+    wrist_z`` read one channel as two axes."""
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver
 
@@ -206,6 +207,18 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
                                                pylsl.cf_string, name))
     with pytest.raises(MotorResonanceError, match=r"sends text \(channel format string\); a "
                                                   r"wrist needs numeric channels"):
+        WristReceiver(name, print, print)
+    # A rigid body's quaternion and position, no channel typed: the first three channels
+    # (the quaternion's) were read as the wrist.
+    name = _name("body")
+    info = pylsl.StreamInfo(name, "MoCap", 7, 100.0, pylsl.cf_float32, name)
+    channels = info.desc().append_child("channels")
+    for label in ("qx", "qy", "qz", "qw", "x", "y", "z"):
+        channels.append_child("channel").append_child_value("label", label)
+    body = pylsl.StreamOutlet(info)  # noqa: F841
+    with pytest.raises(MotorResonanceError, match=r"has 7 channels and 0 typed as positions: "
+                                                  r"which are the wrist\? Give --channels X Y "
+                                                  r"Z among qx, qy, qz, qw, x, y, z"):
         WristReceiver(name, print, print)
     name = _name("twice")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841

@@ -61,7 +61,7 @@ def register(subparsers) -> None:
                         help="the LSL stream's name (with --human: the child's stream)")
     parser.add_argument("--channels", nargs=3, metavar="LABEL",
                         help="the wrist's x, y, z channels by label (default: the first three "
-                             "position channels)")
+                             "position channels, or a three-channel stream's three)")
     parser.add_argument("--frame", type=Path, metavar="CALIB.json",
                         help="capture2task (the capture frame to the model's) and, optionally, "
                              "root2task (where the robot stands)")

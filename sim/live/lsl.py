@@ -91,16 +91,19 @@ class StreamLayout:
 
 def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     """Read a stream's channel labels and units from its description; ``wanted`` (three
-    labels) picks the wrist's channels, else the first three ``Position`` channels, else the
-    first three channels.
+    labels) picks the wrist's channels, else the first three ``Position`` channels, else, in
+    a stream of exactly three channels, those three (a stream of more, without three position
+    channels, is refused: which three are the wrist, in a rigid body's quaternion and
+    position, is not to be guessed).
 
     Raises
     ------
     MotorResonanceError
         A wanted label the stream lacks (the message lists those it has), the same label
-        wanted twice, fewer than three channels, channels of text (``cf_string``: not
-        positions; a sample that is not a number would end the receiver), an unknown or
-        mixed unit.
+        wanted twice, no label wanted of a stream of more than three channels that does not
+        type three of them as positions, fewer than three channels, channels of text
+        (``cf_string``: not positions; a sample that is not a number would end the
+        receiver), an unknown or mixed unit.
     """
     labels, types, units = [], [], []
     channel = info.desc().child("channels").child("channel")
@@ -127,6 +130,11 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
         indices = tuple(labels.index(label) for label in wanted)
     else:
         positions = [i for i, kind in enumerate(types) if kind.startswith("Position")]
+        if len(positions) < 3 and info.channel_count() > 3:
+            raise MotorResonanceError(
+                f"stream {info.name()!r} has {info.channel_count()} channels and "
+                f"{len(positions)} typed as positions: which are the wrist? Give --channels X "
+                f"Y Z among {', '.join(label or '?' for label in labels)}")
         indices = tuple(positions[:3]) if len(positions) >= 3 else (0, 1, 2)
     chosen = {units[i] or "meters" for i in indices}
     if len(chosen) != 1 or next(iter(chosen)) not in UNIT_SCALES:
