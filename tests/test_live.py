@@ -645,6 +645,33 @@ def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_m
     assert session.figures.tick_lateness[after] > 0.002
 
 
+def test_a_session_no_sample_reached_has_no_outcome(small_model, capsys):
+    """``bench live --seconds 0.5`` (over before the publisher's first sample) reported
+    0 samples and the outcome ``stayed``, as if a placement had been stayed through."""
+    from sim.commands.live import print_report
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+    from sim.robot.config import OutcomeConfig
+    from sim.robot.outcome import TrialMonitor
+
+    class Judged(IdealFollower):
+        """An ideal hand with a trial monitor, as the simulated iCub has."""
+
+        monitor = TrialMonitor("handover", np.zeros(3), OutcomeConfig())
+
+        def end_trial(self):
+            return self.monitor
+
+    silent = LiveSession(Judged(small_model, small_model.cds.slave.attractor))
+    report = silent.report(_Received())
+    assert report["outcome"] is None
+    print_report(report)
+    assert "no sample reached the pipeline" in capsys.readouterr().out
+    still = LiveSession(Judged(small_model, small_model.cds.slave.attractor))
+    still.on_sample(pylsl.local_clock(), np.asarray(small_model.handover_point))
+    assert still.report(_Received())["outcome"] == "stayed"
+
+
 class _Received:
     """What :meth:`LiveSession.report` reads of a receiver."""
 

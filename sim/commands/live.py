@@ -30,7 +30,8 @@ gate cycle, from the hand starting to move to its coming back to rest where it b
 movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the
 robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
 during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
-taken, else ``timeout``; ``stayed`` or ``reached`` for placements only.)
+taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null without
+``--sim`` or when no sample reached the pipeline.)
 """
 
 from __future__ import annotations
@@ -148,6 +149,8 @@ def print_report(report: dict) -> None:
               + ("" if away is None else f", hand up to {away:.3f} m from rest"))
     if report["outcome"] is not None:
         print(f"outcome: {report['outcome']}")
+    elif s["received"] == s["dropped"]:
+        print("no sample reached the pipeline: nothing to judge")
 
 
 def run(args) -> int:

@@ -533,7 +533,9 @@ class LiveSession:
             "faults": self.figures.faults,
             "transfers": list(self.figures.transfers),
             "movements": movements,
-            "outcome": None if monitor is None else _session_outcome(monitor, movements),
+            # A session no sample reached has nothing to judge (not a placement stayed).
+            "outcome": (None if monitor is None or self._last_sample_wall is None
+                        else _session_outcome(monitor, movements)),
             "transfer_time": (None if monitor is None or math.isnan(monitor.transfer_t)
                               else monitor.transfer_t),
             "contact_time": (None if monitor is None or math.isnan(monitor.contact_t)
