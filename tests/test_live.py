@@ -3,6 +3,7 @@ the watchdog with a publisher that stops and restarts, a publisher killed mid-ha
 recording of a killed consumer, the recording replaying to the live decisions, no stream, a
 --human child that fails."""
 
+import json
 import os
 import signal
 import subprocess
@@ -516,6 +517,52 @@ def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_
     tidy.write_text("\n".join(complete) + "\n")
     trial = read_trial(tidy, "live", "handover", "live")
     assert trial.n_steps == len(complete) - 1
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, exited and not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_a_live_session_stopped_or_killed_stops_its_human_child(small_model, tmp_path, how):
+    """``kill`` (SIGTERM: a supervisor's stop, ``timeout``) of ``live --human ... --loop``
+    ended the session with no report and left its publisher child publishing forever; so did
+    SIGKILL. Now SIGTERM stops the session as Ctrl-C does (its report, its JSON, the child
+    stopped), and a child whose session is gone, however it went, stops itself."""
+    from intent.bundle import save_handover_model
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    record, report = tmp_path / "live.csv", tmp_path / "live.json"
+    session = subprocess.Popen([sys.executable, "-m", "sim.cli", "live", str(model),
+                                "--record", str(record), "--json", str(report), "--human",
+                                "--synthetic", "session", "--seed", "1", "--loop"],
+                               env=child_environment(), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    children = f"/proc/{session.pid}/task/{session.pid}/children"
+    try:
+        assert _wait_until(lambda: record.exists() and len(record.read_text().splitlines())
+                           > 20, 60.0), "the session never received samples"
+        with open(children) as listed:
+            child = int(listed.read().split()[0])
+        session.send_signal(how)
+        session.wait(timeout=20.0)
+    finally:
+        session.kill()
+        session.wait()
+    try:
+        assert _wait_until(lambda: not _alive(child), 10.0), "the publisher child publishes on"
+    finally:
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)
+    if how == signal.SIGTERM:
+        assert session.returncode == 0
+        assert json.loads(report.read_text())["samples"]["received"] > 20
 
 
 def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, tmp_path):

@@ -3,11 +3,16 @@ wrist as an LSL stream (see :mod:`sim.live.publisher`)."""
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from pathlib import Path
 
 from sim.commands.arguments import rate_hz, seconds_or_zero, seed, stream_name
+
+#: Set by ``resonance live --human`` for its child: the session's process id (see
+#: :func:`_stops_with_parent`).
+PARENT_PID_ENV = "RESONANCE_PARENT_PID"
 
 DEFAULT_STREAM = "motor-resonance-wrist"
 
@@ -60,15 +65,30 @@ def _stream(args):
     return stream
 
 
-def run(args) -> int:
-    import os
+def _stops_with_parent(parent: str | None) -> bool:
+    """A child of a live session (its process id in ``parent``) is sent SIGTERM when that
+    process ends, however it ends (killed, crashed: Linux's ``PR_SET_PDEATHSIG``), so that it
+    does not publish on with no one to stop it; false if the parent has already gone."""
+    if parent is None:
+        return True
+    if sys.platform.startswith("linux"):
+        import ctypes
 
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+    # The parent may have gone before the request: then this process has been re-parented.
+    return str(os.getppid()) == parent
+
+
+def run(args) -> int:
     from sim.live.publisher import publish
 
     stream = _stream(args)
     stopping = []
     # A parent stopping this child (terminate) ends it cleanly, like Ctrl-C.
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    if not _stops_with_parent(os.environ.get(PARENT_PID_ENV)):
+        stopping.append(True)
     source = f"{args.stream}@{os.uname().nodename}"
     print(f"publishing {args.stream!r} (MoCap, 3 x float32, metres): {stream.t.size} samples "
           f"at {stream.rate_hz:.1f} Hz, {stream.t[-1] - stream.t[0]:.1f} s"

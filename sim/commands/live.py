@@ -39,9 +39,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from sim.commands.arguments import check_gui, seconds, stream_name
@@ -90,12 +93,34 @@ def register(subparsers) -> None:
 
 def start_human(arguments: list[str], stream: str) -> subprocess.Popen:
     """``resonance human ARGUMENTS --stream STREAM`` as a child process, with this process's
-    LSL configuration."""
+    LSL configuration; it stops when this process ends
+    (:data:`sim.commands.human.PARENT_PID_ENV`)."""
+    from sim.commands.human import PARENT_PID_ENV
     from sim.live.lsl import child_environment
 
     return subprocess.Popen([sys.executable, "-m", "sim.cli", "human", *arguments,
                              "--stream", stream, "--wait", str(HUMAN_WAIT_S)],
-                            env=child_environment(), stdout=subprocess.DEVNULL)
+                            env={**child_environment(), PARENT_PID_ENV: str(os.getpid())},
+                            stdout=subprocess.DEVNULL)
+
+
+@contextmanager
+def terminate_as_interrupt():
+    """SIGTERM (a supervisor's stop, ``timeout``, ``kill``) ends the block as Ctrl-C does: the
+    session stops, reports and stops its publisher child, instead of dying with the child
+    left publishing."""
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals reach the main thread only
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def stop_child(child: subprocess.Popen | None) -> None:
@@ -154,8 +179,6 @@ def print_report(report: dict) -> None:
 
 
 def run(args) -> int:
-    import numpy as np
-
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
     from sim.commands.human import DEFAULT_STREAM
@@ -181,6 +204,13 @@ def run(args) -> int:
         root2task = read_calibration(args.frame, "root2task") if "root2task" in spec else None
     stream = args.stream or (f"{DEFAULT_STREAM}-{os.getpid()}" if args.human is not None
                              else DEFAULT_STREAM)
+    with terminate_as_interrupt():
+        return _run(args, model, stream, capture2task, root2task)
+
+
+def _run(args, model, stream, capture2task, root2task) -> int:
+    import numpy as np
+
     child = start_human(args.human, stream) if args.human is not None else None
     try:
         report = run_session(model, stream, sim=args.sim, channels=args.channels,
