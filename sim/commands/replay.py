@@ -119,18 +119,20 @@ def run(args) -> int:
     from sim.replay.session import replay_trials, summarise_replays
     from sim.robot.frames import read_calibration
 
-    check_gui(args.gui)
-    model = load_handover_model(args.model)
-    calibration = read_calibration(args.frame) if args.frame is not None else None
     dataset_mode = len(args.inputs) == 1 and args.inputs[0].is_dir()
     if dataset_mode:
         # A dataset is replayed in worker processes, trial by trial as fast as they go:
-        # what shows or paces one session does not apply.
+        # what shows or paces one session does not apply (whether or not there is a display
+        # to show it on: said first).
         for flag, given in (("--trace writes", args.trace is not None),
                             ("--gui shows", args.gui), ("--realtime paces", args.realtime)):
             if given:
                 raise DataError(f"{flag} one session: give trial files, not a dataset",
                                 args.inputs[0])
+    check_gui(args.gui)
+    model = load_handover_model(args.model)
+    calibration = read_calibration(args.frame) if args.frame is not None else None
+    if dataset_mode:
         dataset = read_dataset(args.inputs[0])
         if args.subjects:
             dataset = select_subjects(dataset, args.subjects)
