@@ -3,6 +3,7 @@ the watchdog with a publisher that stops and restarts, a publisher killed mid-ha
 recording of a killed consumer, the recording replaying to the live decisions, no stream, a
 --human child that fails."""
 
+import json
 import os
 import signal
 import subprocess
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from sim.live.lsl import pylsl, wrist_stream_info
-from sim.live.publisher import SETTLE_S, WristStream, publish, synthetic_stream
+from sim.live.publisher import DRAIN_S, SETTLE_S, WristStream, publish, synthetic_stream
 
 
 def _name(tag: str) -> str:
@@ -57,6 +58,30 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
                  str(cores[-1] + 1)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
+
+
+def test_a_one_sample_trial_and_an_empty_stream_name_are_one_line_errors(tmp_path, capsys):
+    """``human`` of a one-sample trial was a ValueError traceback (its rate NaN) and
+    ``--stream ''`` liblsl's RuntimeError; ``live --stream ''`` silently resolved the default
+    name instead."""
+    from sim.cli import main
+
+    one = tmp_path / "one.csv"
+    one.write_text("t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.3\n")
+    two = tmp_path / "two.csv"
+    two.write_text("t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.3\n0.01,0.1,0.2,0.3\n")
+    for command, says in (
+            (["human", str(one)], f"{one}: 1 sample: a trial to publish needs two"),
+            (["human", str(two), "--stream", ""], "argument --stream: a stream needs a name"),
+            (["live", str(tmp_path / "m.npz"), "--stream", " "],
+             "argument --stream: a stream needs a name")):
+        try:
+            code = main(command)
+        except SystemExit as stopped:  # the parser's refusal
+            code = stopped.code
+        assert code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert says in err[-1] and not any("Traceback" in line for line in err), err
 
 
 @pytest.mark.parametrize("human", [["--synthetic", "bogus"], ["missing.csv"]])
@@ -126,6 +151,39 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
     np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
 
 
+@pytest.mark.parametrize("offset_s, says", [(float("nan"), "stamped nan"),
+                                             (float("inf"), "stamped inf"),
+                                             (-5.0, "5000 ms before this machine's clock"),
+                                             (100.0, "100000 ms after this machine's clock")])
+def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(offset_s, says):
+    """A sample stamped NaN killed the receiver's thread (a traceback, then the session took
+    it for a silent stream); one stamped 5 s ago moved the robot toward where the hand was.
+    Now each is dropped before the pipeline, the first of the run reported, and the current
+    samples after them used again."""
+    from sim.live.consumer import WristReceiver
+
+    name = _name("stale")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    received, faults = [], []
+    receiver = WristReceiver(name, lambda t, p: received.append(t),
+                             lambda kind, detail: faults.append((kind, detail))).start()
+    try:
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
+        for k in range(30):
+            now = pylsl.local_clock()
+            stamp = now + offset_s if 10 <= k < 20 else now
+            outlet.push_sample([0.1, -0.3, 0.8], stamp)
+            time.sleep(0.005)
+        assert _wait_until(lambda: receiver.received == 30, 5.0), \
+            f"{receiver.received} of 30 arrived"
+    finally:
+        receiver.stop()
+    assert len(received) == 20 and receiver.dropped == 10
+    assert all(abs(t - pylsl.local_clock()) < 5.0 for t in received)
+    assert len(faults) == 1 and faults[0][0] == "stale samples" and says in faults[0][1]
+
+
 def test_an_unknown_channel_label_lists_the_streams_channels():
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver
@@ -135,6 +193,78 @@ def test_an_unknown_channel_label_lists_the_streams_channels():
     with pytest.raises(MotorResonanceError, match=r"no channel labelled 'hand_x'; its channels: "
                                                   r"wrist_x, wrist_y, wrist_z"):
         WristReceiver(name, print, print, channels=("hand_x", "hand_y", "hand_z"))
+
+
+def test_a_text_stream_and_a_channel_named_twice_are_refused():
+    """A stream of text reached the receiver's thread, where a sample that is not a number
+    raised (a traceback; the session then reported the stream lost); a stream of seven
+    untyped channels had its first three read as the wrist; ``--channels wrist_x wrist_x
+    wrist_z`` read one channel as two axes."""
+    from dynamics.errors import MotorResonanceError
+    from sim.live.consumer import WristReceiver
+
+    name = _name("text")
+    text = pylsl.StreamOutlet(pylsl.StreamInfo(name, "Markers", 3, 100.0,  # noqa: F841
+                                               pylsl.cf_string, name))
+    with pytest.raises(MotorResonanceError, match=r"sends text \(channel format string\); a "
+                                                  r"wrist needs numeric channels"):
+        WristReceiver(name, print, print)
+    # A rigid body's quaternion and position, no channel typed: the first three channels
+    # (the quaternion's) were read as the wrist.
+    name = _name("body")
+    info = pylsl.StreamInfo(name, "MoCap", 7, 100.0, pylsl.cf_float32, name)
+    channels = info.desc().append_child("channels")
+    for label in ("qx", "qy", "qz", "qw", "x", "y", "z"):
+        channels.append_child("channel").append_child_value("label", label)
+    body = pylsl.StreamOutlet(info)  # noqa: F841
+    with pytest.raises(MotorResonanceError, match=r"has 7 channels and 0 typed as positions: "
+                                                  r"which are the wrist\? Give --channels X Y "
+                                                  r"Z among qx, qy, qz, qw, x, y, z"):
+        WristReceiver(name, print, print)
+    name = _name("twice")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
+    with pytest.raises(MotorResonanceError, match=r"wrist_x, wrist_x, wrist_z: each axis needs "
+                                                  r"a channel of its own"):
+        WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
+
+
+def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
+    """A restarted sender was read with the first one's layout: in millimetres where it had
+    sent metres, a wrist 1000 times too far; with two channels, at its first sample an
+    IndexError in the receiver's thread. Now its layout is read again: the two channels are
+    reported and skipped, the millimetres converted."""
+    from sim.live.consumer import WristReceiver
+
+    name = _name("relayout")
+    received, faults = [], []
+    kinds = lambda: [kind for kind, _ in faults]  # noqa: E731
+    first = _publish_in_thread(_still([0.1, -0.3, 0.8], 0.1, rate=100.0), name, wait_s=10.0)
+    receiver = WristReceiver(name, lambda t, p: received.append(p),
+                             lambda kind, detail: faults.append((kind, detail))).start()
+    try:
+        first.join()
+        assert _wait_until(lambda: "stream lost" in kinds(), 10.0), faults
+        assert len(received) == 10
+        pair = pylsl.StreamOutlet(pylsl.StreamInfo(name, "MoCap", 2, 100.0, pylsl.cf_float32,
+                                                   f"{name}-pair"))
+        assert _wait_until(lambda: "stream refused" in kinds(), 20.0), faults
+        del pair
+        mm = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, f"{name}-mm",
+                                                  unit="millimeters"))
+        assert mm.wait_for_consumers(20.0), faults
+        time.sleep(SETTLE_S)
+        for _ in range(10):
+            mm.push_sample([100.0, -300.0, 800.0])
+            time.sleep(0.005)
+        assert _wait_until(lambda: len(received) == 20, 5.0), f"{len(received)} of 20"
+        time.sleep(DRAIN_S)
+    finally:
+        receiver.stop()
+    np.testing.assert_allclose(received[-1], [0.1, -0.3, 0.8], atol=1e-6)
+    assert kinds() == ["stream lost", "stream refused", "stream back"], faults
+    assert "has 2 channels; a wrist needs 3" in faults[1][1]
+    assert faults[2][1].endswith("now read as channels wrist_x, wrist_y, wrist_z in millimeters")
+    assert receiver.layout.unit == "millimeters"
 
 
 def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restarts(small_model):
@@ -181,6 +311,116 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     assert stalled < rested < back < resumed and vanished < back
     assert faults[rested]["t"] - faults[stalled]["t"] == pytest.approx(0.8, abs=0.15)
     assert receiver.received == 120 + 240  # every sample of both publishers
+
+
+@pytest.mark.parametrize("bad", ["nan", "millimetres"])
+def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(small_model, bad):
+    """Samples that keep arriving without a finite wrist (or, streamed in millimetres declared
+    as metres, hundreds of metres away) kept the watchdog content, and nothing was reported;
+    now they are stepped as missing, the gate's letting go is reported, and after 1 s the hand
+    rests and the pipeline resets, as for a silent stream; a usable wrist resumes it."""
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    follower = IdealFollower(small_model, small_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    faults = session.figures.faults
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    wrong = np.full(3, np.nan) if bad == "nan" else 1000.0 * wrist
+    kinds = lambda: [f["kind"] for f in faults]  # noqa: E731
+    stop = threading.Event()
+    runner = threading.Thread(target=session.run, args=(30.0, stop.is_set), daemon=True)
+    seen = []
+
+    def feed(position, until, timeout_s: float = 10.0) -> bool:
+        """Samples at 100 Hz (the test's own stream) until ``until()`` holds."""
+        deadline = time.monotonic() + timeout_s
+        while not until():
+            if time.monotonic() > deadline:
+                return False
+            session.on_sample(pylsl.local_clock(), None if bad == "nan" and position is wrong
+                              else position)
+            seen.append(follower.record.raw)
+            time.sleep(0.01)
+        return True
+
+    try:
+        start = len(seen)
+        assert feed(wrist, lambda: len(seen) - start >= 20)
+        runner.start()
+        assert feed(wrong, lambda: "stream lost" in kinds()), faults
+        assert feed(wrist, lambda: "stream resumed" in kinds()), faults
+    finally:
+        stop.set()
+        runner.join()
+    assert "stream stalled" not in kinds(), faults  # samples arrived all along
+    expected = ["wrist missing", "stream lost", "stream resumed"]
+    if bad == "millimetres":
+        expected.insert(0, "wrist out of range")
+    assert kinds() == expected, faults
+    assert faults[kinds().index("stream lost")]["detail"].startswith("no usable wrist for 1 s")
+    lost, missing = (faults[kinds().index(k)]["t"] for k in ("stream lost", "wrist missing"))
+    assert lost - missing == pytest.approx(1.0 - small_model.gate.stream_timeout_s, abs=0.15)
+    # The pipeline never saw the wrong positions: each was stepped as missing.
+    assert not any(np.all(np.isfinite(raw)) and np.linalg.norm(raw) > 10.0 for raw in seen)
+
+
+def test_a_sender_back_within_the_watchdogs_second_does_not_keep_the_old_engagement(
+        trained_model):
+    """A sender that vanished and was back before the watchdog's 1 s (a capture program
+    restarted quickly, or another one of the same name) went on with the engagement and
+    evidence of the movement before it; now its return resets the pipeline."""
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    follower = IdealFollower(trained_model, trained_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    stream = synthetic_stream("handover", 5)
+    t0 = pylsl.local_clock()
+    engaged_at = None
+    for k, (t, position) in enumerate(zip(stream.t, stream.positions, strict=True)):
+        session.on_sample(t0 + t - stream.t[0],
+                          position if np.all(np.isfinite(position)) else None)
+        if follower.record.engaged:
+            engaged_at = k
+            break
+    assert engaged_at is not None, "the synthetic handover never engaged"
+    session.fault("stream lost", "the sender vanished")
+    session.fault("stream back", "from source 'again'")
+    assert follower.record is None and follower.state.gate.phase == "idle"
+    # The rest of the movement is a new one: observed again from its first sample, not engaged.
+    k = engaged_at + 1
+    session.on_sample(t0 + stream.t[k] - stream.t[0] + 0.5, stream.positions[k])
+    assert follower.record.gate_phase in ("idle", "observing") and not follower.record.engaged
+
+
+def test_a_live_trace_has_the_evidence_thresholds_beside_the_evidence(small_model, tmp_path):
+    """The live trace had ``plots/evidence/S`` but not the thresholds its blueprint and the
+    docs put beside it (a replay's trace has them)."""
+    import rerun.chunk
+
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+    from sim.trace import paths
+    from sim.trace.tracer import Tracer
+
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    with Tracer(tmp_path / "live.rrd") as tracer:
+        session = LiveSession(IdealFollower(small_model, small_model.cds.slave.attractor,
+                                            tracer), tracer=tracer)
+        t0 = pylsl.local_clock()
+        for k in range(12):
+            session.on_sample(t0 + k / 120.0, wrist)
+        session.close()
+    values = {paths.UPPER: [], paths.LOWER: [], paths.EVIDENCE: []}
+    for chunk in rerun.chunk.RrdReader(tmp_path / "live.rrd").stream():
+        entity = str(chunk.entity_path).lstrip("/")
+        if entity in values:
+            column = next(c for c in chunk.to_record_batch().schema.names if "Scalar" in c)
+            values[entity] += [v[0] for v in chunk.to_record_batch().column(column).to_pylist()]
+    assert len(values[paths.EVIDENCE]) == 12
+    assert values[paths.UPPER] == [small_model.recognizer.upper] * 2
+    assert values[paths.LOWER] == [small_model.recognizer.lower] * 2
 
 
 def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model):
@@ -277,6 +517,52 @@ def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_
     tidy.write_text("\n".join(complete) + "\n")
     trial = read_trial(tidy, "live", "handover", "live")
     assert trial.n_steps == len(complete) - 1
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, exited and not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_a_live_session_stopped_or_killed_stops_its_human_child(small_model, tmp_path, how):
+    """``kill`` (SIGTERM: a supervisor's stop, ``timeout``) of ``live --human ... --loop``
+    ended the session with no report and left its publisher child publishing forever; so did
+    SIGKILL. Now SIGTERM stops the session as Ctrl-C does (its report, its JSON, the child
+    stopped), and a child whose session is gone, however it went, stops itself."""
+    from intent.bundle import save_handover_model
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    record, report = tmp_path / "live.csv", tmp_path / "live.json"
+    session = subprocess.Popen([sys.executable, "-m", "sim.cli", "live", str(model),
+                                "--record", str(record), "--json", str(report), "--human",
+                                "--synthetic", "session", "--seed", "1", "--loop"],
+                               env=child_environment(), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    children = f"/proc/{session.pid}/task/{session.pid}/children"
+    try:
+        assert _wait_until(lambda: record.exists() and len(record.read_text().splitlines())
+                           > 20, 60.0), "the session never received samples"
+        with open(children) as listed:
+            child = int(listed.read().split()[0])
+        session.send_signal(how)
+        session.wait(timeout=20.0)
+    finally:
+        session.kill()
+        session.wait()
+    try:
+        assert _wait_until(lambda: not _alive(child), 10.0), "the publisher child publishes on"
+    finally:
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)
+    if how == signal.SIGTERM:
+        assert session.returncode == 0
+        assert json.loads(report.read_text())["samples"]["received"] > 20
 
 
 def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, tmp_path):
@@ -406,10 +692,37 @@ def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_m
     assert session.figures.tick_lateness[after] > 0.002
 
 
+def test_a_session_no_sample_reached_has_no_outcome(small_model, capsys):
+    """``bench live --seconds 0.5`` (over before the publisher's first sample) reported
+    0 samples and the outcome ``stayed``, as if a placement had been stayed through."""
+    from sim.commands.live import print_report
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+    from sim.robot.config import OutcomeConfig
+    from sim.robot.outcome import TrialMonitor
+
+    class Judged(IdealFollower):
+        """An ideal hand with a trial monitor, as the simulated iCub has."""
+
+        monitor = TrialMonitor("handover", np.zeros(3), OutcomeConfig())
+
+        def end_trial(self):
+            return self.monitor
+
+    silent = LiveSession(Judged(small_model, small_model.cds.slave.attractor))
+    report = silent.report(_Received())
+    assert report["outcome"] is None
+    print_report(report)
+    assert "no sample reached the pipeline" in capsys.readouterr().out
+    still = LiveSession(Judged(small_model, small_model.cds.slave.attractor))
+    still.on_sample(pylsl.local_clock(), np.asarray(small_model.handover_point))
+    assert still.report(_Received())["outcome"] == "stayed"
+
+
 class _Received:
     """What :meth:`LiveSession.report` reads of a receiver."""
 
-    received = lost = backward = 0
+    received = lost = backward = dropped = 0
     rate_hz = 100.0
 
     class layout:

@@ -3,7 +3,7 @@
 
 JSON (``--json``)::
 
-    {"samples": {"received", "lost", "backward", "rate_hz", "unit", "channels"},
+    {"samples": {"received", "lost", "backward", "dropped", "rate_hz", "unit", "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
      "tick_start_lateness_ms": {...}, "tick_command_ms": {...}, "tick_work_ms": {...},
      "ticks", "deadline_misses", "skipped_deadlines", "overruns",
@@ -18,18 +18,20 @@ JSON (``--json``)::
      "max_hand_from_rest_m", "session_start_lsl_s", "duration_s"}
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
-the session up with other logs of the same machine. A deadline miss is a tick whose command
-reached the arm after the next tick's deadline, or a deadline that passed with no tick at all
-while one before it ran long (``skipped_deadlines``; each listed tick's ``skipped_after``); an
-overrun is a tick whose whole work ended after it; ``missed_ticks`` lists both kinds.
-``world_lag_ms``: how far the simulated world's physics, which stops 2 ms before the next
-deadline and catches up at the next tick, lagged the session's clock; ``session_cpu``: the core
-the session ran on (``--cpu``), or null. A movement is one gate cycle, from the hand starting
-to move to its coming back to rest where it began; a movement decided ``place`` whose
-``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed through, one decided
-``handover`` is ``taken`` if the object passed to the robot during it. ``outcome``: the first
-contact or drop, else ``success`` if every handover was taken, else ``timeout``; ``stayed`` or
-``reached`` for placements only.)
+the session up with other logs of the same machine. ``dropped``: samples whose timestamp was
+not finite or more than 200 ms from this machine's clock, received but not used. A deadline
+miss is a tick whose command reached the arm after the next tick's deadline, or a deadline that
+passed with no tick at all while one before it ran long (``skipped_deadlines``; each listed
+tick's ``skipped_after``); an overrun is a tick whose whole work ended after it;
+``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated world's physics,
+which stops 2 ms before the next deadline and catches up at the next tick, lagged the session's
+clock; ``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one
+gate cycle, from the hand starting to move to its coming back to rest where it began; a
+movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the
+robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
+during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
+taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null without
+``--sim`` or when no sample reached the pipeline.)
 """
 
 from __future__ import annotations
@@ -37,12 +39,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
-from sim.commands.arguments import check_gui, seconds
+from sim.commands.arguments import check_gui, seconds, stream_name
 from sim.commands.outputs import FILE
 
 #: How long (s) a session started with --human runs on after the publisher has finished.
@@ -56,11 +61,11 @@ LIVE_GIVE_BACK_S = 1.0
 def register(subparsers) -> None:
     parser = subparsers.add_parser("live", help="a live session on an LSL wrist stream")
     parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
-    parser.add_argument("--stream", default=None, metavar="NAME",
+    parser.add_argument("--stream", type=stream_name, default=None, metavar="NAME",
                         help="the LSL stream's name (with --human: the child's stream)")
     parser.add_argument("--channels", nargs=3, metavar="LABEL",
                         help="the wrist's x, y, z channels by label (default: the first three "
-                             "position channels)")
+                             "position channels, or a three-channel stream's three)")
     parser.add_argument("--frame", type=Path, metavar="CALIB.json",
                         help="capture2task (the capture frame to the model's) and, optionally, "
                              "root2task (where the robot stands)")
@@ -73,7 +78,7 @@ def register(subparsers) -> None:
                         help="how long to wait for the stream to appear (default 5 s)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
     parser.add_argument("--record", type=Path, metavar="F.csv",
-                        help="every received sample, in the trial layout")
+                        help="every sample the pipeline saw, in the trial layout")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
     parser.add_argument("--cpu", type=int, default=None, metavar="N",
                         help="run the session (its control loop, the receiver's and liblsl's "
@@ -88,12 +93,34 @@ def register(subparsers) -> None:
 
 def start_human(arguments: list[str], stream: str) -> subprocess.Popen:
     """``resonance human ARGUMENTS --stream STREAM`` as a child process, with this process's
-    LSL configuration."""
+    LSL configuration; it stops when this process ends
+    (:data:`sim.commands.human.PARENT_PID_ENV`)."""
+    from sim.commands.human import PARENT_PID_ENV
     from sim.live.lsl import child_environment
 
     return subprocess.Popen([sys.executable, "-m", "sim.cli", "human", *arguments,
                              "--stream", stream, "--wait", str(HUMAN_WAIT_S)],
-                            env=child_environment(), stdout=subprocess.DEVNULL)
+                            env={**child_environment(), PARENT_PID_ENV: str(os.getpid())},
+                            stdout=subprocess.DEVNULL)
+
+
+@contextmanager
+def terminate_as_interrupt():
+    """SIGTERM (a supervisor's stop, ``timeout``, ``kill``) ends the block as Ctrl-C does: the
+    session stops, reports and stops its publisher child, instead of dying with the child
+    left publishing."""
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals reach the main thread only
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def stop_child(child: subprocess.Popen | None) -> None:
@@ -113,7 +140,8 @@ def print_report(report: dict) -> None:
     s, lat, tick = report["samples"], report["latency_ms"], report["tick_period_ms"]
     budget = report["budget_ms"]
     print(f"samples: {s['received']} received, {s['lost']} lost, {s['backward']} not "
-          f"increasing ({s['rate_hz']:g} Hz, {s['unit']}, channels {', '.join(s['channels'])})")
+          f"increasing, {s['dropped']} dropped as stale ({s['rate_hz']:g} Hz, {s['unit']}, "
+          f"channels {', '.join(s['channels'])})")
     if lat["p50"] is not None:
         per_sample = f"{budget['per_sample']:.1f}" if budget["per_sample"] else "-"
         print(f"stream-to-command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, "
@@ -146,11 +174,11 @@ def print_report(report: dict) -> None:
               + ("" if away is None else f", hand up to {away:.3f} m from rest"))
     if report["outcome"] is not None:
         print(f"outcome: {report['outcome']}")
+    elif s["received"] == s["dropped"]:
+        print("no sample reached the pipeline: nothing to judge")
 
 
 def run(args) -> int:
-    import numpy as np
-
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
     from sim.commands.human import DEFAULT_STREAM
@@ -176,6 +204,13 @@ def run(args) -> int:
         root2task = read_calibration(args.frame, "root2task") if "root2task" in spec else None
     stream = args.stream or (f"{DEFAULT_STREAM}-{os.getpid()}" if args.human is not None
                              else DEFAULT_STREAM)
+    with terminate_as_interrupt():
+        return _run(args, model, stream, capture2task, root2task)
+
+
+def _run(args, model, stream, capture2task, root2task) -> int:
+    import numpy as np
+
     child = start_human(args.human, stream) if args.human is not None else None
     try:
         report = run_session(model, stream, sim=args.sim, channels=args.channels,
