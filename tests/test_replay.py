@@ -64,6 +64,24 @@ def test_the_papers_session_stays_still_then_takes_the_object(trained_model, hel
     assert "outcome" not in result  # several trials: per segment only
 
 
+def test_after_a_handover_the_robot_does_not_reach_again_in_that_movement(trained_model,
+                                                                          held_out, kit):
+    """Trials replayed back to back: at the next trial the object goes back to the person's
+    hand while the gate may still be engaged on the handover before. The robot once coupled
+    again there, reaching 0.4 m out during the placement that followed (``reached``), or
+    touching the person's hand at the next handover (``contact``); it now takes once per
+    movement, and its way back to rest is not counted as a reach."""
+    dyad = [t for t in held_out.trials if t.subject == "dyad07"]
+    handovers = [t for t in dyad if t.label == "handover"]
+    place = next(t for t in dyad if t.label == "place")
+    result = replay_trials(trained_model, [handovers[0], place, handovers[1], handovers[2]],
+                           kit=kit)
+    segments = result["segments"]
+    assert [s["outcome"] for s in segments] == ["success", "stayed", "success", "success"]
+    assert segments[1]["max_hand_from_rest_m"] > 0.1  # it began the placement away from rest
+    assert segments[1]["max_reach_m"] < 0.05
+
+
 def test_held_out_placements_stay_and_handovers_succeed(trained_model, held_out, kit):
     # Two of each of dyad08 (the whole held-out table: resonance replay M datasets/hhi).
     trials = [t for t in held_out.trials if t.subject == "dyad08"]

@@ -202,6 +202,21 @@ def test_outcome_rules_without_physics():
     assert monitor.outcome() == "stayed"
     monitor.tick(0.1, [0.0, 0.0, 0.06], 0.3, False)
     assert monitor.outcome() == "reached"
+    # A hand that begins away from rest (bringing back what it took in the trial before) and
+    # goes back there stays; going out again after it is a reach, from its closest approach.
+    returning = TrialMonitor("place", np.zeros(3), config)
+    for t, z in enumerate([0.25, 0.12, 0.01]):
+        returning.tick(0.1 * t, [0.0, 0.0, z], 0.3, False)
+    assert returning.outcome() == "stayed" and returning.max_from_rest_m == 0.25
+    returning.tick(0.4, [0.0, 0.0, 0.07], 0.3, False)
+    assert returning.outcome() == "reached" and returning.max_reach_m == pytest.approx(0.07)
+    # One that never gets back into the ball counts from its closest approach.
+    short = TrialMonitor("place", np.zeros(3), config)
+    for t, z in enumerate([0.25, 0.08, 0.12]):
+        short.tick(0.1 * t, [0.0, 0.0, z], 0.3, False)
+    assert short.outcome() == "stayed" and short.max_reach_m == pytest.approx(0.04)
+    short.tick(0.3, [0.0, 0.0, 0.2], 0.3, False)
+    assert short.outcome() == "reached"
     handover = TrialMonitor("handover", np.zeros(3), config)
     assert handover.outcome() == "timeout"
     handover.transferred(1.0)

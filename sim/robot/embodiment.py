@@ -15,7 +15,9 @@ wall clock):
 At each control tick the robot does one of: hold the object while the person still holds it
 too, then bring it back toward the robot once the person has let go; follow the coupling's
 command while the gate is engaged (the hand closes on the object when it is within the grasp
-distance); hold still while the caller says the stream is stale (``hold=True`` in
+distance), once per movement: a hand that has taken the object does not reach again before the
+gate is idle, even if the object went back to the person (a replay's next trial) or was
+dropped; hold still while the caller says the stream is stale (``hold=True`` in
 :meth:`live_command`: the live watchdog); otherwise go back to rest. Only an engaged handover
 moves the hand away from rest. The person lets go of the object once the robot has held it for
 ``release_after_s``, takes back an object set down on the tower after resting at it
@@ -129,6 +131,8 @@ class EmbodiedFollower:
                               self.outcome_config.give_back_after_s or 0.0) + 1e-9
         self._set_down_at = math.nan
         self._picked_up_at: np.ndarray | None = None
+        # The robot took the object in this movement (reset when the gate is idle).
+        self._taken_in_movement = False
         self.monitor: TrialMonitor | None = None
 
     def close(self) -> None:
@@ -234,11 +238,14 @@ class EmbodiedFollower:
         self._remember_wrist()
         self._person(scene, monitor)
         record = self.record
+        if record is None or record.gate_phase == "idle":
+            self._taken_in_movement = False
         if scene.robot_grip is not None:
+            self._taken_in_movement = True
             q = controller.hold() if scene.person_grip is not None else controller.carry()
         elif hold:
             q = controller.hold()
-        elif record is not None and record.engaged:
+        elif record is not None and record.engaged and not self._taken_in_movement:
             q = controller.couple(record.command, scene.robot.hand_position(),
                                   record.position, scene.robot.hand_extent())
             if scene.close_hand() and monitor is not None:

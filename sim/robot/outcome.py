@@ -7,9 +7,11 @@ the robot brings it back toward its body, held at the end; **contact** = the rob
 person's hand (not the object); **drop** = the object falls; **timeout** = the trial ends
 without a transfer. In a placement the person puts the object down and the robot should not
 move: **stayed** = its hand point never left a ball of ``OutcomeConfig.stayed_radius_m``
-around its rest position, else **reached**. A handover's outcome is the first failure in time
-(contact or drop), else success if the object was transferred and is held at the end, else
-timeout.
+around its rest position, else **reached**. A hand that begins the trial outside that ball (a
+replay's next trial: bringing back what it took in the one before) is judged by how far it
+goes out again beyond its closest approach to rest, until it is back in the ball. A handover's
+outcome is the first failure in time (contact or drop), else success if the object was
+transferred and is held at the end, else timeout.
 
 :class:`TrialMonitor` collects the events of one trial from the scene at every control tick;
 :meth:`TrialMonitor.outcome` applies the rules above.
@@ -40,6 +42,13 @@ class TrialMonitor:
     rest_position : ndarray (3,)
         The robot's rest hand point.
     config : OutcomeConfig
+    max_from_rest_m : float
+        The hand's furthest distance from rest in the trial.
+    max_reach_m : float
+        What a placement's outcome reads: the same for a hand that begins the trial within
+        ``stayed_radius_m`` of rest; for one that begins further out (a replay's next trial),
+        how far it goes out again beyond its closest approach to rest until it has come
+        within that radius, its distance from rest after.
     """
 
     label: str
@@ -52,6 +61,7 @@ class TrialMonitor:
     released_z: float = math.nan
     last_holder: str | None = None
     max_from_rest_m: float = 0.0
+    max_reach_m: float = 0.0
     closest_m: float = math.inf
     closest_t: float = math.nan
     path_length_m: float = 0.0
@@ -60,6 +70,7 @@ class TrialMonitor:
     hand_t: list = field(default_factory=list)
     hand: list = field(default_factory=list)
     _last_hand: np.ndarray | None = None
+    _nearest_rest_m: float = math.inf
 
     def tick(self, t: float, hand_position, hands_distance_m: float, touching: bool) -> None:
         """Record the robot's hand point ``(3,)`` (m), the distance between the robot's and
@@ -73,8 +84,14 @@ class TrialMonitor:
         if self.keep_path:
             self.hand_t.append(float(t))
             self.hand.append(hand_position)
-        self.max_from_rest_m = max(self.max_from_rest_m,
-                                   float(np.linalg.norm(hand_position - self.rest_position)))
+        from_rest = float(np.linalg.norm(hand_position - self.rest_position))
+        self.max_from_rest_m = max(self.max_from_rest_m, from_rest)
+        self._nearest_rest_m = min(self._nearest_rest_m, from_rest)
+        # Until the hand has come within the stayed radius, what counts is how far it goes
+        # out again from its closest approach; after, how far from rest it goes.
+        back = self._nearest_rest_m if self._nearest_rest_m > self.config.stayed_radius_m \
+            else 0.0
+        self.max_reach_m = max(self.max_reach_m, from_rest - back)
         if hands_distance_m < self.closest_m:
             self.closest_m, self.closest_t = float(hands_distance_m), float(t)
         if touching and math.isnan(self.contact_t):
@@ -106,7 +123,7 @@ class TrialMonitor:
     def outcome(self) -> str:
         """The trial's outcome, one of :data:`OUTCOMES` (see the module docstring)."""
         if self.label == "place":
-            return "stayed" if self.max_from_rest_m <= self.config.stayed_radius_m else "reached"
+            return "stayed" if self.max_reach_m <= self.config.stayed_radius_m else "reached"
         failures = [(t, name) for t, name in ((self.contact_t, "contact"),
                                               (self.drop_t, "drop")) if not math.isnan(t)]
         if failures:
