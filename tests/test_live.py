@@ -5,6 +5,7 @@ recording of a killed consumer, the recording replaying to the live decisions, n
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -151,10 +152,10 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
     np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
 
 
-@pytest.mark.parametrize("offset_s, says", [(float("nan"), "stamped nan"),
-                                             (float("inf"), "stamped inf"),
-                                             (-5.0, "5000 ms before this machine's clock"),
-                                             (100.0, "100000 ms after this machine's clock")])
+@pytest.mark.parametrize("offset_s, says", [(float("nan"), r"stamped nan"),
+                                             (float("inf"), r"stamped inf"),
+                                             (-5.0, r"stamped 50\d\d ms before this machine's"),
+                                             (100.0, r"stamped (99\d{3}|100000) ms after")])
 def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(offset_s, says):
     """A sample stamped NaN killed the receiver's thread (a traceback, then the session took
     it for a silent stream); one stamped 5 s ago moved the robot toward where the hand was.
@@ -181,7 +182,9 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
         receiver.stop()
     assert len(received) == 20 and receiver.dropped == 10
     assert all(abs(t - pylsl.local_clock()) < 5.0 for t in received)
-    assert len(faults) == 1 and faults[0][0] == "stale samples" and says in faults[0][1]
+    # The stamp's age is read when the sample arrives: a few ms after it was pushed.
+    assert len(faults) == 1 and faults[0][0] == "stale samples"
+    assert re.search(says, faults[0][1]), faults[0][1]
 
 
 def test_an_unknown_channel_label_lists_the_streams_channels():
