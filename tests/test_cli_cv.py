@@ -35,15 +35,16 @@ def test_fold_specs_never_put_a_subject_on_both_sides():
             assert len(spec.train) + len(spec.test) == len(dataset)
 
 
-def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys):
+def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys, monkeypatch):
     from distributed import LocalCluster
 
     from intent.bundle import load_handover_model
 
     out, models = tmp_path / "cv.json", tmp_path / "models"
+    monkeypatch.chdir(tiny_dataset.parent)  # the dataset named relative to here
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster:
-        assert main(["cv", str(tiny_dataset), "--folds", "subject", "--components", "2",
+        assert main(["cv", tiny_dataset.name, "--folds", "subject", "--components", "2",
                      "--peers", "promp", "--scheduler", cluster.scheduler_address,
                      "--json", str(out), "--out", str(models)]) == 0
     captured = capsys.readouterr()
@@ -75,6 +76,8 @@ def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys):
     for path, subjects in zip(files, held, strict=True):
         provenance = load_handover_model(path).provenance
         assert provenance["holdout_subjects"] == subjects and provenance["trials"] == 6
+        # Absolute, as train records it: evaluate finds the peers' trials from anywhere.
+        assert provenance["dataset"] == str(tiny_dataset.resolve())
 
 
 def test_cv_bad_input_is_one_line_before_any_work(tiny_dataset, tmp_path, capsys):

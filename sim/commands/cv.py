@@ -127,8 +127,9 @@ def _specs(args, dataset, folds):
     from sim.version import package_version
 
     peers = PeerOptions(peers=wanted_peers(args.peers, "cv"))
-    provenance = {"dataset": str(args.dataset), "dataset_sha256": dataset_hash(args.dataset),
-                  "version": package_version()}
+    # Absolute, as train records it: evaluate finds the peers' training trials from anywhere.
+    provenance = {"dataset": str(args.dataset.resolve()),
+                  "dataset_sha256": dataset_hash(args.dataset), "version": package_version()}
     return fold_specs(dataset.trials, folds, args.seed,
                       training_options(args),
                       peers if peers.peers else None, provenance)
