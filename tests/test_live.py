@@ -294,7 +294,8 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
         runner = threading.Thread(target=session.run, args=(60.0, stop.is_set), daemon=True)
         runner.start()
         first.join()
-        assert _wait_until(lambda: index_of("stream lost", "no sample") is not None, 10.0), \
+        assert _wait_until(lambda: index_of("stream lost", "no current sample") is not None,
+                           10.0), \
             "the watchdog never rested the hand"
         second = _publish_in_thread(_still([0.17, -0.3, 0.78], 2.0), name, wait_s=20.0)
         second.join()
@@ -308,7 +309,7 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     # holds, 1 s after it rests; the restarted sender is found again and the session resumes.
     # The receiver's report and the watchdog's run on two threads: only each one's order holds.
     vanished, back = index_of("stream lost", "the sender"), index_of("stream back")
-    stalled, rested = index_of("stream stalled"), index_of("stream lost", "no sample")
+    stalled, rested = index_of("stream stalled"), index_of("stream lost", "no current sample")
     resumed = index_of("stream resumed")
     assert None not in (vanished, back, stalled, rested, resumed), faults
     assert stalled < rested < back < resumed and vanished < back

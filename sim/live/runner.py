@@ -438,7 +438,8 @@ class LiveSession:
             timeout = self.follower.model.gate.stream_timeout_s
             if silent > self.watchdog.hold_s and not self._stalled:
                 self._stalled = True
-                self.fault("stream stalled", f"no sample for {1e3 * self.watchdog.hold_s:.0f} "
+                self.fault("stream stalled", f"no current sample for "
+                                             f"{1e3 * self.watchdog.hold_s:.0f} "
                                              "ms: the hand holds")
             elif unseen > timeout and not (self._unseen or self._stalled or self._rested):
                 self._unseen = True
@@ -447,7 +448,7 @@ class LiveSession:
             if unseen > self.watchdog.rest_s and not self._rested:
                 self._rested = True
                 self._reset_pipeline()
-                what = "sample" if silent > self.watchdog.rest_s else "usable wrist"
+                what = "current sample" if silent > self.watchdog.rest_s else "usable wrist"
                 self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: back to "
                                           "rest, gate reset")
             hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
