@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shlex
 import sys
 from pathlib import Path
@@ -93,7 +92,7 @@ def _trials_from_files(paths, label):
     """Trial files as Trial records: label and subject from their dataset's manifest when
     they sit in one's ``trials/`` folder, else ``label`` (required) and subject ``replay``."""
     from dynamics.errors import DataError
-    from sim.data.recordings import read_dataset, read_trial
+    from sim.data.recordings import read_dataset, read_trial, trial_id_from
 
     trials = []
     for path in paths:
@@ -117,8 +116,7 @@ def _trials_from_files(paths, label):
             raise DataError("not in a dataset's manifest: say its action with --label "
                             "handover|place", path)
         # Any file name replays: its id keeps the characters a trial id may hold.
-        trial_id = re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem).strip("_.-") or "trial"
-        trials.append(read_trial(path, trial_id, label, "replay"))
+        trials.append(read_trial(path, trial_id_from(path.stem, "trial"), label, "replay"))
     return trials
 
 

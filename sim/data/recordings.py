@@ -40,6 +40,7 @@ __all__ = [
     "CENTIMETRE_SUSPICION_M",
     "MILLISECOND_SUSPICION_S",
     "TRIAL_COLUMNS",
+    "trial_id_from",
     "Trial",
     "Dataset",
     "MAX_LINE_CHARS",
@@ -72,6 +73,13 @@ CENTIMETRE_SUSPICION_M = 10.0
 #: capture samples at 30 Hz or faster).
 MILLISECOND_SUSPICION_S = 1.0
 TRIAL_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+def trial_id_from(name: str, fallback: str) -> str:
+    """A trial id made of a lab's file or folder ``name`` (``"Übergabe (1)"`` ->
+    ``"bergabe_1"``): each run of characters a trial id may not hold becomes ``_``, the ends
+    trimmed; ``fallback`` when nothing is left."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_.-") or fallback
 MISSING_CELLS = ("", "nan", "NaN", "NAN")
 
 

@@ -14,7 +14,6 @@ are about a baton's length (~0.4 m) apart, with the baton midway between them.
 
 from __future__ import annotations
 
-import re
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,7 +23,14 @@ import numpy as np
 
 from dynamics.errors import DataError
 from sim.data.importers.frames import frame_metadata, yaw_alignment
-from sim.data.recordings import Trial, check_row_width, parse_number, read_csv_rows, write_dataset
+from sim.data.recordings import (
+    Trial,
+    check_row_width,
+    parse_number,
+    read_csv_rows,
+    trial_id_from,
+    write_dataset,
+)
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
            "import_kth"]
@@ -150,7 +156,7 @@ def read_handover(folder: Path | str) -> KthHandover:
 
 def _trial_id(folder: Path, source: Path) -> str:
     relative = folder.relative_to(source).as_posix() if folder != source else folder.name
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", relative).strip("_.-") or "handover"
+    return trial_id_from(relative, "handover")
 
 
 def import_kth(source: Path | str, out: Path | str, subject: str = "kth",

@@ -23,7 +23,6 @@ when a follower is given, a rotation about z makes +y point from the leader towa
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ from sim.data.recordings import (
     parse_number,
     read_csv_rows,
     read_dataset,
+    trial_id_from,
     write_dataset,
 )
 
@@ -249,7 +249,7 @@ def _check_complete(path: Path, metadata: dict, rows: list[list[str]], width: in
 
 
 def _trial_id(path: Path) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem).strip("_.-") or "take"
+    return trial_id_from(path.stem, "take")
 
 
 def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
