@@ -61,6 +61,19 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
 
 
+def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
+    """``human "Übergabe (1).csv"`` was refused as an invalid trial id (only spaces were
+    replaced); its id is now the file name made safe, as replay and the importers make it."""
+    import argparse
+
+    from sim.commands.human import _stream
+
+    trial = tmp_path / "Übergabe (1).csv"
+    trial.write_text("t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.3\n0.01,0.1,0.2,0.3\n")
+    stream = _stream(argparse.Namespace(trials=[trial], synthetic=None, seed=None, rate=None))
+    assert stream.t.size == 2
+
+
 def test_a_one_sample_trial_and_an_empty_stream_name_are_one_line_errors(tmp_path, capsys):
     """``human`` of a one-sample trial was a ValueError traceback (its rate NaN) and
     ``--stream ''`` liblsl's RuntimeError; ``live --stream ''`` silently resolved the default

@@ -41,7 +41,7 @@ def _stream(args):
     import numpy as np
 
     from dynamics.errors import DataError
-    from sim.data.recordings import read_trial
+    from sim.data.recordings import read_trial, trial_id_from
     from sim.live.publisher import synthetic_stream, trials_stream
 
     if bool(args.trials) == bool(args.synthetic):
@@ -52,7 +52,7 @@ def _stream(args):
         print(f"synthetic {args.synthetic}, seed {seed}", file=sys.stderr)
         stream = synthetic_stream(args.synthetic, seed)
     else:
-        trials = [read_trial(path, path.stem.replace(" ", "_"), "handover", "human")
+        trials = [read_trial(path, trial_id_from(path.stem, "trial"), "handover", "human")
                   for path in args.trials]
         for path, trial in zip(args.trials, trials, strict=True):
             # The stream's rate is the recording's (the median step between its samples).
