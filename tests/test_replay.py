@@ -159,6 +159,15 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
     assert main(["replay", str(model), str(named), "--label", "place", "--json", str(out)]) == 0
     capsys.readouterr()
     assert json.loads(out.read_text())["segments"][0]["trial_id"] == "bergabe_1"
+    # One file replayed twice, and another whose name makes the same id: once three records
+    # of one id, which no reader of the JSON could tell apart.
+    twin = tmp_path / "bergabe 1.csv"
+    twin.write_bytes(trials[0].read_bytes())
+    assert main(["replay", str(model), str(named), str(named), str(twin), "--label", "place",
+                 "--json", str(out)]) == 0
+    capsys.readouterr()
+    assert [s["trial_id"] for s in json.loads(out.read_text())["segments"]] == [
+        "bergabe_1", "bergabe_1_2", "bergabe_1_3"]
     assert main(["replay", str(model), str(data), "--trace", str(tmp_path / "x.rrd")]) == 2
     assert "--trace writes one session" in capsys.readouterr().err
     # A dataset's trials are replayed in workers as fast as they go: neither shown nor paced.

@@ -10,6 +10,7 @@ HandoverSim-style table.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shlex
@@ -117,7 +118,28 @@ def _trials_from_files(paths, label):
                             "handover|place", path)
         # Any file name replays: its id keeps the characters a trial id may hold.
         trials.append(read_trial(path, trial_id_from(path.stem, "trial"), label, "replay"))
-    return trials
+    return _distinct_ids(trials)
+
+
+def _distinct_ids(trials):
+    """The session's trials with ids made distinct in the order given: a second trial whose
+    id is taken (the same file replayed twice, or ``a b.csv`` beside ``a_b.csv``) gets the
+    first free ``ID_2``, ``ID_3``, ... so that every record of the output names one trial."""
+    taken = {trial.trial_id for trial in trials}
+    seen = set()
+    distinct = []
+    for trial in trials:
+        trial_id = trial.trial_id
+        if trial_id in seen:
+            n = 2
+            while f"{trial.trial_id}_{n}" in taken:
+                n += 1
+            trial_id = f"{trial.trial_id}_{n}"
+            taken.add(trial_id)
+            trial = dataclasses.replace(trial, trial_id=trial_id)
+        seen.add(trial_id)
+        distinct.append(trial)
+    return distinct
 
 
 def run(args) -> int:
