@@ -291,13 +291,28 @@ def test_motive_metres_and_centimetres_give_the_same_trial(tmp_path):
     assert a.follower is None
 
 
+def test_motive_centimetres_declared_as_metres_are_refused_at_import(tmp_path):
+    # Once imported, and then refused by every command that read the trials back.
+    leader, follower = motive_tracks()
+    leader = leader - [-0.1, 0.8, 0.0]  # every coordinate within 50 cm of the origin
+    path = motive_export(tmp_path / "take.csv", leader, follower - [0.0, 0.8, 0.0],
+                         units="Centimeters")
+    path.write_bytes(path.read_bytes().replace(b"Length Units,Centimeters",
+                                               b"Length Units,Meters", 1))
+    with pytest.raises(DataError, match=r"take.csv, line \d+, field 'LeaderWrist:X': "
+                       r"LeaderWrist ranges over [\d.]+ m within the take: centimetres\? the "
+                       r"export declares Length Units 'Meters'"):
+        read_motive(path, "LeaderWrist")
+
+
 @pytest.mark.parametrize(("rewrite", "message"), [
     (lambda text: text.replace("Format Version", "Frmat", 1),
      r"take.csv, line 1, field 'Frmat': not a Motive CSV export"),
     (lambda text: text.replace("Millimeters", "Furlongs", 1),
      r"line 1, field 'Length Units': unknown length units 'Furlongs'"),
     (lambda text: text.replace(",Length Units,Millimeters", "", 1),
-     r"line 1, field 'LeaderWrist': positions up to .* look like millimetres but the export "
+     r"line 1, field 'LeaderWrist': positions up to .* look like millimetres or centimetres "
+     r"but the export "
      r"declares no Length Units"),
     (lambda text: text.replace("\r\n,Name,", "\r\n,Nome,", 1),
      r"line 7, field 'Name': missing the 'Name' header row"),

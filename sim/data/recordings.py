@@ -38,6 +38,7 @@ __all__ = [
     "LABELS",
     "MILLIMETRE_SUSPICION_M",
     "CENTIMETRE_SUSPICION_M",
+    "centimetre_suspect",
     "MILLISECOND_SUSPICION_S",
     "TRIAL_COLUMNS",
     "trial_id_from",
@@ -415,22 +416,33 @@ def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequen
                         columns[col])
 
 
-def _check_centimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
-                       path: Path) -> None:
-    """Refuse a wrist coordinate that ranges over more than :data:`CENTIMETRE_SUSPICION_M`
-    (1st to 99th percentile, so that a few stray samples do not count): ``positions``
-    ``(n_steps, n_columns)`` in the file's units, NaN where missing."""
+def centimetre_suspect(positions: np.ndarray) -> tuple[int, int, float] | None:
+    """The first coordinate of ``positions`` ``(n_steps, n_columns)`` (m, NaN where missing)
+    that ranges over more than :data:`CENTIMETRE_SUSPICION_M` (1st to 99th percentile, so
+    that a few stray samples do not count), as ``(column, row at its high end, span m)``;
+    None if there is none."""
     valid = ~np.isnan(positions)
-    for col, name in enumerate(columns):
+    for col in range(positions.shape[1]):
         values = positions[valid[:, col], col]
         if values.size < 2:
             continue
         low, high = np.percentile(values, [1.0, 99.0])
         if high - low > CENTIMETRE_SUSPICION_M:
             row = int(np.flatnonzero(valid[:, col] & (positions[:, col] >= high))[0])
-            raise DataError(f"{name} ranges over {high - low:.3g} m within the trial: "
-                            "centimetres? the trial layout is in metres (divide by 100)",
-                            path, int(lines[row]), name)
+            return col, row, float(high - low)
+    return None
+
+
+def _check_centimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
+                       path: Path) -> None:
+    """Refuse a :func:`centimetre_suspect` wrist coordinate: ``positions`` ``(n_steps,
+    n_columns)`` in the file's units, NaN where missing."""
+    suspect = centimetre_suspect(positions)
+    if suspect is not None:
+        col, row, span = suspect
+        raise DataError(f"{columns[col]} ranges over {span:.3g} m within the trial: "
+                        "centimetres? the trial layout is in metres (divide by 100)",
+                        path, int(lines[row]), columns[col])
 
 
 def _check_seconds(t: np.ndarray, lines: np.ndarray, path: Path) -> None:

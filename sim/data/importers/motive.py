@@ -34,6 +34,7 @@ from sim.data.importers.frames import frame_metadata, yaw_alignment
 from sim.data.recordings import (
     MILLIMETRE_SUSPICION_M,
     Trial,
+    centimetre_suspect,
     check_row_width,
     parse_number,
     read_csv_rows,
@@ -221,12 +222,25 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
     for who, values in positions.items():
         largest = np.nanmax(np.abs(values)) if not np.all(np.isnan(values)) else 0.0
         if largest > MILLIMETRE_SUSPICION_M:
-            declared = (f"declares Length Units {units!r}" if "Length Units" in metadata
-                        else "declares no Length Units")
-            raise DataError(f"positions up to {largest:g} m look like millimetres but the "
-                            f"export {declared}: re-export in metres, or fix 'Length Units'",
-                            path, 1, f"{names[who]}")
+            raise DataError(f"positions up to {largest:g} m look like millimetres or "
+                            f"centimetres but the export {_declared(metadata, units)}: "
+                            "re-export in metres, or fix 'Length Units'", path, 1, names[who])
+        # Read back, a trial whose wrist ranges over tens of metres is refused as centimetres:
+        # refused here, at the import, with the export's declaration.
+        suspect = centimetre_suspect(values)
+        if suspect is not None:
+            col, row, span = suspect
+            raise DataError(f"{names[who]} ranges over {span:.3g} m within the take: "
+                            f"centimetres? the export {_declared(metadata, units)}: re-export "
+                            "in metres, or fix 'Length Units'", path, lines[row],
+                            f"{names[who]}:{'XYZ'[col]}")
     return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"), rate)
+
+
+def _declared(metadata: dict, units: str) -> str:
+    """What an export says of its lengths, for messages."""
+    return (f"declares Length Units {units!r}" if "Length Units" in metadata
+            else "declares no Length Units")
 
 
 def _check_complete(path: Path, metadata: dict, rows: list[list[str]], width: int,
