@@ -98,6 +98,29 @@ def test_a_one_sample_trial_and_an_empty_stream_name_are_one_line_errors(tmp_pat
         assert says in err[-1] and not any("Traceback" in line for line in err), err
 
 
+def test_a_human_child_slow_to_start_is_waited_for(small_model, tmp_path, monkeypatch):
+    """On a loaded machine the --human publisher can take longer than the 5 s a lab's stream
+    is given to appear (it imports, then draws its motions): the session then ended with
+    exit code 2, no stream. Its own child is waited for until it publishes or exits."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.commands import live
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    report = tmp_path / "live.json"
+
+    def start_late(arguments, stream):
+        return subprocess.Popen(["sh", "-c", 'sleep 6 && exec "$@"', "late",
+                                 *live.human_command(arguments, stream)],
+                                env=child_environment(), stdout=subprocess.DEVNULL)
+
+    monkeypatch.setattr(live, "start_human", start_late)
+    assert main(["live", str(model), "--json", str(report), "--human", "--synthetic",
+                 "handover", "--seed", "2"]) == 0
+    assert json.loads(report.read_text())["samples"]["received"] > 100
+
+
 @pytest.mark.parametrize("human", [["--synthetic", "bogus"], ["missing.csv"]])
 def test_a_human_child_that_fails_ends_live_at_once_with_its_own_error(small_model, tmp_path,
                                                                      capfd, monkeypatch,

@@ -56,6 +56,10 @@ AFTER_HUMAN_S = 1.5
 HUMAN_WAIT_S = 30.0
 #: After a transfer, the person's hand resting this long (s) gets the object back.
 LIVE_GIVE_BACK_S = 1.0
+#: How long (s) a session waits for its stream to appear by default, and for the stream of
+#: its own --human publisher.
+STREAM_TIMEOUT_S = 5.0
+HUMAN_START_TIMEOUT_S = 60.0
 
 
 def register(subparsers) -> None:
@@ -74,8 +78,10 @@ def register(subparsers) -> None:
     parser.add_argument("--duration", type=seconds, default=None, metavar="S",
                         help="stop after this many seconds (default: until the --human "
                              "publisher ends, or Ctrl-C)")
-    parser.add_argument("--timeout", type=seconds, default=5.0, metavar="S",
-                        help="how long to wait for the stream to appear (default 5 s)")
+    parser.add_argument("--timeout", type=seconds, default=None, metavar="S",
+                        help=f"how long to wait for the stream to appear (default "
+                             f"{STREAM_TIMEOUT_S:g} s; with --human {HUMAN_START_TIMEOUT_S:g} "
+                             "s, ended at once if the publisher exits)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
     parser.add_argument("--record", type=Path, metavar="F.csv",
                         help="every sample the pipeline saw, in the trial layout")
@@ -91,15 +97,20 @@ def register(subparsers) -> None:
     parser.set_defaults(run=run, outputs={"json": FILE, "trace": FILE, "record": FILE})
 
 
+def human_command(arguments: list[str], stream: str) -> list[str]:
+    """The command line of ``resonance human ARGUMENTS --stream STREAM`` for a session's
+    publisher child."""
+    return [sys.executable, "-m", "sim.cli", "human", *arguments, "--stream", stream,
+            "--wait", str(HUMAN_WAIT_S)]
+
+
 def start_human(arguments: list[str], stream: str) -> subprocess.Popen:
-    """``resonance human ARGUMENTS --stream STREAM`` as a child process, with this process's
-    LSL configuration; it stops when this process ends
-    (:data:`sim.commands.human.PARENT_PID_ENV`)."""
+    """:func:`human_command` as a child process, with this process's LSL configuration; it
+    stops when this process ends (:data:`sim.commands.human.PARENT_PID_ENV`)."""
     from sim.commands.human import PARENT_PID_ENV
     from sim.live.lsl import child_environment
 
-    return subprocess.Popen([sys.executable, "-m", "sim.cli", "human", *arguments,
-                             "--stream", stream, "--wait", str(HUMAN_WAIT_S)],
+    return subprocess.Popen(human_command(arguments, stream),
                             env={**child_environment(), PARENT_PID_ENV: str(os.getpid())},
                             stdout=subprocess.DEVNULL)
 
@@ -215,7 +226,7 @@ def _run(args, model, stream, capture2task, root2task) -> int:
     try:
         report = run_session(model, stream, sim=args.sim, channels=args.channels,
                              capture2task=capture2task, root2task=root2task, gui=args.gui,
-                             duration_s=args.duration, timeout_s=args.timeout,
+                             duration_s=args.duration, timeout_s=_stream_timeout(args),
                              trace=args.trace, record=args.record, child=child,
                              rng=np.random.default_rng(0), cpu=args.cpu)
     finally:
@@ -225,6 +236,16 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         args.json.write_text(json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
+
+
+def _stream_timeout(args) -> float:
+    """How long to wait for the stream (s): ``--timeout``, else :data:`STREAM_TIMEOUT_S`, or
+    with ``--human`` :data:`HUMAN_START_TIMEOUT_S`: that publisher is the session's own
+    child, which on a loaded machine can take longer than a lab's running stream to appear
+    (importing, drawing its motions), and whose exit ends the wait at once."""
+    if args.timeout is not None:
+        return args.timeout
+    return HUMAN_START_TIMEOUT_S if args.human is not None else STREAM_TIMEOUT_S
 
 
 def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
