@@ -103,27 +103,44 @@ def test_without_the_robot_the_pipeline_drives_an_ideal_hand(trained_model, held
 
 
 def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_path):
+    """Every entity of docs/simulation.md's table, at the rate of what it observes. The iCub's
+    meshes were logged under ``visual_<geometry type>``, so of a link with two (an upper arm
+    and its elbow) one replaced the other; every chunk also carried Rerun's ``log_time``, a
+    third timeline beside the two the docs name."""
     import rerun.chunk
 
+    from sim.robot.config import RIGHT_ARM_JOINTS
     from sim.trace.tracer import Tracer
 
     handover = held_out.with_label("handover")[0]
     with Tracer(tmp_path / "replay.rrd") as tracer:
         result = replay_trials(trained_model, [handover], kit=kit, tracer=tracer)
-    rows = Counter()
+    rows, timelines = Counter(), set()
     for chunk in rerun.chunk.RrdReader(tmp_path / "replay.rrd").stream():
         rows[str(chunk.entity_path).lstrip("/")] += chunk.num_rows
+        timelines.add(tuple(sorted(chunk.timeline_names)))
+    assert timelines == {(), (paths.SESSION_TIME, paths.TRIAL_TIME)}
     ticks = round((handover.t[-1] - handover.t[0] + SceneConfig().settle_s) * 100)
     samples = handover.n_steps + round(SceneConfig().settle_s * 120)
-    for entity in (paths.EVIDENCE, paths.PARTNER_SHIFT, paths.GATE, paths.DECISION,
-                   paths.DESIRED, paths.PERSON_FILTERED):
+    measured = samples - int(np.count_nonzero(~np.all(np.isfinite(handover.leader), axis=1)))
+    per_sample = (paths.EVIDENCE, paths.PARTNER_SHIFT, paths.GATE, paths.DECISION,
+                  paths.DESIRED, paths.PERSON_FILTERED, f"{paths.PSI}/progress",
+                  f"{paths.PSI}/speed", *(f"{paths.COMMAND}/{axis}" for axis in "xyz"))
+    for entity in per_sample:
         assert abs(rows[entity] - samples) <= 2, entity
-    for entity in (paths.OBJECT, paths.HAND_TARGET, paths.robot_link("r_hand"),
-                   paths.joint_series("r_elbow")):
+    assert abs(rows[paths.PERSON_RAW] - measured) <= 2
+    per_tick = (paths.OBJECT, paths.HAND_TARGET, paths.HAND_POINT, paths.PERSON_HAND,
+                paths.robot_link("r_hand"), paths.robot_link("r_shoulder_3"),
+                *(paths.joint_series(joint) for joint in RIGHT_ARM_JOINTS))
+    for entity in per_tick:
         assert abs(rows[entity] - ticks) <= 2, entity
-    assert rows[paths.UPPER] == 2 and rows[paths.TABLE] == 1
+    assert rows[paths.UPPER] == rows[paths.LOWER] == 2
+    assert rows[paths.TABLE] == rows[paths.TOWER] == rows[paths.WORLD] == 1
     assert rows[paths.EVENTS] >= 5  # trial, gate changes, decisions, grasp, transfer
-    assert any(entity.startswith(paths.robot_link("chest") + "/visual") for entity in rows)
+    # The right upper arm's two meshes, each its own (static) entity.
+    for index in (0, 1):
+        assert rows[paths.robot_visual("r_shoulder_3", index)] == 2  # transform, mesh
+    assert rows[paths.robot_visual("chest", 0)] == 2
     assert result["outcome"] == "success"
 
 

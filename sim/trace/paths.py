@@ -42,6 +42,11 @@ def robot_link(name: str) -> str:
     return f"{ROBOT}/{name}"
 
 
+def robot_visual(link: str, index: int) -> str:
+    """The entity of a link's ``index``-th visual mesh (in the link's frame)."""
+    return f"{robot_link(link)}/visual_{index}"
+
+
 def joint_series(name: str) -> str:
     """The time series of one arm joint (rad)."""
     return f"{JOINTS}/{name}"

@@ -46,7 +46,12 @@ class Tracer:
         # Rerun does not create folders: an output path in a new folder is made here.
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id)
+        # The two timelines of paths are the session's: Rerun's own log_time would be a
+        # third, the wall clock of writing (a replay writes as fast as it computes).
+        self.rec.set_log_time_enabled(False)
         self.rec.save(self.path, default_blueprint=replay_blueprint())
+        # The task frame is z up, with or without the robot's scene.
+        self.rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.offset = 0.0
         self._moving_links: list[tuple[str, int]] = []
         self._last_gate = None
@@ -80,7 +85,6 @@ class Tracer:
     def scene(self, follower) -> None:
         """Log the static geometry of ``follower``'s scene (an EmbodiedFollower)."""
         scene, robot = follower.scene, follower.scene.robot
-        self.rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for entity, body in ((paths.TABLE, scene.table), (paths.TOWER, scene.tower)):
             low, high = (np.asarray(v) for v in pybullet.getAABB(body,
                                                                  physicsClientId=scene.client))
@@ -90,12 +94,17 @@ class Tracer:
         arm_links = {pybullet.getJointInfo(robot.robot, int(j),
                                            physicsClientId=robot.client)[12].decode()
                      for j in robot.arm}
+        # A link merged from fixed ones has several meshes: each its own entity, numbered in
+        # the link's order (shape[2] is the geometry type, the same for every mesh).
+        in_link: dict[int, int] = {}
         for shape in pybullet.getVisualShapeData(robot.robot, physicsClientId=robot.client):
             link, mesh = shape[1], shape[4].decode()
+            index = in_link.get(link, 0)
+            in_link[link] = index + 1
             if not mesh.endswith(".stl"):
                 continue
             name = "root_link" if link == -1 else names[link]
-            entity = f"{paths.robot_link(name)}/visual_{shape[2]}"
+            entity = paths.robot_visual(name, index)
             self.rec.log(entity, rr.Transform3D(translation=shape[5], quaternion=shape[6],
                                                 scale=shape[3]), static=True)
             self.rec.log(entity, rr.Asset3D(path=mesh, albedo_factor=[
