@@ -110,6 +110,36 @@ def test_the_pipeline_runs_the_papers_coupling(paper, dataset):
             < np.linalg.norm(run.follower[first] - desired[-1]))
 
 
+
+def test_a_trace_names_the_papers_psi_proximity_and_height(paper, dataset, tmp_path):
+    """A paper-coupling model's Psi (proximity, height; m) was traced as the meeting
+    coupling's ``plots/psi/progress`` and ``plots/psi/speed``."""
+    import rerun.chunk
+
+    from sim.replay.session import replay_trials
+    from sim.trace import paths
+    from sim.trace.tracer import Tracer
+
+    model, _ = paper
+    trial = next(tr for tr in dataset.with_label("handover") if tr.subject == "dyad07")
+    with Tracer(tmp_path / "paper.rrd") as tracer:
+        replay_trials(model, [trial], tracer=tracer, sim=False)
+    series = {}
+    for chunk in rerun.chunk.RrdReader(tmp_path / "paper.rrd").stream():
+        entity = str(chunk.entity_path).lstrip("/")
+        if entity.startswith(paths.PSI + "/"):
+            column = chunk.to_record_batch().column("Scalars:scalars").to_pylist()
+            series.setdefault(entity, []).extend(v[0] for v in column)
+    assert set(series) == {paths.psi_series("proximity"), paths.psi_series("height")}
+    run = run_trial(model, trial.t, trial.leader, model.cds.slave.attractor)
+    psi = run.column("psi")
+    finite = psi[np.all(np.isfinite(psi), axis=1)]
+    np.testing.assert_allclose(series[paths.psi_series("proximity")][:len(finite)],
+                               finite[:, 0])
+    np.testing.assert_allclose(series[paths.psi_series("height")][:len(finite)],
+                               finite[:, 1])
+
+
 def _rewritten(model, tmp_path, **coupling):
     header, arrays = read_model(save_handover_model(tmp_path / "model.npz", model),
                                 {"handover-model"})

@@ -124,8 +124,8 @@ def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_
     samples = handover.n_steps + round(SceneConfig().settle_s * 120)
     measured = samples - int(np.count_nonzero(~np.all(np.isfinite(handover.leader), axis=1)))
     per_sample = (paths.EVIDENCE, paths.PARTNER_SHIFT, paths.GATE, paths.DECISION,
-                  paths.DESIRED, paths.PERSON_FILTERED, f"{paths.PSI}/progress",
-                  f"{paths.PSI}/speed", *(f"{paths.COMMAND}/{axis}" for axis in "xyz"))
+                  paths.DESIRED, paths.PERSON_FILTERED, paths.psi_series("progress"),
+                  paths.psi_series("speed"), *(f"{paths.COMMAND}/{axis}" for axis in "xyz"))
     for entity in per_sample:
         assert abs(rows[entity] - samples) <= 2, entity
     assert abs(rows[paths.PERSON_RAW] - measured) <= 2

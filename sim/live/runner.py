@@ -266,7 +266,8 @@ class LiveSession:
         Started at the person's first sample; its trial is judged as a handover.
     watchdog : WatchdogConfig
     tracer : object, optional
-        Receives ``event(t, text, level)`` for each fault (and the follower's observers), and
+        Receives ``coupling(kind)`` (the follower's model's, which names Psi's series) at
+        once, ``event(t, text, level)`` for each fault (and the follower's observers), and
         ``thresholds(t, upper, lower)`` at the first sample and at :meth:`close` (the SPRT's
         thresholds beside the evidence, as a replay's trace has them).
     record : path-like, optional
@@ -279,6 +280,8 @@ class LiveSession:
         self.recorder = SampleRecorder(record) if record is not None else None
         self.watchdog = watchdog or WatchdogConfig()
         self.tracer = tracer
+        if tracer is not None:
+            tracer.coupling(follower.model.coupling_kind)
         self.lock = threading.Lock()
         self.t0 = pylsl.local_clock()
         self.figures = _Figures()

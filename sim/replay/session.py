@@ -333,6 +333,8 @@ def _replay(model: HandoverModel, trials, robot_config: RobotConfig | None = Non
     observers = () if tracer is None else (tracer if isinstance(tracer, tuple) else (tracer,))
     with follower:
         for observer in observers:
+            if hasattr(observer, "coupling"):
+                observer.coupling(model.coupling_kind)
             if sim and hasattr(observer, "scene"):
                 observer.scene(follower)
         wall_start = time.monotonic()

@@ -23,7 +23,7 @@ def replay_blueprint() -> rrb.Blueprint:
                                    origin="plots/evidence"),
                 rrb.TimeSeriesView(name="gate phase and decision", contents=[
                     paths.GATE, paths.DECISION]),
-                rrb.TimeSeriesView(name="Psi (progress, speed m/s)", origin=paths.PSI),
+                rrb.TimeSeriesView(name="Psi, the coupling's inputs", origin=paths.PSI),
                 rrb.TimeSeriesView(name="follower command (m/s)", origin=paths.COMMAND),
                 rrb.TimeSeriesView(name="right-arm joints (rad)", origin=paths.JOINTS)),
             column_shares=[3, 2]),

@@ -32,6 +32,12 @@ COMMAND = "plots/command"
 JOINTS = "plots/joints"
 EVENTS = "events"
 
+#: Psi's two series under ``PSI``, by the model's coupling (:mod:`dynamics.couplings`): the
+#: meeting coupling's progress of the leader's reach (0 at its start, 1 at the handover point)
+#: and its speed (m/s); the paper's proximity (horizontal distance to the handover point, m)
+#: and height above it (m).
+PSI_NAMES = {"meeting": ("progress", "speed"), "paper": ("proximity", "height")}
+
 #: Timelines: the session's clock, and the current trial's own clock (s).
 SESSION_TIME = "session_time"
 TRIAL_TIME = "trial_time"
@@ -45,6 +51,11 @@ def robot_link(name: str) -> str:
 def robot_visual(link: str, index: int) -> str:
     """The entity of a link's ``index``-th visual mesh (in the link's frame)."""
     return f"{robot_link(link)}/visual_{index}"
+
+
+def psi_series(name: str) -> str:
+    """The time series of one of Psi's inputs (a name of :data:`PSI_NAMES`)."""
+    return f"{PSI}/{name}"
 
 
 def joint_series(name: str) -> str:

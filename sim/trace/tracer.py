@@ -59,6 +59,7 @@ class Tracer:
         self._partner_movements = 0
         self._events_seen: dict[str, float] = {}
         self._arm_names: tuple[str, ...] = ()
+        self._psi_names = paths.PSI_NAMES["meeting"]
 
     def close(self) -> None:
         """Flush and close the file."""
@@ -121,6 +122,11 @@ class Tracer:
                                                       physicsClientId=robot.client)[1].decode()
                                 for j in robot.arm)
 
+    def coupling(self, kind: str) -> None:
+        """Name Psi's series for the traced model's coupling (``meeting`` or ``paper``,
+        :data:`sim.trace.paths.PSI_NAMES`); before this, the meeting coupling's."""
+        self._psi_names = paths.PSI_NAMES[kind]
+
     def trial(self, trial, offset: float) -> None:
         """A new trial begins; ``offset`` (s) takes its clock to the session's."""
         self.offset = float(offset)
@@ -149,8 +155,8 @@ class Tracer:
         self.rec.log(paths.DECISION, rr.Scalars(DECISIONS.index(record.decision)))
         self.rec.log(paths.GATE, rr.Scalars(PHASES.index(record.gate_phase)))
         if np.all(np.isfinite(record.psi)):
-            self.rec.log(f"{paths.PSI}/progress", rr.Scalars(record.psi[0]))
-            self.rec.log(f"{paths.PSI}/speed", rr.Scalars(record.psi[1]))
+            for name, value in zip(self._psi_names, record.psi, strict=True):
+                self.rec.log(paths.psi_series(name), rr.Scalars(value))
         for axis, value in zip("xyz", record.command, strict=True):
             self.rec.log(f"{paths.COMMAND}/{axis}", rr.Scalars(value))
         if record.gate_phase != self._last_gate:
