@@ -61,6 +61,27 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
 
 
+
+def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp_path, capsys):
+    """``live --json NEW/r.json`` ran the whole session and then failed on the missing folder,
+    its figures lost, and ``--record NEW/s.csv`` failed before the session; ``--trace`` and
+    ``replay --json`` make theirs."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("folders")
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    _publish_in_thread(_still(wrist, 4.0), name, wait_s=10.0)
+    report, record = tmp_path / "new" / "r.json", tmp_path / "other" / "s.csv"
+    assert main(["live", str(model), "--stream", name, "--duration", "3", "--json",
+                 str(report), "--record", str(record)]) == 0
+    received = json.loads(report.read_text())["samples"]["received"]
+    lines = record.read_text().splitlines()
+    assert received > 0 and lines[0] == "t,leader_x,leader_y,leader_z"
+    assert len(lines) == received + 1
+
+
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
     """``human "Übergabe (1).csv"`` was refused as an invalid trial id (only spaces were
     replaced); its id is now the file name made safe, as replay and the importers make it."""

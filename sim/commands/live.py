@@ -222,6 +222,9 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         stop_child(child)
     print_report(report)
     if args.json is not None:
+        # As replay's and the trace's: a new folder is made (after the session, not before:
+        # a session that fails to start leaves none behind).
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0

@@ -79,6 +79,8 @@ class SampleRecorder:
 
     def __init__(self, path):
         self.path = Path(path)
+        # As the trace's: a recording in a new folder makes it.
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self._handle = self.path.open("w", encoding="utf-8", newline="\n")
         self._handle.write("t,leader_x,leader_y,leader_z\n")
         self._flushed = time.monotonic()
