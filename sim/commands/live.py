@@ -15,7 +15,7 @@ JSON (``--json``)::
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
-     "max_hand_from_rest_m", "session_start_lsl_s", "duration_s"}
+     "max_hand_from_rest_m", "session_start_lsl_s", "duration_s", "gate_phases"}
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
 the session up with other logs of the same machine. ``dropped``: samples whose timestamp was
@@ -31,7 +31,8 @@ movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a pla
 robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
 during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
 taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null without
-``--sim`` or when no sample reached the pipeline.)
+``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in the
+order the trace's ``plots/gate`` indexes them.)
 """
 
 from __future__ import annotations
