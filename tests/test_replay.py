@@ -46,6 +46,23 @@ def test_the_stream_holds_still_after_each_trial_and_moves_between_them(small_mo
     assert end == stream.t.size
 
 
+def test_the_pipeline_sees_the_rest_between_trials(small_model, held_out):
+    """The rest between trials was built into the stream but never played: the pipeline met
+    a 2 s gap in its samples and the person's hand jumped to the next trial's start in one
+    control tick. Every sample of the stream now reaches the pipeline, in order."""
+    trials = [held_out.with_label("place")[0], held_out.with_label("handover")[0]]
+    stream = build_stream(small_model, trials, SceneConfig())
+
+    class Steps:
+        times = []
+
+        def step(self, record):
+            self.times.append(record.t)
+
+    replay_trials(small_model, trials, tracer=Steps(), sim=False)
+    np.testing.assert_array_equal(Steps.times, stream.t)
+
+
 def test_a_replay_is_deterministic_and_takes_the_object(trained_model, held_out, kit):
     handover = held_out.with_label("handover")[0]
     first = replay_trials(trained_model, [handover], kit=kit)

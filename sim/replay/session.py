@@ -338,21 +338,31 @@ def _replay(model: HandoverModel, trials, robot_config: RobotConfig | None = Non
             if sim and hasattr(observer, "scene"):
                 observer.scene(follower)
         wall_start = time.monotonic()
+
+        def play(i: int):
+            """Stream sample ``i`` to the scene and the pipeline; its pipeline record."""
+            if realtime:
+                time.sleep(max(0.0, stream.t[i] - stream.t[0] - (time.monotonic()
+                                                                  - wall_start)))
+            follower.advance(stream.t[i], stream.wrist[i])
+            sample = stream.raw[i] if np.all(np.isfinite(stream.raw[i])) else None
+            return follower.sample(stream.t[i], sample)
+
+        played = 0
         for trial, first, last, offset in stream.segments:
+            # The rest before this trial (none before the first): the person still, moving
+            # to where this trial starts, still; seen by the pipeline and the robot as any
+            # other samples, on the clock of the trial before.
+            for i in range(played, first):
+                play(i)
             monitor = follower.begin_trial(trial.label)
             for observer in observers:
                 if hasattr(observer, "trial"):
                     observer.trial(trial, offset)
                     for t in (stream.t[first], stream.t[last - 1]):
                         observer.thresholds(t, model.recognizer.upper, model.recognizer.lower)
-            records = []
-            for i in range(first, last):
-                if realtime:
-                    time.sleep(max(0.0, stream.t[i] - stream.t[0] - (time.monotonic()
-                                                                      - wall_start)))
-                follower.advance(stream.t[i], stream.wrist[i])
-                sample = stream.raw[i] if np.all(np.isfinite(stream.raw[i])) else None
-                records.append(follower.sample(stream.t[i], sample))
+            records = [play(i) for i in range(first, last)]
+            played = last
             follower.end_trial()
             rest = follower.controller.rest_position if sim else None
             segments.append(_segment_json(model, trial, records, stream.t[first:last], offset,
