@@ -105,6 +105,22 @@ def test_writing_is_deterministic_and_hash_tracks_content(tmp_path):
     assert dataset_hash(tmp_path / "three") != dataset_hash(tmp_path / "one")
 
 
+@pytest.mark.parametrize("header", ["trial_id, label, subject, file",
+                                    "\ufefffile,trial_id,label,subject"])
+def test_hash_tracks_the_trial_files_of_any_manifest_read_dataset_reads(tmp_path, header):
+    # With spaces after the commas, or a byte-order mark before a first column 'file', the
+    # hash read no 'file' column and covered the manifest alone: a trial file changed, the
+    # provenance did not.
+    cells = ["a1", "handover", "s1", "trials/a1.csv"]
+    row = ",".join(cells if header.startswith("trial_id") else cells[3:] + cells[:3])
+    root = write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n",
+                        manifest=f"{header}\n{row}\n")
+    before = dataset_hash(root)
+    (root / "trials" / "a1.csv").write_text(f"{HEADER}\n0,0.1,0.2,0.8,,,\n")
+    assert read_dataset(root).trials[0].leader[0, 2] == 0.8
+    assert dataset_hash(root) != before
+
+
 def test_empty_cells_and_nan_are_missing_samples_and_extra_columns_ignored(tmp_path):
     text = f"{HEADER},note\n0.0,0.1,0.2,0.9,,,,x\n0.01,nan,0.2,0.9,,,,y\n0.02,0.1,0.2,0.9,,,,z\n"
     trial = read_trial(write_layout(tmp_path, text) / "trials" / "a1.csv", "a1", "place", "s1")
@@ -177,6 +193,8 @@ def test_trial_file_errors_name_file_line_and_field(tmp_path, text, message):
      r"line 2, field 'trial_id': invalid trial id"),
     ("trial_id,label,subject,file\na1,handover\n", r"line 2, field 'subject': 2 cells"),
     ("trial_id,label,subject,file\n", r"manifest.csv, line 2: the manifest lists no trials"),
+    ("trial_id,label,subject,file\na1,handover,s\t1,trials/a1.csv\n",
+     r"manifest.csv, line 2, field 'subject': subject 's\\t1' holds control characters"),
 ])
 def test_manifest_errors(tmp_path, manifest, message):
     write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", manifest=manifest)

@@ -578,6 +578,9 @@ def read_dataset(root: Path | str) -> Dataset:
                             f"{', '.join(LABELS)}", manifest, line, "label")
         if not entry["subject"]:
             raise DataError("empty subject", manifest, line, "subject")
+        if not entry["subject"].isprintable():
+            raise DataError(f"subject {entry['subject']!r} holds control characters", manifest,
+                            line, "subject")
         trial_path = root / entry["file"]
         # Refused whether or not the target exists: a manifest names files of its own folder.
         if entry["file"] and (Path(entry["file"]).is_absolute()
@@ -677,6 +680,16 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
     return root
 
 
+def _manifest_files(manifest: Path) -> list[str]:
+    """The ``file`` cells of a valid manifest, stripped, in order, read as
+    :func:`read_dataset` reads them (byte-order mark dropped, header names stripped, blank
+    rows skipped)."""
+    rows = iter_csv_rows(manifest)
+    _, header = next(rows)
+    column = [name.strip() for name in header].index("file")
+    return [row[column].strip() for _, row in rows if any(cell.strip() for cell in row)]
+
+
 def dataset_hash(root: Path | str) -> str:
     """SHA-256 over a dataset's files: manifest, ``dataset.json`` and every listed trial.
 
@@ -693,9 +706,7 @@ def dataset_hash(root: Path | str) -> str:
     read_dataset(root)
     files = ["manifest.csv"]
     files += ["dataset.json"] if (root / "dataset.json").is_file() else []
-    with (root / "manifest.csv").open(newline="", encoding="utf-8") as handle:
-        reader = csv.DictReader(handle)
-        files += [row["file"].strip() for row in reader if row.get("file")]
+    files += _manifest_files(root / "manifest.csv")
     digest = hashlib.sha256()
     for relative in files:
         digest.update(relative.encode() + b"\0" + (root / relative).read_bytes() + b"\0")
