@@ -231,7 +231,9 @@ def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small
 
 def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "nobody"]) == 2
-    assert "unknown subject(s) nobody" in _one_line_error(capsys, "evaluate")
+    # The dataset is named (the line once began "field 'subject'", naming no folder).
+    assert f"{small_dataset}, field 'subject': unknown subject(s) nobody" in (
+        _one_line_error(capsys, "evaluate"))
 
 
 @pytest.mark.parametrize("command", ["train", "evaluate", "stats"])

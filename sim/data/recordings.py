@@ -714,10 +714,11 @@ def dataset_hash(root: Path | str) -> str:
 
 
 def _check_subjects(dataset: Dataset, subjects: set, what: str) -> None:
+    """Refuse ``subjects`` the dataset lacks, naming its folder (``dataset.root``)."""
     unknown = subjects.difference(dataset.subjects)
     if unknown:
         raise DataError(f"unknown {what}(s) {', '.join(sorted(unknown))}; the dataset has "
-                        f"{', '.join(dataset.subjects)}", field="subject")
+                        f"{', '.join(dataset.subjects)}", dataset.root, field="subject")
 
 
 def select_subjects(dataset: Dataset, subjects: Sequence[str]) -> Dataset:
@@ -765,7 +766,7 @@ def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = Non
     subjects = dataset.subjects
     if len(subjects) < 2:
         raise DataError(f"a subject-wise split needs at least 2 subjects, got {len(subjects)}",
-                        field="subject")
+                        dataset.root, field="subject")
     if test_subjects is None:
         if not 0.0 < test_fraction < 1.0:
             raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
@@ -777,7 +778,7 @@ def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = Non
     _check_subjects(dataset, held_out, "test subject")
     if held_out == set(subjects):
         raise DataError("every subject is in the test set: the training set would be empty",
-                        field="subject")
+                        dataset.root, field="subject")
     train = tuple(trial for trial in dataset.trials if trial.subject not in held_out)
     test = tuple(trial for trial in dataset.trials if trial.subject in held_out)
     return (Dataset(train, dataset.metadata, dataset.root),
