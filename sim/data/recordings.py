@@ -590,6 +590,9 @@ def read_dataset(root: Path | str) -> Dataset:
                             f"{', '.join(LABELS)}", manifest, line, "label")
         if not entry["subject"]:
             raise DataError("empty subject", manifest, line, "subject")
+        if not entry["subject"].isprintable():
+            raise DataError(f"subject {entry['subject']!r} holds control characters", manifest,
+                            line, "subject")
         trial_path = root / entry["file"]
         # Refused whether or not the target exists: a manifest names files of its own folder.
         if entry["file"] and (Path(entry["file"]).is_absolute()
@@ -689,6 +692,16 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
     return root
 
 
+def _manifest_files(manifest: Path) -> list[str]:
+    """The ``file`` cells of a valid manifest, stripped, in order, read as
+    :func:`read_dataset` reads them (byte-order mark dropped, header names stripped, blank
+    rows skipped)."""
+    rows = iter_csv_rows(manifest)
+    _, header = next(rows)
+    column = [name.strip() for name in header].index("file")
+    return [row[column].strip() for _, row in rows if any(cell.strip() for cell in row)]
+
+
 def dataset_hash(root: Path | str) -> str:
     """SHA-256 over a dataset's files: manifest, ``dataset.json`` and every listed trial.
 
@@ -705,9 +718,7 @@ def dataset_hash(root: Path | str) -> str:
     read_dataset(root)
     files = ["manifest.csv"]
     files += ["dataset.json"] if (root / "dataset.json").is_file() else []
-    with (root / "manifest.csv").open(newline="", encoding="utf-8") as handle:
-        reader = csv.DictReader(handle)
-        files += [row["file"].strip() for row in reader if row.get("file")]
+    files += _manifest_files(root / "manifest.csv")
     digest = hashlib.sha256()
     for relative in files:
         digest.update(relative.encode() + b"\0" + (root / relative).read_bytes() + b"\0")
@@ -715,10 +726,11 @@ def dataset_hash(root: Path | str) -> str:
 
 
 def _check_subjects(dataset: Dataset, subjects: set, what: str) -> None:
+    """Refuse ``subjects`` the dataset lacks, naming its folder (``dataset.root``)."""
     unknown = subjects.difference(dataset.subjects)
     if unknown:
         raise DataError(f"unknown {what}(s) {', '.join(sorted(unknown))}; the dataset has "
-                        f"{', '.join(dataset.subjects)}", field="subject")
+                        f"{', '.join(dataset.subjects)}", dataset.root, field="subject")
 
 
 def select_subjects(dataset: Dataset, subjects: Sequence[str]) -> Dataset:
@@ -766,7 +778,7 @@ def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = Non
     subjects = dataset.subjects
     if len(subjects) < 2:
         raise DataError(f"a subject-wise split needs at least 2 subjects, got {len(subjects)}",
-                        field="subject")
+                        dataset.root, field="subject")
     if test_subjects is None:
         if not 0.0 < test_fraction < 1.0:
             raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
@@ -778,7 +790,7 @@ def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = Non
     _check_subjects(dataset, held_out, "test subject")
     if held_out == set(subjects):
         raise DataError("every subject is in the test set: the training set would be empty",
-                        field="subject")
+                        dataset.root, field="subject")
     train = tuple(trial for trial in dataset.trials if trial.subject not in held_out)
     test = tuple(trial for trial in dataset.trials if trial.subject in held_out)
     return (Dataset(train, dataset.metadata, dataset.root),
