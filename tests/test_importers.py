@@ -264,6 +264,24 @@ def test_motive_append_refuses_another_up_axis(tmp_path, capsys):
         "OptiTrack Motive export (Z up)")
 
 
+def test_motive_append_refuses_a_dataset_not_imported_from_motive(tmp_path, capsys):
+    # Once appended to a synthetic dataset with an alignment of its own (two frames mixed,
+    # dataset.json rewritten as a Motive frame); a KTH import was refused "with the same --up".
+    from sim.data.synthetic import write_synthetic_dataset
+
+    out = write_synthetic_dataset(tmp_path / "o", 0, n_dyads=1, trials_per_label=1)
+    before = (out / "dataset.json").read_bytes()
+    motive_export(tmp_path / "a.csv", *motive_tracks())
+    assert main(["dataset", "import", "motive", str(tmp_path / "a.csv"), "-o", str(out),
+                 "--leader", "LeaderWrist", "--follower", "FollowerWrist", "--label",
+                 "handover", "--append"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].endswith(
+        "o/dataset.json, field 'frame': the dataset in the output folder was not imported "
+        "from Motive: --append adds to a Motive import only (--overwrite replaces it)")
+    assert (out / "dataset.json").read_bytes() == before
+
+
 def test_motive_subject_from_a_folder_name_with_spaces(tmp_path):
     # A folder "P01, day 2 " names the subject: quoted in the manifest, its trailing space
     # dropped (the manifest's cells are read stripped).

@@ -57,6 +57,8 @@ TIME_COLUMNS = ("Time (Seconds)", "Time")
 #: Where an export declares its frame rate (Hz), the first one present.
 RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
 MAX_HEADER_ROWS = 12
+#: How ``dataset.json`` names the frame of a Motive import (then its up axis).
+MOTIVE_SOURCE_FRAME = "OptiTrack Motive export"
 #: Decimals of the times written (s): those of Motive's ``Time (Seconds)`` column.
 MOTIVE_TIME_DECIMALS = 6
 #: Motive runs on Windows: an export is UTF-8 (with a byte-order mark) or, from older versions
@@ -314,20 +316,26 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         raise DataError(f"the leader and the follower are the same track {leader!r}",
                         field="follower")
     out = Path(out)
+    # The dataset appended to is checked before any file is read.
+    existing = read_dataset(out) if append and (out / "manifest.csv").is_file() else None
+    to_zup = UP_AXES[up_axis]
+    source_frame = f"{MOTIVE_SOURCE_FRAME} ({up_axis.upper()} up)"
+    recorded = existing.metadata.get("frame", {}).get("source_frame") if existing else None
+    if existing is not None and not str(recorded).startswith(MOTIVE_SOURCE_FRAME):
+        # No Motive frame to reuse: this import's own alignment would mix two frames.
+        raise DataError("the dataset in the output folder was not imported from Motive: "
+                        "--append adds to a Motive import only (--overwrite replaces it)",
+                        out / "dataset.json", field="frame")
+    if existing is not None and recorded != source_frame:
+        # Its rotation turns exports of that frame, not of this one, into the dataset's.
+        raise DataError(f"the dataset was imported from {recorded!r}, these files are read as "
+                        f"{source_frame!r}: append them with the same --up",
+                        out / "dataset.json", field="frame")
     takes = []
     for path in files:
         takes.append(read_motive(path, leader, follower))
         if on_file is not None:
             on_file(_trial_id(Path(path)))
-    existing = read_dataset(out) if append and (out / "manifest.csv").is_file() else None
-    to_zup = UP_AXES[up_axis]
-    source_frame = f"OptiTrack Motive export ({up_axis.upper()} up)"
-    recorded = existing.metadata.get("frame", {}).get("source_frame") if existing else None
-    if recorded is not None and recorded != source_frame:
-        # Its rotation turns exports of that frame, not of this one, into the dataset's.
-        raise DataError(f"the dataset was imported from {recorded!r}, these files are read as "
-                        f"{source_frame!r}: append them with the same --up",
-                        out / "dataset.json", field="frame")
     rotation, estimated = np.eye(3), "not aligned: the export's horizontal axes are kept"
     if existing is not None and "source2dataset" in existing.metadata.get("frame", {}):
         rotation = np.array(existing.metadata["frame"]["source2dataset"]) @ to_zup.T
