@@ -93,7 +93,12 @@ RECORDINGS = [
     ("infinite value", (HEADER + "0,0.1,inf,0.9,,,\n").encode(),
      r"a.csv, line 2, field 'leader_y': infinite value 'inf'"),
     ("millimetres", (HEADER + "0,100,200,900,,,\n0.01,101,200,900,,,\n").encode(),
-     r"a.csv, line \d, field 'leader_z': position 900 looks like millimetres"),
+     r"a.csv, line \d, field 'leader_z': position 900 looks like millimetres; the trial "
+     r"layout is in metres \(divide by 1000\)"),
+    # A wrist 90 cm up was told to divide by 1000.
+    ("centimetres", (HEADER + "0,10,20,90,,,\n0.01,10.1,20,90,,,\n").encode(),
+     r"a.csv, line \d, field 'leader_z': position 90 looks like millimetres or centimetres; "
+     r"the trial layout is in metres \(divide by 1000 or 100\)"),
     ("every leader cell empty", (HEADER + "0,,,,,,\n0.01,,,,,,\n").encode(),
      r"a.csv, line 2, field 'leader_x': no leader sample"),
 ]

@@ -67,6 +67,8 @@ LEADER_COLUMNS = TRIAL_COLUMNS[1:4]
 FOLLOWER_COLUMNS = TRIAL_COLUMNS[4:7]
 #: A position coordinate beyond this many metres from the capture origin is taken as millimetres.
 MILLIMETRE_SUSPICION_M = 50.0
+#: The farthest coordinate (m) a capture in centimetres is taken to reach, for the hint.
+MAX_CENTIMETRE_READING_M = 5.0
 #: A wrist coordinate whose 1st-99th percentile range in one trial exceeds this many metres is
 #: taken as centimetres (a handover's wrist, walking up included, stays within a few metres).
 CENTIMETRE_SUSPICION_M = 10.0
@@ -411,8 +413,12 @@ def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequen
     magnitude = np.where(np.isnan(positions), 0.0, np.abs(positions))
     if magnitude.size and magnitude.max() > MILLIMETRE_SUSPICION_M:
         row, col = np.unravel_index(np.argmax(magnitude), magnitude.shape)
-        raise DataError(f"position {positions[row, col]:g} looks like millimetres; the trial "
-                        "layout is in metres (divide by 1000)", path, int(lines[row]),
+        # Up to 5 m in centimetres (a wrist 90 cm above the floor) reads as well as millimetres.
+        units = ("millimetres or centimetres", "divide by 1000 or 100") if (
+            magnitude.max() <= 100 * MAX_CENTIMETRE_READING_M) else ("millimetres",
+                                                                     "divide by 1000")
+        raise DataError(f"position {positions[row, col]:g} looks like {units[0]}; the trial "
+                        f"layout is in metres ({units[1]})", path, int(lines[row]),
                         columns[col])
 
 
