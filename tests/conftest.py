@@ -1,5 +1,6 @@
 """Shared fixtures; every random number comes from a seeded generator passed in explicitly."""
 
+import fcntl
 import os
 
 import numpy as np
@@ -42,11 +43,7 @@ def dataset():
     return read_dataset(SHIPPED_DATASET)
 
 
-@pytest.fixture(scope="session")
-def trained_model(dataset):
-    """The default training on the shipped training split (test dyads held out), on every core
-    as ``resonance train`` runs it: ~30 s, shared by every module that asks for it (once per
-    pytest-xdist worker)."""
+def _train_on_the_training_split(dataset):
     from intent.training import train_handover_model
     from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import split_by_subject
@@ -55,6 +52,25 @@ def trained_model(dataset):
     with worker_pool(available_cores()) as pool:
         model, _ = train_handover_model(train.trials, np.random.default_rng(0), executor=pool)
     return model
+
+
+@pytest.fixture(scope="session")
+def trained_model(dataset, tmp_path_factory, worker_id):
+    """The default training on the shipped training split (test dyads held out), on every core
+    as ``resonance train`` runs it: ~30 s, once per run. Under pytest-xdist the first worker
+    to ask trains it and saves it in the run's shared temporary folder, under a lock; the
+    others load that file (a model file gives the same pipeline,
+    ``tests/test_intent.py::test_bundle_round_trip_gives_the_same_pipeline``)."""
+    from intent.bundle import load_handover_model, save_handover_model
+
+    if worker_id == "master":
+        return _train_on_the_training_split(dataset)
+    shared = tmp_path_factory.getbasetemp().parent / "trained_model.npz"
+    with open(shared.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not shared.is_file():
+            save_handover_model(shared, _train_on_the_training_split(dataset))
+    return load_handover_model(shared)
 
 
 @pytest.fixture(scope="session")
