@@ -50,9 +50,13 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     from sim.cli import main
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
-    assert main(["live", str(model), "--stream", _name("nobody"), "--timeout", "0.5"]) == 2
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    assert main(["live", str(model), "--stream", _name("nobody"), "--timeout", "0.5",
+                 "--trace", str(trace), "--record", str(record)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no LSL stream named" in err[0] and "within 0.5 s" in err[0]
+    # Once left behind, an empty trace and a recording of its header alone.
+    assert not trace.exists() and not record.exists()
     # A core the process may not run on, before anything is resolved.
     cores = sorted(os.sched_getaffinity(0))
     assert main(["live", str(model), "--stream", _name("nobody"), "--cpu",
@@ -80,6 +84,9 @@ def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp
     lines = record.read_text().splitlines()
     assert received > 0 and lines[0] == "t,leader_x,leader_y,leader_z"
     assert len(lines) == received + 1
+    # The recording named, with the command that replays it (the report said nothing of it).
+    assert (f"wrote {record} (replay it with: resonance replay {model} {record} --label "
+            "handover)") in capsys.readouterr().err
 
 
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):

@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -223,6 +224,12 @@ def run(args) -> int:
 def _run(args, model, stream, capture2task, root2task) -> int:
     import numpy as np
 
+    from sim.live.lsl import StreamNotFound
+
+    # The trace and the recording are opened before the stream is resolved (the scene is
+    # built first, so that no sample waits for it); a session that never found its stream
+    # leaves neither behind.
+    made = [path for path in (args.trace, args.record) if path is not None and not path.exists()]
     child = start_human(args.human, stream) if args.human is not None else None
     try:
         report = run_session(model, stream, sim=args.sim, channels=args.channels,
@@ -230,9 +237,21 @@ def _run(args, model, stream, capture2task, root2task) -> int:
                              duration_s=args.duration, timeout_s=_stream_timeout(args),
                              trace=args.trace, record=args.record, child=child,
                              rng=np.random.default_rng(0), cpu=args.cpu)
+    except StreamNotFound:
+        for path in made:
+            path.unlink(missing_ok=True)
+        raise
     finally:
         stop_child(child)
     print_report(report)
+    # Quoted for the shell, as replay's: the lines are there to be pasted.
+    if args.trace is not None:
+        print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
+              file=sys.stderr)
+    if args.record is not None:
+        print(f"wrote {args.record} (replay it with: resonance replay "
+              f"{shlex.quote(str(args.model))} {shlex.quote(str(args.record))} --label "
+              "handover)", file=sys.stderr)
     if args.json is not None:
         # As replay's and the trace's: a new folder is made (after the session, not before:
         # a session that fails to start leaves none behind).
