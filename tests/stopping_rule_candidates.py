@@ -78,6 +78,10 @@ DESIGNS = (
            WIDER_LOWERS, WIDER_WAITS, safety="partner"),
     Design("-2 ... -0.25; 0 ... 0.6, safe also by the predicted risk",
            FOURTH_PHASE_LOWERS + (-0.25,), FINER_WAITS + (0.55, 0.6), safety="partner"),
+    Design("-0.5; 0 ... 0.5, safe also by the predicted risk (fewer candidates, tenth phase)",
+           (-0.5,), FOURTH_PHASE_WAITS, safety="partner"),
+    Design("-1, -0.5; 0, 0.3, 0.4, 0.5, safe also by the predicted risk (tenth phase)",
+           (-1.0, -0.5), (0.3, 0.4, 0.5), safety="partner"),
 )
 
 
