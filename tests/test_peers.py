@@ -191,7 +191,9 @@ def test_two_readouts_decide_with_one_recogniser_and_force_with_the_other():
     assert peer.decide(None) == ("handover", 7) and peer.forced(None, 3) == "place"
 
 
-def test_the_side_by_side_summary():
+def test_the_side_by_side_summary(capsys):
+    from sim.commands.evaluate import print_methods
+
     def record(label, ours, fraction, forced):
         return {"label": label, "methods": {
             "ours": {"forced": {str(f): forced for f in FRACTIONS}, "decision": ours,
@@ -213,5 +215,17 @@ def test_the_side_by_side_summary():
     assert ours["false_handover_rate_by_fraction"]["1.0"] == 0.5
     baseline = summary["nearest_end_point"]
     assert baseline["accuracy"] is None and baseline["hm"] is None
+    # A decision before the onset (a recording cut to the motion, as KTH's) clips to 0: the
+    # count says how many, and evaluate prints that such an HM is not comparable.
+    assert ours["decided_before_onset"] == 0 and baseline["decided_before_onset"] is None
+    cut = summarise_methods([record("handover", "handover", -0.2, "handover"),
+                             record("place", "place", 0.5, "place")])
+    assert cut["ours"]["decided_before_onset"] == 1
+    assert cut["ours"]["hm"] == pytest.approx(harmonic_mean(1.0, 0.25))  # of 0 and 0.5
+    print_methods(cut)
+    assert capsys.readouterr().out.splitlines()[4] == (
+        "note: ours decided 1 of 2 trials before the motion's onset (e.g. recordings cut to the "
+        "motion); each counts as a decision at 0 % of the motion, so its HM is not comparable "
+        "to other datasets'")
     assert baseline["accuracy_by_fraction"]["0.1"] == pytest.approx(2 / 3)
     assert harmonic_mean(1.0, 0.0) == 1.0 and harmonic_mean(0.0, 1.0) == 0.0

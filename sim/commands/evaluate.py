@@ -158,6 +158,13 @@ def print_methods(methods: dict) -> None:
         print(f"{name:<20}{_fmt(m['accuracy']):>9}{_fmt(m['false_handover_rate'], '.3f'):>12}"
               f"{_fmt(m['missed_handover_rate']):>8}{_fmt(m['decision_fraction_median']):>17}"
               f"{_fmt(m['hm']):>7}")
+    for name, m in methods.items():
+        if m["decided_before_onset"]:
+            # Earliness is clipped at the onset: such decisions all count as the earliest.
+            print(f"note: {name} decided {m['decided_before_onset']} of {m['trials']} trials "
+                  "before the motion's onset (e.g. recordings cut to the motion); each counts "
+                  "as a decision at 0 % of the motion, so its HM is not comparable to other "
+                  "datasets'")
     for title, key in (("forced accuracy", "accuracy_by_fraction"),
                        ("forced false handovers", "false_handover_rate_by_fraction")):
         print(f"\n{title + ', observed':<24}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))

@@ -83,7 +83,8 @@ def _rate(flags) -> float | None:
 
 def summarise_methods(records: list[dict]) -> dict:
     """``{METHOD: {"accuracy", "false_handover_rate", "missed_handover_rate",
-    "decision_fraction_median", "hm", "accuracy_by_fraction": {"0.1": ...},
+    "decision_fraction_median", "hm", "decided_before_onset", "accuracy_by_fraction":
+    {"0.1": ...},
     "false_handover_rate_by_fraction": {"0.1": ...}}}`` over ``records`` of
     :func:`method_records` (None where a figure does not apply or has no trials)."""
     summary = {}
@@ -98,7 +99,7 @@ def summarise_methods(records: list[dict]) -> dict:
                              for f in FRACTIONS}
         entry = {"trials": len(rows), "accuracy": None, "false_handover_rate": None,
                  "missed_handover_rate": None, "decision_fraction_median": None, "hm": None,
-                 "accuracy_by_fraction": by_fraction,
+                 "decided_before_onset": None, "accuracy_by_fraction": by_fraction,
                  "false_handover_rate_by_fraction": false_by_fraction}
         if all(m["decision"] is not None for _, m in rows):
             accuracy = _rate(m["decision"] == label for label, m in rows)
@@ -112,6 +113,7 @@ def summarise_methods(records: list[dict]) -> dict:
                 false_handover_rate=_rate(m["decision"] == "handover" for m in places),
                 missed_handover_rate=_rate(m["decision"] != "handover" for m in handovers),
                 decision_fraction_median=float(np.median(decided)) if decided else None,
-                hm=harmonic_mean(accuracy, earliness))
+                hm=harmonic_mean(accuracy, earliness),
+                decided_before_onset=sum(f < 0.0 for f in decided))
         summary[name] = entry
     return summary
