@@ -278,13 +278,17 @@ def test_gui_with_a_display_or_off_linux_is_not_refused(monkeypatch, tmp_path):
 
 @pytest.mark.parametrize("workers", [2])
 def test_replay_dataset_on_two_workers_matches_one_process(trained_model, held_out, tmp_path,
-                                                           workers, kit):
+                                                           workers, kit, capsys):
     model = save_handover_model(tmp_path / "m.npz", trained_model)
     trials = [held_out.with_label("place")[1], held_out.with_label("handover")[1]]
     data = write_dataset(tmp_path / "data", trials, held_out.metadata)
     out = tmp_path / "d.json"
     assert main(["replay", str(model), str(data), "--sim", "--workers", str(workers),
                  "--json", str(out)]) == 0
+    # Progress by trial as each is done (it was by partner: one line per 36 s or so).
+    progress = [line for line in capsys.readouterr().err.splitlines() if line.startswith("[")]
+    assert [line.split()[0] for line in progress] == ["[1/2]", "[2/2]"]
+    assert {line.split()[2] for line in progress} == {t.trial_id for t in trials}
     result = json.loads(out.read_text())
     direct = [replay_trials(trained_model, [t], kit=kit) for t in read_dataset(data).trials]
     for record, alone in zip(result["trials"], direct, strict=True):

@@ -209,7 +209,7 @@ def run(args) -> int:
 _WORKER: dict = {}
 
 
-def _start_worker(model_path, calibration, seed, sim) -> None:
+def _start_worker(model_path, calibration, seed, sim, done) -> None:
     import numpy as np
 
     from intent.bundle import load_handover_model
@@ -219,35 +219,54 @@ def _start_worker(model_path, calibration, seed, sim) -> None:
     model = load_handover_model(model_path)
     kit = prepare_robot(model, RobotConfig(), np.random.default_rng(seed),
                         calibration) if sim else None
-    _WORKER.update(model=model, kit=kit, sim=sim)
+    _WORKER.update(model=model, kit=kit, sim=sim, done=done)
 
 
 def _replay_partner(trials) -> list[dict]:
     from sim.replay.session import replay_partner_session
 
+    def announce(segment):
+        _WORKER["done"].put(f"{segment['trial_id']} ({segment['subject']})")
+
     return replay_partner_session(_WORKER["model"], trials, kit=_WORKER["kit"],
-                                  sim=_WORKER["sim"])
+                                  sim=_WORKER["sim"], on_trial=announce)
 
 
 def _replay_dataset(args, trials, calibration) -> list[dict]:
     import multiprocessing
+    import queue
     from concurrent.futures import ProcessPoolExecutor
 
     from sim.commands.progress import Progress
 
     workers = args.workers or min(2, os.cpu_count() or 1)
     subjects = sorted({trial.subject for trial in trials})
-    progress = Progress(len(subjects), "partner")
+    progress = Progress(len(trials), "trial")
     context = multiprocessing.get_context("spawn")
+    done = context.Queue()
     records = {}
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
-                             initargs=(args.model, calibration, args.seed, args.sim)) as pool:
+                             initargs=(args.model, calibration, args.seed, args.sim,
+                                       done)) as pool:
         # One partner's trials in one worker, in the order recorded: each replayed alone, the
-        # recognizer carrying what it learnt of the partner from one to the next.
-        futures = {pool.submit(_replay_partner, [tr for tr in trials if tr.subject == subject]):
-                   subject for subject in subjects}
-        for future in futures:
-            segments = future.result()
-            records.update((record["trial_id"], record) for record in segments)
-            progress.step(f"{futures[future]} ({len(segments)} trials)")
+        # recognizer carrying what it learnt of the partner from one to the next. Each
+        # trial is announced as it is done.
+        pending = {pool.submit(_replay_partner, [tr for tr in trials if tr.subject == subject])
+                   for subject in subjects}
+        while pending:
+            try:
+                progress.step(done.get(timeout=0.2))
+                continue
+            except queue.Empty:
+                pass
+            finished = {future for future in pending if future.done()}
+            for future in finished:
+                records.update((record["trial_id"], record) for record in future.result())
+            pending -= finished
+        # Announcements still in transit when the last partner's replay returned.
+        while progress.count < len(trials):
+            try:
+                progress.step(done.get(timeout=5.0))
+            except queue.Empty:
+                break
     return [records[trial.trial_id] for trial in trials]

@@ -291,16 +291,18 @@ def replay_trials(model: HandoverModel, trials, robot_config: RobotConfig | None
 
 
 def replay_partner_session(model: HandoverModel, trials, kit: ArmKit | None = None,
-                           sim: bool = True) -> list[dict]:
+                           sim: bool = True, on_trial=None) -> list[dict]:
     """One partner's trials in the order they were recorded, each replayed alone (its own
     stream and scene, the robot from rest, as :func:`replay_trials` replays one trial) but
     with what the recognizer learnt of the partner from the earlier ones
     (:mod:`intent.partner`; nothing for a model that does not adapt). Returns each trial's
-    segment, in that order."""
+    segment, in that order; ``on_trial(segment)`` is called as each is done."""
     segments, partner = [], None
     for trial in sorted(trials, key=session_key):
         result, partner = _replay(model, [trial], kit=kit, sim=sim, partner=partner)
         segments.append(result["segments"][0])
+        if on_trial is not None:
+            on_trial(segments[-1])
     return segments
 
 
