@@ -35,8 +35,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import partial
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import rts_smoother
@@ -265,10 +266,80 @@ class KalmanOutput:
         object.__setattr__(self, "log_likelihood", float(self.log_likelihood))
 
 
+class _Plain(NamedTuple):
+    """:class:`KalmanState` in plain Python values: what the recursion carries from sample to
+    sample. A validated, read-only :class:`KalmanState` per sample cost more than the step
+    itself; :func:`kalman_step` converts at its ends, the batch loops only once at the end.
+
+    ``x`` is a list of 9 floats in the order of :attr:`KalmanState.x`, ``P`` the six distinct
+    entries ``(P00, P01, P02, P11, P12, P22)`` of ``P_axis``, ``z_rejected`` a list of 3 floats
+    or None; the other fields are :class:`KalmanState`'s.
+    """
+
+    x: list
+    P: tuple
+    t: float
+    initialised: bool
+    rejections_in_row: int
+    t_accepted: float
+    z_rejected: list | None
+    t_rejected: float
+    dropped_in_row: int
+    n_duplicates: int
+    n_outliers: int
+    n_resets: int
+    n_reinits: int
+    n_missing: int
+    n_restarts: int
+
+
+class _Step(NamedTuple):
+    """:class:`KalmanOutput` in plain Python values (``innovation`` and
+    ``predicted_position`` lists of 3 floats, m, or None)."""
+
+    event: str
+    innovation: list | None = None
+    mahalanobis2: float = math.nan
+    log_likelihood: float = math.nan
+    predicted_position: list | None = None
+
+
+#: The fields :class:`_Plain` and :class:`KalmanState` hold alike, beside ``x``, ``P`` and
+#: ``z_rejected``.
+_SCALARS = ("t", "initialised", "rejections_in_row", "t_accepted", "t_rejected", "dropped_in_row",
+            "n_duplicates", "n_outliers", "n_resets", "n_reinits", "n_missing", "n_restarts")
+_UNINITIALISED = _Plain([math.nan] * N_STATE, (math.nan,) * 6, math.nan, False, 0, math.nan, None,
+                        math.nan, 0, 0, 0, 0, 0, 0, 0)
+#: Where each entry of ``P_axis`` (3, 3) is among the six of ``_Plain.P``.
+_SYMMETRIC = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+def _plain(state: KalmanState) -> _Plain:
+    """``state`` as the recursion carries it (``P`` from the upper triangle of ``P_axis``)."""
+    (P00, P01, P02), (_, P11, P12), (_, _, P22) = state.P_axis.tolist()
+    z_rejected = None if state.z_rejected is None else state.z_rejected.tolist()
+    return _Plain(state.x.tolist(), (P00, P01, P02, P11, P12, P22), state.t, state.initialised,
+                  state.rejections_in_row, state.t_accepted, z_rejected, state.t_rejected,
+                  state.dropped_in_row, state.n_duplicates, state.n_outliers, state.n_resets,
+                  state.n_reinits, state.n_missing, state.n_restarts)
+
+
+def _public(plain: _Plain, before: KalmanState | None = None,
+            before_plain: _Plain | None = None) -> KalmanState:
+    """``plain`` as a validated :class:`KalmanState`. Given the state ``before`` the step and
+    its :func:`_plain`, arrays the step left as they were are taken from ``before`` as given."""
+    kept = before_plain is not None
+    x = before.x if kept and plain.x is before_plain.x else plain.x
+    P_axis = before.P_axis if kept and plain.P is before_plain.P else _axis_matrix(*plain.P)
+    z_rejected = (before.z_rejected if kept and plain.z_rejected is before_plain.z_rejected
+                  else plain.z_rejected)
+    return KalmanState(x, P_axis, z_rejected=z_rejected,
+                       **{name: getattr(plain, name) for name in _SCALARS})
+
+
 def kalman_initial_state() -> KalmanState:
     """The uninitialised state: the first measurement will initialise it."""
-    return KalmanState(np.full(N_STATE, np.nan), np.full((N_DIMS, N_DIMS), np.nan), math.nan,
-                       False)
+    return _public(_UNINITIALISED)
 
 
 def _transition(config: KalmanConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -292,7 +363,7 @@ def _axis_matrix(p00, p01, p02, p11, p12, p22) -> np.ndarray:
     return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
 
 
-def _predicted(config: KalmanConfig, state: KalmanState, dt: float):
+def _predicted(config: KalmanConfig, state: _Plain, dt: float):
     """The prediction over ``dt`` (s): ``x = F x`` as a list of 9 floats and the six distinct
     entries of ``P_axis = F P_axis F^T + Q_axis``.
 
@@ -302,11 +373,11 @@ def _predicted(config: KalmanConfig, state: KalmanState, dt: float):
     ``(A F^T)_i2 = A_i2``.
     """
     h = 0.5 * dt * dt
-    values = state.x.tolist()
+    values = state.x
     p, v, a = values[:N_DIMS], values[N_DIMS:2 * N_DIMS], values[2 * N_DIMS:]
     x = ([p[i] + dt * v[i] + h * a[i] for i in range(N_DIMS)]
          + [v[i] + dt * a[i] for i in range(N_DIMS)] + a)
-    (P00, P01, P02), (_, P11, P12), (_, _, P22) = state.P_axis.tolist()
+    P00, P01, P02, P11, P12, P22 = state.P
     A00, A01, A02 = P00 + dt * P01 + h * P02, P01 + dt * P11 + h * P12, P02 + dt * P12 + h * P22
     A11, A12 = P11 + dt * P12, P12 + dt * P22
     q = config.accel_sd**2
@@ -341,19 +412,16 @@ def _updated(x: list, P: tuple, y: list, r: float):
                joseph(1, 2, P12), joseph(2, 2, P22))
 
 
-def _initialised_at(config: KalmanConfig, state: KalmanState, t: float, z: np.ndarray,
-                    **counts) -> KalmanState:
+def _initialised_at(config: KalmanConfig, state: _Plain, t: float, z: list, **counts) -> _Plain:
     """A state at the measurement ``z`` (m), at rest, with the prior uncertainty."""
-    P_axis = np.diag([config.measurement_sd**2, config.init_velocity_sd**2,
-                      config.init_accel_sd**2])
-    return replace(state, x=np.r_[z, np.zeros(N_STATE - N_DIMS)], P_axis=P_axis, t=t,
-                   initialised=True,
-                   rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
-                   **counts)
+    P = (config.measurement_sd**2, 0.0, 0.0, config.init_velocity_sd**2, 0.0,
+         config.init_accel_sd**2)
+    return state._replace(x=[*z] + [0.0] * (N_STATE - N_DIMS), P=P, t=t, initialised=True,
+                          rejections_in_row=0, t_accepted=t, z_rejected=None,
+                          t_rejected=math.nan, **counts)
 
 
-def _initialised_from_two(config: KalmanConfig, state: KalmanState, t: float,
-                          z: np.ndarray) -> KalmanState:
+def _initialised_from_two(config: KalmanConfig, state: _Plain, t: float, z: list) -> _Plain:
     """Two-point initialisation from the previous gated-out measurement and ``z``.
 
     ``p = z``, ``v = (z - z_prev) / dt``, hence per axis ``var p = R``, ``cov(p, v) = R / dt``,
@@ -366,32 +434,45 @@ def _initialised_from_two(config: KalmanConfig, state: KalmanState, t: float,
     r = config.measurement_sd**2
     if 2.0 * r > (config.init_velocity_sd * dt) ** 2:
         return _initialised_at(config, state, t, z, n_reinits=state.n_reinits + 1)
-    P_axis = _axis_matrix(r, r / dt, 0.0, 2.0 * r / dt**2, 0.0, config.init_accel_sd**2)
-    x = np.r_[z, (z - state.z_rejected) / dt, np.zeros(N_DIMS)]
-    return replace(state, x=x, P_axis=P_axis, t=t,
-                   rejections_in_row=0, t_accepted=t, z_rejected=None, t_rejected=math.nan,
-                   n_reinits=state.n_reinits + 1)
+    P = (r, r / dt, 0.0, 2.0 * r / dt**2, 0.0, config.init_accel_sd**2)
+    x = ([*z] + [(z[i] - state.z_rejected[i]) / dt for i in range(N_DIMS)]
+         + [0.0] * (N_STATE - 2 * N_DIMS))
+    return state._replace(x=x, P=P, t=t, rejections_in_row=0, t_accepted=t, z_rejected=None,
+                          t_rejected=math.nan, n_reinits=state.n_reinits + 1)
 
 
-def _restarted(config: KalmanConfig, state: KalmanState, t: float, z) -> KalmanState:
+def _restarted(config: KalmanConfig, state: _Plain, t: float, z: list | None) -> _Plain:
     """The filter started afresh at time ``t`` (at ``z`` if it was measured, else
     uninitialised), its running counts kept."""
-    counts = {name: getattr(state, name) for name in
-              ("n_duplicates", "n_outliers", "n_resets", "n_reinits", "n_missing")}
-    fresh = replace(kalman_initial_state(), n_restarts=state.n_restarts + 1, **counts)
+    fresh = _UNINITIALISED._replace(
+        n_duplicates=state.n_duplicates, n_outliers=state.n_outliers, n_resets=state.n_resets,
+        n_reinits=state.n_reinits, n_missing=state.n_missing, n_restarts=state.n_restarts + 1)
     return fresh if z is None else _initialised_at(config, fresh, t, z)
 
 
-def _measurement(z) -> np.ndarray | None:
-    if z is None:
-        return None
-    z = as_vector("z", z, N_DIMS)
-    values = z.tolist()
+def _sample_time(t) -> float:
+    """``t`` (s) as a float; ValueError unless finite."""
+    t = float(t)
+    if not math.isfinite(t):
+        raise ValueError(f"t must be finite, got {t!r}")
+    return t
+
+
+def _measured(values: list) -> list | None:
+    """The coordinates ``values`` (3 floats, m) of a sample, or None for a missing one (any
+    NaN); ValueError for an infinite one."""
     if any(math.isnan(v) for v in values):
         return None
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"z must be finite or NaN (missing), got {values}")
-    return z
+    return values
+
+
+def _measurement(z) -> list | None:
+    """``z`` (array_like, shape (3,), m, or None) as :func:`_measured` coordinates."""
+    if z is None:
+        return None
+    return _measured(as_vector("z", z, N_DIMS).tolist())
 
 
 def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
@@ -415,7 +496,8 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
 
     Prediction ``x = F x``, ``P = F P F^T + Q`` and the update in Joseph form
     ``P = (I - K H) P (I - K H)^T + K R K^T`` run on one axis's covariance (see the module
-    docstring), whose six distinct entries keep it exactly symmetric.
+    docstring), whose six distinct entries keep it exactly symmetric. The recursion itself is
+    :func:`_advance`, which :func:`filter_track` and the noise fit run too.
 
     Parameters
     ----------
@@ -438,34 +520,40 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
     ValueError
         A non-finite ``t`` or an infinite coordinate in ``z``.
     """
-    t = float(t)
-    if not math.isfinite(t):
-        raise ValueError(f"t must be finite, got {t!r}")
+    t = _sample_time(t)
     z = _measurement(z)
+    before = _plain(state)
+    after, step = _advance(config, before, t, z)
+    return _public(after, state, before), KalmanOutput(*step)
+
+
+def _advance(config: KalmanConfig, state: _Plain, t: float, z: list | None
+             ) -> tuple[_Plain, _Step]:
+    """:func:`kalman_step` on checked values: ``t`` (s) finite, ``z`` three finite
+    coordinates (m) or None for a missing sample."""
     if state.initialised and t <= state.t:
         dropped = state.dropped_in_row + 1
         if (state.t - t > config.clock_back_tolerance_s
                 or dropped >= config.max_dropped_in_row):
-            return _restarted(config, state, t, z), KalmanOutput("restart")
-        return (replace(state, dropped_in_row=dropped, n_duplicates=state.n_duplicates + 1),
-                KalmanOutput("duplicate"))
+            return _restarted(config, state, t, z), _Step("restart")
+        return (state._replace(dropped_in_row=dropped, n_duplicates=state.n_duplicates + 1),
+                _Step("duplicate"))
     if state.dropped_in_row:
-        state = replace(state, dropped_in_row=0)
+        state = state._replace(dropped_in_row=0)
     n_missing = state.n_missing + (z is None)
     if not state.initialised:
         if z is None:
-            return replace(state, n_missing=n_missing), KalmanOutput("predict")
-        return _initialised_at(config, state, t, z), KalmanOutput("init")
+            return state._replace(n_missing=n_missing), _Step("predict")
+        return _initialised_at(config, state, t, z), _Step("init")
     if z is not None and t - state.t_accepted > config.max_gap_s:
         reset = _initialised_at(config, state, t, z, n_resets=state.n_resets + 1)
-        return reset, KalmanOutput("reset")
+        return reset, _Step("reset")
     x, P = _predicted(config, state, t - state.t)
-    predicted = np.array(x[:N_DIMS])
+    predicted = x[:N_DIMS]
     if z is None:
-        return (replace(state, x=np.array(x), P_axis=_axis_matrix(*P), t=t,
-                        n_missing=n_missing),
-                KalmanOutput("predict", predicted_position=predicted))
-    y = (z - predicted).tolist()
+        return (state._replace(x=x, P=P, t=t, n_missing=n_missing),
+                _Step("predict", predicted_position=predicted))
+    y = [z[i] - predicted[i] for i in range(N_DIMS)]
     # H = [I 0 0] and R = r I: S = (P_00 + r) I_3, so d2 = |y|^2 / S and log det S = 3 log S.
     r = config.measurement_sd**2
     s = P[0] + r
@@ -474,15 +562,15 @@ def kalman_step(config: KalmanConfig, state: KalmanState, t: float, z
     if d2 > config.gate_chi2:
         if state.rejections_in_row >= config.max_rejections:
             reinit = _initialised_from_two(config, state, t, z)
-            return reinit, KalmanOutput("reinit", np.array(y), d2, log_likelihood, predicted)
-        rejected = replace(state, x=np.array(x), P_axis=_axis_matrix(*P), t=t,
-                           rejections_in_row=state.rejections_in_row + 1, z_rejected=z,
-                           t_rejected=t, n_outliers=state.n_outliers + 1)
-        return rejected, KalmanOutput("outlier", np.array(y), d2, log_likelihood, predicted)
+            return reinit, _Step("reinit", y, d2, log_likelihood, predicted)
+        rejected = state._replace(x=x, P=P, t=t, rejections_in_row=state.rejections_in_row + 1,
+                                  z_rejected=z, t_rejected=t,
+                                  n_outliers=state.n_outliers + 1)
+        return rejected, _Step("outlier", y, d2, log_likelihood, predicted)
     x, P = _updated(x, P, y, r)
-    updated = replace(state, x=np.array(x), P_axis=_axis_matrix(*P), t=t, rejections_in_row=0,
-                      t_accepted=t, z_rejected=None, t_rejected=math.nan)
-    return updated, KalmanOutput("update", np.array(y), d2, log_likelihood, predicted)
+    updated = state._replace(x=x, P=P, t=t, rejections_in_row=0, t_accepted=t, z_rejected=None,
+                             t_rejected=math.nan)
+    return updated, _Step("update", y, d2, log_likelihood, predicted)
 
 
 @dataclass(frozen=True, eq=False)
@@ -534,13 +622,12 @@ def _track(t, positions) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _run(config: KalmanConfig, t: np.ndarray, positions: np.ndarray):
-    """The filter over a track: per-sample states and outputs."""
-    state, states, outputs = kalman_initial_state(), [], []
-    for t_k, z_k in zip(t, positions, strict=True):
-        state, output = kalman_step(config, state, t_k, z_k)
-        states.append(state)
-        outputs.append(output)
-    return states, outputs
+    """The filter over a checked track, ``t`` (n_steps,) in s and ``positions`` (n_steps, 3)
+    in m: yields each sample's ``(_Plain, _Step)``."""
+    state = _UNINITIALISED
+    for t_k, z_k in zip(t.tolist(), positions.tolist(), strict=True):
+        state, step = _advance(config, state, _sample_time(t_k), _measured(z_k))
+        yield state, step
 
 
 def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
@@ -559,14 +646,17 @@ def filter_track(config: KalmanConfig, t, positions) -> FilteredTrack:
     FilteredTrack
     """
     t, positions = _track(t, positions)
-    states, outputs = _run(config, t, positions)
-    x = np.array([s.x for s in states]).reshape(t.size, N_STATE)
-    return FilteredTrack(x[:, :N_DIMS], x[:, _VELOCITY], x[:, 2 * N_DIMS:],
-                         _per_axis(np.array([s.P_axis for s in states]).reshape(t.size, N_DIMS,
-                                                                                N_DIMS)),
-                         tuple(o.event for o in outputs),
-                         np.array([o.mahalanobis2 for o in outputs]),
-                         states[-1] if states else kalman_initial_state())
+    state, xs, Ps, events, mahalanobis2 = _UNINITIALISED, [], [], [], []
+    for state, step in _run(config, t, positions):
+        xs.append(state.x)
+        Ps.append(state.P)
+        events.append(step.event)
+        mahalanobis2.append(step.mahalanobis2)
+    x = np.array(xs, dtype=np.float64).reshape(t.size, N_STATE)
+    P_axis = np.array(Ps, dtype=np.float64).reshape(t.size, 6)[:, _SYMMETRIC]
+    return FilteredTrack(x[:, :N_DIMS], x[:, _VELOCITY], x[:, 2 * N_DIMS:], _per_axis(P_axis),
+                         tuple(events), np.array(mahalanobis2, dtype=np.float64),
+                         _public(state))
 
 
 def rts_smooth(config: KalmanConfig, t, positions) -> tuple[np.ndarray, np.ndarray]:
@@ -684,12 +774,11 @@ def _negative_log_likelihood(config: KalmanConfig, track) -> float:
     """Gate-truncated innovation negative log-likelihood of ``config`` over one ``(t,
     positions)`` track."""
     total = 0.0
-    _, outputs = _run(config, *track)
-    for output in outputs:
-        if output.event in ("update", "outlier"):
+    for _, step in _run(config, *track):
+        if step.event in ("update", "outlier"):
             # A gated-out sample costs what one on the gate would: robust to outliers.
-            excess = max(output.mahalanobis2 - config.gate_chi2, 0.0)
-            total -= output.log_likelihood + 0.5 * excess
+            excess = max(step.mahalanobis2 - config.gate_chi2, 0.0)
+            total -= step.log_likelihood + 0.5 * excess
     return total
 
 
