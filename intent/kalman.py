@@ -73,6 +73,8 @@ _THIRD_DIFFERENCE_GAIN = 20.0
 _UNIFORM_TOLERANCE = 0.1
 #: Percentile over tracks of their measurement-sd estimates that the filter is sized for.
 _MEASUREMENT_SD_PERCENTILE = 90.0
+#: ``log(2 pi)``, of every innovation's log-likelihood.
+_LOG_2PI = math.log(2.0 * math.pi)
 #: Search interval of ``log10(accel_sd)`` (accel_sd in m/s^3 sqrt(s)) for the likelihood fit.
 _LOG10_ACCEL_SD_BOUNDS = (-1.0, 3.0)
 
@@ -304,10 +306,6 @@ class _Step(NamedTuple):
     predicted_position: list | None = None
 
 
-#: The fields :class:`_Plain` and :class:`KalmanState` hold alike, beside ``x``, ``P`` and
-#: ``z_rejected``.
-_SCALARS = ("t", "initialised", "rejections_in_row", "t_accepted", "t_rejected", "dropped_in_row",
-            "n_duplicates", "n_outliers", "n_resets", "n_reinits", "n_missing", "n_restarts")
 _UNINITIALISED = _Plain([math.nan] * N_STATE, (math.nan,) * 6, math.nan, False, 0, math.nan, None,
                         math.nan, 0, 0, 0, 0, 0, 0, 0)
 #: Where each entry of ``P_axis`` (3, 3) is among the six of ``_Plain.P``.
@@ -330,11 +328,13 @@ def _public(plain: _Plain, before: KalmanState | None = None,
     its :func:`_plain`, arrays the step left as they were are taken from ``before`` as given."""
     kept = before_plain is not None
     x = before.x if kept and plain.x is before_plain.x else plain.x
-    P_axis = before.P_axis if kept and plain.P is before_plain.P else _axis_matrix(*plain.P)
+    P_axis = before.P_axis if kept and plain.P is before_plain.P else _axis_rows(plain.P)
     z_rejected = (before.z_rejected if kept and plain.z_rejected is before_plain.z_rejected
                   else plain.z_rejected)
-    return KalmanState(x, P_axis, z_rejected=z_rejected,
-                       **{name: getattr(plain, name) for name in _SCALARS})
+    return KalmanState(x, P_axis, plain.t, plain.initialised, plain.rejections_in_row,
+                       plain.t_accepted, z_rejected, plain.t_rejected, plain.dropped_in_row,
+                       plain.n_duplicates, plain.n_outliers, plain.n_resets, plain.n_reinits,
+                       plain.n_missing, plain.n_restarts)
 
 
 def kalman_initial_state() -> KalmanState:
@@ -358,9 +358,10 @@ def _per_axis(block: np.ndarray) -> np.ndarray:
     return (block[..., :, None, :, None] * _I3[:, None, :]).reshape(*lead, N_STATE, N_STATE)
 
 
-def _axis_matrix(p00, p01, p02, p11, p12, p22) -> np.ndarray:
-    """The symmetric (3, 3) ``P_axis`` from its six distinct entries."""
-    return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
+def _axis_rows(P: tuple) -> list:
+    """The rows of the symmetric (3, 3) ``P_axis`` from its six distinct entries ``P``."""
+    P00, P01, P02, P11, P12, P22 = P
+    return [[P00, P01, P02], [P01, P11, P12], [P02, P12, P22]]
 
 
 def _predicted(config: KalmanConfig, state: _Plain, dt: float):
@@ -373,10 +374,9 @@ def _predicted(config: KalmanConfig, state: _Plain, dt: float):
     ``(A F^T)_i2 = A_i2``.
     """
     h = 0.5 * dt * dt
-    values = state.x
-    p, v, a = values[:N_DIMS], values[N_DIMS:2 * N_DIMS], values[2 * N_DIMS:]
-    x = ([p[i] + dt * v[i] + h * a[i] for i in range(N_DIMS)]
-         + [v[i] + dt * a[i] for i in range(N_DIMS)] + a)
+    p0, p1, p2, v0, v1, v2, a0, a1, a2 = state.x
+    x = [p0 + dt * v0 + h * a0, p1 + dt * v1 + h * a1, p2 + dt * v2 + h * a2,
+         v0 + dt * a0, v1 + dt * a1, v2 + dt * a2, a0, a1, a2]
     P00, P01, P02, P11, P12, P22 = state.P
     A00, A01, A02 = P00 + dt * P01 + h * P02, P01 + dt * P11 + h * P12, P02 + dt * P12 + h * P22
     A11, A12 = P11 + dt * P12, P12 + dt * P22
@@ -400,16 +400,18 @@ def _updated(x: list, P: tuple, y: list, r: float):
     """
     P00, P01, P02, P11, P12, P22 = P
     s = P00 + r
-    k = (P00 / s, P01 / s, P02 / s)
+    k0, k1, k2 = P00 / s, P01 / s, P02 / s
     # x is stored by derivative: x[3 i + j] is derivative i (p, v, a) of axis j.
-    x = [x[N_DIMS * i + j] + k[i] * y[j] for i in range(3) for j in range(N_DIMS)]
-    row0 = (P00, P01, P02)
-
-    def joseph(i, j, value):
-        return value - k[i] * row0[j] - k[j] * row0[i] + s * k[i] * k[j]
-
-    return x, (joseph(0, 0, P00), joseph(0, 1, P01), joseph(0, 2, P02), joseph(1, 1, P11),
-               joseph(1, 2, P12), joseph(2, 2, P22))
+    p0, p1, p2, v0, v1, v2, a0, a1, a2 = x
+    y0, y1, y2 = y
+    x = [p0 + k0 * y0, p1 + k0 * y1, p2 + k0 * y2, v0 + k1 * y0, v1 + k1 * y1, v2 + k1 * y2,
+         a0 + k2 * y0, a1 + k2 * y1, a2 + k2 * y2]
+    return x, (P00 - k0 * P00 - k0 * P00 + s * k0 * k0,
+               P01 - k0 * P01 - k1 * P00 + s * k0 * k1,
+               P02 - k0 * P02 - k2 * P00 + s * k0 * k2,
+               P11 - k1 * P01 - k1 * P01 + s * k1 * k1,
+               P12 - k1 * P02 - k2 * P01 + s * k1 * k2,
+               P22 - k2 * P02 - k2 * P02 + s * k2 * k2)
 
 
 def _initialised_at(config: KalmanConfig, state: _Plain, t: float, z: list, **counts) -> _Plain:
@@ -461,6 +463,9 @@ def _sample_time(t) -> float:
 def _measured(values: list) -> list | None:
     """The coordinates ``values`` (3 floats, m) of a sample, or None for a missing one (any
     NaN); ValueError for an infinite one."""
+    # The sum of finite values is finite unless it overflows: one test for the common case.
+    if math.isfinite(values[0] + values[1] + values[2]):
+        return values
     if any(math.isnan(v) for v in values):
         return None
     if not all(math.isfinite(v) for v in values):
@@ -558,7 +563,7 @@ def _advance(config: KalmanConfig, state: _Plain, t: float, z: list | None
     r = config.measurement_sd**2
     s = P[0] + r
     d2 = (y[0] * y[0] + y[1] * y[1] + y[2] * y[2]) / s
-    log_likelihood = -0.5 * (d2 + N_DIMS * math.log(s) + N_DIMS * math.log(2.0 * math.pi))
+    log_likelihood = -0.5 * (d2 + N_DIMS * math.log(s) + N_DIMS * _LOG_2PI)
     if d2 > config.gate_chi2:
         if state.rejections_in_row >= config.max_rejections:
             reinit = _initialised_from_two(config, state, t, z)
