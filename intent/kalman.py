@@ -273,12 +273,12 @@ class _Plain(NamedTuple):
     sample. A validated, read-only :class:`KalmanState` per sample cost more than the step
     itself; :func:`kalman_step` converts at its ends, the batch loops only once at the end.
 
-    ``x`` is a list of 9 floats in the order of :attr:`KalmanState.x`, ``P`` the six distinct
+    ``x`` is a sequence of 9 floats in the order of :attr:`KalmanState.x`, ``P`` the six distinct
     entries ``(P00, P01, P02, P11, P12, P22)`` of ``P_axis``, ``z_rejected`` a list of 3 floats
     or None; the other fields are :class:`KalmanState`'s.
     """
 
-    x: list
+    x: list | tuple
     P: tuple
     t: float
     initialised: bool
@@ -306,7 +306,8 @@ class _Step(NamedTuple):
     predicted_position: list | None = None
 
 
-_UNINITIALISED = _Plain([math.nan] * N_STATE, (math.nan,) * 6, math.nan, False, 0, math.nan, None,
+#: :func:`kalman_initial_state` as the recursion carries it.
+_UNINITIALISED = _Plain((math.nan,) * N_STATE, (math.nan,) * 6, math.nan, False, 0, math.nan, None,
                         math.nan, 0, 0, 0, 0, 0, 0, 0)
 #: Where each entry of ``P_axis`` (3, 3) is among the six of ``_Plain.P``.
 _SYMMETRIC = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
@@ -828,9 +829,9 @@ def fit_kalman_config(tracks: Sequence[tuple[np.ndarray, np.ndarray]], map_fn=ma
 
     Notes
     -----
-    The search runs the filter over all the tracks about 10 times (some 4-7 s for a third of
-    the shipped dataset's tracks, as training gives it); a third of the tracks gives the same
-    fit within 10%.
+    The search runs the filter over all the tracks about 10 times (some 1.5-2 s for a third of
+    the shipped dataset's tracks, as training gives it, on a loaded 2-core machine); a third of
+    the tracks gives the same fit within 10%.
     """
     tracks = [_track(t, positions) for t, positions in tracks]
     estimates = [estimate_measurement_sd(t, positions) for t, positions in tracks]
