@@ -10,9 +10,10 @@ defect the command checks before any work (an unknown option, a value of the wro
 input that is missing or not what it should be, an output path that is a folder where a file
 is wanted or the reverse): ``demo``, ``train``, ``evaluate`` and ``cv`` (trainings of
 seconds to minutes), ``plot`` (seconds of figures), ``bench`` (benchmarks of seconds to
-minutes; ``live`` and ``soak`` start a publisher process), ``replay`` of a dataset or with
-``--sim`` (seconds of PyBullet). The others run for real on small inputs: ``dataset`` (stats,
-synth, import motive and kth), ``export-cds``, ``replay`` of trial files, ``bench pipeline``,
+minutes; ``live`` and ``soak`` start a publisher process, ``peers`` fits them), ``replay``
+of a dataset or with ``--sim`` (seconds of PyBullet). The others run for real on small
+inputs: ``dataset`` (stats, synth, import motive and kth), ``export-cds``, ``replay`` of trial
+files, ``bench pipeline``,
 ``live`` (on a stream no one publishes, with a timeout of at most 0.3 s) and ``human``
 (a 10-sample trial on a stream name of its own; ``--loop`` and ``--synthetic``, which publish
 for seconds or forever, only with a defect). ``live --human`` (a child process publishing in
@@ -132,7 +133,7 @@ def _maybe(draw, *tokens):
 COMMANDS = ["dataset stats", "dataset synth", "dataset import motive", "dataset import kth",
             "export-cds", "replay", "bench pipeline", "live", "human", "train", "evaluate",
             "cv", "demo", "plot", "bench lasa", "bench gmr", "bench ik", "bench live",
-            "bench soak"]
+            "bench soak", "bench peers"]
 
 
 @st.composite
@@ -246,6 +247,10 @@ def command_lines(draw, command):
                                                                       out("file"))
         elif command == "bench ik":
             argv += _maybe(draw, "--seed", _number(draw)) + _maybe(draw, "--json", out("file"))
+        elif command == "bench peers":
+            argv += ["--model", model()] + _maybe(draw, "--basis", _number(draw))
+            argv += _maybe(draw, "--peers", pick(["promp", "teaser", "nobody"]))
+            argv += _maybe(draw, "--json", out("file"))
         else:
             argv += ["--model", model()]
             argv += _maybe(draw, "--seconds" if "live" in command else "--minutes",
@@ -272,6 +277,7 @@ def _with_defect(argv, defect, outputs, command_words):
                  "cv": ["--folds", "x"], "demo": ["--seed", "1.5"],
                  "plot": ["--bogus"], "bench lasa": ["--seed", "x"],
                  "bench gmr": ["--queries", "0"], "bench ik": ["--seed", "x"],
+                 "bench peers": ["--basis", "0"],
                  "bench live": ["--seconds", "nan"], "bench soak": ["--minutes", "-1"],
                  "replay": ["--workers", "x"], "human": ["--wait", "nan"],
                  }.get(" ".join(command_words), ["--bogus"])

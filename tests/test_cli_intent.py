@@ -108,6 +108,41 @@ def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys)
     assert result["steps"] > 1000 and result["median_us"] > 0
 
 
+def test_bench_peers_times_a_decision_of_each_beside_ours(trained, tmp_path, capsys):
+    """The cost of one decision of ours and of the ProMPs (fitted on the model's training
+    subjects, timed on its held-out dyad03), as a multiple of ours' step and a share of a
+    core at the rate each decides."""
+    out = tmp_path / "peers.json"
+    assert main(["bench", "peers", "--model", str(trained), "--peers", "promp", "--basis", "5",
+                 "--json", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert "on the model's 12 training trials, timing every method on 6 held-out" in (
+        printed.err)
+    result = json.loads(out.read_text())
+    assert set(result) == {"ours", "promp", "settings"}
+    ours, promp = result["ours"], result["promp"]
+    assert ours["trials"] == promp["trials"] == 6 and ours["ours_steps"] is None
+    assert promp["decisions_per_s"] == 20.0
+    assert ours["decisions_per_s"] == pytest.approx(120, rel=0.01)  # times to 0.1 ms
+    assert promp["ours_steps"] == pytest.approx(promp["decision_us"] / ours["decision_us"])
+    for m in (ours, promp):
+        assert m["decision_us"] > 0
+        assert m["core_share"] == pytest.approx(m["decision_us"] * 1e-6 * m["decisions_per_s"])
+    assert result["settings"]["promp"]["n_weights_per_dim"] == 5
+    assert printed.out.splitlines()[0].split() == ["method", "one", "decision", "x", "ours",
+                                                   "decisions/s", "core"]
+
+
+def test_bench_peers_needs_the_models_training_dataset(small_model, tmp_path, capsys):
+    from intent.bundle import save_handover_model
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)  # provenance: a seed only
+    assert main(["bench", "peers", "--model", str(model)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"resonance bench: error: {model}: cannot fit the peers: the model's "
+                   "training dataset None is not here"]
+
+
 def _sub_commands(parser, words=()):
     """Every (sub-)sub-command's words and parser under ``parser``."""
     import argparse

@@ -8,7 +8,9 @@ import sys
 from pathlib import Path
 
 from dynamics.errors import MotorResonanceError
+from sim.bench.peers import PROMP_BENCH_WEIGHTS
 from sim.commands.arguments import count, minutes, rate_hz, seconds, seed
+from sim.commands.evaluate import add_peers_argument
 from sim.commands.outputs import FILE
 
 
@@ -59,6 +61,19 @@ def register(subparsers) -> None:
                           help="trials to stream (default: the shipped datasets/hhi)")
     pipeline.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     pipeline.set_defaults(run=run_pipeline, outputs={"json": FILE})
+
+
+    peers = targets.add_parser("peers", help="the cost of one recognition decision, ours "
+                               "beside the peers")
+    peers.add_argument("--model", type=Path, required=True, metavar="MODEL",
+                       help="a trained model file (the peers are fitted on its training "
+                            "trials, timed on its held-out ones)")
+    add_peers_argument(peers, "fitted on the model's training trials")
+    peers.add_argument("--basis", type=count, default=PROMP_BENCH_WEIGHTS, metavar="N",
+                       help=f"the ProMPs' basis functions per dimension "
+                            f"({PROMP_BENCH_WEIGHTS})")
+    peers.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
+    peers.set_defaults(run=run_peers, outputs={"json": FILE})
 
 
 def _write_json(path: Path | None, payload: dict) -> None:
@@ -231,5 +246,36 @@ def run_pipeline(args) -> int:
           f"{result['median_us']:.0f} us, p99 {result['p99_us']:.0f} us, max "
           f"{result['max_us']:.0f} us (budget: well under 1000 us; a 120 Hz stream gives "
           f"8333 us per sample)")
+    _write_json(args.json, result)
+    return 0
+
+
+def run_peers(args) -> int:
+    from dynamics.errors import DataError
+    from intent.bundle import load_handover_model
+    from sim.bench.peers import run_peers_benchmark
+    from sim.commands.evaluate import model_trials, wanted_peers
+
+    model = load_handover_model(args.model)
+    train, timed, why = model_trials(model)
+    if train is None:
+        raise DataError(f"cannot fit the peers: {why}", args.model)
+    names = wanted_peers(args.peers, "bench")
+    print(f"fitting the peers ({', '.join(names) or 'none'}) on the model's {len(train)} "
+          f"training trials, timing every method on {len(timed)} "
+          f"{'held-out' if timed is not train else 'training'} trials", file=sys.stderr,
+          flush=True)
+    result = run_peers_benchmark(model, train, timed, names, args.basis,
+                                 progress=lambda label: print(f"  timed: {label}",
+                                                              file=sys.stderr, flush=True))
+    print(f"{'method':<20}{'one decision':>14}{'x ours':>8}{'decisions/s':>13}{'core':>8}")
+    for name in ("ours", *names):
+        m = result[name]
+        steps = "1" if m["ours_steps"] is None else f"{m['ours_steps']:.1f}"
+        print(f"{name:<20}{m['decision_us']:>11.0f} us{steps:>8}{m['decisions_per_s']:>13.0f}"
+              f"{m['core_share']:>8.1%}")
+    print("(ours: one pipeline step per sample; the ProMPs: one observation of their grid, "
+          "amortized over a trial's prefixes; TEASER: one prefix, its classifier and one-class "
+          "SVM; medians over the timed trials)")
     _write_json(args.json, result)
     return 0

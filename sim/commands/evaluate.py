@@ -46,19 +46,24 @@ def wanted_peers(requested, command: str) -> tuple:
     return tuple(name for name in wanted if name not in missing)
 
 
-def _training_trials(model):
-    """The model's training trials as its provenance names them, or a reason why not."""
+def model_trials(model):
+    """The model's training trials and the trials it held out, as its provenance names them
+    (its training trials twice when it held none out), or ``(None, None, reason)``."""
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
 
     provenance = model.provenance
     root = provenance.get("dataset")
     if not root or not Path(root).is_dir():
-        return None, f"the model's training dataset {root!r} is not here"
+        return None, None, f"the model's training dataset {root!r} is not here"
     if dataset_hash(root) != provenance.get("dataset_sha256"):
-        return None, f"{root} is not the dataset the model was trained on (its hash differs)"
+        return None, None, (f"{root} is not the dataset the model was trained on (its hash "
+                            "differs)")
     dataset = read_dataset(root)
     holdout = list(provenance.get("holdout_subjects", []))
-    return (split_by_subject(dataset, holdout)[0] if holdout else dataset).trials, None
+    if not holdout:
+        return dataset.trials, dataset.trials, None
+    train, test = split_by_subject(dataset, holdout)
+    return train.trials, test.trials, None
 
 
 def warn_training_trials(model, root: Path, trials) -> None:
@@ -92,7 +97,7 @@ def train_peers(model, names: tuple, seed: int = 0):
 
     if not names:
         return {}
-    trials, why = _training_trials(model)
+    trials, _, why = model_trials(model)
     if trials is None:
         print(f"resonance evaluate: peers left out: {why}", file=sys.stderr)
         return {}

@@ -54,8 +54,8 @@ if TYPE_CHECKING:
     from intent.kalman import KalmanConfig
 
 __all__ = ["LeaderSeries", "leader_series", "ProMPRecognizer", "TEASERRecognizer",
-           "PeerOptions", "choose_thresholds", "threshold_decision",
-           "observed_fraction", "fit_peers", "forced_accuracy", "TwoReadouts", "PEERS",
+           "PeerOptions", "choose_thresholds", "threshold_decision", "observed_fraction",
+           "demonstrations", "fit_peers", "forced_accuracy", "TwoReadouts", "PEERS",
            "peer_dependencies_missing"]
 
 #: The peers, in the order they are reported, and the package each needs.
@@ -630,6 +630,22 @@ def _tune_promp(series, labels, segments, subjects, options: PeerOptions) -> dic
             "candidates": candidates, "inner_folds": [list(f) for f in folds]}
 
 
+def demonstrations(trials, segments, kalman: KalmanConfig, moving_speed: float):
+    """What the peers learn from: of training ``trials`` and their ``segments``
+    (:func:`sim.data.stats.segment_wrist`), those in which the hand moves before it arrives,
+    as ``(series, labels, subjects, segments, durations)``: their :class:`LeaderSeries`
+    through the model's filter and moving speed (m/s), and each motion's duration from the
+    onset to the arrival (s)."""
+    everything = [leader_series(kalman, moving_speed, tr.t, tr.leader) for tr in trials]
+    keep = [i for i, s in enumerate(everything)
+            if s.onset is not None and _duration(s, segments[i]) > 0.0]
+    series = [everything[i] for i in keep]
+    kept_segments = [segments[i] for i in keep]
+    return (series, [trials[i].label for i in keep], [trials[i].subject for i in keep],
+            kept_segments,
+            [_duration(s, g) for s, g in zip(series, kept_segments, strict=True)])
+
+
 def fit_peers(trials, segments, kalman: KalmanConfig, moving_speed: float,
               options: PeerOptions | None = None, rng: np.random.Generator | None = None,
               progress=None) -> tuple[dict, dict]:
@@ -658,15 +674,8 @@ def fit_peers(trials, segments, kalman: KalmanConfig, moving_speed: float,
     options = options or PeerOptions()
     rng = rng if rng is not None else np.random.default_rng(0)
     report = progress or (lambda label: None)
-    everything = [leader_series(kalman, moving_speed, tr.t, tr.leader) for tr in trials]
-    # Only trials in which the hand moves before it arrives can be demonstrations.
-    keep = [i for i, s in enumerate(everything)
-            if s.onset is not None and _duration(s, segments[i]) > 0.0]
-    series = [everything[i] for i in keep]
-    labels = [trials[i].label for i in keep]
-    subjects = [trials[i].subject for i in keep]
-    kept_segments = [segments[i] for i in keep]
-    durations = [_duration(s, g) for s, g in zip(series, kept_segments, strict=True)]
+    series, labels, subjects, kept_segments, durations = demonstrations(
+        trials, segments, kalman, moving_speed)
     peers, summary = {}, {}
     if "promp" in options.peers:
         summary["promp"] = _tune_promp(series, labels, kept_segments, subjects, options)
