@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from intent.pipeline import pipeline_initial_state, pipeline_step
+from sim.bench.pipeline import step_times_us
 from sim.data.stats import segment_wrist
 from sim.replay.peers import (
     PeerOptions,
@@ -37,17 +37,6 @@ __all__ = ["PROMP_BENCH_WEIGHTS", "run_peers_benchmark"]
 PROMP_BENCH_WEIGHTS = 20
 #: Frame and observation noise (m) of the timed ProMPs (neither changes the cost).
 PROMP_BENCH_FRAME, PROMP_BENCH_NOISE_M = "world", 0.0025
-
-
-def _ours_step_us(model, trial) -> float:
-    """The median time (us) of one pipeline step over ``trial``'s samples."""
-    state, follower, times = pipeline_initial_state(), model.cds.slave.attractor, []
-    for t, sample in zip(trial.t, trial.leader, strict=True):
-        sample = sample if np.all(np.isfinite(sample)) else None
-        start = time.perf_counter_ns()
-        state, _ = pipeline_step(model, state, float(t), sample, follower)
-        times.append(time.perf_counter_ns() - start)
-    return float(np.median(times)) / 1e3
 
 
 def _promp_decision_us(recognizer: ProMPRecognizer, series) -> float | None:
@@ -88,7 +77,7 @@ def run_peers_benchmark(model, train_trials, timed_trials, peers=("promp", "teas
     (see the module docstring). Returns ``{METHOD: {"decision_us", "trials",
     "decisions_per_s", "core_share", "ours_steps"}, "settings": {...}}``."""
     report = progress or (lambda label: None)
-    ours = [_ours_step_us(model, trial) for trial in timed_trials]
+    ours = [float(np.median(step_times_us(model, trial))) for trial in timed_trials]
     rate = float(np.median([1.0 / np.median(np.diff(tr.t)) for tr in timed_trials]))
     ours_us = float(np.median(ours))
     result = {"ours": _figures(ours, rate, None)}

@@ -62,7 +62,6 @@ def register(subparsers) -> None:
     pipeline.add_argument("--json", type=Path, metavar="FILE", help="also write the results here")
     pipeline.set_defaults(run=run_pipeline, outputs={"json": FILE})
 
-
     peers = targets.add_parser("peers", help="the cost of one recognition decision, ours "
                                "beside the peers")
     peers.add_argument("--model", type=Path, required=True, metavar="MODEL",
@@ -218,27 +217,16 @@ def run_soak(args) -> int:
 
 
 def run_pipeline(args) -> int:
-    import time
-
     import numpy as np
 
     from intent.bundle import load_handover_model
-    from intent.pipeline import pipeline_initial_state, pipeline_step
+    from sim.bench.pipeline import step_times_us
     from sim.commands.demo import SHIPPED_DATASET
     from sim.data.recordings import read_dataset
 
     model = load_handover_model(args.model)
     dataset = read_dataset(args.dataset or SHIPPED_DATASET)
-    times_ns = []
-    for trial in dataset.trials:
-        state = pipeline_initial_state()
-        follower = model.cds.slave.attractor
-        for t, sample in zip(trial.t, trial.leader, strict=True):
-            sample = sample if np.all(np.isfinite(sample)) else None
-            start = time.perf_counter_ns()
-            state, record = pipeline_step(model, state, float(t), sample, follower)
-            times_ns.append(time.perf_counter_ns() - start)
-    us = np.array(times_ns) / 1e3
+    us = np.concatenate([step_times_us(model, trial) for trial in dataset.trials])
     result = {"steps": int(us.size), "trials": len(dataset), "median_us": float(np.median(us)),
               "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()),
               "budget_us": 1000.0}
