@@ -24,7 +24,6 @@ def rng():
     return np.random.default_rng(12345)
 
 
-
 @pytest.fixture(scope="session", autouse=True)
 def resonance_runtime():
     """The numerics set up as the ``resonance`` command runs them (:mod:`sim.runtime`)."""

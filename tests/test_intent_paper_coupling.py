@@ -110,7 +110,6 @@ def test_the_pipeline_runs_the_papers_coupling(paper, dataset):
             < np.linalg.norm(run.follower[first] - desired[-1]))
 
 
-
 def test_a_trace_names_the_papers_psi_proximity_and_height(paper, dataset, tmp_path):
     """A paper-coupling model's Psi (proximity, height; m) was traced as the meeting
     coupling's ``plots/psi/progress`` and ``plots/psi/speed``."""

@@ -65,7 +65,6 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
 
 
-
 def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp_path, capsys):
     """``live --json NEW/r.json`` ran the whole session and then failed on the missing folder,
     its figures lost, and ``--record NEW/s.csv`` failed before the session; ``--trace`` and
