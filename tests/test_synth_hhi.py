@@ -50,6 +50,15 @@ def test_a_folder_holding_a_dataset_is_replaced_only_when_asked(tmp_path, capsys
     assert len(read_dataset(out)) == 2 and (out / "folds.csv").is_file()
 
 
+def test_a_count_that_is_not_one_or_more_is_named(tmp_path, capsys):
+    # Once "invalid positive_count value: '0'", the name of a function.
+    with pytest.raises(SystemExit) as exited:
+        main(["dataset", "synth", str(tmp_path / "x"), "--dyads", "0"])
+    assert exited.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "resonance dataset synth: error: argument --dyads: need at least 1, got 0")
+
+
 def test_other_seeds_give_other_data():
     first, _, _ = synthesize_dataset(1, n_dyads=1, trials_per_label=1)
     second, _, _ = synthesize_dataset(2, n_dyads=1, trials_per_label=1)

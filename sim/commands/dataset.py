@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-from sim.commands.arguments import seed
+from sim.commands.arguments import count, seed
 from sim.commands.outputs import DIR, FILE
 
 DEFAULT_SEED = 7
@@ -34,9 +34,9 @@ def register(subparsers) -> None:
     synth.add_argument("out", type=Path, metavar="OUT", help="output folder")
     synth.add_argument("--seed", type=seed, default=DEFAULT_SEED,
                        help=f"random seed (default {DEFAULT_SEED}, the shipped datasets/hhi)")
-    synth.add_argument("--dyads", type=positive_count, default=DEFAULT_DYADS,
+    synth.add_argument("--dyads", type=count, default=DEFAULT_DYADS,
                        help=f"number of dyads (default {DEFAULT_DYADS})")
-    synth.add_argument("--trials-per-label", type=positive_count, default=6,
+    synth.add_argument("--trials-per-label", type=count, default=6,
                        help="handover trials and place trials per dyad (default 6)")
     add_overwrite_argument(synth)
     synth.set_defaults(run=run_synth, outputs={"out": DIR})
@@ -118,13 +118,6 @@ def _remove_stale(out: Path, old: set[Path]) -> None:
         path.unlink()
     if stale:
         print(f"removed {len(stale)} trial files of the dataset replaced", file=sys.stderr)
-
-
-def positive_count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise ValueError(text)
-    return value
 
 
 def run_synth(args) -> int:
