@@ -44,10 +44,7 @@ def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
     assert trial.label == "handover" and trial.subject == "kth" and trial.n_steps == 801
     assert trial.t[-1] == pytest.approx(800 / 120, abs=1e-4)
     assert not np.isnan(trial.leader).any() and trial.follower is not None
-    rotation = np.array(dataset.metadata["frame"]["source2dataset"])
-    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-8)
-    assert np.linalg.det(rotation) == pytest.approx(1.0)
-    np.testing.assert_allclose(rotation[2], [0, 0, 1])
+    assert dataset.metadata["frame"]["yaw_deg_by_trial"] == {trial.trial_id: 86.5664}
     # +y from giver to taker, z up: the taker sits at larger y, wrists at table-top heights.
     assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
     assert 0.6 < np.median(trial.leader[:, 2]) < 1.3
@@ -56,8 +53,8 @@ def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
 def test_kth_hands_meet_at_the_baton_and_the_baton_travels_with_them(kth_source, kth_dataset):
     out, dataset = kth_dataset
     (trial,) = dataset.trials
-    rotation = np.array(json.loads((out / "dataset.json").read_text())["frame"]["source2dataset"])
-    baton = read_handover(kth_source).baton @ rotation.T
+    yaw = json.loads((out / "dataset.json").read_text())["frame"]["yaw_deg_by_trial"]
+    baton = read_handover(kth_source).baton @ _rotation_about_z(yaw[trial.trial_id]).T
     distance = np.linalg.norm(trial.leader - trial.follower, axis=1)
     exchange = int(np.argmin(distance))
     # The hand frames hold the baton by its ends (a baton's length apart), the baton midway.
@@ -90,14 +87,51 @@ def test_kth_folder_of_handovers_with_progress(kth_source, tmp_path, capsys):
                                                            "pair2_h01"]
     err = capsys.readouterr().err
     assert "[3/3] handover pair2_h01" in err
-    assert "over 3 handover(s)" in dataset.metadata["frame"]["estimated_from"]
+    assert [trial.subject for trial in dataset.trials] == ["pair1", "pair1", "pair2"]
+    assert len(dataset.metadata["frame"]["yaw_deg_by_trial"]) == 3
 
 
-def _copy_kth(kth_source, folder):
+def _copy_kth(kth_source, folder, reverse=False):
+    """A handover folder of the sample's files; ``reverse``: the sample handed back, the
+    taker's files as the giver's and the other way round (KTH's ``handovers_reverse``)."""
     folder.mkdir(parents=True)
+    swap = {"giver_": "taker_", "taker_": "giver_"}
     for file in KTH_FILES:
-        shutil.copyfile(kth_source / file, folder / file)
+        name = swap[file[:6]] + file[6:] if reverse and file[:6] in swap else file
+        shutil.copyfile(kth_source / file, folder / name)
     return folder
+
+
+def _rotation_about_z(yaw_deg):
+    cos, sin = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    return np.array([[cos, -sin, 0.0], [sin, cos, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_kth_layout_gives_each_pair_as_subject_and_aligns_each_handover(kth_source, tmp_path):
+    # KTH's layout: PairN/SettingK/SetM/handovers[_reverse]/<handover>; pair 13 in two parts.
+    # All had subject 'kth' (no subject-wise split possible), and one rotation for the whole
+    # import: a reversed handover's giver-to-taker direction cancelled the others' (refused).
+    set1 = tmp_path / "src" / "Pair1" / "Setting1" / "Set1"
+    _copy_kth(kth_source, set1 / "handovers" / "handover_1")
+    _copy_kth(kth_source, set1 / "handovers" / "handover_2")
+    _copy_kth(kth_source, set1 / "handovers_reverse" / "handover_1", reverse=True)
+    _copy_kth(kth_source, tmp_path / "src" / "Pair13_part2" / "Setting2" / "Set3" / "handovers"
+              / "handover_1", reverse=True)
+    assert main(["dataset", "import", "kth", str(tmp_path / "src"), "-o",
+                 str(tmp_path / "o")]) == 0
+    dataset = read_dataset(tmp_path / "o")
+    assert [trial.subject for trial in dataset.trials] == ["Pair1", "Pair1", "Pair1", "Pair13"]
+    for trial in dataset.trials:
+        # The taker's chest (larger y) and wrist ahead of the giver's in every trial.
+        assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
+    yaws = dataset.metadata["frame"]["yaw_deg_by_trial"]
+    assert yaws["Pair1_Setting1_Set1_handovers_reverse_handover_1"] == pytest.approx(
+        yaws["Pair1_Setting1_Set1_handovers_handover_1"] - 180.0)
+    assert main(["dataset", "import", "kth", str(set1), "-o", str(tmp_path / "one"),
+                 "--subject", "P1"]) == 0
+    assert read_dataset(tmp_path / "one").subjects == ("P1",)
+    assert main(["dataset", "import", "kth", str(set1), "-o", str(tmp_path / "none"),
+                 "--subject", ""]) == 2
 
 
 @pytest.mark.parametrize(("edit", "message"), [

@@ -67,7 +67,9 @@ def register(subparsers) -> None:
     kth.add_argument("source", type=Path, metavar="SRC",
                      help="one handover folder, or a folder of handover folders")
     kth.add_argument("-o", "--out", type=Path, required=True, help="output folder")
-    kth.add_argument("--subject", default="kth", help="subject name (default 'kth')")
+    kth.add_argument("--subject", help="subject name of every trial (default: each "
+                                       "handover's pair, the PairN folder it lies in, else "
+                                       "'kth')")
     add_overwrite_argument(kth)
     kth.set_defaults(run=run_import_kth, outputs={"out": DIR})
 

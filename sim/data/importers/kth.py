@@ -4,9 +4,16 @@ Each handover is a folder of 30 CSV files recorded at 120 Hz with one header row
 upper-body frames per person (``giver_*_pose_saved.csv``, ``taker_*_pose_saved.csv``:
 ``x,y,z,q0,q1,q2,q3``, metres, z up), the baton's pose and three wrenches. The importer maps the
 giver's right hand to the leader and the taker's right hand to the follower, labels every trial
-``handover``, and rotates about z so that +y points from the giver toward the taker: the
-direction between the two chests (or the two right hands when a chest file is absent), averaged
-over all imported handovers and recorded in ``dataset.json``.
+``handover``, and rotates each handover about z so that +y points from its giver toward its
+taker: the direction between the two chests (or the two right hands when a chest file is
+absent), averaged over that handover, its angle recorded in ``dataset.json``. One rotation for
+the whole import would not do: the dataset's ``handovers_reverse`` folders hold the pair's
+handovers the other way, giver and taker in each other's places.
+
+The dataset's layout is ``PairN/SettingK/SetM/handovers[_reverse]/<handover>/`` (Pair 13 in two
+folders, ``Pair13_part1`` and ``Pair13_part2``): a trial's subject is its pair, the folder
+``PairN`` it lies in, so that subject-wise splits keep both partners' handovers, in either
+role, on one side.
 
 Note: the hand frames hold the baton by its ends, so at the exchange the two right-hand frames
 are about a baton's length (~0.4 m) apart, with the baton midway between them.
@@ -14,6 +21,7 @@ are about a baton's length (~0.4 m) apart, with the baton midway between them.
 
 from __future__ import annotations
 
+import re
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
-from sim.data.importers.frames import frame_metadata, yaw_alignment
+from sim.data.importers.frames import yaw_alignment
 from sim.data.recordings import (
     Trial,
     check_row_width,
@@ -33,7 +41,7 @@ from sim.data.recordings import (
 )
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
-           "import_kth"]
+           "pair_of", "import_kth"]
 
 RATE_HZ = 120.0
 LEADER_FILE = "giver_RHand_pose_saved.csv"
@@ -41,6 +49,10 @@ FOLLOWER_FILE = "taker_RHand_pose_saved.csv"
 BATON_FILE = "baton_pose_saved.csv"
 CHEST_FILES = ("giver_chest_pose_saved.csv", "taker_chest_pose_saved.csv")
 POSE_COLUMNS = ("x", "y", "z")
+#: A pair's folder in the dataset's layout (``Pair7``; ``Pair13_part2`` is Pair 13's second).
+PAIR_FOLDER = re.compile(r"^(pair\d+)(?:_part\d+)?$", re.IGNORECASE)
+#: The subject of a handover outside any pair's folder.
+DEFAULT_SUBJECT = "kth"
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,7 +171,31 @@ def _trial_id(folder: Path, source: Path) -> str:
     return trial_id_from(relative, "handover")
 
 
-def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
+def pair_of(folder: Path | str) -> str | None:
+    """The pair a handover ``folder`` belongs to: the name of the nearest folder above it (or
+    itself) named ``PairN`` in the dataset's layout, its ``_partK`` left out (``Pair13``);
+    None when there is none."""
+    for name in reversed(Path(folder).resolve().parts):
+        match = PAIR_FOLDER.match(name)
+        if match:
+            return match.group(1)
+    return None
+
+
+def _alignment(handover: KthHandover) -> np.ndarray:
+    """``source2dataset`` of one handover: +y along its own giver-to-taker direction."""
+    try:
+        return yaw_alignment(handover.direction[None, :])
+    except DataError as error:
+        raise DataError(error.reason, handover.folder, field=error.field) from None
+
+
+def _yaw_deg(source2dataset: np.ndarray) -> float:
+    """The angle (degrees) of a rotation about z."""
+    return round(float(np.degrees(np.arctan2(source2dataset[1, 0], source2dataset[0, 0]))), 4)
+
+
+def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
                on_handover: Callable[[str], None] | None = None) -> Path:
     """Convert one handover folder, or a folder of them, into the trial layout at ``out``.
 
@@ -169,8 +205,9 @@ def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
         A handover folder or any folder containing handover folders (searched recursively).
     out : path-like
         Output dataset folder.
-    subject : str
-        Subject name written to the manifest for every trial.
+    subject : str, optional
+        Subject name written to the manifest for every trial; by default each handover's pair
+        (:func:`pair_of`), ``"kth"`` for a handover outside any pair's folder.
     on_handover : callable, optional
         Called with each trial id once read (progress reporting).
 
@@ -185,8 +222,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
         handovers.append(read_handover(folder))
         if on_handover is not None:
             on_handover(_trial_id(folder, source))
-    source2dataset = yaw_alignment(np.array([handover.direction for handover in handovers]))
-    trials, taken = [], {}
+    trials, taken, yaws = [], {}, {}
     for handover in handovers:
         # A trial id is the folder's path made safe for a file name: two folders can make one.
         trial_id = _trial_id(handover.folder, source)
@@ -194,15 +230,25 @@ def import_kth(source: Path | str, out: Path | str, subject: str = "kth",
             raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}: "
                             "rename one of the two folders", handover.folder, field="trial_id")
         taken[trial_id] = handover.folder
+        source2dataset = _alignment(handover)
+        yaws[trial_id] = _yaw_deg(source2dataset)
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
-        trials.append(Trial(trial_id, "handover", subject, t,
+        name = subject if subject is not None else pair_of(handover.folder) or DEFAULT_SUBJECT
+        trials.append(Trial(trial_id, "handover", name, t,
                             handover.giver_hand @ source2dataset.T,
                             handover.taker_hand @ source2dataset.T))
-    estimated = ("mean horizontal giver-chest to taker-chest direction over "
-                 f"{len(handovers)} handover(s)")
     metadata = {
         "rate_hz": RATE_HZ,
-        "frame": frame_metadata(source2dataset, "KTH motion capture (metres, z up)", estimated),
+        "frame": {
+            "name": "dyad",
+            "axes": "z up, +y from the leader toward the follower (right-handed)",
+            "source_frame": "KTH motion capture (metres, z up)",
+            "estimated_from": "each handover's own mean horizontal giver-chest to taker-chest "
+                              "direction",
+            "yaw_deg_by_trial": yaws,
+            "origin": "the source's origin (positions rotated about z by each trial's yaw, "
+                      "not translated)",
+        },
         "source": f"KTH-RPL human-human handovers dataset (Khanna et al.): {source.name}",
         "licence": "MIT (see LICENSE)",
         "mapping": {"leader": LEADER_FILE, "follower": FOLLOWER_FILE, "label": "handover"},
