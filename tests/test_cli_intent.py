@@ -264,6 +264,31 @@ def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small
     assert "warning" not in capsys.readouterr().err
 
 
+def test_a_dataset_not_aligned_is_warned_of_by_train_evaluate_and_cv(trained, small_dataset,
+                                                                     tmp_path, capsys):
+    """A dataset imported with --no-align (+y not from leader to follower, as every model
+    takes it) was trained on and evaluated without a word: now one warning line, naming its
+    dataset.json, before the work (train and cv here stopped right after it by an error)."""
+    import numpy as np
+
+    from sim.data.importers.frames import frame_metadata
+
+    dataset = read_dataset(small_dataset)
+    frame = frame_metadata(np.eye(3), "OptiTrack Motive export (Y up)",
+                           "not aligned: the export's horizontal axes are kept", aligned=False)
+    raw = write_dataset(tmp_path / "raw", dataset.trials, {**dataset.metadata, "frame": frame})
+    warning = (f"warning: {raw / 'dataset.json'}: the frame is not aligned (imported with "
+               "--no-align)")
+    assert main(["evaluate", str(trained), str(raw), "--subjects", "dyad03", "--peers"]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and warnings[0].startswith(f"resonance evaluate: {warning}")
+    assert main(["train", str(raw), "-o", str(tmp_path / "m.npz"), "--holdout",
+                 *SUBJECTS]) == 2
+    assert capsys.readouterr().err.startswith(f"resonance train: {warning}")
+    assert main(["cv", str(raw), "--folds", "9"]) == 2
+    assert capsys.readouterr().err.startswith(f"resonance cv: {warning}")
+
+
 def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "nobody"]) == 2
     # The dataset is named (the line once began "field 'subject'", naming no folder).

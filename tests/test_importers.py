@@ -14,7 +14,13 @@ from dynamics.errors import DataError
 from sim.cli import main
 from sim.data.importers.kth import import_kth, read_handover
 from sim.data.importers.motive import import_motive, read_motive
-from sim.data.recordings import dataset_hash, read_dataset, write_dataset
+from sim.data.recordings import (
+    dataset_hash,
+    frame_aligned,
+    frame_warning,
+    read_dataset,
+    write_dataset,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The real KTH sample lives in the project's shared/ folder, beside the checkout.
@@ -226,7 +232,12 @@ def test_motive_units_axes_and_occlusions(tmp_path):
 
     import_motive([path], tmp_path / "raw", "LeaderWrist", "FollowerWrist", "handover",
                   subject="p1", align=False)
-    (trial,) = read_dataset(tmp_path / "raw").trials
+    dataset = read_dataset(tmp_path / "raw")
+    (trial,) = dataset.trials
+    # Its dataset.json once said "+y from the leader toward the follower" of these axes too.
+    frame = dataset.metadata["frame"]
+    assert frame["aligned"] is False and "+y not aligned" in frame["axes"]
+    assert not frame_aligned(dataset.metadata) and frame_warning(dataset) is not None
     # Y up -> z up: (x, y, z) -> (x, -z, y), in metres from millimetres.
     expected = np.column_stack([leader[:, 0], -leader[:, 2], leader[:, 1]])
     np.testing.assert_allclose(trial.leader[~np.isnan(trial.leader[:, 0])],
@@ -258,6 +269,7 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
                  "--label", "handover", "--subject", "p2", "--append"]) == 0
     merged = read_dataset(tmp_path / "o")
     assert [t.label for t in merged.trials] == ["place", "place", "handover"]
+    assert frame_aligned(dataset.metadata) and frame_aligned(merged.metadata)
     np.testing.assert_allclose(merged.trials[2].leader, trial.leader, atol=1e-5)
     # The same file again, a folder with no export, a folder already holding a dataset.
     again = ["dataset", "import", "motive", str(tmp_path / "h3.csv"), "-o", str(tmp_path / "o"),

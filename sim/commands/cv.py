@@ -205,7 +205,7 @@ def _run_dask(specs, address, done):
 
 def run(args) -> int:
     from dynamics.errors import DataError
-    from sim.commands.evaluate import print_summary
+    from sim.commands.evaluate import print_summary, warn_frame
     from sim.commands.progress import Progress
     from sim.data.folds import subject_folds
     from sim.data.recordings import read_dataset
@@ -213,6 +213,7 @@ def run(args) -> int:
     from sim.replay.cv import pool_folds
 
     dataset = read_dataset(args.dataset)
+    warn_frame(dataset, "cv")
     folds, how = subject_folds(dataset, args.folds)
     _check_folds(dataset, folds)
     # Every trial's motion is found first: a trial too short to score stops the command

@@ -86,6 +86,16 @@ def warn_training_trials(model, root: Path, trials) -> None:
           f"training trials; {advice}", file=sys.stderr)
 
 
+def warn_frame(dataset, command: str) -> None:
+    """One warning line on stderr when ``dataset``'s frame is not aligned, +y not from the
+    leader toward the follower (:func:`sim.data.recordings.frame_warning`)."""
+    from sim.data.recordings import frame_warning
+
+    warning = frame_warning(dataset)
+    if warning is not None:
+        print(f"resonance {command}: warning: {warning}", file=sys.stderr)
+
+
 def train_peers(model, names: tuple, seed: int = 0):
     """The peers ``names`` trained on the model's training trials (``{}`` with a note on
     stderr when those cannot be found), TEASER seeded with ``default_rng([seed, 1])`` as in
@@ -193,6 +203,7 @@ def run(args) -> int:
     if not len(dataset):
         raise DataError("no trials to evaluate", path=args.dataset)
     warn_training_trials(model, args.dataset, dataset.trials)
+    warn_frame(dataset, "evaluate")
     # Every trial's motion is found first: a trial too short to score stops the command
     # before any work, naming its file.
     segments = [segment_wrist(trial)[0] for trial in dataset.trials]

@@ -138,6 +138,7 @@ def run_train(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import save_handover_model
     from intent.training import train_handover_model
+    from sim.commands.evaluate import warn_frame
     from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
     from sim.version import package_version
@@ -147,6 +148,7 @@ def run_train(args) -> int:
     with worker_pool(workers) as pool:
         try:
             dataset = read_dataset(args.dataset)
+            warn_frame(dataset, "train")
             if args.holdout:
                 dataset, _ = split_by_subject(dataset, list(args.holdout))
             # Absolute: evaluate finds the training trials (for the peers) from any folder.

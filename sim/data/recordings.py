@@ -56,6 +56,8 @@ __all__ = [
     "dataset_hash",
     "select_subjects",
     "split_by_subject",
+    "frame_aligned",
+    "frame_warning",
 ]
 
 #: The action labels a trial may carry.
@@ -801,3 +803,28 @@ def split_by_subject(dataset: Dataset, test_subjects: Sequence[str] | None = Non
     test = tuple(trial for trial in dataset.trials if trial.subject in held_out)
     return (Dataset(train, dataset.metadata, dataset.root),
             Dataset(test, dataset.metadata, dataset.root))
+
+
+def frame_aligned(metadata: Mapping) -> bool:
+    """Whether a dataset's ``dataset.json`` (``metadata``) leaves its frame as the trial layout
+    has it, +y from the leader toward the follower: False only for an import that kept its
+    source's horizontal axes (``import motive --no-align``: ``frame.aligned`` false, or, as
+    imports before that key say it, ``frame.estimated_from`` beginning ``not aligned``)."""
+    frame = metadata.get("frame")
+    if not isinstance(frame, Mapping):
+        return True
+    return frame.get("aligned") is not False and not str(
+        frame.get("estimated_from", "")).startswith("not aligned")
+
+
+def frame_warning(dataset: Dataset) -> str | None:
+    """The one-line warning for a dataset whose frame is not aligned (:func:`frame_aligned`):
+    models read +y as the direction from the leader toward the follower (the robot stands on
+    it in ``replay --sim`` and ``live``; a model trained in one frame misreads trials of
+    another). None for an aligned dataset."""
+    if frame_aligned(dataset.metadata):
+        return None
+    where = "dataset.json" if dataset.root is None else Path(dataset.root) / "dataset.json"
+    return (f"{where}: the frame is not aligned (imported with --no-align): +y need not point "
+            "from the leader toward the follower, as a model's frame takes it (the robot "
+            "stands there in replay --sim and live; trials of another frame are misread)")

@@ -45,12 +45,18 @@ def yaw_alignment(directions: np.ndarray) -> np.ndarray:
     return np.array([[cos, -sin, 0.0], [sin, cos, 0.0], [0.0, 0.0, 1.0]])
 
 
-def frame_metadata(source2dataset: np.ndarray, source: str, estimated_from: str) -> dict:
-    """The ``frame`` entry of ``dataset.json`` describing an applied rotation."""
+def frame_metadata(source2dataset: np.ndarray, source: str, estimated_from: str,
+                   aligned: bool = True) -> dict:
+    """The ``frame`` entry of ``dataset.json`` describing an applied rotation; ``aligned``:
+    whether it makes +y point from the leader toward the follower (False: the source's
+    horizontal axes kept, read by :func:`sim.data.recordings.frame_warning`)."""
     yaw = float(np.degrees(np.arctan2(source2dataset[1, 0], source2dataset[0, 0])))
     return {
-        "name": "dyad",
-        "axes": "z up, +y from the leader toward the follower (right-handed)",
+        "name": "dyad" if aligned else "source",
+        "axes": ("z up, +y from the leader toward the follower (right-handed)" if aligned else
+                 "z up, the source's horizontal axes (+y not aligned from the leader toward "
+                 "the follower)"),
+        "aligned": aligned,
         "source_frame": source,
         "source2dataset": np.round(source2dataset, 9).tolist(),
         "yaw_deg": round(yaw, 4),

@@ -242,6 +242,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         "frame": {
             "name": "dyad",
             "axes": "z up, +y from the leader toward the follower (right-handed)",
+            "aligned": True,
             "source_frame": "KTH motion capture (metres, z up)",
             "estimated_from": "each handover's own mean horizontal giver-chest to taker-chest "
                               "direction",

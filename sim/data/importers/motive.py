@@ -36,6 +36,7 @@ from sim.data.recordings import (
     Trial,
     centimetre_suspect,
     check_row_width,
+    frame_aligned,
     parse_number,
     read_csv_rows,
     read_dataset,
@@ -337,16 +338,18 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         if on_file is not None:
             on_file(_trial_id(Path(path)))
     rotation, estimated = np.eye(3), "not aligned: the export's horizontal axes are kept"
+    aligned = False
     if existing is not None and "source2dataset" in existing.metadata.get("frame", {}):
         rotation = np.array(existing.metadata["frame"]["source2dataset"]) @ to_zup.T
         estimated = existing.metadata["frame"]["estimated_from"]
+        aligned = frame_aligned(existing.metadata)
     elif align:
         if follower is None:
             raise DataError("aligning +y from the leader to the follower needs --follower "
                             "(or pass --no-align)", field="follower")
         offsets = np.array([np.nanmean(take.follower - take.leader, axis=0) @ to_zup.T
                             for take in takes])
-        rotation = yaw_alignment(offsets)
+        rotation, aligned = yaw_alignment(offsets), True
         estimated = ("mean horizontal leader-to-follower offset over "
                      f"{len(takes)} Motive file(s)")
     source2dataset = rotation @ to_zup
@@ -370,7 +373,7 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     metadata = dict(existing.metadata) if existing is not None else {}
     metadata.pop("rate_hz", None)
     metadata.update({
-        "frame": frame_metadata(source2dataset, source_frame, estimated),
+        "frame": frame_metadata(source2dataset, source_frame, estimated, aligned),
         "source": "OptiTrack Motive CSV export, format version "
                   f"{takes[0].metadata.get('Format Version', '?')}",
         "mapping": {"leader": leader, "follower": follower},
