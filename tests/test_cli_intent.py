@@ -264,6 +264,23 @@ def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small
     assert "warning" not in capsys.readouterr().err
 
 
+def test_train_on_one_subject_says_the_recognizer_is_not_calibrated(tmp_path, capsys):
+    """One subject leaves no subject-wise calibration fold: the model's recognizer is the
+    textbook SPRT (tau 1, scale 1, Wald's thresholds). The summary once just left its
+    calibration line out; now it says so, and one warning line on stderr."""
+    data = shipped_slice(tmp_path / "one", ("dyad01",), 3)
+    assert main(["train", str(data), "-o", str(tmp_path / "m.npz"), "--components", "2",
+                 "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    warnings = [line for line in captured.err.splitlines() if "warning" in line]
+    assert warnings == [f"resonance train: warning: {data}: 1 subject (dyad01); the "
+                        "calibration on held-out subjects needs at least 2: the recognizer is "
+                        "the textbook SPRT, overconfident for a new partner"]
+    assert "\ncalibration: none (the calibration on held-out subjects needs at least 2" in (
+        captured.out)
+    assert "tau 1.0 samples, evidence scale 1.000" in captured.out
+
+
 def test_a_dataset_not_aligned_is_warned_of_by_train_evaluate_and_cv(trained, small_dataset,
                                                                      tmp_path, capsys):
     """A dataset imported with --no-align (+y not from leader to follower, as every model

@@ -43,6 +43,11 @@ def training_options(args):
                            **({} if args.adapt else {"partner_priors": ()}))
 
 
+#: What a model trained on one subject lacks (the summary and the warning say it).
+UNCALIBRATED = ("the calibration on held-out subjects needs at least 2: the recognizer is the "
+                "textbook SPRT, overconfident for a new partner")
+
+
 def _safety_note(calibration: dict) -> str:
     """What made the chosen stopping rule safe, for the summary's calibration line."""
     if any(r.get("partner_risk") is not None for r in calibration.get("held_out_replays", [])):
@@ -107,6 +112,8 @@ def print_summary(summary: dict, workers: int = 1) -> None:
               + "); scale, place threshold and wait chosen on "
               + ("cross-fitted" if c.get("cross_fitted") else "in-sample") + " evidence"
               + _safety_note(c))
+    else:
+        print(f"calibration: none ({UNCALIBRATED})")
     edges = c["phase_edges"]
     print("evidence by part of the handover reach (gain, offset nats): " + ", ".join(
         f"{lo:.0%}-{hi:.0%} {g:.2f} {b:+.2f}" for lo, hi, g, b in zip(
@@ -168,6 +175,9 @@ def run_train(args) -> int:
                 raise
             raise DataError(error.reason, args.dataset, error.line, error.field) from None
     path = save_handover_model(args.out, model)
+    if not summary["calibration"]["folds"]:
+        print(f"resonance train: warning: {args.dataset}: {len(dataset.subjects)} subject "
+              f"({', '.join(dataset.subjects)}); {UNCALIBRATED}", file=sys.stderr)
     print_summary(summary, workers)
     print(f"wrote {path}")
     return 0
