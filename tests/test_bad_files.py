@@ -136,6 +136,11 @@ MANIFESTS = [
     ("duplicate trial id", "trial_id,label,subject,file\nb,handover,s1,trials/a.csv\n"
      "b,place,s1,trials/b.csv\n",
      r"manifest.csv, line 3, field 'trial_id': duplicate trial id 'b' \(first on line 2\)"),
+    # A row copied with a new id but the old file: one recording counted twice, silently.
+    ("one file twice", "trial_id,label,subject,file\na,handover,s1,trials/a.csv\n"
+     "b,place,s2,trials/./a.csv\n",
+     r"manifest.csv, line 3, field 'file': trial file 'trials/./a.csv' is already listed on "
+     r"line 2 \(trial a\)"),
     ("empty", "", r"manifest.csv, line 1, field 'trial_id': missing column 'trial_id'"),
     ("header only", "trial_id,label,subject,file\n", r"manifest.csv, line 2: the manifest lists "
      r"no trials"),

@@ -562,7 +562,8 @@ def read_dataset(root: Path | str) -> Dataset:
     ------
     DataError
         A missing manifest, a missing or unknown manifest column, an unknown label, an empty
-        subject, a duplicate trial id, a manifest row whose file is missing, an empty manifest,
+        subject, a duplicate trial id, a manifest row whose file is missing or listed on an
+        earlier row, an empty manifest,
         invalid ``dataset.json``, or any error of :func:`read_trial`.
     """
     root = Path(root)
@@ -579,7 +580,7 @@ def read_dataset(root: Path | str) -> Dataset:
             raise DataError(f"missing column {name!r} (header: {','.join(header)})", manifest,
                             1, name)
     column = {name: header.index(name) for name in MANIFEST_COLUMNS}
-    trials, seen = [], {}
+    trials, seen, listed = [], {}, {}
     inside = root.resolve()
     for line, row in rows:
         if not row or all(not cell.strip() for cell in row):
@@ -610,6 +611,11 @@ def read_dataset(root: Path | str) -> Dataset:
         if not entry["file"] or not trial_path.is_file():
             raise DataError(f"trial file {entry['file']!r} not found in {root}", manifest, line,
                             "file")
+        # A row copied and given a new id but not a new file would count one recording twice.
+        first = listed.setdefault(trial_path.resolve(), (line, entry["trial_id"]))
+        if first[0] != line:
+            raise DataError(f"trial file {entry['file']!r} is already listed on line {first[0]} "
+                            f"(trial {first[1]})", manifest, line, "file")
         trials.append(read_trial(trial_path, entry["trial_id"], entry["label"],
                                  entry["subject"]))
     if not trials:
