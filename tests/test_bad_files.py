@@ -235,6 +235,19 @@ def test_a_bad_motive_export_is_one_line(tmp_path, capsys, case, rewrite, messag
     assert not (tmp_path / "out").exists()
 
 
+def test_a_motive_take_in_metres_declared_as_millimetres_is_one_line(tmp_path, capsys):
+    """Its leader moved 0.6 mm over the take once converted, and was imported as such."""
+    path = motive_export(tmp_path / "take.csv", *motive_tracks(), units="Meters")
+    path.write_bytes(path.read_bytes().replace(b"Length Units,Meters",
+                                               b"Length Units,Millimeters"))
+    assert main(["dataset", "import", "motive", str(path), "-o", str(tmp_path / "out"),
+                 "--leader", "LeaderWrist", "--label", "place", "--no-align"]) == 2
+    assert (f"{path}, line 1, field 'LeaderWrist': LeaderWrist (leader) moves 0.588 mm over the "
+            "whole take, a reach is tens of centimetres; the export declares Length Units "
+            "'Millimeters'") in _one_line(capsys, "dataset")
+    assert not (tmp_path / "out").exists()
+
+
 KTH = [
     ("cut short mid-row", "giver_RHand_pose_saved.csv",
      lambda b: b[:b.index(b"\n", len(b) // 2) + 4],

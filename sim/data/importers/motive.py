@@ -58,6 +58,10 @@ TIME_COLUMNS = ("Time (Seconds)", "Time")
 #: Where an export declares its frame rate (Hz), the first one present.
 RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
 MAX_HEADER_ROWS = 12
+#: The least a leader's wrist travels in a take (m, largest axis, 1st to 99th percentile):
+#: a handover's or a placement's reach is 0.2-0.6 m; a few millimetres is a take in metres
+#: declared as millimetres (or centimetres), or a track that is not the moving wrist.
+MIN_LEADER_SPAN_M = 0.02
 #: How ``dataset.json`` names the frame of a Motive import (then its up axis).
 MOTIVE_SOURCE_FRAME = "OptiTrack Motive export"
 #: Decimals of the times written (s): those of Motive's ``Time (Seconds)`` column.
@@ -95,9 +99,10 @@ class MotiveTake:
 
 
 def _metadata(row: list[str], path: Path) -> dict:
-    if not row or row[0].strip() != "Format Version":
+    first = row[0].strip() if row else ""
+    if first != "Format Version":
         raise DataError("not a Motive CSV export: the first row should start with "
-                        "'Format Version'", path, 1, row[0].strip() if row else None)
+                        "'Format Version'", path, 1, first or None)
     cells = [cell.strip() for cell in row]
     return {cells[i]: cells[i + 1] for i in range(0, len(cells) - 1, 2) if cells[i]}
 
@@ -170,7 +175,8 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
         Not a Motive export, unknown length units, a frame rate that is not a positive
         number, missing header rows or time column, a name not in the export (the message
         lists the names that are), short rows, non-numeric cells, empty or non-increasing
-        times, no samples, a leader or follower missing in every frame.
+        times, no samples, a leader or follower missing in every frame, a leader that
+        moves less than :data:`MIN_LEADER_SPAN_M` (lengths not as declared).
     """
     path = Path(path)
     rows = read_csv_rows(path, MOTIVE_ENCODINGS)
@@ -222,6 +228,7 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
         if np.isnan(values).all():
             raise DataError(f"no sample of {names[who]!r} ({who}): missing in every frame",
                             path, frame_line + 2, names[who])
+    _check_leader_moves(positions["leader"], metadata, units, path, leader)
     for who, values in positions.items():
         largest = np.nanmax(np.abs(values)) if not np.all(np.isnan(values)) else 0.0
         if largest > MILLIMETRE_SUSPICION_M:
@@ -238,6 +245,24 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
                             "in metres, or fix 'Length Units'", path, lines[row],
                             f"{names[who]}:{'XYZ'[col]}")
     return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"), rate)
+
+
+def _check_leader_moves(leader: np.ndarray, metadata: dict, units: str, path: Path,
+                        name: str) -> None:
+    """Refuse a take whose leader wrist ``(n_steps, 3)`` (m, NaN where occluded) spans less
+    than :data:`MIN_LEADER_SPAN_M` (1st to 99th percentile, largest axis): a handover or a
+    placement is a reach of tens of centimetres, so the lengths are not what the export
+    declares (metres declared as millimetres), or the track is not the moving wrist."""
+    valid = leader[~np.isnan(leader).any(axis=1)]
+    if valid.shape[0] < 2:
+        return
+    low, high = np.percentile(valid, [1.0, 99.0], axis=0)
+    span = float(np.max(high - low))
+    if span < MIN_LEADER_SPAN_M:
+        raise DataError(f"{name} (leader) moves {1e3 * span:.3g} mm over the whole take, a "
+                        f"reach is tens of centimetres; the export {_declared(metadata, units)}"
+                        " (lengths in metres declared smaller?), or this is not the moving "
+                        "wrist", path, 1, name)
 
 
 def _declared(metadata: dict, units: str) -> str:
