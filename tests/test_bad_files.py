@@ -218,6 +218,10 @@ MOTIVE = [
     ("renamed time column", lambda b: b.replace(b"Time (Seconds)", b"Seconds"),
      r"take.csv, line 7, field 'Time \(Seconds\)': no 'Time \(Seconds\)' column"),
     ("random bytes", lambda b: _RANDOM, r"take.csv, line \d+: byte 0x[0-9a-f]{2} is not cp1252"),
+    # Once the whole first row, hundreds of characters, was quoted as the field.
+    ("saved with semicolons", lambda b: b.replace(b",", b";"),
+     r"^resonance dataset: error: \S+take.csv, line 1, field 'Format Version': separated by "
+     r"semicolons, not commas as Motive exports are"),
 ]
 
 

@@ -100,6 +100,12 @@ class MotiveTake:
 
 def _metadata(row: list[str], path: Path) -> dict:
     first = row[0].strip() if row else ""
+    if first.startswith(("Format Version;", "Format Version\t")):
+        # Saved again by a spreadsheet of another locale: the whole row is one cell.
+        name = "semicolons" if first[len("Format Version")] == ";" else "tabs"
+        raise DataError(f"separated by {name}, not commas as Motive exports are: export the "
+                        "take from Motive again, or save it comma-separated", path, 1,
+                        "Format Version")
     if first != "Format Version":
         raise DataError("not a Motive CSV export: the first row should start with "
                         "'Format Version'", path, 1, first or None)
