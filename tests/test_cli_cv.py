@@ -8,6 +8,7 @@ from _support import shipped_slice
 
 from intent.training import TrainingOptions
 from sim.cli import main
+from sim.commands.cv import MAX_FOLD_NAME_CHARS, fold_model_name
 from sim.commands.demo import SHIPPED_DATASET
 from sim.data.folds import subject_folds
 from sim.data.recordings import read_dataset
@@ -78,6 +79,16 @@ def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys, monkeypatch)
         assert provenance["holdout_subjects"] == subjects and provenance["trials"] == 6
         # Absolute, as train records it: evaluate finds the peers' trials from anywhere.
         assert provenance["dataset"] == str(tiny_dataset.resolve())
+
+
+def test_fold_model_names_are_file_names_whatever_the_subjects():
+    """A subject with a slash once named a folder that did not exist: after the minutes of
+    every fold's training, cv ended on an error, the JSON unwritten."""
+    assert fold_model_name(0, ["dyad07", "dyad08"]) == "fold1_dyad07-dyad08.npz"
+    assert fold_model_name(2, ["O'Brien/x", "Jürgen Müller"]) == "fold3_O_Brien_x-J_rgen_M_ller.npz"
+    assert fold_model_name(1, ["张伟"]) == "fold2.npz"
+    long = fold_model_name(0, [f"participant-{k:03d}-with-a-long-name" for k in range(40)])
+    assert "/" not in long and len(long) == len("fold1_.npz") + MAX_FOLD_NAME_CHARS
 
 
 def test_cv_bad_input_is_one_line_before_any_work(tiny_dataset, tmp_path, capsys):

@@ -19,6 +19,21 @@ from pathlib import Path
 from sim.commands.arguments import count, seed
 from sim.commands.outputs import DIR, FILE
 
+#: Longest part of a fold's model file name that names its held-out subjects (characters):
+#: many subjects with long names would pass the file system's 255.
+MAX_FOLD_NAME_CHARS = 80
+
+
+def fold_model_name(index: int, held_out) -> str:
+    """The file name of fold ``index``'s (from 0) model under ``-o``: ``fold1_dyad07-dyad08.npz``,
+    the held-out subjects made safe for a file name (a subject ``O'Brien/x`` named a folder
+    that did not exist) and cut to :data:`MAX_FOLD_NAME_CHARS`; the fold's number keeps two
+    names apart."""
+    from sim.data.recordings import trial_id_from
+
+    subjects = trial_id_from("-".join(held_out), "")[:MAX_FOLD_NAME_CHARS]
+    return f"fold{index + 1}" + (f"_{subjects}" if subjects else "") + ".npz"
+
 
 def _folds(value: str):
     if value in ("dataset", "subject"):
@@ -258,7 +273,7 @@ def run(args) -> int:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         for fold in results:
-            path = args.out / f"fold{fold['index'] + 1}_{'-'.join(fold['held_out'])}.npz"
+            path = args.out / fold_model_name(fold["index"], fold["held_out"])
             path.write_bytes(fold["model"])
             print(f"wrote {path}", file=sys.stderr)
     if args.json is not None:
