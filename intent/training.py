@@ -449,23 +449,46 @@ class _CalibrationFold:
     fits: dict
 
 
+#: Draws of the calibration folds tried while one leaves a fold's training side without an
+#: action, before the training goes without calibration.
+CALIBRATION_FOLD_DRAWS = 100
+
+
+def _calibration_split(trials, n_folds: int, rng) -> list[set] | None:
+    """The held-out subjects of each calibration fold: ``rng``'s permutation of the subjects
+    cut in ``n_folds`` parts, drawn again while some fold's training side would lack one of
+    the actions (a leader DS of each is fitted on it); None when ``n_folds < 2``, when fewer
+    than two subjects perform one of the actions, or when no draw of
+    :data:`CALIBRATION_FOLD_DRAWS` keeps both on every fold's training side."""
+    subjects = np.array(sorted({tr.subject for tr in trials}))
+    performing = [{tr.subject for tr in trials if tr.label == label}
+                  for label in ("handover", "place")]
+    if n_folds < 2 or min(len(having) for having in performing) < 2:
+        return None
+    for _ in range(CALIBRATION_FOLD_DRAWS):
+        split = [set(fold.tolist()) for fold in np.array_split(rng.permutation(subjects),
+                                                               n_folds)]
+        if all(having - held for held in split for having in performing):
+            return split
+    return None
+
+
 def _start_calibration_fits(trials, options: TrainingOptions, rng, executor
                             ) -> list[_CalibrationFold]:
     """The subject-wise calibration folds and their leader DS refits, under way (empty when
-    there are fewer than two subjects).
+    :func:`_calibration_split` finds none: fewer than two subjects performing each action).
 
     Nothing a fold uses comes from its held-out subjects: its Kalman noise model, its
     smoothing, moving speed, onset reference, reaches and K are its own training trials',
     computed as :func:`train_handover_model` computes the model's from all of them. The
     folds' front ends run on ``executor`` side by side; every draw from ``rng`` (the folds,
     then each fold's BIC and EM starts) is made here, in fold order."""
-    subjects = np.array(sorted({tr.subject for tr in trials}))
-    n_folds = min(options.calibration_folds, subjects.size)
-    if n_folds < 2:
+    n_subjects = len({tr.subject for tr in trials})
+    split = _calibration_split(trials, min(options.calibration_folds, n_subjects), rng)
+    if split is None:
         return []
     splits = []
-    for fold in np.array_split(rng.permutation(subjects), n_folds):
-        held = set(fold.tolist())
+    for held in split:
         train = [tr for tr in trials if tr.subject not in held]
         test_idx = [i for i, tr in enumerate(trials) if tr.subject in held]
         splits.append((tuple(sorted(held)), train, test_idx, executor.submit(

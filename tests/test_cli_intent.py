@@ -264,20 +264,26 @@ def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small
     assert "warning" not in capsys.readouterr().err
 
 
-def test_train_on_one_subject_says_the_recognizer_is_not_calibrated(tmp_path, capsys):
-    """One subject leaves no subject-wise calibration fold: the model's recognizer is the
-    textbook SPRT (tau 1, scale 1, Wald's thresholds). The summary once just left its
-    calibration line out; now it says so, and one warning line on stderr."""
-    data = shipped_slice(tmp_path / "one", ("dyad01",), 3)
+@pytest.mark.parametrize("case, subjects, keep, why", [
+    ("one subject", ("dyad01",), lambda tr: True,
+     "handover trials of dyad01 only; place trials of dyad01 only"),
+    # A calibration fold without place trials once ended the training on a traceback.
+    ("placements of one subject", ("dyad01", "dyad02"),
+     lambda tr: tr.label == "handover" or tr.subject == "dyad01", "place trials of dyad01 only"),
+])
+def test_train_without_calibration_folds_says_so(tmp_path, capsys, case, subjects, keep, why):
+    """Too few subjects performing an action leave no subject-wise calibration fold: the
+    model's recognizer is the textbook SPRT (tau 1, scale 1, Wald's thresholds). The summary
+    once just left its calibration line out; now it says so, and one warning line on stderr."""
+    data = _subset(shipped_slice(tmp_path / "all", subjects, 3), tmp_path / "data", keep)
     assert main(["train", str(data), "-o", str(tmp_path / "m.npz"), "--components", "2",
                  "--workers", "1"]) == 0
     captured = capsys.readouterr()
     warnings = [line for line in captured.err.splitlines() if "warning" in line]
-    assert warnings == [f"resonance train: warning: {data}: 1 subject (dyad01); the "
-                        "calibration on held-out subjects needs at least 2: the recognizer is "
-                        "the textbook SPRT, overconfident for a new partner"]
-    assert "\ncalibration: none (the calibration on held-out subjects needs at least 2" in (
-        captured.out)
+    assert warnings == [f"resonance train: warning: {data}: {why}; no calibration on held-out "
+                        "subjects (it needs each action from at least 2 subjects): the "
+                        "recognizer is the textbook SPRT, overconfident for a new partner"]
+    assert "\ncalibration: none (it needs each action from at least 2 subjects)" in captured.out
     assert "tau 1.0 samples, evidence scale 1.000" in captured.out
 
 

@@ -43,9 +43,23 @@ def training_options(args):
                            **({} if args.adapt else {"partner_priors": ()}))
 
 
-#: What a model trained on one subject lacks (the summary and the warning say it).
-UNCALIBRATED = ("the calibration on held-out subjects needs at least 2: the recognizer is the "
-                "textbook SPRT, overconfident for a new partner")
+#: Why a model can be trained without calibration folds, and what it then lacks (the summary
+#: and the warning say both).
+CALIBRATION_NEEDS = "it needs each action from at least 2 subjects"
+UNCALIBRATED = "the recognizer is the textbook SPRT, overconfident for a new partner"
+
+
+def _too_few_performers(dataset) -> str:
+    """Which action too few of the dataset's subjects perform for a calibration fold
+    (``place trials of dyad01 only``), for the warning of a model trained without one."""
+    from sim.data.recordings import LABELS
+
+    short = []
+    for label in LABELS:
+        names = sorted({trial.subject for trial in dataset.with_label(label)})
+        if len(names) < 2:
+            short.append(f"{label} trials of {', '.join(names)} only")
+    return "; ".join(short) or "no split of its subjects keeps both actions in every fold"
 
 
 def _safety_note(calibration: dict) -> str:
@@ -113,7 +127,7 @@ def print_summary(summary: dict, workers: int = 1) -> None:
               + ("cross-fitted" if c.get("cross_fitted") else "in-sample") + " evidence"
               + _safety_note(c))
     else:
-        print(f"calibration: none ({UNCALIBRATED})")
+        print(f"calibration: none ({CALIBRATION_NEEDS}): {UNCALIBRATED}")
     edges = c["phase_edges"]
     print("evidence by part of the handover reach (gain, offset nats): " + ", ".join(
         f"{lo:.0%}-{hi:.0%} {g:.2f} {b:+.2f}" for lo, hi, g, b in zip(
@@ -176,8 +190,9 @@ def run_train(args) -> int:
             raise DataError(error.reason, args.dataset, error.line, error.field) from None
     path = save_handover_model(args.out, model)
     if not summary["calibration"]["folds"]:
-        print(f"resonance train: warning: {args.dataset}: {len(dataset.subjects)} subject "
-              f"({', '.join(dataset.subjects)}); {UNCALIBRATED}", file=sys.stderr)
+        print(f"resonance train: warning: {args.dataset}: {_too_few_performers(dataset)}; no "
+              f"calibration on held-out subjects ({CALIBRATION_NEEDS}): {UNCALIBRATED}",
+              file=sys.stderr)
     print_summary(summary, workers)
     print(f"wrote {path}")
     return 0
