@@ -104,7 +104,8 @@ __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "
            "new_partner_risk", "choose_stopping_rule", "backed_off_scale", "held_out_forced",
            "choose_forced_readout", "evidence_forced_accuracy", "choose_partner_prior",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows",
-           "paper_coupling_rows", "true_runs", "train_handover_model", "InlineExecutor"]
+           "paper_coupling_rows", "true_runs", "training_trials", "train_handover_model",
+           "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -979,6 +980,28 @@ class InlineExecutor:
         return map(fn, *iterables)
 
 
+def training_trials(trials) -> tuple[list, list, list]:
+    """The handover trials, the place trials and the handover trials with follower data of
+    ``trials``, refused if the model cannot be trained on them: fewer than 2 handover trials
+    with follower data, or fewer than 2 place trials.
+
+    Raises
+    ------
+    DataError
+        Field ``label``, with the counts found.
+    """
+    handover = [tr for tr in trials if tr.label == "handover"]
+    place = [tr for tr in trials if tr.label == "place"]
+    with_follower = [tr for tr in handover if tr.follower is not None
+                     and np.isfinite(tr.follower).any()]
+    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
+        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
+                        f"place trials; the dataset has {len(handover)} handover trials "
+                        f"({len(with_follower)} with follower data) and {len(place)} place "
+                        f"trials", field="label")
+    return handover, place, with_follower
+
+
 def train_handover_model(trials, rng: np.random.Generator,
                          options: TrainingOptions | None = None, provenance=None,
                          progress=None, executor=None) -> tuple[HandoverModel, dict]:
@@ -1011,15 +1034,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     executor = executor or InlineExecutor()
     trials = list(trials)
     clock = _StageClock(progress)
-    handover = [tr for tr in trials if tr.label == "handover"]
-    place = [tr for tr in trials if tr.label == "place"]
-    with_follower = [tr for tr in handover if tr.follower is not None
-                     and np.isfinite(tr.follower).any()]
-    if len(handover) < 2 or len(place) < 2 or len(with_follower) < 2:
-        raise DataError(f"training needs at least 2 handover trials with follower data and 2 "
-                        f"place trials; the dataset has {len(handover)} handover trials "
-                        f"({len(with_follower)} with follower data) and {len(place)} place "
-                        f"trials", field="label")
+    handover, place, with_follower = training_trials(trials)
     start = time.perf_counter()
     with clock.stage("Kalman noise model"):
         kalman_tracks = _kalman_tracks(trials)

@@ -11,7 +11,7 @@ from sim.cli import main
 from sim.commands.cv import MAX_FOLD_NAME_CHARS, fold_model_name
 from sim.commands.demo import SHIPPED_DATASET
 from sim.data.folds import subject_folds
-from sim.data.recordings import read_dataset
+from sim.data.recordings import read_dataset, write_dataset
 from sim.replay.cv import fold_specs
 from sim.replay.evaluation import FRACTIONS
 
@@ -104,6 +104,18 @@ def test_cv_bad_input_is_one_line_before_any_work(tiny_dataset, tmp_path, capsys
             main(["cv", str(tiny_dataset), "--scheduler", address])
         assert stopped.value.code == 2
         assert "is not a Dask scheduler address" in capsys.readouterr().err
+    # A fold whose training side has one place trial: once refused by its training, in a
+    # worker, after the other folds' minutes, naming no dataset.
+    few = tmp_path / "few"
+    dataset = read_dataset(tiny_dataset)
+    write_dataset(few, [tr for tr in dataset.trials
+                        if tr.label == "handover" or tr.trial_id == "dyad02_t01"
+                        or tr.subject == "dyad01"], dataset.metadata)
+    assert main(["cv", str(few), "--folds", "subject"]) == 2
+    assert (f"resonance cv: error: {few}, field 'subject': the fold holding out dyad01: "
+            "training needs at least 2 handover trials with follower data and 2 place trials; "
+            "its training side has 3 handover trials (3 with follower data) and 1 place "
+            "trials") in capsys.readouterr().err
     (tiny_dataset / "folds.csv").write_text("subject,fold\ndyad01,a\nnobody,b\n")
     try:
         assert main(["cv", str(tiny_dataset)]) == 2

@@ -151,16 +151,18 @@ def _specs(args, dataset, folds):
 
 
 def _check_folds(dataset, folds) -> None:
-    """Every fold's training side can train: both labels, handovers with a follower."""
+    """Every fold's training side can train (:func:`intent.training.training_trials`:
+    2 place trials, 2 handovers with a follower), checked before any fold starts."""
     from dynamics.errors import DataError
+    from intent.training import training_trials
 
     for held_out in folds:
-        train = [tr for tr in dataset.trials if tr.subject not in held_out]
-        labels = {tr.label for tr in train}
-        if labels != {"handover", "place"}:
-            raise DataError(f"the fold holding out {', '.join(held_out)} leaves no "
-                            f"{'handover' if 'handover' not in labels else 'place'} trial "
-                            f"to train on", dataset.root, field="subject")
+        try:
+            training_trials([tr for tr in dataset.trials if tr.subject not in held_out])
+        except DataError as error:
+            raise DataError(f"the fold holding out {', '.join(held_out)}: "
+                            + error.reason.replace("the dataset has", "its training side has"),
+                            dataset.root, field="subject") from None
 
 
 class _Stages:
