@@ -56,3 +56,16 @@ def test_a_bad_folds_file_is_located(tmp_path, text, message):
         subject_folds(read_dataset(root))
     (root / "folds.csv").unlink()
     assert subject_folds(read_dataset(root)) == ((("s1",), ("s2",)), "leave one subject out")
+
+
+def test_too_few_subjects_or_folds_name_the_dataset(tmp_path):
+    """Both once named no folder (``field 'subject': cross-validation needs ...``)."""
+    dataset = read_dataset(SHIPPED_DATASET)
+    one = tmp_path / "one"
+    write_dataset(one, [tr for tr in dataset.trials if tr.subject == "dyad01"])
+    with pytest.raises(DataError, match=rf"^{one}, field 'subject': cross-validation needs at "
+                                        r"least 2 subjects, got 1$"):
+        subject_folds(read_dataset(one))
+    with pytest.raises(DataError, match=rf"^{SHIPPED_DATASET}, field 'folds': --folds 9: need 2 "
+                                        r"to 8 folds"):
+        subject_folds(read_dataset(SHIPPED_DATASET), 9)

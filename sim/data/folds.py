@@ -90,7 +90,7 @@ def leave_one_subject_out(subjects) -> tuple[tuple[str, ...], ...]:
     return tuple((subject,) for subject in sorted(set(subjects)))
 
 
-def balanced_folds(trial_subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
+def balanced_folds(trial_subjects, n_folds: int, root=None) -> tuple[tuple[str, ...], ...]:
     """``n_folds`` folds of subjects balanced by trials (see the module docstring).
 
     Parameters
@@ -99,6 +99,8 @@ def balanced_folds(trial_subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
         The subject of every trial (one entry per trial).
     n_folds : int
         In ``[2, n_subjects]``.
+    root : path-like, optional
+        The dataset's folder, for the error's message.
 
     Raises
     ------
@@ -110,7 +112,7 @@ def balanced_folds(trial_subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
         counts[subject] = counts.get(subject, 0) + 1
     if not 2 <= n_folds <= len(counts):
         raise DataError(f"--folds {n_folds}: need 2 to {len(counts)} folds (one per subject at "
-                        f"most)", field="folds")
+                        f"most)", root, field="folds")
     members: list[list[str]] = [[] for _ in range(n_folds)]
     load = [0] * n_folds
     for subject in sorted(counts, key=lambda s: (-counts[s], s)):
@@ -138,9 +140,9 @@ def subject_folds(dataset: Dataset, folds: str | int = "dataset"
     subjects = dataset.subjects
     if len(subjects) < 2:
         raise DataError(f"cross-validation needs at least 2 subjects, got {len(subjects)}",
-                        field="subject")
+                        dataset.root, field="subject")
     if isinstance(folds, int):
-        return (balanced_folds([tr.subject for tr in dataset.trials], folds),
+        return (balanced_folds([tr.subject for tr in dataset.trials], folds, dataset.root),
                 f"{folds} folds balanced by trials")
     if folds == "dataset" and dataset.root is not None:
         declared = read_dataset_folds(dataset.root, subjects)
