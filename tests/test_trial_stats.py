@@ -40,3 +40,29 @@ def test_too_few_samples_to_analyse():
     positions[3] = 0.0
     with pytest.raises(DataError, match=r"1 valid sample: a motion needs at least 2"):
         clean_positions(T, positions)
+
+
+def test_stats_of_placements_by_one_subject_leave_out_the_class_mean_accuracy(tmp_path,
+                                                                              capsys):
+    """A valid dataset whose placements are all one subject's was refused by `dataset stats`
+    (`error: no place trial outside subject dyad01`, exit 2, naming no file): its
+    leave-one-subject-out accuracy cannot be computed and is now left out, as with one
+    subject."""
+    import json
+
+    from sim.cli import main
+    from sim.commands.demo import SHIPPED_DATASET
+    from sim.data.recordings import read_dataset, write_dataset
+
+    dataset = read_dataset(SHIPPED_DATASET)
+    keep = [tr for tr in dataset.trials if tr.subject in ("dyad01", "dyad02", "dyad03")
+            and (tr.label == "handover" or tr.subject == "dyad01")]
+    write_dataset(tmp_path / "one_placer", keep, dataset.metadata)
+    assert main(["dataset", "stats", str(tmp_path / "one_placer")]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["labels"]["place"]["trials"] == 6
+    assert "nearest_class_mean_accuracy" not in stats
+    write_dataset(tmp_path / "two_placers", keep + [tr for tr in dataset.trials
+                                                    if tr.trial_id == "dyad02_t01"])
+    assert main(["dataset", "stats", str(tmp_path / "two_placers")]) == 0
+    assert "nearest_class_mean_accuracy" in json.loads(capsys.readouterr().out)

@@ -171,12 +171,15 @@ def run_import_kth(args) -> int:
 
 def run_stats(args) -> int:
     from sim.data.recordings import read_dataset
-    from sim.data.stats import dataset_statistics, nearest_class_mean_accuracy
+    from sim.data.stats import (
+        dataset_statistics,
+        leave_one_subject_out_has_both_labels,
+        nearest_class_mean_accuracy,
+    )
 
     dataset = read_dataset(args.dataset)
     stats = dataset_statistics(dataset)
-    if len(dataset.subjects) > 1 and all(stats["labels"].get(label) for label in
-                                         ("handover", "place")):
+    if leave_one_subject_out_has_both_labels(dataset):
         stats["nearest_class_mean_accuracy"] = {
             f"{int(fraction * 100)}%": nearest_class_mean_accuracy(dataset, fraction)
             for fraction in (0.2, 0.5, 1.0)}

@@ -25,6 +25,7 @@ __all__ = [
     "segment_wrist",
     "early_window_features",
     "nearest_class_mean_accuracy",
+    "leave_one_subject_out_has_both_labels",
     "dataset_statistics",
 ]
 
@@ -196,6 +197,13 @@ def early_window_features(trial: Trial, fraction: float, n_points: int = 10,
         path -= np.array([np.interp(segment.onset_t, trial.t, cleaned[:, axis])
                           for axis in range(3)])
     return path.reshape(-1)
+
+
+def leave_one_subject_out_has_both_labels(dataset: Dataset) -> bool:
+    """Whether every subject's complement holds trials of both labels (what
+    :func:`nearest_class_mean_accuracy` needs): each label performed by two subjects or more."""
+    return all(len({trial.subject for trial in dataset.with_label(label)}) > 1
+               for label in LABELS)
 
 
 def nearest_class_mean_accuracy(dataset: Dataset, fraction: float, relative: bool = True
