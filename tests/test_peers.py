@@ -109,6 +109,22 @@ def test_fit_peers_tunes_the_promps_on_inner_folds_only(reaches):
     _check_recogniser(peers["promp"], test)
 
 
+def test_fit_peers_without_inner_folds_that_hold_both_actions(reaches):
+    """Placements of one training subject only: an inner fold holding it out has none to
+    train the place ProMP on (``evaluate`` and ``cv`` ended on a traceback). The ProMPs take
+    the first candidate and the default thresholds, as with a single training subject."""
+    train, test = reaches
+    train = [tr for tr in train if tr.label == "handover" or tr.subject == "s0"]
+    segments = [segment_wrist(tr)[0] for tr in train]
+    options = PeerOptions(promp_weights=(4, 6), promp_frames=("origin",),
+                          promp_noises_m=(0.01, 0.02), inner_folds=3, peers=("promp",))
+    peers, summary = fit_peers(train, segments, KALMAN, MOVING_SPEED, options,
+                               np.random.default_rng(0))
+    assert summary["promp"]["inner_folds"] == [] and summary["promp"]["candidates"] == []
+    assert summary["promp"]["chosen"]["n_weights_per_dim"] == 4
+    _check_recogniser(peers["promp"], test)
+
+
 def test_teaser_tells_the_reaches_apart(reaches):
     train, test = reaches
     series, _, durations = _series_and_durations(train)

@@ -590,24 +590,40 @@ def _duration(series: LeaderSeries, segment) -> float:
     return max(segment.arrival_t - series.t[series.onset], 0.0)
 
 
+def _inner_folds(labels, subjects, n_folds: int):
+    """Up to ``n_folds`` subject-wise inner folds balanced by trials, given each trial's label
+    and subject; None when there are fewer than two subjects or a fold's training side (the
+    other folds' trials) would lack one of the labels (the ProMPs of that action could not be
+    trained on it)."""
+    from sim.data.folds import balanced_folds
+
+    if len(set(subjects)) < 2:
+        return None
+    folds = balanced_folds(subjects, min(n_folds, len(set(subjects))))
+    for held in folds:
+        if {label for label, subject in zip(labels, subjects, strict=True)
+                if subject not in held} != {"handover", "place"}:
+            return None
+    return folds
+
+
 def _tune_promp(series, labels, segments, subjects, options: PeerOptions) -> dict:
     """The ProMPs' settings and thresholds: for every frame, basis size and noise level, the
     thresholds of :func:`choose_thresholds` on inner subject-wise folds; ``chosen``, the
     setting of the best inner harmonic mean, decides; ``forced``, the setting of the best
     inner :func:`forced_accuracy`, gives the forced decisions (each figure's own choice, as
     ours chooses its forced readout; ties: the fewest basis functions, then the larger
-    noise). With a single training subject there are no inner folds: the first candidate and
-    the default thresholds, for both."""
-    from sim.data.folds import balanced_folds
-
+    noise). With no inner folds (:func:`_inner_folds`: a single training subject, or a fold
+    whose training side would lack an action): the first candidate and the default
+    thresholds, for both."""
     first = {"n_weights_per_dim": int(options.promp_weights[0]),
              "frame": options.promp_frames[0], "noise_m": float(options.promp_noises_m[0])}
-    if len(set(subjects)) < 2:
+    folds = _inner_folds(labels, subjects, options.inner_folds)
+    if folds is None:
         defaults = ProMPRecognizer()
         chosen = {**first, "upper": defaults.upper, "lower": defaults.lower, "inner_hm": None,
                   "inner_forced_accuracy": None}
         return {"chosen": chosen, "forced": chosen, "candidates": [], "inner_folds": []}
-    folds = balanced_folds(subjects, min(options.inner_folds, len(set(subjects))))
     candidates = []
     for frame in options.promp_frames:
         for weights in options.promp_weights:
