@@ -61,6 +61,7 @@ From trials in the trial layout (anything with ``t``, ``leader``, ``follower``, 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -406,17 +407,35 @@ def choose_coupling_gain(cds, tracks, gains=COUPLING_GAINS,
     between the follower it drives from the recorded follower's start along each of ``tracks``
     (``[(t, positions, velocities, origin, follower)]``, the training handovers) and the
     recorded follower is within ``tolerance_m`` of the best (a gentler robot for no measurable
-    loss); returns it and ``{alpha: mean RMSE (m)}``. Every gain's rollout of a track is run in
-    one pass (:func:`dynamics.couplings.coupled_gain_rollouts`)."""
+    loss); returns it and ``{alpha: mean RMSE (m), None for a gain whose rollout diverges}``.
+    Every gain's rollout of a track is run in one pass
+    (:func:`dynamics.couplings.coupled_gain_rollouts`).
+
+    Raises
+    ------
+    DataError
+        When the rollout diverges at every gain (explicit Euler on a steep follower DS).
+    """
     gains = sorted(float(g) for g in gains)
     per_track = []
     for t, positions, velocities, origin, follower in tracks:
-        rollouts = coupled_gain_rollouts(cds, t, positions, velocities, origin, follower[0],
-                                         gains)
-        per_track.append(np.sqrt(np.mean(np.sum((rollouts - follower) ** 2, axis=2), axis=1)))
-    scores = dict(zip(gains, np.mean(per_track, axis=0).tolist(), strict=True))
-    best = min(scores.values())
-    return next(g for g, rmse in scores.items() if rmse <= best + tolerance_m), scores
+        # A diverging rollout overflows on its way: expected, and handled below.
+        with np.errstate(over="ignore", invalid="ignore"):
+            rollouts = coupled_gain_rollouts(cds, t, positions, velocities, origin,
+                                             follower[0], gains)
+            per_track.append(np.sqrt(np.mean(np.sum((rollouts - follower) ** 2, axis=2),
+                                             axis=1)))
+    # A high gain's explicit-Euler rollout can diverge (a steep follower DS fitted to a few
+    # handovers): no candidate, and no number in the summary.
+    scores = {g: (rmse if math.isfinite(rmse) else None) for g, rmse in
+              zip(gains, np.mean(per_track, axis=0).tolist(), strict=True)}
+    finite = {g: rmse for g, rmse in scores.items() if rmse is not None}
+    if not finite:
+        raise DataError("the coupled follower's rollout diverges on the training handovers at "
+                        f"every speed gain tried ({', '.join(f'{g:g}' for g in gains)})",
+                        field="label")
+    best = min(finite.values())
+    return next(g for g, rmse in finite.items() if rmse <= best + tolerance_m), scores
 
 
 def _fold_front_end(train_trials, held_out_trials, options: TrainingOptions) -> dict:

@@ -287,6 +287,18 @@ def test_train_without_calibration_folds_says_so(tmp_path, capsys, case, subject
     assert "tau 1.0 samples, evidence scale 1.000" in captured.out
 
 
+def test_train_on_two_handovers_writes_its_model(tmp_path, capsys):
+    """The smallest dataset training takes (two dyads, one trial of each action): the
+    follower's rollout at the highest speed gain diverged, and the model's JSON header, NaN
+    in it, ended the command on a traceback after the training."""
+    data = tmp_path / "data"
+    assert main(["dataset", "synth", str(data), "--dyads", "2", "--trials-per-label", "1"]) == 0
+    assert main(["train", str(data), "-o", str(tmp_path / "m.npz"), "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err and "Warning" not in captured.err
+    assert f"wrote {tmp_path / 'm.npz'}" in captured.out
+
+
 def test_a_dataset_not_aligned_is_warned_of_by_train_evaluate_and_cv(trained, small_dataset,
                                                                      tmp_path, capsys):
     """A dataset imported with --no-align (+y not from leader to follower, as every model

@@ -6,10 +6,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from dynamics.errors import DataError
 from intent.training import (
     InlineExecutor,
     TrainingOptions,
     _start_calibration_fits,
+    choose_coupling_gain,
     train_handover_model,
 )
 from sim.commands.demo import SHIPPED_DATASET
@@ -101,3 +103,23 @@ def test_a_calibration_fold_sees_nothing_of_its_held_out_subjects(subset):
     assert blind.held_out == moved_ids
     assert not np.allclose(np.nan_to_num(blind.front["held_out"][0][0]),
                            np.nan_to_num(recorded.front["held_out"][0][0]))
+
+
+def test_a_coupling_gain_whose_rollout_diverges_is_no_candidate(monkeypatch):
+    """Two handovers (`dataset synth --dyads 2 --trials-per-label 1`): the rollout at gain 12
+    diverged, its RMSE NaN, and writing the model ended on a traceback (NaN is no JSON)."""
+    import intent.training as training
+
+    follower = np.zeros((5, 3))
+
+    def rollouts(cds, t, positions, velocities, origin, start, gains):
+        offsets = {1.0: 0.03, 2.0: 0.02, 12.0: np.inf}
+        return np.stack([follower + offsets[g] for g in gains])
+
+    monkeypatch.setattr(training, "coupled_gain_rollouts", rollouts)
+    tracks = [(np.arange(5) / 120, None, None, None, follower)]
+    gain, scores = choose_coupling_gain(None, tracks, gains=(1, 2, 12), tolerance_m=0.0)
+    assert gain == 2.0 and scores[12.0] is None
+    assert scores[2.0] == pytest.approx(0.02 * np.sqrt(3))
+    with pytest.raises(DataError, match="diverges on the training handovers at every speed"):
+        choose_coupling_gain(None, tracks, gains=(12,))
