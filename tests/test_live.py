@@ -88,6 +88,77 @@ def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp
             "handover)") in capsys.readouterr().err
 
 
+def _late_outlet(name: str, wrist, delay_s: float, seconds: float, offset_s: float = 0.0,
+                 rate: float = 120.0) -> threading.Thread:
+    """A stream that appears at once and sends its first sample ``delay_s`` (s) after its
+    consumer subscribed, then ``seconds`` of ``wrist`` (m) stamped ``offset_s`` (s) off this
+    machine's clock, as a lab's outlet started before its capture."""
+
+    def send():
+        outlet = pylsl.StreamOutlet(wrist_stream_info(name, rate, name))
+        if not outlet.wait_for_consumers(20.0):
+            return
+        time.sleep(delay_s)
+        start = pylsl.local_clock()
+        for k in range(int(seconds * rate)):
+            deadline = start + k / rate
+            while pylsl.local_clock() < deadline:
+                time.sleep(0.001)
+            outlet.push_sample(list(map(float, wrist)), deadline + offset_s)
+        time.sleep(DRAIN_S)
+
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_live_duration_counts_from_the_first_sample(small_model, tmp_path):
+    """``live --duration 8`` counted from the session's start, the wait for the stream and its
+    first sample included: with ``--human`` on a loaded machine the session got 6 s of
+    samples, one whose first sample came later than the duration got none. The session now
+    lasts ``--duration`` from its first sample (``first_sample_s``, ``duration_s``)."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("late")
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    _late_outlet(name, wrist, delay_s=2.5, seconds=5.0)
+    out = tmp_path / "r.json"
+    assert main(["live", str(model), "--stream", name, "--duration", "1.5", "--json",
+                 str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["first_sample_s"] > 2.5
+    assert report["duration_s"] == pytest.approx(1.5, abs=0.05)
+    # 1.5 s of a 120 Hz stream (a wrong count from the start: none).
+    assert 150 <= report["samples"]["received"] <= 190
+
+
+@pytest.mark.parametrize("offset_s, says", [
+    (None, r"the LSL stream '.*' appeared but sent no sample within 1 s$"),
+    (-10.0, r"sent no current sample within 1 s: all \d+ were stamped more than 200 ms from")])
+def test_a_stream_that_sends_nothing_usable_ends_live_with_one_line(small_model, tmp_path,
+                                                                    capsys, offset_s, says):
+    """A stream that appeared and then sent nothing, or only samples stamped 10 s off this
+    machine's clock, kept ``live`` (without ``--duration``) running until Ctrl-C with
+    nothing to say but a fault. After ``--timeout`` with no sample it now stops: exit 2, one
+    line naming why, and no trace or recording left behind."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("silent")
+    wrist = np.asarray(small_model.handover_point)
+    _late_outlet(name, wrist, delay_s=30.0 if offset_s is None else 0.3, seconds=3.0,
+                 offset_s=offset_s or 0.0)
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    assert main(["live", str(model), "--stream", name, "--timeout", "1", "--trace",
+                 str(trace), "--record", str(record)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(says, err[0]), err
+    assert not trace.exists() and not record.exists()
+
+
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
     """``human "Übergabe (1).csv"`` was refused as an invalid trial id (only spaces were
     replaced); its id is now the file name made safe, as replay and the importers make it."""

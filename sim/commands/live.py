@@ -15,10 +15,13 @@ JSON (``--json``)::
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
-     "max_hand_from_rest_m", "session_start_lsl_s", "duration_s", "gate_phases"}
+     "max_hand_from_rest_m", "session_start_lsl_s", "first_sample_s", "duration_s",
+     "gate_phases"}
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
-the session up with other logs of the same machine. ``dropped``: samples whose timestamp was
+the session up with other logs of the same machine; ``first_sample_s``: when the first sample
+reached the pipeline, from which ``duration_s``, the session's length, and ``--duration``
+count. ``dropped``: samples whose timestamp was
 not finite or more than 200 ms from this machine's clock, received but not used. A deadline
 miss is a tick whose command reached the arm after the next tick's deadline, or a deadline that
 passed with no tick at all while one before it ran long (``skipped_deadlines``; each listed
@@ -78,10 +81,11 @@ def register(subparsers) -> None:
     parser.add_argument("--sim", action="store_true", help="drive the simulated iCub")
     parser.add_argument("--gui", action="store_true", help="PyBullet's GUI (needs a display)")
     parser.add_argument("--duration", type=seconds, default=None, metavar="S",
-                        help="stop after this many seconds (default: until the --human "
-                             "publisher ends, or Ctrl-C)")
+                        help="stop this many seconds after the first sample (default: "
+                             "until the --human publisher ends, or Ctrl-C)")
     parser.add_argument("--timeout", type=seconds, default=None, metavar="S",
-                        help=f"how long to wait for the stream to appear (default "
+                        help=f"how long to wait for the stream to appear, and then for "
+                             f"its first sample (each; default "
                              f"{STREAM_TIMEOUT_S:g} s; with --human {HUMAN_START_TIMEOUT_S:g} "
                              "s, ended at once if the publisher exits)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
@@ -281,6 +285,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
     import numpy as np
 
     from sim.live.consumer import WristReceiver
+    from sim.live.lsl import StreamSilent
     from sim.live.runner import LiveSession, pinned_to, realtime_scheduling
     from sim.replay.session import IdealFollower
 
@@ -317,17 +322,24 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                                          give_up=None if child is None
                                          else _child_exited(child))
                 receiver.start()
+                ended = "stopped"
                 try:
-                    session.run(duration_s, _after_child(child))
+                    ended = session.run(duration_s, _after_child(child),
+                                        first_sample_timeout_s=timeout_s)
                 except KeyboardInterrupt:
                     print("stopped", file=sys.stderr)
                 finally:
                     receiver.stop()
         finally:
             session.close()
+        if ended == "no sample":
+            raise StreamSilent(_silence(stream, timeout_s, receiver))
         report = session.report(receiver)
         starts = session.figures.tick_starts
-        report["duration_s"] = float(starts[-1] - session.t0) if starts else 0.0
+        first = session.first_sample_t
+        report["first_sample_s"] = first
+        report["duration_s"] = (float(starts[-1] - session.t0 - first)
+                                if starts and first is not None else 0.0)
         return report
     finally:
         if sim and follower is not None:
@@ -336,6 +348,16 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             kit.close()
         if tracer is not None:
             tracer.close()
+
+
+def _silence(stream: str, timeout_s: float, receiver) -> str:
+    """Why a session that found ``stream`` ended with no sample in ``timeout_s`` (s): a silent
+    sender, or one whose every sample was dropped (``receiver.dropped``)."""
+    if not receiver.dropped:
+        return f"the LSL stream {stream!r} appeared but sent no sample within {timeout_s:g} s"
+    return (f"the LSL stream {stream!r} sent no current sample within {timeout_s:g} s: all "
+            f"{receiver.dropped} were stamped more than {1e3 * receiver.max_age_s:.0f} ms from "
+            "this machine's clock (a sender stamping with a clock of its own?)")
 
 
 def _child_exited(child: subprocess.Popen):

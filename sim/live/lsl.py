@@ -30,7 +30,7 @@ import pylsl  # noqa: E402  (after LSLAPICFG: liblsl reads it when it loads)
 
 __all__ = ["pylsl", "CONFIG_FILE", "STREAM_TYPE", "CHANNEL_TYPES", "UNIT_SCALES",
            "child_environment", "wrist_stream_info", "StreamLayout", "stream_layout",
-           "resolve_named", "StreamNotFound"]
+           "resolve_named", "StreamNotFound", "StreamSilent"]
 
 STREAM_TYPE = "MoCap"
 CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
@@ -45,6 +45,10 @@ GIVE_UP_POLL_S = 0.2
 
 class StreamNotFound(MotorResonanceError):
     """No stream of the name appeared within the timeout (or it was given up on)."""
+
+
+class StreamSilent(StreamNotFound):
+    """The stream appeared but no sample of it reached the session within the timeout."""
 
 
 def child_environment() -> dict:

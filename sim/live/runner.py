@@ -292,6 +292,9 @@ class LiveSession:
         self.scheduling = "normal"
         self.session_cpu = None
         self._last_sample_wall = self._last_measured_wall = None
+        #: The first sample's time (session clock, s), None until one reached the pipeline:
+        #: the session's ``duration_s`` counts from it.
+        self.first_sample_t = None
         self._last_t = None
         self._wrist = None
         self._stalled = self._rested = self._behind = self._unseen = self._far = False
@@ -316,6 +319,7 @@ class LiveSession:
             if self._last_sample_wall is None:
                 self.follower.start_clock(t)
                 self._thresholds(t)
+                self.first_sample_t = pylsl.local_clock() - self.t0
             self._last_t = t
             position = self._in_range(position)
             record = self.follower.sample(t, position)
@@ -391,8 +395,13 @@ class LiveSession:
         self._phase = record.gate_phase
 
     # The control loop ---------------------------------------------------------------------
-    def run(self, duration_s: float | None = None, should_stop=None) -> None:
-        """Control ticks until ``duration_s`` has passed or ``should_stop()`` is true."""
+    def run(self, duration_s: float | None = None, should_stop=None,
+            first_sample_timeout_s: float | None = None) -> str:
+        """Control ticks until ``duration_s`` (s) has passed since the first sample reached
+        the pipeline, or ``should_stop()`` is true, or, with ``first_sample_timeout_s`` (s), no
+        sample has reached it that long after the loop began (the stream found, silent or
+        every sample dropped). Returns why it ended: ``"duration"``, ``"stopped"`` or
+        ``"no sample"``."""
         period = 1.0 / self.watchdog.control_hz
         # Everything built so far (models, robot, scene) is moved out of the garbage
         # collector's reach: a full collection over it paused a tick for tens of ms.
@@ -401,22 +410,24 @@ class LiveSession:
         # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
         sys.setswitchinterval(0.001)
         with thread_priority(CONTROL_PRIORITY):
-            self._loop(period, duration_s, should_stop)
+            return self._loop(period, duration_s, should_stop, first_sample_timeout_s)
 
-    def _loop(self, period: float, duration_s, should_stop) -> None:
+    def _loop(self, period: float, duration_s, should_stop, first_sample_timeout_s) -> str:
         # The first deadline is the first one ahead (setting up and resolving the stream took
         # time since t0).
-        k = int(math.ceil((pylsl.local_clock() - self.t0) / period))
+        began = pylsl.local_clock() - self.t0
+        k = int(math.ceil(began / period))
         while True:
             deadline = self.t0 + k * period
             sleep_until(deadline)
             start = pylsl.local_clock()
             self.figures.tick_starts.append(start)
             now = start - self.t0
-            if duration_s is not None and now >= duration_s:
-                return
+            ended = self._ended(now, began, duration_s, first_sample_timeout_s)
+            if ended is not None:
+                return ended
             if should_stop is not None and should_stop():
-                return
+                return "stopped"
             self._commanded = None
             self._tick(now, start, deadline)
             end = pylsl.local_clock()
@@ -431,6 +442,19 @@ class LiveSession:
             if ahead > k + 1:
                 self.figures.skips[len(self.figures.tick_work) - 1] = ahead - (k + 1)
             k = ahead
+
+    def _ended(self, now: float, began: float, duration_s, first_sample_timeout_s) -> str | None:
+        """Why the session ends at ``now`` (session clock, s; the loop began at ``began``):
+        ``"duration"`` once ``duration_s`` has passed since the first sample, ``"no sample"``
+        once ``first_sample_timeout_s`` has passed since ``began`` with none; else None."""
+        first = self.first_sample_t
+        if first is None:
+            waited = now - began
+            timed_out = first_sample_timeout_s is not None and waited >= first_sample_timeout_s
+            return "no sample" if timed_out else None
+        if duration_s is not None and now - first >= duration_s:
+            return "duration"
+        return None
 
     def _tick(self, now: float, wall: float, deadline: float) -> None:
         with self.lock:
