@@ -503,6 +503,51 @@ def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(sm
     assert not any(np.all(np.isfinite(raw)) and np.linalg.norm(raw) > 10.0 for raw in seen)
 
 
+def test_an_occluded_wrist_holds_the_hand_as_a_silent_stream_does(small_model):
+    """Samples without a wrist (the marker occluded for 0.45 s mid-reach, within the gate's
+    0.5 s) kept the commands applied: the simulated iCub went on 7 cm toward the person's
+    hand on the filter's coasting prediction, while a stream silent as long held it after 50
+    ms. Now the hand holds from ``command_fresh_s`` without a measured wrist, and follows
+    again when one comes back."""
+    from sim.live.runner import LiveSession, WatchdogConfig
+    from sim.replay.session import IdealFollower
+
+    holds = []
+
+    class Watched(IdealFollower):
+        def live_command(self, wrist, hold=False, guard=None):
+            holds.append((pylsl.local_clock(), hold))
+            super().live_command(wrist, hold, guard)
+
+    session = LiveSession(Watched(small_model, small_model.cds.slave.attractor))
+    stop = threading.Event()
+    runner = threading.Thread(target=session.run, args=(30.0, stop.is_set), daemon=True)
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    fresh = WatchdogConfig().command_fresh_s
+
+    def feed(position, seconds: float) -> tuple[float, float]:
+        start = pylsl.local_clock()
+        while pylsl.local_clock() - start < seconds:
+            session.on_sample(pylsl.local_clock(), position)
+            time.sleep(0.008)
+        return start, pylsl.local_clock()
+
+    runner.start()
+    try:
+        feed(wrist, 0.3)
+        occluded = feed(None, 0.3)
+        back = feed(wrist, 0.2)
+    finally:
+        stop.set()
+        runner.join()
+    during = [hold for t, hold in holds if occluded[0] + fresh + 0.02 < t < occluded[1]]
+    before = [hold for t, hold in holds if t < occluded[0]]
+    after = [hold for t, hold in holds if back[0] + 0.03 < t < back[1]]
+    assert during and all(during), holds
+    assert before and not any(before) and after and not any(after)
+    assert not any(f["kind"] == "stream stalled" for f in session.figures.faults)
+
+
 def test_a_sender_back_within_the_watchdogs_second_does_not_keep_the_old_engagement(
         trained_model):
     """A sender that vanished and was back before the watchdog's 1 s (a capture program

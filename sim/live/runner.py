@@ -13,7 +13,8 @@ command above the receiver's pipeline steps above the simulated physics
 can be given a core of its own (:func:`pinned_to`).
 
 **Watchdog** (wall time since the last sample): a command is used for at most
-``command_fresh_s`` after its sample, then the hand holds where it is; at ``hold_s`` (200 ms)
+``command_fresh_s`` after the last sample with a measured wrist, then the hand holds where it
+is (the pipeline's coasting over an occlusion does not move the robot); at ``hold_s`` (200 ms)
 the stall is reported; at ``rest_s`` (1 s) the hand goes back to rest and the pipeline is
 reset (the gate to idle, the evidence to zero), reported too; when samples return (the same
 sender, or a restarted one: the receiver resolves the name again) the session resumes. Samples
@@ -22,7 +23,7 @@ than ``wrist_range_m`` from the model's handover point (read as missing: a unit 
 gone wrong), are stepped as missing: the pipeline coasts over them as over an occlusion and
 its gate disengages after the model's ``gate.stream_timeout_s``, which is reported
 (``wrist missing``); with no measured wrist for ``rest_s`` the hand goes back to rest and the
-pipeline is reset, as for a silent stream. A
+pipeline is reset, as for a silent stream; from ``command_fresh_s`` on, the hand holds. A
 sender whose clock restarts or jumps back is handled by the pipeline itself (the filter
 restarts and the gate resets, :mod:`intent.kalman`). Every fault goes to the JSON and the trace.
 
@@ -101,9 +102,10 @@ class SampleRecorder:
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    """Seconds without a sample after which: the last command is no longer applied
-    (``command_fresh_s``), the stall is reported (``hold_s``), the hand goes back to rest and
-    the pipeline resets (``rest_s``, also without a measured wrist). ``control_hz``: the
+    """Seconds without a measured wrist (no sample, or samples without a usable one) after
+    which the last command is no longer applied and the hand holds (``command_fresh_s``), the
+    hand goes back to rest and the pipeline resets (``rest_s``); seconds without any sample
+    after which the stall is reported (``hold_s``). ``control_hz``: the
     control loop's rate. ``wrist_range_m``: a wrist further than this (m) from the model's
     handover point is read as missing (no handover is within 3 m; a wrist streamed in
     millimetres declared as metres is hundreds of metres away)."""
@@ -480,7 +482,10 @@ class LiveSession:
                 what = "current sample" if silent > self.watchdog.rest_s else "usable wrist"
                 self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: back to "
                                           "rest, gate reset")
-            hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
+            # No measured wrist (no sample, or samples without one) for longer than a
+            # command is fresh: the hand holds instead of following the filter's coasting
+            # prediction toward where the person's hand may be.
+            hold = self.watchdog.command_fresh_s < unseen <= self.watchdog.rest_s
             wrist = self._wrist
         # The control itself under the lock (it reads the pipeline's command, the pipeline
         # reads its target), the simulated world's physics outside it (a sample that arrives
