@@ -663,6 +663,46 @@ def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model)
     assert np.mean(command[busy] < work[busy]) > 0.9  # stamped at the command, not the end
 
 
+def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model):
+    """A session ended while the robot reached for the person's hand (``--duration``,
+    Ctrl-C, SIGTERM) left the arm where it was, out toward the person, in the simulated world
+    and in the trace. Now :meth:`LiveSession.park` resets the pipeline and brings the hand
+    back to rest within 3 s before the session closes."""
+    from sim.commands.live import start_human, stop_child
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import PARKED_M, LiveSession
+    from sim.robot.config import RobotConfig
+    from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+    name = _name("park")
+    child = start_human(["--synthetic", "handover", "--seed", "5"], name)
+    kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
+    start = trained_model.leader_handover.onset_reference
+    follower = EmbodiedFollower(trained_model, kit, float(start[2]), start)
+    follower.begin_trial("handover", keep_path=False)
+    rest = follower.controller.rest_position
+    session = LiveSession(follower)
+    away = lambda: float(np.linalg.norm(follower.scene.robot.hand_position() - rest))  # noqa: E731
+    try:
+        receiver = WristReceiver(name, session.on_sample, session.fault,
+                                 resolve_timeout_s=60.0).start()
+        try:
+            ended = session.run(15.0, lambda: away() > 0.08)
+        finally:
+            receiver.stop()
+        out = away()
+        parked = session.park()
+        left = away()
+    finally:
+        stop_child(child)
+        follower.close()
+        kit.close()
+    assert ended == "stopped" and out > 0.08
+    assert parked is True and follower.record is None
+    np.testing.assert_allclose(follower.controller.target, rest, atol=1e-6)
+    assert left < PARKED_M
+
+
 def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,
                                                                           tmp_path):
     from intent.bundle import save_handover_model
@@ -745,7 +785,8 @@ def test_a_live_session_stopped_or_killed_stops_its_human_child(small_model, tmp
             os.kill(child, signal.SIGKILL)
     if how == signal.SIGTERM:
         assert session.returncode == 0
-        assert json.loads(report.read_text())["samples"]["received"] > 20
+        figures = json.loads(report.read_text())
+        assert figures["samples"]["received"] > 20 and figures["ended"] == "interrupted"
 
 
 def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, tmp_path):

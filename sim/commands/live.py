@@ -16,12 +16,14 @@ JSON (``--json``)::
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
      "max_hand_from_rest_m", "session_start_lsl_s", "first_sample_s", "duration_s",
-     "gate_phases"}
+     "ended", "parked", "gate_phases"}
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
 the session up with other logs of the same machine; ``first_sample_s``: when the first sample
 reached the pipeline, from which ``duration_s``, the session's length, and ``--duration``
-count. ``dropped``: samples whose timestamp was
+count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupted`` (Ctrl-C,
+SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
+back) within 3 s after the session, null without ``--sim`` or before any sample. ``dropped``: samples whose timestamp was
 not finite or more than 200 ms from this machine's clock, received but not used. A deadline
 miss is a tick whose command reached the arm after the next tick's deadline, or a deadline that
 passed with no tick at all while one before it ran long (``skipped_deadlines``; each listed
@@ -189,6 +191,8 @@ def print_report(report: dict) -> None:
         end = "..." if m["end"] is None else format(m["end"], ".2f")
         print(f"  movement {m['start']:.2f}-{end} s: {m['decision']}"
               + ("" if away is None else f", hand up to {away:.3f} m from rest"))
+    if report.get("parked") is False:
+        print("the robot's hand did not get back to rest after the session")
     if report["outcome"] is not None:
         print(f"outcome: {report['outcome']}")
     elif s["received"] == s["dropped"]:
@@ -322,7 +326,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                                          give_up=None if child is None
                                          else _child_exited(child))
                 receiver.start()
-                ended = "stopped"
+                ended = "interrupted"
                 try:
                     ended = session.run(duration_s, _after_child(child),
                                         first_sample_timeout_s=timeout_s)
@@ -330,6 +334,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                     print("stopped", file=sys.stderr)
                 finally:
                     receiver.stop()
+                parked = session.park()
         finally:
             session.close()
         if ended == "no sample":
@@ -337,6 +342,8 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
         report = session.report(receiver)
         starts = session.figures.tick_starts
         first = session.first_sample_t
+        report["ended"] = "publisher ended" if ended == "stopped" else ended
+        report["parked"] = parked
         report["first_sample_s"] = first
         report["duration_s"] = (float(starts[-1] - session.t0 - first)
                                 if starts and first is not None else 0.0)

@@ -69,6 +69,12 @@ PHYSICS_RESERVE_S = 0.002
 #: A simulated world lagging the clock by more than this (s) is a fault (reported once per
 #: episode): its physics does not keep up.
 WORLD_BEHIND_S = 0.1
+#: At the end of a session the robot's hand is brought back to rest (or, holding a taken
+#: object, carried back) for at most this long (s): 0.3 m at the controller's 0.25 m/s rest
+#: speed takes 1.2 s.
+PARK_S = 3.0
+#: The hand is parked once its target stands still and the hand is within this (m) of it.
+PARKED_M = 0.01
 
 
 class SampleRecorder:
@@ -513,6 +519,36 @@ class LiveSession:
                 if taken and not self._taken:
                     self.figures.transfers.append(now)
                 self._taken = taken
+
+    def park(self, timeout_s: float = PARK_S) -> bool | None:
+        """After the session (the receiver stopped: no sample can engage it again), the
+        pipeline reset and the robot's hand sent back to rest, or a taken object carried
+        back, one control tick at each deadline until its target stands still and the hand is
+        within :data:`PARKED_M` (m) of it, at most ``timeout_s`` (s): a session stopped mid-
+        reach (its duration, Ctrl-C, SIGTERM) does not leave the arm out toward the person.
+        Returns whether it got there; None without a robot or before any sample. A second
+        Ctrl-C ends it where the arm is."""
+        controller = getattr(self.follower, "controller", None)
+        if controller is None or self._wrist is None:
+            return None
+        period = 1.0 / self.watchdog.control_hz
+        with self.lock:
+            self._reset_pipeline()
+        start = pylsl.local_clock()
+        target = None
+        try:
+            for k in range(1, int(math.ceil(timeout_s / period)) + 1):
+                sleep_until(start + k * period)
+                self.follower.live_command(self._wrist, hold=False, guard=self.lock)
+                self.follower.catch_up(pylsl.local_clock() - self.t0)
+                hand = self.follower.scene.robot.hand_position()
+                still = target is not None and np.allclose(controller.target, target)
+                if still and np.linalg.norm(hand - controller.target) < PARKED_M:
+                    return True
+                target = controller.target.copy()
+        except KeyboardInterrupt:
+            print("stopped again: the arm is left where it is", file=sys.stderr)
+        return False
 
     def _thresholds(self, t: float) -> None:
         if self.tracer is not None:
