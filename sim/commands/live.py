@@ -23,21 +23,21 @@ the session up with other logs of the same machine; ``first_sample_s``: when the
 reached the pipeline, from which ``duration_s``, the session's length, and ``--duration``
 count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupted`` (Ctrl-C,
 SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
-back) within 3 s after the session, null without ``--sim`` or before any sample. ``dropped``: samples whose timestamp was
-not finite or more than 200 ms from this machine's clock, received but not used. A deadline
-miss is a tick whose command reached the arm after the next tick's deadline, or a deadline that
-passed with no tick at all while one before it ran long (``skipped_deadlines``; each listed
-tick's ``skipped_after``); an overrun is a tick whose whole work ended after it;
-``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated world's physics,
-which stops 2 ms before the next deadline and catches up at the next tick, lagged the session's
-clock; ``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one
-gate cycle, from the hand starting to move to its coming back to rest where it began; a
-movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the
-robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
-during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
-taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null without
-``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in the
-order the trace's ``plots/gate`` indexes them.)
+back) within 3 s after the session, null without ``--sim`` or before any sample. ``dropped``:
+samples whose timestamp was not finite or more than 200 ms from this machine's clock, received
+but not used. A deadline miss is a tick whose command reached the arm after the next tick's
+deadline, or a deadline that passed with no tick at all while one before it ran long
+(``skipped_deadlines``; each listed tick's ``skipped_after``); an overrun is a tick whose whole
+work ended after it; ``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated
+world's physics, which stops 2 ms before the next deadline and catches up at the next tick,
+lagged the session's clock; ``session_cpu``: the core the session ran on (``--cpu``), or null.
+A movement is one gate cycle, from the hand starting to move to its coming back to rest where
+it began; a movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a
+placement the robot stayed through, one decided ``handover`` is ``taken`` if the object passed
+to the robot during it. ``outcome``: the first contact or drop, else ``success`` if every
+handover was taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null
+without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in
+the order the trace's ``plots/gate`` indexes them.)
 """
 
 from __future__ import annotations
