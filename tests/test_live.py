@@ -159,6 +159,25 @@ def test_a_stream_that_sends_nothing_usable_ends_live_with_one_line(small_model,
     assert not trace.exists() and not record.exists()
 
 
+def test_a_refused_stream_leaves_no_trace_or_recording(small_model, tmp_path, capsys):
+    """``live --channels a b c --trace T --record R`` of a stream without those labels ended
+    with its one-line error but left an empty trace and a recording of its header alone, as
+    a stream never found did before item 60."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("refused")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    assert main(["live", str(model), "--stream", name, "--channels", "a", "b", "c",
+                 "--trace", str(trace), "--record", str(record)]) == 2
+    del outlet
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has no channel labelled 'a'" in err[0], err
+    assert not trace.exists() and not record.exists()
+
+
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
     """``human "Übergabe (1).csv"`` was refused as an invalid trial id (only spaces were
     replaced); its id is now the file name made safe, as replay and the importers make it."""

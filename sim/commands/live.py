@@ -232,11 +232,11 @@ def run(args) -> int:
 def _run(args, model, stream, capture2task, root2task) -> int:
     import numpy as np
 
-    from sim.live.lsl import StreamNotFound
+    from sim.live.lsl import StreamUnusable
 
     # The trace and the recording are opened before the stream is resolved (the scene is
-    # built first, so that no sample waits for it); a session that never found its stream
-    # leaves neither behind.
+    # built first, so that no sample waits for it); a session that never found its stream,
+    # got no sample of it or refused its description leaves neither behind.
     made = [path for path in (args.trace, args.record) if path is not None and not path.exists()]
     child = start_human(args.human, stream) if args.human is not None else None
     try:
@@ -245,7 +245,7 @@ def _run(args, model, stream, capture2task, root2task) -> int:
                              duration_s=args.duration, timeout_s=_stream_timeout(args),
                              trace=args.trace, record=args.record, child=child,
                              rng=np.random.default_rng(0), cpu=args.cpu)
-    except StreamNotFound:
+    except StreamUnusable:
         for path in made:
             path.unlink(missing_ok=True)
         raise

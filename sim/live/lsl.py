@@ -30,7 +30,8 @@ import pylsl  # noqa: E402  (after LSLAPICFG: liblsl reads it when it loads)
 
 __all__ = ["pylsl", "CONFIG_FILE", "STREAM_TYPE", "CHANNEL_TYPES", "UNIT_SCALES",
            "child_environment", "wrist_stream_info", "StreamLayout", "stream_layout",
-           "resolve_named", "StreamNotFound", "StreamSilent"]
+           "resolve_named", "StreamUnusable", "StreamNotFound", "StreamSilent",
+           "StreamRefused"]
 
 STREAM_TYPE = "MoCap"
 CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
@@ -43,12 +44,21 @@ DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
 GIVE_UP_POLL_S = 0.2
 
 
-class StreamNotFound(MotorResonanceError):
+class StreamUnusable(MotorResonanceError):
+    """A session cannot run on the stream: it did not appear, sent nothing usable, or its
+    description was refused (a session ending so leaves no trace or recording behind)."""
+
+
+class StreamNotFound(StreamUnusable):
     """No stream of the name appeared within the timeout (or it was given up on)."""
 
 
-class StreamSilent(StreamNotFound):
+class StreamSilent(StreamUnusable):
     """The stream appeared but no sample of it reached the session within the timeout."""
+
+
+class StreamRefused(StreamUnusable):
+    """The stream's description does not say where the wrist is (see :func:`stream_layout`)."""
 
 
 def child_environment() -> dict:
@@ -102,7 +112,7 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
 
     Raises
     ------
-    MotorResonanceError
+    StreamRefused
         A wanted label the stream lacks (the message lists those it has), the same label
         wanted twice, no label wanted of a stream of more than three channels that does not
         type three of them as positions, fewer than three channels, channels of text
@@ -117,32 +127,32 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
         units.append(channel.child_value("unit").strip().lower())
         channel = channel.next_sibling()
     if info.channel_count() < 3:
-        raise MotorResonanceError(f"stream {info.name()!r} has {info.channel_count()} "
+        raise StreamRefused(f"stream {info.name()!r} has {info.channel_count()} "
                                   f"channels; a wrist needs 3 (x, y, z)")
     if info.channel_format() == pylsl.cf_string:
-        raise MotorResonanceError(f"stream {info.name()!r} sends text (channel format "
+        raise StreamRefused(f"stream {info.name()!r} sends text (channel format "
                                   f"string); a wrist needs numeric channels")
     if wanted is not None and len(set(wanted)) != len(wanted):
-        raise MotorResonanceError(f"the wrist's channels {', '.join(wanted)}: each axis needs "
+        raise StreamRefused(f"the wrist's channels {', '.join(wanted)}: each axis needs "
                                   f"a channel of its own")
     if wanted is not None:
         missing = [label for label in wanted if label not in labels]
         if missing:
-            raise MotorResonanceError(f"stream {info.name()!r} has no channel labelled "
+            raise StreamRefused(f"stream {info.name()!r} has no channel labelled "
                                       f"{missing[0]!r}; its channels: "
                                       f"{', '.join(label or '?' for label in labels)}")
         indices = tuple(labels.index(label) for label in wanted)
     else:
         positions = [i for i, kind in enumerate(types) if kind.startswith("Position")]
         if len(positions) < 3 and info.channel_count() > 3:
-            raise MotorResonanceError(
+            raise StreamRefused(
                 f"stream {info.name()!r} has {info.channel_count()} channels and "
                 f"{len(positions)} typed as positions: which are the wrist? Give --channels X "
                 f"Y Z among {', '.join(label or '?' for label in labels)}")
         indices = tuple(positions[:3]) if len(positions) >= 3 else (0, 1, 2)
     chosen = {units[i] or "meters" for i in indices}
     if len(chosen) != 1 or next(iter(chosen)) not in UNIT_SCALES:
-        raise MotorResonanceError(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
+        raise StreamRefused(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
                                   f"wrist channels; expected one of {sorted(UNIT_SCALES)}")
     unit = next(iter(chosen))
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
