@@ -18,7 +18,8 @@ evidence says, is not handing anything over). The recognizer's two thresholds gi
 hysteresis (a decision flips only when the evidence crosses the *other* threshold); the gate
 adds that a movement ends, and the evidence is reset, only when the hand has been still for
 ``rest_time_s`` within ``rest_radius_m`` of the point where the movement began, or when no
-sample has arrived for ``stream_timeout_s``. A hand that stops at the handover point therefore
+measurement has arrived for ``stream_timeout_s`` (missing samples, or a gap with none at all
+before the next). A hand that stops at the handover point therefore
 stays engaged. A movement that is not engaged and comes to rest elsewhere (a placement, done) is
 *settled*: the evidence is frozen until the hand is back where the movement began, so that the
 person bringing the object back from the tower cannot add up to a handover.
@@ -113,7 +114,8 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     decision : {"undecided", "handover", "place"}
         The recognizer's current decision.
     time_since_sample : float
-        Time (s) since the last accepted measurement.
+        Time (s) since the last accepted measurement before this sample (a gap in the stream,
+        missing samples or none at all, longer than ``stream_timeout_s`` ends the movement).
     approaching : bool
         Whether the hand is nearer the handover point than where the movement began (the
         caller's test); a ``handover`` decision engages only while it is.

@@ -203,7 +203,11 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     shifts = partner.shifts if prior is not None else ()
     recognizer, increment = recognizer_step(model.recognizer, state.recognizer, ll_h, ll_p,
                                             moving, phase, truncate=arrived, shifts=shifts)
-    time_since = t - last_t if np.isfinite(last_t) else np.inf
+    # The time since the last measurement before this sample: a stream silent for longer than
+    # the gate's timeout (no samples at all, not missing ones) lets the gate go when it comes
+    # back, as missing samples do, instead of its first sample resuming the old engagement.
+    before = state.last_measurement_t
+    time_since = t - before if np.isfinite(before) else np.inf
     # Engaged only while the hand is nearer the handover point than where the movement began
     # (the meeting coupling's progress is positive): a hand drawn back is handing nothing over.
     handover_point = model.handover_point

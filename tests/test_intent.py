@@ -367,6 +367,26 @@ def test_a_sender_clock_that_restarts_disengages_at_once_and_stays_disengaged(tr
     assert state.kalman.n_restarts == 1 and state.gate.phase == "idle"
 
 
+def test_a_stream_silent_longer_than_the_gate_timeout_disengages_when_it_resumes(
+        trained_model, dataset):
+    """A stream that went silent mid-reach (no samples at all, as a paused sender) for 0.8 s,
+    longer than the gate's 0.5 s stream timeout, resumed the old engagement at its first
+    sample: the time since the last measurement was read after this one was accepted (0), so
+    only missing samples (NaN rows) let the gate go. The gap before the sample now counts."""
+    state, trial, i = _engaged_handover(trained_model, dataset)
+    timeout = trained_model.gate.stream_timeout_s
+    t = float(trial.t[i])
+    follower = trained_model.cds.slave.attractor
+    # Just within the timeout the engagement holds; just beyond it, it ends at once.
+    kept, record = pipeline_step(trained_model, state, t + 0.9 * timeout, trial.leader[i],
+                                 follower)
+    assert record.engaged
+    state, record = pipeline_step(trained_model, state, t + 1.6 * timeout, trial.leader[i],
+                                  follower)
+    assert record.gate_phase == "idle" and not record.engaged
+    assert np.all(record.command == 0.0) and state.recognizer.n_evidence == 0
+
+
 def test_a_stream_whose_clock_stands_still_disengages(trained_model, dataset):
     state, trial, i = _engaged_handover(trained_model, dataset)
     frozen = float(trial.t[i])
