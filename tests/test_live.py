@@ -700,7 +700,21 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
     follower = EmbodiedFollower(trained_model, kit, float(start[2]), start)
     follower.begin_trial("handover", keep_path=False)
     rest = follower.controller.rest_position
-    session = LiveSession(follower)
+    events = []
+
+    class Events:
+        """What a tracer is sent (the event log only)."""
+
+        def coupling(self, kind):
+            pass
+
+        def thresholds(self, t, upper, lower):
+            pass
+
+        def event(self, t, text, level="INFO"):
+            events.append(text)
+
+    session = LiveSession(follower, tracer=Events())
     away = lambda: float(np.linalg.norm(follower.scene.robot.hand_position() - rest))  # noqa: E731
     try:
         receiver = WristReceiver(name, session.on_sample, session.fault,
@@ -720,6 +734,7 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
     assert parked is True and follower.record is None
     np.testing.assert_allclose(follower.controller.target, rest, atol=1e-6)
     assert left < PARKED_M
+    assert events[-1] == "session over: the hand goes back to rest"  # in the trace's log
 
 
 def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,

@@ -535,6 +535,9 @@ class LiveSession:
         with self.lock:
             self._reset_pipeline()
         start = pylsl.local_clock()
+        if self.tracer is not None:
+            self.tracer.event(start - self.t0, "session over: the hand goes back to rest",
+                              level="INFO")
         target = None
         try:
             for k in range(1, int(math.ceil(timeout_s / period)) + 1):
