@@ -178,6 +178,35 @@ def test_a_refused_stream_leaves_no_trace_or_recording(small_model, tmp_path, ca
     assert not trace.exists() and not record.exists()
 
 
+def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves_nothing(
+        small_model, tmp_path):
+    """SIGTERM (or Ctrl-C) of ``live --stream NAME --timeout 30`` while it waited for the
+    stream was handled only when liblsl's one 30 s resolve returned, and then left an empty
+    trace and a recording of its header alone. The wait is now in 0.2 s slices, and a session
+    stopped before it began keeps neither file."""
+    from intent.bundle import save_handover_model
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    session = subprocess.Popen([sys.executable, "-m", "sim.cli", "live", str(model),
+                                "--stream", _name("never"), "--timeout", "30", "--trace",
+                                str(trace), "--record", str(record)],
+                               env=child_environment(), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_until(record.exists, 30.0), "the session never set up"
+        time.sleep(1.0)  # resolving by now
+        session.send_signal(signal.SIGTERM)
+        _, err = session.communicate(timeout=3.0)
+    finally:
+        session.kill()
+        session.wait()
+    assert session.returncode == 130
+    assert err.strip().splitlines() == ["resonance live: interrupted"]
+    assert not trace.exists() and not record.exists()
+
+
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
     """``human "Übergabe (1).csv"`` was refused as an invalid trial id (only spaces were
     replaced); its id is now the file name made safe, as replay and the importers make it."""

@@ -69,6 +69,11 @@ STREAM_TIMEOUT_S = 5.0
 HUMAN_START_TIMEOUT_S = 60.0
 
 
+class InterruptedBeforeStart(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM while a session was being set up or waiting for its stream: nothing
+    of it is kept (its trace and recording are removed, as for a stream never found)."""
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("live", help="a live session on an LSL wrist stream")
     parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
@@ -236,7 +241,8 @@ def _run(args, model, stream, capture2task, root2task) -> int:
 
     # The trace and the recording are opened before the stream is resolved (the scene is
     # built first, so that no sample waits for it); a session that never found its stream,
-    # got no sample of it or refused its description leaves neither behind.
+    # got no sample of it, refused its description or was stopped before it began leaves
+    # neither behind.
     made = [path for path in (args.trace, args.record) if path is not None and not path.exists()]
     child = start_human(args.human, stream) if args.human is not None else None
     try:
@@ -245,7 +251,7 @@ def _run(args, model, stream, capture2task, root2task) -> int:
                              duration_s=args.duration, timeout_s=_stream_timeout(args),
                              trace=args.trace, record=args.record, child=child,
                              rng=np.random.default_rng(0), cpu=args.cpu)
-    except StreamUnusable:
+    except (StreamUnusable, InterruptedBeforeStart):
         for path in made:
             path.unlink(missing_ok=True)
         raise
@@ -294,6 +300,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
     from sim.replay.session import IdealFollower
 
     tracer = kit = follower = None
+    begun = False
     try:
         if trace is not None:
             from sim.trace.tracer import Tracer
@@ -325,6 +332,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                                          capture2task, resolve_timeout_s=timeout_s,
                                          give_up=None if child is None
                                          else _child_exited(child))
+                begun = True
                 receiver.start()
                 ended = "interrupted"
                 try:
@@ -348,6 +356,10 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
         report["duration_s"] = (float(starts[-1] - session.t0 - first)
                                 if starts and first is not None else 0.0)
         return report
+    except KeyboardInterrupt:
+        if not begun:
+            raise InterruptedBeforeStart from None
+        raise
     finally:
         if sim and follower is not None:
             follower.close()

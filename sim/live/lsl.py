@@ -39,8 +39,8 @@ CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
 UNIT_SCALES = {"meters": 1.0, "m": 1.0, "metres": 1.0, "centimeters": 0.01, "cm": 0.01,
                "millimeters": 0.001, "mm": 0.001, "millimetres": 0.001}
 DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
-#: How often (s) :func:`resolve_named` asks its ``give_up`` condition (a short resolve finds a
-#: stream on this machine in milliseconds).
+#: How often (s) :func:`resolve_named` asks its ``give_up`` condition and lets a signal
+#: (Ctrl-C, SIGTERM) through (a short resolve finds a stream on this machine in milliseconds).
 GIVE_UP_POLL_S = 0.2
 
 
@@ -165,7 +165,8 @@ def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
     sender is reported, not mixed in: the first found is used). ``exclude_uid``: a stream
     known to have vanished (liblsl may still list it for a while). ``give_up``: asked every
     :data:`GIVE_UP_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
-    that exited will never send the stream); None, the default, waits out ``timeout_s``.
+    that exited will never send the stream); None, the default, waits out ``timeout_s``. The wait
+is in slices of :data:`GIVE_UP_POLL_S`, so that Ctrl-C ends it at once.
 
     Raises
     ------
@@ -182,7 +183,9 @@ def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
         if remaining <= 0.0:
             raise StreamNotFound(f"no LSL stream named {name!r} appeared within "
                                  f"{timeout_s:g} s (LSLAPICFG={os.environ['LSLAPICFG']})")
-        wait_s = remaining if give_up is None else min(remaining, GIVE_UP_POLL_S)
+        # In short waits, give_up or not: a signal (Ctrl-C, SIGTERM) is handled only between
+        # them, and one long wait left `live --timeout 20` deaf to Ctrl-C for 20 s.
+        wait_s = min(remaining, GIVE_UP_POLL_S)
         found = [info for info in pylsl.resolve_byprop("name", name, 1, wait_s)
                  if info.uid() != exclude_uid]
     # Give a second sender of the same name a moment to answer too.
