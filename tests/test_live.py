@@ -766,6 +766,32 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
     assert events[-1] == "session over: the hand goes back to rest"  # in the trace's log
 
 
+def test_a_recording_with_duplicates_and_a_clock_gone_back_replays(small_model, tmp_path):
+    """A live sender that sent a sample twice, or whose clock went back within the 200 ms
+    the receiver accepts, left a recording with those times in it, and the replay the session
+    prints to run refused it (``duplicate timestamp``, ``decreasing timestamp``). The
+    recording now leaves out every sample not after the last one written, and counts them."""
+    from sim.data.recordings import read_trial
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    record = tmp_path / "live.csv"
+    session = LiveSession(IdealFollower(small_model, small_model.cds.slave.attractor),
+                          record=record)
+    wrist = np.asarray(small_model.handover_point)
+    t0 = session.t0
+    # 10 samples, the 5th twice, then the clock 0.1 s back, then on past where it was.
+    stamps = [k / 100 for k in range(5)] + [0.04] + [k / 100 for k in range(5, 10)]
+    stamps += [0.0, 0.05, 0.12, 0.13]
+    for t in stamps:
+        session.on_sample(t0 + t, wrist)
+    session.close()
+    trial = read_trial(record, "live", "handover", "live")
+    assert np.all(np.diff(trial.t) > 0.0)
+    np.testing.assert_allclose(trial.t, [k / 100 for k in range(10)] + [0.12, 0.13])
+    assert session.report(_Received())["samples"]["not_recorded"] == 3
+
+
 def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,
                                                                           tmp_path):
     from intent.bundle import save_handover_model

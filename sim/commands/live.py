@@ -3,7 +3,8 @@
 
 JSON (``--json``)::
 
-    {"samples": {"received", "lost", "backward", "dropped", "rate_hz", "unit", "channels"},
+    {"samples": {"received", "lost", "backward", "dropped", "not_recorded", "rate_hz", "unit",
+                 "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
      "tick_start_lateness_ms": {...}, "tick_command_ms": {...}, "tick_work_ms": {...},
      "ticks", "deadline_misses", "skipped_deadlines", "overruns",
@@ -25,19 +26,21 @@ count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupt
 SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
 back) within 3 s after the session, null without ``--sim`` or before any sample. ``dropped``:
 samples whose timestamp was not finite or more than 200 ms from this machine's clock, received
-but not used. A deadline miss is a tick whose command reached the arm after the next tick's
-deadline, or a deadline that passed with no tick at all while one before it ran long
-(``skipped_deadlines``; each listed tick's ``skipped_after``); an overrun is a tick whose whole
-work ended after it; ``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated
-world's physics, which stops 2 ms before the next deadline and catches up at the next tick,
-lagged the session's clock; ``session_cpu``: the core the session ran on (``--cpu``), or null.
-A movement is one gate cycle, from the hand starting to move to its coming back to rest where
-it began; a movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a
-placement the robot stayed through, one decided ``handover`` is ``taken`` if the object passed
-to the robot during it. ``outcome``: the first contact or drop, else ``success`` if every
-handover was taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null
-without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in
-the order the trace's ``plots/gate`` indexes them.)
+but not used; ``not_recorded``: samples the pipeline saw that ``--record`` left out, their time
+not after the one before (duplicates, a clock gone back). A deadline miss is a tick whose
+command reached the arm after the next tick's deadline, or a deadline that passed with no tick
+at all while one before it ran long (``skipped_deadlines``; each listed tick's
+``skipped_after``); an overrun is a tick whose whole work ended after it; ``missed_ticks``
+lists both kinds. ``world_lag_ms``: how far the simulated world's physics, which stops 2 ms
+before the next deadline and catches up at the next tick, lagged the session's clock;
+``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one gate
+cycle, from the hand starting to move to its coming back to rest where it began; a movement
+decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed
+through, one decided ``handover`` is ``taken`` if the object passed to the robot during it.
+``outcome``: the first contact or drop, else ``success`` if every handover was taken, else
+``timeout``; ``stayed`` or ``reached`` for placements only; null without ``--sim`` or when no
+sample reached the pipeline. ``gate_phases``: the gate's phases in the order the trace's
+``plots/gate`` indexes them.)
 """
 
 from __future__ import annotations
@@ -166,6 +169,8 @@ def print_report(report: dict) -> None:
     print(f"samples: {s['received']} received, {s['lost']} lost, {s['backward']} not "
           f"increasing, {s['dropped']} dropped as stale ({s['rate_hz']:g} Hz, {s['unit']}, "
           f"channels {', '.join(s['channels'])})")
+    if s["not_recorded"]:
+        print(f"  {s['not_recorded']} left out of the recording: not after the sample before")
     if lat["p50"] is not None:
         per_sample = f"{budget['per_sample']:.1f}" if budget["per_sample"] else "-"
         print(f"stream-to-command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, "

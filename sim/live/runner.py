@@ -82,7 +82,10 @@ class SampleRecorder:
     leader_z``: the session's clock, s; the task frame, m; missing samples empty), each number
     written exactly (shortest round-trip form: a replay of the file computes what the live
     pipeline did, bit for bit), flushed every :data:`RECORD_FLUSH_S` so that a crash loses at
-    most the last 100 ms."""
+    most the last 100 ms. A sample not after the last one written (a duplicate, a sender's
+    clock gone back: the trial layout's times increase, and replay refuses a file whose do
+    not) is left out and counted (``skipped``); the receiver drops samples stamped more than
+    200 ms off this machine's clock, so a clock gone back leaves out at most 0.4 s."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -91,9 +94,15 @@ class SampleRecorder:
         self._handle = self.path.open("w", encoding="utf-8", newline="\n")
         self._handle.write("t,leader_x,leader_y,leader_z\n")
         self._flushed = time.monotonic()
+        self._last_t = -math.inf
+        self.skipped = 0
 
     def write(self, t: float, position) -> None:
         """One sample: ``t`` (s) and ``position (3,)`` (m) or None when missing."""
+        if not t > self._last_t:
+            self.skipped += 1
+            return
+        self._last_t = t
         cells = ["", "", ""] if position is None else [repr(float(v)) for v in position]
         self._handle.write(f"{float(t)!r},{','.join(cells)}\n")
         now = time.monotonic()
@@ -588,6 +597,7 @@ class LiveSession:
         return {
             "samples": {"received": receiver.received, "lost": receiver.lost,
                         "backward": receiver.backward, "dropped": receiver.dropped,
+                        "not_recorded": 0 if self.recorder is None else self.recorder.skipped,
                         "rate_hz": receiver.rate_hz,
                         "unit": receiver.layout.unit,
                         "channels": [receiver.layout.labels[i] for i in receiver.layout.indices]},
