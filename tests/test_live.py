@@ -303,6 +303,31 @@ def test_a_human_child_that_fails_ends_live_at_once_with_its_own_error(small_mod
     assert not any("no LSL stream" in line for line in err)
 
 
+def test_a_human_child_that_exits_before_its_first_sample_is_an_error(small_model, tmp_path,
+                                                                      capsys, monkeypatch):
+    """A ``--human`` publisher whose stream appeared but which exited before sending a sample
+    (a crash, a kill) ended the session with exit code 0 and "no sample reached the
+    pipeline", as if it had been a session; it is now one line and exit code 2."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.commands import live
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
+              "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 120.0, sys.argv[1])); "
+              "o.wait_for_consumers(30.0); time.sleep(0.5); sys.exit(3)")
+    monkeypatch.setattr(live, "start_human", lambda arguments, stream: subprocess.Popen(
+        [sys.executable, "-c", script, stream], env=child_environment()))
+    record = tmp_path / "r.csv"
+    assert main(["live", str(model), "--record", str(record), "--human", "--synthetic",
+                 "handover"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["resonance live: error: the --human publisher exited with code 3 before "
+                   "its first sample"]
+    assert not record.exists()
+
+
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
     from sim.live.consumer import WristReceiver
 

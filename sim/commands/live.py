@@ -352,6 +352,9 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             session.close()
         if ended == "no sample":
             raise StreamSilent(_silence(stream, timeout_s, receiver))
+        if ended == "stopped" and session.first_sample_t is None and child is not None:
+            raise StreamSilent(f"the --human publisher exited with code {child.returncode} "
+                               "before its first sample")
         report = session.report(receiver)
         starts = session.figures.tick_starts
         first = session.first_sample_t
