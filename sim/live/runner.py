@@ -117,13 +117,13 @@ class SampleRecorder:
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    """Seconds without a measured wrist (no sample, or samples without a usable one) after
-    which the last command is no longer applied and the hand holds (``command_fresh_s``), the
+    """Seconds without a measured wrist (no sample, or samples without a usable one) after which
+    the last command is no longer applied and the hand holds (``command_fresh_s``), the
     hand goes back to rest and the pipeline resets (``rest_s``); seconds without any sample
-    after which the stall is reported (``hold_s``). ``control_hz``: the
-    control loop's rate. ``wrist_range_m``: a wrist further than this (m) from the model's
-    handover point is read as missing (no handover is within 3 m; a wrist streamed in
-    millimetres declared as metres is hundreds of metres away)."""
+    after which the stall is reported (``hold_s``). ``control_hz``: the control loop's
+    rate. ``wrist_range_m``: a wrist further than this (m) from the model's handover point
+    is read as missing (no handover is within 3 m; a wrist streamed in millimetres declared
+    as metres is hundreds of metres away)."""
 
     command_fresh_s: float = 0.05
     hold_s: float = 0.2
@@ -413,12 +413,12 @@ class LiveSession:
 
     # The control loop ---------------------------------------------------------------------
     def run(self, duration_s: float | None = None, should_stop=None,
-            first_sample_timeout_s: float | None = None) -> str:
+            first_sample_timeout_s: float | None = 5.0) -> str:
         """Control ticks until ``duration_s`` (s) has passed since the first sample reached
-        the pipeline, or ``should_stop()`` is true, or, with ``first_sample_timeout_s`` (s), no
-        sample has reached it that long after the loop began (the stream found, silent or
-        every sample dropped). Returns why it ended: ``"duration"``, ``"stopped"`` or
-        ``"no sample"``."""
+        the pipeline, or ``should_stop()`` is true, or no sample has reached it
+        ``first_sample_timeout_s`` (s; None: no bound) after the loop began (the stream found,
+        silent or every sample dropped). Returns why it ended: ``"duration"``, ``"stopped"``
+        or ``"no sample"``."""
         period = 1.0 / self.watchdog.control_hz
         # Everything built so far (models, robot, scene) is moved out of the garbage
         # collector's reach: a full collection over it paused a tick for tens of ms.
