@@ -55,6 +55,8 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
                  "--trace", str(trace), "--record", str(record)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no LSL stream named" in err[0] and "within 0.5 s" in err[0]
+    # A lab's own sender started with liblsl's default configuration is found only at times.
+    assert "a sender started without the same one may not be found" in err[0]
     # Once left behind, an empty trace and a recording of its header alone.
     assert not trace.exists() and not record.exists()
     # A core the process may not run on, before anything is resolved.

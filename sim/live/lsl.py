@@ -181,8 +181,10 @@ is in slices of :data:`GIVE_UP_POLL_S`, so that Ctrl-C ends it at once.
             raise StreamNotFound(reason)
         remaining = deadline - time.monotonic()
         if remaining <= 0.0:
-            raise StreamNotFound(f"no LSL stream named {name!r} appeared within "
-                                 f"{timeout_s:g} s (LSLAPICFG={os.environ['LSLAPICFG']})")
+            config = os.environ["LSLAPICFG"]
+            raise StreamNotFound(f"no LSL stream named {name!r} appeared within {timeout_s:g} "
+                                 f"s (this process's LSL configuration is LSLAPICFG={config}: "
+                                 "a sender started without the same one may not be found)")
         # In short waits, give_up or not: a signal (Ctrl-C, SIGTERM) is handled only between
         # them, and one long wait left `live --timeout 20` deaf to Ctrl-C for 20 s.
         wait_s = min(remaining, GIVE_UP_POLL_S)
