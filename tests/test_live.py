@@ -330,6 +330,23 @@ def test_a_human_child_that_exits_before_its_first_sample_is_an_error(small_mode
     assert not record.exists()
 
 
+def test_a_stream_is_found_within_a_second_while_waits_stay_interruptible():
+    """The wait for a ``--human`` child's stream (``give_up`` set) was made of separate
+    resolves of 0.2 s, and liblsl answered for most streams here only after 0.5 s: two of
+    three streams were never found (``live --human`` waited out its 60 s on them, or found
+    its child's by luck). One continuous resolver, read every 50 ms, finds each at once."""
+    from sim.live.lsl import resolve_named
+
+    names = [_name(f"find{k}") for k in range(3)]
+    outlets = [pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name)) for name in names]
+    for name in names:
+        start = time.monotonic()
+        info, notes = resolve_named(name, 5.0, give_up=lambda: None)
+        assert info.name() == name and not notes
+        assert time.monotonic() - start < 2.0
+    del outlets
+
+
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
     from sim.live.consumer import WristReceiver
 

@@ -8,8 +8,9 @@ inlet synchronises clocks (``proc_clocksync``, LSL's timestamps corrected to thi
 clock) but does not smooth them (``proc_dejitter`` would distort the filter's ``dt`` and the
 measured latency); ``time_correction()`` and ``flush()`` before the loop drop the burst that
 clock synchronisation delivers first. A vanished sender (``pylsl.util.LostError``) is a fault:
-the receiver resolves the name again every ``retry_s`` until a sender is back (the same one or
-a restarted one) and resumes.
+the receiver looks for the name again, with one of liblsl's continuous resolvers
+(:func:`sim.live.lsl.resolve_named`), until a sender is back (the same one or a restarted one)
+and resumes.
 
 A sample whose timestamp cannot be trusted is dropped before the pipeline sees it: a
 non-finite one, or one more than ``max_age_s`` (:data:`MAX_SAMPLE_AGE_S`) before or after this
@@ -41,6 +42,9 @@ __all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
 #: A sample stamped further than this (s) before or after this machine's clock is dropped
 #: (the latency's p99 is 2 ms, its worst 46 ms on a stall of the machine; docs/live.md).
 MAX_SAMPLE_AGE_S = 0.2
+#: How long (s) one resolve of a lost stream's name waits (it returns as soon as a sender is
+#: seen, about 0.5 s after it appears, or at once when the receiver stops).
+RECONNECT_RESOLVE_S = 5.0
 
 
 class WristReceiver:
@@ -61,7 +65,8 @@ class WristReceiver:
         The lab's capture frame to the model's task frame (its ``to_task``).
     resolve_timeout_s, retry_s : float
         How long the first resolve waits (then :class:`sim.live.lsl.StreamNotFound`), and
-        the period of re-resolving a lost stream.
+        how long a lost stream's search waits before looking again at a sender it refused
+        (and for a found sender's description).
     give_up : callable ``() -> str or None``, optional
         Ends the first resolve at once when it gives a reason (the error's message), e.g. the
         publisher that was to send the stream has exited (see
@@ -174,6 +179,10 @@ class WristReceiver:
                                            "until they are current")
         return False
 
+    def _stopping(self) -> str | None:
+        """``give_up()`` for a resolve in this thread: ends it when the receiver stops."""
+        return "the receiver stopped" if self._stop.is_set() else None
+
     def _reconnect(self) -> None:
         """Resolve the name again until a sender is back. Its layout is read afresh (a
         restarted sender may send other channels or units): one the wrist cannot be read
@@ -181,7 +190,8 @@ class WristReceiver:
         refused = set()
         while not self._stop.is_set():
             try:
-                info, notes = resolve_named(self.name, self.retry_s, exclude_uid=self._uid)
+                info, notes = resolve_named(self.name, RECONNECT_RESOLVE_S,
+                                            exclude_uid=self._uid, give_up=self._stopping)
                 if info.uid() in refused:
                     self._stop.wait(self.retry_s)
                     continue

@@ -39,9 +39,11 @@ CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
 UNIT_SCALES = {"meters": 1.0, "m": 1.0, "metres": 1.0, "centimeters": 0.01, "cm": 0.01,
                "millimeters": 0.001, "mm": 0.001, "millimetres": 0.001}
 DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
-#: How often (s) :func:`resolve_named` asks its ``give_up`` condition and lets a signal
-#: (Ctrl-C, SIGTERM) through (a short resolve finds a stream on this machine in milliseconds).
-GIVE_UP_POLL_S = 0.2
+#: How often (s) :func:`resolve_named` reads its resolver's results and asks its ``give_up``
+#: condition (a signal, Ctrl-C or SIGTERM, is handled between reads).
+RESOLVE_POLL_S = 0.05
+#: After the first stream of the name is found, how long (s) a second sender has to be seen.
+SECOND_SENDER_S = 0.3
 
 
 class StreamUnusable(MotorResonanceError):
@@ -164,15 +166,20 @@ def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
     """The stream called ``name`` and a note for each other stream of that name (a second
     sender is reported, not mixed in: the first found is used). ``exclude_uid``: a stream
     known to have vanished (liblsl may still list it for a while). ``give_up``: asked every
-    :data:`GIVE_UP_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
-    that exited will never send the stream); None, the default, waits out ``timeout_s``. The wait
-is in slices of :data:`GIVE_UP_POLL_S`, so that Ctrl-C ends it at once.
+    :data:`RESOLVE_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
+    that exited will never send the stream); None, the default, waits out ``timeout_s``.
+
+    One continuous resolver (liblsl's, in its own thread) is read every
+    :data:`RESOLVE_POLL_S` (s), so that Ctrl-C and ``give_up`` end the wait at once and a
+    stream is found as soon as liblsl sees it (about 0.5 s here). Separate resolves of 0.2 s,
+    as this waited before, never saw a stream that liblsl answers for only after that long.
 
     Raises
     ------
     StreamNotFound
         None appeared within ``timeout_s``, or ``give_up`` gave a reason (the message).
     """
+    resolver = pylsl.ContinuousResolver(prop="name", value=name)
     deadline = time.monotonic() + timeout_s
     found = []
     while not found:
@@ -185,14 +192,11 @@ is in slices of :data:`GIVE_UP_POLL_S`, so that Ctrl-C ends it at once.
             raise StreamNotFound(f"no LSL stream named {name!r} appeared within {timeout_s:g} "
                                  f"s (this process's LSL configuration is LSLAPICFG={config}: "
                                  "a sender started without the same one may not be found)")
-        # In short waits, give_up or not: a signal (Ctrl-C, SIGTERM) is handled only between
-        # them, and one long wait left `live --timeout 20` deaf to Ctrl-C for 20 s.
-        wait_s = min(remaining, GIVE_UP_POLL_S)
-        found = [info for info in pylsl.resolve_byprop("name", name, 1, wait_s)
-                 if info.uid() != exclude_uid]
+        time.sleep(min(remaining, RESOLVE_POLL_S))
+        found = [info for info in resolver.results() if info.uid() != exclude_uid]
     # Give a second sender of the same name a moment to answer too.
-    everyone = [info for info in pylsl.resolve_byprop("name", name, 0, 0.3)
-                if info.uid() != exclude_uid] or found
+    time.sleep(SECOND_SENDER_S)
+    everyone = [info for info in resolver.results() if info.uid() != exclude_uid] or found
     chosen = found[0]
     notes = [f"another stream named {name!r} (source {info.source_id()!r} on "
              f"{info.hostname()}) is ignored; using source {chosen.source_id()!r}"
