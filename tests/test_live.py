@@ -413,6 +413,34 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
     assert re.search(says, faults[0][1]), faults[0][1]
 
 
+def test_duplicate_samples_are_counted_and_reported_once_per_run():
+    """A sender pushing every sample twice (two outlets' worth, a resend) had each second
+    copy dropped by the pipeline, and nothing said so but a count in the JSON."""
+    from sim.live.consumer import WristReceiver
+
+    name = _name("twice")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    faults = []
+    receiver = WristReceiver(name, lambda t, p: None,
+                             lambda kind, detail: faults.append((kind, detail))).start()
+    try:
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
+        for k in range(30):
+            stamp = pylsl.local_clock()
+            # Every sample twice for the first ten, then once for 1.2 s, then twice again.
+            for _ in range(2 if k < 10 or k >= 20 else 1):
+                outlet.push_sample([0.1, -0.3, 0.8], stamp)
+            time.sleep(0.12 if 10 <= k < 20 else 0.005)
+        assert _wait_until(lambda: receiver.received == 50, 5.0), \
+            f"{receiver.received} of 50 arrived"
+    finally:
+        receiver.stop()
+    assert receiver.backward == 20
+    assert [kind for kind, _ in faults] == ["duplicate samples"] * 2, faults
+    assert "as the one before it: dropped by the pipeline" in faults[0][1]
+
+
 def test_an_unknown_channel_label_lists_the_streams_channels():
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver

@@ -42,6 +42,8 @@ __all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
 #: A sample stamped further than this (s) before or after this machine's clock is dropped
 #: (the latency's p99 is 2 ms, its worst 46 ms on a stall of the machine; docs/live.md).
 MAX_SAMPLE_AGE_S = 0.2
+#: Samples stamped as the one before are reported once, until none has come for this long (s).
+DUPLICATES_QUIET_S = 1.0
 #: How long (s) one resolve of a lost stream's name waits (it returns as soon as a sender is
 #: seen, about 0.5 s after it appears, or at once when the receiver stops).
 RECONNECT_RESOLVE_S = 5.0
@@ -108,6 +110,7 @@ class WristReceiver:
         self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
         self._dropping = False
+        self._last_duplicate_t = -math.inf
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"lsl-{name}", daemon=True)
 
@@ -136,6 +139,9 @@ class WristReceiver:
             else position
 
     def _count(self, t: float) -> None:
+        """Count the sample stamped ``t`` (s): received, not increasing, the samples lost
+        before it; the first of each run of samples stamped as the one before is reported
+        (``duplicate samples``: the pipeline drops them; a sender pushing each twice)."""
         self.received += 1
         if self._last_t is not None:
             step = t - self._last_t
@@ -143,7 +149,19 @@ class WristReceiver:
                 self.backward += 1
             elif self.rate_hz > 0 and step > 1.5 / self.rate_hz:
                 self.lost += int(round(step * self.rate_hz)) - 1
+            if step == 0.0:
+                self._duplicate(t)
         self._last_t = t
+
+    def _duplicate(self, t: float) -> None:
+        """A sample stamped ``t`` (s) as the one before it: reported unless another was less
+        than :data:`DUPLICATES_QUIET_S` before it (one report for a sender that pushes each
+        sample twice)."""
+        if t - self._last_duplicate_t > DUPLICATES_QUIET_S:
+            self.on_fault("duplicate samples", f"a sample stamped {t!r}, as the one before it: "
+                                               "dropped by the pipeline, as is each one after "
+                                               "it stamped so")
+        self._last_duplicate_t = t
 
     def _run(self) -> None:
         while not self._stop.is_set():
