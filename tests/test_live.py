@@ -441,6 +441,46 @@ def test_duplicate_samples_are_counted_and_reported_once_per_run():
     assert "as the one before it: dropped by the pipeline" in faults[0][1]
 
 
+def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
+    """A ``LostError`` from a sender still publishing (its connection dropped, not the sender)
+    left the session at rest for good: the search for a sender passed the lost stream over
+    every time. It is passed over in the first search only, and then opened again."""
+    from sim.live.consumer import RECONNECT_RESOLVE_S, WristReceiver
+
+    name = _name("hiccup")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    faults, stop = [], threading.Event()
+
+    def push():
+        while not stop.is_set():
+            outlet.push_sample([0.1, -0.3, 0.8])
+            time.sleep(0.01)
+
+    receiver = WristReceiver(name, lambda t, p: None,
+                             lambda kind, detail: faults.append(kind)).start()
+    pusher = threading.Thread(target=push, daemon=True)
+    pusher.start()
+    try:
+        assert _wait_until(lambda: receiver.received > 20, 10.0)
+        pull, lost = receiver.inlet.pull_sample, []
+
+        def hiccup(timeout=0.0):
+            if not lost:
+                lost.append(True)
+                raise pylsl.util.LostError("connection dropped")
+            return pull(timeout=timeout)
+
+        receiver.inlet.pull_sample = hiccup
+        assert _wait_until(lambda: "stream back" in faults, RECONNECT_RESOLVE_S + 5.0), faults
+        before = receiver.received
+        assert _wait_until(lambda: receiver.received > before + 20, 5.0)
+    finally:
+        stop.set()
+        pusher.join()
+        receiver.stop()
+    assert faults == ["stream lost", "stream back"]
+
+
 def test_an_unknown_channel_label_lists_the_streams_channels():
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver

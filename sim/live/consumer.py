@@ -204,19 +204,26 @@ class WristReceiver:
     def _reconnect(self) -> None:
         """Resolve the name again until a sender is back. Its layout is read afresh (a
         restarted sender may send other channels or units): one the wrist cannot be read
-        from is reported once and skipped, and the search goes on."""
+        from is reported once and skipped, and the search goes on. The stream that was lost
+        is passed over in the first search only (liblsl may still list it a while after it
+        vanished): one that is still there, its connection lost but not its sender, is
+        opened again after it."""
         refused = set()
+        vanished = self._uid
         while not self._stop.is_set():
             try:
                 info, notes = resolve_named(self.name, RECONNECT_RESOLVE_S,
-                                            exclude_uid=self._uid, give_up=self._stopping)
+                                            exclude_uid=vanished, give_up=self._stopping)
                 if info.uid() in refused:
                     self._stop.wait(self.retry_s)
                     continue
                 inlet = self._open(info)
                 full = inlet.info(timeout=self.retry_s)
-            except (StreamNotFound, pylsl.util.LostError, pylsl.util.TimeoutError):
-                # Not back yet (or the stream found was the one that just vanished).
+            except StreamNotFound:
+                vanished = None
+                continue
+            except (pylsl.util.LostError, pylsl.util.TimeoutError):
+                # The stream found was gone by the time it was opened.
                 continue
             try:
                 layout = stream_layout(full, self.channels)
