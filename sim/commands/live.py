@@ -300,7 +300,6 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
     import numpy as np
 
     from sim.live.consumer import WristReceiver
-    from sim.live.lsl import StreamSilent
     from sim.live.runner import LiveSession, pinned_to, realtime_scheduling
     from sim.replay.session import IdealFollower
 
@@ -350,20 +349,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                 parked = session.park()
         finally:
             session.close()
-        if ended == "no sample":
-            raise StreamSilent(_silence(stream, timeout_s, receiver))
-        if ended == "stopped" and session.first_sample_t is None and child is not None:
-            raise StreamSilent(f"the --human publisher exited with code {child.returncode} "
-                               "before its first sample")
-        report = session.report(receiver)
-        starts = session.figures.tick_starts
-        first = session.first_sample_t
-        report["ended"] = "publisher ended" if ended == "stopped" else ended
-        report["parked"] = parked
-        report["first_sample_s"] = first
-        report["duration_s"] = (float(starts[-1] - session.t0 - first)
-                                if starts and first is not None else 0.0)
-        return report
+        return _session_report(session, receiver, ended, parked, stream, timeout_s, child)
     except KeyboardInterrupt:
         if not begun:
             raise InterruptedBeforeStart from None
@@ -375,6 +361,31 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             kit.close()
         if tracer is not None:
             tracer.close()
+
+
+def _session_report(session, receiver, ended: str, parked, stream: str, timeout_s: float,
+                    child) -> dict:
+    """The live JSON of a session that has ended (``ended``: what
+    :meth:`sim.live.runner.LiveSession.run` returned, or ``"interrupted"``; ``parked``: what
+    its :meth:`~sim.live.runner.LiveSession.park` did), or :class:`sim.live.lsl.StreamSilent`
+    when no sample of ``stream`` reached it in ``timeout_s`` (s) or before the ``child``
+    publisher exited."""
+    from sim.live.lsl import StreamSilent
+
+    first = session.first_sample_t
+    if ended == "no sample":
+        raise StreamSilent(_silence(stream, timeout_s, receiver))
+    if ended == "stopped" and first is None and child is not None:
+        raise StreamSilent(f"the --human publisher exited with code {child.returncode} "
+                           "before its first sample")
+    report = session.report(receiver)
+    starts = session.figures.tick_starts
+    report["ended"] = "publisher ended" if ended == "stopped" else ended
+    report["parked"] = parked
+    report["first_sample_s"] = first
+    report["duration_s"] = (float(starts[-1] - session.t0 - first)
+                            if starts and first is not None else 0.0)
+    return report
 
 
 def _silence(stream: str, timeout_s: float, receiver) -> str:
