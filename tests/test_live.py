@@ -638,7 +638,10 @@ def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(sm
                 return False
             session.on_sample(pylsl.local_clock(), None if bad == "nan" and position is wrong
                               else position)
-            seen.append(follower.record.raw)
+            # The control thread's watchdog may have reset the pipeline (no record) since.
+            record = follower.record
+            if record is not None:
+                seen.append(record.raw)
             time.sleep(0.01)
         return True
 
