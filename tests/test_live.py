@@ -55,6 +55,8 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
                  "--trace", str(trace), "--record", str(record)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no LSL stream named" in err[0] and "within 0.5 s" in err[0]
+    # A lab's own sender started with liblsl's default configuration is found only at times.
+    assert "a sender started without the same one may not be found" in err[0]
     # Once left behind, an empty trace and a recording of its header alone.
     assert not trace.exists() and not record.exists()
     # A core the process may not run on, before anything is resolved.
@@ -86,6 +88,125 @@ def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp
     # The recording named, with the command that replays it (the report said nothing of it).
     assert (f"wrote {record} (replay it with: resonance replay {model} {record} --label "
             "handover)") in capsys.readouterr().err
+
+
+def _late_outlet(name: str, wrist, delay_s: float, seconds: float, offset_s: float = 0.0,
+                 rate: float = 120.0) -> threading.Thread:
+    """A stream that appears at once and sends its first sample ``delay_s`` (s) after its
+    consumer subscribed, then ``seconds`` of ``wrist`` (m) stamped ``offset_s`` (s) off this
+    machine's clock, as a lab's outlet started before its capture."""
+
+    def send():
+        outlet = pylsl.StreamOutlet(wrist_stream_info(name, rate, name))
+        if not outlet.wait_for_consumers(20.0):
+            return
+        time.sleep(delay_s)
+        start = pylsl.local_clock()
+        for k in range(int(seconds * rate)):
+            deadline = start + k / rate
+            while pylsl.local_clock() < deadline:
+                time.sleep(0.001)
+            outlet.push_sample(list(map(float, wrist)), deadline + offset_s)
+        time.sleep(DRAIN_S)
+
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_live_duration_counts_from_the_first_sample(small_model, tmp_path):
+    """``live --duration 8`` counted from the session's start, the wait for the stream and its
+    first sample included: with ``--human`` on a loaded machine the session got 6 s of
+    samples, one whose first sample came later than the duration got none. The session now
+    lasts ``--duration`` from its first sample (``first_sample_s``, ``duration_s``)."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("late")
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    _late_outlet(name, wrist, delay_s=2.5, seconds=5.0)
+    out = tmp_path / "r.json"
+    assert main(["live", str(model), "--stream", name, "--duration", "1.5", "--json",
+                 str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["first_sample_s"] > 2.5
+    assert report["duration_s"] == pytest.approx(1.5, abs=0.05)
+    # 1.5 s of a 120 Hz stream (a wrong count from the start: none).
+    assert 150 <= report["samples"]["received"] <= 190
+
+
+@pytest.mark.parametrize("offset_s, says", [
+    (None, r"the LSL stream '.*' appeared but sent no sample within 1 s$"),
+    (-10.0, r"sent no current sample within 1 s: all \d+ were stamped more than 200 ms from")])
+def test_a_stream_that_sends_nothing_usable_ends_live_with_one_line(small_model, tmp_path,
+                                                                    capsys, offset_s, says):
+    """A stream that appeared and then sent nothing, or only samples stamped 10 s off this
+    machine's clock, kept ``live`` (without ``--duration``) running until Ctrl-C with
+    nothing to say but a fault. After ``--timeout`` with no sample it now stops: exit 2, one
+    line naming why, and no trace or recording left behind."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("silent")
+    wrist = np.asarray(small_model.handover_point)
+    _late_outlet(name, wrist, delay_s=30.0 if offset_s is None else 0.3, seconds=3.0,
+                 offset_s=offset_s or 0.0)
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    assert main(["live", str(model), "--stream", name, "--timeout", "1", "--trace",
+                 str(trace), "--record", str(record)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(says, err[0]), err
+    assert not trace.exists() and not record.exists()
+
+
+def test_a_refused_stream_leaves_no_trace_or_recording(small_model, tmp_path, capsys):
+    """``live --channels a b c --trace T --record R`` of a stream without those labels ended
+    with its one-line error but left an empty trace and a recording of its header alone, as
+    a stream never found did before item 60."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = _name("refused")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    assert main(["live", str(model), "--stream", name, "--channels", "a", "b", "c",
+                 "--trace", str(trace), "--record", str(record)]) == 2
+    del outlet
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has no channel labelled 'a'" in err[0], err
+    assert not trace.exists() and not record.exists()
+
+
+def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves_nothing(
+        small_model, tmp_path):
+    """SIGTERM (or Ctrl-C) of ``live --stream NAME --timeout 30`` while it waited for the
+    stream was handled only when liblsl's one 30 s resolve returned, and then left an empty
+    trace and a recording of its header alone. The wait is now in 0.2 s slices, and a session
+    stopped before it began keeps neither file."""
+    from intent.bundle import save_handover_model
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    session = subprocess.Popen([sys.executable, "-m", "sim.cli", "live", str(model),
+                                "--stream", _name("never"), "--timeout", "30", "--trace",
+                                str(trace), "--record", str(record)],
+                               env=child_environment(), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_until(record.exists, 30.0), "the session never set up"
+        time.sleep(1.0)  # resolving by now
+        session.send_signal(signal.SIGTERM)
+        _, err = session.communicate(timeout=3.0)
+    finally:
+        session.kill()
+        session.wait()
+    assert session.returncode == 130
+    assert err.strip().splitlines() == ["resonance live: interrupted"]
+    assert not trace.exists() and not record.exists()
 
 
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
@@ -184,6 +305,48 @@ def test_a_human_child_that_fails_ends_live_at_once_with_its_own_error(small_mod
     assert not any("no LSL stream" in line for line in err)
 
 
+def test_a_human_child_that_exits_before_its_first_sample_is_an_error(small_model, tmp_path,
+                                                                      capsys, monkeypatch):
+    """A ``--human`` publisher whose stream appeared but which exited before sending a sample
+    (a crash, a kill) ended the session with exit code 0 and "no sample reached the
+    pipeline", as if it had been a session; it is now one line and exit code 2."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.commands import live
+    from sim.live.lsl import child_environment
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
+              "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 120.0, sys.argv[1])); "
+              "o.wait_for_consumers(30.0); time.sleep(0.5); sys.exit(3)")
+    monkeypatch.setattr(live, "start_human", lambda arguments, stream: subprocess.Popen(
+        [sys.executable, "-c", script, stream], env=child_environment()))
+    record = tmp_path / "r.csv"
+    assert main(["live", str(model), "--record", str(record), "--human", "--synthetic",
+                 "handover"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["resonance live: error: the --human publisher exited with code 3 before "
+                   "its first sample"]
+    assert not record.exists()
+
+
+def test_a_stream_is_found_within_a_second_while_waits_stay_interruptible():
+    """The wait for a ``--human`` child's stream (``give_up`` set) was made of separate
+    resolves of 0.2 s, and liblsl answered for most streams here only after 0.5 s: two of
+    three streams were never found (``live --human`` waited out its 60 s on them, or found
+    its child's by luck). One continuous resolver, read every 50 ms, finds each at once."""
+    from sim.live.lsl import resolve_named
+
+    names = [_name(f"find{k}") for k in range(3)]
+    outlets = [pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name)) for name in names]
+    for name in names:
+        start = time.monotonic()
+        info, notes = resolve_named(name, 5.0, give_up=lambda: None)
+        assert info.name() == name and not notes
+        assert time.monotonic() - start < 2.0
+    del outlets
+
+
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
     from sim.live.consumer import WristReceiver
 
@@ -248,6 +411,74 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
     # The stamp's age is read when the sample arrives: a few ms after it was pushed.
     assert len(faults) == 1 and faults[0][0] == "stale samples"
     assert re.search(says, faults[0][1]), faults[0][1]
+
+
+def test_duplicate_samples_are_counted_and_reported_once_per_run():
+    """A sender pushing every sample twice (two outlets' worth, a resend) had each second
+    copy dropped by the pipeline, and nothing said so but a count in the JSON."""
+    from sim.live.consumer import WristReceiver
+
+    name = _name("twice")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    faults = []
+    receiver = WristReceiver(name, lambda t, p: None,
+                             lambda kind, detail: faults.append((kind, detail))).start()
+    try:
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
+        for k in range(30):
+            stamp = pylsl.local_clock()
+            # Every sample twice for the first ten, then once for 1.2 s, then twice again.
+            for _ in range(2 if k < 10 or k >= 20 else 1):
+                outlet.push_sample([0.1, -0.3, 0.8], stamp)
+            time.sleep(0.12 if 10 <= k < 20 else 0.005)
+        assert _wait_until(lambda: receiver.received == 50, 5.0), \
+            f"{receiver.received} of 50 arrived"
+    finally:
+        receiver.stop()
+    assert receiver.backward == 20
+    assert [kind for kind, _ in faults] == ["duplicate samples"] * 2, faults
+    assert "as the one before it: dropped by the pipeline" in faults[0][1]
+
+
+def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
+    """A ``LostError`` from a sender still publishing (its connection dropped, not the sender)
+    left the session at rest for good: the search for a sender passed the lost stream over
+    every time. It is passed over in the first search only, and then opened again."""
+    from sim.live.consumer import RECONNECT_RESOLVE_S, WristReceiver
+
+    name = _name("hiccup")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    faults, stop = [], threading.Event()
+
+    def push():
+        while not stop.is_set():
+            outlet.push_sample([0.1, -0.3, 0.8])
+            time.sleep(0.01)
+
+    receiver = WristReceiver(name, lambda t, p: None,
+                             lambda kind, detail: faults.append(kind)).start()
+    pusher = threading.Thread(target=push, daemon=True)
+    pusher.start()
+    try:
+        assert _wait_until(lambda: receiver.received > 20, 10.0)
+        pull, lost = receiver.inlet.pull_sample, []
+
+        def hiccup(timeout=0.0):
+            if not lost:
+                lost.append(True)
+                raise pylsl.util.LostError("connection dropped")
+            return pull(timeout=timeout)
+
+        receiver.inlet.pull_sample = hiccup
+        assert _wait_until(lambda: "stream back" in faults, RECONNECT_RESOLVE_S + 5.0), faults
+        before = receiver.received
+        assert _wait_until(lambda: receiver.received > before + 20, 5.0)
+    finally:
+        stop.set()
+        pusher.join()
+        receiver.stop()
+    assert faults == ["stream lost", "stream back"]
 
 
 def test_an_unknown_channel_label_lists_the_streams_channels():
@@ -407,7 +638,10 @@ def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(sm
                 return False
             session.on_sample(pylsl.local_clock(), None if bad == "nan" and position is wrong
                               else position)
-            seen.append(follower.record.raw)
+            # The control thread's watchdog may have reset the pipeline (no record) since.
+            record = follower.record
+            if record is not None:
+                seen.append(record.raw)
             time.sleep(0.01)
         return True
 
@@ -430,6 +664,51 @@ def test_samples_without_a_usable_wrist_let_the_gate_go_rest_and_are_reported(sm
     assert lost - missing == pytest.approx(1.0 - small_model.gate.stream_timeout_s, abs=0.15)
     # The pipeline never saw the wrong positions: each was stepped as missing.
     assert not any(np.all(np.isfinite(raw)) and np.linalg.norm(raw) > 10.0 for raw in seen)
+
+
+def test_an_occluded_wrist_holds_the_hand_as_a_silent_stream_does(small_model):
+    """Samples without a wrist (the marker occluded for 0.45 s mid-reach, within the gate's
+    0.5 s) kept the commands applied: the simulated iCub went on 7 cm toward the person's
+    hand on the filter's coasting prediction, while a stream silent as long held it after 50
+    ms. Now the hand holds from ``command_fresh_s`` without a measured wrist, and follows
+    again when one comes back."""
+    from sim.live.runner import LiveSession, WatchdogConfig
+    from sim.replay.session import IdealFollower
+
+    holds = []
+
+    class Watched(IdealFollower):
+        def live_command(self, wrist, hold=False, guard=None):
+            holds.append((pylsl.local_clock(), hold))
+            super().live_command(wrist, hold, guard)
+
+    session = LiveSession(Watched(small_model, small_model.cds.slave.attractor))
+    stop = threading.Event()
+    runner = threading.Thread(target=session.run, args=(30.0, stop.is_set), daemon=True)
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    fresh = WatchdogConfig().command_fresh_s
+
+    def feed(position, seconds: float) -> tuple[float, float]:
+        start = pylsl.local_clock()
+        while pylsl.local_clock() - start < seconds:
+            session.on_sample(pylsl.local_clock(), position)
+            time.sleep(0.008)
+        return start, pylsl.local_clock()
+
+    runner.start()
+    try:
+        feed(wrist, 0.3)
+        occluded = feed(None, 0.3)
+        back = feed(wrist, 0.2)
+    finally:
+        stop.set()
+        runner.join()
+    during = [hold for t, hold in holds if occluded[0] + fresh + 0.02 < t < occluded[1]]
+    before = [hold for t, hold in holds if t < occluded[0]]
+    after = [hold for t, hold in holds if back[0] + 0.03 < t < back[1]]
+    assert during and all(during), holds
+    assert before and not any(before) and after and not any(after)
+    assert not any(f["kind"] == "stream stalled" for f in session.figures.faults)
 
 
 def test_a_sender_back_within_the_watchdogs_second_does_not_keep_the_old_engagement(
@@ -547,6 +826,87 @@ def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model)
     assert np.mean(command[busy] < work[busy]) > 0.9  # stamped at the command, not the end
 
 
+def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model):
+    """A session ended while the robot reached for the person's hand (``--duration``,
+    Ctrl-C, SIGTERM) left the arm where it was, out toward the person, in the simulated world
+    and in the trace. Now :meth:`LiveSession.park` resets the pipeline and brings the hand
+    back to rest within 3 s before the session closes."""
+    from sim.commands.live import start_human, stop_child
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import PARKED_M, LiveSession
+    from sim.robot.config import RobotConfig
+    from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+    name = _name("park")
+    child = start_human(["--synthetic", "handover", "--seed", "5"], name)
+    kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
+    start = trained_model.leader_handover.onset_reference
+    follower = EmbodiedFollower(trained_model, kit, float(start[2]), start)
+    follower.begin_trial("handover", keep_path=False)
+    rest = follower.controller.rest_position
+    events = []
+
+    class Events:
+        """What a tracer is sent (the event log only)."""
+
+        def coupling(self, kind):
+            pass
+
+        def thresholds(self, t, upper, lower):
+            pass
+
+        def event(self, t, text, level="INFO"):
+            events.append(text)
+
+    session = LiveSession(follower, tracer=Events())
+    away = lambda: float(np.linalg.norm(follower.scene.robot.hand_position() - rest))  # noqa: E731
+    try:
+        receiver = WristReceiver(name, session.on_sample, session.fault,
+                                 resolve_timeout_s=60.0).start()
+        try:
+            ended = session.run(15.0, lambda: away() > 0.08)
+        finally:
+            receiver.stop()
+        out = away()
+        parked = session.park()
+        left = away()
+    finally:
+        stop_child(child)
+        follower.close()
+        kit.close()
+    assert ended == "stopped" and out > 0.08
+    assert parked is True and follower.record is None
+    np.testing.assert_allclose(follower.controller.target, rest, atol=1e-6)
+    assert left < PARKED_M
+    assert events[-1] == "session over: the hand goes back to rest"  # in the trace's log
+
+
+def test_a_recording_with_duplicates_and_a_clock_gone_back_replays(small_model, tmp_path):
+    """A live sender that sent a sample twice, or whose clock went back within the 200 ms
+    the receiver accepts, left a recording with those times in it, and the replay the session
+    prints to run refused it (``duplicate timestamp``, ``decreasing timestamp``). The
+    recording now leaves out every sample not after the last one written, and counts them."""
+    from sim.data.recordings import read_trial
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    record = tmp_path / "live.csv"
+    session = LiveSession(IdealFollower(small_model, small_model.cds.slave.attractor),
+                          record=record)
+    wrist = np.asarray(small_model.handover_point)
+    t0 = session.t0
+    # 10 samples, the 5th twice, then the clock 0.1 s back, then on past where it was.
+    stamps = [k / 100 for k in range(5)] + [0.04] + [k / 100 for k in range(5, 10)]
+    stamps += [0.0, 0.05, 0.12, 0.13]
+    for t in stamps:
+        session.on_sample(t0 + t, wrist)
+    session.close()
+    trial = read_trial(record, "live", "handover", "live")
+    assert np.all(np.diff(trial.t) > 0.0)
+    np.testing.assert_allclose(trial.t, [k / 100 for k in range(10)] + [0.12, 0.13])
+    assert session.report(_Received())["samples"]["not_recorded"] == 3
+
+
 def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_model,
                                                                           tmp_path):
     from intent.bundle import save_handover_model
@@ -629,7 +989,8 @@ def test_a_live_session_stopped_or_killed_stops_its_human_child(small_model, tmp
             os.kill(child, signal.SIGKILL)
     if how == signal.SIGTERM:
         assert session.returncode == 0
-        assert json.loads(report.read_text())["samples"]["received"] > 20
+        figures = json.loads(report.read_text())
+        assert figures["samples"]["received"] > 20 and figures["ended"] == "interrupted"
 
 
 def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, tmp_path):

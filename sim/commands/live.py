@@ -3,7 +3,8 @@
 
 JSON (``--json``)::
 
-    {"samples": {"received", "lost", "backward", "dropped", "rate_hz", "unit", "channels"},
+    {"samples": {"received", "lost", "backward", "dropped", "not_recorded", "rate_hz", "unit",
+                 "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
      "tick_start_lateness_ms": {...}, "tick_command_ms": {...}, "tick_work_ms": {...},
      "ticks", "deadline_misses", "skipped_deadlines", "overruns",
@@ -15,24 +16,31 @@ JSON (``--json``)::
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
-     "max_hand_from_rest_m", "session_start_lsl_s", "duration_s", "gate_phases"}
+     "max_hand_from_rest_m", "session_start_lsl_s", "first_sample_s", "duration_s",
+     "ended", "parked", "gate_phases"}
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
-the session up with other logs of the same machine. ``dropped``: samples whose timestamp was
-not finite or more than 200 ms from this machine's clock, received but not used. A deadline
-miss is a tick whose command reached the arm after the next tick's deadline, or a deadline that
-passed with no tick at all while one before it ran long (``skipped_deadlines``; each listed
-tick's ``skipped_after``); an overrun is a tick whose whole work ended after it;
-``missed_ticks`` lists both kinds. ``world_lag_ms``: how far the simulated world's physics,
-which stops 2 ms before the next deadline and catches up at the next tick, lagged the session's
-clock; ``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one
-gate cycle, from the hand starting to move to its coming back to rest where it began; a
-movement decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the
-robot stayed through, one decided ``handover`` is ``taken`` if the object passed to the robot
-during it. ``outcome``: the first contact or drop, else ``success`` if every handover was
-taken, else ``timeout``; ``stayed`` or ``reached`` for placements only; null without
-``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in the
-order the trace's ``plots/gate`` indexes them.)
+the session up with other logs of the same machine; ``first_sample_s``: when the first sample
+reached the pipeline, from which ``duration_s``, the session's length, and ``--duration``
+count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupted`` (Ctrl-C,
+SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
+back) within 3 s after the session, null without ``--sim`` or before any sample. ``dropped``:
+samples whose timestamp was not finite or more than 200 ms from this machine's clock, received
+but not used; ``not_recorded``: samples the pipeline saw that ``--record`` left out, their time
+not after the one before (duplicates, a clock gone back). A deadline miss is a tick whose
+command reached the arm after the next tick's deadline, or a deadline that passed with no tick
+at all while one before it ran long (``skipped_deadlines``; each listed tick's
+``skipped_after``); an overrun is a tick whose whole work ended after it; ``missed_ticks``
+lists both kinds. ``world_lag_ms``: how far the simulated world's physics, which stops 2 ms
+before the next deadline and catches up at the next tick, lagged the session's clock;
+``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one gate
+cycle, from the hand starting to move to its coming back to rest where it began; a movement
+decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed
+through, one decided ``handover`` is ``taken`` if the object passed to the robot during it.
+``outcome``: the first contact or drop, else ``success`` if every handover was taken, else
+``timeout``; ``stayed`` or ``reached`` for placements only; null without ``--sim`` or when no
+sample reached the pipeline. ``gate_phases``: the gate's phases in the order the trace's
+``plots/gate`` indexes them.)
 """
 
 from __future__ import annotations
@@ -64,6 +72,11 @@ STREAM_TIMEOUT_S = 5.0
 HUMAN_START_TIMEOUT_S = 60.0
 
 
+class InterruptedBeforeStart(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM while a session was being set up or waiting for its stream: nothing
+    of it is kept (its trace and recording are removed, as for a stream never found)."""
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("live", help="a live session on an LSL wrist stream")
     parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
@@ -78,10 +91,11 @@ def register(subparsers) -> None:
     parser.add_argument("--sim", action="store_true", help="drive the simulated iCub")
     parser.add_argument("--gui", action="store_true", help="PyBullet's GUI (needs a display)")
     parser.add_argument("--duration", type=seconds, default=None, metavar="S",
-                        help="stop after this many seconds (default: until the --human "
-                             "publisher ends, or Ctrl-C)")
+                        help="stop this many seconds after the first sample (default: "
+                             "until the --human publisher ends, or Ctrl-C)")
     parser.add_argument("--timeout", type=seconds, default=None, metavar="S",
-                        help=f"how long to wait for the stream to appear (default "
+                        help=f"how long to wait for the stream to appear, and then for "
+                             f"its first sample (each; default "
                              f"{STREAM_TIMEOUT_S:g} s; with --human {HUMAN_START_TIMEOUT_S:g} "
                              "s, ended at once if the publisher exits)")
     parser.add_argument("--trace", type=Path, metavar="FILE.rrd", help="a Rerun trace")
@@ -155,6 +169,8 @@ def print_report(report: dict) -> None:
     print(f"samples: {s['received']} received, {s['lost']} lost, {s['backward']} not "
           f"increasing, {s['dropped']} dropped as stale ({s['rate_hz']:g} Hz, {s['unit']}, "
           f"channels {', '.join(s['channels'])})")
+    if s["not_recorded"]:
+        print(f"  {s['not_recorded']} left out of the recording: not after the sample before")
     if lat["p50"] is not None:
         per_sample = f"{budget['per_sample']:.1f}" if budget["per_sample"] else "-"
         print(f"stream-to-command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, "
@@ -185,6 +201,8 @@ def print_report(report: dict) -> None:
         end = "..." if m["end"] is None else format(m["end"], ".2f")
         print(f"  movement {m['start']:.2f}-{end} s: {m['decision']}"
               + ("" if away is None else f", hand up to {away:.3f} m from rest"))
+    if report.get("parked") is False:
+        print("the robot's hand did not get back to rest after the session")
     if report["outcome"] is not None:
         print(f"outcome: {report['outcome']}")
     elif s["received"] == s["dropped"]:
@@ -224,11 +242,12 @@ def run(args) -> int:
 def _run(args, model, stream, capture2task, root2task) -> int:
     import numpy as np
 
-    from sim.live.lsl import StreamNotFound
+    from sim.live.lsl import StreamUnusable
 
     # The trace and the recording are opened before the stream is resolved (the scene is
-    # built first, so that no sample waits for it); a session that never found its stream
-    # leaves neither behind.
+    # built first, so that no sample waits for it); a session that never found its stream,
+    # got no sample of it, refused its description or was stopped before it began leaves
+    # neither behind.
     made = [path for path in (args.trace, args.record) if path is not None and not path.exists()]
     child = start_human(args.human, stream) if args.human is not None else None
     try:
@@ -237,7 +256,7 @@ def _run(args, model, stream, capture2task, root2task) -> int:
                              duration_s=args.duration, timeout_s=_stream_timeout(args),
                              trace=args.trace, record=args.record, child=child,
                              rng=np.random.default_rng(0), cpu=args.cpu)
-    except StreamNotFound:
+    except (StreamUnusable, InterruptedBeforeStart):
         for path in made:
             path.unlink(missing_ok=True)
         raise
@@ -285,6 +304,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
     from sim.replay.session import IdealFollower
 
     tracer = kit = follower = None
+    begun = False
     try:
         if trace is not None:
             from sim.trace.tracer import Tracer
@@ -316,19 +336,24 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                                          capture2task, resolve_timeout_s=timeout_s,
                                          give_up=None if child is None
                                          else _child_exited(child))
+                begun = True
                 receiver.start()
+                ended = "interrupted"
                 try:
-                    session.run(duration_s, _after_child(child))
+                    ended = session.run(duration_s, _after_child(child),
+                                        first_sample_timeout_s=timeout_s)
                 except KeyboardInterrupt:
                     print("stopped", file=sys.stderr)
                 finally:
                     receiver.stop()
+                parked = session.park()
         finally:
             session.close()
-        report = session.report(receiver)
-        starts = session.figures.tick_starts
-        report["duration_s"] = float(starts[-1] - session.t0) if starts else 0.0
-        return report
+        return _session_report(session, receiver, ended, parked, stream, timeout_s, child)
+    except KeyboardInterrupt:
+        if not begun:
+            raise InterruptedBeforeStart from None
+        raise
     finally:
         if sim and follower is not None:
             follower.close()
@@ -336,6 +361,41 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             kit.close()
         if tracer is not None:
             tracer.close()
+
+
+def _session_report(session, receiver, ended: str, parked, stream: str, timeout_s: float,
+                    child) -> dict:
+    """The live JSON of a session that has ended (``ended``: what
+    :meth:`sim.live.runner.LiveSession.run` returned, or ``"interrupted"``; ``parked``: what
+    its :meth:`~sim.live.runner.LiveSession.park` did), or :class:`sim.live.lsl.StreamSilent`
+    when no sample of ``stream`` reached it in ``timeout_s`` (s) or before the ``child``
+    publisher exited."""
+    from sim.live.lsl import StreamSilent
+
+    first = session.first_sample_t
+    if ended == "no sample":
+        raise StreamSilent(_silence(stream, timeout_s, receiver))
+    if ended == "stopped" and first is None and child is not None:
+        raise StreamSilent(f"the --human publisher exited with code {child.returncode} "
+                           "before its first sample")
+    report = session.report(receiver)
+    starts = session.figures.tick_starts
+    report["ended"] = "publisher ended" if ended == "stopped" else ended
+    report["parked"] = parked
+    report["first_sample_s"] = first
+    report["duration_s"] = (float(starts[-1] - session.t0 - first)
+                            if starts and first is not None else 0.0)
+    return report
+
+
+def _silence(stream: str, timeout_s: float, receiver) -> str:
+    """Why a session that found ``stream`` ended with no sample in ``timeout_s`` (s): a silent
+    sender, or one whose every sample was dropped (``receiver.dropped``)."""
+    if not receiver.dropped:
+        return f"the LSL stream {stream!r} appeared but sent no sample within {timeout_s:g} s"
+    return (f"the LSL stream {stream!r} sent no current sample within {timeout_s:g} s: all "
+            f"{receiver.dropped} were stamped more than {1e3 * receiver.max_age_s:.0f} ms from "
+            "this machine's clock (a sender stamping with a clock of its own?)")
 
 
 def _child_exited(child: subprocess.Popen):

@@ -8,8 +8,9 @@ inlet synchronises clocks (``proc_clocksync``, LSL's timestamps corrected to thi
 clock) but does not smooth them (``proc_dejitter`` would distort the filter's ``dt`` and the
 measured latency); ``time_correction()`` and ``flush()`` before the loop drop the burst that
 clock synchronisation delivers first. A vanished sender (``pylsl.util.LostError``) is a fault:
-the receiver resolves the name again every ``retry_s`` until a sender is back (the same one or
-a restarted one) and resumes.
+the receiver looks for the name again, with one of liblsl's continuous resolvers
+(:func:`sim.live.lsl.resolve_named`), until a sender is back (the same one or a restarted one)
+and resumes.
 
 A sample whose timestamp cannot be trusted is dropped before the pipeline sees it: a
 non-finite one, or one more than ``max_age_s`` (:data:`MAX_SAMPLE_AGE_S`) before or after this
@@ -41,6 +42,11 @@ __all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
 #: A sample stamped further than this (s) before or after this machine's clock is dropped
 #: (the latency's p99 is 2 ms, its worst 46 ms on a stall of the machine; docs/live.md).
 MAX_SAMPLE_AGE_S = 0.2
+#: Samples stamped as the one before are reported once, until none has come for this long (s).
+DUPLICATES_QUIET_S = 1.0
+#: How long (s) one resolve of a lost stream's name waits (it returns as soon as a sender is
+#: seen, about 0.5 s after it appears, or at once when the receiver stops).
+RECONNECT_RESOLVE_S = 5.0
 
 
 class WristReceiver:
@@ -61,7 +67,8 @@ class WristReceiver:
         The lab's capture frame to the model's task frame (its ``to_task``).
     resolve_timeout_s, retry_s : float
         How long the first resolve waits (then :class:`sim.live.lsl.StreamNotFound`), and
-        the period of re-resolving a lost stream.
+        how long a lost stream's search waits before looking again at a sender it refused
+        (and for a found sender's description).
     give_up : callable ``() -> str or None``, optional
         Ends the first resolve at once when it gives a reason (the error's message), e.g. the
         publisher that was to send the stream has exited (see
@@ -103,6 +110,7 @@ class WristReceiver:
         self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
         self._dropping = False
+        self._last_duplicate_t = -math.inf
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"lsl-{name}", daemon=True)
 
@@ -131,6 +139,9 @@ class WristReceiver:
             else position
 
     def _count(self, t: float) -> None:
+        """Count the sample stamped ``t`` (s): received, not increasing, the samples lost
+        before it; the first of each run of samples stamped as the one before is reported
+        (``duplicate samples``: the pipeline drops them; a sender pushing each twice)."""
         self.received += 1
         if self._last_t is not None:
             step = t - self._last_t
@@ -138,7 +149,19 @@ class WristReceiver:
                 self.backward += 1
             elif self.rate_hz > 0 and step > 1.5 / self.rate_hz:
                 self.lost += int(round(step * self.rate_hz)) - 1
+            if step == 0.0:
+                self._duplicate(t)
         self._last_t = t
+
+    def _duplicate(self, t: float) -> None:
+        """A sample stamped ``t`` (s) as the one before it: reported unless another was less
+        than :data:`DUPLICATES_QUIET_S` before it (one report for a sender that pushes each
+        sample twice)."""
+        if t - self._last_duplicate_t > DUPLICATES_QUIET_S:
+            self.on_fault("duplicate samples", f"a sample stamped {t!r}, as the one before it: "
+                                               "dropped by the pipeline, as is each one after "
+                                               "it stamped so")
+        self._last_duplicate_t = t
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -174,21 +197,33 @@ class WristReceiver:
                                            "until they are current")
         return False
 
+    def _stopping(self) -> str | None:
+        """``give_up()`` for a resolve in this thread: ends it when the receiver stops."""
+        return "the receiver stopped" if self._stop.is_set() else None
+
     def _reconnect(self) -> None:
         """Resolve the name again until a sender is back. Its layout is read afresh (a
         restarted sender may send other channels or units): one the wrist cannot be read
-        from is reported once and skipped, and the search goes on."""
+        from is reported once and skipped, and the search goes on. The stream that was lost
+        is passed over in the first search only (liblsl may still list it a while after it
+        vanished): one that is still there, its connection lost but not its sender, is
+        opened again after it."""
         refused = set()
+        vanished = self._uid
         while not self._stop.is_set():
             try:
-                info, notes = resolve_named(self.name, self.retry_s, exclude_uid=self._uid)
+                info, notes = resolve_named(self.name, RECONNECT_RESOLVE_S,
+                                            exclude_uid=vanished, give_up=self._stopping)
                 if info.uid() in refused:
                     self._stop.wait(self.retry_s)
                     continue
                 inlet = self._open(info)
                 full = inlet.info(timeout=self.retry_s)
-            except (StreamNotFound, pylsl.util.LostError, pylsl.util.TimeoutError):
-                # Not back yet (or the stream found was the one that just vanished).
+            except StreamNotFound:
+                vanished = None
+                continue
+            except (pylsl.util.LostError, pylsl.util.TimeoutError):
+                # The stream found was gone by the time it was opened.
                 continue
             try:
                 layout = stream_layout(full, self.channels)

@@ -30,7 +30,8 @@ import pylsl  # noqa: E402  (after LSLAPICFG: liblsl reads it when it loads)
 
 __all__ = ["pylsl", "CONFIG_FILE", "STREAM_TYPE", "CHANNEL_TYPES", "UNIT_SCALES",
            "child_environment", "wrist_stream_info", "StreamLayout", "stream_layout",
-           "resolve_named", "StreamNotFound"]
+           "resolve_named", "StreamUnusable", "StreamNotFound", "StreamSilent",
+           "StreamRefused"]
 
 STREAM_TYPE = "MoCap"
 CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
@@ -38,13 +39,28 @@ CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
 UNIT_SCALES = {"meters": 1.0, "m": 1.0, "metres": 1.0, "centimeters": 0.01, "cm": 0.01,
                "millimeters": 0.001, "mm": 0.001, "millimetres": 0.001}
 DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
-#: How often (s) :func:`resolve_named` asks its ``give_up`` condition (a short resolve finds a
-#: stream on this machine in milliseconds).
-GIVE_UP_POLL_S = 0.2
+#: How often (s) :func:`resolve_named` reads its resolver's results and asks its ``give_up``
+#: condition (a signal, Ctrl-C or SIGTERM, is handled between reads).
+RESOLVE_POLL_S = 0.05
+#: After the first stream of the name is found, how long (s) a second sender has to be seen.
+SECOND_SENDER_S = 0.3
 
 
-class StreamNotFound(MotorResonanceError):
+class StreamUnusable(MotorResonanceError):
+    """A session cannot run on the stream: it did not appear, sent nothing usable, or its
+    description was refused (a session ending so leaves no trace or recording behind)."""
+
+
+class StreamNotFound(StreamUnusable):
     """No stream of the name appeared within the timeout (or it was given up on)."""
+
+
+class StreamSilent(StreamUnusable):
+    """The stream appeared but no sample of it reached the session within the timeout."""
+
+
+class StreamRefused(StreamUnusable):
+    """The stream's description does not say where the wrist is (see :func:`stream_layout`)."""
 
 
 def child_environment() -> dict:
@@ -98,7 +114,7 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
 
     Raises
     ------
-    MotorResonanceError
+    StreamRefused
         A wanted label the stream lacks (the message lists those it has), the same label
         wanted twice, no label wanted of a stream of more than three channels that does not
         type three of them as positions, fewer than three channels, channels of text
@@ -113,32 +129,32 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
         units.append(channel.child_value("unit").strip().lower())
         channel = channel.next_sibling()
     if info.channel_count() < 3:
-        raise MotorResonanceError(f"stream {info.name()!r} has {info.channel_count()} "
+        raise StreamRefused(f"stream {info.name()!r} has {info.channel_count()} "
                                   f"channels; a wrist needs 3 (x, y, z)")
     if info.channel_format() == pylsl.cf_string:
-        raise MotorResonanceError(f"stream {info.name()!r} sends text (channel format "
+        raise StreamRefused(f"stream {info.name()!r} sends text (channel format "
                                   f"string); a wrist needs numeric channels")
     if wanted is not None and len(set(wanted)) != len(wanted):
-        raise MotorResonanceError(f"the wrist's channels {', '.join(wanted)}: each axis needs "
+        raise StreamRefused(f"the wrist's channels {', '.join(wanted)}: each axis needs "
                                   f"a channel of its own")
     if wanted is not None:
         missing = [label for label in wanted if label not in labels]
         if missing:
-            raise MotorResonanceError(f"stream {info.name()!r} has no channel labelled "
+            raise StreamRefused(f"stream {info.name()!r} has no channel labelled "
                                       f"{missing[0]!r}; its channels: "
                                       f"{', '.join(label or '?' for label in labels)}")
         indices = tuple(labels.index(label) for label in wanted)
     else:
         positions = [i for i, kind in enumerate(types) if kind.startswith("Position")]
         if len(positions) < 3 and info.channel_count() > 3:
-            raise MotorResonanceError(
+            raise StreamRefused(
                 f"stream {info.name()!r} has {info.channel_count()} channels and "
                 f"{len(positions)} typed as positions: which are the wrist? Give --channels X "
                 f"Y Z among {', '.join(label or '?' for label in labels)}")
         indices = tuple(positions[:3]) if len(positions) >= 3 else (0, 1, 2)
     chosen = {units[i] or "meters" for i in indices}
     if len(chosen) != 1 or next(iter(chosen)) not in UNIT_SCALES:
-        raise MotorResonanceError(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
+        raise StreamRefused(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
                                   f"wrist channels; expected one of {sorted(UNIT_SCALES)}")
     unit = next(iter(chosen))
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
@@ -150,14 +166,20 @@ def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
     """The stream called ``name`` and a note for each other stream of that name (a second
     sender is reported, not mixed in: the first found is used). ``exclude_uid``: a stream
     known to have vanished (liblsl may still list it for a while). ``give_up``: asked every
-    :data:`GIVE_UP_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
+    :data:`RESOLVE_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
     that exited will never send the stream); None, the default, waits out ``timeout_s``.
+
+    One continuous resolver (liblsl's, in its own thread) is read every
+    :data:`RESOLVE_POLL_S` (s), so that Ctrl-C and ``give_up`` end the wait at once and a
+    stream is found as soon as liblsl sees it (about 0.5 s here). Separate resolves of 0.2 s,
+    as this waited before, never saw a stream that liblsl answers for only after that long.
 
     Raises
     ------
     StreamNotFound
         None appeared within ``timeout_s``, or ``give_up`` gave a reason (the message).
     """
+    resolver = pylsl.ContinuousResolver(prop="name", value=name)
     deadline = time.monotonic() + timeout_s
     found = []
     while not found:
@@ -166,14 +188,15 @@ def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
             raise StreamNotFound(reason)
         remaining = deadline - time.monotonic()
         if remaining <= 0.0:
-            raise StreamNotFound(f"no LSL stream named {name!r} appeared within "
-                                 f"{timeout_s:g} s (LSLAPICFG={os.environ['LSLAPICFG']})")
-        wait_s = remaining if give_up is None else min(remaining, GIVE_UP_POLL_S)
-        found = [info for info in pylsl.resolve_byprop("name", name, 1, wait_s)
-                 if info.uid() != exclude_uid]
+            config = os.environ["LSLAPICFG"]
+            raise StreamNotFound(f"no LSL stream named {name!r} appeared within {timeout_s:g} "
+                                 f"s (this process's LSL configuration is LSLAPICFG={config}: "
+                                 "a sender started without the same one may not be found)")
+        time.sleep(min(remaining, RESOLVE_POLL_S))
+        found = [info for info in resolver.results() if info.uid() != exclude_uid]
     # Give a second sender of the same name a moment to answer too.
-    everyone = [info for info in pylsl.resolve_byprop("name", name, 0, 0.3)
-                if info.uid() != exclude_uid] or found
+    time.sleep(SECOND_SENDER_S)
+    everyone = [info for info in resolver.results() if info.uid() != exclude_uid] or found
     chosen = found[0]
     notes = [f"another stream named {name!r} (source {info.source_id()!r} on "
              f"{info.hostname()}) is ignored; using source {chosen.source_id()!r}"

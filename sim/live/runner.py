@@ -13,7 +13,8 @@ command above the receiver's pipeline steps above the simulated physics
 can be given a core of its own (:func:`pinned_to`).
 
 **Watchdog** (wall time since the last sample): a command is used for at most
-``command_fresh_s`` after its sample, then the hand holds where it is; at ``hold_s`` (200 ms)
+``command_fresh_s`` after the last sample with a measured wrist, then the hand holds where it
+is (the pipeline's coasting over an occlusion does not move the robot); at ``hold_s`` (200 ms)
 the stall is reported; at ``rest_s`` (1 s) the hand goes back to rest and the pipeline is
 reset (the gate to idle, the evidence to zero), reported too; when samples return (the same
 sender, or a restarted one: the receiver resolves the name again) the session resumes. Samples
@@ -22,7 +23,7 @@ than ``wrist_range_m`` from the model's handover point (read as missing: a unit 
 gone wrong), are stepped as missing: the pipeline coasts over them as over an occlusion and
 its gate disengages after the model's ``gate.stream_timeout_s``, which is reported
 (``wrist missing``); with no measured wrist for ``rest_s`` the hand goes back to rest and the
-pipeline is reset, as for a silent stream. A
+pipeline is reset, as for a silent stream; from ``command_fresh_s`` on, the hand holds. A
 sender whose clock restarts or jumps back is handled by the pipeline itself (the filter
 restarts and the gate resets, :mod:`intent.kalman`). Every fault goes to the JSON and the trace.
 
@@ -68,6 +69,12 @@ PHYSICS_RESERVE_S = 0.002
 #: A simulated world lagging the clock by more than this (s) is a fault (reported once per
 #: episode): its physics does not keep up.
 WORLD_BEHIND_S = 0.1
+#: At the end of a session the robot's hand is brought back to rest (or, holding a taken
+#: object, carried back) for at most this long (s): 0.3 m at the controller's 0.25 m/s rest
+#: speed takes 1.2 s.
+PARK_S = 3.0
+#: The hand is parked once its target stands still and the hand is within this (m) of it.
+PARKED_M = 0.01
 
 
 class SampleRecorder:
@@ -75,7 +82,10 @@ class SampleRecorder:
     leader_z``: the session's clock, s; the task frame, m; missing samples empty), each number
     written exactly (shortest round-trip form: a replay of the file computes what the live
     pipeline did, bit for bit), flushed every :data:`RECORD_FLUSH_S` so that a crash loses at
-    most the last 100 ms."""
+    most the last 100 ms. A sample not after the last one written (a duplicate, a sender's
+    clock gone back: the trial layout's times increase, and replay refuses a file whose do
+    not) is left out and counted (``skipped``); the receiver drops samples stamped more than
+    200 ms off this machine's clock, so a clock gone back leaves out at most 0.4 s."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -84,9 +94,15 @@ class SampleRecorder:
         self._handle = self.path.open("w", encoding="utf-8", newline="\n")
         self._handle.write("t,leader_x,leader_y,leader_z\n")
         self._flushed = time.monotonic()
+        self._last_t = -math.inf
+        self.skipped = 0
 
     def write(self, t: float, position) -> None:
         """One sample: ``t`` (s) and ``position (3,)`` (m) or None when missing."""
+        if not t > self._last_t:
+            self.skipped += 1
+            return
+        self._last_t = t
         cells = ["", "", ""] if position is None else [repr(float(v)) for v in position]
         self._handle.write(f"{float(t)!r},{','.join(cells)}\n")
         now = time.monotonic()
@@ -101,12 +117,13 @@ class SampleRecorder:
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    """Seconds without a sample after which: the last command is no longer applied
-    (``command_fresh_s``), the stall is reported (``hold_s``), the hand goes back to rest and
-    the pipeline resets (``rest_s``, also without a measured wrist). ``control_hz``: the
-    control loop's rate. ``wrist_range_m``: a wrist further than this (m) from the model's
-    handover point is read as missing (no handover is within 3 m; a wrist streamed in
-    millimetres declared as metres is hundreds of metres away)."""
+    """Seconds without a measured wrist (no sample, or samples without a usable one) after which
+    the last command is no longer applied and the hand holds (``command_fresh_s``), the
+    hand goes back to rest and the pipeline resets (``rest_s``); seconds without any sample
+    after which the stall is reported (``hold_s``). ``control_hz``: the control loop's
+    rate. ``wrist_range_m``: a wrist further than this (m) from the model's handover point
+    is read as missing (no handover is within 3 m; a wrist streamed in millimetres declared
+    as metres is hundreds of metres away)."""
 
     command_fresh_s: float = 0.05
     hold_s: float = 0.2
@@ -292,6 +309,9 @@ class LiveSession:
         self.scheduling = "normal"
         self.session_cpu = None
         self._last_sample_wall = self._last_measured_wall = None
+        #: The first sample's time (session clock, s), None until one reached the pipeline:
+        #: the session's ``duration_s`` counts from it.
+        self.first_sample_t = None
         self._last_t = None
         self._wrist = None
         self._stalled = self._rested = self._behind = self._unseen = self._far = False
@@ -316,6 +336,7 @@ class LiveSession:
             if self._last_sample_wall is None:
                 self.follower.start_clock(t)
                 self._thresholds(t)
+                self.first_sample_t = pylsl.local_clock() - self.t0
             self._last_t = t
             position = self._in_range(position)
             record = self.follower.sample(t, position)
@@ -391,8 +412,13 @@ class LiveSession:
         self._phase = record.gate_phase
 
     # The control loop ---------------------------------------------------------------------
-    def run(self, duration_s: float | None = None, should_stop=None) -> None:
-        """Control ticks until ``duration_s`` has passed or ``should_stop()`` is true."""
+    def run(self, duration_s: float | None = None, should_stop=None,
+            first_sample_timeout_s: float | None = 5.0) -> str:
+        """Control ticks until ``duration_s`` (s) has passed since the first sample reached
+        the pipeline, or ``should_stop()`` is true, or no sample has reached it
+        ``first_sample_timeout_s`` (s; None: no bound) after the loop began (the stream found,
+        silent or every sample dropped). Returns why it ended: ``"duration"``, ``"stopped"``
+        or ``"no sample"``."""
         period = 1.0 / self.watchdog.control_hz
         # Everything built so far (models, robot, scene) is moved out of the garbage
         # collector's reach: a full collection over it paused a tick for tens of ms.
@@ -401,22 +427,24 @@ class LiveSession:
         # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
         sys.setswitchinterval(0.001)
         with thread_priority(CONTROL_PRIORITY):
-            self._loop(period, duration_s, should_stop)
+            return self._loop(period, duration_s, should_stop, first_sample_timeout_s)
 
-    def _loop(self, period: float, duration_s, should_stop) -> None:
+    def _loop(self, period: float, duration_s, should_stop, first_sample_timeout_s) -> str:
         # The first deadline is the first one ahead (setting up and resolving the stream took
         # time since t0).
-        k = int(math.ceil((pylsl.local_clock() - self.t0) / period))
+        began = pylsl.local_clock() - self.t0
+        k = int(math.ceil(began / period))
         while True:
             deadline = self.t0 + k * period
             sleep_until(deadline)
             start = pylsl.local_clock()
             self.figures.tick_starts.append(start)
             now = start - self.t0
-            if duration_s is not None and now >= duration_s:
-                return
+            ended = self._ended(now, began, duration_s, first_sample_timeout_s)
+            if ended is not None:
+                return ended
             if should_stop is not None and should_stop():
-                return
+                return "stopped"
             self._commanded = None
             self._tick(now, start, deadline)
             end = pylsl.local_clock()
@@ -431,6 +459,19 @@ class LiveSession:
             if ahead > k + 1:
                 self.figures.skips[len(self.figures.tick_work) - 1] = ahead - (k + 1)
             k = ahead
+
+    def _ended(self, now: float, began: float, duration_s, first_sample_timeout_s) -> str | None:
+        """Why the session ends at ``now`` (session clock, s; the loop began at ``began``):
+        ``"duration"`` once ``duration_s`` has passed since the first sample, ``"no sample"``
+        once ``first_sample_timeout_s`` has passed since ``began`` with none; else None."""
+        first = self.first_sample_t
+        if first is None:
+            waited = now - began
+            timed_out = first_sample_timeout_s is not None and waited >= first_sample_timeout_s
+            return "no sample" if timed_out else None
+        if duration_s is not None and now - first >= duration_s:
+            return "duration"
+        return None
 
     def _tick(self, now: float, wall: float, deadline: float) -> None:
         with self.lock:
@@ -456,7 +497,10 @@ class LiveSession:
                 what = "current sample" if silent > self.watchdog.rest_s else "usable wrist"
                 self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: back to "
                                           "rest, gate reset")
-            hold = self.watchdog.command_fresh_s < silent <= self.watchdog.rest_s
+            # No measured wrist (no sample, or samples without one) for longer than a
+            # command is fresh: the hand holds instead of following the filter's coasting
+            # prediction toward where the person's hand may be.
+            hold = self.watchdog.command_fresh_s < unseen <= self.watchdog.rest_s
             wrist = self._wrist
         # The control itself under the lock (it reads the pipeline's command, the pipeline
         # reads its target), the simulated world's physics outside it (a sample that arrives
@@ -484,6 +528,39 @@ class LiveSession:
                 if taken and not self._taken:
                     self.figures.transfers.append(now)
                 self._taken = taken
+
+    def park(self, timeout_s: float = PARK_S) -> bool | None:
+        """After the session (the receiver stopped: no sample can engage it again), the
+        pipeline reset and the robot's hand sent back to rest, or a taken object carried
+        back, one control tick at each deadline until its target stands still and the hand is
+        within :data:`PARKED_M` (m) of it, at most ``timeout_s`` (s): a session stopped mid-
+        reach (its duration, Ctrl-C, SIGTERM) does not leave the arm out toward the person.
+        Returns whether it got there; None without a robot or before any sample. A second
+        Ctrl-C ends it where the arm is."""
+        controller = getattr(self.follower, "controller", None)
+        if controller is None or self._wrist is None:
+            return None
+        period = 1.0 / self.watchdog.control_hz
+        with self.lock:
+            self._reset_pipeline()
+        start = pylsl.local_clock()
+        if self.tracer is not None:
+            self.tracer.event(start - self.t0, "session over: the hand goes back to rest",
+                              level="INFO")
+        target = None
+        try:
+            for k in range(1, int(math.ceil(timeout_s / period)) + 1):
+                sleep_until(start + k * period)
+                self.follower.live_command(self._wrist, hold=False, guard=self.lock)
+                self.follower.catch_up(pylsl.local_clock() - self.t0)
+                hand = self.follower.scene.robot.hand_position()
+                still = target is not None and np.allclose(controller.target, target)
+                if still and np.linalg.norm(hand - controller.target) < PARKED_M:
+                    return True
+                target = controller.target.copy()
+        except KeyboardInterrupt:
+            print("stopped again: the arm is left where it is", file=sys.stderr)
+        return False
 
     def _thresholds(self, t: float) -> None:
         if self.tracer is not None:
@@ -520,6 +597,7 @@ class LiveSession:
         return {
             "samples": {"received": receiver.received, "lost": receiver.lost,
                         "backward": receiver.backward, "dropped": receiver.dropped,
+                        "not_recorded": 0 if self.recorder is None else self.recorder.skipped,
                         "rate_hz": receiver.rate_hz,
                         "unit": receiver.layout.unit,
                         "channels": [receiver.layout.labels[i] for i in receiver.layout.indices]},
