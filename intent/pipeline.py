@@ -8,8 +8,10 @@ computed every step for tracing: the meeting coupling's desired follower positio
 lambda c + mu |c| u_c`` on the line ``c = x_L + delta - x_F0``, with ``[lambda, mu] = E[lambda,
 mu | Psi]`` and ``x_F0`` where the follower's hand was when the leader's movement began, or the
 paper's ``E[x_F | Psi]`` with ``Psi = [proximity, height]`` about the handover point; and, only
-while the gate is engaged, the follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to
-``max_command_speed``. It returns the new state and a frozen :class:`StepRecord` of every
+while the gate is engaged and the wrist was measured within :data:`COMMAND_FRESH_S`, the
+follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to ``max_command_speed`` (over a
+longer occlusion the command is zero: the follower holds while the filter coasts, and the
+gate lets go after its stream timeout). It returns the new state and a frozen :class:`StepRecord` of every
 intermediate value. Evidence is added only for samples the filter accepted while the hand moves.
 With a model that adapts to its partner (``recognizer.partner_prior``), each movement that comes
 to rest away from where it began (where the recognizer ends its test) is counted into the
@@ -45,13 +47,17 @@ from .recognizer import (
 )
 
 __all__ = ["PipelineState", "StepRecord", "pipeline_initial_state", "pipeline_step",
-           "TrialRun", "run_trial", "RECORD_FIELDS"]
+           "TrialRun", "run_trial", "RECORD_FIELDS", "COMMAND_FRESH_S"]
 
 _NAN3 = np.full(3, np.nan)
 _NAN3.setflags(write=False)
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 _ACCEPTED = ("init", "update", "reinit", "reset")
+#: The longest (s, stream time) the follower is commanded past the last measured wrist: six
+#: samples at 120 Hz. Beyond it the command is zero (the follower holds) until a measurement
+#: comes back, instead of driving toward the filter's coasting prediction of the hand.
+COMMAND_FRESH_S = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,7 +232,8 @@ def pipeline_step(model: HandoverModel, state: PipelineState, t: float, sample,
     psi, desired = coupling_desired_one(model.cds, position, velocity,
                                         gate.origin if gate.phase != "idle" else position,
                                         follower_start)
-    if gate.engaged:
+    # ``last_t`` is this sample's time if it was measured: NaN (never measured) is not fresh.
+    if gate.engaged and t - last_t <= COMMAND_FRESH_S:
         command = slave_command(model.cds, follower, desired)
         norm = float(np.linalg.norm(command))
         if not np.isfinite(norm):

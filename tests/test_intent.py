@@ -13,7 +13,7 @@ from dynamics.errors import DataError, ModelFileError
 from intent.bundle import load_handover_model, save_handover_model
 from intent.export import cds_text_files
 from intent.gate import GateConfig, GateState, gate_step
-from intent.pipeline import pipeline_initial_state, pipeline_step, run_trial
+from intent.pipeline import COMMAND_FRESH_S, pipeline_initial_state, pipeline_step, run_trial
 from intent.recognizer import (
     LeaderModel,
     RecognizerConfig,
@@ -523,3 +523,32 @@ def test_bringing_a_placed_object_back_never_engages(trained_model, dataset):
         t = trial.t[0] + dt * np.arange(back.shape[0])
         run = run_trial(trained_model, t, back)
         assert not run.column("engaged").any(), trial.trial_id
+
+
+def test_an_occluded_wrist_holds_the_follower_until_it_is_measured_again(trained_model,
+                                                                           dataset):
+    """Over an occlusion (missing samples) mid-handover the pipeline kept commanding the
+    follower toward the filter's coasting prediction of the hand for the gate's whole stream
+    timeout (0.5 s), in replay as in live. A command now follows the wrist for at most
+    COMMAND_FRESH_S past its last measurement: then the follower holds, engaged, and the
+    commands resume with the first measured sample."""
+    state, trial, i = _engaged_handover(trained_model, dataset)
+    follower = trained_model.cds.slave.attractor
+    t0 = float(trial.t[i])
+    records = []
+    # The recording's next 12 samples (0.1 s at 120 Hz) occluded, then its 13th measured.
+    for k in range(1, 13):
+        state, record = pipeline_step(trained_model, state, float(trial.t[i + k]), None,
+                                      follower)
+        records.append(record)
+    # The sample at the bound itself is left out: rounding decides it.
+    fresh = [r for r in records if r.t - t0 < COMMAND_FRESH_S - 1e-9]
+    stale = [r for r in records if r.t - t0 > COMMAND_FRESH_S + 1e-9]
+    assert fresh and stale and all(r.engaged for r in records)
+    assert all(np.linalg.norm(r.command) > 0 for r in fresh)
+    assert all(np.all(r.command == 0.0) for r in stale)
+    assert np.all(np.isfinite(trial.leader[i + 13]))
+    state, record = pipeline_step(trained_model, state, float(trial.t[i + 13]),
+                                  trial.leader[i + 13], follower)
+    assert record.kalman_event == "update"
+    assert record.engaged and np.linalg.norm(record.command) > 0

@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from intent.gate import PHASES
-from intent.pipeline import pipeline_initial_state
+from intent.pipeline import COMMAND_FRESH_S, pipeline_initial_state
 
 from .lsl import pylsl
 
@@ -118,14 +118,15 @@ class SampleRecorder:
 @dataclass(frozen=True)
 class WatchdogConfig:
     """Seconds without a measured wrist (no sample, or samples without a usable one) after which
-    the last command is no longer applied and the hand holds (``command_fresh_s``), the
+    the last command is no longer applied and the hand holds (``command_fresh_s``, wall time:
+    the pipeline's own hold, :data:`intent.pipeline.COMMAND_FRESH_S`, is on the stream's), the
     hand goes back to rest and the pipeline resets (``rest_s``); seconds without any sample
     after which the stall is reported (``hold_s``). ``control_hz``: the control loop's
     rate. ``wrist_range_m``: a wrist further than this (m) from the model's handover point
     is read as missing (no handover is within 3 m; a wrist streamed in millimetres declared
     as metres is hundreds of metres away)."""
 
-    command_fresh_s: float = 0.05
+    command_fresh_s: float = COMMAND_FRESH_S
     hold_s: float = 0.2
     rest_s: float = 1.0
     control_hz: float = 100.0
