@@ -1,23 +1,22 @@
 """The follower pipeline: one pure streaming step from a wrist sample to a velocity command.
 
 ``pipeline_step(model, state, t, sample, follower_position)`` runs, in order: the Kalman filter
-(:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the
-gate (:mod:`intent.gate`; a handover decision engages it only while the hand is nearer the
-handover point than where its movement began), the model's coupling (:mod:`dynamics.couplings`),
-computed every step for tracing: the meeting coupling's desired follower position ``x_F0 +
-lambda c + mu |c| u_c`` on the line ``c = x_L + delta - x_F0``, with ``[lambda, mu] = E[lambda,
-mu | Psi]`` and ``x_F0`` where the follower's hand was when the leader's movement began, or the
-paper's ``E[x_F | Psi]`` with ``Psi = [proximity, height]`` about the handover point; and, only
-while the gate is engaged and the wrist was measured within :data:`COMMAND_FRESH_S`, the
-follower DS ``xd_F = alpha f_F(beta (x_F - x_F^d))``, bounded to ``max_command_speed`` (over a
-longer occlusion the command is zero: the follower holds while the filter coasts, and the
-gate lets go after its stream timeout). It returns the new state and a frozen :class:`StepRecord` of every
-intermediate value. Evidence is added only for samples the filter accepted while the hand moves.
-With a model that adapts to its partner (``recognizer.partner_prior``), each movement that comes
-to rest away from where it began (where the recognizer ends its test) is counted into the
-partner's statistics, labelled by where it stopped (:mod:`intent.partner`), and the next
-movements' evidence is shifted by them; the state keeps them for the session (a stream whose
-clock goes back starts a new one).
+(:mod:`intent.kalman`), both leader likelihoods and the SPRT (:mod:`intent.recognizer`), the gate
+(:mod:`intent.gate`; a handover decision engages it only while the hand is nearer the handover
+point than where its movement began), the model's coupling (:mod:`dynamics.couplings`), computed
+every step for tracing: the meeting coupling's desired follower position ``x_F0 + lambda c + mu |c|
+u_c`` on the line ``c = x_L + delta - x_F0``, with ``[lambda, mu] = E[lambda, mu | Psi]`` and
+``x_F0`` where the follower's hand was when the leader's movement began, or the paper's ``E[x_F |
+Psi]`` with ``Psi = [proximity, height]`` about the handover point; and, only while the gate is
+engaged and the wrist was measured within :data:`COMMAND_FRESH_S`, the follower DS ``xd_F = alpha
+f_F(beta (x_F - x_F^d))``, bounded to ``max_command_speed`` (over a longer occlusion the command is
+zero: the follower holds while the filter coasts, and the gate lets go after its stream timeout).
+It returns the new state and a frozen :class:`StepRecord` of every intermediate value. Evidence is
+added only for samples the filter accepted while the hand moves. With a model that adapts to its
+partner (``recognizer.partner_prior``), each movement that comes to rest away from where it began
+(where the recognizer ends its test) is counted into the partner's statistics, labelled by where it
+stopped (:mod:`intent.partner`), and the next movements' evidence is shifted by them; the state
+keeps them for the session (a stream whose clock goes back starts a new one).
 :func:`run_trial` runs the same step over a recorded trial and integrates the follower's hand
 with the commands.
 """
