@@ -299,8 +299,8 @@ def test_train_on_two_handovers_writes_its_model(tmp_path, capsys):
     assert f"wrote {tmp_path / 'm.npz'}" in captured.out
 
 
-def test_a_dataset_not_aligned_is_warned_of_by_train_evaluate_and_cv(trained, small_dataset,
-                                                                     tmp_path, capsys):
+def test_a_dataset_not_aligned_is_warned_of_by_train_evaluate_cv_and_replay(
+        trained, small_dataset, tmp_path, capsys):
     """A dataset imported with --no-align (+y not from leader to follower, as every model
     takes it) was trained on and evaluated without a word: now one warning line, naming its
     dataset.json, before the work (train and cv here stopped right after it by an error)."""
@@ -322,6 +322,13 @@ def test_a_dataset_not_aligned_is_warned_of_by_train_evaluate_and_cv(trained, sm
     assert capsys.readouterr().err.startswith(f"resonance train: {warning}")
     assert main(["cv", str(raw), "--folds", "9"]) == 2
     assert capsys.readouterr().err.startswith(f"resonance cv: {warning}")
+    # replay, where the robot stands on that +y: of the dataset, and of trial files in it.
+    assert main(["replay", str(trained), str(raw), "--subjects", "nobody"]) == 2
+    assert capsys.readouterr().err.startswith(f"resonance replay: {warning}")
+    trial_files = sorted((raw / "trials").glob("*.csv"))[:2]
+    assert main(["replay", str(trained), *map(str, trial_files)]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and warnings[0].startswith(f"resonance replay: {warning}")
 
 
 def test_evaluate_refuses_a_subject_the_dataset_lacks(trained, small_dataset, capsys):

@@ -91,11 +91,12 @@ def print_outcome_table(summary: dict) -> None:
 
 def _trials_from_files(paths, label):
     """Trial files as Trial records: label and subject from their dataset's manifest when
-    they sit in one's ``trials/`` folder, else ``label`` (required) and subject ``replay``."""
+    they sit in one's ``trials/`` folder, else ``label`` (required) and subject ``replay``.
+    Returns the trials and the datasets they were found in (each read once)."""
     from dynamics.errors import DataError
     from sim.data.recordings import read_dataset, read_trial, trial_id_from
 
-    trials = []
+    trials, datasets = [], {}
     for path in paths:
         if path.is_dir():
             raise DataError("give a dataset folder alone, or trial files", path)
@@ -104,7 +105,9 @@ def _trials_from_files(paths, label):
         root = path.resolve().parent.parent
         known = None
         if (root / "manifest.csv").is_file():
-            known = next((t for t in read_dataset(root).trials
+            if root not in datasets:
+                datasets[root] = read_dataset(root)
+            known = next((t for t in datasets[root].trials
                           if Path(t.source).resolve() == path.resolve()), None)
         if known is not None:
             if label is not None and label != known.label:
@@ -118,7 +121,7 @@ def _trials_from_files(paths, label):
                             "handover|place", path)
         # Any file name replays: its id keeps the characters a trial id may hold.
         trials.append(read_trial(path, trial_id_from(path.stem, "trial"), label, "replay"))
-    return _distinct_ids(trials)
+    return _distinct_ids(trials), list(datasets.values())
 
 
 def _distinct_ids(trials):
@@ -145,6 +148,7 @@ def _distinct_ids(trials):
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
+    from sim.commands.evaluate import warn_frame
     from sim.data.recordings import read_dataset, select_subjects
     from sim.replay.session import replay_trials, summarise_replays
     from sim.robot.frames import read_calibration
@@ -165,6 +169,7 @@ def run(args) -> int:
     calibration = read_calibration(args.frame) if args.frame is not None else None
     if dataset_mode:
         dataset = read_dataset(args.inputs[0])
+        warn_frame(dataset, "replay")
         if args.subjects:
             dataset = select_subjects(dataset, args.subjects)
         records = _replay_dataset(args, dataset.trials, calibration)
@@ -180,7 +185,9 @@ def run(args) -> int:
             if given:
                 raise DataError(f"{flag} applies to a dataset folder, not to trial files",
                                 args.inputs[0])
-        trials = _trials_from_files(args.inputs, args.label)
+        trials, datasets = _trials_from_files(args.inputs, args.label)
+        for dataset in datasets:
+            warn_frame(dataset, "replay")
         tracer = None
         if args.trace is not None:
             from sim.trace.tracer import Tracer
