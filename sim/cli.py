@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
+from contextlib import contextmanager
 
 from dynamics.errors import MotorResonanceError
 from sim.commands.outputs import prepare_outputs
@@ -60,13 +63,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextmanager
+def terminate_as_interrupt():
+    """SIGTERM (a supervisor's stop, ``timeout``, ``kill``) ends the block as Ctrl-C does: a
+    live session stops, parks the arm, reports and stops its publisher child; a replay closes
+    its trace; every command's ``finally`` runs, instead of the process dying mid-write."""
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals reach the main thread only
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``resonance`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         prepare_outputs(args)
-        with numeric_runtime():
+        with numeric_runtime(), terminate_as_interrupt():
             return int(args.run(args) or 0)
     except MotorResonanceError as error:
         print(f"resonance {args.command}: error: {error}", file=sys.stderr)

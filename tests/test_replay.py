@@ -311,3 +311,35 @@ def test_a_recording_with_one_leader_sample_still_replays_and_names_an_outcome(
     result = replay_trials(trained_model, [lone], kit=kit)
     assert result["outcome"] in OUTCOMES and result["onset_to_transfer_s"] is None
     assert result["arrival_time_difference_s"] is None
+
+
+def test_a_replay_stopped_by_sigterm_closes_its_trace(small_model, held_out, tmp_path):
+    """SIGTERM (a supervisor's stop, ``timeout``) of ``replay ... --sim --trace T.rrd`` killed
+    the process (exit 143) mid-write: the trace had no footer, and Rerun's store could not
+    read it. SIGTERM now ends any command as Ctrl-C does: the trace is closed and reads back
+    whole, with the one line and exit code 130 of an interrupt."""
+    import signal
+    import subprocess
+    import time
+
+    import rerun.chunk
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    files = [str(trial.source) for trial in held_out.trials[:4]]
+    trace = tmp_path / "session.rrd"
+    replay = subprocess.Popen([sys.executable, "-m", "sim.cli", "replay", str(model), *files,
+                               "--sim", "--trace", str(trace)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while not (trace.exists() and trace.stat().st_size > 1_000_000):
+            assert replay.poll() is None and time.monotonic() < deadline, "no trace written"
+            time.sleep(0.05)
+        replay.send_signal(signal.SIGTERM)
+        _, err = replay.communicate(timeout=60.0)
+    finally:
+        replay.kill()
+        replay.wait()
+    assert replay.returncode == 130 and err.strip() == "resonance replay: interrupted"
+    store = rerun.chunk.RrdReader(trace).store()
+    assert store is not None

@@ -49,12 +49,9 @@ import argparse
 import json
 import os
 import shlex
-import signal
 import subprocess
 import sys
-import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 from sim.commands.arguments import check_gui, seconds, stream_name
@@ -129,25 +126,6 @@ def start_human(arguments: list[str], stream: str) -> subprocess.Popen:
     return subprocess.Popen(human_command(arguments, stream),
                             env={**child_environment(), PARENT_PID_ENV: str(os.getpid())},
                             stdout=subprocess.DEVNULL)
-
-
-@contextmanager
-def terminate_as_interrupt():
-    """SIGTERM (a supervisor's stop, ``timeout``, ``kill``) ends the block as Ctrl-C does: the
-    session stops, reports and stops its publisher child, instead of dying with the child
-    left publishing."""
-
-    def interrupt(*_):
-        raise KeyboardInterrupt
-
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signals reach the main thread only
-        return
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def stop_child(child: subprocess.Popen | None) -> None:
@@ -235,8 +213,7 @@ def run(args) -> int:
         root2task = read_calibration(args.frame, "root2task") if "root2task" in spec else None
     stream = args.stream or (f"{DEFAULT_STREAM}-{os.getpid()}" if args.human is not None
                              else DEFAULT_STREAM)
-    with terminate_as_interrupt():
-        return _run(args, model, stream, capture2task, root2task)
+    return _run(args, model, stream, capture2task, root2task)
 
 
 def _run(args, model, stream, capture2task, root2task) -> int:
