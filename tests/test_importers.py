@@ -263,20 +263,22 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
     rotation = np.array(dataset.metadata["frame"]["source2dataset"])
     assert np.linalg.det(rotation) == pytest.approx(1.0)
     # Appending keeps the recorded frame and adds the new label.
-    motive_export(tmp_path / "h3.csv", leader, follower)
+    motive_export(tmp_path / "h3.csv", leader + 0.02, follower)
     assert main(["dataset", "import", "motive", str(tmp_path / "h3.csv"), "-o",
                  str(tmp_path / "o"), "--leader", "LeaderWrist", "--follower", "FollowerWrist",
                  "--label", "handover", "--subject", "p2", "--append"]) == 0
     merged = read_dataset(tmp_path / "o")
     assert [t.label for t in merged.trials] == ["place", "place", "handover"]
     assert frame_aligned(dataset.metadata) and frame_aligned(merged.metadata)
-    np.testing.assert_allclose(merged.trials[2].leader, trial.leader, atol=1e-5)
+    np.testing.assert_allclose(merged.trials[2].leader - trial.leader,
+                               np.broadcast_to(np.full(3, 0.02) @ rotation.T,
+                                               trial.leader.shape), atol=1e-5)
     # The same file again, a folder with no export, a folder already holding a dataset.
     again = ["dataset", "import", "motive", str(tmp_path / "h3.csv"), "-o", str(tmp_path / "o"),
              "--leader", "LeaderWrist", "--no-align", "--label", "place"]
     assert main([*again, "--append"]) == 2
-    assert ("h3.csv, field 'trial_id': its trial id 'h3' is already taken by the dataset in "
-            "the output folder") in capsys.readouterr().err
+    assert "h3.csv: already in the dataset in the output folder, as trial 'h3'" in (
+        capsys.readouterr().err)
     (tmp_path / "empty").mkdir()
     assert main([*again[:3], str(tmp_path / "empty"), *again[4:]]) == 2
     assert "empty: no Motive CSV file (*.csv) in this folder" in capsys.readouterr().err
@@ -290,8 +292,8 @@ def test_motive_append_refuses_another_up_axis(tmp_path, capsys):
     # The dataset's rotation was applied to exports of the other axis convention, and its
     # dataset.json then named the wrong one for every trial.
     leader, follower = motive_tracks()
-    for name in ("a1", "a2"):
-        motive_export(tmp_path / f"{name}.csv", leader, follower)
+    for k, name in enumerate(("a1", "a2")):
+        motive_export(tmp_path / f"{name}.csv", leader + 0.01 * k, follower)
     common = ["-o", str(tmp_path / "o"), "--leader", "LeaderWrist", "--follower",
               "FollowerWrist"]
     assert main(["dataset", "import", "motive", str(tmp_path / "a1.csv"), *common, "--label",
@@ -326,6 +328,36 @@ def test_motive_append_refuses_a_dataset_not_imported_from_motive(tmp_path, caps
         "o/dataset.json, field 'frame': the dataset in the output folder was not imported "
         "from Motive: --append adds to a Motive import only (--overwrite replaces it)")
     assert (out / "dataset.json").read_bytes() == before
+
+
+def test_motive_takes_of_one_name_in_participant_folders_are_named_by_folder(tmp_path):
+    """``P01/take1.csv`` beside ``P02/take1.csv`` (a folder per participant, the layout the
+    subject's default reads) was refused as a trial-id clash. Such takes are now named by
+    folder and file, in one import or appended to a dataset holding ``take1``; the same
+    recording appended again is still refused, naming the trial it is."""
+    leader, follower = motive_tracks()
+    paths = []
+    for k, folder in enumerate(("P01", "P02")):
+        (tmp_path / folder).mkdir()
+        paths.append(motive_export(tmp_path / folder / "take1.csv", leader + 0.01 * k,
+                                   follower))
+    out = tmp_path / "out"
+    import_motive(paths, out, "LeaderWrist", "FollowerWrist", "handover")
+    trials = read_dataset(out).trials
+    assert [(t.trial_id, t.subject) for t in trials] == [("P01_take1", "P01"),
+                                                         ("P02_take1", "P02")]
+    # Appended: the file's name while no trial has it, then its folder's and file's.
+    for k, folder in enumerate(("P03", "P04")):
+        (tmp_path / folder).mkdir()
+        take = motive_export(tmp_path / folder / "take1.csv", leader + 0.03 + 0.01 * k,
+                             follower)
+        import_motive([take], out, "LeaderWrist", "FollowerWrist", "place", append=True)
+    assert [t.trial_id for t in read_dataset(out).trials] == [
+        "P01_take1", "P02_take1", "take1", "P04_take1"]
+    with pytest.raises(DataError, match="already in the dataset in the output folder, as "
+                                        "trial 'P02_take1'"):
+        import_motive([paths[1]], out, "LeaderWrist", "FollowerWrist", "handover",
+                      append=True)
 
 
 def test_motive_subject_from_a_folder_name_with_spaces(tmp_path):

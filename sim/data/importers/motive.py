@@ -23,6 +23,7 @@ when a follower is given, a rotation about z makes +y point from the leader towa
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -300,6 +301,29 @@ def _trial_id(path: Path) -> str:
     return trial_id_from(path.stem, "take")
 
 
+def _trial_ids(paths: Sequence[Path], taken) -> list[str]:
+    """Each take's trial id: its file name (``take1``), or its folder's and file's
+    (``P01_take1``) where another take of the import, or a trial id in ``taken`` (the dataset
+    appended to), has that name: the folder-per-participant layout, ``P01/take1.csv`` beside
+    ``P02/take1.csv``."""
+    names = Counter(_trial_id(path) for path in paths)
+    ids = []
+    for path in paths:
+        name = _trial_id(path)
+        if names[name] > 1 or name in taken:
+            name = trial_id_from(f"{path.resolve().parent.name}_{path.stem}", "take")
+        ids.append(name)
+    return ids
+
+
+def _same_recording(take: MotiveTake, trial: Trial, source2dataset) -> bool:
+    """Whether ``take`` is ``trial`` imported again: the same times and leader track, in the
+    dataset's frame, to the precision its trial files keep (1 us, 10 um)."""
+    return (take.t.shape == trial.t.shape and np.allclose(take.t, trial.t, rtol=0, atol=1e-6)
+            and np.allclose(take.leader @ source2dataset.T, trial.leader, rtol=0, atol=1e-5,
+                            equal_nan=True))
+
+
 def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
                   follower: str | None, label: str, subject: str | None = None,
                   align: bool = True, up_axis: str = "y", append: bool = False,
@@ -363,11 +387,13 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         raise DataError(f"the dataset was imported from {recorded!r}, these files are read as "
                         f"{source_frame!r}: append them with the same --up",
                         out / "dataset.json", field="frame")
+    trials = [] if existing is None else list(existing.trials)
+    ids = _trial_ids([Path(path) for path in files], {trial.trial_id for trial in trials})
     takes = []
-    for path in files:
+    for path, trial_id in zip(files, ids, strict=True):
         takes.append(read_motive(path, leader, follower))
         if on_file is not None:
-            on_file(_trial_id(Path(path)))
+            on_file(trial_id)
     rotation, estimated = np.eye(3), "not aligned: the export's horizontal axes are kept"
     aligned = False
     if existing is not None and "source2dataset" in existing.metadata.get("frame", {}):
@@ -384,17 +410,22 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         estimated = ("mean horizontal leader-to-follower offset over "
                      f"{len(takes)} Motive file(s)")
     source2dataset = rotation @ to_zup
-    trials = [] if existing is None else list(existing.trials)
-    # A trial id is the file's name: say which file, or the dataset, took it first.
-    taken = {trial.trial_id: "the dataset in the output folder" for trial in trials}
     for take in takes:
-        trial_id = _trial_id(take.path)
+        again = next((trial for trial in trials if _same_recording(take, trial, source2dataset)),
+                     None)
+        if again is not None:
+            raise DataError(f"already in the dataset in the output folder, as trial "
+                            f"{again.trial_id!r}", take.path)
+    # A trial id is the file's name, or its folder's and file's: say which file, or the
+    # dataset, took it first.
+    taken = {trial.trial_id: "the dataset in the output folder" for trial in trials}
+    for take, trial_id in zip(takes, ids, strict=True):
         if trial_id in taken:
             raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}",
                             take.path, field="trial_id")
         taken[trial_id] = str(take.path)
         name = subject or take.path.resolve().parent.name.strip() or "subject"
-        trials.append(Trial(_trial_id(take.path), label, name, take.t,
+        trials.append(Trial(trial_id, label, name, take.t,
                             take.leader @ source2dataset.T,
                             None if take.follower is None else take.follower @ source2dataset.T))
     # One rate for the dataset only when every file (and the dataset appended to) agrees.
