@@ -231,17 +231,21 @@ def test_the_side_by_side_summary(capsys):
     assert ours["false_handover_rate_by_fraction"]["1.0"] == 0.5
     baseline = summary["nearest_end_point"]
     assert baseline["accuracy"] is None and baseline["hm"] is None
-    # A decision before the onset (a recording cut to the motion, as KTH's) clips to 0: the
-    # count says how many, and evaluate prints that such an HM is not comparable.
+    # A decision before the onset (from the hand at rest, as the peers take a third of the
+    # shipped dataset's, or a recording cut to the motion, as KTH's) clips to 0: the count
+    # says how many, and how many were right, and evaluate prints both.
     assert ours["decided_before_onset"] == 0 and baseline["decided_before_onset"] is None
+    assert ours["decided_before_onset_correct"] == 0
     cut = summarise_methods([record("handover", "handover", -0.2, "handover"),
+                             record("place", "handover", -0.1, "place"),
                              record("place", "place", 0.5, "place")])
-    assert cut["ours"]["decided_before_onset"] == 1
-    assert cut["ours"]["hm"] == pytest.approx(harmonic_mean(1.0, 0.25))  # of 0 and 0.5
+    assert cut["ours"]["decided_before_onset"] == 2
+    assert cut["ours"]["decided_before_onset_correct"] == 1
+    assert cut["ours"]["hm"] == pytest.approx(harmonic_mean(2 / 3, 0.5 / 3))  # of 0, 0, 0.5
     print_methods(cut)
     assert capsys.readouterr().out.splitlines()[4] == (
-        "note: ours decided 1 of 2 trials before the motion's onset (e.g. recordings cut to the "
-        "motion); each counts as a decision at 0 % of the motion, so its HM is not comparable "
-        "to other datasets'")
+        "note: ours decided 2 of 3 trials before the motion's onset (1 right), from the hand at "
+        "rest or a recording cut to the motion: its HM counts each as a decision at 0 % of the "
+        "motion")
     assert baseline["accuracy_by_fraction"]["0.1"] == pytest.approx(2 / 3)
     assert harmonic_mean(1.0, 0.0) == 1.0 and harmonic_mean(0.0, 1.0) == 0.0

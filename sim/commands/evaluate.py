@@ -177,9 +177,9 @@ def print_methods(methods: dict) -> None:
         if m["decided_before_onset"]:
             # Earliness is clipped at the onset: such decisions all count as the earliest.
             print(f"note: {name} decided {m['decided_before_onset']} of {m['trials']} trials "
-                  "before the motion's onset (e.g. recordings cut to the motion); each counts "
-                  "as a decision at 0 % of the motion, so its HM is not comparable to other "
-                  "datasets'")
+                  f"before the motion's onset ({m['decided_before_onset_correct']} right), "
+                  "from the hand at rest or a recording cut to the motion: its HM counts "
+                  "each as a decision at 0 % of the motion")
     for title, key in (("forced accuracy", "accuracy_by_fraction"),
                        ("forced false handovers", "false_handover_rate_by_fraction")):
         print(f"\n{title + ', observed':<24}" + "".join(f"{f:>6.0%}" for f in FRACTIONS))

@@ -83,10 +83,12 @@ def _rate(flags) -> float | None:
 
 def summarise_methods(records: list[dict]) -> dict:
     """``{METHOD: {"accuracy", "false_handover_rate", "missed_handover_rate",
-    "decision_fraction_median", "hm", "decided_before_onset", "accuracy_by_fraction":
-    {"0.1": ...},
-    "false_handover_rate_by_fraction": {"0.1": ...}}}`` over ``records`` of
-    :func:`method_records` (None where a figure does not apply or has no trials)."""
+    "decision_fraction_median", "hm", "decided_before_onset", "decided_before_onset_correct",
+    "accuracy_by_fraction": {"0.1": ...}, "false_handover_rate_by_fraction": {"0.1": ...}}}``
+    over ``records`` of :func:`method_records` (None where a figure does not apply or has no
+    trials). ``decided_before_onset``: the decisions taken before the motion's onset, from the
+    hand at rest (or a recording cut to the motion), which the HM counts as taken at 0 % of
+    it; ``decided_before_onset_correct``: how many of them were right."""
     summary = {}
     names = [m for m in METHODS if any(m in r["methods"] for r in records)]
     for name in names:
@@ -99,7 +101,8 @@ def summarise_methods(records: list[dict]) -> dict:
                              for f in FRACTIONS}
         entry = {"trials": len(rows), "accuracy": None, "false_handover_rate": None,
                  "missed_handover_rate": None, "decision_fraction_median": None, "hm": None,
-                 "decided_before_onset": None, "accuracy_by_fraction": by_fraction,
+                 "decided_before_onset": None, "decided_before_onset_correct": None,
+                 "accuracy_by_fraction": by_fraction,
                  "false_handover_rate_by_fraction": false_by_fraction}
         if all(m["decision"] is not None for _, m in rows):
             accuracy = _rate(m["decision"] == label for label, m in rows)
@@ -114,6 +117,9 @@ def summarise_methods(records: list[dict]) -> dict:
                 missed_handover_rate=_rate(m["decision"] != "handover" for m in handovers),
                 decision_fraction_median=float(np.median(decided)) if decided else None,
                 hm=harmonic_mean(accuracy, earliness),
-                decided_before_onset=sum(f < 0.0 for f in decided))
+                decided_before_onset=sum(f < 0.0 for f in decided),
+                decided_before_onset_correct=sum(
+                    m["decision_fraction"] is not None and m["decision_fraction"] < 0.0
+                    and m["decision"] == label for label, m in rows))
         summary[name] = entry
     return summary
