@@ -134,3 +134,55 @@ def test_cv_trains_the_papers_coupling_when_asked(tiny_dataset, tmp_path, capsys
     capsys.readouterr()
     assert json.loads(out.read_text())["settings"]["coupling"] == "paper"
     assert {load_handover_model(path).coupling_kind for path in models.iterdir()} == {"paper"}
+
+
+def test_cv_stopped_by_sigterm_stops_its_folds_at_once(tiny_dataset, tmp_path):
+    """SIGTERM of ``cv --workers 2`` (a supervisor's stop, ``timeout``) reaches this process
+    alone: the pool's exit waited for every fold before the process could end (minutes on
+    the shipped dataset). The pool now cancels what is queued and terminates its workers:
+    the command ends in seconds with one line and exit code 130, no worker left behind."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cv = subprocess.Popen([sys.executable, "-m", "sim.cli", "cv", str(tiny_dataset), "--folds",
+                           "subject", "--components", "2", "--peers", "--workers", "2",
+                           "--json", str(tmp_path / "cv.json")],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    children = f"/proc/{cv.pid}/task/{cv.pid}/children"
+    try:
+        deadline = time.monotonic() + 60.0
+        # Both folds' workers started: the pool is at work.
+        while len(open(children).read().split()) < 3:  # the Manager and two workers
+            assert cv.poll() is None and time.monotonic() < deadline, "no folds started"
+            time.sleep(0.05)
+        workers = [int(pid) for pid in open(children).read().split()]
+        time.sleep(1.0)
+        stopped = time.monotonic()
+        cv.send_signal(signal.SIGTERM)
+        _, err = cv.communicate(timeout=60.0)
+        took = time.monotonic() - stopped
+    finally:
+        cv.kill()
+        cv.wait()
+    assert cv.returncode == 130 and err.strip().splitlines()[-1] == "resonance cv: interrupted"
+    assert took < 5.0, f"cv took {took:.1f} s to stop"
+    assert not (tmp_path / "cv.json").exists()
+    assert all(_ended(pid) for pid in workers)
+
+
+def _ended(pid: int) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie no one reaped) within 5 s."""
+    import time
+
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/status") as status:
+                if "zombie" in status.read():
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.05)
+    return False

@@ -180,10 +180,11 @@ class _Stages:
 
 def _run_local(specs, workers, done):
     import dataclasses
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from multiprocessing import Manager, get_context
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from multiprocessing import Manager
     from queue import Empty
 
+    from sim.commands.workers import process_pool
     from sim.replay.cv import run_fold
 
     stages = _Stages([spec.held_out for spec in specs])
@@ -191,9 +192,7 @@ def _run_local(specs, workers, done):
         for spec in specs:
             done(run_fold(dataclasses.replace(spec, messages=stages)))
         return
-    context = get_context("spawn")
-    with Manager() as manager, ProcessPoolExecutor(max_workers=workers,
-                                                   mp_context=context) as pool:
+    with Manager() as manager, process_pool(workers) as pool:
         queue = manager.Queue()
         # Folds side by side on the same cores: one BLAS thread each.
         pending = {pool.submit(run_fold, dataclasses.replace(spec, threads=1, messages=queue))

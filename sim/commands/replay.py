@@ -242,9 +242,9 @@ def _replay_partner(trials) -> list[dict]:
 def _replay_dataset(args, trials, calibration) -> list[dict]:
     import multiprocessing
     import queue
-    from concurrent.futures import ProcessPoolExecutor
 
     from sim.commands.progress import Progress
+    from sim.commands.workers import process_pool
 
     workers = args.workers or min(2, os.cpu_count() or 1)
     subjects = sorted({trial.subject for trial in trials})
@@ -252,9 +252,8 @@ def _replay_dataset(args, trials, calibration) -> list[dict]:
     context = multiprocessing.get_context("spawn")
     done = context.Queue()
     records = {}
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
-                             initargs=(args.model, calibration, args.seed, args.sim,
-                                       done)) as pool:
+    with process_pool(workers, initializer=_start_worker,
+                      initargs=(args.model, calibration, args.seed, args.sim, done)) as pool:
         # One partner's trials in one worker, in the order recorded: each replayed alone, the
         # recognizer carrying what it learnt of the partner from one to the next. Each
         # trial is announced as it is done.

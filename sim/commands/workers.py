@@ -21,7 +21,7 @@ from sim.runtime import configure_worker
 #: The module whose functions the workers run: imported when a worker starts.
 TASKS_MODULE = "intent.training"
 
-__all__ = ["available_cores", "worker_pool"]
+__all__ = ["available_cores", "process_pool", "worker_pool"]
 
 
 def available_cores() -> int:
@@ -40,14 +40,33 @@ def _ready() -> None:
 
 
 @contextmanager
+def process_pool(workers: int, **options):
+    """A :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers`` spawned processes
+    (``options``: its ``initializer``, ``initargs``) that an interrupt or an error stops at
+    once: its queued tasks cancelled and its workers terminated, where the executor's own exit
+    would wait for every task (minutes of folds after a SIGTERM, which reaches this process
+    alone, unlike a terminal's Ctrl-C)."""
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               **options)
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in set(multiprocessing.active_children()) - before:
+            worker.terminate()
+        raise
+    pool.shutdown(wait=True)
+
+
+@contextmanager
 def worker_pool(workers: int):
-    """A pool of ``workers`` processes, started at once, or None (train in this process) for
-    ``workers <= 1``."""
+    """A pool of ``workers`` processes (:func:`process_pool`), started at once, or None (train
+    in this process) for ``workers <= 1``."""
     if workers <= 1:
         yield None
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_start_worker) as pool:
+    with process_pool(workers, initializer=_start_worker) as pool:
         for _ in range(workers):
             pool.submit(_ready)
         yield pool
