@@ -107,7 +107,8 @@ class StepRecord:
     psi : (2,)                    coupling inputs: [progress, speed] of the leader's reach
                                   (meeting) or [proximity, height] of its hand (paper)
     desired : (3,)                x_F^d of the coupling
-    command : (3,)                follower velocity command (zero unless engaged)
+    command : (3,)                follower velocity command (m/s; zero unless engaged with
+                                  the wrist measured within COMMAND_FRESH_S)
     """
 
     t: float
@@ -271,8 +272,9 @@ def run_trial(model: HandoverModel, t, leader, follower_start=None,
     """Stream a recorded leader track ``t (n,)``, ``leader (n, 3)`` through the pipeline.
 
     With ``follower_start (3,)`` the follower's hand starts there and moves by explicit Euler
-    with each step's command over the time to the next sample (a perfect velocity-controlled
-    hand); otherwise the follower is held at the handover DS's attractor and not integrated.
+    with each step's command over the time to the next sample, at most
+    :data:`COMMAND_FRESH_S` (a perfect velocity-controlled hand); otherwise the follower is
+    held at the handover DS's attractor and not integrated.
     ``partner``: what the session has learnt of this partner before the trial (the previous
     trial's ``TrialRun.partner``; none by default).
     """
@@ -292,5 +294,7 @@ def run_trial(model: HandoverModel, t, leader, follower_start=None,
         if follower is not None:
             follower[i] = x_f
             if i + 1 < t.size and t[i + 1] > t[i]:
-                x_f = x_f + (t[i + 1] - t[i]) * record.command
+                # A command lasts COMMAND_FRESH_S at most: over a gap with no samples (a
+                # recording of a stream that went silent) the hand holds, as live.
+                x_f = x_f + min(t[i + 1] - t[i], COMMAND_FRESH_S) * record.command
     return TrialRun(tuple(records), follower, state.partner)

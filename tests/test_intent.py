@@ -552,3 +552,27 @@ def test_an_occluded_wrist_holds_the_follower_until_it_is_measured_again(trained
                                   trial.leader[i + 13], follower)
     assert record.kalman_event == "update"
     assert record.engaged and np.linalg.norm(record.command) > 0
+
+
+def test_a_gap_with_no_samples_holds_the_replayed_follower(trained_model, dataset):
+    """A recording of a stream that went silent mid-handover has a gap with no rows at all
+    (``live --record`` writes only the samples that came): the replayed follower moved on the
+    last command for the whole gap, 0.3 s at up to 1.5 m/s, where live holds after
+    COMMAND_FRESH_S. Now a command lasts that long at most, in ``run_trial`` as in the
+    scene's replay (:class:`sim.replay.session.IdealFollower`)."""
+    from sim.replay.session import IdealFollower
+
+    _, trial, i = _engaged_handover(trained_model, dataset)
+    gap = np.arange(i + 1, i + 37)  # 0.3 s of samples at 120 Hz, under the gate's timeout
+    t, leader = np.delete(trial.t, gap), np.delete(trial.leader, gap, axis=0)
+    start = trained_model.cds.slave.attractor
+    run = run_trial(trained_model, t, leader, follower_start=start)
+    command = run.records[i].command
+    assert run.records[i].engaged and np.linalg.norm(command) > 0.1
+    np.testing.assert_allclose(run.follower[i + 1] - run.follower[i],
+                               COMMAND_FRESH_S * command)
+    ideal = IdealFollower(trained_model, start)
+    ideal.start_clock(float(t[i]))
+    ideal.record = run.records[i]
+    ideal.advance(float(t[i + 1]), leader[i + 1])
+    np.testing.assert_allclose(ideal.hand - start, COMMAND_FRESH_S * command)

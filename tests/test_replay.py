@@ -343,3 +343,41 @@ def test_a_replay_stopped_by_sigterm_closes_its_trace(small_model, held_out, tmp
     assert replay.returncode == 130 and err.strip() == "resonance replay: interrupted"
     store = rerun.chunk.RrdReader(trace).store()
     assert store is not None
+
+
+def test_an_engaged_robot_holds_over_a_gap_with_no_samples(trained_model, held_out, kit):
+    """The scene's replay ran its control ticks on the last command through a gap with no
+    samples (a recording of a stream gone silent): the arm went on toward the person for the
+    whole gap, where live holds after COMMAND_FRESH_S. An engaged arm now holds once its
+    command is that old."""
+    from intent.pipeline import COMMAND_FRESH_S
+    from sim.robot.embodiment import EmbodiedFollower
+
+    class Targets:
+        def __init__(self):
+            self.ticks = []
+
+        def tick(self, t, follower):
+            self.ticks.append((t, follower.controller.target.copy()))
+
+    handover = held_out.with_label("handover")[0]
+    targets = Targets()
+    with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])),
+                          handover.leader[0], tracer=targets) as follower:
+        follower.start_clock(float(handover.t[0]))
+        for t, wrist in zip(handover.t, handover.leader, strict=True):
+            sample = wrist if np.all(np.isfinite(wrist)) else None
+            follower.advance(float(t), follower._wrist if sample is None else wrist)
+            record = follower.sample(float(t), sample)
+            if record.engaged and np.linalg.norm(record.command) > 0.1:
+                break
+        else:
+            raise AssertionError("the handover never engaged")
+        last = float(record.t)
+        follower.advance(last + 0.3, follower._wrist)
+    during = [(t, target) for t, target in targets.ticks if t > last]
+    moving = [t for (t, a), (_, b) in zip(during, during[1:], strict=False)
+              if np.linalg.norm(b - a) > 1e-9]
+    assert during and moving, "the arm did not follow the command at all"
+    # Ticks at 100 Hz: the last that moves the arm is within one tick of the bound.
+    assert max(moving) <= last + COMMAND_FRESH_S + 0.01 + 1e-9

@@ -46,7 +46,7 @@ from dynamics.meeting import meeting_fractions, meeting_path
 from intent.bundle import HandoverModel
 from intent.kalman import rts_smooth
 from intent.partner import PartnerState, session_key
-from intent.pipeline import pipeline_initial_state, pipeline_step
+from intent.pipeline import COMMAND_FRESH_S, pipeline_initial_state, pipeline_step
 from sim.data.sessions import rest_between
 from sim.data.stats import segment_wrist
 from sim.replay.evaluation import arrival_time
@@ -250,11 +250,13 @@ class IdealFollower:
         self.t = float(t)
 
     def advance(self, t: float, wrist, hold: bool = False) -> None:
-        """Move the hand by the last command up to ``t`` (s) (``hold``: keep it where it
+        """Move the hand by the last command up to ``t`` (s), for at most
+        :data:`~intent.pipeline.COMMAND_FRESH_S` past its sample (``hold``: keep it where it
         is)."""
         record = self.record
         if record is not None and not hold:
-            self.hand = self.hand + (t - self.t) * record.command
+            moving = max(0.0, min(t, record.t + COMMAND_FRESH_S) - self.t)
+            self.hand = self.hand + moving * record.command
         self.t = t
 
     def live_command(self, wrist, hold: bool = False, guard=None) -> None:

@@ -18,7 +18,9 @@ command while the gate is engaged (the hand closes on the object when it is with
 distance), once per movement: a hand that has taken the object does not reach again before the
 gate is idle, even if the object went back to the person (a replay's next trial) or was
 dropped; hold still while the caller says the stream is stale (``hold=True`` in
-:meth:`live_command`: the live watchdog); otherwise go back to rest. Only an engaged handover
+:meth:`live_command`: the live watchdog), or, in a replay, while engaged on a command older
+than :data:`~intent.pipeline.COMMAND_FRESH_S` (a gap with no samples); otherwise go back to
+rest. Only an engaged handover
 moves the hand away from rest. The person lets go of the object once the robot has held it for
 ``release_after_s``, takes back an object set down on the tower after resting at it
 ``pick_up_after_s`` more (the paper's place and pick-up), and puts it down on the tower when
@@ -35,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from intent.bundle import HandoverModel
-from intent.pipeline import StepRecord, pipeline_initial_state, pipeline_step
+from intent.pipeline import COMMAND_FRESH_S, StepRecord, pipeline_initial_state, pipeline_step
 
 from .config import OutcomeConfig, RobotConfig, SceneConfig
 from .controller import ArmController
@@ -188,7 +190,11 @@ class EmbodiedFollower:
         while self.t + physics_dt <= t + 1e-12:
             self._move_person(physics_dt, wrist)
             if self.t + 1e-12 >= self._next_tick:
-                self._control_tick(hold=False)
+                # An engaged hand holds once its command is older than COMMAND_FRESH_S (a
+                # gap with no samples), as live; a disengaged one goes on to rest.
+                record = self.record
+                self._control_tick(hold=record is not None and record.engaged
+                                   and self.t - record.t > COMMAND_FRESH_S)
                 self._next_tick += 1.0 / self.robot_config.control_hz
             self._step_physics()
 
