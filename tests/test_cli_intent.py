@@ -281,9 +281,11 @@ def test_train_without_calibration_folds_says_so(tmp_path, capsys, case, subject
     captured = capsys.readouterr()
     warnings = [line for line in captured.err.splitlines() if "warning" in line]
     assert warnings == [f"resonance train: warning: {data}: {why}; no calibration on held-out "
-                        "subjects (it needs each action from at least 2 subjects): the "
-                        "recognizer is the textbook SPRT, overconfident for a new partner"]
-    assert "\ncalibration: none (it needs each action from at least 2 subjects)" in captured.out
+                        "subjects (it needs each action from at least 2 subjects, split so "
+                        "that every fold trains on both): the recognizer is the textbook "
+                        "SPRT, overconfident for a new partner"]
+    assert "\ncalibration: none (it needs each action from at least 2 subjects, split" in (
+        captured.out)
     assert "tau 1.0 samples, evidence scale 1.000" in captured.out
 
 

@@ -45,7 +45,8 @@ def training_options(args):
 
 #: Why a model can be trained without calibration folds, and what it then lacks (the summary
 #: and the warning say both).
-CALIBRATION_NEEDS = "it needs each action from at least 2 subjects"
+CALIBRATION_NEEDS = ("it needs each action from at least 2 subjects, split so that every "
+                     "fold trains on both")
 UNCALIBRATED = "the recognizer is the textbook SPRT, overconfident for a new partner"
 
 
