@@ -881,6 +881,58 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
     assert events[-1] == "session over: the hand goes back to rest"  # in the trace's log
 
 
+def test_a_session_stopped_while_both_hands_hold_the_object_is_not_parked_mid_transfer(
+        trained_model):
+    """A session ended while the robot and the person both held the object (the robot's hand
+    closed on it, the person not yet let go) was reported parked on park's second tick: the
+    controller holds the target still during a joint hold and the hand was within 1 cm of it,
+    so the JSON said ``parked: true`` with the arm out toward the person mid-transfer. Now
+    park counts only a hand at rest, or a taken object carried back, and ticks on meanwhile:
+    the person lets go, the robot carries the object back (or gives it back and rests)."""
+    from sim.commands.live import LIVE_GIVE_BACK_S, _session_report, start_human, stop_child
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import PARKED_M, LiveSession
+    from sim.robot.config import OutcomeConfig, RobotConfig
+    from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+    name = _name("joint")
+    child = start_human(["--synthetic", "handover", "--seed", "5"], name)
+    kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
+    start = trained_model.leader_handover.onset_reference
+    follower = EmbodiedFollower(trained_model, kit, float(start[2]), start,
+                                outcome_config=OutcomeConfig(give_back_after_s=LIVE_GIVE_BACK_S))
+    follower.begin_trial("handover", keep_path=False)
+    scene, controller = follower.scene, follower.controller
+    rest = controller.rest_position
+    both = lambda: scene.robot_grip is not None and scene.person_grip is not None  # noqa: E731
+    session = LiveSession(follower)
+    try:
+        receiver = WristReceiver(name, session.on_sample, session.fault,
+                                 resolve_timeout_s=60.0).start()
+        try:
+            ended = session.run(15.0, both)
+        finally:
+            receiver.stop()
+        held_by_both = both()
+        out = float(np.linalg.norm(scene.robot.hand_position() - rest))
+        parked = session.park()
+        report = _session_report(session, receiver, ended, parked, name, 60.0, None)
+        hand = scene.robot.hand_position()
+        robot_grip, person_grip = scene.robot_grip, scene.person_grip
+    finally:
+        stop_child(child)
+        follower.close()
+        kit.close()
+    assert ended == "stopped" and held_by_both and out > 0.05
+    assert report["parked"] is True
+    # The transfer is over, not frozen halfway: the person no longer holds the object.
+    assert person_grip is None or robot_grip is None
+    if robot_grip is None:
+        assert np.linalg.norm(hand - rest) < PARKED_M
+    else:
+        assert np.linalg.norm(hand - controller.carry_position) < PARKED_M
+
+
 def test_a_recording_with_duplicates_and_a_clock_gone_back_replays(small_model, tmp_path):
     """A live sender that sent a sample twice, or whose clock went back within the 200 ms
     the receiver accepts, left a recording with those times in it, and the replay the session

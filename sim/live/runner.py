@@ -73,7 +73,8 @@ WORLD_BEHIND_S = 0.1
 #: object, carried back) for at most this long (s): 0.3 m at the controller's 0.25 m/s rest
 #: speed takes 1.2 s.
 PARK_S = 3.0
-#: The hand is parked once its target stands still and the hand is within this (m) of it.
+#: The hand is parked once it is within this (m) of the rest position (its target there), or,
+#: holding a taken object alone, of where the carry back brings it.
 PARKED_M = 0.01
 
 
@@ -275,6 +276,24 @@ def _session_outcome(monitor, movements) -> str:
     moved = any((m["max_hand_from_rest_m"] or 0.0) > monitor.config.stayed_radius_m
                 for m in movements)
     return "reached" if moved else "stayed"
+
+
+def _parked(follower) -> bool:
+    """Whether ``follower``'s robot is parked: holding nothing, its hand target at rest and the
+    hand within :data:`PARKED_M` (m) of it; or holding a taken object alone (the person has
+    let go), the carry back over, its target and hand within :data:`PARKED_M` of where the
+    carry brings it. An object both hands hold is not parked, whatever the hand does: the
+    controller holds the target still there, out toward the person."""
+    controller, scene = follower.controller, follower.scene
+    hand = scene.robot.hand_position()
+    if scene.robot_grip is None:
+        return controller.at_rest and float(
+            np.linalg.norm(hand - controller.rest_position)) < PARKED_M
+    carried = controller.carry_position
+    if scene.person_grip is not None or carried is None:
+        return False
+    return (float(np.linalg.norm(controller.target - carried)) < PARKED_M
+            and float(np.linalg.norm(hand - carried)) < PARKED_M)
 
 
 class LiveSession:
@@ -533,11 +552,13 @@ class LiveSession:
     def park(self, timeout_s: float = PARK_S) -> bool | None:
         """After the session (the receiver stopped: no sample can engage it again), the
         pipeline reset and the robot's hand sent back to rest, or a taken object carried
-        back, one control tick at each deadline until its target stands still and the hand is
-        within :data:`PARKED_M` (m) of it, at most ``timeout_s`` (s): a session stopped mid-
-        reach (its duration, Ctrl-C, SIGTERM) does not leave the arm out toward the person.
-        Returns whether it got there; None without a robot or before any sample. A second
-        Ctrl-C ends it where the arm is."""
+        back, one control tick at each deadline until it is parked (:func:`_parked`), at most
+        ``timeout_s`` (s): a session stopped mid-reach (its duration, Ctrl-C, SIGTERM) does
+        not leave the arm out toward the person. An object both hands hold is not a parked
+        arm: the ticks go on under the embodiment's rules (the person lets go once the robot
+        has held it ``release_after_s``, then the robot carries it back). Returns whether it
+        got there; None without a robot or before any measured wrist. A second Ctrl-C ends it
+        where the arm is."""
         controller = getattr(self.follower, "controller", None)
         if controller is None or self._wrist is None:
             return None
@@ -548,17 +569,13 @@ class LiveSession:
         if self.tracer is not None:
             self.tracer.event(start - self.t0, "session over: the hand goes back to rest",
                               level="INFO")
-        target = None
         try:
             for k in range(1, int(math.ceil(timeout_s / period)) + 1):
                 sleep_until(start + k * period)
                 self.follower.live_command(self._wrist, hold=False, guard=self.lock)
                 self.follower.catch_up(pylsl.local_clock() - self.t0)
-                hand = self.follower.scene.robot.hand_position()
-                still = target is not None and np.allclose(controller.target, target)
-                if still and np.linalg.norm(hand - controller.target) < PARKED_M:
+                if _parked(self.follower):
                     return True
-                target = controller.target.copy()
         except KeyboardInterrupt:
             print("stopped again: the arm is left where it is", file=sys.stderr)
         return False
