@@ -525,6 +525,38 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
         WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
 
 
+def test_a_refused_stream_is_not_left_open(monkeypatch):
+    """A stream whose layout was refused (``StreamRefused``) raised out of
+    ``WristReceiver.__init__`` with the inlet it had opened still open, and held by the
+    error's traceback. Now the inlet is closed and let go of before the error."""
+    import weakref
+
+    from sim.live.consumer import WristReceiver
+    from sim.live.lsl import StreamRefused
+
+    opened, closed = [], []
+    open_inlet, close_stream = WristReceiver._open, pylsl.StreamInlet.close_stream
+
+    def opening(info):
+        inlet = open_inlet(info)
+        opened.append(weakref.ref(inlet))
+        return inlet
+
+    def closing(inlet):
+        closed.append(weakref.ref(inlet))
+        close_stream(inlet)
+
+    monkeypatch.setattr(WristReceiver, "_open", staticmethod(opening))
+    monkeypatch.setattr(pylsl.StreamInlet, "close_stream", closing)
+    name = _name("closed")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
+    with pytest.raises(StreamRefused, match="each axis needs a channel of its own") as refused:
+        WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
+    assert len(opened) == 1 and closed == opened
+    # Not kept alive by the error (its traceback, held here, has the receiver's frame).
+    assert refused.traceback and opened[0]() is None
+
+
 def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
     """A restarted sender was read with the first one's layout: in millimetres where it had
     sent metres, a wrist 1000 times too far; with two channels, at its first sample an

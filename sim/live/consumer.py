@@ -98,12 +98,24 @@ class WristReceiver:
         for note in notes:
             on_fault("duplicate stream", note)
         try:
-            self.inlet = self._open(info)
-            # The description (channel labels, units) comes with the inlet's full info only.
-            full = self.inlet.info(timeout=resolve_timeout_s)
+            inlet = self._open(info)
         except (pylsl.util.LostError, pylsl.util.TimeoutError):
             raise StreamNotFound(f"the LSL stream {name!r} vanished while connecting") from None
-        self.layout: StreamLayout = stream_layout(full, channels)
+        # A stream that vanished or is refused here leaves no inlet open behind the error: it
+        # is closed, and let go of (the error's traceback holds this frame).
+        try:
+            # The description (channel labels, units) comes with the inlet's full info only.
+            full = inlet.info(timeout=resolve_timeout_s)
+            layout = stream_layout(full, channels)
+        except BaseException as error:
+            inlet.close_stream()
+            del inlet
+            if isinstance(error, (pylsl.util.LostError, pylsl.util.TimeoutError)):
+                raise StreamNotFound(f"the LSL stream {name!r} vanished while "
+                                     "connecting") from None
+            raise
+        self.inlet = inlet
+        self.layout: StreamLayout = layout
         self.rate_hz = full.nominal_srate()
         self.source_id = full.source_id()
         self._uid = info.uid()
