@@ -184,8 +184,8 @@ def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves
         small_model, tmp_path):
     """SIGTERM (or Ctrl-C) of ``live --stream NAME --timeout 30`` while it waited for the
     stream was handled only when liblsl's one 30 s resolve returned, and then left an empty
-    trace and a recording of its header alone. The wait is now in 0.2 s slices, and a session
-    stopped before it began keeps neither file."""
+    trace and a recording of its header alone. The wait now reads one continuous resolver
+    every 50 ms, and a session stopped before it began keeps neither file."""
     from intent.bundle import save_handover_model
     from sim.live.lsl import child_environment
 

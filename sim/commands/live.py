@@ -24,7 +24,8 @@ the session up with other logs of the same machine; ``first_sample_s``: when the
 reached the pipeline, from which ``duration_s``, the session's length, and ``--duration``
 count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupted`` (Ctrl-C,
 SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
-back) within 3 s after the session, null without ``--sim`` or before any sample. ``dropped``:
+back) within 3 s after the session, null without ``--sim`` or when no sample with a usable wrist
+(measured, within 3 m of the handover point) reached the pipeline. ``dropped``:
 samples whose timestamp was not finite or more than 200 ms from this machine's clock, received
 but not used; ``not_recorded``: samples the pipeline saw that ``--record`` left out, their time
 not after the one before (duplicates, a clock gone back). A deadline miss is a tick whose

@@ -79,14 +79,21 @@ PARKED_M = 0.01
 
 
 class SampleRecorder:
-    """Every sample as the pipeline saw it, in the trial layout (``t,leader_x,leader_y,
-    leader_z``: the session's clock, s; the task frame, m; missing samples empty), each number
-    written exactly (shortest round-trip form: a replay of the file computes what the live
-    pipeline did, bit for bit), flushed every :data:`RECORD_FLUSH_S` so that a crash loses at
-    most the last 100 ms. A sample not after the last one written (a duplicate, a sender's
-    clock gone back: the trial layout's times increase, and replay refuses a file whose do
-    not) is left out and counted (``skipped``); the receiver drops samples stamped more than
-    200 ms off this machine's clock, so a clock gone back leaves out at most 0.4 s."""
+    """The samples as the pipeline saw them, in the trial layout (``t,leader_x,leader_y,
+    leader_z``: the session's clock, s; the task frame, m; missing samples, and wrists read as
+    missing, empty), each number written exactly (shortest round-trip form), flushed every
+    :data:`RECORD_FLUSH_S` so that a crash loses at most the last 100 ms. A sample not after
+    the last one written (a duplicate, a sender's clock gone back: the trial layout's times
+    increase, and replay refuses a file whose do not) is left out and counted (``skipped``);
+    the receiver drops samples stamped more than 200 ms off this machine's clock, so a clock
+    gone back leaves out at most 0.4 s.
+
+    A replay of the file computes what the live pipeline did, bit for bit, up to the first
+    sample left out (all of it when ``skipped`` is 0). The live pipeline saw the samples left
+    out and the replay does not: a clock gone back by more than the filter's
+    ``clock_back_tolerance_s`` (50 ms) restarted the live filter and reset its gate (as did
+    ``max_dropped_in_row``, 10, samples in a row not after it), a reset the replay does not
+    make, so its decisions after that sample can differ from the live ones."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -557,8 +564,9 @@ class LiveSession:
         not leave the arm out toward the person. An object both hands hold is not a parked
         arm: the ticks go on under the embodiment's rules (the person lets go once the robot
         has held it ``release_after_s``, then the robot carries it back). Returns whether it
-        got there; None without a robot or before any measured wrist. A second Ctrl-C ends it
-        where the arm is."""
+        got there; None without a robot or when no sample with a usable wrist (measured,
+        within ``wrist_range_m`` of the handover point) reached the pipeline. A second Ctrl-C
+        ends it where the arm is."""
         controller = getattr(self.follower, "controller", None)
         if controller is None or self._wrist is None:
             return None
