@@ -184,8 +184,8 @@ def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves
         small_model, tmp_path):
     """SIGTERM (or Ctrl-C) of ``live --stream NAME --timeout 30`` while it waited for the
     stream was handled only when liblsl's one 30 s resolve returned, and then left an empty
-    trace and a recording of its header alone. The wait is now in 0.2 s slices, and a session
-    stopped before it began keeps neither file."""
+    trace and a recording of its header alone. The wait now reads one continuous resolver
+    every 50 ms, and a session stopped before it began keeps neither file."""
     from intent.bundle import save_handover_model
     from sim.live.lsl import child_environment
 
@@ -523,6 +523,38 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
     with pytest.raises(MotorResonanceError, match=r"wrist_x, wrist_x, wrist_z: each axis needs "
                                                   r"a channel of its own"):
         WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
+
+
+def test_a_refused_stream_is_not_left_open(monkeypatch):
+    """A stream whose layout was refused (``StreamRefused``) raised out of
+    ``WristReceiver.__init__`` with the inlet it had opened still open, and held by the
+    error's traceback. Now the inlet is closed and let go of before the error."""
+    import weakref
+
+    from sim.live.consumer import WristReceiver
+    from sim.live.lsl import StreamRefused
+
+    opened, closed = [], []
+    open_inlet, close_stream = WristReceiver._open, pylsl.StreamInlet.close_stream
+
+    def opening(info):
+        inlet = open_inlet(info)
+        opened.append(weakref.ref(inlet))
+        return inlet
+
+    def closing(inlet):
+        closed.append(weakref.ref(inlet))
+        close_stream(inlet)
+
+    monkeypatch.setattr(WristReceiver, "_open", staticmethod(opening))
+    monkeypatch.setattr(pylsl.StreamInlet, "close_stream", closing)
+    name = _name("closed")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
+    with pytest.raises(StreamRefused, match="each axis needs a channel of its own") as refused:
+        WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
+    assert len(opened) == 1 and closed == opened
+    # Not kept alive by the error (its traceback, held here, has the receiver's frame).
+    assert refused.traceback and opened[0]() is None
 
 
 def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
@@ -879,6 +911,58 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
     np.testing.assert_allclose(follower.controller.target, rest, atol=1e-6)
     assert left < PARKED_M
     assert events[-1] == "session over: the hand goes back to rest"  # in the trace's log
+
+
+def test_a_session_stopped_while_both_hands_hold_the_object_is_not_parked_mid_transfer(
+        trained_model):
+    """A session ended while the robot and the person both held the object (the robot's hand
+    closed on it, the person not yet let go) was reported parked on park's second tick: the
+    controller holds the target still during a joint hold and the hand was within 1 cm of it,
+    so the JSON said ``parked: true`` with the arm out toward the person mid-transfer. Now
+    park counts only a hand at rest, or a taken object carried back, and ticks on meanwhile:
+    the person lets go, the robot carries the object back (or gives it back and rests)."""
+    from sim.commands.live import LIVE_GIVE_BACK_S, _session_report, start_human, stop_child
+    from sim.live.consumer import WristReceiver
+    from sim.live.runner import PARKED_M, LiveSession
+    from sim.robot.config import OutcomeConfig, RobotConfig
+    from sim.robot.embodiment import EmbodiedFollower, prepare_robot
+
+    name = _name("joint")
+    child = start_human(["--synthetic", "handover", "--seed", "5"], name)
+    kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
+    start = trained_model.leader_handover.onset_reference
+    follower = EmbodiedFollower(trained_model, kit, float(start[2]), start,
+                                outcome_config=OutcomeConfig(give_back_after_s=LIVE_GIVE_BACK_S))
+    follower.begin_trial("handover", keep_path=False)
+    scene, controller = follower.scene, follower.controller
+    rest = controller.rest_position
+    both = lambda: scene.robot_grip is not None and scene.person_grip is not None  # noqa: E731
+    session = LiveSession(follower)
+    try:
+        receiver = WristReceiver(name, session.on_sample, session.fault,
+                                 resolve_timeout_s=60.0).start()
+        try:
+            ended = session.run(15.0, both)
+        finally:
+            receiver.stop()
+        held_by_both = both()
+        out = float(np.linalg.norm(scene.robot.hand_position() - rest))
+        parked = session.park()
+        report = _session_report(session, receiver, ended, parked, name, 60.0, None)
+        hand = scene.robot.hand_position()
+        robot_grip, person_grip = scene.robot_grip, scene.person_grip
+    finally:
+        stop_child(child)
+        follower.close()
+        kit.close()
+    assert ended == "stopped" and held_by_both and out > 0.05
+    assert report["parked"] is True
+    # The transfer is over, not frozen halfway: the person no longer holds the object.
+    assert person_grip is None or robot_grip is None
+    if robot_grip is None:
+        assert np.linalg.norm(hand - rest) < PARKED_M
+    else:
+        assert np.linalg.norm(hand - controller.carry_position) < PARKED_M
 
 
 def test_a_recording_with_duplicates_and_a_clock_gone_back_replays(small_model, tmp_path):
