@@ -51,6 +51,8 @@ def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
     assert trial.t[-1] == pytest.approx(800 / 120, abs=1e-4)
     assert not np.isnan(trial.leader).any() and trial.follower is not None
     assert dataset.metadata["frame"]["yaw_deg_by_trial"] == {trial.trial_id: 86.5664}
+    assert dataset.metadata["frame"]["translation_m_by_trial"] == {
+        trial.trial_id: [-0.115165, -0.036707, 0.0]}
     # +y from giver to taker, z up: the taker sits at larger y, wrists at table-top heights.
     assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
     assert 0.6 < np.median(trial.leader[:, 2]) < 1.3
@@ -59,8 +61,10 @@ def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
 def test_kth_hands_meet_at_the_baton_and_the_baton_travels_with_them(kth_source, kth_dataset):
     out, dataset = kth_dataset
     (trial,) = dataset.trials
-    yaw = json.loads((out / "dataset.json").read_text())["frame"]["yaw_deg_by_trial"]
-    baton = read_handover(kth_source).baton @ _rotation_about_z(yaw[trial.trial_id]).T
+    frame = json.loads((out / "dataset.json").read_text())["frame"]
+    baton = (read_handover(kth_source).baton
+             @ _rotation_about_z(frame["yaw_deg_by_trial"][trial.trial_id]).T
+             + frame["translation_m_by_trial"][trial.trial_id])
     distance = np.linalg.norm(trial.leader - trial.follower, axis=1)
     exchange = int(np.argmin(distance))
     # The hand frames hold the baton by its ends (a baton's length apart), the baton midway.
@@ -97,15 +101,68 @@ def test_kth_folder_of_handovers_with_progress(kth_source, tmp_path, capsys):
     assert len(dataset.metadata["frame"]["yaw_deg_by_trial"]) == 3
 
 
-def _copy_kth(kth_source, folder, reverse=False):
+def _copy_kth(kth_source, folder, reverse=False, moved=None):
     """A handover folder of the sample's files; ``reverse``: the sample handed back, the
-    taker's files as the giver's and the other way round (KTH's ``handovers_reverse``)."""
+    taker's files as the giver's and the other way round (KTH's ``handovers_reverse``);
+    ``moved``: ``(yaw_deg, (3,) m)``, every position rotated about z by the angle and then
+    shifted (the same handover elsewhere in another capture's frame)."""
     folder.mkdir(parents=True)
     swap = {"giver_": "taker_", "taker_": "giver_"}
     for file in KTH_FILES:
         name = swap[file[:6]] + file[6:] if reverse and file[:6] in swap else file
-        shutil.copyfile(kth_source / file, folder / name)
+        if moved is None:
+            shutil.copyfile(kth_source / file, folder / name)
+            continue
+        lines = (kth_source / file).read_text().splitlines()
+        header = lines[0].split(",")
+        rows = [line.split(",") for line in lines[1:] if line]
+        columns = [header.index(axis) for axis in ("x", "y", "z")]
+        xyz = np.array([[float(row[c]) for c in columns] for row in rows])
+        xyz = xyz @ _rotation_about_z(moved[0]).T + np.asarray(moved[1])
+        for row, point in zip(rows, xyz, strict=True):
+            for c, value in zip(columns, point, strict=True):
+                row[c] = repr(float(value))
+        (folder / name).write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
     return folder
+
+
+def _exchange_point(trial):
+    """The midpoint (m) of the two hands at their closest approach."""
+    exchange = int(np.argmin(np.linalg.norm(trial.leader - trial.follower, axis=1)))
+    return (trial.leader[exchange] + trial.follower[exchange]) / 2
+
+
+def test_kth_forward_and_reverse_handovers_at_one_place_share_the_dyad_frame(kth_source,
+                                                                             tmp_path):
+    # Each handover was rotated about the capture's origin, not translated: the sample and
+    # its reverse copy (the same handover at the same spot of the room) met at x = +0.149 m
+    # and -0.149 m, 0.3 m apart, the further the spot from the origin the further apart.
+    _copy_kth(kth_source, tmp_path / "src" / "handovers" / "h1")
+    _copy_kth(kth_source, tmp_path / "src" / "handovers_reverse" / "h1", reverse=True)
+    # The same handover 3 m and 2 m away from the origin of a capture turned by 40 degrees.
+    _copy_kth(kth_source, tmp_path / "src" / "moved" / "h1", moved=(40.0, (3.0, -2.0, 0.0)))
+    dataset = read_dataset(import_kth(tmp_path / "src", tmp_path / "out"))
+    forward, reverse, moved = dataset.trials
+    assert reverse.trial_id == "handovers_reverse_h1" and moved.trial_id == "moved_h1"
+    for trial in dataset.trials:
+        # The giver at -y, the taker at +y, the dyad's centre (chest midpoint) at x = y = 0.
+        assert np.mean(trial.leader[:, 1]) < -0.3 and np.mean(trial.follower[:, 1]) > 0.3
+        assert np.all(np.abs(np.mean((trial.leader + trial.follower) / 2, axis=0)[:2]) < 0.05)
+    # Moved in the room, the same handover is the same trial.
+    np.testing.assert_allclose(moved.leader, forward.leader, atol=1e-5)
+    np.testing.assert_allclose(moved.follower, forward.follower, atol=1e-5)
+    # Handed back: the partners swap places about the same centre, so each hand is where the
+    # other was, turned half a turn about that centre; the hands meet at the same spot, 5 cm
+    # from the centre, seen from the other side ((x, y) -> (-x, -y)), within 1 mm.
+    half_turn = np.diag([-1.0, -1.0, 1.0])
+    np.testing.assert_allclose(reverse.leader, forward.follower @ half_turn, atol=1e-5)
+    np.testing.assert_allclose(reverse.follower, forward.leader @ half_turn, atol=1e-5)
+    np.testing.assert_allclose(_exchange_point(reverse), _exchange_point(forward) @ half_turn,
+                               atol=1e-3)
+    assert np.linalg.norm(_exchange_point(forward)[:2]) < 0.05
+    translations = dataset.metadata["frame"]["translation_m_by_trial"]
+    assert set(translations) == {"handovers_h1", "handovers_reverse_h1", "moved_h1"}
+    assert all(len(t) == 3 and t[2] == 0.0 for t in translations.values())
 
 
 def _rotation_about_z(yaw_deg):
@@ -155,6 +212,8 @@ def test_kth_layout_gives_each_pair_as_subject_and_aligns_each_handover(kth_sour
      r"line 2: no samples"),
     (lambda f: (f / "taker_RHand_pose_saved.csv").write_text("x,y,z\n1,2,3\n"),
      r"taker_RHand_pose_saved.csv: 1 samples, giver_RHand_pose_saved.csv has 801"),
+    (lambda f: (f / "giver_chest_pose_saved.csv").write_text("x,y,z\n1,2,3\n"),
+     r"giver_chest_pose_saved.csv: 1 samples, giver_RHand_pose_saved.csv has 801"),
 ])
 def test_kth_errors(kth_source, tmp_path, edit, message):
     folder = _copy_kth(kth_source, tmp_path / "h")

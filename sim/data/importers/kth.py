@@ -4,11 +4,29 @@ Each handover is a folder of 30 CSV files recorded at 120 Hz with one header row
 upper-body frames per person (``giver_*_pose_saved.csv``, ``taker_*_pose_saved.csv``:
 ``x,y,z,q0,q1,q2,q3``, metres, z up), the baton's pose and three wrenches. The importer maps the
 giver's right hand to the leader and the taker's right hand to the follower, labels every trial
-``handover``, and rotates each handover about z so that +y points from its giver toward its
-taker: the direction between the two chests (or the two right hands when a chest file is
-absent), averaged over that handover, its angle recorded in ``dataset.json``. One rotation for
+``handover``, and moves each handover rigidly into a dyad frame of its own: rotated about z so
+that +y points from its giver toward its taker (the direction between the two chests, or the
+two right hands when a chest file is absent, averaged over that handover), about the dyad's
+centre, which is then translated horizontally to x = y = 0 (heights kept: z = 0 stays the
+floor). Each trial's angle and translation are recorded in ``dataset.json``. One rotation for
 the whole import would not do: the dataset's ``handovers_reverse`` folders hold the pair's
-handovers the other way, giver and taker in each other's places.
+handovers the other way, giver and taker in each other's places; and a rotation about the
+capture's origin alone put a reversed handover at the same spot of the room elsewhere in the
+dataset, ever further the further that spot from the origin (0.3 m for the sample, whose
+hands meet 0.15 m from it).
+
+The dyad's centre is the midpoint between the two chests (the two right hands without chest
+files), averaged over the handover: it is what two people standing to hand over keep still
+(the sample's chest midpoint moves 3 cm sideways and 8 mm along the dyad over 6.7 s, while the
+hands travel a metre), so its mean depends neither on when the recording starts or stops nor
+on a first sample that may be occluded or taken while a partner steps in; it is the same point
+whichever partner gives, so a pair's forward and reverse handovers at one place share it; and
+it is the counterpart of the synthetic dataset's origin under the table between the partners,
+a point a live session can see before the exchange. The exchange point is not used: centring
+each trial on it would erase where, between the partners, the object changes hands, which is
+what the handover point's attractor learns. The hands' meeting point is therefore at its own
+place relative to the dyad: a reverse handover swaps the partners, so the same room spot is,
+seen from the new giver, mirrored through the centre ((x, y) -> (-x, -y)).
 
 The dataset's layout is ``PairN/SettingK/SetM/handovers[_reverse]/<handover>/`` (Pair 13 in two
 folders, ``Pair13_part1`` and ``Pair13_part2``): a trial's subject is its pair, the folder
@@ -23,6 +41,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +87,9 @@ class KthHandover:
         The object's position.
     direction : ndarray, shape (3,)
         Giver-to-taker vector (m): chest to chest if available, else hand to hand, time-averaged.
+    centre : ndarray, shape (3,)
+        The dyad's centre (m): the midpoint between the chests if available, else between the
+        hands, time-averaged.
     """
 
     folder: Path
@@ -75,6 +97,7 @@ class KthHandover:
     taker_hand: np.ndarray
     baton: np.ndarray | None
     direction: np.ndarray
+    centre: np.ndarray
 
     def __post_init__(self):
         n_steps = self.giver_hand.shape[0]
@@ -151,11 +174,6 @@ def read_handover(folder: Path | str) -> KthHandover:
     folder = Path(folder)
     giver, taker = read_pose(folder / LEADER_FILE), read_pose(folder / FOLLOWER_FILE)
     baton = read_pose(folder / BATON_FILE) if (folder / BATON_FILE).is_file() else None
-    if all((folder / name).is_file() for name in CHEST_FILES):
-        chests = [read_pose(folder / name) for name in CHEST_FILES]
-        direction = np.nanmean(chests[1] - chests[0], axis=0)
-    else:
-        direction = np.nanmean(taker - giver, axis=0)
     if taker.shape != giver.shape:
         raise DataError(f"{taker.shape[0]} samples, {LEADER_FILE} has {giver.shape[0]}",
                         folder / FOLLOWER_FILE)
@@ -163,7 +181,20 @@ def read_handover(folder: Path | str) -> KthHandover:
         # It would import as a trial every reader refuses (no leader sample).
         raise DataError("no sample: every position cell is missing", folder / LEADER_FILE, 2,
                         "x")
-    return KthHandover(folder, giver, taker, baton, direction)
+    if all((folder / name).is_file() for name in CHEST_FILES):
+        giver_ref, taker_ref = (read_pose(folder / name) for name in CHEST_FILES)
+        for name, ref in zip(CHEST_FILES, (giver_ref, taker_ref), strict=True):
+            if ref.shape != giver.shape:
+                raise DataError(f"{ref.shape[0]} samples, {LEADER_FILE} has "
+                                f"{giver.shape[0]}", folder / name)
+    else:
+        giver_ref, taker_ref = giver, taker
+    with warnings.catch_warnings():
+        # All-NaN columns give NaN (no sample of both at once), refused by the alignment.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        direction = np.nanmean(taker_ref - giver_ref, axis=0)
+        centre = np.nanmean((giver_ref + taker_ref) / 2, axis=0)
+    return KthHandover(folder, giver, taker, baton, direction, centre)
 
 
 def _trial_id(folder: Path, source: Path) -> str:
@@ -182,12 +213,18 @@ def pair_of(folder: Path | str) -> str | None:
     return None
 
 
-def _alignment(handover: KthHandover) -> np.ndarray:
-    """``source2dataset`` of one handover: +y along its own giver-to-taker direction."""
+def _alignment(handover: KthHandover) -> tuple[np.ndarray, np.ndarray]:
+    """``source2dataset`` of one handover, ``p_dataset = R @ p_source + t``: ``R`` (3, 3) the
+    rotation about z that makes +y its own giver-to-taker direction, ``t`` (3,) (m, 1 um
+    resolution, z = 0) the translation that puts its centre at x = y = 0, its height kept."""
     try:
-        return yaw_alignment(handover.direction[None, :])
+        rotation = yaw_alignment(handover.direction[None, :])
     except DataError as error:
         raise DataError(error.reason, handover.folder, field=error.field) from None
+    centre = rotation @ handover.centre
+    # The direction had samples of both partners, so the centre has too.
+    translation = np.round(np.array([-centre[0], -centre[1], 0.0]), 6) + 0.0
+    return rotation, translation
 
 
 def _yaw_deg(source2dataset: np.ndarray) -> float:
@@ -222,7 +259,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         handovers.append(read_handover(folder))
         if on_handover is not None:
             on_handover(_trial_id(folder, source))
-    trials, taken, yaws = [], {}, {}
+    trials, taken, yaws, translations = [], {}, {}, {}
     for handover in handovers:
         # A trial id is the folder's path made safe for a file name: two folders can make one.
         trial_id = _trial_id(handover.folder, source)
@@ -230,13 +267,14 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
             raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}: "
                             "rename one of the two folders", handover.folder, field="trial_id")
         taken[trial_id] = handover.folder
-        source2dataset = _alignment(handover)
-        yaws[trial_id] = _yaw_deg(source2dataset)
+        rotation, translation = _alignment(handover)
+        yaws[trial_id] = _yaw_deg(rotation)
+        translations[trial_id] = translation.tolist()
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
         name = subject if subject is not None else pair_of(handover.folder) or DEFAULT_SUBJECT
         trials.append(Trial(trial_id, "handover", name, t,
-                            handover.giver_hand @ source2dataset.T,
-                            handover.taker_hand @ source2dataset.T))
+                            handover.giver_hand @ rotation.T + translation,
+                            handover.taker_hand @ rotation.T + translation))
     metadata = {
         "rate_hz": RATE_HZ,
         "frame": {
@@ -247,8 +285,11 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
             "estimated_from": "each handover's own mean horizontal giver-chest to taker-chest "
                               "direction",
             "yaw_deg_by_trial": yaws,
-            "origin": "the source's origin (positions rotated about z by each trial's yaw, "
-                      "not translated)",
+            "translation_m_by_trial": translations,
+            "origin": "the floor under each handover's dyad centre, the mean midpoint between "
+                      "the two chests, or right hands without chest files (p_dataset = "
+                      "R p_source + t: R the rotation about z by the trial's yaw, t its "
+                      "translation)",
         },
         "source": f"KTH-RPL human-human handovers dataset (Khanna et al.): {source.name}",
         "licence": "MIT (see LICENSE)",
