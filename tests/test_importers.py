@@ -12,7 +12,7 @@ import pytest
 
 from dynamics.errors import DataError
 from sim.cli import main
-from sim.data.importers.kth import import_kth, read_handover
+from sim.data.importers.kth import import_kth, pair_of, read_handover
 from sim.data.importers.motive import import_motive, read_motive
 from sim.data.recordings import (
     dataset_hash,
@@ -195,6 +195,21 @@ def test_kth_layout_gives_each_pair_as_subject_and_aligns_each_handover(kth_sour
     assert read_dataset(tmp_path / "one").subjects == ("P1",)
     assert main(["dataset", "import", "kth", str(set1), "-o", str(tmp_path / "none"),
                  "--subject", ""]) == 2
+
+
+def test_kth_pair_is_looked_for_at_or_under_the_source_only(kth_source, tmp_path):
+    # Every ancestor of the resolved path was searched: data kept in a folder named pair2
+    # made pair2 the subject of handovers outside any pair's folder of the dataset.
+    kept = tmp_path / "pair2" / "kth"
+    _copy_kth(kth_source, kept / "Setting1" / "handovers" / "h1")
+    _copy_kth(kth_source, kept / "Pair5" / "Setting1" / "handovers" / "h1")
+    dataset = read_dataset(import_kth(kept, tmp_path / "out"))
+    assert [(t.trial_id, t.subject) for t in dataset.trials] == [
+        ("Pair5_Setting1_handovers_h1", "Pair5"), ("Setting1_handovers_h1", "kth")]
+    # The source itself counts: one pair's folder imported alone, or one handover in it.
+    assert pair_of(kept / "Pair5" / "Setting1" / "handovers" / "h1", kept / "Pair5") == "Pair5"
+    assert pair_of(kept / "Pair5" / "Setting1", kept / "Pair5" / "Setting1") is None
+    assert pair_of(tmp_path / "pair2", tmp_path / "pair2") == "pair2"
 
 
 @pytest.mark.parametrize(("edit", "message"), [

@@ -30,8 +30,8 @@ seen from the new giver, mirrored through the centre ((x, y) -> (-x, -y)).
 
 The dataset's layout is ``PairN/SettingK/SetM/handovers[_reverse]/<handover>/`` (Pair 13 in two
 folders, ``Pair13_part1`` and ``Pair13_part2``): a trial's subject is its pair, the folder
-``PairN`` it lies in, so that subject-wise splits keep both partners' handovers, in either
-role, on one side.
+``PairN`` it lies in (the import's source or a folder under it, not one above), so that
+subject-wise splits keep both partners' handovers, in either role, on one side.
 
 Note: the hand frames hold the baton by its ends, so at the exchange the two right-hand frames
 are about a baton's length (~0.4 m) apart, with the baton midway between them.
@@ -202,11 +202,14 @@ def _trial_id(folder: Path, source: Path) -> str:
     return trial_id_from(relative, "handover")
 
 
-def pair_of(folder: Path | str) -> str | None:
-    """The pair a handover ``folder`` belongs to: the name of the nearest folder above it (or
-    itself) named ``PairN`` in the dataset's layout, its ``_partK`` left out (``Pair13``);
-    None when there is none."""
-    for name in reversed(Path(folder).resolve().parts):
+def pair_of(folder: Path | str, source: Path | str) -> str | None:
+    """The pair a handover ``folder`` at or under the import's ``source`` belongs to: the name
+    of the nearest folder named ``PairN`` in the dataset's layout, from ``folder`` up to
+    ``source`` (both included, nothing above: a ``pair2`` folder the data happens to be kept
+    in is not a subject), its ``_partK`` left out (``Pair13``); None when there is none."""
+    folder, source = Path(folder).resolve(), Path(source).resolve()
+    names = [source.name, *folder.relative_to(source).parts]
+    for name in reversed(names):
         match = PAIR_FOLDER.match(name)
         if match:
             return match.group(1)
@@ -244,7 +247,8 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         Output dataset folder.
     subject : str, optional
         Subject name written to the manifest for every trial; by default each handover's pair
-        (:func:`pair_of`), ``"kth"`` for a handover outside any pair's folder.
+        (:func:`pair_of`: a ``PairN`` folder at or under ``source``), ``"kth"`` for a handover
+        outside any pair's folder.
     on_handover : callable, optional
         Called with each trial id once read (progress reporting).
 
@@ -271,7 +275,8 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         yaws[trial_id] = _yaw_deg(rotation)
         translations[trial_id] = translation.tolist()
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
-        name = subject if subject is not None else pair_of(handover.folder) or DEFAULT_SUBJECT
+        name = (subject if subject is not None
+                else pair_of(handover.folder, source) or DEFAULT_SUBJECT)
         trials.append(Trial(trial_id, "handover", name, t,
                             handover.giver_hand @ rotation.T + translation,
                             handover.taker_hand @ rotation.T + translation))
