@@ -286,8 +286,16 @@ def test_a_human_child_that_fails_ends_live_at_once_with_its_own_error(small_mod
         child = start_human(arguments, stream)
 
         def watch():
-            # Wait for the child's exit without reaping it (the command polls it).
-            os.waitid(os.P_PID, child.pid, os.WEXITED | os.WNOWAIT)
+            # The child's exit, seen without reaping it (the command polls it, and may reap
+            # it first: a wait here then raised "no child processes" and saw nothing).
+            while True:
+                try:
+                    with open(f"/proc/{child.pid}/status") as status:
+                        if "zombie" in status.read():
+                            break
+                except FileNotFoundError:
+                    break
+                time.sleep(0.005)
             exited_at.append(time.monotonic())
 
         threading.Thread(target=watch, daemon=True).start()
