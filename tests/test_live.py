@@ -565,6 +565,33 @@ def test_a_refused_stream_is_not_left_open(monkeypatch):
     assert refused.traceback and opened[0]() is None
 
 
+def test_an_inlet_whose_sender_vanishes_while_it_opens_is_closed(monkeypatch):
+    """An inlet whose clock offset never came (the sender gone while it was opened) was left
+    open behind the error, at the first connection as at every reconnection; it is now
+    closed before the error."""
+    from sim.live.consumer import WristReceiver
+    from sim.live.lsl import resolve_named
+
+    closed = []
+    close_stream = pylsl.StreamInlet.close_stream
+
+    def timing_out(inlet, timeout):
+        raise pylsl.util.TimeoutError("the sender vanished")
+
+    def closing(inlet):
+        closed.append(inlet)
+        close_stream(inlet)
+
+    monkeypatch.setattr(pylsl.StreamInlet, "time_correction", timing_out)
+    monkeypatch.setattr(pylsl.StreamInlet, "close_stream", closing)
+    name = _name("vanishing")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
+    info, _ = resolve_named(name, 5.0, give_up=lambda: None)
+    with pytest.raises(pylsl.util.TimeoutError):
+        WristReceiver._open(info)
+    assert len(closed) == 1
+
+
 def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
     """A restarted sender was read with the first one's layout: in millimetres where it had
     sent metres, a wrist 1000 times too far; with two channels, at its first sample an

@@ -128,10 +128,16 @@ class WristReceiver:
 
     @staticmethod
     def _open(info) -> pylsl.StreamInlet:
+        """An inlet on ``info``'s stream, its clock offset measured and its backlog dropped;
+        closed again before the error if the sender vanishes meanwhile."""
         inlet = pylsl.StreamInlet(info, max_buflen=10, recover=False,
                                   processing_flags=pylsl.proc_clocksync)
-        inlet.time_correction(timeout=2.0)
-        inlet.flush()
+        try:
+            inlet.time_correction(timeout=2.0)
+            inlet.flush()
+        except BaseException:
+            inlet.close_stream()
+            raise
         return inlet
 
     def start(self) -> WristReceiver:
@@ -230,7 +236,6 @@ class WristReceiver:
                     self._stop.wait(self.retry_s)
                     continue
                 inlet = self._open(info)
-                full = inlet.info(timeout=self.retry_s)
             except StreamNotFound:
                 vanished = None
                 continue
@@ -238,7 +243,12 @@ class WristReceiver:
                 # The stream found was gone by the time it was opened.
                 continue
             try:
+                full = inlet.info(timeout=self.retry_s)
                 layout = stream_layout(full, self.channels)
+            except (pylsl.util.LostError, pylsl.util.TimeoutError):
+                # Gone before its description came: the inlet is not left open.
+                inlet.close_stream()
+                continue
             except MotorResonanceError as error:
                 refused.add(info.uid())
                 self.on_fault("stream refused", f"{self.name!r} is back from source "
