@@ -596,8 +596,15 @@ def test_alignment_refuses_partners_on_both_sides(tmp_path):
 
     np.testing.assert_allclose(yaw_alignment(np.array([[1.0, 0.0, 0.3]])) @ [1.0, 0.0, 0.3],
                                [0.0, 1.0, 0.3], atol=1e-12)
-    with pytest.raises(DataError, match=r"field 'frame': cannot tell where the follower is"):
-        yaw_alignment(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]))
+    # The error said only "no consistent horizontal direction": now which recording put the
+    # follower where.
+    with pytest.raises(DataError, match=r"field 'frame': cannot tell where the follower is "
+                                        r"relative to the leader: the follower is on one side "
+                                        r"in a.csv, c.csv and on another in b.csv"):
+        yaw_alignment(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [1.0, 0.1, 0.0],
+                                [np.nan] * 3]), ["a.csv", "b.csv", "c.csv", "d.csv"])
+    with pytest.raises(DataError, match=r"no recording with both partners"):
+        yaw_alignment(np.full((2, 3), np.nan))
     with pytest.raises(DataError, match=r"no Motive CSV file to import"):
         import_motive([], tmp_path / "out", "LeaderWrist", None, "place")
     with pytest.raises(DataError, match=r"field 'up': unknown up axis 'x'"):

@@ -11,7 +11,7 @@ from dynamics.errors import DataError
 __all__ = ["yaw_alignment", "frame_metadata"]
 
 
-def yaw_alignment(directions: np.ndarray) -> np.ndarray:
+def yaw_alignment(directions: np.ndarray, names=None) -> np.ndarray:
     """The rotation about z that maps the mean horizontal leader-to-follower direction to +y.
 
     Parameters
@@ -19,6 +19,8 @@ def yaw_alignment(directions: np.ndarray) -> np.ndarray:
     directions : ndarray, shape (n_recordings, 3)
         Leader-to-follower vectors (m) in a z-up frame, one per recording; NaN rows ignored.
         Each is normalised horizontally before averaging, so every recording counts once.
+    names : sequence of str, optional
+        The recordings' names, for the error: which put the follower on which side.
 
     Returns
     -------
@@ -31,18 +33,35 @@ def yaw_alignment(directions: np.ndarray) -> np.ndarray:
         When no direction is available or they cancel out (partners swapping sides).
     """
     horizontal = np.asarray(directions, dtype=np.float64)[:, :2]
-    horizontal = horizontal[~np.isnan(horizontal).any(axis=1)]
-    norms = np.linalg.norm(horizontal, axis=1)
-    horizontal = horizontal[norms > 1e-6] / norms[norms > 1e-6, None]
+    names = list(names) if names is not None else [f"#{k + 1}" for k in range(len(horizontal))]
+    usable = ~np.isnan(horizontal).any(axis=1)
+    usable[usable] = np.linalg.norm(horizontal[usable], axis=1) > 1e-6
+    names = [name for name, keep in zip(names, usable, strict=True) if keep]
+    horizontal = horizontal[usable] / np.linalg.norm(horizontal[usable], axis=1)[:, None]
     mean = horizontal.mean(axis=0) if horizontal.size else np.zeros(2)
     if np.linalg.norm(mean) < 0.5:
-        raise DataError("cannot tell where the follower is relative to the leader: no "
-                        "consistent horizontal direction between them", field="frame")
+        why = "no recording with both partners"
+        if horizontal.size:
+            # Sides as the first recording has them: those within 90 degrees of it, the rest.
+            same = horizontal @ horizontal[0] > 0.0
+            why = (f"the follower is on one side in {_listed(names, same)} and on another in "
+                   f"{_listed(names, ~same)}" if (~same).any() else
+                   "their horizontal directions cancel out")
+        raise DataError(f"cannot tell where the follower is relative to the leader: {why} "
+                        "(partners who swapped sides: import each side on its own, or pass "
+                        "--no-align)", field="frame")
     mean /= np.linalg.norm(mean)
     # Rotate by the angle that takes (mean_x, mean_y) to (0, 1).
     angle = np.arctan2(mean[0], mean[1])
     cos, sin = np.cos(angle), np.sin(angle)
     return np.array([[cos, -sin, 0.0], [sin, cos, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _listed(names, chosen, most: int = 3) -> str:
+    """The first ``most`` of ``names`` where ``chosen``, and how many more."""
+    picked = [name for name, keep in zip(names, chosen, strict=True) if keep]
+    more = f" and {len(picked) - most} more" if len(picked) > most else ""
+    return ", ".join(picked[:most]) + more
 
 
 def frame_metadata(source2dataset: np.ndarray, source: str, estimated_from: str,

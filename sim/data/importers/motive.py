@@ -406,7 +406,8 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
                             "(or pass --no-align)", field="follower")
         offsets = np.array([np.nanmean(take.follower - take.leader, axis=0) @ to_zup.T
                             for take in takes])
-        rotation, aligned = yaw_alignment(offsets), True
+        rotation = yaw_alignment(offsets, [take.path.name for take in takes])
+        aligned = True
         estimated = ("mean horizontal leader-to-follower offset over "
                      f"{len(takes)} Motive file(s)")
     source2dataset = rotation @ to_zup
