@@ -76,3 +76,14 @@ def test_matplotlib_is_loaded_only_by_the_plotting_module():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "False"
+
+
+def test_the_top_view_names_its_y_axis_as_the_frame_has_it():
+    """The top view labelled y "leader toward follower" for a dataset imported with
+    --no-align too, whose y is the source's own axis."""
+    from sim.plots.dataset import top_view_ylabel
+
+    trials, _, metadata = synthesize_dataset(5, n_dyads=1, trials_per_label=1)
+    assert top_view_ylabel(Dataset(tuple(trials), metadata)) == "y (m): leader toward follower"
+    unaligned = {**metadata, "frame": {"aligned": False}}
+    assert "not aligned" in top_view_ylabel(Dataset(tuple(trials), unaligned))

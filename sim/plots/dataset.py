@@ -14,12 +14,20 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.data.recordings import Dataset
+from sim.data.recordings import Dataset, frame_aligned
 from sim.data.stats import segment_wrist, speed
 
-__all__ = ["LABEL_COLOURS", "handover_point", "plot_dataset"]
+__all__ = ["LABEL_COLOURS", "handover_point", "plot_dataset", "top_view_ylabel"]
 
 LABEL_COLOURS = {"handover": "#1f77b4", "place": "#d95f02"}
+
+
+def top_view_ylabel(dataset: Dataset) -> str:
+    """The top view's y label: the leader-to-follower direction, or, for a dataset whose
+    frame is not aligned (``import motive --no-align``), the source's own axis."""
+    if frame_aligned(dataset.metadata):
+        return "y (m): leader toward follower"
+    return "y (m): the source's axis (frame not aligned)"
 
 
 def handover_point(dataset: Dataset) -> np.ndarray:
@@ -126,7 +134,7 @@ def plot_dataset(dataset: Dataset, out: Path | str, dpi: int = 120) -> list[Path
                       lw=0.8, ls="--")
     axis.plot(point[0], point[1], marker="*", color="k", ms=12, ls="none")
     axis.set(title="top view (leader solid, follower dashed)", xlabel="x (m)",
-             ylabel="y (m): leader toward follower", aspect="equal")
+             ylabel=top_view_ylabel(dataset), aspect="equal")
     axis.grid(alpha=0.3)
     axis.legend(handles=legend, loc="best")
     written.append(out / "top_view.png")
