@@ -999,15 +999,35 @@ class InlineExecutor:
         return map(fn, *iterables)
 
 
+#: The least a demonstration's leader wrist travels (m; largest axis, 1st to 99th
+#: percentile of its samples): a handover or a placement is a reach of tens of centimetres.
+MIN_DEMONSTRATION_SPAN_M = 0.02
+
+
+def _check_leader_moves(trial) -> None:
+    """Refuse a training trial whose leader wrist spans less than
+    :data:`MIN_DEMONSTRATION_SPAN_M`: a still or missing track demonstrates nothing, and
+    training on it would go on without a word."""
+    valid = trial.leader[np.isfinite(trial.leader).all(axis=1)]
+    span = (float(np.max(np.ptp(np.percentile(valid, [1.0, 99.0], axis=0), axis=0)))
+            if valid.shape[0] >= 2 else 0.0)
+    if span < MIN_DEMONSTRATION_SPAN_M:
+        where = getattr(trial, "where", None) or f"trial {trial.trial_id}"
+        raise DataError(f"the leader moves {1e3 * span:.3g} mm over the whole trial, and a "
+                        f"{trial.label} is a reach of tens of centimetres: not a "
+                        "demonstration (leave it out of the manifest)", where, field="leader")
+
+
 def training_trials(trials) -> tuple[list, list, list]:
     """The handover trials, the place trials and the handover trials with follower data of
     ``trials``, refused if the model cannot be trained on them: fewer than 2 handover trials
-    with follower data, or fewer than 2 place trials.
+    with follower data, fewer than 2 place trials, or a trial whose leader does not move
+    (:data:`MIN_DEMONSTRATION_SPAN_M`).
 
     Raises
     ------
     DataError
-        Field ``label``, with the counts found.
+        Field ``label``, with the counts found; field ``leader``, naming the still trial.
     """
     handover = [tr for tr in trials if tr.label == "handover"]
     place = [tr for tr in trials if tr.label == "place"]
@@ -1018,6 +1038,8 @@ def training_trials(trials) -> tuple[list, list, list]:
                         f"place trials; the dataset has {len(handover)} handover trials "
                         f"({len(with_follower)} with follower data) and {len(place)} place "
                         f"trials", field="label")
+    for trial in trials:
+        _check_leader_moves(trial)
     return handover, place, with_follower
 
 

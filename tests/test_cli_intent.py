@@ -223,6 +223,25 @@ def test_train_on_a_dataset_it_cannot_learn_from_is_a_one_line_error(
     assert not (tmp_path / "m.npz").exists()
 
 
+def test_train_refuses_a_trial_whose_leader_does_not_move(small_dataset, tmp_path, capsys):
+    """A trial whose leader wrist stands still (a dead marker, a take of nothing) trained
+    without a word, a demonstration of nothing; it is now refused, naming its file."""
+    import dataclasses
+
+    import numpy as np
+
+    dataset = read_dataset(small_dataset)
+    still = dataset.trials[0]
+    frozen = dataclasses.replace(still, leader=np.broadcast_to(still.leader[0],
+                                                               still.leader.shape).copy())
+    data = write_dataset(tmp_path / "data", [frozen, *dataset.trials[1:]], dataset.metadata)
+    assert main(["train", str(data), "-o", str(tmp_path / "m.npz")]) == 2
+    err = _one_line_error(capsys, "train")
+    assert (f"{data / 'trials' / (still.trial_id + '.csv')}, field 'leader': the leader moves 0 "
+            "mm over the whole trial") in err
+    assert not (tmp_path / "m.npz").exists()
+
+
 def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_path, capsys):
     from sim.data.recordings import Trial
 
