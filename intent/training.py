@@ -81,6 +81,7 @@ from dynamics.meeting import LeaderPhase, MeetingDS, meeting_fractions
 from dynamics.seds import SEDSParams, seds_fit, seds_initial_rows
 
 from .bundle import HandoverModel
+from .demonstrations import MIN_DEMONSTRATION_SPAN_M, track_span_m
 from .gate import GateConfig
 from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
 from .partner import adapted_evidence, session_key
@@ -999,18 +1000,11 @@ class InlineExecutor:
         return map(fn, *iterables)
 
 
-#: The least a demonstration's leader wrist travels (m; largest axis, 1st to 99th
-#: percentile of its samples): a handover or a placement is a reach of tens of centimetres.
-MIN_DEMONSTRATION_SPAN_M = 0.02
-
-
 def _check_leader_moves(trial) -> None:
     """Refuse a training trial whose leader wrist spans less than
-    :data:`MIN_DEMONSTRATION_SPAN_M`: a still or missing track demonstrates nothing, and
-    training on it would go on without a word."""
-    valid = trial.leader[np.isfinite(trial.leader).all(axis=1)]
-    span = (float(np.max(np.ptp(np.percentile(valid, [1.0, 99.0], axis=0), axis=0)))
-            if valid.shape[0] >= 2 else 0.0)
+    :data:`~intent.demonstrations.MIN_DEMONSTRATION_SPAN_M`: a still or missing track
+    demonstrates nothing, and training on it would go on without a word."""
+    span = track_span_m(trial.leader) or 0.0
     if span < MIN_DEMONSTRATION_SPAN_M:
         where = getattr(trial, "where", None) or f"trial {trial.trial_id}"
         raise DataError(f"the leader moves {1e3 * span:.3g} mm over the whole trial, and a "
@@ -1022,7 +1016,7 @@ def training_trials(trials) -> tuple[list, list, list]:
     """The handover trials, the place trials and the handover trials with follower data of
     ``trials``, refused if the model cannot be trained on them: fewer than 2 handover trials
     with follower data, fewer than 2 place trials, or a trial whose leader does not move
-    (:data:`MIN_DEMONSTRATION_SPAN_M`).
+    (:data:`~intent.demonstrations.MIN_DEMONSTRATION_SPAN_M`).
 
     Raises
     ------

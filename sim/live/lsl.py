@@ -130,19 +130,19 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
         channel = channel.next_sibling()
     if info.channel_count() < 3:
         raise StreamRefused(f"stream {info.name()!r} has {info.channel_count()} "
-                                  f"channels; a wrist needs 3 (x, y, z)")
+                            f"channels; a wrist needs 3 (x, y, z)")
     if info.channel_format() == pylsl.cf_string:
         raise StreamRefused(f"stream {info.name()!r} sends text (channel format "
-                                  f"string); a wrist needs numeric channels")
+                            f"string); a wrist needs numeric channels")
     if wanted is not None and len(set(wanted)) != len(wanted):
         raise StreamRefused(f"the wrist's channels {', '.join(wanted)}: each axis needs "
-                                  f"a channel of its own")
+                            f"a channel of its own")
     if wanted is not None:
         missing = [label for label in wanted if label not in labels]
         if missing:
             raise StreamRefused(f"stream {info.name()!r} has no channel labelled "
-                                      f"{missing[0]!r}; its channels: "
-                                      f"{', '.join(label or '?' for label in labels)}")
+                                f"{missing[0]!r}; its channels: "
+                                f"{', '.join(label or '?' for label in labels)}")
         indices = tuple(labels.index(label) for label in wanted)
     else:
         positions = [i for i, kind in enumerate(types) if kind.startswith("Position")]
@@ -155,7 +155,7 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     chosen = {units[i] or "meters" for i in indices}
     if len(chosen) != 1 or next(iter(chosen)) not in UNIT_SCALES:
         raise StreamRefused(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
-                                  f"wrist channels; expected one of {sorted(UNIT_SCALES)}")
+                            f"wrist channels; expected one of {sorted(UNIT_SCALES)}")
     unit = next(iter(chosen))
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
 

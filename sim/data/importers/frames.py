@@ -8,7 +8,7 @@ import numpy as np
 
 from dynamics.errors import DataError
 
-__all__ = ["yaw_alignment", "frame_metadata"]
+__all__ = ["ALIGNED_AXES", "yaw_alignment", "yaw_deg", "frame_metadata"]
 
 
 def yaw_alignment(directions: np.ndarray, names=None) -> np.ndarray:
@@ -64,21 +64,29 @@ def _listed(names, chosen, most: int = 3) -> str:
     return ", ".join(picked[:most]) + more
 
 
+#: The ``axes`` of an aligned dataset frame.
+ALIGNED_AXES = "z up, +y from the leader toward the follower (right-handed)"
+
+
+def yaw_deg(rotation: np.ndarray) -> float:
+    """The angle (degrees, to 1e-4) of a rotation ``(3, 3)`` about z."""
+    return round(float(np.degrees(np.arctan2(rotation[1, 0], rotation[0, 0]))), 4)
+
+
 def frame_metadata(source2dataset: np.ndarray, source: str, estimated_from: str,
                    aligned: bool = True) -> dict:
     """The ``frame`` entry of ``dataset.json`` describing an applied rotation; ``aligned``:
     whether it makes +y point from the leader toward the follower (False: the source's
     horizontal axes kept, read by :func:`sim.data.recordings.frame_warning`)."""
-    yaw = float(np.degrees(np.arctan2(source2dataset[1, 0], source2dataset[0, 0])))
     return {
         "name": "dyad" if aligned else "source",
-        "axes": ("z up, +y from the leader toward the follower (right-handed)" if aligned else
+        "axes": (ALIGNED_AXES if aligned else
                  "z up, the source's horizontal axes (+y not aligned from the leader toward "
                  "the follower)"),
         "aligned": aligned,
         "source_frame": source,
         "source2dataset": np.round(source2dataset, 9).tolist(),
-        "yaw_deg": round(yaw, 4),
+        "yaw_deg": yaw_deg(source2dataset),
         "estimated_from": estimated_from,
         "origin": "the source's origin (positions rotated, not translated)",
     }

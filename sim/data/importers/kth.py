@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
-from sim.data.importers.frames import yaw_alignment
+from sim.data.importers.frames import ALIGNED_AXES, yaw_alignment, yaw_deg
 from sim.data.recordings import (
     Trial,
     check_row_width,
@@ -230,11 +230,6 @@ def _alignment(handover: KthHandover) -> tuple[np.ndarray, np.ndarray]:
     return rotation, translation
 
 
-def _yaw_deg(source2dataset: np.ndarray) -> float:
-    """The angle (degrees) of a rotation about z."""
-    return round(float(np.degrees(np.arctan2(source2dataset[1, 0], source2dataset[0, 0]))), 4)
-
-
 def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
                on_handover: Callable[[str], None] | None = None) -> Path:
     """Convert one handover folder, or a folder of them, into the trial layout at ``out``.
@@ -272,7 +267,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
                             "rename one of the two folders", handover.folder, field="trial_id")
         taken[trial_id] = handover.folder
         rotation, translation = _alignment(handover)
-        yaws[trial_id] = _yaw_deg(rotation)
+        yaws[trial_id] = yaw_deg(rotation)
         translations[trial_id] = translation.tolist()
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
         name = (subject if subject is not None
@@ -284,7 +279,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         "rate_hz": RATE_HZ,
         "frame": {
             "name": "dyad",
-            "axes": "z up, +y from the leader toward the follower (right-handed)",
+            "axes": ALIGNED_AXES,
             "aligned": True,
             "source_frame": "KTH motion capture (metres, z up)",
             "estimated_from": "each handover's own mean horizontal giver-chest to taker-chest "

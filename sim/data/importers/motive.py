@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
+from intent.demonstrations import MIN_DEMONSTRATION_SPAN_M, track_span_m
 from sim.data.importers.frames import frame_metadata, yaw_alignment
 from sim.data.recordings import (
     MILLIMETRE_SUSPICION_M,
@@ -59,10 +60,6 @@ TIME_COLUMNS = ("Time (Seconds)", "Time")
 #: Where an export declares its frame rate (Hz), the first one present.
 RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
 MAX_HEADER_ROWS = 12
-#: The least a leader's wrist travels in a take (m, largest axis, 1st to 99th percentile):
-#: a handover's or a placement's reach is 0.2-0.6 m; a few millimetres is a take in metres
-#: declared as millimetres (or centimetres), or a track that is not the moving wrist.
-MIN_LEADER_SPAN_M = 0.02
 #: How ``dataset.json`` names the frame of a Motive import (then its up axis).
 MOTIVE_SOURCE_FRAME = "OptiTrack Motive export"
 #: Decimals of the times written (s): those of Motive's ``Time (Seconds)`` column.
@@ -183,7 +180,8 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
         number, missing header rows or time column, a name not in the export (the message
         lists the names that are), short rows, non-numeric cells, empty or non-increasing
         times, no samples, a leader or follower missing in every frame, a leader that
-        moves less than :data:`MIN_LEADER_SPAN_M` (lengths not as declared).
+        moves less than :data:`~intent.demonstrations.MIN_DEMONSTRATION_SPAN_M` (lengths not
+        as declared).
     """
     path = Path(path)
     rows = read_csv_rows(path, MOTIVE_ENCODINGS)
@@ -257,15 +255,12 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
 def _check_leader_moves(leader: np.ndarray, metadata: dict, units: str, path: Path,
                         name: str) -> None:
     """Refuse a take whose leader wrist ``(n_steps, 3)`` (m, NaN where occluded) spans less
-    than :data:`MIN_LEADER_SPAN_M` (1st to 99th percentile, largest axis): a handover or a
-    placement is a reach of tens of centimetres, so the lengths are not what the export
-    declares (metres declared as millimetres), or the track is not the moving wrist."""
-    valid = leader[~np.isnan(leader).any(axis=1)]
-    if valid.shape[0] < 2:
-        return
-    low, high = np.percentile(valid, [1.0, 99.0], axis=0)
-    span = float(np.max(high - low))
-    if span < MIN_LEADER_SPAN_M:
+    than a demonstration's least (:func:`intent.demonstrations.track_span_m`): a handover or a
+    placement is a reach of tens of centimetres, so a few millimetres means the lengths are
+    not what the export declares (metres declared as millimetres), or the track is not the
+    moving wrist."""
+    span = track_span_m(leader)
+    if span is not None and span < MIN_DEMONSTRATION_SPAN_M:
         raise DataError(f"{name} (leader) moves {1e3 * span:.3g} mm over the whole take, a "
                         f"reach is tens of centimetres; the export {_declared(metadata, units)}"
                         " (lengths in metres declared smaller?), or this is not the moving "
