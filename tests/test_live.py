@@ -11,12 +11,28 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import DRAIN_S, SETTLE_S, WristStream, publish, synthetic_stream
+
+
+@contextmanager
+def _receiving(outlet, name: str, on_sample, on_fault, **options):
+    """A :class:`sim.live.consumer.WristReceiver` of ``name`` started and connected to
+    ``outlet`` (the burst of its clock synchronisation settled), stopped on leaving."""
+    from sim.live.consumer import WristReceiver
+
+    receiver = WristReceiver(name, on_sample, on_fault, **options).start()
+    try:
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
+        yield receiver
+    finally:
+        receiver.stop()
 
 
 def _name(tag: str) -> str:
@@ -356,8 +372,6 @@ def test_a_stream_is_found_within_a_second_while_waits_stay_interruptible():
 
 
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
-    from sim.live.consumer import WristReceiver
-
     name = _name("mm")
     info = pylsl.StreamInfo(name, "MoCap", 6, 100.0, pylsl.cf_float32, name)
     channels = info.desc().append_child("channels")
@@ -369,18 +383,13 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
         channel.append_child_value("unit", "millimeters")
     outlet = pylsl.StreamOutlet(info)
     received, faults = [], []
-    receiver = WristReceiver(name, lambda t, p: received.append(p),
-                             lambda kind, detail: faults.append(kind),
-                             channels=("RWrist_x", "RWrist_y", "RWrist_z")).start()
-    try:
-        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
-        time.sleep(SETTLE_S)
+    with _receiving(outlet, name, lambda t, p: received.append(p),
+                    lambda kind, detail: faults.append(kind),
+                    channels=("RWrist_x", "RWrist_y", "RWrist_z")) as receiver:
         for k in range(50):
             outlet.push_sample([1.0, 2.0, 3.0, 100.0 + k, -250.0, 900.0])
             time.sleep(0.005)
         assert _wait_until(lambda: len(received) == 50, 5.0), f"{len(received)} of 50 arrived"
-    finally:
-        receiver.stop()
     assert receiver.layout.unit == "millimeters" and receiver.layout.indices == (3, 4, 5)
     assert not faults
     np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
@@ -395,16 +404,12 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
     it for a silent stream); one stamped 5 s ago moved the robot toward where the hand was.
     Now each is dropped before the pipeline, the first of the run reported, and the current
     samples after them used again."""
-    from sim.live.consumer import WristReceiver
 
     name = _name("stale")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     received, faults = [], []
-    receiver = WristReceiver(name, lambda t, p: received.append(t),
-                             lambda kind, detail: faults.append((kind, detail))).start()
-    try:
-        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
-        time.sleep(SETTLE_S)
+    with _receiving(outlet, name, lambda t, p: received.append(t),
+                    lambda kind, detail: faults.append((kind, detail))) as receiver:
         for k in range(30):
             now = pylsl.local_clock()
             stamp = now + offset_s if 10 <= k < 20 else now
@@ -412,8 +417,6 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
             time.sleep(0.005)
         assert _wait_until(lambda: receiver.received == 30, 5.0), \
             f"{receiver.received} of 30 arrived"
-    finally:
-        receiver.stop()
     assert len(received) == 20 and receiver.dropped == 10
     assert all(abs(t - pylsl.local_clock()) < 5.0 for t in received)
     # The stamp's age is read when the sample arrives: a few ms after it was pushed.
@@ -424,16 +427,12 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
 def test_duplicate_samples_are_counted_and_reported_once_per_run():
     """A sender pushing every sample twice (two outlets' worth, a resend) had each second
     copy dropped by the pipeline, and nothing said so but a count in the JSON."""
-    from sim.live.consumer import WristReceiver
 
     name = _name("twice")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     faults = []
-    receiver = WristReceiver(name, lambda t, p: None,
-                             lambda kind, detail: faults.append((kind, detail))).start()
-    try:
-        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
-        time.sleep(SETTLE_S)
+    with _receiving(outlet, name, lambda t, p: None,
+                    lambda kind, detail: faults.append((kind, detail))) as receiver:
         for k in range(30):
             stamp = pylsl.local_clock()
             # Every sample twice for the first ten, then once for 1.2 s, then twice again.
@@ -442,8 +441,6 @@ def test_duplicate_samples_are_counted_and_reported_once_per_run():
             time.sleep(0.12 if 10 <= k < 20 else 0.005)
         assert _wait_until(lambda: receiver.received == 50, 5.0), \
             f"{receiver.received} of 50 arrived"
-    finally:
-        receiver.stop()
     assert receiver.backward == 20
     assert [kind for kind, _ in faults] == ["duplicate samples"] * 2, faults
     assert "as the one before it: dropped by the pipeline" in faults[0][1]
