@@ -4,6 +4,7 @@ recording of a killed consumer, the recording replaying to the live decisions, n
 --human child that fails."""
 
 import json
+import math
 import os
 import re
 import signal
@@ -1273,3 +1274,30 @@ class _Received:
         unit = "meters"
         labels = ["x", "y", "z"]
         indices = [0, 1, 2]
+
+
+def test_a_session_ended_during_a_handover_is_interrupted_not_timed_out():
+    """A session stopped (Ctrl-C, SIGTERM, ``--duration``) while the robot reached for the
+    object was reported ``timeout``, as if the robot had failed to take it in time; nothing
+    had failed. It is now ``interrupted``; a handover whose movement ended (the gate idle
+    again) with the object not taken is still ``timeout``, and a failure still comes first."""
+    from sim.live.runner import _session_outcome
+    from sim.robot.config import OutcomeConfig
+
+    class Monitor:
+        contact_t = drop_t = math.nan
+        config = OutcomeConfig()
+
+    def movement(end, taken, decision="handover"):
+        return {"start": 0.0, "end": end, "decision": decision, "taken": taken,
+                "max_hand_from_rest_m": 0.0}
+
+    taken, missed = movement(2.0, True), movement(5.0, False)
+    under_way = movement(None, False)
+    assert _session_outcome(Monitor(), [taken, under_way]) == "interrupted"
+    assert _session_outcome(Monitor(), [missed, under_way]) == "timeout"
+    assert _session_outcome(Monitor(), [taken, movement(None, True)]) == "success"
+    assert _session_outcome(Monitor(), [movement(None, False, "place")]) == "stayed"
+    contact = Monitor()
+    contact.contact_t = 1.0
+    assert _session_outcome(contact, [under_way]) == "contact"

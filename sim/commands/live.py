@@ -39,8 +39,9 @@ cycle, from the hand starting to move to its coming back to rest where it began;
 decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed
 through, one decided ``handover`` is ``taken`` if the object passed to the robot during it.
 ``outcome``: the first contact or drop, else ``success`` if every handover was taken, else
-``timeout``; ``stayed`` or ``reached`` for placements only; null without ``--sim`` or when no
-sample reached the pipeline. ``gate_phases``: the gate's phases in the order the trace's
+``timeout`` if a handover's movement ended with the object not taken, else ``interrupted``
+(the session ended during a handover not taken yet); ``stayed`` or ``reached`` for placements
+only; null without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in the order the trace's
 ``plots/gate`` indexes them.)
 """
 

@@ -35,7 +35,8 @@ tick at all while one overran: ``skipped_deadlines``) and overruns (a tick whose
 the simulated world's physics after the command included, ends after it), how far the simulated
 world lags the clock (its physics stops :data:`PHYSICS_RESERVE_S` before the next deadline and
 catches up at the next tick; lagging more than :data:`WORLD_BEHIND_S` is a fault), and the
-outcome as in replay.
+outcome as in replay, per movement, with one more: ``interrupted``, a session that ended
+during a handover not taken yet.
 """
 
 from __future__ import annotations
@@ -271,15 +272,20 @@ def sleep_until(deadline: float) -> None:
 
 def _session_outcome(monitor, movements) -> str:
     """A live session's outcome: its first failure (``contact``, ``drop``), else ``success``
-    when every movement decided a handover ended with the object taken, else ``timeout`` when
-    one did not; ``stayed`` (or ``reached``) for a session of placements only."""
+    when every movement decided a handover was taken, else ``timeout`` when one of them ended
+    (the gate idle again) with the object not taken, else ``interrupted``: the session ended
+    (stopped, or its ``--duration`` over) during a handover not taken yet, which no rule had
+    judged; ``stayed`` (or ``reached``) for a session of placements only."""
     failures = [(t, name) for t, name in ((monitor.contact_t, "contact"),
                                           (monitor.drop_t, "drop")) if not math.isnan(t)]
     if failures:
         return min(failures)[1]
     handovers = [m for m in movements if m["decision"] == "handover"]
     if handovers:
-        return "success" if all(m["taken"] for m in handovers) else "timeout"
+        missed = [m for m in handovers if not m["taken"]]
+        if not missed:
+            return "success"
+        return "timeout" if any(m["end"] is not None for m in missed) else "interrupted"
     moved = any((m["max_hand_from_rest_m"] or 0.0) > monitor.config.stayed_radius_m
                 for m in movements)
     return "reached" if moved else "stayed"
