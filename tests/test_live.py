@@ -1301,3 +1301,28 @@ def test_a_session_ended_during_a_handover_is_interrupted_not_timed_out():
     contact = Monitor()
     contact.contact_t = 1.0
     assert _session_outcome(contact, [under_way]) == "contact"
+
+
+def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_missing():
+    """A sender of metres whose channels declare millimetres read as a hand standing still
+    within a millimetre of the capture origin: the robot rightly stayed, and nothing said
+    why. After a second of it the session now hears ``unit suspect``, once. A wrist of exactly
+    (0, 0, 0), an occluded marker as capture SDKs give it, was read as a position at the
+    origin; it is now missing."""
+    from sim.live.consumer import UNIT_CHECK_S
+
+    name = _name("metres-as-mm")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name, unit="millimeters"))
+    received, faults = [], []
+    with _receiving(outlet, name, lambda t, p: received.append(p),
+                    lambda kind, detail: faults.append((kind, detail))):
+        n = int(1.3 * UNIT_CHECK_S * 100)
+        for k in range(n):
+            outlet.push_sample([0.1, -0.3, 0.8])
+            time.sleep(0.01)
+        outlet.push_sample([0.0, 0.0, 0.0])
+        assert _wait_until(lambda: len(received) == n + 1, 5.0), f"{len(received)} of {n + 1}"
+    np.testing.assert_allclose(received[0], [1e-4, -3e-4, 8e-4], atol=1e-9)
+    assert received[-1] is None
+    assert [kind for kind, _ in faults] == ["unit suspect"], faults
+    assert "does the sender send metres as millimeters?" in faults[0][1]

@@ -22,7 +22,12 @@ stream that went silent.
 
 Positions: the wrist channels (by label, or the first three position channels) times the
 declared unit's metres, then ``capture2task`` (a rigid transform, the lab's calibration,
-:func:`sim.robot.frames.read_calibration`) into the model's task frame.
+:func:`sim.robot.frames.read_calibration`) into the model's task frame. A wrist not finite, or
+exactly at the capture origin (0, 0, 0: how capture SDKs such as Vicon's DataStream give an
+occluded marker), is missing. A stream declared in millimetres or centimetres whose wrist
+stays within :data:`NEAR_ORIGIN_M` of the capture origin for its first
+:data:`UNIT_CHECK_S` is reported (``unit suspect``): a sender of metres that declares a
+smaller unit reads as a hand standing still at the origin, which no gate engages on.
 """
 
 from __future__ import annotations
@@ -47,6 +52,11 @@ DUPLICATES_QUIET_S = 1.0
 #: How long (s) one resolve of a lost stream's name waits (it returns as soon as a sender is
 #: seen, about 0.5 s after it appears, or at once when the receiver stops).
 RECONNECT_RESOLVE_S = 5.0
+#: A wrist declared in millimetres or centimetres that stays this close (m) to the capture
+#: origin for :data:`UNIT_CHECK_S` (s) from a connection's first sample is reported: a hand
+#: at rest in a lab is tens of centimetres from it, at least.
+NEAR_ORIGIN_M = 0.01
+UNIT_CHECK_S = 1.0
 
 
 class WristReceiver:
@@ -123,6 +133,8 @@ class WristReceiver:
         self._last_t = None
         self._dropping = False
         self._last_duplicate_t = -math.inf
+        self._near_origin_since = None
+        self._unit_checked = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"lsl-{name}", daemon=True)
 
@@ -148,13 +160,36 @@ class WristReceiver:
         self._stop.set()
         self._thread.join(timeout=2.0)
 
-    def _position(self, sample) -> np.ndarray | None:
+    def _position(self, t: float, sample) -> np.ndarray | None:
+        """The wrist of ``sample`` (stamped ``t``, s) in the task frame (3,) (m), or None
+        when it is missing (not finite, or exactly at the capture origin)."""
         values = np.asarray([sample[i] for i in self.layout.indices], dtype=float)
-        if not np.all(np.isfinite(values)):
+        if not np.all(np.isfinite(values)) or not np.any(values):
             return None
         position = self.layout.scale * values
+        self._check_unit(t, position)
         return self.capture2task.to_task(position) if self.capture2task is not None \
             else position
+
+    def _check_unit(self, t: float, position: np.ndarray) -> None:
+        """Report once a wrist in a unit smaller than metres that has stayed within
+        :data:`NEAR_ORIGIN_M` of the capture origin (``position`` (3,), m, the capture
+        frame) for :data:`UNIT_CHECK_S` since the connection's first wrist; settled by the
+        first wrist further away."""
+        if self._unit_checked or self.layout.scale >= 1.0:
+            return
+        if float(np.linalg.norm(position)) >= NEAR_ORIGIN_M:
+            self._unit_checked = True
+        elif self._near_origin_since is None:
+            self._near_origin_since = t
+        elif t - self._near_origin_since >= UNIT_CHECK_S:
+            self._unit_checked = True
+            unit = self.layout.unit
+            self.on_fault("unit suspect", f"the wrist has stayed within "
+                                          f"{1e2 * NEAR_ORIGIN_M:g} cm of the capture origin "
+                                          f"for {UNIT_CHECK_S:g} s, its channels declared in "
+                                          f"{unit}: does the sender send metres as {unit}? "
+                                          "(read as a hand at rest: the robot stays)")
 
     def _count(self, t: float) -> None:
         """Count the sample stamped ``t`` (s): received, not increasing, the samples lost
@@ -194,7 +229,7 @@ class WristReceiver:
             if not self._trusted(t):
                 continue
             self._count(t)
-            self.on_sample(t, self._position(sample))
+            self.on_sample(t, self._position(t, sample))
 
     def _trusted(self, t: float) -> bool:
         """Whether the sample stamped ``t`` (corrected LSL time, s) is current: finite and
@@ -262,6 +297,7 @@ class WristReceiver:
             self.rate_hz, self.source_id = full.nominal_srate(), full.source_id()
             self._uid = info.uid()
             self._last_t = None
+            self._near_origin_since, self._unit_checked = None, False
             wrist = ", ".join(layout.labels[i] for i in layout.indices)
             self.on_fault("stream back", f"{self.name!r} from source {info.source_id()!r}"
                           + (f", now read as channels {wrist} in {layout.unit}" if changed
