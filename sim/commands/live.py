@@ -41,8 +41,8 @@ through, one decided ``handover`` is ``taken`` if the object passed to the robot
 ``outcome``: the first contact or drop, else ``success`` if every handover was taken, else
 ``timeout`` if a handover's movement ended with the object not taken, else ``interrupted``
 (the session ended during a handover not taken yet); ``stayed`` or ``reached`` for placements
-only; null without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in the order the trace's
-``plots/gate`` indexes them.)
+only; null without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the
+gate's phases in the order the trace's ``plots/gate`` indexes them.)
 """
 
 from __future__ import annotations
