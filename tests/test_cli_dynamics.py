@@ -28,6 +28,9 @@ def test_bench_lasa_json_schema_and_guarantees(tmp_path, capsys):
     assert shape["test"]["rmse"] < 6.34 and shape["test"]["edot"] < 0.099
     printed = capsys.readouterr()
     assert "MATLAB SEDS" in printed.out and "[1/1] shape Line" in printed.err
+    # Each published row named in full ("LPV-DS (PC-GMM, P-QL" before), and the machine.
+    assert "LPV-DS (PC-GMM, P-QLF)" in printed.out and "measured on: " in printed.out
+    assert result["machine"]["cores"] >= 1
 
 
 def test_bench_gmr_agrees_with_the_peer(capsys):

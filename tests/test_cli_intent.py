@@ -106,6 +106,7 @@ def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys)
                  "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["steps"] > 1000 and result["median_us"] > 0
+    assert result["machine"]["cores"] >= 1 and "measured on: " in capsys.readouterr().out
 
 
 def test_bench_peers_times_a_decision_of_each_beside_ours(trained, tmp_path, capsys):
@@ -119,7 +120,7 @@ def test_bench_peers_times_a_decision_of_each_beside_ours(trained, tmp_path, cap
     assert "on the model's 12 training trials, timing every method on 6 held-out" in (
         printed.err)
     result = json.loads(out.read_text())
-    assert set(result) == {"ours", "promp", "settings"}
+    assert set(result) == {"ours", "promp", "settings", "machine"}
     ours, promp = result["ours"], result["promp"]
     assert ours["trials"] == promp["trials"] == 6 and ours["ours_steps"] is None
     assert promp["decisions_per_s"] == 20.0

@@ -8,6 +8,7 @@ parameters; the means they return must agree to 1e-9.
 from __future__ import annotations
 
 import time
+from importlib import metadata
 
 import numpy as np
 
@@ -48,6 +49,10 @@ def run_gmr_benchmark(n_batch: int = 100_000, n_single: int = 2_000, repeats: in
     batched time includes building the conditioner, as ``gmr.GMM.predict`` conditions on every
     call; the single-query path uses a conditioner built once, as the live loop does.
     """
+    # Refused before any work: the single queries are the batch's first ones.
+    if not 0 < n_single <= n_batch:
+        raise MotorResonanceError(f"need 0 < single queries ({n_single}) <= batched queries "
+                                  f"({n_batch})")
     try:
         import gmr
     except ImportError:
@@ -65,9 +70,6 @@ def run_gmr_benchmark(n_batch: int = 100_000, n_single: int = 2_000, repeats: in
                             repeats)
     batch_theirs = _best_time(lambda: peer.predict(np.array(IN_IDX), queries), repeats)
     cond = gmr_conditioner(params, IN_IDX, OUT_IDX)
-    if not 0 < n_single <= n_batch:
-        raise MotorResonanceError(f"need 0 < single queries ({n_single}) <= batched queries "
-                                  f"({n_batch})")
     singles = queries[:n_single]
     one_ours = _best_time(lambda: [gmr_mean_one(cond, q) for q in singles], repeats)
     one_theirs = _best_time(lambda: [peer.predict(np.array(IN_IDX), q[None]) for q in singles],
@@ -76,6 +78,7 @@ def run_gmr_benchmark(n_batch: int = 100_000, n_single: int = 2_000, repeats: in
                             for i, q in enumerate(singles[:100])))
     return {
         "model": {"n_components": params.n_components, "n_in": 2, "n_out": 2},
+        "gmr_version": metadata.version("gmr"),
         "batch": {"n_queries": n_batch, "ours_s": batch_ours, "gmr_s": batch_theirs,
                   "speedup": batch_theirs / batch_ours},
         "single": {"n_queries": n_single, "ours_us": 1e6 * one_ours / n_single,

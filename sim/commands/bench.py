@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from dynamics.errors import MotorResonanceError
+from sim.bench.machine import describe_machine, machine_line
 from sim.bench.peers import PROMP_BENCH_WEIGHTS
 from sim.commands.arguments import count, minutes, rate_hz, seconds, seed
 from sim.commands.evaluate import add_peers_argument
@@ -75,7 +76,11 @@ def register(subparsers) -> None:
     peers.set_defaults(run=run_peers, outputs={"json": FILE})
 
 
-def _write_json(path: Path | None, payload: dict) -> None:
+def _report(path: Path | None, payload: dict, machine: dict) -> None:
+    """Say where the benchmark was measured (one line on stdout, ``machine`` in the JSON) and
+    write the JSON if asked."""
+    print(machine_line(machine))
+    payload["machine"] = machine
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(payload, indent=2) + "\n")
@@ -86,6 +91,7 @@ def run_lasa(args) -> int:
     from sim.bench.lasa import LASA_SHAPES, PUBLISHED, evaluate_shape, summarise
     from sim.commands.progress import Progress
 
+    machine = describe_machine()
     shapes = args.shapes or list(LASA_SHAPES)
     # Refuse every unknown name before spending minutes on the known ones.
     unknown = [s for s in shapes if s not in LASA_SHAPES]
@@ -119,29 +125,31 @@ def run_lasa(args) -> int:
         left = (f"{train['rmse']:>10.2f}{train['edot']:>7.3f}{train['dtwd']:>8.0f}" if train
                 else f"{'-':>10}{'-':>7}{'-':>8}")
         t = ref["test"]
-        print(f"{label[:20]:<20}{'':>7} | {left} | {t['rmse']:>10.2f}{t['edot']:>7.3f}"
+        print(f"{label:<27} | {left} | {t['rmse']:>10.2f}{t['edot']:>7.3f}"
               f"{t['dtwd']:>8.0f} |")
-    print("(fit s in the mean row is the median over shapes; published: Figueroa & Billard, "
-          "CoRL 2018)")
-    _write_json(args.json, {"shapes": records, "mean": mean,
-                            "median_fit_s": statistics.median(fit_times), "published": PUBLISHED})
+    print("(fit s in the mean row is the median over shapes; published: the means over the 26 "
+          "shapes in Figueroa & Billard, CoRL 2018)")
+    _report(args.json, {"shapes": records, "mean": mean,
+                        "median_fit_s": statistics.median(fit_times), "published": PUBLISHED},
+            machine)
     return 0
 
 
 def run_gmr(args) -> int:
     from sim.bench.gmr import run_gmr_benchmark
 
+    machine = describe_machine()
     result = run_gmr_benchmark(n_batch=args.queries, n_single=args.single_queries)
     b, s = result["batch"], result["single"]
     print(f"GMR, K = {result['model']['n_components']}, 2-D in, 2-D out")
-    print(f"{'':<28}{'ours':>12}{'gmr 2.0':>12}{'speedup':>10}")
+    print(f"{'':<28}{'ours':>12}{'gmr ' + result['gmr_version']:>12}{'speedup':>10}")
     batch_label = f"{b['n_queries']} queries, batched"
     print(f"{batch_label:<28}{b['ours_s'] * 1e3:>10.1f}ms"
           f"{b['gmr_s'] * 1e3:>10.1f}ms{b['speedup']:>9.1f}x")
     print(f"{'one query':<28}{s['ours_us']:>10.1f}us{s['gmr_us']:>10.1f}us{s['speedup']:>9.1f}x")
     print(f"max |ours - gmr| = {result['max_abs_difference']:.2e} "
           f"({'agree' if result['agree'] else 'DISAGREE'} within 1e-9)")
-    _write_json(args.json, result)
+    _report(args.json, result, machine)
     return 0 if result["agree"] else 1
 
 
@@ -149,6 +157,7 @@ def run_ik(args) -> int:
     from sim.bench.ik import run_ik_benchmark
     from sim.robot.config import RobotConfig
 
+    machine = describe_machine()
     result = run_ik_benchmark(RobotConfig(), seed=args.seed, progress=lambda name: print(
         f"  done: {name}", file=sys.stderr, flush=True))
     print(f"right-arm position IK, torso still, {result['targets']} reachable grid targets")
@@ -165,7 +174,7 @@ def run_ik(args) -> int:
                   f"{u['ms_per_solve']:>10.2f}")
     print("(cold: each target from the rest pose; tracking: a 1 s path at 100 Hz to each "
           "target, each tick from the previous solution)")
-    _write_json(args.json, result)
+    _report(args.json, result, machine)
     return 0
 
 
@@ -174,12 +183,13 @@ def run_live(args) -> int:
     from sim.bench.live import run_live_benchmark
     from sim.commands.live import print_report
 
+    machine = describe_machine()
     report = run_live_benchmark(load_handover_model(args.model), args.seconds, args.rate)
     print(f"live session on loopback LSL, {args.seconds:g} s at {args.rate:g} Hz, through the "
           f"simulated iCub:")
     print_report(report)
     _print_stalls(report)
-    _write_json(args.json, report)
+    _report(args.json, report, machine)
     return 0
 
 
@@ -203,6 +213,7 @@ def run_soak(args) -> int:
     from sim.bench.live import run_live_benchmark
     from sim.commands.live import print_report
 
+    machine = describe_machine()
     report = run_live_benchmark(load_handover_model(args.model), 60.0 * args.minutes,
                                 args.rate, memory=True)
     memory = report["memory_mb"]
@@ -212,7 +223,7 @@ def run_soak(args) -> int:
     if memory["growth_after_first_minute"] is not None:
         print(f"resident memory: max {memory['max']:.1f} MB, growth after the first minute "
               f"{memory['growth_after_first_minute']:+.1f} MB")
-    _write_json(args.json, report)
+    _report(args.json, report, machine)
     return 0
 
 
@@ -224,6 +235,7 @@ def run_pipeline(args) -> int:
     from sim.commands.demo import SHIPPED_DATASET
     from sim.data.recordings import read_dataset
 
+    machine = describe_machine()
     model = load_handover_model(args.model)
     dataset = read_dataset(args.dataset or SHIPPED_DATASET)
     us = np.concatenate([step_times_us(model, trial) for trial in dataset.trials])
@@ -234,7 +246,7 @@ def run_pipeline(args) -> int:
           f"{result['median_us']:.0f} us, p99 {result['p99_us']:.0f} us, max "
           f"{result['max_us']:.0f} us (budget: well under 1000 us; a 120 Hz stream gives "
           f"8333 us per sample)")
-    _write_json(args.json, result)
+    _report(args.json, result, machine)
     return 0
 
 
@@ -244,6 +256,7 @@ def run_peers(args) -> int:
     from sim.bench.peers import run_peers_benchmark
     from sim.commands.evaluate import model_trials, wanted_peers
 
+    machine = describe_machine()
     model = load_handover_model(args.model)
     train, timed, why = model_trials(model)
     if train is None:
@@ -265,5 +278,5 @@ def run_peers(args) -> int:
     print("(ours: one pipeline step per sample; the ProMPs: one observation of their grid, "
           "amortized over a trial's prefixes; TEASER: one prefix, its classifier and one-class "
           "SVM; medians over the timed trials)")
-    _write_json(args.json, result)
+    _report(args.json, result, machine)
     return 0
