@@ -1,6 +1,6 @@
-"""``resonance bench``'s own parts: where a result was measured, and input refused before any
-work (the benchmarks themselves run in test_cli_dynamics.py, test_cli_intent.py and
-test_live.py)."""
+"""``resonance bench``'s own parts: where a result was measured, the soak's memory growth, and
+input refused before any work (the benchmarks themselves run in test_cli_dynamics.py,
+test_cli_intent.py and test_live.py)."""
 
 import json
 
@@ -46,3 +46,46 @@ def test_gmr_single_queries_beyond_the_batch_refused_before_any_work(monkeypatch
     assert main(["bench", "gmr", "--queries", "10", "--single-queries", "20"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["resonance bench: error: need 0 < single queries (20) <= batched queries (10)"]
+
+
+def test_a_soak_shorter_than_a_minute_reports_no_growth_after_it(monkeypatch):
+    """A soak of 0.3 min reported 'growth after the first minute +0.0 MB': with no memory
+    sample after 60 s it took the growth over the whole session instead."""
+    import time
+
+    import sim.bench.live
+    import sim.commands.live
+
+    class NoWatch:
+        cpus = [0]
+
+        def stop(self):
+            return []
+
+    def session(*_, **__):
+        time.sleep(0.2)
+        return {"session_start_lsl_s": 0.0, "missed_ticks": []}
+
+    monkeypatch.setattr(sim.bench.live, "MEMORY_PERIOD_S", 0.02)
+    monkeypatch.setattr(sim.bench.live, "StallWatch", NoWatch)
+    monkeypatch.setattr(sim.commands.live, "start_human", lambda *_: None)
+    monkeypatch.setattr(sim.commands.live, "stop_child", lambda *_: None)
+    monkeypatch.setattr(sim.commands.live, "run_session", session)
+    report = sim.bench.live.run_live_benchmark(None, 0.2, 240.0, memory=True)
+    memory = report["memory_mb"]
+    assert len(memory["samples"]) >= 2 and memory["max"] > 0
+    assert memory["growth_after_first_minute"] is None
+
+
+def test_memory_growth_counts_from_the_first_minute_on():
+    from sim.bench.live import memory_growth_mb
+    from sim.commands.bench import _memory_line
+
+    assert memory_growth_mb([[10.0, 100.0], [60.0, 120.0], [70.0, 120.5]]) == 0.5
+    assert memory_growth_mb([[10.0, 100.0], [50.0, 130.0]]) is None
+    assert memory_growth_mb([[65.0, 100.0]]) is None
+    assert "too short" in _memory_line({"samples": [], "growth_after_first_minute": None,
+                                        "max": None})
+    assert _memory_line({"samples": [[60.0, 1.0], [70.0, 2.0]],
+                         "growth_after_first_minute": 1.0, "max": 2.0}) == (
+        "resident memory: max 2.0 MB, growth after the first minute +1.0 MB")

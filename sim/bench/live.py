@@ -23,9 +23,11 @@ import numpy as np
 
 from .stalls import STALL_S, StallWatch, on_a_stall
 
-__all__ = ["run_live_benchmark", "resident_mb"]
+__all__ = ["run_live_benchmark", "resident_mb", "memory_growth_mb"]
 
 MEMORY_PERIOD_S = 10.0
+#: When every buffer and cache of a session is warm (s from the benchmark's start).
+WARM_AFTER_S = 60.0
 
 
 def resident_mb() -> float:
@@ -35,6 +37,14 @@ def resident_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return float("nan")
+
+
+def memory_growth_mb(samples) -> float | None:
+    """Resident memory growth (MB) from the first sample at or after :data:`WARM_AFTER_S` to
+    the last, of ``samples`` ``[[t (s), MB], ...]``; None when fewer than two samples are that
+    late (a session too short to tell a leak from warming up)."""
+    warm = [mb for t, mb in samples if t >= WARM_AFTER_S]
+    return warm[-1] - warm[0] if len(warm) >= 2 else None
 
 
 def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
@@ -78,9 +88,7 @@ def run_live_benchmark(model, seconds: float, rate_hz: float, seed: int = 0,
                    for cpu, deadline, late in stalls]}
     if memory:
         sampler.join(timeout=1.0)
-        warm = [mb for t, mb in samples if t >= 60.0] or [mb for _, mb in samples]
         report["memory_mb"] = {"samples": samples,
-                               "growth_after_first_minute": (warm[-1] - warm[0])
-                               if warm else None,
+                               "growth_after_first_minute": memory_growth_mb(samples),
                                "max": max((mb for _, mb in samples), default=None)}
     return report

@@ -220,11 +220,22 @@ def run_soak(args) -> int:
     print(f"soak: {args.minutes:g} min at {args.rate:g} Hz through the simulated iCub")
     print_report(report)
     _print_stalls(report)
-    if memory["growth_after_first_minute"] is not None:
-        print(f"resident memory: max {memory['max']:.1f} MB, growth after the first minute "
-              f"{memory['growth_after_first_minute']:+.1f} MB")
+    print(_memory_line(memory))
     _report(args.json, report, machine)
     return 0
+
+
+def _memory_line(memory: dict) -> str:
+    """The soak's resident memory, from its ``memory_mb`` record."""
+    from sim.bench.live import MEMORY_PERIOD_S, WARM_AFTER_S
+
+    growth = memory["growth_after_first_minute"]
+    peak = "no sample" if memory["max"] is None else f"max {memory['max']:.1f} MB"
+    if growth is None:
+        return (f"resident memory: {peak}; no growth after the first minute: the soak was too "
+                f"short (two samples {MEMORY_PERIOD_S:g} s apart from {WARM_AFTER_S:g} s on "
+                f"are needed; give --minutes 2 or more)")
+    return f"resident memory: {peak}, growth after the first minute {growth:+.1f} MB"
 
 
 def run_pipeline(args) -> int:
