@@ -1,8 +1,8 @@
 """Where a benchmark was measured: the processor, its cores, how busy the machine was when the
 benchmark began, the system and the numeric software. Every ``resonance bench`` prints it
 (:func:`machine_line`) and keeps it in its JSON (``machine``), since a time means little
-without the machine it was taken on (this project's 2-core machine is 3-4x slower than others,
-and its load moves a median by 2x from one day to the next).
+without the machine it was taken on (another machine can be 3-4x slower than this project's
+2-core one, whose load moves a median by 2x from one day to the next).
 """
 
 from __future__ import annotations
