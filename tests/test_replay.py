@@ -313,6 +313,30 @@ def test_a_recording_with_one_leader_sample_still_replays_and_names_an_outcome(
     assert result["arrival_time_difference_s"] is None
 
 
+@pytest.mark.parametrize("kept", ["one sample", "first third"])
+def test_a_follower_recorded_in_part_leaves_the_human_likeness_null(trained_model, held_out,
+                                                                    kit, kept):
+    """A handover whose recorded follower has a single sample ended the replay on an
+    IndexError after the physics (its peak speed needs two); one recorded only in the first
+    third of the trial (the marker lost before the leader moved) gave an arrival 1.5 s late
+    against a track that had stopped, and NaN path figures, which ``--json`` wrote as the
+    invalid JSON ``NaN``. Without a recorded reach to compare with, the four figures are
+    null and the outcome stands."""
+    from sim.data.recordings import Trial
+
+    trial = held_out.with_label("handover")[0]
+    follower = np.full_like(trial.follower, np.nan)
+    part = slice(5, 6) if kept == "one sample" else slice(0, trial.n_steps // 3)
+    follower[part] = trial.follower[part]
+    cut = Trial(trial.trial_id, trial.label, trial.subject, trial.t, trial.leader, follower)
+    result = replay_trials(trained_model, [cut], kit=kit)
+    json.dumps(result, allow_nan=False)
+    assert result["outcome"] == "success"
+    for key in ("arrival_time_difference_s", "peak_speed_time_difference_s",
+                "mapped_path_rmse_m", "path_scale"):
+        assert result[key] is None, key
+
+
 def test_a_replay_stopped_by_sigterm_closes_its_trace(small_model, held_out, tmp_path):
     """SIGTERM (a supervisor's stop, ``timeout``) of ``replay ... --sim --trace T.rrd`` killed
     the process (exit 143) mid-write: the trace had no footer, and Rerun's store could not

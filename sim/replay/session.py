@@ -148,7 +148,10 @@ def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest,
                     onset: float | None) -> dict:
     """The reach's timing and path against the recorded follower's (module docstring), from
     the leader's ``onset`` (:func:`_leader_onset`); None values where the robot never took hold
-    of the object, there is no follower or no onset."""
+    of the object, there is no follower or no onset, or the recorded follower shows no reach
+    to compare with: fewer than two measured samples from the onset to its arrival (a follower
+    recorded in part, whose track stops before the leader moves, "arrives" before the
+    onset)."""
     empty = {"arrival_time_difference_s": None, "peak_speed_time_difference_s": None,
              "mapped_path_rmse_m": None, "path_scale": None}
     if (trial.follower is None or onset is None or math.isnan(monitor.grasp_t)
@@ -159,11 +162,14 @@ def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest,
     reach = hand_t <= monitor.grasp_t - offset
     follower = trial.follower
     recorded_arrival = arrival_time(trial.t, follower)
-    robot_arrival = arrival_time(hand_t[reach], hand[reach])
     # The comparison window: from the leader's onset to the recorded follower's arrival.
     window = (trial.t >= onset) & (trial.t <= recorded_arrival)
+    measured = np.all(np.isfinite(follower), axis=1)
+    if np.count_nonzero(window & measured) < 2 or np.count_nonzero(reach) < 2:
+        return empty
+    robot_arrival = arrival_time(hand_t[reach], hand[reach])
     leader = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
-    start = follower[np.flatnonzero(np.all(np.isfinite(follower), axis=1))[0]]
+    start = follower[np.flatnonzero(measured)[0]]
     fractions = meeting_fractions(leader[window], follower[window], start, model.grip_offset)
     mapped = meeting_path(fractions, leader[window], rest, model.grip_offset)
     robot = np.column_stack([np.interp(trial.t[window], hand_t, hand[:, i]) for i in range(3)])
