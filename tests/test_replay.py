@@ -276,6 +276,20 @@ def test_gui_with_a_display_or_off_linux_is_not_refused(monkeypatch, tmp_path):
     check_gui(True)
 
 
+@pytest.mark.parametrize("flag, says", [(["--gui"], "--gui shows"),
+                                        (["--frame", "calib.json"], "--frame places")])
+def test_robot_options_without_sim_are_refused_before_any_work(tmp_path, capsys, flag, says):
+    """``replay M trial.csv --gui`` (or ``--frame CALIB.json``) without ``--sim`` replayed
+    the pipeline alone with an ideal hand, no window shown and the calibration never read,
+    without a word; it is now one line before the model is read (here it does not exist)."""
+    from sim.commands.demo import SHIPPED_DATASET
+
+    trial = str(SHIPPED_DATASET / "trials" / "dyad07_t01.csv")
+    assert main(["replay", str(tmp_path / "missing.npz"), trial, *flag]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"resonance replay: error: {says} the simulated iCub: add --sim"]
+
+
 @pytest.mark.parametrize("workers", [2])
 def test_replay_dataset_on_two_workers_matches_one_process(trained_model, held_out, tmp_path,
                                                            workers, kit, capsys):

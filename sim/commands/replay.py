@@ -30,7 +30,8 @@ def register(subparsers) -> None:
     parser.add_argument("--sim", action="store_true",
                         help="through the simulated iCub in PyBullet (otherwise the pipeline "
                              "alone, with an ideal velocity-controlled hand)")
-    parser.add_argument("--gui", action="store_true", help="PyBullet's GUI (needs a display)")
+    parser.add_argument("--gui", action="store_true",
+                        help="PyBullet's GUI (with --sim; needs a display)")
     parser.add_argument("--realtime", action="store_true",
                         help="at the recording's pace (default: as fast as possible)")
     parser.add_argument("--subjects", nargs="+", metavar="SUBJECT",
@@ -38,8 +39,8 @@ def register(subparsers) -> None:
     parser.add_argument("--label", choices=("handover", "place"),
                         help="the action of trial files that are not in a dataset's manifest")
     parser.add_argument("--frame", type=Path, metavar="CALIB.json",
-                        help="where the robot stands (default: facing the leader, its "
-                             "handover point on the learned one)")
+                        help="where the robot stands, with --sim (default: facing the "
+                             "leader, its handover point on the learned one)")
     parser.add_argument("--workers", type=count, default=None, metavar="N",
                         help="processes for a dataset (default: the cores, at most 2)")
     parser.add_argument("--seed", type=seed, default=0,
@@ -164,6 +165,10 @@ def run(args) -> int:
             if given:
                 raise DataError(f"{flag} one session: give trial files, not a dataset",
                                 args.inputs[0])
+    # Without --sim there is no robot: nothing for a window to show, nowhere to stand it.
+    for flag, given in (("--gui shows", args.gui), ("--frame places", args.frame is not None)):
+        if given and not args.sim:
+            raise DataError(f"{flag} the simulated iCub: add --sim")
     check_gui(args.gui)
     model = load_handover_model(args.model)
     calibration = read_calibration(args.frame) if args.frame is not None else None
