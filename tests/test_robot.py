@@ -173,6 +173,11 @@ def test_calibration_files_round_trip_and_bad_ones_are_named(tmp_path):
      "field 'capture2task.rotation_xyzw': expected a list of numbers"),
     ('{"capture2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [true, 0, 0]}}',
      "field 'capture2task.translation_m': expected a list of numbers"),
+    # Millimetres: read as metres, the robot (or the capture) hundreds of metres away, every
+    # handover a timeout.
+    ('{"capture2task": {"rotation_xyzw": [0, 0, 0, 1], "translation_m": [170, 300, 890]}}',
+     "field 'capture2task.translation_m': [170.0, 300.0, 890.0] is further than 50 m on an "
+     "axis: millimetres or centimetres?"),
 ])
 def test_a_calibration_holding_anything_but_rigid_transforms_is_refused(tmp_path, text, says):
     (tmp_path / "c.json").write_text(text)

@@ -31,6 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from dynamics._checks import finite_point
 from dynamics.errors import DataError
+from sim.data.recordings import MILLIMETRE_SUSPICION_M
 
 from .config import RobotConfig
 from .icub import ROOT_FORWARD
@@ -112,7 +113,10 @@ def read_calibration(path, key: str = "root2task") -> RootToTask:
     Anything else in the file is refused, not ignored: a key the file names twice (which one
     holds?), a transform other than those two (``root2Task`` would leave the robot where the
     default puts it), a field of a transform other than those two (a ``scale`` would make it
-    non-rigid, and a rigid one is all this reads), a number written as text or a boolean.
+    non-rigid, and a rigid one is all this reads), a number written as text or a boolean; and
+    a translation beyond :data:`sim.data.recordings.MILLIMETRE_SUSPICION_M` on an axis is read
+    as millimetres or centimetres, as a recording's positions are (a robot hundreds of metres
+    from the person never reaches them: every handover would time out without a word).
 
     Raises
     ------
@@ -149,9 +153,14 @@ def read_calibration(path, key: str = "root2task") -> RootToTask:
         raise DataError(f"rotation_xyzw must be a unit quaternion, got {quaternion.tolist()}",
                         path, field=f"{key}.rotation_xyzw")
     try:
-        return RootToTask(Rotation.from_quat(quaternion).as_matrix(), translation)
+        transform = RootToTask(Rotation.from_quat(quaternion).as_matrix(), translation)
     except ValueError as error:
         raise DataError(str(error), path, field=f"{key}.translation_m") from None
+    if np.abs(transform.translation).max() > MILLIMETRE_SUSPICION_M:
+        raise DataError(f"{transform.translation.tolist()} is further than "
+                        f"{MILLIMETRE_SUSPICION_M:g} m on an axis: millimetres or centimetres? "
+                        "(the translation is in metres)", path, field=f"{key}.translation_m")
+    return transform
 
 
 def _without_duplicates(path: Path):
