@@ -276,6 +276,20 @@ def test_gui_with_a_display_or_off_linux_is_not_refused(monkeypatch, tmp_path):
     check_gui(True)
 
 
+@pytest.mark.parametrize("flag, says", [(["--gui"], "--gui shows"),
+                                        (["--frame", "calib.json"], "--frame places")])
+def test_robot_options_without_sim_are_refused_before_any_work(tmp_path, capsys, flag, says):
+    """``replay M trial.csv --gui`` (or ``--frame CALIB.json``) without ``--sim`` replayed
+    the pipeline alone with an ideal hand, no window shown and the calibration never read,
+    without a word; it is now one line before the model is read (here it does not exist)."""
+    from sim.commands.demo import SHIPPED_DATASET
+
+    trial = str(SHIPPED_DATASET / "trials" / "dyad07_t01.csv")
+    assert main(["replay", str(tmp_path / "missing.npz"), trial, *flag]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"resonance replay: error: {says} the simulated iCub: add --sim"]
+
+
 @pytest.mark.parametrize("workers", [2])
 def test_replay_dataset_on_two_workers_matches_one_process(trained_model, held_out, tmp_path,
                                                            workers, kit, capsys):
@@ -311,6 +325,30 @@ def test_a_recording_with_one_leader_sample_still_replays_and_names_an_outcome(
     result = replay_trials(trained_model, [lone], kit=kit)
     assert result["outcome"] in OUTCOMES and result["onset_to_transfer_s"] is None
     assert result["arrival_time_difference_s"] is None
+
+
+@pytest.mark.parametrize("kept", ["one sample", "first third"])
+def test_a_follower_recorded_in_part_leaves_the_human_likeness_null(trained_model, held_out,
+                                                                    kit, kept):
+    """A handover whose recorded follower has a single sample ended the replay on an
+    IndexError after the physics (its peak speed needs two); one recorded only in the first
+    third of the trial (the marker lost before the leader moved) gave an arrival 1.5 s late
+    against a track that had stopped, and NaN path figures, which ``--json`` wrote as the
+    invalid JSON ``NaN``. Without a recorded reach to compare with, the four figures are
+    null and the outcome stands."""
+    from sim.data.recordings import Trial
+
+    trial = held_out.with_label("handover")[0]
+    follower = np.full_like(trial.follower, np.nan)
+    part = slice(5, 6) if kept == "one sample" else slice(0, trial.n_steps // 3)
+    follower[part] = trial.follower[part]
+    cut = Trial(trial.trial_id, trial.label, trial.subject, trial.t, trial.leader, follower)
+    result = replay_trials(trained_model, [cut], kit=kit)
+    json.dumps(result, allow_nan=False)
+    assert result["outcome"] == "success"
+    for key in ("arrival_time_difference_s", "peak_speed_time_difference_s",
+                "mapped_path_rmse_m", "path_scale"):
+        assert result[key] is None, key
 
 
 def test_a_replay_stopped_by_sigterm_closes_its_trace(small_model, held_out, tmp_path):
