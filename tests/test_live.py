@@ -1326,3 +1326,19 @@ def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_mi
     assert received[-1] is None
     assert [kind for kind, _ in faults] == ["unit suspect"], faults
     assert "does the sender send metres as millimeters?" in faults[0][1]
+
+
+def test_the_replay_line_of_a_recording_replays_it_as_the_session_ran(tmp_path):
+    """``live --sim --frame CALIB.json --record R.csv`` printed ``replay it with: resonance
+    replay M R.csv --label handover``: pasted, that replayed the pipeline alone with an
+    ideal hand, not the simulated iCub standing where the calibration put it."""
+    from argparse import Namespace
+
+    from sim.commands.live import _replay_line
+
+    model, record, frame = tmp_path / "m.npz", tmp_path / "my run.csv", tmp_path / "c.json"
+    base = f"resonance replay {model} '{record}' --label handover"
+    assert _replay_line(Namespace(model=model, record=record, sim=False, frame=None)) == base
+    assert _replay_line(Namespace(model=model, record=record, sim=False, frame=frame)) == base
+    assert (_replay_line(Namespace(model=model, record=record, sim=True, frame=frame))
+            == f"{base} --sim --frame {frame}")

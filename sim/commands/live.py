@@ -247,9 +247,7 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
               file=sys.stderr)
     if args.record is not None:
-        print(f"wrote {args.record} (replay it with: resonance replay "
-              f"{shlex.quote(str(args.model))} {shlex.quote(str(args.record))} --label "
-              "handover)", file=sys.stderr)
+        print(f"wrote {args.record} (replay it with: {_replay_line(args)})", file=sys.stderr)
     if args.json is not None:
         # As replay's and the trace's: a new folder is made (after the session, not before:
         # a session that fails to start leaves none behind).
@@ -257,6 +255,17 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         args.json.write_text(json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
+
+
+def _replay_line(args) -> str:
+    """The command that replays ``--record``'s file as the session ran: through the simulated
+    iCub, standing where ``--frame`` put it, when the session was so."""
+    words = ["resonance", "replay", str(args.model), str(args.record), "--label", "handover"]
+    if args.sim:
+        words.append("--sim")
+        if args.frame is not None:
+            words += ["--frame", str(args.frame)]
+    return shlex.join(words)
 
 
 def _stream_timeout(args) -> float:
