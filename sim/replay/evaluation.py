@@ -5,9 +5,10 @@ timestamp order, using only the leader columns. Per trial: what the robot did (`
 the recognizer ever reached it, i.e. the coupling engaged, else the decision standing at the
 end), when that decision was first reached, on the trial's clock and as a fraction of the
 leader's motion (onset to arrival, found by :func:`sim.data.stats.segment_wrist`), and, for
-handovers with follower data, the follower hand generated from the recorded follower's start
-(integrating the pipeline's commands: it moves only once the gate engages) against the recorded
-follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
+handovers with a recorded follower reach (:func:`recorded_reach`: at least two measured
+follower samples from the leader's onset to the follower's arrival; else null), the follower
+hand generated from the recorded follower's start (integrating the pipeline's commands: it
+moves only once the gate engages) against the recorded follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
 follower samples the Kalman filter accepts: missing samples, and samples its Mahalanobis gate
 rejects (marker swaps and ghost markers: where the capture, not the follower, moved), are left
 out, unless the rejections end in a re-initialisation (:func:`follower_reference`). The same
@@ -39,8 +40,8 @@ from intent.pipeline import TrialRun, run_trial
 from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
 
-__all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "evaluate_trials", "session_order",
-           "follower_reference", "summarise_evaluation", "TrialResult"]
+__all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "evaluate_trials", "recorded_reach",
+           "session_order", "follower_reference", "summarise_evaluation", "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -71,6 +72,17 @@ def arrival_time(t: np.ndarray, positions: np.ndarray) -> float:
     if not last_far.size:
         return float(t[0])
     return float(t[min(last_far[-1] + 1, t.size - 1)])
+
+
+def recorded_reach(t: np.ndarray, follower: np.ndarray, onset_t: float) -> np.ndarray | None:
+    """The recorded follower's reach, ``(n,)`` bool over the samples ``t`` (s): from the
+    leader's onset ``onset_t`` (s) to the follower's arrival (:func:`arrival_time`); None when
+    fewer than two of its samples are measured: a follower recorded in part, whose track stops
+    before the leader moves, "arrives" before the onset, and one sample is no reach to compare
+    a robot's or a model's with."""
+    window = (t >= onset_t) & (t <= arrival_time(t, follower))
+    measured = np.all(np.isfinite(follower), axis=1)
+    return window if np.count_nonzero(window & measured) >= 2 else None
 
 
 def _coupling_only(model: HandoverModel, t, positions, velocities, start) -> np.ndarray:
@@ -120,13 +132,13 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     decisions = run.column("decision")
     forced_column = run.column("forced")
     positions = run.column("position")
+    if segment is None:
+        segment, _, _ = segment_wrist(trial)
     # What the robot did: a trial is a handover as soon as the coupling engaged; otherwise the
     # decision standing at its end. Its time is when that decision was first reached.
     decision = "handover" if (decisions == "handover").any() else str(decisions[-1])
     reached = np.flatnonzero(decisions == decision)
     decision_time = float(t[reached[0]]) if decision != "undecided" else None
-    if segment is None:
-        segment, _, _ = segment_wrist(trial)
     span = max(segment.arrival_t - segment.onset_t, 1e-9)
     fraction = None if decision_time is None else (decision_time - segment.onset_t) / span
     record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
@@ -136,8 +148,9 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
               "recorded_final_distance_to_leader_m": None}
-    if trial.label == "handover" and start is not None:
-        reference = follower_reference(model, t, follower)
+    reference = None if start is None else follower_reference(model, t, follower)
+    if (trial.label == "handover" and reference is not None
+            and recorded_reach(t, reference, segment.onset_t) is not None):
         record["coupling_rmse_m"] = _rmse(run.follower, reference)
         record["coupling_only_rmse_m"] = _rmse(
             _coupling_only(model, t, positions, run.column("velocity"), start), reference)

@@ -49,7 +49,7 @@ from intent.partner import PartnerState, session_key
 from intent.pipeline import COMMAND_FRESH_S, pipeline_initial_state, pipeline_step
 from sim.data.sessions import rest_between
 from sim.data.stats import segment_wrist
-from sim.replay.evaluation import arrival_time
+from sim.replay.evaluation import arrival_time, recorded_reach
 from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
 from sim.robot.embodiment import ArmKit, EmbodiedFollower, prepare_robot
 from sim.robot.frames import RootToTask
@@ -161,15 +161,13 @@ def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest,
     hand = np.asarray(monitor.hand)
     reach = hand_t <= monitor.grasp_t - offset
     follower = trial.follower
-    recorded_arrival = arrival_time(trial.t, follower)
-    # The comparison window: from the leader's onset to the recorded follower's arrival.
-    window = (trial.t >= onset) & (trial.t <= recorded_arrival)
-    measured = np.all(np.isfinite(follower), axis=1)
-    if np.count_nonzero(window & measured) < 2 or np.count_nonzero(reach) < 2:
+    window = recorded_reach(trial.t, follower, onset)
+    if window is None or np.count_nonzero(reach) < 2:
         return empty
+    recorded_arrival = arrival_time(trial.t, follower)
     robot_arrival = arrival_time(hand_t[reach], hand[reach])
     leader = _filled(rts_smooth(model.kalman, trial.t, trial.leader)[0])
-    start = follower[np.flatnonzero(measured)[0]]
+    start = follower[np.flatnonzero(np.all(np.isfinite(follower), axis=1))[0]]
     fractions = meeting_fractions(leader[window], follower[window], start, model.grip_offset)
     mapped = meeting_path(fractions, leader[window], rest, model.grip_offset)
     robot = np.column_stack([np.interp(trial.t[window], hand_t, hand[:, i]) for i in range(3)])
