@@ -59,13 +59,14 @@ def test_the_follower_reference_leaves_out_what_the_capture_did(rng):
     assert np.isfinite(reference[60:70, 0]).all()
 
 
-@pytest.mark.parametrize("kept", ["one sample", "first third"])
+@pytest.mark.parametrize("kept", ["one sample", "first third", "last third"])
 def test_a_follower_recorded_in_part_leaves_the_coupling_figures_null(small_model, dataset,
                                                                        kept):
     """``evaluate`` of a handover whose recorded follower has one sample gave a coupling RMSE
     of 0.0 (the generated hand, started there, against that one sample); one recorded only
     in the first third (the marker lost before the leader moved) an RMSE over the hands at
-    rest and an arrival 1.5 s late against a track that had stopped. Both went into the
+    rest and an arrival 1.5 s late against a track that had stopped; one whose marker was
+    found only in the last third, a generated hand started mid-reach. All went into the
     medians of the table. Without two measured samples of the recorded reach, from the
     leader's onset to the follower's arrival, the three figures are null, as the replay's
     human-likeness figures are; the decision is scored as before."""
@@ -77,7 +78,8 @@ def test_a_follower_recorded_in_part_leaves_the_coupling_figures_null(small_mode
     whole = evaluate_trial(small_model, trial).json
     assert whole["coupling_rmse_m"] > 0.0 and whole["arrival_time_difference_s"] is not None
     follower = np.full_like(trial.follower, np.nan)
-    part = slice(5, 6) if kept == "one sample" else slice(0, trial.n_steps // 3)
+    part = {"one sample": slice(5, 6), "first third": slice(0, trial.n_steps // 3),
+            "last third": slice(2 * trial.n_steps // 3, None)}[kept]
     follower[part] = trial.follower[part]
     cut = evaluate_trial(small_model, Trial(trial.trial_id, trial.label, trial.subject,
                                             trial.t, trial.leader, follower)).json

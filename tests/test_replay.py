@@ -327,20 +327,23 @@ def test_a_recording_with_one_leader_sample_still_replays_and_names_an_outcome(
     assert result["arrival_time_difference_s"] is None
 
 
-@pytest.mark.parametrize("kept", ["one sample", "first third"])
+@pytest.mark.parametrize("kept", ["one sample", "first third", "last third"])
 def test_a_follower_recorded_in_part_leaves_the_human_likeness_null(trained_model, held_out,
                                                                     kit, kept):
     """A handover whose recorded follower has a single sample ended the replay on an
     IndexError after the physics (its peak speed needs two); one recorded only in the first
     third of the trial (the marker lost before the leader moved) gave an arrival 1.5 s late
     against a track that had stopped, and NaN path figures, which ``--json`` wrote as the
-    invalid JSON ``NaN``. Without a recorded reach to compare with, the four figures are
-    null and the outcome stands."""
+    invalid JSON ``NaN``; one whose marker was found only in the last third compared the
+    robot's path with a reach mapped from mid-reach (a path scale of 1.37 against 0.62).
+    Without a recorded reach to compare with, the four figures are null and the outcome
+    stands."""
     from sim.data.recordings import Trial
 
     trial = held_out.with_label("handover")[0]
     follower = np.full_like(trial.follower, np.nan)
-    part = slice(5, 6) if kept == "one sample" else slice(0, trial.n_steps // 3)
+    part = {"one sample": slice(5, 6), "first third": slice(0, trial.n_steps // 3),
+            "last third": slice(2 * trial.n_steps // 3, None)}[kept]
     follower[part] = trial.follower[part]
     cut = Trial(trial.trial_id, trial.label, trial.subject, trial.t, trial.leader, follower)
     result = replay_trials(trained_model, [cut], kit=kit)

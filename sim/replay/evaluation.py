@@ -5,17 +5,18 @@ timestamp order, using only the leader columns. Per trial: what the robot did (`
 the recognizer ever reached it, i.e. the coupling engaged, else the decision standing at the
 end), when that decision was first reached, on the trial's clock and as a fraction of the
 leader's motion (onset to arrival, found by :func:`sim.data.stats.segment_wrist`), and, for
-handovers with a recorded follower reach (:func:`recorded_reach`: at least two measured
-follower samples from the leader's onset to the follower's arrival; else null), the follower
-hand generated from the recorded follower's start (integrating the pipeline's commands: it
-moves only once the gate engages) against the recorded follower: RMSE (m) and the difference of arrival times (s). The RMSE is over the recorded
-follower samples the Kalman filter accepts: missing samples, and samples its Mahalanobis gate
-rejects (marker swaps and ghost markers: where the capture, not the follower, moved), are left
-out, unless the rejections end in a re-initialisation (:func:`follower_reference`). The same
-RMSE with the coupling engaged from the first sample (``coupling_only_rmse_m``) isolates the
-coupling model from the recognition delay. Where the exchange ends: the distance (m) from the
-generated follower hand to the leader's recorded hand at the trial's last sample with a
-recorded leader (``final_distance_to_leader_m``), beside the same for the recorded follower
+handovers with a recorded follower reach (:func:`recorded_reach`: the follower measured from
+before the leader's onset, twice at least from it to the follower's arrival; else null), the
+follower hand generated from the recorded follower's start (integrating the pipeline's
+commands: it moves only once the gate engages) against the recorded follower: RMSE (m) and the
+difference of arrival times (s). The RMSE is over the recorded follower samples the Kalman
+filter accepts: missing samples, and samples its Mahalanobis gate rejects (marker swaps and
+ghost markers: where the capture, not the follower, moved), are left out, unless the rejections
+end in a re-initialisation (:func:`follower_reference`). The same RMSE with the coupling
+engaged from the first sample (``coupling_only_rmse_m``) isolates the coupling model from the
+recognition delay. Where the exchange ends: the distance (m) from the generated follower hand
+to the leader's recorded hand at the trial's last sample with a recorded leader
+(``final_distance_to_leader_m``), beside the same for the recorded follower
 (``recorded_final_distance_to_leader_m``, the grip: both hold the object). Either coupling of
 :mod:`dynamics.couplings` is evaluated the same way.
 
@@ -76,12 +77,16 @@ def arrival_time(t: np.ndarray, positions: np.ndarray) -> float:
 
 def recorded_reach(t: np.ndarray, follower: np.ndarray, onset_t: float) -> np.ndarray | None:
     """The recorded follower's reach, ``(n,)`` bool over the samples ``t`` (s): from the
-    leader's onset ``onset_t`` (s) to the follower's arrival (:func:`arrival_time`); None when
-    fewer than two of its samples are measured: a follower recorded in part, whose track stops
-    before the leader moves, "arrives" before the onset, and one sample is no reach to compare
-    a robot's or a model's with."""
-    window = (t >= onset_t) & (t <= arrival_time(t, follower))
+    leader's onset ``onset_t`` (s) to the follower's arrival (:func:`arrival_time`). None for
+    a follower recorded in part, whose reach there is nothing to compare a robot's or a
+    model's with: first measured after the onset (its marker found mid-reach: where it
+    starts is not where the follower began), or with fewer than two measured samples in the
+    reach (a track that stops before the leader moves "arrives" before the onset; one sample
+    is no reach)."""
     measured = np.all(np.isfinite(follower), axis=1)
+    if not measured.any() or t[np.flatnonzero(measured)[0]] > onset_t:
+        return None
+    window = (t >= onset_t) & (t <= arrival_time(t, follower))
     return window if np.count_nonzero(window & measured) >= 2 else None
 
 
