@@ -1328,6 +1328,32 @@ def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_mi
     assert "does the sender send metres as millimeters?" in faults[0][1]
 
 
+@pytest.mark.parametrize("unit, scale, wrist, suspect", [
+    ("millimeters", 0.001, [100.0, -300.0, 800.0], False),  # a wrist in millimetres
+    ("millimeters", 0.001, [0.1, -0.3, 0.8], True),  # metres declared as millimetres
+    ("centimeters", 0.01, [30.0, 50.0, 110.0], False),  # a wrist in centimetres
+    ("centimeters", 0.01, [0.3, 0.5, 1.1], True),  # metres, 1.2 m from a floor origin
+    ("meters", 1.0, [0.001, 0.0, 0.0], False),  # metres are not checked
+])
+def test_the_unit_check_reports_only_a_wrist_that_stays_near_the_origin(unit, scale, wrist,
+                                                                        suspect):
+    """The check on the sample's own numbers, over 1.3 s at 100 Hz: a sender of metres that
+    declares centimetres, its wrist 1.2 m from a capture origin on the floor, was missed
+    when the check read the scaled position (1.2 cm, beyond 1 cm); a genuine wrist in
+    millimetres or centimetres is never reported, however long it stays."""
+    from types import SimpleNamespace
+
+    from sim.live.consumer import WristReceiver
+
+    faults = []
+    receiver = SimpleNamespace(layout=SimpleNamespace(unit=unit, scale=scale),
+                               _unit_checked=False, _near_origin_since=None,
+                               on_fault=lambda kind, detail: faults.append(kind))
+    for k in range(130):
+        WristReceiver._check_unit(receiver, 0.01 * k, np.asarray(wrist))
+    assert faults == (["unit suspect"] if suspect else [])
+
+
 def test_the_replay_line_of_a_recording_replays_it_as_the_session_ran(tmp_path):
     """``live --sim --frame CALIB.json --record R.csv`` printed ``replay it with: resonance
     replay M R.csv --label handover``: pasted, that replayed the pipeline alone with an
@@ -1337,8 +1363,16 @@ def test_the_replay_line_of_a_recording_replays_it_as_the_session_ran(tmp_path):
     from sim.commands.live import _replay_line
 
     model, record, frame = tmp_path / "m.npz", tmp_path / "my run.csv", tmp_path / "c.json"
+    root2task = object()  # a calibration's root2task, read from the file
     base = f"resonance replay {model} '{record}' --label handover"
-    assert _replay_line(Namespace(model=model, record=record, sim=False, frame=None)) == base
-    assert _replay_line(Namespace(model=model, record=record, sim=False, frame=frame)) == base
-    assert (_replay_line(Namespace(model=model, record=record, sim=True, frame=frame))
-            == f"{base} --sim --frame {frame}")
+
+    def line(sim, frame, root2task):
+        return _replay_line(Namespace(model=model, record=record, sim=sim, frame=frame),
+                            root2task)
+
+    assert line(False, None, None) == base
+    assert line(False, frame, root2task) == base
+    assert line(True, frame, root2task) == f"{base} --sim --frame {frame}"
+    # A calibration of capture2task alone (the recording is in the task frame already) is
+    # not one replay --frame reads: it would refuse the file for want of root2task.
+    assert line(True, frame, None) == f"{base} --sim"

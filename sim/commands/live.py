@@ -247,7 +247,7 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
               file=sys.stderr)
     if args.record is not None:
-        print(f"wrote {args.record} (replay it with: {_replay_line(args)})", file=sys.stderr)
+        print(f"wrote {args.record} (replay it with: {_replay_line(args, root2task)})", file=sys.stderr)
     if args.json is not None:
         # As replay's and the trace's: a new folder is made (after the session, not before:
         # a session that fails to start leaves none behind).
@@ -257,13 +257,14 @@ def _run(args, model, stream, capture2task, root2task) -> int:
     return 0
 
 
-def _replay_line(args) -> str:
-    """The command that replays ``--record``'s file as the session ran: through the simulated
-    iCub, standing where ``--frame`` put it, when the session was so."""
+def _replay_line(args, root2task) -> str:
+    """The command that replays ``--record``'s file (in the task frame already) as the session
+    ran: through the simulated iCub when it was, standing where ``--frame``'s ``root2task``
+    put it when the file has one (a file of ``capture2task`` alone is no replay's frame)."""
     words = ["resonance", "replay", str(args.model), str(args.record), "--label", "handover"]
     if args.sim:
         words.append("--sim")
-        if args.frame is not None:
+        if root2task is not None:
             words += ["--frame", str(args.frame)]
     return shlex.join(words)
 

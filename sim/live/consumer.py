@@ -25,9 +25,9 @@ declared unit's metres, then ``capture2task`` (a rigid transform, the lab's cali
 :func:`sim.robot.frames.read_calibration`) into the model's task frame. A wrist not finite, or
 exactly at the capture origin (0, 0, 0: how capture SDKs such as Vicon's DataStream give an
 occluded marker), is missing. A stream declared in millimetres or centimetres whose wrist
-stays within :data:`NEAR_ORIGIN_M` of the capture origin for its first
+stays within :data:`NEAR_ORIGIN_UNITS` of its unit of the capture origin for its first
 :data:`UNIT_CHECK_S` is reported (``unit suspect``): a sender of metres that declares a
-smaller unit reads as a hand standing still at the origin, which no gate engages on.
+smaller unit reads as a hand standing still near the origin, which no gate engages on.
 """
 
 from __future__ import annotations
@@ -52,10 +52,11 @@ DUPLICATES_QUIET_S = 1.0
 #: How long (s) one resolve of a lost stream's name waits (it returns as soon as a sender is
 #: seen, about 0.5 s after it appears, or at once when the receiver stops).
 RECONNECT_RESOLVE_S = 5.0
-#: A wrist declared in millimetres or centimetres that stays this close (m) to the capture
-#: origin for :data:`UNIT_CHECK_S` (s) from a connection's first sample is reported: a hand
-#: at rest in a lab is tens of centimetres from it, at least.
-NEAR_ORIGIN_M = 0.01
+#: A wrist declared in millimetres or centimetres that stays within this many of its units of
+#: the capture origin (1 cm, 10 cm) for :data:`UNIT_CHECK_S` (s) from a connection's first
+#: sample is reported: a sender of metres has its wrist a few units from the origin in any
+#: lab, and a hand at rest is tens of centimetres from it at least.
+NEAR_ORIGIN_UNITS = 10.0
 UNIT_CHECK_S = 1.0
 
 
@@ -166,30 +167,30 @@ class WristReceiver:
         values = np.asarray([sample[i] for i in self.layout.indices], dtype=float)
         if not np.all(np.isfinite(values)) or not np.any(values):
             return None
+        self._check_unit(t, values)
         position = self.layout.scale * values
-        self._check_unit(t, position)
         return self.capture2task.to_task(position) if self.capture2task is not None \
             else position
 
-    def _check_unit(self, t: float, position: np.ndarray) -> None:
+    def _check_unit(self, t: float, values: np.ndarray) -> None:
         """Report once a wrist in a unit smaller than metres that has stayed within
-        :data:`NEAR_ORIGIN_M` of the capture origin (``position`` (3,), m, the capture
-        frame) for :data:`UNIT_CHECK_S` since the connection's first wrist; settled by the
-        first wrist further away."""
+        :data:`NEAR_ORIGIN_UNITS` of its unit of the capture origin (``values`` (3,), the
+        sample's, in the declared unit) for :data:`UNIT_CHECK_S` since the connection's
+        first wrist; settled by the first wrist further away."""
         if self._unit_checked or self.layout.scale >= 1.0:
             return
-        if float(np.linalg.norm(position)) >= NEAR_ORIGIN_M:
+        if float(np.linalg.norm(values)) >= NEAR_ORIGIN_UNITS:
             self._unit_checked = True
         elif self._near_origin_since is None:
             self._near_origin_since = t
         elif t - self._near_origin_since >= UNIT_CHECK_S:
             self._unit_checked = True
             unit = self.layout.unit
-            self.on_fault("unit suspect", f"the wrist has stayed within "
-                                          f"{1e2 * NEAR_ORIGIN_M:g} cm of the capture origin "
-                                          f"for {UNIT_CHECK_S:g} s, its channels declared in "
-                                          f"{unit}: does the sender send metres as {unit}? "
-                                          "(read as a hand at rest: the robot stays)")
+            self.on_fault("unit suspect", f"the wrist has stayed within {NEAR_ORIGIN_UNITS:g} "
+                                          f"{unit} of the capture origin for "
+                                          f"{UNIT_CHECK_S:g} s: does the sender send metres "
+                                          f"as {unit}? (read as a hand at rest: the robot "
+                                          "stays)")
 
     def _count(self, t: float) -> None:
         """Count the sample stamped ``t`` (s): received, not increasing, the samples lost
