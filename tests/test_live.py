@@ -1276,31 +1276,35 @@ class _Received:
         indices = [0, 1, 2]
 
 
-def test_a_session_ended_during_a_handover_is_interrupted_not_timed_out():
+def test_a_session_ended_just_after_a_handover_decision_is_unfinished_not_timed_out():
     """A session stopped (Ctrl-C, SIGTERM, ``--duration``) while the robot reached for the
-    object was reported ``timeout``, as if the robot had failed to take it in time; nothing
-    had failed. It is now ``interrupted``; a handover whose movement ended (the gate idle
-    again) with the object not taken is still ``timeout``, and a failure still comes first."""
-    from sim.live.runner import _session_outcome
+    object was reported ``timeout``, as if the robot had failed to take it in time, a moment
+    after the decision. It is now ``unfinished``; a handover not taken within its movement
+    (the gate idle again), or within ``UNFINISHED_S`` of its decision (a robot that cannot
+    reach, stopped after 30 s), is still ``timeout``, and a failure still comes first."""
+    from sim.live.runner import UNFINISHED_S, _session_outcome
     from sim.robot.config import OutcomeConfig
 
     class Monitor:
         contact_t = drop_t = math.nan
         config = OutcomeConfig()
 
-    def movement(end, taken, decision="handover"):
+    def movement(end, taken, decision="handover", handover_t=10.0):
         return {"start": 0.0, "end": end, "decision": decision, "taken": taken,
+                "handover_t": handover_t if decision == "handover" else None,
                 "max_hand_from_rest_m": 0.0}
 
-    taken, missed = movement(2.0, True), movement(5.0, False)
+    taken, missed = movement(2.0, True, handover_t=1.0), movement(5.0, False, handover_t=4.0)
     under_way = movement(None, False)
-    assert _session_outcome(Monitor(), [taken, under_way]) == "interrupted"
-    assert _session_outcome(Monitor(), [missed, under_way]) == "timeout"
-    assert _session_outcome(Monitor(), [taken, movement(None, True)]) == "success"
-    assert _session_outcome(Monitor(), [movement(None, False, "place")]) == "stayed"
+    soon, late = 10.0 + 0.9 * UNFINISHED_S, 10.0 + 1.1 * UNFINISHED_S
+    assert _session_outcome(Monitor(), [taken, under_way], soon) == "unfinished"
+    assert _session_outcome(Monitor(), [taken, under_way], late) == "timeout"
+    assert _session_outcome(Monitor(), [missed, under_way], soon) == "timeout"
+    assert _session_outcome(Monitor(), [taken, movement(None, True)], late) == "success"
+    assert _session_outcome(Monitor(), [movement(None, False, "place")], soon) == "stayed"
     contact = Monitor()
     contact.contact_t = 1.0
-    assert _session_outcome(contact, [under_way]) == "contact"
+    assert _session_outcome(contact, [under_way], soon) == "contact"
 
 
 def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_missing():

@@ -14,7 +14,8 @@ JSON (``--json``)::
      "session_cpu",
      "budget_ms": {"per_sample", "per_tick"},
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
-     "movements": [{"start", "end", "decision", "max_hand_from_rest_m", "taken"}],
+     "movements": [{"start", "end", "decision", "handover_t", "max_hand_from_rest_m",
+                    "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
      "max_hand_from_rest_m", "session_start_lsl_s", "first_sample_s", "duration_s",
      "ended", "parked", "gate_phases"}
@@ -37,11 +38,12 @@ before the next deadline and catches up at the next tick, lagged the session's c
 ``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one gate
 cycle, from the hand starting to move to its coming back to rest where it began; a movement
 decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed
-through, one decided ``handover`` is ``taken`` if the object passed to the robot during it.
-``outcome``: the first contact or drop, else ``success`` if every handover was taken, else
-``timeout`` if a handover's movement ended with the object not taken, else ``interrupted``
-(the session ended during a handover not taken yet); ``stayed`` or ``reached`` for placements
-only; null without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the
+through, one decided ``handover`` is ``taken`` if the object passed to the robot during it
+(``handover_t``: when it was decided so, last; ``end``: null for a movement still under way
+when the session ended). ``outcome``: the first contact or drop, else ``success`` if every
+handover was taken, else ``timeout`` if one was not within its movement or within 3 s of its
+decision, else ``unfinished`` (the session ended less than 3 s after a handover's decision,
+the object not taken yet); ``stayed`` or ``reached`` for placements only; null without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the
 gate's phases in the order the trace's ``plots/gate`` indexes them.)
 """
 

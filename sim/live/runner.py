@@ -35,8 +35,8 @@ tick at all while one overran: ``skipped_deadlines``) and overruns (a tick whose
 the simulated world's physics after the command included, ends after it), how far the simulated
 world lags the clock (its physics stops :data:`PHYSICS_RESERVE_S` before the next deadline and
 catches up at the next tick; lagging more than :data:`WORLD_BEHIND_S` is a fault), and the
-outcome as in replay, per movement, with one more: ``interrupted``, a session that ended
-during a handover not taken yet.
+outcome as in replay, per movement, with one more: ``unfinished``, a session that ended during
+a handover decided less than :data:`UNFINISHED_S` before, not taken yet.
 """
 
 from __future__ import annotations
@@ -77,6 +77,10 @@ PARK_S = 3.0
 #: The hand is parked once it is within this (m) of the rest position (its target there), or,
 #: holding a taken object alone, of where the carry back brings it.
 PARKED_M = 0.01
+#: A handover decided less than this (s) before the session ended (stopped, or its duration
+#: over), the object not taken yet, is ``unfinished``; decided longer before, a ``timeout``:
+#: the demo's handovers are taken 1.0 s after the leader's onset (README).
+UNFINISHED_S = 3.0
 
 
 class SampleRecorder:
@@ -270,12 +274,14 @@ def sleep_until(deadline: float) -> None:
         time.sleep(min(remaining, 0.0002))
 
 
-def _session_outcome(monitor, movements) -> str:
+def _session_outcome(monitor, movements, ended_t: float) -> str:
     """A live session's outcome: its first failure (``contact``, ``drop``), else ``success``
     when every movement decided a handover was taken, else ``timeout`` when one of them ended
-    (the gate idle again) with the object not taken, else ``interrupted``: the session ended
-    (stopped, or its ``--duration`` over) during a handover not taken yet, which no rule had
-    judged; ``stayed`` (or ``reached``) for a session of placements only."""
+    (the gate idle again) with the object not taken, or is under way at ``ended_t`` (s, the
+    session's clock) with a handover decided more than :data:`UNFINISHED_S` before, else
+    ``unfinished``: the session ended (stopped, or its ``--duration`` over) during a handover
+    decided too recently to judge; ``stayed`` (or ``reached``) for a session of placements
+    only."""
     failures = [(t, name) for t, name in ((monitor.contact_t, "contact"),
                                           (monitor.drop_t, "drop")) if not math.isnan(t)]
     if failures:
@@ -285,7 +291,9 @@ def _session_outcome(monitor, movements) -> str:
         missed = [m for m in handovers if not m["taken"]]
         if not missed:
             return "success"
-        return "timeout" if any(m["end"] is not None for m in missed) else "interrupted"
+        timed_out = any(m["end"] is not None or ended_t - m["handover_t"] > UNFINISHED_S
+                        for m in missed)
+        return "timeout" if timed_out else "unfinished"
     moved = any((m["max_hand_from_rest_m"] or 0.0) > monitor.config.stayed_radius_m
                 for m in movements)
     return "reached" if moved else "stayed"
@@ -351,6 +359,7 @@ class LiveSession:
         self._phase = "idle"
         self._movement_start = None
         self._decided = "undecided"
+        self._handover_t = None
         self._movement_away = 0.0
         self._taken = False
         self._commanded = None
@@ -433,16 +442,32 @@ class LiveSession:
         if self._phase == "idle":
             self._movement_start = record.t
         elif record.gate_phase == "idle" and self._movement_start is not None:
-            self.figures.movements.append({"start": self._movement_start, "end": record.t,
-                                           "decision": self._decided,
-                                           "max_hand_from_rest_m": self._movement_away})
+            self.figures.movements.append(self._movement(record.t))
         if self._phase == "idle":
             self._movement_away = 0.0
+            self._handover_t = None
         if record.gate_phase in ("handover", "place"):
             self._decided = record.gate_phase
+            if record.gate_phase == "handover":
+                self._handover_t = record.t
         elif record.gate_phase == "observing" and self._phase == "idle":
             self._decided = "undecided"
         self._phase = record.gate_phase
+
+    def _ended_t(self) -> float:
+        """When the session ended (s, the session's clock): its last control tick's start, or
+        its last sample's time without one."""
+        if self.figures.tick_starts:
+            return self.figures.tick_starts[-1] - self.t0
+        return self._last_t
+
+    def _movement(self, end: float | None) -> dict:
+        """The movement under way, ended at ``end`` (s, the session's clock; None: still
+        under way when the session ended), for the JSON (``taken`` is added by
+        :meth:`report`)."""
+        return {"start": self._movement_start, "end": end, "decision": self._decided,
+                "handover_t": self._handover_t if self._decided == "handover" else None,
+                "max_hand_from_rest_m": self._movement_away}
 
     # The control loop ---------------------------------------------------------------------
     def run(self, duration_s: float | None = None, should_stop=None,
@@ -616,9 +641,7 @@ class LiveSession:
             self.follower.end_trial()
         movements = list(self.figures.movements)
         if self._phase != "idle" and self._movement_start is not None:
-            movements.append({"start": self._movement_start, "end": None,
-                              "decision": self._decided,
-                              "max_hand_from_rest_m": self._movement_away})
+            movements.append(self._movement(None))
         sim = getattr(self.follower, "scene", None) is not None
         for movement in movements:
             end = movement["end"] if movement["end"] is not None else math.inf
@@ -651,7 +674,7 @@ class LiveSession:
             "movements": movements,
             # A session no sample reached has nothing to judge (not a placement stayed).
             "outcome": (None if monitor is None or self._last_sample_wall is None
-                        else _session_outcome(monitor, movements)),
+                        else _session_outcome(monitor, movements, self._ended_t())),
             "transfer_time": (None if monitor is None or math.isnan(monitor.transfer_t)
                               else monitor.transfer_t),
             "contact_time": (None if monitor is None or math.isnan(monitor.contact_t)
