@@ -1321,7 +1321,7 @@ def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_mi
     with _receiving(outlet, name, lambda t, p: received.append(p),
                     lambda kind, detail: faults.append((kind, detail))):
         n = int(1.3 * UNIT_CHECK_S * 100)
-        for k in range(n):
+        for _ in range(n):
             outlet.push_sample([0.1, -0.3, 0.8])
             time.sleep(0.01)
         outlet.push_sample([0.0, 0.0, 0.0])

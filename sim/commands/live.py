@@ -43,8 +43,9 @@ through, one decided ``handover`` is ``taken`` if the object passed to the robot
 when the session ended). ``outcome``: the first contact or drop, else ``success`` if every
 handover was taken, else ``timeout`` if one was not within its movement or within 3 s of its
 decision, else ``unfinished`` (the session ended less than 3 s after a handover's decision,
-the object not taken yet); ``stayed`` or ``reached`` for placements only; null without ``--sim`` or when no sample reached the pipeline. ``gate_phases``: the
-gate's phases in the order the trace's ``plots/gate`` indexes them.)
+the object not taken yet); ``stayed`` or ``reached`` for placements only; null without
+``--sim`` or when no sample reached the pipeline. ``gate_phases``: the gate's phases in the
+order the trace's ``plots/gate`` indexes them.)
 """
 
 from __future__ import annotations
@@ -249,7 +250,8 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
               file=sys.stderr)
     if args.record is not None:
-        print(f"wrote {args.record} (replay it with: {_replay_line(args, root2task)})", file=sys.stderr)
+        print(f"wrote {args.record} (replay it with: {_replay_line(args, root2task)})",
+              file=sys.stderr)
     if args.json is not None:
         # As replay's and the trace's: a new folder is made (after the session, not before:
         # a session that fails to start leaves none behind).
