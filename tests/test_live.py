@@ -1232,9 +1232,16 @@ def test_deadlines_that_pass_while_a_tick_overruns_are_counted_as_misses(small_m
     assert len(slow) == 1 and slow[0]["skipped_after"] >= 2
     skipped = report["skipped_deadlines"]
     assert skipped >= 2 and report["deadline_misses"] >= skipped
-    # The tick after the skipped ones ran late, at once, not at the next deadline ahead.
-    after = int(np.flatnonzero(np.asarray(session.figures.tick_work) > 0.03)[0]) + 1
-    assert session.figures.tick_lateness[after] > 0.002
+    # The tick after the skipped ones ran at once, for a deadline that had passed when the
+    # slow one ended, not at the next deadline ahead. (Its lateness alone says so only when
+    # the slow tick started on time: one that started 6 ms late ends just after a deadline,
+    # and the tick for it is under 2 ms late.)
+    figures = session.figures
+    slow_tick = int(np.flatnonzero(np.asarray(figures.tick_work) > 0.03)[0])
+    slow_end = figures.tick_starts[slow_tick] + figures.tick_work[slow_tick]
+    after = slow_tick + 1
+    assert figures.tick_starts[after] - slow_end < 0.005
+    assert figures.tick_starts[after] - figures.tick_lateness[after] <= slow_end + 5e-4
 
 
 def test_a_session_no_sample_reached_has_no_outcome(small_model, capsys):
