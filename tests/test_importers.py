@@ -21,6 +21,7 @@ from sim.data.recordings import (
     read_dataset,
     write_dataset,
 )
+from sim.data.stats import segment_wrist
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The real KTH sample lives in the project's shared/ folder, beside the checkout.
@@ -56,6 +57,9 @@ def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
     # +y from giver to taker, z up: the taker sits at larger y, wrists at table-top heights.
     assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
     assert 0.6 < np.median(trial.leader[:, 2]) < 1.3
+    # The leader's peak speed the README gives (the segmented motion's, as `dataset stats`
+    # reports it; it said 1.9 m/s, which no reading of the track gives).
+    assert segment_wrist(trial)[0].peak_speed == pytest.approx(1.38, abs=0.01)
 
 
 def test_kth_hands_meet_at_the_baton_and_the_baton_travels_with_them(kth_source, kth_dataset):
