@@ -82,25 +82,37 @@ def terminate_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
+#: The nested subcommands' destinations (``dataset import kth``, ``bench gmr``), in order.
+SUBCOMMAND_DESTS = ("command", "job", "format", "target")
+
+
+def command_path(args) -> str:
+    """The subcommand as typed, ``bench gmr`` or ``dataset import kth``: an error's prefix, as
+    argparse's own errors name it."""
+    return " ".join(getattr(args, dest) for dest in SUBCOMMAND_DESTS
+                    if isinstance(getattr(args, dest, None), str))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``resonance`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    command = command_path(args)
     try:
         prepare_outputs(args)
         with numeric_runtime(), terminate_as_interrupt():
             return int(args.run(args) or 0)
     except MotorResonanceError as error:
-        print(f"resonance {args.command}: error: {error}", file=sys.stderr)
+        print(f"resonance {command}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
         # A file that vanished, a full disk, a permission: one line naming the file.
         where = f"{error.filename}: " if error.filename is not None else ""
-        print(f"resonance {args.command}: error: {where}{error.strerror or error}",
+        print(f"resonance {command}: error: {where}{error.strerror or error}",
               file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"resonance {args.command}: interrupted", file=sys.stderr)
+        print(f"resonance {command}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -111,7 +111,7 @@ def test_a_bad_recording_is_one_line_naming_file_line_and_field(tmp_path, capsys
     with pytest.raises(DataError, match=message):
         read_dataset(root)
     assert main(["dataset", "stats", str(root)]) == 2
-    line = _one_line(capsys, "dataset")
+    line = _one_line(capsys, "dataset stats")
     assert str(root / "trials" / "a.csv") in line
 
 
@@ -163,7 +163,7 @@ def test_a_bad_manifest_is_one_line(tmp_path, capsys, case, manifest, message):
     with pytest.raises(DataError, match=message):
         read_dataset(root)
     assert main(["dataset", "stats", str(root)]) == 2
-    assert str(root / "manifest.csv") in _one_line(capsys, "dataset")
+    assert str(root / "manifest.csv") in _one_line(capsys, "dataset stats")
 
 
 def test_a_trial_file_linked_from_outside_the_folder_is_refused(tmp_path):
@@ -220,8 +220,8 @@ MOTIVE = [
     ("random bytes", lambda b: _RANDOM, r"take.csv, line \d+: byte 0x[0-9a-f]{2} is not cp1252"),
     # Once the whole first row, hundreds of characters, was quoted as the field.
     ("saved with semicolons", lambda b: b.replace(b",", b";"),
-     r"^resonance dataset: error: \S+take.csv, line 1, field 'Format Version': separated by "
-     r"semicolons, not commas as Motive exports are"),
+     r"^resonance dataset import motive: error: \S+take.csv, line 1, field 'Format Version': "
+     r"separated by semicolons, not commas as Motive exports are"),
 ]
 
 
@@ -231,7 +231,7 @@ def test_a_bad_motive_export_is_one_line(tmp_path, capsys, case, rewrite, messag
     assert main(["dataset", "import", "motive", str(path), "-o", str(tmp_path / "out"),
                  "--leader", "LeaderWrist", "--follower", "FollowerWrist",
                  "--label", "handover"]) == 2
-    line = _one_line(capsys, "dataset")
+    line = _one_line(capsys, "dataset import motive")
     assert str(path) in line
     import re
 
@@ -248,7 +248,7 @@ def test_a_motive_take_in_metres_declared_as_millimetres_is_one_line(tmp_path, c
                  "--leader", "LeaderWrist", "--label", "place", "--no-align"]) == 2
     assert (f"{path}, line 1, field 'LeaderWrist': LeaderWrist (leader) moves 0.588 mm over the "
             "whole take, a reach is tens of centimetres; the export declares Length Units "
-            "'Millimeters'") in _one_line(capsys, "dataset")
+            "'Millimeters'") in _one_line(capsys, "dataset import motive")
     assert not (tmp_path / "out").exists()
 
 
@@ -284,7 +284,7 @@ def test_a_bad_kth_export_is_one_line(kth_source, tmp_path, capsys, case, name, 
     (folder / name).write_bytes(rewrite((folder / name).read_bytes()))
     assert main(["dataset", "import", "kth", str(tmp_path / "source"), "-o",
                  str(tmp_path / "out")]) == 2
-    line = _one_line(capsys, "dataset")
+    line = _one_line(capsys, "dataset import kth")
     assert re.search(message, line), line
 
 

@@ -45,7 +45,8 @@ def test_gmr_single_queries_beyond_the_batch_refused_before_any_work(monkeypatch
     monkeypatch.setattr(sim.bench.gmr, "benchmark_model", no_work)
     assert main(["bench", "gmr", "--queries", "10", "--single-queries", "20"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["resonance bench: error: need 0 < single queries (20) <= batched queries (10)"]
+    assert err == ["resonance bench gmr: error: need 0 < single queries (20) <= batched "
+                   "queries (10)"]
 
 
 def test_a_soak_shorter_than_a_minute_reports_no_growth_after_it(monkeypatch):

@@ -140,7 +140,7 @@ def test_bench_peers_needs_the_models_training_dataset(small_model, tmp_path, ca
     model = save_handover_model(tmp_path / "m.npz", small_model)  # provenance: a seed only
     assert main(["bench", "peers", "--model", str(model)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"resonance bench: error: {model}: cannot fit the peers: the model's "
+    assert err == [f"resonance bench peers: error: {model}: cannot fit the peers: the model's "
                    "training dataset None is not here"]
 
 
@@ -194,6 +194,13 @@ def test_bad_inputs_are_one_line_errors(trained, small_dataset, tmp_path, capsys
     assert main(["train", str(small_dataset), "-o", str(tmp_path / "m.npz"),
                  "--holdout", "nobody"]) == 2
     assert "unknown test subject(s) nobody" in capsys.readouterr().err
+
+
+def _command(argv) -> str:
+    """The subcommand ``argv`` runs, as its errors name it (``dataset stats``)."""
+    from sim.cli import build_parser, command_path
+
+    return command_path(build_parser().parse_args(argv))
 
 
 def _one_line_error(capsys, command):
@@ -372,7 +379,7 @@ def test_a_non_utf8_byte_in_a_trial_is_one_line_naming_file_and_line(
             "evaluate": ["evaluate", str(trained), str(data)],
             "stats": ["dataset", "stats", str(data)]}[command]
     assert main(argv) == 2
-    err = _one_line_error(capsys, argv[0])
+    err = _one_line_error(capsys, _command(argv))
     assert f"{trial}, line 5: byte 0xe9 is not utf-8 text" in err
 
 
@@ -391,7 +398,7 @@ def test_output_paths_are_checked_before_any_work(trained, small_dataset, tmp_pa
     names = {"DATA": str(small_dataset), "MODEL": str(trained)}
     argv = [names.get(a, str(tmp_path / a) if a.isupper() or "/" in a else a) for a in argv]
     assert main(argv) == 2
-    err = _one_line_error(capsys, argv[0])
+    err = _one_line_error(capsys, _command(argv))
     assert match.replace("FOLDER", str(tmp_path / "FOLDER")).replace(
         "FILE", str(tmp_path / "FILE")) in err
     # Refused before the work: no progress was reported, nothing was written.
@@ -442,7 +449,7 @@ def test_an_output_that_would_replace_an_input_is_refused(trained, small_dataset
     argv = [a.replace("DATA", str(data)) if a.startswith("DATA") else str(names.get(a, a))
             for a in argv]
     assert main(argv) == 2
-    err = _one_line_error(capsys, argv[0])
+    err = _one_line_error(capsys, _command(argv))
     for name, path in names.items():
         match = match.replace(name, str(path))
     assert match in err
@@ -477,7 +484,7 @@ def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, c
             "stats": ["dataset", "stats", data],
             "plot": ["plot", "--dataset", data, "-o", str(tmp_path / "figs")]}[command]
     assert main(argv) == 2
-    err = _one_line_error(capsys, argv[0])
+    err = _one_line_error(capsys, _command(argv))
     assert str(tmp_path / "data" / "trials" / "short_one.csv") in err
     assert "field 'leader'" in err and "1 valid sample" in err
 

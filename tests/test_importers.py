@@ -380,7 +380,7 @@ def test_motive_append_refuses_another_up_axis(tmp_path, capsys):
     assert main(["dataset", "import", "motive", str(tmp_path / "a2.csv"), *common, "--label",
                  "place", "--append"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("resonance dataset: error: ") and (
+    assert err.startswith("resonance dataset import motive: error: ") and (
         "o/dataset.json, field 'frame': the dataset was imported from 'OptiTrack Motive export "
         "(Z up)', these files are read as 'OptiTrack Motive export (Y up)'") in err
     assert len(read_dataset(tmp_path / "o")) == 1
@@ -592,7 +592,7 @@ def test_motive_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
                  "--leader", "LeaderWrist", "--label", "place", "--no-align"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert err[0].startswith("resonance dataset: error:") and "'Inches'" in err[0]
+    assert err[0].startswith("resonance dataset import motive: error:") and "'Inches'" in err[0]
 
 
 def test_alignment_refuses_partners_on_both_sides(tmp_path):
