@@ -422,3 +422,28 @@ def test_an_engaged_robot_holds_over_a_gap_with_no_samples(trained_model, held_o
     assert during and moving, "the arm did not follow the command at all"
     # Ticks at 100 Hz: the last that moves the arm is within one tick of the bound.
     assert max(moving) <= last + COMMAND_FRESH_S + 0.01 + 1e-9
+
+
+def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit):
+    """The monitor read the contacts of the physics step just before each control tick, one
+    step in 2.4: a touch in an earlier step went unseen. A touch in any step now counts."""
+    from sim.robot.embodiment import EmbodiedFollower
+
+    handover = held_out.with_label("handover")[0]
+    start = handover.leader[0]
+    tick_steps = []
+
+    class Ticks:
+        def tick(self, t, follower):
+            tick_steps.append(follower.physics_steps)
+
+    with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])), start,
+                          tracer=Ticks()) as follower:
+        touch_step = 6  # after the 6th step comes the 7th before a tick reads the contacts
+        follower.scene.robot_touches_person = lambda: follower.physics_steps == touch_step
+        follower.start_clock(0.0)
+        monitor = follower.begin_trial("handover")
+        follower.advance(0.1, start)
+        follower.end_trial()
+    assert tick_steps and touch_step not in tick_steps, tick_steps  # the premise
+    assert monitor.outcome() == "contact"

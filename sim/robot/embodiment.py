@@ -135,6 +135,8 @@ class EmbodiedFollower:
         self._picked_up_at: np.ndarray | None = None
         # The robot took the object in this movement (reset when the gate is idle).
         self._taken_in_movement = False
+        # The robot touched the person in a physics step since the last control tick.
+        self._touched_since_tick = False
         self.monitor: TrialMonitor | None = None
 
     def close(self) -> None:
@@ -229,8 +231,12 @@ class EmbodiedFollower:
         self.scene.move_person(wrist)
 
     def _step_physics(self) -> None:
+        """One physics step; a contact with the person is remembered until the next control
+        tick reads it (2.4 steps a tick: one in an earlier step would go unseen)."""
         self.scene.step()
         self.physics_steps += 1
+        if self.monitor is not None and self.scene.robot_touches_person():
+            self._touched_since_tick = True
 
     def on_command(self, callback) -> None:
         """Call ``callback()`` each time a control tick has sent the arm its joint targets,
@@ -263,8 +269,10 @@ class EmbodiedFollower:
             observe()
         if monitor is not None:
             hand = scene.robot.hand_position()
-            monitor.tick(self.t, hand, scene.hands_distance_m(), scene.robot_touches_person())
+            monitor.tick(self.t, hand, scene.hands_distance_m(),
+                         self._touched_since_tick or scene.robot_touches_person())
             monitor.object_state(self.t, scene.object_position()[2], scene.holder())
+        self._touched_since_tick = False
         for observe in self._tick_observers:
             observe(self.t, self)
 
