@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import statistics
 import sys
 from pathlib import Path
@@ -12,7 +11,7 @@ from sim.bench.machine import describe_machine, machine_line
 from sim.bench.peers import PROMP_BENCH_WEIGHTS
 from sim.commands.arguments import count, minutes, rate_hz, seconds, seed
 from sim.commands.evaluate import add_peers_argument
-from sim.commands.outputs import FILE
+from sim.commands.outputs import FILE, write_json_report
 
 
 def register(subparsers) -> None:
@@ -82,9 +81,7 @@ def _report(path: Path | None, payload: dict, machine: dict) -> None:
     print(machine_line(machine))
     payload["machine"] = machine
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(payload, indent=2) + "\n")
-        print(f"wrote {path}", file=sys.stderr)
+        write_json_report(path, payload)
 
 
 def run_lasa(args) -> int:

@@ -10,14 +10,13 @@ folds), or on a Dask cluster (``--scheduler ADDRESS``); progress goes to stderr.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from pathlib import Path
 
 from sim.commands.arguments import count, seed
-from sim.commands.outputs import DIR, FILE
+from sim.commands.outputs import DIR, FILE, write_json_report
 
 #: Longest part of a fold's model file name that names its held-out subjects (characters):
 #: many subjects with long names would pass the file system's 255.
@@ -287,7 +286,5 @@ def run(args) -> int:
                                "coupling": args.coupling, "fit_gain": args.fit_gain,
                                "adapt": args.adapt, "safety": args.safety,
                                "peers": list(peers)}}
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json_report(args.json, report)
     return 0

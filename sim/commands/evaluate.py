@@ -5,11 +5,10 @@ training subjects are still scored, with a warning naming the held-out subjects.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from sim.commands.outputs import FILE
+from sim.commands.outputs import FILE, write_json_report
 from sim.replay.peers import PEERS
 
 
@@ -225,10 +224,8 @@ def run(args) -> int:
               f"{_fmt(r['final_distance_to_leader_m'], '.3f'):>9}")
     print_summary(summary)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"trials": [{**r.json, "methods": record["methods"]}
-                                                    for r, record in zip(results, records,
-                                                                         strict=True)],
-                                         "summary": summary}, indent=2) + "\n")
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json_report(args.json, {"trials": [{**r.json, "methods": record["methods"]}
+                                                 for r, record in zip(results, records,
+                                                                      strict=True)],
+                                      "summary": summary})
     return 0

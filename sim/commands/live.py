@@ -60,7 +60,7 @@ import time
 from pathlib import Path
 
 from sim.commands.arguments import check_gui, seconds, stream_name
-from sim.commands.outputs import FILE
+from sim.commands.outputs import FILE, report_trace, write_json_report
 
 #: How long (s) a session started with --human runs on after the publisher has finished.
 AFTER_HUMAN_S = 1.5
@@ -245,19 +245,16 @@ def _run(args, model, stream, capture2task, root2task) -> int:
     finally:
         stop_child(child)
     print_report(report)
-    # Quoted for the shell, as replay's: the lines are there to be pasted.
+    # Quoted for the shell, as the trace's: the lines are there to be pasted.
     if args.trace is not None:
-        print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
-              file=sys.stderr)
+        report_trace(args.trace)
     if args.record is not None:
         print(f"wrote {args.record} (replay it with: {_replay_line(args, root2task)})",
               file=sys.stderr)
     if args.json is not None:
         # As replay's and the trace's: a new folder is made (after the session, not before:
         # a session that fails to start leaves none behind).
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json_report(args.json, report)
     return 0
 
 

@@ -5,16 +5,21 @@ start, so that a typo in ``-o`` costs nothing; nor may an output file be one the
 
 A command declares its outputs with ``parser.set_defaults(outputs={"json": FILE, "out": DIR})``
 (argument name -> kind); ``resonance`` calls :func:`prepare_outputs` on the parsed arguments.
+Once written, :func:`write_json_report` and :func:`report_trace` say so on stderr.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import shlex
+import sys
 from pathlib import Path
 
 from dynamics.errors import OutputError
 
-__all__ = ["FILE", "DIR", "prepare_outputs", "output_file", "output_dir"]
+__all__ = ["FILE", "DIR", "prepare_outputs", "output_file", "output_dir", "write_json_report",
+           "report_trace"]
 
 #: A file to write (an existing one is replaced).
 FILE = "file"
@@ -113,3 +118,17 @@ def prepare_outputs(args) -> None:
                     f"a file of the dataset {source}, ")
                 raise OutputError(value, f"is {what}an input of this command: the output "
                                          "would replace it")
+
+
+def write_json_report(path: Path, payload) -> None:
+    """Write ``payload`` as indented JSON at ``path`` (its folder made if new: checked, not
+    made, before the work) and say so on stderr."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2) + "\n")
+    print(f"wrote {path}", file=sys.stderr)
+
+
+def report_trace(path: Path) -> None:
+    """Say on stderr that the Rerun trace ``path`` was written, with the command that opens it
+    (quoted for the shell: the line is there to be pasted)."""
+    print(f"wrote {path} (open it with: rerun {shlex.quote(str(path))})", file=sys.stderr)

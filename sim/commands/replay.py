@@ -11,14 +11,11 @@ HandoverSim-style table.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import shlex
-import sys
 from pathlib import Path
 
 from sim.commands.arguments import check_gui, count, seed
-from sim.commands.outputs import FILE
+from sim.commands.outputs import FILE, report_trace, write_json_report
 
 
 def register(subparsers) -> None:
@@ -207,13 +204,9 @@ def run(args) -> int:
                 tracer.close()
         _print_segments(result["segments"])
         if tracer is not None:
-            # Quoted for the shell: the line is there to be pasted.
-            print(f"wrote {args.trace} (open it with: rerun {shlex.quote(str(args.trace))})",
-                  file=sys.stderr)
+            report_trace(args.trace)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json_report(args.json, result)
     return 0
 
 
