@@ -259,7 +259,8 @@ class EmbodiedFollower:
             q = controller.hold()
         elif record is not None and record.engaged and not self._taken_in_movement:
             q = controller.couple(record.command, scene.robot.hand_position(),
-                                  record.position, scene.robot.hand_extent())
+                                  record.position, scene.robot.hand_extent(),
+                                  self._held_base(record.position))
             if scene.close_hand() and monitor is not None:
                 monitor.grasped(self.t)
         else:
@@ -275,6 +276,15 @@ class EmbodiedFollower:
         self._touched_since_tick = False
         for observe in self._tick_observers:
             observe(self.t, self)
+
+    def _held_base(self, wrist) -> np.ndarray | None:
+        """The centre of the base (m) of the object the person holds, by the perceived wrist
+        ``wrist (3,)`` (m) and how the person holds it; None when they do not."""
+        if self.scene.person_grip is None:
+            return None
+        base = np.asarray(wrist, dtype=float) + self.scene.object_offset
+        base[2] -= 0.5 * self.scene.config.object_height_m
+        return base
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it
