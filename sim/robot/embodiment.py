@@ -159,6 +159,7 @@ class EmbodiedFollower:
             self.scene.grab(self._wrist + self.scene.object_offset)
         self.monitor = TrialMonitor(label, self.controller.rest_position, self.outcome_config,
                                     keep_path=keep_path)
+        self._touched_since_tick = False  # a touch before the trial is not the trial's
         return self.monitor
 
     def end_trial(self) -> TrialMonitor:
