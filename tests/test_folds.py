@@ -4,7 +4,13 @@ import pytest
 
 from dynamics.errors import DataError
 from sim.commands.demo import SHIPPED_DATASET
-from sim.data.folds import balanced_folds, leave_one_subject_out, subject_folds
+from sim.data.folds import (
+    balanced_folds,
+    contiguous_folds,
+    leave_one_subject_out,
+    subject_folds,
+    write_dataset_folds,
+)
 from sim.data.recordings import read_dataset, write_dataset
 
 
@@ -34,6 +40,24 @@ def test_balanced_folds_partition_the_subjects_by_trials():
     assert leave_one_subject_out(subjects) == (("a",), ("b",), ("c",), ("d",), ("e",))
     with pytest.raises(DataError, match="need 2 to 5 folds"):
         balanced_folds(subjects, 6)
+
+
+def test_contiguous_folds_are_runs_of_the_given_order_and_read_back(tmp_path):
+    names = [f"dyad{i:02d}" for i in range(1, 8)] + ["dyad100"]
+    folds = contiguous_folds(names, 3)
+    # Eight in three: runs of 3, 3 and 2, in the order given (dyad100 last, not after dyad10).
+    assert folds == (("dyad01", "dyad02", "dyad03"), ("dyad04", "dyad05", "dyad06"),
+                     ("dyad07", "dyad100"))
+    assert _partition(folds, names)
+    for wrong in (1, 9):
+        with pytest.raises(DataError, match=f"--folds {wrong}: need 2 to 8 folds"):
+            contiguous_folds(names, wrong)
+    dataset = read_dataset(SHIPPED_DATASET)
+    root = tmp_path / "data"
+    write_dataset(root, dataset.trials)
+    split = contiguous_folds(dataset.subjects, 2)
+    assert write_dataset_folds(root, split) == root / "folds.csv"
+    assert subject_folds(read_dataset(root)) == (split, "the dataset's folds.csv")
 
 
 @pytest.mark.parametrize("text, message", [

@@ -50,6 +50,18 @@ def test_a_folder_holding_a_dataset_is_replaced_only_when_asked(tmp_path, capsys
     assert len(read_dataset(out)) == 2 and (out / "folds.csv").is_file()
 
 
+def test_synth_writes_folds_of_consecutive_dyads_when_asked(tmp_path, capsys):
+    out = tmp_path / "hhi"
+    base = ["dataset", "synth", str(out), "--dyads", "5", "--trials-per-label", "1"]
+    assert main([*base, "--folds", "6"]) == 2
+    assert capsys.readouterr().err.strip().endswith("--folds 6: need 2 to 5 folds (one per "
+                                                    "subject at most)")
+    assert not out.exists()  # refused before anything was generated
+    assert main([*base, "--folds", "2"]) == 0
+    assert (out / "folds.csv").read_text() == (
+        "subject,fold\ndyad01,1\ndyad02,1\ndyad03,1\ndyad04,2\ndyad05,2\n")
+
+
 def test_a_count_that_is_not_one_or_more_is_named(tmp_path, capsys):
     # Once "invalid positive_count value: '0'", the name of a function.
     with pytest.raises(SystemExit) as exited:

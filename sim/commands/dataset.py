@@ -1,6 +1,7 @@
 """``resonance dataset``: generate the synthetic dataset, import recordings, describe a dataset.
 
-    resonance dataset synth OUT [--seed N] [--dyads N] [--trials-per-label N] [--overwrite]
+    resonance dataset synth OUT [--seed N] [--dyads N] [--trials-per-label N] [--folds N]
+                            [--overwrite]
     resonance dataset import motive SRC... -o OUT --leader NAME [--follower NAME]
                                     --label handover|place [--subject NAME] [--no-align]
                                     [--up y|z] [--append | --overwrite]
@@ -38,6 +39,9 @@ def register(subparsers) -> None:
                        help=f"number of dyads (default {DEFAULT_DYADS})")
     synth.add_argument("--trials-per-label", type=count, default=6,
                        help="handover trials and place trials per dyad (default 6)")
+    synth.add_argument("--folds", type=count, default=None, metavar="N",
+                       help="also write folds.csv: N folds of consecutive dyads, for "
+                            "resonance cv (default: none)")
     add_overwrite_argument(synth)
     synth.set_defaults(run=run_synth, outputs={"out": DIR})
 
@@ -129,7 +133,7 @@ def run_synth(args) -> int:
     old = _replaceable(args.out, args.overwrite)
     progress = Progress(args.dyads, "dyad")
     out = write_synthetic_dataset(args.out, args.seed, args.dyads, args.trials_per_label,
-                                  on_dyad=progress.step)
+                                  on_dyad=progress.step, folds=args.folds)
     _remove_stale(out, old)
     print(out)
     return 0

@@ -11,7 +11,9 @@ No subject is ever on both sides of a fold. Three ways to say which subjects go 
   does it: subjects in decreasing number of trials (ties by name) each go to the fold with the
   fewest trials so far (ties: the first such fold); each fold's subjects are then sorted.
 
-Every fold is returned as a sorted tuple of the held-out subjects.
+Every fold is returned as a sorted tuple of the held-out subjects. :func:`contiguous_folds`
+and :func:`write_dataset_folds` give a dataset its own folds (``resonance dataset synth
+--folds N``: runs of consecutive dyads).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from dynamics.errors import DataError
 from sim.data.recordings import Dataset, check_row_width, read_csv_rows
 
 __all__ = ["FOLDS_FILE", "read_dataset_folds", "leave_one_subject_out", "balanced_folds",
-           "subject_folds"]
+           "contiguous_folds", "write_dataset_folds", "subject_folds"]
 
 #: The optional file of a dataset that declares its own folds.
 FOLDS_FILE = "folds.csv"
@@ -120,6 +122,39 @@ def balanced_folds(trial_subjects, n_folds: int, root=None) -> tuple[tuple[str, 
         members[lightest].append(subject)
         load[lightest] += counts[subject]
     return tuple(tuple(sorted(m)) for m in members)
+
+
+def contiguous_folds(subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
+    """``subjects``, in the order given, cut into ``n_folds`` runs of consecutive subjects,
+    the first runs one subject longer where they do not divide evenly (24 dyads in two:
+    ``dyad01`` to ``dyad12``, ``dyad13`` to ``dyad24``); each fold sorted.
+
+    Raises
+    ------
+    DataError
+        ``n_folds`` outside ``[2, n_subjects]``.
+    """
+    ordered = list(dict.fromkeys(subjects))
+    if not 2 <= n_folds <= len(ordered):
+        raise DataError(f"--folds {n_folds}: need 2 to {len(ordered)} folds (one per subject "
+                        f"at most)", field="folds")
+    size, longer = divmod(len(ordered), n_folds)
+    folds, start = [], 0
+    for index in range(n_folds):
+        end = start + size + (index < longer)
+        folds.append(tuple(sorted(ordered[start:end])))
+        start = end
+    return tuple(folds)
+
+
+def write_dataset_folds(root: Path | str, folds) -> Path:
+    """Write ``root/folds.csv`` (header ``subject,fold``; the folds numbered from 1 in the
+    order given, each ``folds[i]`` a sequence of subjects); returns its path."""
+    path = Path(root) / FOLDS_FILE
+    lines = ["subject,fold", *(f"{subject},{index}" for index, members in
+                               enumerate(folds, start=1) for subject in members)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
 
 
 def subject_folds(dataset: Dataset, folds: str | int = "dataset"

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.data.folds import contiguous_folds, write_dataset_folds
 from sim.data.recordings import Trial, write_dataset
 from sim.data.synthetic.artefacts import (
     ARTEFACT_PARAMETERS,
@@ -84,6 +85,11 @@ class TruthRow:
                  cell(delay, 4), *(cell(v, 5) for v in self.leader_end),
                  str(self.outlier_samples)]
         return ",".join(cells)
+
+
+def dyad_name(index: int) -> str:
+    """The subject name of the ``index``-th dyad (from 1): ``dyad01``, ..."""
+    return f"dyad{index:02d}"
 
 
 def _normal(rng: np.random.Generator, key: str) -> float:
@@ -212,7 +218,7 @@ def synthesize_dataset(seed: int, n_dyads: int = 8, trials_per_label: int = 6,
     trials, truth = [], []
     for index, stream in enumerate(streams, start=1):
         rng = np.random.default_rng(stream)
-        dyad = sample_dyad(rng, f"dyad{index:02d}")
+        dyad = sample_dyad(rng, dyad_name(index))
         labels = rng.permutation(["handover"] * trials_per_label + ["place"] * trials_per_label)
         clock = float(rng.uniform(5.0, 60.0))
         for number, label in enumerate(labels, start=1):
@@ -240,17 +246,24 @@ def synthesize_dataset(seed: int, n_dyads: int = 8, trials_per_label: int = 6,
 
 def write_synthetic_dataset(out: Path | str, seed: int, n_dyads: int = 8,
                             trials_per_label: int = 6,
-                            on_dyad: Callable[[str], None] | None = None) -> Path:
-    """Generate and write the dataset (trial layout plus ``truth.csv``) to ``out``.
+                            on_dyad: Callable[[str], None] | None = None,
+                            folds: int | None = None) -> Path:
+    """Generate and write the dataset (trial layout plus ``truth.csv``) to ``out``; with
+    ``folds``, also its ``folds.csv``: that many runs of consecutive dyads
+    (:func:`sim.data.folds.contiguous_folds`, checked before anything is generated).
 
     Returns
     -------
     Path
         ``out``.
     """
+    names = [dyad_name(index) for index in range(1, n_dyads + 1)]
+    split = None if folds is None else contiguous_folds(names, folds)
     trials, truth, metadata = synthesize_dataset(seed, n_dyads, trials_per_label, on_dyad)
     out = write_dataset(out, trials, metadata)
     lines = [",".join(TRUTH_COLUMNS), *(row.csv_line() for row in truth)]
     (out / "truth.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    if split is not None:
+        write_dataset_folds(out, split)
     return out
 
