@@ -2,6 +2,7 @@
 the back-to-back session, the stream's construction, the trace read back, the command line."""
 
 import json
+import math
 import sys
 from collections import Counter
 
@@ -426,24 +427,52 @@ def test_an_engaged_robot_holds_over_a_gap_with_no_samples(trained_model, held_o
 
 def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit):
     """The monitor read the contacts of the physics step just before each control tick, one
-    step in 2.4: a touch in an earlier step went unseen. A touch in any step now counts."""
+    step in 2.4: a touch in an earlier step went unseen. A touch in any step of the trial now
+    counts, at the tick that follows it (or the trial's end), in replay's clock and in live's
+    (``catch_up``, then a tick); a touch before the trial began is not the trial's."""
     from sim.robot.embodiment import EmbodiedFollower
 
     handover = held_out.with_label("handover")[0]
     start = handover.leader[0]
-    tick_steps = []
+    ticks = []
 
     class Ticks:
         def tick(self, t, follower):
-            tick_steps.append(follower.physics_steps)
+            ticks.append((follower.physics_steps, t))
 
     with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])), start,
                           tracer=Ticks()) as follower:
-        touch_step = 6  # after the 6th step comes the 7th before a tick reads the contacts
-        follower.scene.robot_touches_person = lambda: follower.physics_steps == touch_step
+        touch_at = set()
+        follower.scene.robot_touches_person = lambda: follower.physics_steps in touch_at
         follower.start_clock(0.0)
+        # Replay's clock: a touch after step 6 only; step 7 follows before a tick reads.
+        touch_at.add(6)
         monitor = follower.begin_trial("handover")
         follower.advance(0.1, start)
         follower.end_trial()
-    assert tick_steps and touch_step not in tick_steps, tick_steps  # the premise
-    assert monitor.outcome() == "contact"
+        tick_steps = [steps for steps, _ in ticks]
+        assert 6 not in tick_steps  # the premise: no tick read step 6's contacts
+        first_after = min(t for steps, t in ticks if steps > 6)
+        assert monitor.outcome() == "contact" and monitor.contact_t == first_after
+        # Live's clock: the physics catches up (a touch in its second step), then a tick.
+        touch_at.clear()
+        steps = follower.physics_steps
+        touch_at.add(steps + 2)
+        live = follower.begin_trial("handover")
+        follower.catch_up(follower.t + 4.0 / 240.0)
+        assert follower.physics_steps == steps + 4 and math.isnan(live.contact_t)
+        follower.live_command(start)
+        assert live.outcome() == "contact"
+        follower.end_trial()
+        # A touch in the steps after a trial's last tick is that trial's, not the next one's.
+        touch_at.clear()
+        ticks.clear()
+        last = follower.begin_trial("handover")
+        follower.advance(follower.t + 0.05, start)
+        touch_at.add(follower.physics_steps + 1)
+        follower.catch_up(follower.t + 1.0 / 240.0)  # one physics step, no tick
+        follower.end_trial()
+        following = follower.begin_trial("handover")
+        follower.advance(follower.t + 0.05, start)
+        follower.end_trial()
+    assert last.outcome() == "contact" and following.outcome() == "timeout"

@@ -200,32 +200,6 @@ def test_the_controller_bounds_the_hand_speed_and_keeps_clear_of_the_wrist(ik, w
     assert not np.any(controller.clear_of([controller.target], wrist + [0, -0.5, 0]))
 
 
-def test_the_controller_keeps_the_hand_out_from_under_the_held_object(ik, workspace):
-    """A reach engaged late came up under the raised object, the fingers against its base
-    (a timeout, or the person's hand touched): what is under the base goes to the robot's
-    side of it, at least under_object_radius_m beyond its axis."""
-    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
-    controller = ArmController(CONFIG, calibration, workspace, ik)
-    radius = CONFIG.under_object_radius_m
-    base = np.array([0.0, 0.1, 1.0])
-    toward = controller.shoulder - base
-    toward[2] = 0.0
-    toward /= np.linalg.norm(toward)
-    side = np.cross(toward, [0.0, 0.0, 1.0])
-    # A fingertip under the base past the axis (toward the person) and a palm in front of it:
-    # the hand goes back until the fingertip is radius beyond the axis, the palm with it.
-    tip, palm = base + [0, 0, -0.05] - 0.01 * toward, base + [0, 0, -0.10] + 0.03 * toward
-    shift = controller.clear_under([palm, tip], base)
-    assert shift[2] == 0.0
-    assert (tip + shift - base) @ toward == pytest.approx(radius)
-    assert np.linalg.norm(shift) == pytest.approx(radius + 0.01)
-    # Above the base, beside its column, or on the robot's side beyond it: nothing moves.
-    for point in (base + [0, 0, 0.01], base + [0, 0, -0.05] + (radius + 0.001) * side,
-                  base + [0, 0, -0.05] + (radius + 0.001) * toward):
-        assert not np.any(controller.clear_under([point], base))
-    assert not np.any(controller.clear_under([tip], [np.nan, 0.0, 1.0]))
-
-
 def test_outcome_rules_without_physics():
     config = OutcomeConfig()
     monitor = TrialMonitor("place", np.zeros(3), config)

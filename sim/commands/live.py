@@ -245,15 +245,15 @@ def _run(args, model, stream, capture2task, root2task) -> int:
     finally:
         stop_child(child)
     print_report(report)
-    # Quoted for the shell, as the trace's: the lines are there to be pasted.
     if args.trace is not None:
         report_trace(args.trace)
     if args.record is not None:
+        # Quoted for the shell, as the trace's line: it is there to be pasted.
         print(f"wrote {args.record} (replay it with: {_replay_line(args, root2task)})",
               file=sys.stderr)
     if args.json is not None:
-        # As replay's and the trace's: a new folder is made (after the session, not before:
-        # a session that fails to start leaves none behind).
+        # A new folder is made after the session, not before: a session that fails to start
+        # leaves none behind.
         write_json_report(args.json, report)
     return 0
 

@@ -60,10 +60,6 @@ class RobotConfig:
         While coupled, the arm's goal keeps the hand (its hand point and fingertips) this far
         (m) from the person's perceived wrist (the filtered leader): outside the person's
         hand.
-    under_object_radius_m : float
-        While coupled, the arm's goal keeps every point of the hand lower than the base of the
-        object the person holds at least this far (m) horizontally from the object's axis:
-        the object's radius and 1.5 cm (:meth:`sim.robot.controller.ArmController.clear_under`).
     carry_back_m : float
         How far (m) the hand brings a taken object back toward the robot: from where it took
         it, horizontally toward the shoulder, away from the person.
@@ -105,7 +101,6 @@ class RobotConfig:
     approach_back_m: float = 0.05
     approach_band_m: float = 0.06
     person_clearance_m: float = 0.11
-    under_object_radius_m: float = 0.04
     carry_back_m: float = 0.15
     handover_height_m: float = 0.10
     max_hand_speed_m_s: float = 0.8

@@ -89,16 +89,14 @@ class ArmController:
         self.target = self.calibration.to_task(root)
         return self.q
 
-    def couple(self, command, hand=None, wrist=None, extent=None,
-               held_base=None) -> np.ndarray:
+    def couple(self, command, hand=None, wrist=None, extent=None) -> np.ndarray:
         """One tick driven by the pipeline's velocity command ``(3,)`` (m/s, task frame);
         returns the arm's joint targets (rad). With the measured hand point ``hand (3,)`` (m)
         the approach comes from the robot's side (:meth:`approach_offset`); with the person's
         perceived wrist ``wrist (3,)`` (m, the filtered leader) the arm's goal keeps the hand
         clear of it (:meth:`clear_of`; ``extent (k, 3)``: points outlining the hand, the hand
-        point's motion applied to them), and with ``held_base (3,)`` (m), the centre of the
-        base of the object the person holds, out from under it (:meth:`clear_under`). They
-        shape only where the arm goes, not the DS's state."""
+        point's motion applied to them). Both shape only where the arm goes, not the DS's
+        state."""
         command = np.asarray(command, dtype=float)
         if not np.all(np.isfinite(command)):
             return self.hold()
@@ -110,9 +108,6 @@ class ArmController:
         if wrist is not None:
             points = [goal] if extent is None or hand is None else list(
                 np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
-            if held_base is not None:
-                shift = self.clear_under(points, held_base)
-                goal, points = goal + shift, [point + shift for point in points]
             goal = goal + self.clear_of(points, wrist)
         self._solve(goal)
         # What the arm reached, less the shaping: the DS's state.
@@ -136,33 +131,6 @@ class ArmController:
             if 1e-9 < distance < self.config.person_clearance_m:
                 shift = shift + away * (self.config.person_clearance_m / distance - 1.0)
         return shift
-
-    def clear_under(self, points, base) -> np.ndarray:
-        """The horizontal shift ``(3,)`` (m) of the arm's goal toward the robot's shoulder that
-        takes every one of ``points`` (each ``(3,)``: the hand point and the fingertips) lower
-        than ``base (3,)``, the centre of the base of the object the person holds, out from
-        under it: to ``under_object_radius_m`` or more beyond its axis on the robot's side,
-        or that far to either side of it; zero when none is under it. A hand engaged late,
-        under an object already raised, rises on the robot's side of it instead of against
-        its base (where its fingers would hold the object up and the palm never reach it)."""
-        base = np.asarray(base, dtype=float)
-        if not np.all(np.isfinite(base)):
-            return np.zeros(3)
-        toward = self.shoulder - base
-        toward[2] = 0.0
-        toward = toward / max(float(np.linalg.norm(toward)), 1e-9)
-        radius = self.config.under_object_radius_m
-        needed = 0.0
-        for point in points:
-            offset = np.asarray(point, dtype=float) - base
-            if offset[2] >= 0.0:
-                continue
-            along = float(offset @ toward)
-            offset[2] = 0.0
-            beside = float(np.linalg.norm(offset - along * toward))
-            if beside < radius:
-                needed = max(needed, radius - along)
-        return needed * toward
 
     def approach_offset(self, target, hand) -> np.ndarray:
         """The pre-grasp offset ``(3,)`` (m) added to the hand target for the arm (not to the

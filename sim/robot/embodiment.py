@@ -163,9 +163,13 @@ class EmbodiedFollower:
         return self.monitor
 
     def end_trial(self) -> TrialMonitor:
-        """Finish the current trial: whether the object is held at the end is read now."""
+        """Finish the current trial: whether the object is held at the end is read now, and a
+        touch in the physics steps since the last control tick is the trial's."""
         monitor = self.monitor
         monitor.held_at_end = self.scene.holds_object()
+        if self._touched_since_tick:
+            monitor.touched(self.t)
+        self._touched_since_tick = False
         self.monitor = None
         return monitor
 
@@ -260,8 +264,7 @@ class EmbodiedFollower:
             q = controller.hold()
         elif record is not None and record.engaged and not self._taken_in_movement:
             q = controller.couple(record.command, scene.robot.hand_position(),
-                                  record.position, scene.robot.hand_extent(),
-                                  self._held_base(record.position))
+                                  record.position, scene.robot.hand_extent())
             if scene.close_hand() and monitor is not None:
                 monitor.grasped(self.t)
         else:
@@ -271,21 +274,11 @@ class EmbodiedFollower:
             observe()
         if monitor is not None:
             hand = scene.robot.hand_position()
-            monitor.tick(self.t, hand, scene.hands_distance_m(),
-                         self._touched_since_tick or scene.robot_touches_person())
+            monitor.tick(self.t, hand, scene.hands_distance_m(), self._touched_since_tick)
             monitor.object_state(self.t, scene.object_position()[2], scene.holder())
         self._touched_since_tick = False
         for observe in self._tick_observers:
             observe(self.t, self)
-
-    def _held_base(self, wrist) -> np.ndarray | None:
-        """The centre of the base (m) of the object the person holds, by the perceived wrist
-        ``wrist (3,)`` (m) and how the person holds it; None when they do not."""
-        if self.scene.person_grip is None:
-            return None
-        base = np.asarray(wrist, dtype=float) + self.scene.object_offset
-        base[2] -= 0.5 * self.scene.config.object_height_m
-        return base
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it

@@ -94,7 +94,12 @@ class TrialMonitor:
         self.max_reach_m = max(self.max_reach_m, from_rest - back)
         if hands_distance_m < self.closest_m:
             self.closest_m, self.closest_t = float(hands_distance_m), float(t)
-        if touching and math.isnan(self.contact_t):
+        if touching:
+            self.touched(t)
+
+    def touched(self, t: float) -> None:
+        """The robot touched the person at ``t`` (s): the first time is the contact's."""
+        if math.isnan(self.contact_t):
             self.contact_t = float(t)
 
     def grasped(self, t: float) -> None:
