@@ -11,7 +11,8 @@
 A folder that already holds a dataset (a ``manifest.csv``) is written into only with
 ``--overwrite`` (or, for Motive, ``--append``): the new dataset replaces the old one's
 manifest, ``dataset.json`` and trial files (the old trial files the new manifest does not list
-are removed); other files, such as ``folds.csv`` or a README, are left as they are.
+are removed); other files, such as ``folds.csv`` (unless ``synth --folds`` writes one) or a
+README, are left as they are.
 """
 
 from __future__ import annotations

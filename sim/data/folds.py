@@ -18,6 +18,7 @@ and :func:`write_dataset_folds` give a dataset its own folds (``resonance datase
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from dynamics.errors import DataError
@@ -149,11 +150,14 @@ def contiguous_folds(subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
 
 def write_dataset_folds(root: Path | str, folds) -> Path:
     """Write ``root/folds.csv`` (header ``subject,fold``; the folds numbered from 1 in the
-    order given, each ``folds[i]`` a sequence of subjects); returns its path."""
+    order given, each ``folds[i]`` a sequence of subjects), beside its name first and then
+    moved there, as the dataset's files are; returns its path."""
     path = Path(root) / FOLDS_FILE
     lines = ["subject,fold", *(f"{subject},{index}" for index, members in
                                enumerate(folds, start=1) for subject in members)]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    os.replace(partial, path)
     return path
 
 
