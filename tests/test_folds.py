@@ -52,6 +52,8 @@ def test_contiguous_folds_are_runs_of_the_given_order_and_read_back(tmp_path):
     for wrong in (1, 9):
         with pytest.raises(DataError, match=f"--folds {wrong}: need 2 to 8 folds"):
             contiguous_folds(names, wrong)
+    with pytest.raises(DataError, match="--folds 2: 1 subject cannot be split into folds"):
+        contiguous_folds(["dyad01"], 2)
     dataset = read_dataset(SHIPPED_DATASET)
     root = tmp_path / "data"
     write_dataset(root, dataset.trials)

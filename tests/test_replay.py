@@ -434,11 +434,14 @@ def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit
 
     handover = held_out.with_label("handover")[0]
     start = handover.leader[0]
-    ticks = []
+    ticks, ends = [], []
 
     class Ticks:
         def tick(self, t, follower):
             ticks.append((follower.physics_steps, t))
+
+        def trial_end(self, t, monitor):  # as the tracer logs the trial's last events
+            ends.append((t, monitor.contact_t))
 
     with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])), start,
                           tracer=Ticks()) as follower:
@@ -472,6 +475,7 @@ def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit
         touch_at.add(follower.physics_steps + 1)
         follower.catch_up(follower.t + 1.0 / 240.0)  # one physics step, no tick
         follower.end_trial()
+        assert ends[-1] == (follower.t, follower.t)  # the trace hears of it
         following = follower.begin_trial("handover")
         follower.advance(follower.t + 0.05, start)
         follower.end_trial()

@@ -60,6 +60,13 @@ def test_synth_writes_folds_of_consecutive_dyads_when_asked(tmp_path, capsys):
     assert main([*base, "--folds", "2"]) == 0
     assert (out / "folds.csv").read_text() == (
         "subject,fold\ndyad01,1\ndyad02,1\ndyad03,1\ndyad04,2\ndyad05,2\n")
+    capsys.readouterr()
+    # Fewer dyads over it without --folds: the kept file names a dyad that is gone.
+    fewer = ["dataset", "synth", str(out), "--dyads", "4", "--trials-per-label", "1"]
+    assert main([*fewer, "--overwrite"]) == 0
+    assert "warning: the kept folds.csv no longer fits the new dyads" in capsys.readouterr().err
+    assert main([*fewer, "--overwrite", "--folds", "2"]) == 0
+    assert "warning" not in capsys.readouterr().err
 
 
 def test_a_count_that_is_not_one_or_more_is_named(tmp_path, capsys):

@@ -136,8 +136,24 @@ def run_synth(args) -> int:
     out = write_synthetic_dataset(args.out, args.seed, args.dyads, args.trials_per_label,
                                   on_dyad=progress.step, folds=args.folds)
     _remove_stale(out, old)
+    if args.folds is None:
+        _check_kept_folds(out, args.dyads)
     print(out)
     return 0
+
+
+def _check_kept_folds(out: Path, n_dyads: int) -> None:
+    """Warn when a ``folds.csv`` left as it was no longer fits the new dyads (``resonance cv``
+    would refuse it)."""
+    from dynamics.errors import DataError
+    from sim.data.folds import read_dataset_folds
+    from sim.data.synthetic.generate import dyad_name
+
+    try:
+        read_dataset_folds(out, [dyad_name(i) for i in range(1, n_dyads + 1)])
+    except DataError as error:
+        print(f"resonance dataset synth: warning: the kept folds.csv no longer fits the new "
+              f"dyads ({error}); --folds N writes a new one", file=sys.stderr)
 
 
 def run_import_motive(args) -> int:

@@ -136,6 +136,9 @@ def contiguous_folds(subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
         ``n_folds`` outside ``[2, n_subjects]``.
     """
     ordered = list(dict.fromkeys(subjects))
+    if len(ordered) < 2:
+        raise DataError(f"--folds {n_folds}: {len(ordered)} subject cannot be split into folds "
+                        f"(cross-validation needs at least 2)", field="folds")
     if not 2 <= n_folds <= len(ordered):
         raise DataError(f"--folds {n_folds}: need 2 to {len(ordered)} folds (one per subject "
                         f"at most)", field="folds")
@@ -156,8 +159,12 @@ def write_dataset_folds(root: Path | str, folds) -> Path:
     lines = ["subject,fold", *(f"{subject},{index}" for index, members in
                                enumerate(folds, start=1) for subject in members)]
     partial = path.with_name(path.name + ".partial")
-    partial.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    os.replace(partial, path)
+    try:
+        partial.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        os.replace(partial, path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     return path
 
 

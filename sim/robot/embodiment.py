@@ -101,8 +101,8 @@ class EmbodiedFollower:
     robot_config, scene_config, outcome_config : optional
     gui : bool
     tracer : object or tuple of objects, optional
-        Observers with ``step(record)`` and/or ``tick(t, follower)`` (see :mod:`sim.trace`);
-        None costs nothing.
+        Observers with ``step(record)``, ``tick(t, follower)`` and/or ``trial_end(t,
+        monitor)`` (see :mod:`sim.trace`); None costs nothing.
     """
 
     def __init__(self, model: HandoverModel, kit: ArmKit, lowest_wrist_z: float, wrist_start,
@@ -121,6 +121,7 @@ class EmbodiedFollower:
                                                else (tracer,))
         self._step_observers = [o.step for o in observers if hasattr(o, "step")]
         self._tick_observers = [o.tick for o in observers if hasattr(o, "tick")]
+        self._end_observers = [o.trial_end for o in observers if hasattr(o, "trial_end")]
         self._command_observers = []
         self.state = pipeline_initial_state()
         self.record: StepRecord | None = None
@@ -159,7 +160,9 @@ class EmbodiedFollower:
             self.scene.grab(self._wrist + self.scene.object_offset)
         self.monitor = TrialMonitor(label, self.controller.rest_position, self.outcome_config,
                                     keep_path=keep_path)
-        self._touched_since_tick = False  # a touch before the trial is not the trial's
+        # A touch before the trial is not the trial's (end_trial clears the latch too; this
+        # holds for a trial begun without the one before ended).
+        self._touched_since_tick = False
         return self.monitor
 
     def end_trial(self) -> TrialMonitor:
@@ -171,6 +174,8 @@ class EmbodiedFollower:
             monitor.touched(self.t)
         self._touched_since_tick = False
         self.monitor = None
+        for observe in self._end_observers:
+            observe(self.t, monitor)
         return monitor
 
     # The clock ----------------------------------------------------------------------------
@@ -237,7 +242,8 @@ class EmbodiedFollower:
 
     def _step_physics(self) -> None:
         """One physics step; a contact with the person is remembered until the next control
-        tick reads it (2.4 steps a tick: one in an earlier step would go unseen)."""
+        tick, or the trial's end, reads it (2.4 steps a tick: one in an earlier step would go
+        unseen)."""
         self.scene.step()
         self.physics_steps += 1
         if self.monitor is not None and self.scene.robot_touches_person():

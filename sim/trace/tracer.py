@@ -200,9 +200,17 @@ class Tracer:
                                                     colors=[_TARGET_RGB]))
         for name, value in zip(self._arm_names, robot.arm_positions(), strict=True):
             self.rec.log(paths.joint_series(name), rr.Scalars(value))
-        monitor = follower.monitor
-        if monitor is None:
-            return
+        if follower.monitor is not None:
+            self._trial_events(follower.monitor)
+
+    def trial_end(self, t: float, monitor) -> None:
+        """A trial's monitor as the trial ends at ``t`` (s): an event it recorded then (a
+        touch in the physics steps after the last tick) is logged too."""
+        self._at(t)
+        self._trial_events(monitor)
+
+    def _trial_events(self, monitor) -> None:
+        """Log the events of ``monitor`` (a TrialMonitor) not logged yet, each once."""
         for name, when in (("grasp", monitor.grasp_t), ("transfer", monitor.transfer_t),
                            ("contact with the person's hand", monitor.contact_t),
                            ("drop", monitor.drop_t)):
