@@ -147,10 +147,10 @@ def _check_kept_folds(out: Path, n_dyads: int) -> None:
     would refuse it)."""
     from dynamics.errors import DataError
     from sim.data.folds import read_dataset_folds
-    from sim.data.synthetic.generate import dyad_name
+    from sim.data.synthetic.generate import dyad_names
 
     try:
-        read_dataset_folds(out, [dyad_name(i) for i in range(1, n_dyads + 1)])
+        read_dataset_folds(out, dyad_names(n_dyads))
     except DataError as error:
         print(f"resonance dataset synth: warning: the kept folds.csv no longer fits the new "
               f"dyads ({error}); --folds N writes a new one", file=sys.stderr)

@@ -93,6 +93,13 @@ def leave_one_subject_out(subjects) -> tuple[tuple[str, ...], ...]:
     return tuple((subject,) for subject in sorted(set(subjects)))
 
 
+def _check_fold_count(n_folds: int, n_subjects: int, root=None) -> None:
+    """Refuse ``n_folds`` outside ``[2, n_subjects]`` (``root``: the dataset, for the message)."""
+    if not 2 <= n_folds <= n_subjects:
+        raise DataError(f"--folds {n_folds}: need 2 to {n_subjects} folds (one per subject at "
+                        f"most)", root, field="folds")
+
+
 def balanced_folds(trial_subjects, n_folds: int, root=None) -> tuple[tuple[str, ...], ...]:
     """``n_folds`` folds of subjects balanced by trials (see the module docstring).
 
@@ -113,9 +120,7 @@ def balanced_folds(trial_subjects, n_folds: int, root=None) -> tuple[tuple[str, 
     counts: dict[str, int] = {}
     for subject in trial_subjects:
         counts[subject] = counts.get(subject, 0) + 1
-    if not 2 <= n_folds <= len(counts):
-        raise DataError(f"--folds {n_folds}: need 2 to {len(counts)} folds (one per subject at "
-                        f"most)", root, field="folds")
+    _check_fold_count(n_folds, len(counts), root)
     members: list[list[str]] = [[] for _ in range(n_folds)]
     load = [0] * n_folds
     for subject in sorted(counts, key=lambda s: (-counts[s], s)):
@@ -139,9 +144,7 @@ def contiguous_folds(subjects, n_folds: int) -> tuple[tuple[str, ...], ...]:
     if len(ordered) < 2:
         raise DataError(f"--folds {n_folds}: {len(ordered)} subject cannot be split into folds "
                         f"(cross-validation needs at least 2)", field="folds")
-    if not 2 <= n_folds <= len(ordered):
-        raise DataError(f"--folds {n_folds}: need 2 to {len(ordered)} folds (one per subject "
-                        f"at most)", field="folds")
+    _check_fold_count(n_folds, len(ordered))
     size, longer = divmod(len(ordered), n_folds)
     folds, start = [], 0
     for index in range(n_folds):

@@ -153,9 +153,10 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
               "recorded_final_distance_to_leader_m": None}
-    reference = None if start is None else follower_reference(model, t, follower)
-    if (trial.label == "handover" and reference is not None
-            and recorded_reach(t, reference, segment.onset_t) is not None):
+    # Only a handover's recorded follower is compared with (a placement's stays at rest).
+    reference = (follower_reference(model, t, follower)
+                 if trial.label == "handover" and start is not None else None)
+    if reference is not None and recorded_reach(t, reference, segment.onset_t) is not None:
         record["coupling_rmse_m"] = _rmse(run.follower, reference)
         record["coupling_only_rmse_m"] = _rmse(
             _coupling_only(model, t, positions, run.column("velocity"), start), reference)

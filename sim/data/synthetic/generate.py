@@ -30,7 +30,7 @@ from sim.data.synthetic.motion import drift, reach
 from sim.data.synthetic.scene import SCENE_PARAMETERS, Dyad, sample_dyad
 
 __all__ = ["RATE_HZ", "TRIAL_PARAMETERS", "TruthRow", "synthesize_trial", "synthesize_dataset",
-           "write_synthetic_dataset", "GENERATOR_VERSION"]
+           "write_synthetic_dataset", "dyad_names", "GENERATOR_VERSION"]
 
 RATE_HZ = 120.0
 GENERATOR_VERSION = "1"
@@ -87,9 +87,9 @@ class TruthRow:
         return ",".join(cells)
 
 
-def dyad_name(index: int) -> str:
-    """The subject name of the ``index``-th dyad (from 1): ``dyad01``, ..."""
-    return f"dyad{index:02d}"
+def dyad_names(n_dyads: int) -> list[str]:
+    """The subject names of ``n_dyads`` dyads, in the order generated: ``dyad01``, ..."""
+    return [f"dyad{index:02d}" for index in range(1, n_dyads + 1)]
 
 
 def _normal(rng: np.random.Generator, key: str) -> float:
@@ -216,9 +216,9 @@ def synthesize_dataset(seed: int, n_dyads: int = 8, trials_per_label: int = 6,
                          f"{trials_per_label}")
     streams = np.random.SeedSequence(seed).spawn(n_dyads)
     trials, truth = [], []
-    for index, stream in enumerate(streams, start=1):
+    for name, stream in zip(dyad_names(n_dyads), streams, strict=True):
         rng = np.random.default_rng(stream)
-        dyad = sample_dyad(rng, dyad_name(index))
+        dyad = sample_dyad(rng, name)
         labels = rng.permutation(["handover"] * trials_per_label + ["place"] * trials_per_label)
         clock = float(rng.uniform(5.0, 60.0))
         for number, label in enumerate(labels, start=1):
@@ -257,8 +257,7 @@ def write_synthetic_dataset(out: Path | str, seed: int, n_dyads: int = 8,
     Path
         ``out``.
     """
-    names = [dyad_name(index) for index in range(1, n_dyads + 1)]
-    split = None if folds is None else contiguous_folds(names, folds)
+    split = None if folds is None else contiguous_folds(dyad_names(n_dyads), folds)
     trials, truth, metadata = synthesize_dataset(seed, n_dyads, trials_per_label, on_dyad)
     out = write_dataset(out, trials, metadata)
     lines = [",".join(TRUTH_COLUMNS), *(row.csv_line() for row in truth)]
