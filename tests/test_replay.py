@@ -113,6 +113,24 @@ def test_held_out_placements_stay_and_handovers_succeed(trained_model, held_out,
     assert summary["by_subject"]["dyad08"]["contact_rate"] == 0.0
 
 
+def test_a_placement_that_touched_the_person_is_counted_though_it_is_reached():
+    # A placement's outcome is stayed or reached; a touch there must not vanish from the table.
+    def record(subject, label, outcome, contact_time=None):
+        return {"subject": subject, "label": label, "outcome": outcome,
+                "onset_to_transfer_s": 1.0 if outcome == "success" else None,
+                "contact_time": contact_time, "arrival_time_difference_s": 0.0,
+                "peak_speed_time_difference_s": 0.0, "mapped_path_rmse_m": 0.02,
+                "path_scale": 0.6}
+
+    summary = summarise_replays([record("a", "handover", "success"),
+                                 record("a", "place", "reached", contact_time=0.7),
+                                 record("b", "handover", "contact", contact_time=0.4),
+                                 record("b", "place", "stayed")])
+    assert summary["touched_person"] == 2 and summary["contact_rate"] == 0.5
+    assert summary["by_subject"]["a"]["touched_person"] == 1
+    assert summary["by_subject"]["a"]["contact_rate"] == 0.0
+
+
 def test_without_the_robot_the_pipeline_drives_an_ideal_hand(trained_model, held_out):
     handover = held_out.with_label("handover")[0]
     result = replay_trials(trained_model, [handover], sim=False)

@@ -72,12 +72,14 @@ def print_outcome_table(summary: dict) -> None:
     rows = [("all", summary), *summary["by_subject"].items()] if len(
         summary["by_subject"]) > 1 else [("all", summary)]
     print(f"\n{'subject':<12}{'handovers':>10}{'success':>9}{'contact':>9}{'drop':>7}"
-          f"{'timeout':>9}{'to transfer s':>15}{'placements':>12}{'stayed':>8}")
+          f"{'timeout':>9}{'to transfer s':>15}{'placements':>12}{'stayed':>8}"
+          f"{'touched':>9}")
     for name, r in rows:
         print(f"{name:<12}{r['handover']:>10}{_fmt(r['success_rate']):>9}"
               f"{_fmt(r['contact_rate']):>9}{_fmt(r['drop_rate']):>7}"
               f"{_fmt(r['timeout_rate']):>9}{_fmt(r['mean_onset_to_transfer_s']):>15}"
-              f"{r['place']:>12}{_fmt(r['placements_stayed_rate']):>8}")
+              f"{r['place']:>12}{_fmt(r['placements_stayed_rate']):>8}"
+              f"{r['touched_person']:>9}")
     h = summary.get("human_likeness")
     if h and h["arrival_time_difference_s"] is not None:
         print(f"successful reaches against the recorded follower (medians): arrival "

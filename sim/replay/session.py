@@ -405,14 +405,17 @@ def _outcome_rates(records) -> dict:
         rates[f"{failure}_rate"] = _rate([r["outcome"] == failure for r in handover])
     rates["mean_onset_to_transfer_s"] = float(np.mean(transfers)) if transfers else None
     rates["placements_stayed_rate"] = _rate([r["outcome"] == "stayed" for r in place])
+    # A placement's outcome is stayed or reached whatever the robot touched: counted here.
+    rates["touched_person"] = sum(r["contact_time"] is not None for r in records)
     return rates
 
 
 def summarise_replays(records) -> dict:
     """The summary of many replays (``resonance replay MODEL DATASET``): HandoverSim's
     success rate and failure kinds over the handovers, the mean time from the leader's
-    onset to the transfer, the rate of placements the robot stayed through, overall and per
-    subject, and the human-likeness figures' medians over the successful handovers."""
+    onset to the transfer, the rate of placements the robot stayed through, the number of
+    trials of either kind in which it touched the person, overall and per subject, and the
+    human-likeness figures' medians over the successful handovers."""
     records = list(records)
     success = [r for r in records if r["outcome"] == "success"]
 
