@@ -200,6 +200,32 @@ def test_the_controller_bounds_the_hand_speed_and_keeps_clear_of_the_wrist(ik, w
     assert not np.any(controller.clear_of([controller.target], wrist + [0, -0.5, 0]))
 
 
+def test_a_shaping_the_arm_cannot_follow_in_time_does_not_push_the_state_to_the_person(
+        ik, workspace):
+    # The person's wrist appears 5 cm from the hand: the clearance shifts the arm's goal 6 cm
+    # away from it at once, more than the joints' speed limit lets the arm go in a tick.
+    # Charging that shortfall to the DS's state would move the state 5 cm toward the wrist.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(20):
+        controller.couple([0.0, 0.0, 0.0])
+    state, hand = controller.target.copy(), controller.target.copy()
+    wrist = state + np.array([0.0, -0.05, 0.0])
+    controller.couple([0.0, 0.0, 0.0], wrist=wrist)
+    reached = calibration.to_task(ik.forward(controller.q))
+    assert 0.0 < np.linalg.norm(reached - hand) < 0.03  # the arm went part of the way
+    # Only what the arm missed across the shift (its joints' path is not straight) is the
+    # state's.
+    assert np.linalg.norm(controller.target - state) < 0.003
+    # Once the arm has caught up, the state is still about where it was, the hand clear of
+    # the wrist.
+    for _ in range(30):
+        controller.couple([0.0, 0.0, 0.0], wrist=wrist)
+    assert np.linalg.norm(controller.target - state) < 0.01
+    reached = calibration.to_task(ik.forward(controller.q))
+    assert np.linalg.norm(reached - wrist) == pytest.approx(CONFIG.person_clearance_m, abs=0.005)
+
+
 def test_outcome_rules_without_physics():
     config = OutcomeConfig()
     monitor = TrialMonitor("place", np.zeros(3), config)

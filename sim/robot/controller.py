@@ -12,7 +12,10 @@ target is kept where the arm reaches: a target far outside the sampled workspace
 position targets (a target the joints cannot reach within their speed limit this tick also
 moves to where the arm gets). The target, not the measured hand, is
 what the pipeline is given as the follower's position: the DS generates the reference, the
-joint controllers track it.
+joint controllers track it. Where the arm goes is the target shaped (a pre-grasp offset, a
+clearance from the person's hand); what the arm falls short of that goal is charged to the
+shaping first and to the target only for the rest, so that a shaping the arm cannot follow
+at once never moves the DS's state toward the person (:meth:`ArmController._follow`).
 """
 
 from __future__ import annotations
@@ -110,9 +113,24 @@ class ArmController:
                 np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
             goal = goal + self.clear_of(points, wrist)
         self._solve(goal)
-        # What the arm reached, less the shaping: the DS's state.
-        self.target = self.target - (goal - target)
+        self.target = self._follow(target, goal)
         return self.q
+
+    def _follow(self, state, goal) -> np.ndarray:
+        """The DS's state ``(3,)`` (m) once the arm, sent toward ``goal (3,)`` (m: the state
+        ``state (3,)`` plus the shaping), got to ``self.target``. What the arm fell short of
+        its goal is charged to the shaping first (along it, up to its length), to the state
+        only for the rest: a state the arm cannot follow slides along what the arm reaches,
+        and a shaping it could not follow (a joint at its speed limit, the goal out of
+        reach) does not push the state back toward the person. The state stays within the
+        shaping's length of the hand: the hand target never runs away from the hand."""
+        shaping = np.asarray(goal, dtype=float) - state
+        short = np.asarray(goal, dtype=float) - self.target
+        length = float(np.linalg.norm(shaping))
+        if length < 1e-12:
+            return state - short
+        along = shaping / length
+        return state - short + along * min(max(float(short @ along), 0.0), length)
 
     def clear_of(self, points, wrist) -> np.ndarray:
         """The shift ``(3,)`` (m) of the arm's goal that takes every one of ``points`` (each
