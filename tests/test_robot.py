@@ -226,6 +226,28 @@ def test_a_shaping_the_arm_cannot_follow_in_time_does_not_push_the_state_to_the_
     assert np.linalg.norm(reached - wrist) == pytest.approx(CONFIG.person_clearance_m, abs=0.005)
 
 
+def test_what_the_arm_cannot_follow_never_moves_the_state_toward_the_person(ik, workspace):
+    # A hand blocked 8 cm below its target (the pre-grasp offset fully on) beside the
+    # person's wrist, the arm out of reach there: the shortfall across the shaping is the
+    # state's, and charged as it came it took the state (and the hand after it) to within
+    # 1 cm of the wrist; the old rule, everything charged to the state, to 4.3 cm.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(15):
+        controller.couple([-0.0614, 0.2866, -0.0638])
+    for _ in range(20):
+        controller.couple([0.0, 0.0, 0.0])
+    state = controller.target.copy()
+    wrist = state + np.array([0.0704, -0.0293, 0.0429])
+    for _ in range(30):
+        controller.couple([0.0, 0.0, 0.0], hand=state - [0.0, 0.0, 0.08], wrist=wrist)
+        assert np.linalg.norm(controller.target - wrist) >= np.linalg.norm(state - wrist) - 1e-9
+        reached = calibration.to_task(ik.forward(controller.q))
+        assert np.linalg.norm(reached - wrist) > 0.05
+        assert np.linalg.norm(controller.target - reached) <= (
+            CONFIG.person_clearance_m + CONFIG.approach_back_m)
+
+
 def test_outcome_rules_without_physics():
     config = OutcomeConfig()
     monitor = TrialMonitor("place", np.zeros(3), config)

@@ -14,8 +14,8 @@ moves to where the arm gets). The target, not the measured hand, is
 what the pipeline is given as the follower's position: the DS generates the reference, the
 joint controllers track it. Where the arm goes is the target shaped (a pre-grasp offset, a
 clearance from the person's hand); what the arm falls short of that goal is charged to the
-shaping first and to the target only for the rest, so that a shaping the arm cannot follow
-at once never moves the DS's state toward the person (:meth:`ArmController._follow`).
+shaping first and to the target only for the rest, and never moves the target toward the
+person's wrist (:meth:`ArmController._follow`).
 """
 
 from __future__ import annotations
@@ -98,8 +98,8 @@ class ArmController:
         the approach comes from the robot's side (:meth:`approach_offset`); with the person's
         perceived wrist ``wrist (3,)`` (m, the filtered leader) the arm's goal keeps the hand
         clear of it (:meth:`clear_of`; ``extent (k, 3)``: points outlining the hand, the hand
-        point's motion applied to them). Both shape only where the arm goes, not the DS's
-        state."""
+        point's motion applied to them). Both shape where the arm goes, not the DS's state,
+        except in how what the arm falls short of is shared (:meth:`_follow`)."""
         command = np.asarray(command, dtype=float)
         if not np.all(np.isfinite(command)):
             return self.hold()
@@ -113,24 +113,36 @@ class ArmController:
                 np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
             goal = goal + self.clear_of(points, wrist)
         self._solve(goal)
-        self.target = self._follow(target, goal)
+        self.target = self._follow(target, goal, wrist)
         return self.q
 
-    def _follow(self, state, goal) -> np.ndarray:
+    def _follow(self, state, goal, wrist=None) -> np.ndarray:
         """The DS's state ``(3,)`` (m) once the arm, sent toward ``goal (3,)`` (m: the state
         ``state (3,)`` plus the shaping), got to ``self.target``. What the arm fell short of
         its goal is charged to the shaping first (along it, up to its length), to the state
         only for the rest: a state the arm cannot follow slides along what the arm reaches,
         and a shaping it could not follow (a joint at its speed limit, the goal out of
-        reach) does not push the state back toward the person. The state stays within the
-        shaping's length of the hand: the hand target never runs away from the hand."""
+        reach) does not push the state back. With the person's perceived wrist ``wrist
+        (3,)`` (m), what is charged to the state never moves it toward the wrist (the
+        command may: its own goal is the person's hand). The state stays within the
+        shaping's length of where the arm got: the hand target never runs away from the
+        hand."""
         shaping = np.asarray(goal, dtype=float) - state
         short = np.asarray(goal, dtype=float) - self.target
         length = float(np.linalg.norm(shaping))
         if length < 1e-12:
             return state - short
         along = shaping / length
-        return state - short + along * min(max(float(short @ along), 0.0), length)
+        charged = short - along * min(max(float(short @ along), 0.0), length)
+        if wrist is not None and np.all(np.isfinite(wrist)):
+            toward = np.asarray(wrist, dtype=float) - state
+            distance = float(np.linalg.norm(toward))
+            if distance > 1e-9:
+                toward = toward / distance
+                charged = charged - toward * min(float(charged @ toward), 0.0)
+        lead = state - charged - self.target
+        spread = float(np.linalg.norm(lead))
+        return self.target + (lead if spread <= length else lead * (length / spread))
 
     def clear_of(self, points, wrist) -> np.ndarray:
         """The shift ``(3,)`` (m) of the arm's goal that takes every one of ``points`` (each
