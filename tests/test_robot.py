@@ -248,6 +248,43 @@ def test_what_the_arm_cannot_follow_never_moves_the_state_toward_the_person(ik, 
             CONFIG.person_clearance_m + CONFIG.approach_back_m)
 
 
+def test_a_blocked_hand_backs_off_retries_once_then_gives_the_reach_up(ik, workspace):
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    up = [0.0, 0.0, 0.3]
+
+    def arm():
+        return calibration.to_task(ik.forward(controller.q))
+
+    def blocked_tick():
+        # The measured hand 5 cm below where the joint targets put it (held under an object).
+        controller.couple(up, hand=arm() - [0.0, 0.0, 0.05])
+
+    for _ in range(40):  # up from rest, into the middle of the workspace
+        controller.couple(up, hand=arm())
+    for _ in range(CONFIG.back_off_retries):
+        blocked_tick()
+        goal = controller._back_off.copy()
+        assert goal[2] < arm()[2] - 0.05  # below and back, whatever the command asks
+        for _ in range(60):  # the hand follows: the back-off ends within 1 cm of its point
+            controller.couple(up, hand=arm())
+        assert np.linalg.norm(arm() - goal) < 0.03 and controller._back_off is None
+        start = arm()
+        for _ in range(10):  # the reach goes on
+            controller.couple(up, hand=arm())
+        assert arm()[2] > start[2] + 0.01
+    blocked_tick()  # blocked once more: the reach is given up where it backed off to
+    goal = controller._back_off.copy()
+    for _ in range(60):
+        controller.couple(up, hand=arm())
+    assert np.linalg.norm(arm() - goal) < 0.01
+    controller.go_to_rest()  # until the arm goes back to rest, which starts afresh
+    start = arm()
+    for _ in range(10):
+        controller.couple(up, hand=arm())
+    assert arm()[2] > start[2] + 0.01
+
+
 def test_outcome_rules_without_physics():
     config = OutcomeConfig()
     monitor = TrialMonitor("place", np.zeros(3), config)

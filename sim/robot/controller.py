@@ -71,6 +71,11 @@ class ArmController:
         self.carry_position: np.ndarray | None = None
         self.target = self.rest_position.copy()
         self.last_ik = IKResult(self.q, 0.0, 0)
+        # Where a blocked hand is backing off to, for how many ticks more, and how many
+        # times it has backed off since it last went back to rest (or began to).
+        self._back_off: np.ndarray | None = None
+        self._back_off_ticks = 0
+        self._back_offs = 0
 
     def close(self) -> None:
         if self._own_ik:
@@ -108,6 +113,8 @@ class ArmController:
             command = command * (self.config.max_hand_speed_m_s / speed)
         target = self.target + self.dt * command
         goal = target if hand is None else target + self.approach_offset(target, hand)
+        if hand is not None and self._backing_off(np.asarray(hand, dtype=float)):
+            goal = self._back_off
         if wrist is not None:
             points = [goal] if extent is None or hand is None else list(
                 np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
@@ -115,6 +122,31 @@ class ArmController:
         self._solve(goal)
         self.target = self._follow(target, goal, wrist)
         return self.q
+
+    def _backing_off(self, hand) -> bool:
+        """Whether the arm's goal is the back-off point this tick: the measured hand ``hand
+        (3,)`` (m) is ``blocked_m`` from where the joint targets put it (a back-off point is
+        set ``back_off_m`` below it and as far back toward the robot), or a back-off set
+        before is still under way (the hand not yet within 1 cm of it, ``back_off_s`` not
+        yet over). A hand blocked again after ``back_off_retries`` retries stays at its
+        back-off point until the arm next goes back to rest: the reach is given up."""
+        if self._back_off is not None:
+            if self._back_offs > self.config.back_off_retries:
+                return True
+            self._back_off_ticks -= 1
+            if self._back_off_ticks <= 0 or np.linalg.norm(hand - self._back_off) < 0.01:
+                self._back_off = None
+            return self._back_off is not None
+        commanded = self.calibration.to_task(self.ik.forward(self.q))
+        if not np.linalg.norm(hand - commanded) > self.config.blocked_m:
+            return False
+        back = self.shoulder - hand
+        back[2] = 0.0
+        back = back / max(float(np.linalg.norm(back)), 1e-9)
+        self._back_off = hand + self.config.back_off_m * (back - np.array([0.0, 0.0, 1.0]))
+        self._back_off_ticks = int(round(self.config.back_off_s * self.config.control_hz))
+        self._back_offs += 1
+        return True
 
     def _follow(self, state, goal, wrist=None) -> np.ndarray:
         """The DS's state ``(3,)`` (m) once the arm, sent toward ``goal (3,)`` (m: the state
@@ -177,6 +209,7 @@ class ArmController:
 
     def move_toward(self, point, speed_m_s: float) -> np.ndarray:
         """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``."""
+        self._back_off, self._back_offs = None, 0
         step = np.asarray(point, dtype=float) - self.target
         distance = float(np.linalg.norm(step))
         reach = speed_m_s * self.dt
