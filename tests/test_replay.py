@@ -443,6 +443,26 @@ def test_an_engaged_robot_holds_over_a_gap_with_no_samples(trained_model, held_o
     assert max(moving) <= last + COMMAND_FRESH_S + 0.01 + 1e-9
 
 
+def test_a_blocked_hands_back_offs_reach_the_trace(tmp_path):
+    import types
+
+    import rerun.chunk
+
+    from sim.robot.config import RobotConfig
+    from sim.trace.tracer import Tracer
+
+    controller = types.SimpleNamespace(back_offs=0, config=RobotConfig())
+    with Tracer(tmp_path / "t.rrd") as tracer:
+        # Backing off, holding on (no new event), given up, to rest, backing off again.
+        for t, count in enumerate((0, 1, 1, 2, 2, 0, 1)):
+            tracer._at(0.1 * t)
+            controller.back_offs = count
+            tracer._back_off_events(controller)
+    rows = sum(chunk.num_rows for chunk in rerun.chunk.RrdReader(tmp_path / "t.rrd").stream()
+               if str(chunk.entity_path).lstrip("/") == paths.EVENTS)
+    assert rows == 3
+
+
 def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit):
     """The monitor read the contacts of the physics step just before each control tick, one
     step in 2.4: a touch in an earlier step went unseen. A touch in any step of the trial now

@@ -236,6 +236,12 @@ class ArmController:
         return self.q
 
     @property
+    def back_offs(self) -> int:
+        """How many times a blocked hand has backed off since the arm last went back to
+        rest (more than ``back_off_retries``: the reach is given up)."""
+        return self._back_offs
+
+    @property
     def at_rest(self) -> bool:
         """Whether the target is at the rest position."""
         return bool(np.linalg.norm(self.target - self.rest_position) < 1e-6)

@@ -58,6 +58,7 @@ class Tracer:
         self._last_decision = None
         self._partner_movements = 0
         self._events_seen: dict[str, float] = {}
+        self._back_offs_seen = 0
         self._arm_names: tuple[str, ...] = ()
         self._psi_names = paths.PSI_NAMES["meeting"]
 
@@ -200,8 +201,19 @@ class Tracer:
                                                     colors=[_TARGET_RGB]))
         for name, value in zip(self._arm_names, robot.arm_positions(), strict=True):
             self.rec.log(paths.joint_series(name), rr.Scalars(value))
+        self._back_off_events(controller)
         if follower.monitor is not None:
             self._trial_events(follower.monitor)
+
+    def _back_off_events(self, controller) -> None:
+        """Log each back-off of a blocked hand as it starts (and the reach given up)."""
+        count = controller.back_offs
+        if count > self._back_offs_seen:
+            given_up = count > controller.config.back_off_retries
+            self.rec.log(paths.EVENTS, rr.TextLog(
+                "hand blocked again: reach given up, holding clear" if given_up
+                else "hand blocked: backing off", level="WARN"))
+        self._back_offs_seen = count
 
     def trial_end(self, t: float, monitor) -> None:
         """A trial's monitor as the trial ends at ``t`` (s): an event it recorded then (a
