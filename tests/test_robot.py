@@ -252,37 +252,59 @@ def test_a_blocked_hand_backs_off_retries_once_then_gives_the_reach_up(ik, works
     calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
     controller = ArmController(CONFIG, calibration, workspace, ik)
     up = [0.0, 0.0, 0.3]
+    blocked_ticks = round(CONFIG.blocked_s * CONFIG.control_hz)
 
     def arm():
         return calibration.to_task(ik.forward(controller.q))
 
-    def blocked_tick():
-        # The measured hand 5 cm below where the joint targets put it (held under an object).
-        controller.couple(up, hand=arm() - [0.0, 0.0, 0.05])
+    def tick(blocked=False):
+        # Blocked: the measured hand 5 cm below where the joint targets put it.
+        controller.couple(up, hand=arm() - [0.0, 0.0, 0.05 if blocked else 0.0])
+
+    def block():
+        start = arm()
+        for _ in range(blocked_ticks):
+            tick(blocked=True)
+        return start
 
     for _ in range(40):  # up from rest, into the middle of the workspace
-        controller.couple(up, hand=arm())
+        tick()
+    for _ in range(blocked_ticks - 1):  # a lag shorter than blocked_s is no block
+        tick(blocked=True)
+    tick()
+    assert controller.back_offs == 0
     for _ in range(CONFIG.back_off_retries):
-        blocked_tick()
+        start = block()
+        assert controller.back_offs == 1
         goal = controller._back_off.copy()
-        assert goal[2] < arm()[2] - 0.05  # below and back, whatever the command asks
-        for _ in range(60):  # the hand follows: the back-off ends within 1 cm of its point
-            controller.couple(up, hand=arm())
-        assert np.linalg.norm(arm() - goal) < 0.03 and controller._back_off is None
+        back = controller.shoulder - start
+        assert goal[2] < start[2] - 0.05 and (goal - start)[:2] @ back[:2] > 0.0
+        for _ in range(60):  # backing off whatever the command; the DS state is the arm's
+            tick()
+            if controller._back_off is None:
+                break
+            np.testing.assert_allclose(controller.target, arm(), atol=1e-9)
+        # Within 1 cm of its point, or as far as the arm got toward it in back_off_s.
+        assert controller._back_off is None and arm()[2] < start[2] - 0.03
+        assert (arm() - start) @ (goal - start) > 0.5 * np.linalg.norm(goal - start) ** 2
         start = arm()
         for _ in range(10):  # the reach goes on
-            controller.couple(up, hand=arm())
+            tick()
         assert arm()[2] > start[2] + 0.01
-    blocked_tick()  # blocked once more: the reach is given up where it backed off to
-    goal = controller._back_off.copy()
-    for _ in range(60):
-        controller.couple(up, hand=arm())
-    assert np.linalg.norm(arm() - goal) < 0.01
-    controller.go_to_rest()  # until the arm goes back to rest, which starts afresh
-    start = arm()
-    for _ in range(10):
-        controller.couple(up, hand=arm())
-    assert arm()[2] > start[2] + 0.01
+    block()  # blocked once more: the reach is given up, the hand goes back to rest
+    assert controller.back_offs == CONFIG.back_off_retries + 1
+    distances = []
+    for _ in range(30):
+        tick()
+        distances.append(np.linalg.norm(arm() - controller.rest_position))
+    assert np.all(np.diff(distances) <= 1e-12) and distances[-1] < distances[0] - 0.02
+    for _ in range(40):  # and stays there while the coupling goes on asking
+        tick()
+    assert controller.at_rest and controller.back_offs == CONFIG.back_off_retries + 1
+    controller.go_to_rest()  # disengaged at rest: a new reach starts afresh
+    assert controller.back_offs == 0
+    tick()
+    assert arm()[2] > controller.rest_position[2]
 
 
 def test_outcome_rules_without_physics():

@@ -56,14 +56,15 @@ class RobotConfig:
         The pre-grasp: while the hand is ``approach_band_m`` or more below its target, the
         arm's goal is ``approach_back_m`` back toward the robot from it (m), fading to none
         when the hand is level with it (:meth:`sim.robot.controller.ArmController.approach_offset`).
-    blocked_m, back_off_m, back_off_s, back_off_retries : float, float, float, int
-        A measured hand further than ``blocked_m`` (m) from where its joint targets put it
-        is blocked (held under the raised object, say: unblocked, the joints track within
-        1.5 cm): the arm's goal then becomes a point ``back_off_m`` (m) below the hand and as
-        far back toward the robot, until the hand is within 1 cm of it or ``back_off_s`` (s)
-        has passed, and the reach goes on from there; blocked again after
-        ``back_off_retries`` retries, the hand stays at that point until the arm next goes
-        back to rest (:meth:`sim.robot.controller.ArmController.couple`).
+    blocked_m, blocked_s, back_off_m, back_off_s, back_off_retries : float, ..., int
+        A measured hand ``blocked_m`` (m) or more from where its joint targets put it for
+        ``blocked_s`` (s) is blocked (held under the raised object, say; reaching freely
+        it lags 1.5 cm at the 95th percentile, 2.2 cm at most): the arm's goal then becomes
+        a point ``back_off_m`` (m) below the hand and as far back toward the robot, until the
+        hand is within 1 cm of it or ``back_off_s`` (s) has passed, and the reach goes on
+        from there, the DS's state starting again from where the arm got; blocked again
+        after ``back_off_retries`` retries, the reach is given up and the hand goes back to
+        rest (:meth:`sim.robot.controller.ArmController.couple`).
     person_clearance_m : float
         While coupled, the arm's goal keeps the hand (its hand point and fingertips) this far
         (m) from the person's perceived wrist (the filtered leader): outside the person's
@@ -109,6 +110,7 @@ class RobotConfig:
     approach_back_m: float = 0.05
     approach_band_m: float = 0.06
     blocked_m: float = 0.025
+    blocked_s: float = 0.2
     back_off_m: float = 0.05
     back_off_s: float = 0.5
     back_off_retries: int = 1

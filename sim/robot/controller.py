@@ -76,6 +76,7 @@ class ArmController:
         self._back_off: np.ndarray | None = None
         self._back_off_ticks = 0
         self._back_offs = 0
+        self._lagging_ticks = 0
 
     def close(self) -> None:
         if self._own_ik:
@@ -112,34 +113,44 @@ class ArmController:
         if speed > self.config.max_hand_speed_m_s:
             command = command * (self.config.max_hand_speed_m_s / speed)
         target = self.target + self.dt * command
-        goal = target if hand is None else target + self.approach_offset(target, hand)
-        if hand is not None and self._backing_off(np.asarray(hand, dtype=float)):
+        blocked = hand is not None and self._backing_off(np.asarray(hand, dtype=float))
+        if blocked and self._back_offs > self.config.back_off_retries:
+            # Blocked again after its retries: the reach is given up, back to rest.
+            return self._move_toward(self.rest_position, self.config.rest_speed_m_s)
+        if blocked:
             goal = self._back_off
+        else:
+            goal = target if hand is None else target + self.approach_offset(target, hand)
         if wrist is not None:
             points = [goal] if extent is None or hand is None else list(
                 np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
             goal = goal + self.clear_of(points, wrist)
         self._solve(goal)
-        self.target = self._follow(target, goal, wrist)
+        # Backing off, the DS's state is where the arm got: it starts again from there.
+        if not blocked:
+            self.target = self._follow(target, goal, wrist)
         return self.q
 
     def _backing_off(self, hand) -> bool:
-        """Whether the arm's goal is the back-off point this tick: the measured hand ``hand
-        (3,)`` (m) is ``blocked_m`` from where the joint targets put it (a back-off point is
-        set ``back_off_m`` below it and as far back toward the robot), or a back-off set
-        before is still under way (the hand not yet within 1 cm of it, ``back_off_s`` not
-        yet over). A hand blocked again after ``back_off_retries`` retries stays at its
-        back-off point until the arm next goes back to rest: the reach is given up."""
+        """Whether the hand is blocked this tick: the measured hand ``hand (3,)`` (m) has been
+        ``blocked_m`` or more from where the joint targets put it for ``blocked_s`` (a
+        back-off point is then set ``back_off_m`` below it and as far back toward the
+        robot), or a back-off set before is still under way (the hand not yet within 1 cm
+        of its point, ``back_off_s`` not yet over). Past ``back_off_retries`` retries the
+        reach is given up (:attr:`back_offs`) until the arm is back at rest."""
+        if self._back_offs > self.config.back_off_retries:
+            return True
         if self._back_off is not None:
-            if self._back_offs > self.config.back_off_retries:
-                return True
             self._back_off_ticks -= 1
             if self._back_off_ticks <= 0 or np.linalg.norm(hand - self._back_off) < 0.01:
                 self._back_off = None
             return self._back_off is not None
         commanded = self.calibration.to_task(self.ik.forward(self.q))
-        if not np.linalg.norm(hand - commanded) > self.config.blocked_m:
+        lagging = bool(np.linalg.norm(hand - commanded) > self.config.blocked_m)
+        self._lagging_ticks = self._lagging_ticks + 1 if lagging else 0
+        if self._lagging_ticks < round(self.config.blocked_s * self.config.control_hz):
             return False
+        self._lagging_ticks = 0
         back = self.shoulder - hand
         back[2] = 0.0
         back = back / max(float(np.linalg.norm(back)), 1e-9)
@@ -208,17 +219,25 @@ class ArmController:
                                                                  1e-9)
 
     def move_toward(self, point, speed_m_s: float) -> np.ndarray:
-        """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``."""
-        self._back_off, self._back_offs = None, 0
+        """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``
+        (not coupled: a back-off under way ends; the count of back-offs ends at rest)."""
+        self._back_off, self._lagging_ticks = None, 0
+        return self._move_toward(point, speed_m_s)
+
+    def _move_toward(self, point, speed_m_s: float) -> np.ndarray:
         step = np.asarray(point, dtype=float) - self.target
         distance = float(np.linalg.norm(step))
         reach = speed_m_s * self.dt
         return self._solve(self.target + (step if distance <= reach else step * reach / distance))
 
     def go_to_rest(self) -> np.ndarray:
-        """One tick toward the rest position at ``rest_speed_m_s``."""
+        """One tick toward the rest position at ``rest_speed_m_s``; once there, a reach given
+        up may begin again."""
         self.carry_position = None
-        return self.move_toward(self.rest_position, self.config.rest_speed_m_s)
+        q = self.move_toward(self.rest_position, self.config.rest_speed_m_s)
+        if self.at_rest:
+            self._back_offs = 0
+        return q
 
     def carry(self) -> np.ndarray:
         """One tick bringing the hand (and a taken object) back toward the robot at

@@ -211,7 +211,7 @@ class Tracer:
         if count > self._back_offs_seen:
             given_up = count > controller.config.back_off_retries
             self.rec.log(paths.EVENTS, rr.TextLog(
-                "hand blocked again: reach given up, holding clear" if given_up
+                "hand blocked again: reach given up, back to rest" if given_up
                 else "hand blocked: backing off", level="WARN"))
         self._back_offs_seen = count
 
