@@ -15,7 +15,9 @@ what the pipeline is given as the follower's position: the DS generates the refe
 joint controllers track it. Where the arm goes is the target shaped (a pre-grasp offset, a
 clearance from the person's hand); what the arm falls short of that goal is charged to the
 shaping first and to the target only for the rest, and never moves the target toward the
-person's wrist (:meth:`ArmController._follow`).
+person's wrist (:meth:`ArmController._follow`). A hand that does not follow its joint targets
+is blocked: it backs off and comes again, and blocked again gives the reach up
+(:meth:`ArmController._backing_off`).
 """
 
 from __future__ import annotations
@@ -71,8 +73,9 @@ class ArmController:
         self.carry_position: np.ndarray | None = None
         self.target = self.rest_position.copy()
         self.last_ik = IKResult(self.q, 0.0, 0)
-        # Where a blocked hand is backing off to, for how many ticks more, and how many
-        # times it has backed off since it last went back to rest (or began to).
+        # Where a blocked hand is backing off to, for how many ticks more, how many times
+        # it has backed off since the arm was last at rest, and for how many ticks in a
+        # row the hand has lagged its joint targets.
         self._back_off: np.ndarray | None = None
         self._back_off_ticks = 0
         self._back_offs = 0
