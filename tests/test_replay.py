@@ -463,6 +463,34 @@ def test_a_blocked_hands_back_offs_reach_the_trace(tmp_path):
     assert rows == 3
 
 
+def test_a_back_off_is_counted_in_the_trials_record(trained_model, held_out, kit):
+    import types
+
+    from sim.robot.embodiment import EmbodiedFollower
+
+    handover = held_out.with_label("handover")[0]
+    start = handover.leader[0]
+    with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])),
+                          start) as follower:
+        follower.start_clock(0.0)
+        monitor = follower.begin_trial("handover")
+        follower.record = types.SimpleNamespace(gate_phase="handover", engaged=True,
+                                                command=np.zeros(3), position=start, t=0.0)
+        controller, couple = follower.controller, follower.controller.couple
+
+        def blocked(*args):  # the hand found blocked in this tick
+            controller._back_offs += 1
+            return couple(*args)
+
+        controller.couple = blocked
+        follower.live_command(start)
+        follower.live_command(start)
+        controller.couple = couple
+        follower.live_command(start)
+        follower.end_trial()
+    assert monitor.back_offs == 2
+
+
 def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit):
     """The monitor read the contacts of the physics step just before each control tick, one
     step in 2.4: a touch in an earlier step went unseen. A touch in any step of the trial now

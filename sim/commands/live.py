@@ -16,7 +16,7 @@ JSON (``--json``)::
      "faults": [{"t", "kind", "detail"}], "transfers": [t, ...],
      "movements": [{"start", "end", "decision", "handover_t", "max_hand_from_rest_m",
                     "taken"}],
-     "outcome", "transfer_time", "contact_time", "drop_time", "closest_hands_m",
+     "outcome", "transfer_time", "contact_time", "drop_time", "back_offs", "closest_hands_m",
      "max_hand_from_rest_m", "session_start_lsl_s", "first_sample_s", "duration_s",
      "ended", "parked", "gate_phases"}
 

@@ -681,6 +681,7 @@ class LiveSession:
                              else monitor.contact_t),
             "drop_time": (None if monitor is None or math.isnan(monitor.drop_t)
                           else monitor.drop_t),
+            "back_offs": None if monitor is None else monitor.back_offs,
             "closest_hands_m": (None if monitor is None or not math.isfinite(monitor.closest_m)
                                 else monitor.closest_m),
             "max_hand_from_rest_m": None if monitor is None else monitor.max_from_rest_m,

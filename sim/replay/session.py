@@ -183,7 +183,7 @@ def _human_likeness(model: HandoverModel, trial, offset: float, monitor, rest,
 
 
 _ROBOT_FIELDS = ("outcome", "closest_hands_m", "closest_hands_time", "transfer_time",
-                 "onset_to_transfer_s", "contact_time", "max_hand_from_rest_m",
+                 "onset_to_transfer_s", "contact_time", "back_offs", "max_hand_from_rest_m",
                  "max_reach_m", "path_length_m", "arrival_time_difference_s",
                  "peak_speed_time_difference_s", "mapped_path_rmse_m", "path_scale")
 
@@ -208,6 +208,7 @@ def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
               else transfer - onset,
               "contact_time": (monitor.contact_t - offset
                                if not math.isnan(monitor.contact_t) else None),
+              "back_offs": monitor.back_offs,
               "max_hand_from_rest_m": monitor.max_from_rest_m,
               "max_reach_m": monitor.max_reach_m, "path_length_m": monitor.path_length_m}
     record.update(_human_likeness(model, trial, offset, monitor, rest, onset))

@@ -269,8 +269,11 @@ class EmbodiedFollower:
         elif hold:
             q = controller.hold()
         elif record is not None and record.engaged and not self._taken_in_movement:
+            back_offs = controller.back_offs
             q = controller.couple(record.command, scene.robot.hand_position(),
                                   record.position, scene.robot.hand_extent())
+            if monitor is not None and controller.back_offs > back_offs:
+                monitor.backed_off()
             if scene.close_hand() and monitor is not None:
                 monitor.grasped(self.t)
         else:

@@ -44,6 +44,9 @@ class TrialMonitor:
     config : OutcomeConfig
     max_from_rest_m : float
         The hand's furthest distance from rest in the trial.
+    back_offs : int
+        How many times the robot's blocked hand backed off in the trial
+        (:meth:`sim.robot.controller.ArmController.couple`).
     max_reach_m : float
         What a placement's outcome reads: the same for a hand that begins the trial within
         ``stayed_radius_m`` of rest; for one that begins further out (a replay's next trial),
@@ -66,6 +69,7 @@ class TrialMonitor:
     closest_t: float = math.nan
     path_length_m: float = 0.0
     held_at_end: bool = False
+    back_offs: int = 0
     keep_path: bool = True
     hand_t: list = field(default_factory=list)
     hand: list = field(default_factory=list)
@@ -101,6 +105,10 @@ class TrialMonitor:
         """The robot touched the person at ``t`` (s): the first time is the contact's."""
         if math.isnan(self.contact_t):
             self.contact_t = float(t)
+
+    def backed_off(self) -> None:
+        """The robot's hand, blocked, began to back off (``back_offs`` counts them)."""
+        self.back_offs += 1
 
     def grasped(self, t: float) -> None:
         if math.isnan(self.grasp_t):
