@@ -60,7 +60,8 @@ class RobotConfig:
         A measured hand ``blocked_m`` (m) or more from where its joint targets put it for
         ``blocked_s`` (s) is blocked (held under the raised object, say; reaching freely
         it lags 1.5 cm at the 95th percentile, 2.2 cm at most): the arm's goal then becomes
-        a point ``back_off_m`` (m) below the hand and as far back toward the robot, until the
+        a point ``back_off_m`` (m) from the hand the way it is held back (down, under the
+        object) and as far back toward the robot, until the
         hand is within 1 cm of it or ``back_off_s`` (s) has passed, and the reach goes on
         from there, the DS's state starting again from where the arm got; blocked again
         after ``back_off_retries`` retries, the reach is given up and the hand goes back to

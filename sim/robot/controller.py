@@ -137,7 +137,8 @@ class ArmController:
     def _backing_off(self, hand) -> bool:
         """Whether the hand is blocked this tick: the measured hand ``hand (3,)`` (m) has been
         ``blocked_m`` or more from where the joint targets put it for ``blocked_s`` (a
-        back-off point is then set ``back_off_m`` below it and as far back toward the
+        back-off point is then set ``back_off_m`` from it the way it is held back, away from
+        where its joint targets put it (down, under the raised object), and as far toward the
         robot), or a back-off set before is still under way (the hand not yet within 1 cm
         of its point, ``back_off_s`` not yet over). Past ``back_off_retries`` retries the
         reach is given up (:attr:`back_offs`) until the arm is back at rest."""
@@ -149,7 +150,8 @@ class ArmController:
                 self._back_off = None
             return self._back_off is not None
         commanded = self.calibration.to_task(self.ik.forward(self.q))
-        lagging = bool(np.linalg.norm(hand - commanded) > self.config.blocked_m)
+        held = hand - commanded  # the way whatever blocks the hand holds it back
+        lagging = bool(np.linalg.norm(held) > self.config.blocked_m)
         self._lagging_ticks = self._lagging_ticks + 1 if lagging else 0
         if self._lagging_ticks < round(self.config.blocked_s * self.config.control_hz):
             return False
@@ -157,7 +159,7 @@ class ArmController:
         back = self.shoulder - hand
         back[2] = 0.0
         back = back / max(float(np.linalg.norm(back)), 1e-9)
-        self._back_off = hand + self.config.back_off_m * (back - np.array([0.0, 0.0, 1.0]))
+        self._back_off = hand + self.config.back_off_m * (back + held / np.linalg.norm(held))
         self._back_off_ticks = int(round(self.config.back_off_s * self.config.control_hz))
         self._back_offs += 1
         return True
