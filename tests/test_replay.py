@@ -451,12 +451,13 @@ def test_a_blocked_hands_back_offs_reach_the_trace(tmp_path):
     from sim.robot.config import RobotConfig
     from sim.trace.tracer import Tracer
 
-    controller = types.SimpleNamespace(back_offs=0, config=RobotConfig())
+    controller = types.SimpleNamespace(back_offs=0, given_up=False)
     with Tracer(tmp_path / "t.rrd") as tracer:
         # Backing off, holding on (no new event), given up, to rest, backing off again.
         for t, count in enumerate((0, 1, 1, 2, 2, 0, 1)):
             tracer._at(0.1 * t)
             controller.back_offs = count
+            controller.given_up = count > RobotConfig().back_off_retries
             tracer._back_off_events(controller)
     rows = sum(chunk.num_rows for chunk in rerun.chunk.RrdReader(tmp_path / "t.rrd").stream()
                if str(chunk.entity_path).lstrip("/") == paths.EVENTS)

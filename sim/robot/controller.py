@@ -80,6 +80,7 @@ class ArmController:
         self._back_off_ticks = 0
         self._back_offs = 0
         self._lagging_ticks = 0
+        self._blocked_ticks = round(config.blocked_s * config.control_hz)
 
     def close(self) -> None:
         if self._own_ik:
@@ -117,7 +118,7 @@ class ArmController:
             command = command * (self.config.max_hand_speed_m_s / speed)
         target = self.target + self.dt * command
         blocked = hand is not None and self._backing_off(np.asarray(hand, dtype=float))
-        if blocked and self._back_offs > self.config.back_off_retries:
+        if blocked and self.given_up:
             # Blocked again after its retries: the reach is given up, back to rest.
             return self._move_toward(self.rest_position, self.config.rest_speed_m_s)
         if blocked:
@@ -141,8 +142,8 @@ class ArmController:
         where its joint targets put it (down, under the raised object), and as far toward the
         robot), or a back-off set before is still under way (the hand not yet within 1 cm
         of its point, ``back_off_s`` not yet over). Past ``back_off_retries`` retries the
-        reach is given up (:attr:`back_offs`) until the arm is back at rest."""
-        if self._back_offs > self.config.back_off_retries:
+        reach is given up (:attr:`given_up`) until the arm is back at rest."""
+        if self.given_up:
             return True
         if self._back_off is not None:
             self._back_off_ticks -= 1
@@ -153,13 +154,11 @@ class ArmController:
         held = hand - commanded  # the way whatever blocks the hand holds it back
         lagging = bool(np.linalg.norm(held) > self.config.blocked_m)
         self._lagging_ticks = self._lagging_ticks + 1 if lagging else 0
-        if self._lagging_ticks < round(self.config.blocked_s * self.config.control_hz):
+        if self._lagging_ticks < self._blocked_ticks:
             return False
         self._lagging_ticks = 0
-        back = self.shoulder - hand
-        back[2] = 0.0
-        back = back / max(float(np.linalg.norm(back)), 1e-9)
-        self._back_off = hand + self.config.back_off_m * (back + held / np.linalg.norm(held))
+        self._back_off = hand + self.config.back_off_m * (self._toward_robot(hand)
+                                                          + held / np.linalg.norm(held))
         self._back_off_ticks = int(round(self.config.back_off_s * self.config.control_hz))
         self._back_offs += 1
         return True
@@ -218,10 +217,14 @@ class ArmController:
         meeting the held object from below."""
         below = float(target[2] - np.asarray(hand, dtype=float)[2])
         weight = min(max(below / self.config.approach_band_m, 0.0), 1.0)
-        back = self.shoulder - np.asarray(target, dtype=float)
+        return weight * self.config.approach_back_m * self._toward_robot(target)
+
+    def _toward_robot(self, point) -> np.ndarray:
+        """The horizontal unit vector ``(3,)`` from ``point (3,)`` (m) toward the robot's
+        shoulder."""
+        back = self.shoulder - np.asarray(point, dtype=float)
         back[2] = 0.0
-        return weight * self.config.approach_back_m * back / max(float(np.linalg.norm(back)),
-                                                                 1e-9)
+        return back / max(float(np.linalg.norm(back)), 1e-9)
 
     def move_toward(self, point, speed_m_s: float) -> np.ndarray:
         """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``
@@ -249,10 +252,8 @@ class ArmController:
         ``rest_speed_m_s``: ``carry_back_m`` from where it was when the carry began,
         horizontally toward the shoulder."""
         if self.carry_position is None:
-            back = self.shoulder - self.target
-            back[2] = 0.0
-            self.carry_position = (self.target + self.config.carry_back_m * back
-                                   / max(float(np.linalg.norm(back)), 1e-9))
+            self.carry_position = (self.target
+                                   + self.config.carry_back_m * self._toward_robot(self.target))
         return self.move_toward(self.carry_position, self.config.rest_speed_m_s)
 
     def hold(self) -> np.ndarray:
@@ -262,8 +263,14 @@ class ArmController:
     @property
     def back_offs(self) -> int:
         """How many times a blocked hand has backed off since the arm last went back to
-        rest (more than ``back_off_retries``: the reach is given up)."""
+        rest."""
         return self._back_offs
+
+    @property
+    def given_up(self) -> bool:
+        """Whether the reach is given up: blocked again after ``back_off_retries`` retries
+        (until the arm is back at rest)."""
+        return self._back_offs > self.config.back_off_retries
 
     @property
     def at_rest(self) -> bool:

@@ -209,9 +209,8 @@ class Tracer:
         """Log each back-off of a blocked hand as it starts (and the reach given up)."""
         count = controller.back_offs
         if count > self._back_offs_seen:
-            given_up = count > controller.config.back_off_retries
             self.rec.log(paths.EVENTS, rr.TextLog(
-                "hand blocked again: reach given up, back to rest" if given_up
+                "hand blocked again: reach given up, back to rest" if controller.given_up
                 else "hand blocked: backing off", level="WARN"))
         self._back_offs_seen = count
 
