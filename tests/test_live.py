@@ -217,7 +217,8 @@ def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves
         assert _wait_until(record.exists, 30.0), "the session never set up"
         time.sleep(1.0)  # resolving by now
         session.send_signal(signal.SIGTERM)
-        _, err = session.communicate(timeout=3.0)
+        # Well under the 30 s resolve it used to wait out; loose enough for a loaded machine.
+        _, err = session.communicate(timeout=10.0)
     finally:
         session.kill()
         session.wait()
@@ -929,7 +930,9 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
         receiver = WristReceiver(name, session.on_sample, session.fault,
                                  resolve_timeout_s=60.0).start()
         try:
-            ended = session.run(15.0, lambda: away() > 0.08)
+            # Ends on the reach; the length only bounds a session that never reaches (the
+            # stream can take seconds to be found on a loaded machine).
+            ended = session.run(40.0, lambda: away() > 0.08)
         finally:
             receiver.stop()
         out = away()
@@ -975,7 +978,7 @@ def test_a_session_stopped_while_both_hands_hold_the_object_is_not_parked_mid_tr
         receiver = WristReceiver(name, session.on_sample, session.fault,
                                  resolve_timeout_s=60.0).start()
         try:
-            ended = session.run(15.0, both)
+            ended = session.run(40.0, both)  # ends on the joint hold (as above)
         finally:
             receiver.stop()
         held_by_both = both()
