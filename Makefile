@@ -7,10 +7,11 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test robustness lint bench clean
 
-$(STAMP): pyproject.toml
+# The packages at the versions the published figures were measured with (constraints.txt).
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,bench,peers]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,bench,peers]'
 	touch $(STAMP)
 
 demo: $(STAMP)
