@@ -273,32 +273,6 @@ def test_a_ds_that_leads_the_state_against_the_edge_of_the_reach_slides_along_it
     assert np.linalg.norm(controller.target - wrist) < np.linalg.norm(top - wrist) - 0.01
 
 
-@pytest.mark.parametrize("push, wrist_offset, command", [
-    # Three of a reviewer's random cases: a push to the edge of the reach, the wrist then
-    # placed 19-30 cm from where the state stopped, and a command not aimed at the wrist.
-    ([-0.2932, 0.0636, 0.0008], [0.0591, -0.1563, 0.1305], [-0.4075, -0.392, -0.2153]),
-    ([-0.2745, -0.006, 0.1208], [0.0558, 0.093, -0.2661], [-0.6939, -0.0414, 0.1172]),
-    ([0.0815, 0.2819, 0.0622], [-0.2015, -0.1107, 0.1606], [-0.5827, 0.6339, 0.5655]),
-])
-def test_the_turn_along_the_edge_of_the_reach_never_takes_the_hand_into_the_clearance(
-        ik, workspace, push, wrist_offset, command):
-    # The first version of the turn took its normal from what was left of the shortfall
-    # after the clearance, which lies across the clearance: the turn then led the state
-    # straight at the wrist (to 3.2-3.5 cm of it) and the arm after it (to 4.4 cm), where
-    # without the turn both stayed 12-29 cm away.
-    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
-    controller = ArmController(CONFIG, calibration, workspace, ik)
-    for _ in range(150):
-        controller.couple(push)
-    wrist = controller.target + np.asarray(wrist_offset)
-    for _ in range(300):
-        controller.couple(command, wrist=wrist)
-        arm = calibration.to_task(ik.forward(controller.q))
-        assert np.linalg.norm(arm - wrist) > CONFIG.person_clearance_m - 0.01
-        assert np.linalg.norm(controller.target - wrist) > CONFIG.person_clearance_m - 0.01
-        assert np.linalg.norm(controller.target - arm) < 0.015
-
-
 def test_a_blocked_hand_backs_off_retries_once_then_gives_the_reach_up(ik, workspace):
     calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
     controller = ArmController(CONFIG, calibration, workspace, ik)

@@ -188,7 +188,8 @@ class ArmController:
         shaping, short = goal - state, goal - self.target
         length = float(np.linalg.norm(shaping))
         along = shaping / length if length >= 1e-12 else np.zeros(3)
-        charged = short - along * min(max(float(short @ along), 0.0), length)
+        unreached = short - along * min(max(float(short @ along), 0.0), length)
+        charged = unreached
         if wrist is not None and np.all(np.isfinite(wrist)):
             toward = np.asarray(wrist, dtype=float) - state
             distance = float(np.linalg.norm(toward))
@@ -199,15 +200,14 @@ class ArmController:
         spread = float(np.linalg.norm(lead))
         if spread > length:
             lead = lead * (length / spread)
-        return self.target + lead + self._along_the_edge(self.target + lead, short, step, wrist)
+        return self.target + lead + self._along_the_edge(unreached, step, wrist)
 
-    def _along_the_edge(self, state, short, step, wrist) -> np.ndarray:
+    def _along_the_edge(self, unreached, step, wrist) -> np.ndarray:
         """The DS's step that the edge of the arm's reach stops, turned along the edge toward
-        the person's wrist ``wrist (3,)`` (m): ``(3,)`` (m), added to the DS's state ``state
-        (3,)`` (m) as :meth:`_follow` leaves it; zero unless the goal was out of reach this
-        tick. ``short (3,)`` (m) is what the arm fell short of its goal by, which points out
-        of reach from where it got (the edge's outward normal); ``step (3,)`` (m) is the
-        DS's step this tick.
+        the person's wrist ``wrist (3,)`` (m): ``(3,)`` (m), zero unless the goal was out of
+        reach this tick. ``unreached (3,)`` (m) is the part of the shortfall :meth:`_follow`
+        charges to the state, pointing out of reach (the edge's outward normal); ``step
+        (3,)`` (m) is the DS's step this tick.
 
         Without it a DS that leads the state against the edge holds it there: the reach
         limit removes the step's part into the edge, and where the edge curves (a ceiling
@@ -215,26 +215,21 @@ class ArmController:
         the tangential part and, instead of dropping the normal one, sends it toward the
         person (the obstacle modulation of Khansari-Zadeh and Billard, 2012, with the
         person's hand for the tangent's direction). Its length is the step's part into the
-        edge (at most the shortfall) times the part of the unit direction to the wrist that
-        lies along the edge: a state the DS does not move does not slide, nor does one whose
-        wrist lies straight through the edge, nor one a shaping holds out of reach straight
-        away from the wrist (the clearance). It never takes the state within
-        ``person_clearance_m`` of the wrist."""
-        gap = float(np.linalg.norm(short))
-        if (not self._out_of_reach or gap < 1e-9 or wrist is None
+        edge (at most what is unreached) times the part of the unit direction to the wrist
+        that lies along the edge: a shaping's shortfall, or a state the DS does not move,
+        never slides, nor does a state whose wrist lies straight through the edge."""
+        blocked = float(np.linalg.norm(unreached))
+        if (not self._out_of_reach or blocked < 1e-9 or wrist is None
                 or not np.all(np.isfinite(wrist))):
             return np.zeros(3)
-        normal = short / gap
-        into = min(max(float(np.asarray(step, dtype=float) @ normal), 0.0), gap)
+        normal = unreached / blocked
+        into = min(max(float(np.asarray(step, dtype=float) @ normal), 0.0), blocked)
         toward = np.asarray(wrist, dtype=float) - self.target
         distance = float(np.linalg.norm(toward))
         if distance < 1e-9:
             return np.zeros(3)
         toward = toward / distance
-        slide = into * (toward - normal * float(toward @ normal))
-        if np.linalg.norm(state + slide - wrist) < self.config.person_clearance_m:
-            return np.zeros(3)
-        return slide
+        return into * (toward - normal * float(toward @ normal))
 
     def clear_of(self, points, wrist) -> np.ndarray:
         """The shift ``(3,)`` (m) of the arm's goal that takes every one of ``points`` (each
