@@ -248,31 +248,6 @@ def test_what_the_arm_cannot_follow_never_moves_the_state_toward_the_person(ik, 
             CONFIG.person_clearance_m + CONFIG.approach_back_m)
 
 
-def test_a_ds_that_leads_the_state_against_the_edge_of_the_reach_slides_along_it_to_the_person(
-        ik, workspace):
-    # A DS pushing the state up against the top of what the arm reaches, the person's wrist
-    # out of reach ahead and above: the reach limit took the push away and the state stayed
-    # at the edge, drifting back toward the robot along it (dyad06_t07 held 11 cm from the
-    # person's hand until its movement ended). The push is now turned along the edge toward
-    # the wrist, and the arm follows it there.
-    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
-    controller = ArmController(CONFIG, calibration, workspace, ik)
-    up = [0.0, 0.0, 0.3]
-    for _ in range(320):  # up to the edge; without a wrist nothing turns the push
-        controller.couple(up)
-    top = controller.target.copy()
-    wrist = top - 0.25 * controller._toward_robot(top) + [0.0, 0.0, 0.15]
-    assert not workspace.contains(calibration.to_root(wrist))
-    for _ in range(180):
-        controller.couple(up, wrist=wrist)
-        arm = calibration.to_task(ik.forward(controller.q))
-        # The state is where the arm got (to the IK's tolerance) and one DS step along.
-        assert np.linalg.norm(controller.target - arm) <= (CONFIG.reach_tolerance_m
-                                                           + 0.3 * controller.dt)
-    # (Before, the push took the state 1.8 cm further from the wrist in these ticks.)
-    assert np.linalg.norm(controller.target - wrist) < np.linalg.norm(top - wrist) - 0.01
-
-
 def test_a_blocked_hand_backs_off_retries_once_then_gives_the_reach_up(ik, workspace):
     calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
     controller = ArmController(CONFIG, calibration, workspace, ik)

@@ -15,9 +15,7 @@ what the pipeline is given as the follower's position: the DS generates the refe
 joint controllers track it. Where the arm goes is the target shaped (a pre-grasp offset, a
 clearance from the person's hand); what the arm falls short of that goal is charged to the
 shaping first and to the target only for the rest, and never moves the target toward the
-person's wrist (:meth:`ArmController._follow`); the part of the DS's step that the edge of
-the arm's reach stops is turned along the edge toward the person
-(:meth:`ArmController._along_the_edge`). A hand that does not follow its joint targets
+person's wrist (:meth:`ArmController._follow`). A hand that does not follow its joint targets
 is blocked: it backs off and comes again, and blocked again gives the reach up
 (:meth:`ArmController._backing_off`).
 """
@@ -82,9 +80,6 @@ class ArmController:
         self._back_off_ticks = 0
         self._back_offs = 0
         self._lagging_ticks = 0
-        # Whether the last target solved was out of reach (moved onto the sampled workspace,
-        # or missed by the IK by more than reach_tolerance_m).
-        self._out_of_reach = False
         self._blocked_ticks = round(config.blocked_s * config.control_hz)
 
     def close(self) -> None:
@@ -95,17 +90,14 @@ class ArmController:
         # Far outside the sampled workspace: the nearest sampled point. Then what the IK
         # reaches: a target the arm cannot reach is moved to where the arm gets, so that the
         # hand target never runs away from the hand.
-        asked = self.calibration.to_root(target)
-        root = self.workspace.clip(asked)
+        root = self.workspace.clip(self.calibration.to_root(target))
         self.last_ik = self.ik.solve(root, self.q, self.config.ik_iterations_per_tick)
         # The joints move at most max_joint_speed_rad_s toward the solution.
         step = self.last_ik.q - self.q
         largest = float(np.abs(step).max())
         limit = self.config.max_joint_speed_rad_s * self.dt
         self.q = self.q + (step if largest <= limit else step * (limit / largest))
-        self._out_of_reach = bool(not np.array_equal(root, asked)
-                                  or self.last_ik.error_m > self.config.reach_tolerance_m)
-        if largest > limit or self._out_of_reach:
+        if largest > limit or self.last_ik.error_m > self.config.reach_tolerance_m:
             root = self.ik.forward(self.q)
         self.target = self.calibration.to_task(root)
         return self.q
@@ -124,8 +116,7 @@ class ArmController:
         speed = float(np.linalg.norm(command))
         if speed > self.config.max_hand_speed_m_s:
             command = command * (self.config.max_hand_speed_m_s / speed)
-        step = self.dt * command
-        target = self.target + step
+        target = self.target + self.dt * command
         blocked = hand is not None and self._backing_off(np.asarray(hand, dtype=float))
         if blocked and self.given_up:
             # Blocked again after its retries: the reach is given up, back to rest.
@@ -141,7 +132,7 @@ class ArmController:
         self._solve(goal)
         # Backing off, the DS's state is where the arm got: it starts again from there.
         if not blocked:
-            self.target = self._follow(target, goal, step, wrist)
+            self.target = self._follow(target, goal, wrist)
         return self.q
 
     def _backing_off(self, hand) -> bool:
@@ -172,7 +163,7 @@ class ArmController:
         self._back_offs += 1
         return True
 
-    def _follow(self, state, goal, step, wrist=None) -> np.ndarray:
+    def _follow(self, state, goal, wrist=None) -> np.ndarray:
         """The DS's state ``(3,)`` (m) once the arm, sent toward ``goal (3,)`` (m: the state
         ``state (3,)`` plus the shaping), got to ``self.target``. What the arm fell short of
         its goal is charged to the shaping first (along it, up to its length), to the state
@@ -181,15 +172,15 @@ class ArmController:
         reach) does not push the state back. With the person's perceived wrist ``wrist
         (3,)`` (m), what is charged to the state never moves it toward the wrist (the
         command may: its own goal is the person's hand). The state stays within the
-        shaping's length of where the arm got, and at most one DS step further along the
-        edge of the arm's reach (:meth:`_along_the_edge`): the hand target never runs away
-        from the hand."""
-        goal = np.asarray(goal, dtype=float)
-        shaping, short = goal - state, goal - self.target
+        shaping's length of where the arm got: the hand target never runs away from the
+        hand."""
+        shaping = np.asarray(goal, dtype=float) - state
+        short = np.asarray(goal, dtype=float) - self.target
         length = float(np.linalg.norm(shaping))
-        along = shaping / length if length >= 1e-12 else np.zeros(3)
-        unreached = short - along * min(max(float(short @ along), 0.0), length)
-        charged = unreached
+        if length < 1e-12:
+            return state - short
+        along = shaping / length
+        charged = short - along * min(max(float(short @ along), 0.0), length)
         if wrist is not None and np.all(np.isfinite(wrist)):
             toward = np.asarray(wrist, dtype=float) - state
             distance = float(np.linalg.norm(toward))
@@ -198,38 +189,7 @@ class ArmController:
                 charged = charged - toward * min(float(charged @ toward), 0.0)
         lead = state - charged - self.target
         spread = float(np.linalg.norm(lead))
-        if spread > length:
-            lead = lead * (length / spread)
-        return self.target + lead + self._along_the_edge(unreached, step, wrist)
-
-    def _along_the_edge(self, unreached, step, wrist) -> np.ndarray:
-        """The DS's step that the edge of the arm's reach stops, turned along the edge toward
-        the person's wrist ``wrist (3,)`` (m): ``(3,)`` (m), zero unless the goal was out of
-        reach this tick. ``unreached (3,)`` (m) is the part of the shortfall :meth:`_follow`
-        charges to the state, pointing out of reach (the edge's outward normal); ``step
-        (3,)`` (m) is the DS's step this tick.
-
-        Without it a DS that leads the state against the edge holds it there: the reach
-        limit removes the step's part into the edge, and where the edge curves (a ceiling
-        lower toward the robot) what is left of the step leads nowhere else. The turn keeps
-        the tangential part and, instead of dropping the normal one, sends it toward the
-        person (the obstacle modulation of Khansari-Zadeh and Billard, 2012, with the
-        person's hand for the tangent's direction). Its length is the step's part into the
-        edge (at most what is unreached) times the part of the unit direction to the wrist
-        that lies along the edge: a shaping's shortfall, or a state the DS does not move,
-        never slides, nor does a state whose wrist lies straight through the edge."""
-        blocked = float(np.linalg.norm(unreached))
-        if (not self._out_of_reach or blocked < 1e-9 or wrist is None
-                or not np.all(np.isfinite(wrist))):
-            return np.zeros(3)
-        normal = unreached / blocked
-        into = min(max(float(np.asarray(step, dtype=float) @ normal), 0.0), blocked)
-        toward = np.asarray(wrist, dtype=float) - self.target
-        distance = float(np.linalg.norm(toward))
-        if distance < 1e-9:
-            return np.zeros(3)
-        toward = toward / distance
-        return into * (toward - normal * float(toward @ normal))
+        return self.target + (lead if spread <= length else lead * (length / spread))
 
     def clear_of(self, points, wrist) -> np.ndarray:
         """The shift ``(3,)`` (m) of the arm's goal that takes every one of ``points`` (each
