@@ -80,7 +80,9 @@ class ArmController:
         self._back_off_ticks = 0
         self._back_offs = 0
         self._lagging_ticks = 0
+        # In control ticks: how long a lag makes a block, and how long a back-off lasts.
         self._blocked_ticks = round(config.blocked_s * config.control_hz)
+        self._back_off_length = round(config.back_off_s * config.control_hz)
 
     def close(self) -> None:
         if self._own_ik:
@@ -152,14 +154,13 @@ class ArmController:
             return self._back_off is not None
         commanded = self.calibration.to_task(self.ik.forward(self.q))
         held = hand - commanded  # the way whatever blocks the hand holds it back
-        lagging = bool(np.linalg.norm(held) > self.config.blocked_m)
-        self._lagging_ticks = self._lagging_ticks + 1 if lagging else 0
+        lag = float(np.linalg.norm(held))
+        self._lagging_ticks = self._lagging_ticks + 1 if lag > self.config.blocked_m else 0
         if self._lagging_ticks < self._blocked_ticks:
             return False
         self._lagging_ticks = 0
-        self._back_off = hand + self.config.back_off_m * (self._toward_robot(hand)
-                                                          + held / np.linalg.norm(held))
-        self._back_off_ticks = int(round(self.config.back_off_s * self.config.control_hz))
+        self._back_off = hand + self.config.back_off_m * (self._toward_robot(hand) + held / lag)
+        self._back_off_ticks = self._back_off_length
         self._back_offs += 1
         return True
 
