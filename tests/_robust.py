@@ -77,15 +77,17 @@ def drive_arm(model, kit, config, t, samples):
     the time to the next sample, at most :data:`MAX_INTEGRATION_S`); engaged, the coupling's
     command drives the hand target, else it goes back to rest. Asserts at every tick: joint
     targets within the joint limits and moving at most ``max_joint_speed_rad_s``; the hand
-    target finite and within the clearance (plus the IK's tolerance) of the hand.
-    Returns the number of ticks engaged."""
-    from sim.robot.controller import ArmController
+    target finite and within the clearance (plus the IK's tolerance) of the hand; engaged,
+    neither the hand point, the fingertips nor the hand's shape moved into its clearance
+    around the perceived wrist, nor deeper into it. Returns the number of ticks engaged."""
+    from sim.robot.controller import CLEARANCE_MARGIN_M, ArmController
 
     controller = ArmController(config, kit.calibration, kit.workspace, kit.ik)
     lower, upper = kit.ik.lower, kit.ik.upper
     tick = 1.0 / config.control_hz
     joint_step = config.max_joint_speed_rad_s * tick * (1 + 1e-9)
-    reach = config.person_clearance_m + config.reach_tolerance_m + 1e-6
+    radius = np.array([config.person_clearance_m] * 2 + [config.hand_shape_clearance_m])
+    reach = config.person_clearance_m + CLEARANCE_MARGIN_M + config.reach_tolerance_m + 1e-6
     state = pipeline_initial_state()
     phase, clock, next_tick, engaged_ticks = "idle", 0.0, 0.0, 0
     for k in range(len(t)):
@@ -99,7 +101,9 @@ def drive_arm(model, kit, config, t, samples):
             next_tick += tick
             q_before = controller.q.copy()
             if record.engaged:
+                floor = np.minimum(radius, _distances(kit, q_before, record.position))
                 q = controller.couple(record.command, wrist=record.position)
+                assert np.all(_distances(kit, q, record.position) >= floor - 1e-9)
                 engaged_ticks += 1
             else:
                 q = controller.go_to_rest()
@@ -112,6 +116,17 @@ def drive_arm(model, kit, config, t, samples):
             hand = kit.calibration.to_task(kit.ik.forward(q))
             assert np.linalg.norm(target - hand) <= reach, (target, hand)
     return engaged_ticks
+
+
+def _distances(kit, q, wrist) -> np.ndarray:
+    """How far (m) the hand point, the fingertips and the hand's collision shape (signed;
+    infinite a metre or more away) are from ``wrist (3,)`` (m, task frame) with the arm at
+    ``q (7,)``, ``(3,)``."""
+    kit.ik.forward(q)
+    centre = kit.calibration.to_root(np.asarray(wrist))
+    shape = kit.ik.body.hand_shape_nearest(centre)
+    return np.append(np.linalg.norm(kit.ik.body.hand_extent() - centre, axis=1),
+                     np.inf if shape is None else shape[2])
 
 
 #: After a trial the person holds still this long (s; ``SceneConfig.settle_s``), the robot

@@ -12,7 +12,7 @@ import pytest
 from dynamics.errors import DataError
 from sim.bench.ik import TRACK_TICKS, target_grid
 from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
-from sim.robot.controller import ArmController
+from sim.robot.controller import CLEARANCE_MARGIN_M, ArmController
 from sim.robot.frames import (
     RootToTask,
     default_calibration,
@@ -21,7 +21,7 @@ from sim.robot.frames import (
     write_calibration,
 )
 from sim.robot.icub import ICubKinematics, ICubSim
-from sim.robot.ik import DampedLeastSquaresIK
+from sim.robot.ik import DampedLeastSquaresIK, nearest_step
 from sim.robot.outcome import TrialMonitor
 from sim.robot.scene import HandoverScene
 from sim.robot.workspace import map_workspace
@@ -69,20 +69,77 @@ def test_the_kinematic_stand_in_matches_the_physics_at_rest():
                                    atol=2e-3)
 
 
-def test_hand_jacobian_matches_finite_differences(ik):
+def test_hand_jacobians_match_finite_differences(ik):
     body = ik.body
     q = np.array([-0.5, 0.5, 0.2, 1.0, 0.1, -0.2, 0.1])
     body.set_arm(q)
     J = body.hand_jacobian()
-    numeric = np.empty((3, 7))
+    extent = body.hand_extent_jacobians()
+    numeric = np.empty((2, 3, 7))
     for i in range(7):
         dq = np.zeros(7)
         dq[i] = 1e-4
         body.set_arm(q + dq)
-        ahead = body.hand_position()
+        ahead = body.hand_extent()
         body.set_arm(q - dq)
-        numeric[:, i] = (ahead - body.hand_position()) / 2e-4
-    np.testing.assert_allclose(J, numeric, atol=5e-4)
+        numeric[:, :, i] = (ahead - body.hand_extent()) / 2e-4
+    np.testing.assert_allclose(J, numeric[0], atol=5e-4)
+    np.testing.assert_allclose(extent, numeric, atol=5e-4)
+    assert np.abs(extent[1] - extent[0]).max() > 0.02  # the fingertips' own lever
+    body.set_arm(q)
+    np.testing.assert_allclose(body.hand_jacobian_at(body.hand_extent()[1]), extent[1],
+                               atol=1e-9)
+
+
+def test_the_nearest_point_of_the_hands_shape_is_on_it_and_nearest(ik):
+    body = ik.body
+    body.set_arm(np.asarray(CONFIG.rest_pose_rad))
+    hand = body.hand_position()
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        probe = hand + rng.uniform(0.15, 0.4) * _unit(rng.normal(size=3))
+        nearest, normal, distance = body.hand_shape_nearest(probe)
+        assert distance == pytest.approx(np.linalg.norm(nearest - probe), abs=1e-6)
+        np.testing.assert_allclose(normal, _unit(nearest - probe), atol=1e-6)
+        # On the shape: the point found from just off it, back along the normal, is itself.
+        np.testing.assert_allclose(body.hand_shape_nearest(nearest - 0.01 * normal)[0],
+                                   nearest, atol=1e-3)
+        # Nearer than the hand point, which is inside the shape, and than any other point
+        # of the shape found from elsewhere.
+        others = [body.hand_shape_nearest(hand + 0.3 * _unit(rng.normal(size=3)))[0]
+                  for _ in range(10)]
+        assert distance <= min(np.linalg.norm(point - probe)
+                               for point in [hand, *others]) + 1e-6
+    # Inside the shape (the hand point is): a negative distance; just past the surface
+    # point found, away from the hand point, outside.
+    nearest, normal, distance = body.hand_shape_nearest(hand)
+    assert distance < 0.0
+    assert np.linalg.norm(nearest - hand) == pytest.approx(-distance, abs=1e-6)
+    assert body.hand_shape_nearest(nearest - 0.002 * normal)[2] > 0.0
+    assert body.hand_shape_nearest(hand + [0.0, 0.0, 0.9], within_m=0.5) is None
+
+
+def test_nearest_step_is_the_least_squares_step_within_the_rows():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        step = rng.normal(size=7)
+        A = rng.normal(size=(rng.integers(1, 4), 7))
+        b = -rng.uniform(0.0, 1.0, size=len(A))
+        kept = nearest_step(step, A, b)
+        assert np.all(A @ kept >= b - 1e-9)
+        # No step within the rows is nearer: against a dense sample of feasible ones...
+        trials = kept + 0.3 * rng.normal(size=(2000, 7))
+        feasible = trials[np.all(trials @ A.T >= b, axis=1)]
+        assert np.all(np.linalg.norm(feasible - step, axis=1)
+                      >= np.linalg.norm(kept - step) - 1e-9)
+        # ... and the optimality conditions: the change is a non-negative mix of active rows.
+        active = np.abs(A @ kept - b) < 1e-9
+        if active.any():
+            mix, *_ = np.linalg.lstsq(A[active].T, kept - step, rcond=None)
+            np.testing.assert_allclose(A[active].T @ mix, kept - step, atol=1e-9)
+            assert np.all(mix >= -1e-9)
+        else:
+            np.testing.assert_allclose(kept, step)
 
 
 def test_ik_reaches_a_grid_of_reachable_targets_within_the_limits(ik):
@@ -196,8 +253,11 @@ def test_the_controller_bounds_the_hand_speed_and_keeps_clear_of_the_wrist(ik, w
     wrist = controller.target + np.array([0.0, -0.05, 0.0])
     shift = controller.clear_of([controller.target], wrist)
     assert np.linalg.norm(controller.target + shift - wrist) == pytest.approx(
-        CONFIG.person_clearance_m)
+        CONFIG.person_clearance_m + CLEARANCE_MARGIN_M)
     assert not np.any(controller.clear_of([controller.target], wrist + [0, -0.5, 0]))
+    q = controller.q.copy()
+    controller.couple([0.0, -0.3, 0.0], wrist=[np.nan, 0.0, 0.0])
+    np.testing.assert_array_equal(controller.q, q)  # a wrist it cannot place: the arm holds
 
 
 def test_a_shaping_the_arm_cannot_follow_in_time_does_not_push_the_state_to_the_person(
@@ -217,13 +277,19 @@ def test_a_shaping_the_arm_cannot_follow_in_time_does_not_push_the_state_to_the_
     # Only what the arm missed across the shift (its joints' path is not straight) is the
     # state's.
     assert np.linalg.norm(controller.target - state) < 0.003
-    # Once the arm has caught up, the state is still about where it was, the hand clear of
-    # the wrist.
-    for _ in range(30):
+    # Then the arm backs out until its hand point, fingertips and shape are clear of the
+    # wrist (the shape needs the hand point further than its own 11 cm); the state follows
+    # it back, never toward the wrist, and ends where the arm is less the shaping.
+    distance = np.linalg.norm(controller.target - wrist)
+    for _ in range(60):
         controller.couple([0.0, 0.0, 0.0], wrist=wrist)
-    assert np.linalg.norm(controller.target - state) < 0.01
-    reached = calibration.to_task(ik.forward(controller.q))
-    assert np.linalg.norm(reached - wrist) == pytest.approx(CONFIG.person_clearance_m, abs=0.005)
+        assert np.linalg.norm(controller.target - wrist) >= distance - 1e-9
+        distance = np.linalg.norm(controller.target - wrist)
+    clear, kept = _clearances(controller, calibration, wrist)
+    assert np.all(clear >= kept - 1e-9) and clear[0] < kept[0] + 0.05
+    points = _hand_points(controller, calibration)
+    shaping = controller.clear_of(points, wrist)
+    np.testing.assert_allclose(controller.target, points[0] - shaping, atol=0.01)
 
 
 def test_what_the_arm_cannot_follow_never_moves_the_state_toward_the_person(ik, workspace):
@@ -246,6 +312,100 @@ def test_what_the_arm_cannot_follow_never_moves_the_state_toward_the_person(ik, 
         assert np.linalg.norm(reached - wrist) > 0.05
         assert np.linalg.norm(controller.target - reached) <= (
             CONFIG.person_clearance_m + CONFIG.approach_back_m)
+
+
+def _hand_points(controller, calibration):
+    """The hand point and the fingertips (m, task frame) where the joint targets put them."""
+    controller.ik.forward(controller.q)
+    return np.array([calibration.to_task(p) for p in controller.ik.body.hand_extent()])
+
+
+def _clearances(controller, calibration, wrist):
+    """How far (m) the hand point, the fingertips and the hand's shape (signed) are from
+    ``wrist`` (task frame) where the joint targets put them, and how far each is kept,
+    ``(3,)`` each."""
+    body = controller.ik.body
+    controller.ik.forward(controller.q)
+    centre = calibration.to_root(wrist)
+    distances = np.append(np.linalg.norm(body.hand_extent() - centre, axis=1),
+                          body.hand_shape_nearest(centre)[2])
+    return distances, np.array([CONFIG.person_clearance_m] * 2
+                               + [CONFIG.hand_shape_clearance_m])
+
+
+@pytest.mark.parametrize("aim", ["wrist", "goal"])
+def test_the_hand_slides_along_the_clearance_never_into_it(ik, workspace, aim):
+    # Random starts, the person's wrist 15-30 cm away, the command straight at the wrist
+    # (or at a goal 11.5-13 cm from it, where a handover's goal lies) at the arm's top speed:
+    # aimed outside the ball, the joints' path went inside it, the hand point to 8.4 cm of
+    # the wrist and the fingertips to 6.2 cm, and the hand's shape up to 7.6 cm into its 9 cm
+    # ball, before the joint steps were kept clear.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    rng = np.random.default_rng(1)
+    moved = []
+    for _ in range(12):
+        controller = ArmController(CONFIG, calibration, workspace, ik)
+        for _ in range(rng.integers(10, 40)):
+            controller.couple(0.3 * _unit(rng.normal(size=3)))
+        points = _hand_points(controller, calibration)
+        wrist = points[0] + rng.uniform(0.15, 0.3) * _unit(rng.normal(size=3))
+        goal = wrist + rng.uniform(0.115, 0.13) * _unit(rng.normal(size=3))
+        floor = np.minimum(*_clearances(controller, calibration, wrist)[::-1])
+        start = points[0]
+        for _ in range(150):
+            toward = (wrist if aim == "wrist" else goal) - controller.target
+            controller.couple(CONFIG.max_hand_speed_m_s * _unit(toward), points[0], wrist,
+                              points)
+            points = _hand_points(controller, calibration)
+            assert np.all(_clearances(controller, calibration, wrist)[0] >= floor - 1e-9)
+        moved.append(np.linalg.norm(points[0] - start))
+    assert np.median(moved) > 0.04  # the hand went on, along the balls, not frozen at them
+
+
+def _unit(vector):
+    return vector / np.linalg.norm(vector)
+
+
+def test_a_wrist_inside_the_hands_shape_lets_the_hand_out(ik, workspace):
+    # The person's wrist inside the hand's collision shape, 1 cm from its surface, just past
+    # the hand point (a wrist that came at the hand): measured unsigned, the distance read
+    # the depth as a clearance, forbade pulling out and let the hand go deeper; the nearest
+    # way out, through the hand point, is one the hand point's own clearance forbids. The
+    # hand goes the way its hand point keeps clear, out of the shape.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(30):
+        controller.couple([0.0, 0.0, 0.3])
+    body = controller.ik.body
+    controller.ik.forward(controller.q)
+    hand = body.hand_position()
+    surface, normal, _ = body.hand_shape_nearest(hand)
+    wrist = calibration.to_task(surface + 0.01 * normal)  # 1 cm in from the shape's surface
+    assert _clearances(controller, calibration, wrist)[0][2] == pytest.approx(-0.01, abs=1e-3)
+    gaps = []
+    for _ in range(100):  # commanded away from the wrist
+        controller.couple(0.3 * _unit(controller.target - wrist), wrist=wrist)
+        gaps.append(_clearances(controller, calibration, wrist)[0])
+    gaps = np.array(gaps)
+    assert np.all(np.diff(gaps[:, 0]) >= -1e-9)  # the hand point never nearer the wrist
+    assert gaps[-1, 2] > CONFIG.hand_shape_clearance_m  # the shape out, and clear
+
+
+def test_a_wrist_out_of_the_shapes_range_does_not_hold_the_arm(ik, workspace):
+    # 1 m is how far the shape's nearest point is looked for: crossing it must not count as
+    # a point appearing nearer than its floor.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(30):
+        controller.couple([0.0, 0.0, 0.3])
+    controller.ik.forward(controller.q)
+    hand = calibration.to_task(controller.ik.body.hand_position())
+    for direction in ([0.0, 1.0, 0.0], [0.0, -1.0, 0.0]):
+        wrist = hand + 1.0 * np.array(direction)
+        start = controller.target.copy()
+        for _ in range(40):
+            controller.couple(0.3 * np.array(direction), wrist=wrist)
+        assert np.linalg.norm(controller.target - start) > 0.05
 
 
 def test_a_blocked_hand_backs_off_retries_once_then_gives_the_reach_up(ik, workspace):

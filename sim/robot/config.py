@@ -70,6 +70,11 @@ class RobotConfig:
         While coupled, the arm's goal keeps the hand (its hand point and fingertips) this far
         (m) from the person's perceived wrist (the filtered leader): outside the person's
         hand.
+    hand_shape_clearance_m : float
+        While coupled, no point of the hand's collision shape comes nearer the person's
+        perceived wrist than this (m): the scene's person's hand reaches 8 cm from the wrist
+        marker (``SceneConfig.hand_forward_m`` plus ``hand_radius_m``), and this is 1 cm
+        more. (The hand point and the fingertips keep ``person_clearance_m``.)
     carry_back_m : float
         How far (m) the hand brings a taken object back toward the robot: from where it took
         it, horizontally toward the shoulder, away from the person.
@@ -116,6 +121,7 @@ class RobotConfig:
     back_off_s: float = 0.5
     back_off_retries: int = 1
     person_clearance_m: float = 0.11
+    hand_shape_clearance_m: float = 0.09
     carry_back_m: float = 0.15
     handover_height_m: float = 0.10
     max_hand_speed_m_s: float = 0.8

@@ -15,8 +15,10 @@ what the pipeline is given as the follower's position: the DS generates the refe
 joint controllers track it. Where the arm goes is the target shaped (a pre-grasp offset, a
 clearance from the person's hand); what the arm falls short of that goal is charged to the
 shaping first and to the target only for the rest, and never moves the target toward the
-person's wrist (:meth:`ArmController._follow`). A hand that does not follow its joint targets
-is blocked: it backs off and comes again, and blocked again gives the reach up
+person's wrist (:meth:`ArmController._follow`). The joints' steps themselves keep the hand
+(its hand point, fingertips and collision shape) out of balls around the person's wrist,
+sliding along them (:meth:`ArmController._kept_clear`). A hand that does not follow its
+joint targets is blocked: it backs off and comes again, and blocked again gives the reach up
 (:meth:`ArmController._backing_off`).
 """
 
@@ -26,10 +28,19 @@ import numpy as np
 
 from .config import RobotConfig
 from .frames import RootToTask
-from .ik import DampedLeastSquaresIK, IKResult
+from .ik import DampedLeastSquaresIK, IKResult, nearest_step
 from .workspace import Workspace
 
 __all__ = ["ArmController"]
+
+# The clearance's joint steps: aimed this far (m) outside the balls around the person's wrist
+# (what the linearisation misses, at the arm's top speed under a millimetre, stays outside;
+# 2 mm slid to far-side goals more often than 0 or 5 mm on the kinematic arm), and how often
+# a step that the check at the new joints refuses is solved again, then halved, before the
+# arm holds still.
+CLEARANCE_MARGIN_M = 0.002
+CLEARANCE_RESOLVES = 3
+CLEARANCE_HALVINGS = 4
 
 
 class ArmController:
@@ -88,21 +99,126 @@ class ArmController:
         if self._own_ik:
             self.ik.close()
 
-    def _solve(self, target) -> np.ndarray:
+    def _solve(self, target, wrist=None) -> np.ndarray:
         # Far outside the sampled workspace: the nearest sampled point. Then what the IK
         # reaches: a target the arm cannot reach is moved to where the arm gets, so that the
         # hand target never runs away from the hand.
         root = self.workspace.clip(self.calibration.to_root(target))
         self.last_ik = self.ik.solve(root, self.q, self.config.ik_iterations_per_tick)
-        # The joints move at most max_joint_speed_rad_s toward the solution.
-        step = self.last_ik.q - self.q
-        largest = float(np.abs(step).max())
-        limit = self.config.max_joint_speed_rad_s * self.dt
-        self.q = self.q + (step if largest <= limit else step * (limit / largest))
-        if largest > limit or self.last_ik.error_m > self.config.reach_tolerance_m:
+        # The joints move at most max_joint_speed_rad_s toward the solution, and never take
+        # the hand into the clearance around the person's wrist.
+        solution = self.last_ik.q - self.q
+        step = self._within_speed(solution)
+        moved = step if wrist is None else self._kept_clear(step, wrist)
+        self.q = self.ik.body.clip_to_limits(self.q + moved)
+        if (moved is not solution
+                or self.last_ik.error_m > self.config.reach_tolerance_m):
             root = self.ik.forward(self.q)
         self.target = self.calibration.to_task(root)
         return self.q
+
+    def _within_speed(self, step) -> np.ndarray:
+        """``step (7,)`` (rad) scaled down so that no joint moves faster than
+        ``max_joint_speed_rad_s`` this tick (``step`` itself where none does)."""
+        largest = float(np.abs(step).max())
+        limit = self.config.max_joint_speed_rad_s * self.dt
+        return step if largest <= limit else step * (limit / largest)
+
+    def _kept_clear(self, step, wrist) -> np.ndarray:
+        """The joint step ``(7,)`` (rad) nearest ``step (7,)`` that takes neither the hand
+        point nor the fingertips into the ball of radius ``person_clearance_m`` around the
+        person's perceived wrist ``wrist (3,)`` (m, task frame), nor the hand's collision
+        shape within ``hand_shape_clearance_m`` of it, nor any of them deeper where the
+        person has come nearer than that: the hand slides along the balls instead of cutting
+        through them (a velocity constraint on the distances, linearised in the joints and
+        aimed ``CLEARANCE_MARGIN_M`` outside the balls, the shape's nearest point taken as
+        fixed to the hand for the tick; the joints kept within their limits,
+        :meth:`_nearest_within_limits`), and each is pushed back out of its ball, at most
+        ``CLEARANCE_MARGIN_M`` a tick: the hand backs away from a person who comes into
+        them (the DS's state following it back, :meth:`_follow`). Checked at the new
+        joints, since the linearisation may err: solved again with each distance short of
+        its floor asked for 1.5 times what it fell short, then halved, and no step at all
+        where nothing holds, nor where the wrist is not finite. ``step`` itself (the same
+        object) where nothing constrains it."""
+        wrist = np.asarray(wrist, dtype=float)
+        if not np.all(np.isfinite(wrist)):
+            return np.zeros(7)
+        centre = self.calibration.to_root(wrist)
+        self.ik.forward(self.q)
+        distance, normals, jacobians = self._clearances(centre)
+        radii = np.array([self.config.person_clearance_m] * 2
+                         + [self.config.hand_shape_clearance_m])
+        floor = np.minimum(radii, distance)
+        if distance[2] < 0.0:
+            # The wrist inside the hand's shape: the way out may lead through the hand point
+            # (a thin hand), so the hand goes the way its hand point and fingertips keep
+            # clear, the shape's distance no bound on it.
+            distance[2], normals[2], floor[2] = np.inf, 0.0, -np.inf
+        rows = np.einsum("ki,kij->kj", normals, jacobians)
+        # At most CLEARANCE_MARGIN_M outward a tick where a point is inside or near its
+        # ball. (A shape out of range: no row.)
+        bound = np.minimum(radii + CLEARANCE_MARGIN_M - distance, CLEARANCE_MARGIN_M)
+        for _ in range(CLEARANCE_RESOLVES + 1):
+            kept = self._nearest_within_limits(step, rows, bound)
+            if np.any(rows @ kept < bound - 1e-12):
+                # Pushes out of two balls that contradict each other: only none deeper.
+                kept = self._nearest_within_limits(step, rows, np.minimum(bound, 0.0))
+            kept = self._within_speed(kept)
+            short = floor - self._distances_after(kept, centre)
+            if np.all(short <= 0.0):
+                return kept
+            bound = bound + 1.5 * np.maximum(short, 0.0)
+        for _ in range(CLEARANCE_HALVINGS):
+            kept = 0.5 * kept
+            if np.all(self._distances_after(kept, centre) >= floor):
+                return kept
+        return np.zeros(7)
+
+    def _distances_after(self, step, centre) -> np.ndarray:
+        """The clearance's distances ``(3,)`` (m, :meth:`_clearances`) from ``centre (3,)``
+        (m, root frame) with the arm moved by ``step (7,)`` (rad)."""
+        self.ik.forward(self.ik.body.clip_to_limits(self.q + step))
+        return self._clearances(centre, jacobians=False)[0]
+
+    def _nearest_within_limits(self, step, rows, bound) -> np.ndarray:
+        """:func:`sim.robot.ik.nearest_step` for the joint step ``(7,)`` (rad) from
+        ``self.q``, the joints kept within their limits: a joint the step would take past a
+        limit is held at it and the rest solved again (joint clamping, as the IK does).
+        ``step`` itself where it meets every row."""
+        lower, upper = self.ik.body.lower - self.q, self.ik.body.upper - self.q
+        held, value = np.zeros(7, dtype=bool), np.zeros(7)
+        for _ in range(7):
+            free = ~held
+            kept = value.copy()
+            kept[free] = nearest_step(step[free], rows[:, free],
+                                      bound - rows[:, held] @ value[held])
+            past = free & ((kept < lower) | (kept > upper))
+            if not past.any():
+                return step if np.array_equal(kept, step) else kept
+            held |= past
+            value[past] = np.clip(kept, lower, upper)[past]
+        return value
+
+    def _clearances(self, centre, jacobians: bool = True):
+        """At the IK body's current joints, how far (m) the hand point, the fingertips and
+        the hand's collision shape are from ``centre (3,)`` (m, root frame), ``(3,)`` (the
+        shape's signed; infinite where it is a metre or more away), the unit directions
+        ``(3, 3)`` in which moving each point takes it away from ``centre``, and the
+        points' Jacobians ``(3, 3, 7)`` (m/rad; None without ``jacobians``)."""
+        body = self.ik.body
+        away = body.hand_extent() - centre
+        distance = np.linalg.norm(away, axis=1)
+        normals = away / np.maximum(distance, 1e-9)[:, None]
+        shape = body.hand_shape_nearest(centre)
+        if shape is None:
+            point, normal, gap = None, np.zeros(3), np.inf
+        else:
+            point, normal, gap = shape
+        blocks = None
+        if jacobians:
+            at = np.zeros((3, 7)) if point is None else body.hand_jacobian_at(point)
+            blocks = np.concatenate([body.hand_extent_jacobians(), at[None]])
+        return np.append(distance, gap), np.vstack([normals, normal]), blocks
 
     def couple(self, command, hand=None, wrist=None, extent=None) -> np.ndarray:
         """One tick driven by the pipeline's velocity command ``(3,)`` (m/s, task frame);
@@ -131,7 +247,7 @@ class ArmController:
             points = [goal] if extent is None or hand is None else list(
                 np.asarray(extent, dtype=float) + (goal - np.asarray(hand, dtype=float)))
             goal = goal + self.clear_of(points, wrist)
-        self._solve(goal)
+        self._solve(goal, wrist)
         # Backing off, the DS's state is where the arm got: it starts again from there.
         if not blocked:
             self.target = self._follow(target, goal, wrist)
@@ -195,19 +311,21 @@ class ArmController:
     def clear_of(self, points, wrist) -> np.ndarray:
         """The shift ``(3,)`` (m) of the arm's goal that takes every one of ``points`` (each
         ``(3,)``, where the hand point and the fingertips would go) out of the ball of radius
-        ``person_clearance_m`` around the person's wrist ``wrist (3,)`` (m), each pushed
-        straight away from it; zero when none is inside. The hand never aims into the
+        ``person_clearance_m`` around the person's wrist ``wrist (3,)`` (m), and
+        ``CLEARANCE_MARGIN_M`` beyond, where the joint steps aim (:meth:`_kept_clear`), each
+        pushed straight away from it; zero when none is inside. The hand never aims into the
         person's hand (the coupling's own target, the wrist plus the grip offset, lies
         outside the ball)."""
         wrist = np.asarray(wrist, dtype=float)
         shift = np.zeros(3)
         if not np.all(np.isfinite(wrist)):
             return shift
+        radius = self.config.person_clearance_m + CLEARANCE_MARGIN_M
         for point in points:
             away = np.asarray(point, dtype=float) + shift - wrist
             distance = float(np.linalg.norm(away))
-            if 1e-9 < distance < self.config.person_clearance_m:
-                shift = shift + away * (self.config.person_clearance_m / distance - 1.0)
+            if 1e-9 < distance < radius:
+                shift = shift + away * (radius / distance - 1.0)
         return shift
 
     def approach_offset(self, target, hand) -> np.ndarray:

@@ -206,10 +206,21 @@ class ICubBody:
 
     def hand_jacobian(self) -> np.ndarray:
         """``d hand_position / d q_arm`` (m/rad), ``(3, 7)``, at the current joint angles."""
+        return self._jacobian(self.hand_point)
+
+    def hand_extent_jacobians(self) -> np.ndarray:
+        """``d hand_extent / d q_arm`` (m/rad), ``(2, 3, 7)``: of the hand point and of the
+        fingertips, at the current joint angles."""
+        tip = (np.asarray(self.hand_point)
+               + self.config.finger_reach_m * np.asarray(self.config.finger_axis))
+        return np.stack([self._jacobian(self.hand_point), self._jacobian(tip)])
+
+    def _jacobian(self, point) -> np.ndarray:
+        """``(3, 7)`` (m/rad): of the point ``point (3,)`` (m) fixed in the hand link's URDF
+        frame (a test checks it against finite differences) with respect to the arm's joints."""
         q = self._q_all.tolist()
         zeros = [0.0] * len(q)
-        # The point is in the URDF link frame (a test checks it against finite differences).
-        linear, _ = pybullet.calculateJacobian(self.robot, self.hand, list(self.hand_point), q,
+        linear, _ = pybullet.calculateJacobian(self.robot, self.hand, list(point), q,
                                                zeros, zeros, physicsClientId=self.client)
         return np.asarray(linear)[:, self._arm_in_movable]
 
@@ -239,9 +250,15 @@ class ICubBody:
         return poses
 
 
+#: Radius (m) of the probe :meth:`ICubKinematics.hand_shape_nearest` measures from.
+_PROBE_RADIUS_M = 1e-4
+
+
 class ICubKinematics(ICubBody):
     """Physics-free stand-in: :meth:`command_arm` sets the joints exactly; :meth:`step` does
     nothing. Forward kinematics and Jacobians are PyBullet's, as in :class:`ICubSim`."""
+
+    _probe: int | None = None
 
     def command_arm(self, q) -> None:
         """Move the arm to ``q (7,)`` (rad) at once (clipped into the limits)."""
@@ -249,6 +266,39 @@ class ICubKinematics(ICubBody):
 
     def step(self) -> None:
         """Nothing moves by itself here."""
+
+    def hand_shape_nearest(self, point, within_m: float = 1.0):
+        """The point of the hand's collision shape nearest ``point (3,)`` (m, world) at the
+        current joint angles, as ``(nearest (3,), normal (3,), distance)``: the point (m,
+        world), the unit direction in which moving it takes it away from ``point``, and the
+        signed distance (m; negative where ``point`` is inside the shape, the normal then
+        the way out); ``None`` when the shape is further than ``within_m`` (m). (A probe
+        sphere of no size stands at ``point``; this stand-in has no physics for it to
+        disturb.)"""
+        if self._probe is None:
+            shape = pybullet.createCollisionShape(pybullet.GEOM_SPHERE, radius=_PROBE_RADIUS_M,
+                                                  physicsClientId=self.client)
+            self._probe = pybullet.createMultiBody(0.0, shape, physicsClientId=self.client)
+        pybullet.resetBasePositionAndOrientation(self._probe, [float(v) for v in point],
+                                                 (0.0, 0.0, 0.0, 1.0),
+                                                 physicsClientId=self.client)
+        found = pybullet.getClosestPoints(self.robot, self._probe, within_m, self.hand, -1,
+                                          physicsClientId=self.client)
+        if not found:
+            return None
+        # positionOnA (the hand), contactNormalOnB (from the probe toward the hand), distance.
+        nearest = min(found, key=lambda contact: contact[8])
+        return np.array(nearest[5]), np.array(nearest[7]), nearest[8] + _PROBE_RADIUS_M
+
+    def hand_jacobian_at(self, point) -> np.ndarray:
+        """``(3, 7)`` (m/rad): of the point ``point (3,)`` (m, world) taken as fixed to the hand
+        link, at the current joint angles."""
+        state = pybullet.getLinkState(self.robot, self.hand, computeForwardKinematics=True,
+                                      physicsClientId=self.client)
+        position, orientation = pybullet.invertTransform(state[4], state[5])
+        local, _ = pybullet.multiplyTransforms(position, orientation, [float(v) for v in point],
+                                               (0.0, 0.0, 0.0, 1.0))
+        return self._jacobian(local)
 
 
 class ICubSim(ICubBody):

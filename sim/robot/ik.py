@@ -20,6 +20,7 @@ Both solve for the hand point in the robot's root frame (m) and return an :class
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from dynamics.errors import MotorResonanceError
 from .config import RIGHT_ARM_JOINTS, RobotConfig
 from .icub import ICubKinematics, model_file
 
-__all__ = ["IKResult", "DampedLeastSquaresIK", "PinkIK", "make_ik", "IK_SOLVERS"]
+__all__ = ["IKResult", "nearest_step", "DampedLeastSquaresIK", "PinkIK", "make_ik", "IK_SOLVERS"]
 
 IK_SOLVERS = ("dls", "pink")
 
@@ -46,6 +47,30 @@ class IKResult:
 def _damped_pinv(J: np.ndarray, damping: float) -> np.ndarray:
     """``J^T (J J^T + lambda^2 I)^-1``, the damped pseudo-inverse of ``J (m, 7)``, ``(7, m)``."""
     return np.linalg.solve(J @ J.T + damping**2 * np.eye(J.shape[0]), J).T
+
+
+def nearest_step(step, A, b) -> np.ndarray:
+    """The joint step ``(n,)`` nearest ``step (n,)`` (least squares) with ``A s >= b``
+    (``A (k, n)``, ``b (k,)``, a few rows): the small QP solved exactly over every set of
+    active rows (the one whose multipliers are all non-negative and that meets every row).
+    The zero step where no active set does (rows that contradict each other)."""
+    step = np.asarray(step, dtype=float)
+    A, b = np.atleast_2d(np.asarray(A, dtype=float)), np.asarray(b, dtype=float)
+    if np.all(A @ step >= b):
+        return step
+    best, best_cost = np.zeros_like(step), np.inf
+    for size in range(1, len(b) + 1):
+        for active in map(list, combinations(range(len(b)), size)):
+            gram = A[active] @ A[active].T
+            if np.linalg.cond(gram) > 1e10:
+                continue
+            multipliers = np.linalg.solve(gram, b[active] - A[active] @ step)
+            candidate = step + A[active].T @ multipliers
+            cost = float(np.sum((candidate - step) ** 2))
+            if (np.all(multipliers >= 0.0) and np.all(A @ candidate >= b - 1e-12)
+                    and cost < best_cost):
+                best, best_cost = candidate, cost
+    return best
 
 
 class DampedLeastSquaresIK:
