@@ -86,7 +86,6 @@ def drive_arm(model, kit, config, t, samples):
     lower, upper = kit.ik.lower, kit.ik.upper
     tick = 1.0 / config.control_hz
     joint_step = config.max_joint_speed_rad_s * tick * (1 + 1e-9)
-    radius = np.array([config.person_clearance_m] * 2 + [config.hand_shape_clearance_m])
     reach = config.person_clearance_m + CLEARANCE_MARGIN_M + config.reach_tolerance_m + 1e-6
     state = pipeline_initial_state()
     phase, clock, next_tick, engaged_ticks = "idle", 0.0, 0.0, 0
@@ -101,9 +100,11 @@ def drive_arm(model, kit, config, t, samples):
             next_tick += tick
             q_before = controller.q.copy()
             if record.engaged:
-                floor = np.minimum(radius, _distances(kit, q_before, record.position))
+                floor = np.minimum(controller.clearances_m, hand_clearances(
+                    kit.ik, kit.calibration, q_before, record.position))
                 q = controller.couple(record.command, wrist=record.position)
-                assert np.all(_distances(kit, q, record.position) >= floor - 1e-9)
+                assert np.all(hand_clearances(kit.ik, kit.calibration, q, record.position)
+                              >= floor - 1e-9)
                 engaged_ticks += 1
             else:
                 q = controller.go_to_rest()
@@ -118,14 +119,15 @@ def drive_arm(model, kit, config, t, samples):
     return engaged_ticks
 
 
-def _distances(kit, q, wrist) -> np.ndarray:
+def hand_clearances(ik, calibration, q, wrist) -> np.ndarray:
     """How far (m) the hand point, the fingertips and the hand's collision shape (signed;
     infinite a metre or more away) are from ``wrist (3,)`` (m, task frame) with the arm at
-    ``q (7,)``, ``(3,)``."""
-    kit.ik.forward(q)
-    centre = kit.calibration.to_root(np.asarray(wrist))
-    shape = kit.ik.body.hand_shape_nearest(centre)
-    return np.append(np.linalg.norm(kit.ik.body.hand_extent() - centre, axis=1),
+    ``q (7,)`` on the IK's kinematic body, ``(3,)``: what the controller keeps at least
+    ``ArmController.clearances_m``."""
+    ik.forward(q)
+    centre = calibration.to_root(np.asarray(wrist))
+    shape = ik.body.hand_shape_nearest(centre)
+    return np.append(np.linalg.norm(ik.body.hand_extent() - centre, axis=1),
                      np.inf if shape is None else shape[2])
 
 

@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from _robust import hand_clearances
 
 from dynamics.errors import DataError
 from sim.bench.ik import TRACK_TICKS, target_grid
@@ -324,13 +325,8 @@ def _clearances(controller, calibration, wrist):
     """How far (m) the hand point, the fingertips and the hand's shape (signed) are from
     ``wrist`` (task frame) where the joint targets put them, and how far each is kept,
     ``(3,)`` each."""
-    body = controller.ik.body
-    controller.ik.forward(controller.q)
-    centre = calibration.to_root(wrist)
-    distances = np.append(np.linalg.norm(body.hand_extent() - centre, axis=1),
-                          body.hand_shape_nearest(centre)[2])
-    return distances, np.array([CONFIG.person_clearance_m] * 2
-                               + [CONFIG.hand_shape_clearance_m])
+    return (hand_clearances(controller.ik, calibration, controller.q, wrist),
+            controller.clearances_m)
 
 
 @pytest.mark.parametrize("aim", ["wrist", "goal"])

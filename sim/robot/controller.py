@@ -69,6 +69,9 @@ class ArmController:
     carry_position : ndarray (3,) or None
         Where a taken object is being brought (m, task frame), once the carry has begun.
     last_ik : IKResult
+    clearances_m : ndarray (3,)
+        How far (m) the hand point, the fingertips and the hand's collision shape are kept
+        from the person's perceived wrist while coupled (:meth:`_kept_clear`).
     """
 
     def __init__(self, config: RobotConfig, calibration: RootToTask, workspace: Workspace,
@@ -94,6 +97,8 @@ class ArmController:
         # In control ticks: how long a lag makes a block, and how long a back-off lasts.
         self._blocked_ticks = round(config.blocked_s * config.control_hz)
         self._back_off_length = round(config.back_off_s * config.control_hz)
+        self.clearances_m = np.array([config.person_clearance_m] * 2
+                                     + [config.hand_shape_clearance_m])
 
     def close(self) -> None:
         if self._own_ik:
@@ -146,8 +151,7 @@ class ArmController:
         centre = self.calibration.to_root(wrist)
         self.ik.forward(self.q)
         distance, normals, jacobians = self._clearances(centre)
-        radii = np.array([self.config.person_clearance_m] * 2
-                         + [self.config.hand_shape_clearance_m])
+        radii = self.clearances_m
         floor = np.minimum(radii, distance)
         if distance[2] < 0.0:
             # The wrist inside the hand's shape: the way out may lead through the hand point
