@@ -77,9 +77,10 @@ def drive_arm(model, kit, config, t, samples):
     the time to the next sample, at most :data:`MAX_INTEGRATION_S`); engaged, the coupling's
     command drives the hand target, else it goes back to rest. Asserts at every tick: joint
     targets within the joint limits and moving at most ``max_joint_speed_rad_s``; the hand
-    target finite and within the clearance (plus the IK's tolerance) of the hand; engaged,
-    neither the hand point, the fingertips nor the hand's shape moved into its clearance
-    around the perceived wrist, nor deeper into it. Returns the number of ticks engaged."""
+    target finite and within the clearance (plus the IK's tolerance) of the hand; engaged or
+    going back to rest, wherever a wrist is perceived, neither the hand point, the fingertips
+    nor the hand's shape moved into its clearance around it, nor deeper into it. Returns the
+    number of ticks engaged."""
     from sim.robot.controller import CLEARANCE_MARGIN_M, ArmController
 
     controller = ArmController(config, kit.calibration, kit.workspace, kit.ik)
@@ -99,15 +100,19 @@ def drive_arm(model, kit, config, t, samples):
         while next_tick <= clock:
             next_tick += tick
             q_before = controller.q.copy()
-            if record.engaged:
+            wrist = record.position
+            perceived = bool(np.all(np.isfinite(wrist)))
+            if perceived:
                 floor = np.minimum(controller.clearances_m, hand_clearances(
-                    kit.ik, kit.calibration, q_before, record.position))
-                q = controller.couple(record.command, wrist=record.position)
-                assert np.all(hand_clearances(kit.ik, kit.calibration, q, record.position)
-                              >= floor - 1e-9)
+                    kit.ik, kit.calibration, q_before, wrist))
+            if record.engaged:
+                q = controller.couple(record.command, wrist=wrist)
                 engaged_ticks += 1
             else:
-                q = controller.go_to_rest()
+                q = controller.go_to_rest(wrist)
+            if perceived:
+                assert np.all(hand_clearances(kit.ik, kit.calibration, q, wrist)
+                              >= floor - 1e-9)
             assert np.all(np.isfinite(q)) and np.all(q >= lower) and np.all(q <= upper), q
             assert np.max(np.abs(q - q_before)) <= joint_step, q - q_before
             target = controller.target

@@ -492,6 +492,48 @@ def test_a_back_off_is_counted_in_the_trials_record(trained_model, held_out, kit
     assert monitor.back_offs == 2
 
 
+def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_out, kit):
+    """Only the coupled reach was given the person's perceived wrist to keep the hand clear
+    of: going back to rest and carrying the object went straight, through it if it was in
+    the way. Each is now given it (none before the first sample)."""
+    import types
+
+    from sim.robot.embodiment import EmbodiedFollower
+
+    handover = held_out.with_label("handover")[0]
+    start = handover.leader[0]
+    wrist = start + [0.05, 0.0, 0.02]
+    with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])),
+                          start) as follower:
+        controller, given = follower.controller, []
+
+        def spied(name):
+            move = getattr(controller, name)
+
+            def spy(wrist=None):
+                given.append((name, wrist))
+                return move(wrist)
+            return spy
+
+        for name in ("go_to_rest", "carry"):
+            setattr(controller, name, spied(name))
+        follower.start_clock(0.0)
+        follower.live_command(start)  # no sample yet
+        follower.record = types.SimpleNamespace(gate_phase="handover", engaged=False,
+                                                command=np.zeros(3), position=wrist, t=0.0)
+        follower.live_command(start)
+        follower.scene.let_go()
+        follower.scene.robot_grip = -1  # as if the robot held the object alone
+        try:
+            follower.live_command(start)
+        finally:
+            follower.scene.robot_grip = None
+    assert [name for name, _ in given] == ["go_to_rest", "go_to_rest", "carry"]
+    assert given[0][1] is None
+    np.testing.assert_array_equal(given[1][1], wrist)
+    np.testing.assert_array_equal(given[2][1], wrist)
+
+
 def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit):
     """The monitor read the contacts of the physics step just before each control tick, one
     step in 2.4: a touch in an earlier step went unseen. A touch in any step of the trial now

@@ -358,6 +358,54 @@ def test_the_hand_slides_along_the_clearance_never_into_it(ik, workspace, aim):
     assert np.median(moved) > 0.04  # the hand went on, along the balls, not frozen at them
 
 
+@pytest.mark.parametrize("path", ["rest", "carry"])
+def test_going_back_and_carrying_keep_clear_of_the_wrist(ik, workspace, path):
+    # Random reached poses, the person's wrist 6-14 cm off the middle of the straight way
+    # back (to rest, or the carry's point), the hand clear of it to begin with: only the
+    # coupled reach kept the hand clear, and going back the hand point, the fingertips or
+    # the shape went into their balls (19 of 60 such starts to rest, 27 of 60 carrying, in a
+    # review). Every path now slides along them.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    rng = np.random.default_rng(2)
+    moved = []
+    for _ in range(10):
+        controller = ArmController(CONFIG, calibration, workspace, ik)
+        for _ in range(rng.integers(20, 50)):
+            controller.couple(0.3 * _unit(rng.normal(size=3) + [1.0, 0.0, 0.5]))
+        hand = _hand_points(controller, calibration)[0]
+        way = controller.rest_position if path == "rest" else (
+            hand + CONFIG.carry_back_m * controller._toward_robot(controller.target))
+        while True:  # a wrist the hand starts clear of
+            across = np.cross(way - hand, rng.normal(size=3))
+            wrist = 0.5 * (hand + way) + rng.uniform(0.06, 0.14) * _unit(across)
+            distances, floor = _clearances(controller, calibration, wrist)
+            if np.all(distances >= floor):
+                break
+        start = hand
+        for _ in range(300):
+            controller.go_to_rest(wrist) if path == "rest" else controller.carry(wrist)
+            assert np.all(_clearances(controller, calibration, wrist)[0] >= floor - 1e-9)
+        moved.append(np.linalg.norm(_hand_points(controller, calibration)[0] - start))
+    assert np.median(moved) > 0.04  # the hand went on, along the balls, not frozen at them
+
+
+def test_going_back_with_no_wrist_perceived_reaches_rest(ik, workspace):
+    # Coupled, a wrist that is not finite holds the arm; going back to rest is the safe
+    # default, and an unknown wrist must not hold the arm out there.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(40):
+        controller.couple([0.3, 0.0, 0.2])
+    far = controller.rest_position + [0.0, -0.6, 0.0]  # perceived, but far from the way
+    for wrist in (np.full(3, np.nan), far):
+        out = controller.target.copy()
+        for _ in range(300):
+            controller.go_to_rest(wrist)
+        assert controller.at_rest, wrist
+        for _ in range(40):
+            controller.couple(0.3 * _unit(out - controller.target))
+
+
 def _unit(vector):
     return vector / np.linalg.norm(vector)
 

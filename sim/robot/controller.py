@@ -17,7 +17,8 @@ clearance from the person's hand); what the arm falls short of that goal is char
 shaping first and to the target only for the rest, and never moves the target toward the
 person's wrist (:meth:`ArmController._follow`). The joints' steps themselves keep the hand
 (its hand point, fingertips and collision shape) out of balls around the person's wrist,
-sliding along them (:meth:`ArmController._kept_clear`). A hand that does not follow its
+sliding along them (:meth:`ArmController._kept_clear`), on every path: coupled, carrying
+the object, going back to rest. A hand that does not follow its
 joint targets is blocked: it backs off and comes again, and blocked again gives the reach up
 (:meth:`ArmController._backing_off`).
 """
@@ -71,7 +72,7 @@ class ArmController:
     last_ik : IKResult
     clearances_m : ndarray (3,)
         How far (m) the hand point, the fingertips and the hand's collision shape are kept
-        from the person's perceived wrist while coupled (:meth:`_kept_clear`).
+        from the person's perceived wrist (:meth:`_kept_clear`).
     """
 
     def __init__(self, config: RobotConfig, calibration: RootToTask, workspace: Workspace,
@@ -242,7 +243,7 @@ class ArmController:
         blocked = hand is not None and self._backing_off(np.asarray(hand, dtype=float))
         if blocked and self.given_up:
             # Blocked again after its retries: the reach is given up, back to rest.
-            return self._move_toward(self.rest_position, self.config.rest_speed_m_s)
+            return self._move_toward(self.rest_position, self.config.rest_speed_m_s, wrist)
         if blocked:
             goal = self._back_off
         else:
@@ -349,35 +350,43 @@ class ArmController:
         back[2] = 0.0
         return back / max(float(np.linalg.norm(back)), 1e-9)
 
-    def move_toward(self, point, speed_m_s: float) -> np.ndarray:
+    def move_toward(self, point, speed_m_s: float, wrist=None) -> np.ndarray:
         """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``
-        (not coupled: a back-off under way ends; the count of back-offs ends at rest)."""
+        (not coupled: a back-off under way ends; the count of back-offs ends at rest). With
+        the person's perceived wrist ``wrist (3,)`` (m) the joints keep the hand clear of it
+        as when coupled (:meth:`_kept_clear`: the hand slides along the balls, and backs out
+        of them); a wrist that is not finite (none perceived) does not hold the arm here, it
+        goes on."""
         self._back_off, self._lagging_ticks = None, 0
-        return self._move_toward(point, speed_m_s)
+        return self._move_toward(point, speed_m_s, wrist)
 
-    def _move_toward(self, point, speed_m_s: float) -> np.ndarray:
+    def _move_toward(self, point, speed_m_s: float, wrist=None) -> np.ndarray:
         step = np.asarray(point, dtype=float) - self.target
         distance = float(np.linalg.norm(step))
         reach = speed_m_s * self.dt
-        return self._solve(self.target + (step if distance <= reach else step * reach / distance))
+        known = wrist is not None and bool(np.all(np.isfinite(wrist)))
+        return self._solve(self.target + (step if distance <= reach else step * reach / distance),
+                           wrist if known else None)
 
-    def go_to_rest(self) -> np.ndarray:
-        """One tick toward the rest position at ``rest_speed_m_s``; once there, a reach given
-        up may begin again."""
+    def go_to_rest(self, wrist=None) -> np.ndarray:
+        """One tick toward the rest position at ``rest_speed_m_s``, the hand kept clear of
+        the person's perceived wrist ``wrist (3,)`` (m; :meth:`move_toward`); once there, a
+        reach given up may begin again."""
         self.carry_position = None
-        q = self.move_toward(self.rest_position, self.config.rest_speed_m_s)
+        q = self.move_toward(self.rest_position, self.config.rest_speed_m_s, wrist)
         if self.at_rest:
             self._back_offs = 0
         return q
 
-    def carry(self) -> np.ndarray:
+    def carry(self, wrist=None) -> np.ndarray:
         """One tick bringing the hand (and a taken object) back toward the robot at
         ``rest_speed_m_s``: ``carry_back_m`` from where it was when the carry began,
-        horizontally toward the shoulder."""
+        horizontally toward the shoulder, the hand kept clear of the person's perceived
+        wrist ``wrist (3,)`` (m; :meth:`move_toward`)."""
         if self.carry_position is None:
             self.carry_position = (self.target
                                    + self.config.carry_back_m * self._toward_robot(self.target))
-        return self.move_toward(self.carry_position, self.config.rest_speed_m_s)
+        return self.move_toward(self.carry_position, self.config.rest_speed_m_s, wrist)
 
     def hold(self) -> np.ndarray:
         """One tick holding the target where it is."""

@@ -20,11 +20,12 @@ gate is idle, even if the object went back to the person (a replay's next trial)
 dropped; hold still while the caller says the stream is stale (``hold=True`` in
 :meth:`live_command`: the live watchdog), or, in a replay, while engaged on a command older
 than :data:`~intent.pipeline.COMMAND_FRESH_S` (a gap with no samples); otherwise go back to
-rest. Only an engaged handover
-moves the hand away from rest. The person lets go of the object once the robot has held it for
-``release_after_s``, takes back an object set down on the tower after resting at it
-``pick_up_after_s`` more (the paper's place and pick-up), and puts it down on the tower when
-resting with it just above the tower's top.
+rest. Only an engaged handover moves the hand away from rest. On every path that moves it
+the arm's joints keep the hand clear of the person's perceived wrist
+(:meth:`sim.robot.controller.ArmController._kept_clear`). The person lets go of the object
+once the robot has held it for ``release_after_s``, takes back an object set down on the
+tower after resting at it ``pick_up_after_s`` more (the paper's place and pick-up), and puts
+it down on the tower when resting with it just above the tower's top.
 """
 
 from __future__ import annotations
@@ -261,23 +262,26 @@ class EmbodiedFollower:
         self._remember_wrist()
         self._person(scene, monitor)
         record = self.record
+        # The person's perceived wrist (the filtered leader; none before the first sample):
+        # every path of the arm keeps the hand clear of it.
+        wrist = None if record is None else record.position
         if record is None or record.gate_phase == "idle":
             self._taken_in_movement = False
         if scene.robot_grip is not None:
             self._taken_in_movement = True
-            q = controller.hold() if scene.person_grip is not None else controller.carry()
+            q = controller.hold() if scene.person_grip is not None else controller.carry(wrist)
         elif hold:
             q = controller.hold()
         elif record is not None and record.engaged and not self._taken_in_movement:
             back_offs = controller.back_offs
-            q = controller.couple(record.command, scene.robot.hand_position(),
-                                  record.position, scene.robot.hand_extent())
+            q = controller.couple(record.command, scene.robot.hand_position(), wrist,
+                                  scene.robot.hand_extent())
             if monitor is not None and controller.back_offs > back_offs:
                 monitor.backed_off()
             if scene.close_hand() and monitor is not None:
                 monitor.grasped(self.t)
         else:
-            q = controller.go_to_rest()
+            q = controller.go_to_rest(wrist)
         scene.robot.command_arm(q)
         for observe in self._command_observers:
             observe()
