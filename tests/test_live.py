@@ -998,7 +998,7 @@ def test_a_session_stopped_while_both_hands_hold_the_object_is_not_parked_mid_tr
     if robot_grip is None:
         assert np.linalg.norm(hand - rest) < PARKED_M
     else:
-        assert np.linalg.norm(hand - controller.carry_position) < PARKED_M
+        assert controller.carry_over and np.linalg.norm(hand - controller.target) < PARKED_M
 
 
 def test_a_recording_with_duplicates_and_a_clock_gone_back_replays(small_model, tmp_path):

@@ -495,9 +495,13 @@ def test_a_back_off_is_counted_in_the_trials_record(trained_model, held_out, kit
 def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_out, kit):
     """Only the coupled reach was given the person's perceived wrist to keep the hand clear
     of: going back to rest and carrying the object went straight, through it if it was in
-    the way. Each is now given it (none before the first sample)."""
+    the way. Each is now given it while a measurement is fresh, and NaN (no keep-out, the
+    arm goes on) before the first sample or once the last is older than COMMAND_FRESH_S.
+    The movement over (the gate idle) ends a reach given up."""
+    import dataclasses
     import types
 
+    from intent.pipeline import COMMAND_FRESH_S
     from sim.robot.embodiment import EmbodiedFollower
 
     handover = held_out.with_label("handover")[0]
@@ -521,17 +525,27 @@ def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_
         follower.live_command(start)  # no sample yet
         follower.record = types.SimpleNamespace(gate_phase="handover", engaged=False,
                                                 command=np.zeros(3), position=wrist, t=0.0)
+        follower.state = dataclasses.replace(follower.state, last_measurement_t=0.0)
+        # A reach given up, the hand on its way back (not yet at rest).
+        controller._back_offs = RobotConfig().back_off_retries + 1
+        controller.target = controller.rest_position + [0.0, 0.0, 0.05]
         follower.live_command(start)
+        assert controller.given_up  # the movement not over
         follower.scene.let_go()
         follower.scene.robot_grip = -1  # as if the robot held the object alone
         try:
             follower.live_command(start)
+            follower.start_clock(COMMAND_FRESH_S + 0.01)  # the measurement grown stale
+            follower.live_command(start)
         finally:
             follower.scene.robot_grip = None
-    assert [name for name, _ in given] == ["go_to_rest", "go_to_rest", "carry"]
-    assert given[0][1] is None
-    np.testing.assert_array_equal(given[1][1], wrist)
-    np.testing.assert_array_equal(given[2][1], wrist)
+        follower.record.gate_phase = "idle"
+        follower.live_command(start)
+        assert not controller.given_up  # the movement over: a new reach may begin
+    assert [name for name, _ in given] == ["go_to_rest"] * 2 + ["carry"] * 2 + ["go_to_rest"]
+    for k, perceived in enumerate((False, True, True, False, False)):
+        assert np.array_equal(given[k][1], wrist) == perceived, k
+        assert np.all(np.isnan(given[k][1])) != perceived, k
 
 
 def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit):

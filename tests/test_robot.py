@@ -358,13 +358,13 @@ def test_the_hand_slides_along_the_clearance_never_into_it(ik, workspace, aim):
     assert np.median(moved) > 0.04  # the hand went on, along the balls, not frozen at them
 
 
-@pytest.mark.parametrize("path", ["rest", "carry"])
+@pytest.mark.parametrize("path", ["rest", "carry", "given up"])
 def test_going_back_and_carrying_keep_clear_of_the_wrist(ik, workspace, path):
     # Random reached poses, the person's wrist 6-14 cm off the middle of the straight way
-    # back (to rest, or the carry's point), the hand clear of it to begin with: only the
-    # coupled reach kept the hand clear, and going back the hand point, the fingertips or
-    # the shape went into their balls (19 of 60 such starts to rest, 27 of 60 carrying, in a
-    # review). Every path now slides along them.
+    # back (to rest, also for a reach given up, or to the carry's point), the hand clear of
+    # it to begin with: only the coupled reach kept the hand clear, and going back the hand
+    # point, the fingertips or the shape went into their balls (19 of 60 such starts to
+    # rest, 27 of 60 carrying, in a review). Every path now slides along them.
     calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
     rng = np.random.default_rng(2)
     moved = []
@@ -373,7 +373,7 @@ def test_going_back_and_carrying_keep_clear_of_the_wrist(ik, workspace, path):
         for _ in range(rng.integers(20, 50)):
             controller.couple(0.3 * _unit(rng.normal(size=3) + [1.0, 0.0, 0.5]))
         hand = _hand_points(controller, calibration)[0]
-        way = controller.rest_position if path == "rest" else (
+        way = controller.rest_position if path != "carry" else (
             hand + CONFIG.carry_back_m * controller._toward_robot(controller.target))
         while True:  # a wrist the hand starts clear of
             across = np.cross(way - hand, rng.normal(size=3))
@@ -382,8 +382,15 @@ def test_going_back_and_carrying_keep_clear_of_the_wrist(ik, workspace, path):
             if np.all(distances >= floor):
                 break
         start = hand
+        controller._back_offs = CONFIG.back_off_retries + 1  # (only "given up" reads it)
         for _ in range(300):
-            controller.go_to_rest(wrist) if path == "rest" else controller.carry(wrist)
+            if path == "rest":
+                controller.go_to_rest(wrist)
+            elif path == "carry":
+                controller.carry(wrist)
+            else:  # still engaged, the coupling asking the hand out
+                controller.couple([0.3, 0.0, 0.0], _hand_points(controller, calibration)[0],
+                                  wrist)
             assert np.all(_clearances(controller, calibration, wrist)[0] >= floor - 1e-9)
         moved.append(np.linalg.norm(_hand_points(controller, calibration)[0] - start))
     assert np.median(moved) > 0.04  # the hand went on, along the balls, not frozen at them
@@ -404,6 +411,29 @@ def test_going_back_with_no_wrist_perceived_reaches_rest(ik, workspace):
         assert controller.at_rest, wrist
         for _ in range(40):
             controller.couple(0.3 * _unit(out - controller.target))
+
+
+def test_a_carry_is_over_where_the_arm_gets_nearest_its_point(ik, workspace):
+    # The carry's point, 15 cm from where the object was taken toward the shoulder, is
+    # often out of reach: the carry never came within 1 cm of it in the 44 held-out
+    # handovers, so a live session's park never counted a carried object as parked.
+    calibration = RootToTask(facing_leader(), [0.17, 0.3, 0.89])
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(40):
+        controller.couple([0.3, 0.0, 0.2])
+    assert not controller.carry_over  # no carry begun
+    ticks = 0
+    while not controller.carry_over:
+        controller.carry()
+        ticks += 1
+        assert ticks < 300
+    assert ticks > 10  # not over while it moves (2.5 mm a tick)
+    short = np.linalg.norm(controller.target - controller.carry_position)
+    for _ in range(50):  # over: the arm gets no nearer
+        controller.carry()
+    assert np.linalg.norm(controller.target - controller.carry_position) > short - 2e-3
+    controller.go_to_rest()
+    assert not controller.carry_over
 
 
 def _unit(vector):

@@ -302,19 +302,18 @@ def _session_outcome(monitor, movements, ended_t: float) -> str:
 def _parked(follower) -> bool:
     """Whether ``follower``'s robot is parked: holding nothing, its hand target at rest and the
     hand within :data:`PARKED_M` (m) of it; or holding a taken object alone (the person has
-    let go), the carry back over, its target and hand within :data:`PARKED_M` of where the
-    carry brings it. An object both hands hold is not parked, whatever the hand does: the
-    controller holds the target still there, out toward the person."""
+    let go), the carry back over (its point reached, or as near as the arm gets:
+    :attr:`~sim.robot.controller.ArmController.carry_over`) and the hand within
+    :data:`PARKED_M` of its target. An object both hands hold is not parked, whatever the
+    hand does: the controller holds the target still there, out toward the person."""
     controller, scene = follower.controller, follower.scene
     hand = scene.robot.hand_position()
     if scene.robot_grip is None:
         return controller.at_rest and float(
             np.linalg.norm(hand - controller.rest_position)) < PARKED_M
-    carried = controller.carry_position
-    if scene.person_grip is not None or carried is None:
+    if scene.person_grip is not None:
         return False
-    return (float(np.linalg.norm(controller.target - carried)) < PARKED_M
-            and float(np.linalg.norm(hand - carried)) < PARKED_M)
+    return controller.carry_over and float(np.linalg.norm(hand - controller.target)) < PARKED_M
 
 
 class LiveSession:

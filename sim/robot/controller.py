@@ -42,6 +42,11 @@ __all__ = ["ArmController"]
 CLEARANCE_MARGIN_M = 0.002
 CLEARANCE_RESOLVES = 3
 CLEARANCE_HALVINGS = 4
+#: A carry whose hand target has come no nearer its point by this much (m) for this long (s)
+#: has brought it as near as the arm gets (5 mm/s, against the carry's 0.25 m/s; at the edge
+#: of the reach the target steps on and is drawn back to where the arm gets, a few mm).
+CARRY_PROGRESS_M = 1e-3
+CARRY_PROGRESS_S = 0.2
 
 
 class ArmController:
@@ -86,6 +91,10 @@ class ArmController:
         self.ik.body.set_arm(np.zeros(7))
         self.shoulder = calibration.to_task(self.ik.body.link_poses()["r_shoulder_1"][0])
         self.carry_position: np.ndarray | None = None
+        # The carry's nearest approach to its point so far (m), and for how many ticks it
+        # has come no nearer (carry_over).
+        self._carry_nearest, self._carry_idle_ticks = np.inf, 0
+        self._carry_idle_limit = round(CARRY_PROGRESS_S * config.control_hz)
         self.target = self.rest_position.copy()
         self.last_ik = IKResult(self.q, 0.0, 0)
         # Where a blocked hand is backing off to, for how many ticks more, how many times
@@ -265,7 +274,8 @@ class ArmController:
         where its joint targets put it (down, under the raised object), and as far toward the
         robot), or a back-off set before is still under way (the hand not yet within 1 cm
         of its point, ``back_off_s`` not yet over). Past ``back_off_retries`` retries the
-        reach is given up (:attr:`given_up`) until the arm is back at rest."""
+        reach is given up (:attr:`given_up`) until the arm is back at rest or the movement
+        is over (:meth:`movement_over`)."""
         if self.given_up:
             return True
         if self._back_off is not None:
@@ -352,11 +362,10 @@ class ArmController:
 
     def move_toward(self, point, speed_m_s: float, wrist=None) -> np.ndarray:
         """One tick moving the target straight toward ``point (3,)`` (m) at ``speed_m_s``
-        (not coupled: a back-off under way ends; the count of back-offs ends at rest). With
-        the person's perceived wrist ``wrist (3,)`` (m) the joints keep the hand clear of it
-        as when coupled (:meth:`_kept_clear`: the hand slides along the balls, and backs out
-        of them); a wrist that is not finite (none perceived) does not hold the arm here, it
-        goes on."""
+        (not coupled: a back-off under way ends). With the person's perceived wrist ``wrist
+        (3,)`` (m) the joints keep the hand clear of it as when coupled (:meth:`_kept_clear`:
+        the hand slides along the balls, and backs out of them); a wrist that is not finite
+        (none perceived, or not lately) does not hold the arm here, it goes on."""
         self._back_off, self._lagging_ticks = None, 0
         return self._move_toward(point, speed_m_s, wrist)
 
@@ -381,12 +390,20 @@ class ArmController:
     def carry(self, wrist=None) -> np.ndarray:
         """One tick bringing the hand (and a taken object) back toward the robot at
         ``rest_speed_m_s``: ``carry_back_m`` from where it was when the carry began,
-        horizontally toward the shoulder, the hand kept clear of the person's perceived
-        wrist ``wrist (3,)`` (m; :meth:`move_toward`)."""
+        horizontally toward the shoulder, or as near it as the arm gets (:attr:`carry_over`),
+        the hand kept clear of the person's perceived wrist ``wrist (3,)`` (m;
+        :meth:`move_toward`)."""
         if self.carry_position is None:
             self.carry_position = (self.target
                                    + self.config.carry_back_m * self._toward_robot(self.target))
-        return self.move_toward(self.carry_position, self.config.rest_speed_m_s, wrist)
+            self._carry_nearest, self._carry_idle_ticks = np.inf, 0
+        q = self.move_toward(self.carry_position, self.config.rest_speed_m_s, wrist)
+        distance = float(np.linalg.norm(self.target - self.carry_position))
+        if distance < self._carry_nearest - CARRY_PROGRESS_M:
+            self._carry_nearest, self._carry_idle_ticks = distance, 0
+        else:
+            self._carry_idle_ticks += 1
+        return q
 
     def hold(self) -> np.ndarray:
         """One tick holding the target where it is."""
@@ -395,14 +412,30 @@ class ArmController:
     @property
     def back_offs(self) -> int:
         """How many times a blocked hand has backed off since the arm last went back to
-        rest."""
+        rest, or the last movement was over."""
         return self._back_offs
 
     @property
     def given_up(self) -> bool:
         """Whether the reach is given up: blocked again after ``back_off_retries`` retries
-        (until the arm is back at rest)."""
+        (until the arm is back at rest or the movement is over)."""
         return self._back_offs > self.config.back_off_retries
+
+    @property
+    def carry_over(self) -> bool:
+        """Whether the carry has brought the target to its point, or as near as the arm gets:
+        within 1 mm of it, or no :data:`CARRY_PROGRESS_M` nearer for
+        :data:`CARRY_PROGRESS_S` (the point, so close to the shoulder, is often out of the
+        arm's reach). False before a carry has begun."""
+        if self.carry_position is None:
+            return False
+        return (self._carry_idle_ticks >= self._carry_idle_limit
+                or bool(np.linalg.norm(self.target - self.carry_position) < 1e-3))
+
+    def movement_over(self) -> None:
+        """The person's movement is over (the gate idle): a reach given up may begin again in
+        the next, as it may once the arm is back at rest."""
+        self._back_offs = 0
 
     @property
     def at_rest(self) -> bool:

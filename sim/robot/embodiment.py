@@ -50,6 +50,9 @@ from .workspace import Workspace, map_workspace
 
 __all__ = ["ArmKit", "EmbodiedFollower", "prepare_robot"]
 
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
+
 
 @dataclass(frozen=True, eq=False)
 class ArmKit:
@@ -262,11 +265,10 @@ class EmbodiedFollower:
         self._remember_wrist()
         self._person(scene, monitor)
         record = self.record
-        # The person's perceived wrist (the filtered leader; none before the first sample):
-        # every path of the arm keeps the hand clear of it.
-        wrist = None if record is None else record.position
+        wrist = self._perceived_wrist()
         if record is None or record.gate_phase == "idle":
             self._taken_in_movement = False
+            controller.movement_over()
         if scene.robot_grip is not None:
             self._taken_in_movement = True
             q = controller.hold() if scene.person_grip is not None else controller.carry(wrist)
@@ -274,8 +276,8 @@ class EmbodiedFollower:
             q = controller.hold()
         elif record is not None and record.engaged and not self._taken_in_movement:
             back_offs = controller.back_offs
-            q = controller.couple(record.command, scene.robot.hand_position(), wrist,
-                                  scene.robot.hand_extent())
+            q = controller.couple(record.command, scene.robot.hand_position(),
+                                  record.position, scene.robot.hand_extent())
             if monitor is not None and controller.back_offs > back_offs:
                 monitor.backed_off()
             if scene.close_hand() and monitor is not None:
@@ -292,6 +294,20 @@ class EmbodiedFollower:
         self._touched_since_tick = False
         for observe in self._tick_observers:
             observe(self.t, self)
+
+    def _perceived_wrist(self) -> np.ndarray:
+        """The person's wrist as the pipeline perceives it (the filtered leader, ``(3,)`` m)
+        while its last measurement is at most :data:`~intent.pipeline.COMMAND_FRESH_S` old,
+        else NaN (no sample yet, or a stream gone silent: the filter's prediction is no
+        person to keep clear of), for the paths that are not coupled: going back to rest
+        and carrying the object keep the hand clear of it, and go on where it is NaN. (The
+        coupled reach keeps clear of the filtered leader itself, its command zero once the
+        measurement is that old.)"""
+        record = self.record
+        if record is None:
+            return _NAN3
+        age = max(self.t, float(record.t)) - self.state.last_measurement_t
+        return record.position if age <= COMMAND_FRESH_S else _NAN3
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it
