@@ -495,18 +495,17 @@ def test_a_back_off_is_counted_in_the_trials_record(trained_model, held_out, kit
 def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_out, kit):
     """Only the coupled reach was given the person's perceived wrist to keep the hand clear
     of: going back to rest and carrying the object went straight, through it if it was in
-    the way. Each is now given it while a measurement is fresh, and NaN (no keep-out, the
-    arm goes on) before the first sample or once the last is older than COMMAND_FRESH_S.
-    The movement over (the gate idle) ends a reach given up."""
-    import dataclasses
+    the way. Each is now given the filtered wrist at the last accepted measurement, through
+    a gap (an occluded hand is still there; not the filter's drifting prediction), for as
+    long as the filter keeps it (max_gap_s), and NaN (no keep-out, the arm goes on) before
+    any sample and after that. The movement over (the gate idle) ends a reach given up."""
     import types
 
-    from intent.pipeline import COMMAND_FRESH_S
     from sim.robot.embodiment import EmbodiedFollower
 
     handover = held_out.with_label("handover")[0]
     start = handover.leader[0]
-    wrist = start + [0.05, 0.0, 0.02]
+    max_gap = trained_model.kalman.max_gap_s
     with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])),
                           start) as follower:
         controller, given = follower.controller, []
@@ -523,28 +522,36 @@ def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_
             setattr(controller, name, spied(name))
         follower.start_clock(0.0)
         follower.live_command(start)  # no sample yet
-        follower.record = types.SimpleNamespace(gate_phase="handover", engaged=False,
-                                                command=np.zeros(3), position=wrist, t=0.0)
-        follower.state = dataclasses.replace(follower.state, last_measurement_t=0.0)
-        # A reach given up, the hand on its way back (not yet at rest).
-        controller._back_offs = RobotConfig().back_off_retries + 1
-        controller.target = controller.rest_position + [0.0, 0.0, 0.05]
+        for k in range(12):  # a hand standing still, at 120 Hz
+            seen = follower.sample(k / 120.0, start + [0.0, 0.0, 0.001 * k]).position.copy()
         follower.live_command(start)
-        assert controller.given_up  # the movement not over
+        for k in range(12, 12 + int(0.4 * 120)):  # 0.4 s with no measurement
+            predicted = follower.sample(k / 120.0, None).position
+        follower.start_clock(k / 120.0)
+        assert np.linalg.norm(predicted - seen) > 1e-3  # the filter's prediction drifts
         follower.scene.let_go()
         follower.scene.robot_grip = -1  # as if the robot held the object alone
         try:
             follower.live_command(start)
-            follower.start_clock(COMMAND_FRESH_S + 0.01)  # the measurement grown stale
+            follower.start_clock(11 / 120.0 + max_gap + 0.01)  # longer than the filter keeps
             follower.live_command(start)
         finally:
             follower.scene.robot_grip = None
+        # A reach given up, the hand on its way back (not yet at rest), the movement not over.
+        follower.record = types.SimpleNamespace(gate_phase="handover", engaged=False,
+                                                command=np.zeros(3), position=start,
+                                                t=follower.t)
+        controller._back_offs = RobotConfig().back_off_retries + 1
+        controller.target = controller.rest_position + [0.0, 0.0, 0.05]
+        follower.live_command(start)
+        assert controller.given_up
         follower.record.gate_phase = "idle"
         follower.live_command(start)
         assert not controller.given_up  # the movement over: a new reach may begin
-    assert [name for name, _ in given] == ["go_to_rest"] * 2 + ["carry"] * 2 + ["go_to_rest"]
-    for k, perceived in enumerate((False, True, True, False, False)):
-        assert np.array_equal(given[k][1], wrist) == perceived, k
+    assert [name for name, _ in given] == (["go_to_rest"] * 2 + ["carry"] * 2
+                                           + ["go_to_rest"] * 2)
+    for k, perceived in enumerate((False, True, True, False, False, False)):
+        assert np.array_equal(given[k][1], seen) == perceived, k
         assert np.all(np.isnan(given[k][1])) != perceived, k
 
 

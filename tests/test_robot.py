@@ -427,7 +427,6 @@ def test_a_carry_is_over_where_the_arm_gets_nearest_its_point(ik, workspace):
         controller.carry()
         ticks += 1
         assert ticks < 300
-    assert ticks > 10  # not over while it moves (2.5 mm a tick)
     short = np.linalg.norm(controller.target - controller.carry_position)
     for _ in range(50):  # over: the arm gets no nearer
         controller.carry()

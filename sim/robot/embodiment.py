@@ -129,6 +129,9 @@ class EmbodiedFollower:
         self._command_observers = []
         self.state = pipeline_initial_state()
         self.record: StepRecord | None = None
+        # The filtered wrist at the last accepted measurement, and its time (s, stream clock):
+        # what going back to rest and carrying keep clear of (_perceived_wrist).
+        self._seen_wrist, self._seen_t = _NAN3, math.nan
         self.t = 0.0
         self.physics_steps = 0
         self._next_tick = 0.0
@@ -194,6 +197,8 @@ class EmbodiedFollower:
         when missing)."""
         self.state, self.record = pipeline_step(self.model, self.state, t, wrist_sample,
                                                 self.controller.target)
+        if self.state.last_measurement_t == t:  # this sample measured the wrist
+            self._seen_wrist, self._seen_t = self.record.position.copy(), float(t)
         for observe in self._step_observers:
             observe(self.record)
         return self.record
@@ -296,18 +301,17 @@ class EmbodiedFollower:
             observe(self.t, self)
 
     def _perceived_wrist(self) -> np.ndarray:
-        """The person's wrist as the pipeline perceives it (the filtered leader, ``(3,)`` m)
-        while its last measurement is at most :data:`~intent.pipeline.COMMAND_FRESH_S` old,
-        else NaN (no sample yet, or a stream gone silent: the filter's prediction is no
-        person to keep clear of), for the paths that are not coupled: going back to rest
-        and carrying the object keep the hand clear of it, and go on where it is NaN. (The
-        coupled reach keeps clear of the filtered leader itself, its command zero once the
-        measurement is that old.)"""
-        record = self.record
-        if record is None:
-            return _NAN3
-        age = max(self.t, float(record.t)) - self.state.last_measurement_t
-        return record.position if age <= COMMAND_FRESH_S else _NAN3
+        """For the paths that are not coupled (going back to rest, carrying the object), the
+        person's wrist to keep the hand clear of, ``(3,)`` (m): the filtered wrist at the
+        pipeline's last accepted measurement, through gaps and rejected samples (an occluded
+        hand is still there; the filter's prediction over a gap drifts), for as long as the
+        filter itself keeps it (``max_gap_s``, 0.5 s, on the stream's clock and the world's
+        since); after that, or before any, NaN: no keep-out, the arm goes on. (The coupled
+        reach keeps clear of the filtered leader itself, its command zero once the
+        measurement is :data:`~intent.pipeline.COMMAND_FRESH_S` old.)"""
+        now = self.t if self.record is None else max(self.t, float(self.record.t))
+        fresh = now - self._seen_t <= self.model.kalman.max_gap_s
+        return self._seen_wrist if fresh else _NAN3
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it
