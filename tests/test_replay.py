@@ -496,16 +496,15 @@ def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_
     """Only the coupled reach was given the person's perceived wrist to keep the hand clear
     of: going back to rest and carrying the object went straight, through it if it was in
     the way. Each is now given the filtered wrist at the last accepted measurement, through
-    a gap (an occluded hand is still there; not the filter's drifting prediction), for as
-    long as the filter keeps it (max_gap_s), and NaN (no keep-out, the arm goes on) before
-    any sample and after that. The movement over (the gate idle) ends a reach given up."""
+    a gap (an occluded hand is still there; not the filter's drifting prediction) and after
+    it (where the person was last seen), and NaN (no keep-out, the arm goes on) before any
+    sample. The movement over (the gate idle) ends a reach given up."""
     import types
 
     from sim.robot.embodiment import EmbodiedFollower
 
     handover = held_out.with_label("handover")[0]
     start = handover.leader[0]
-    max_gap = trained_model.kalman.max_gap_s
     with EmbodiedFollower(trained_model, kit, float(np.nanmin(handover.leader[:, 2])),
                           start) as follower:
         controller, given = follower.controller, []
@@ -533,7 +532,7 @@ def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_
         follower.scene.robot_grip = -1  # as if the robot held the object alone
         try:
             follower.live_command(start)
-            follower.start_clock(11 / 120.0 + max_gap + 0.01)  # longer than the filter keeps
+            follower.start_clock(11 / 120.0 + 2.0)  # long after, the stream gone
             follower.live_command(start)
         finally:
             follower.scene.robot_grip = None
@@ -550,7 +549,7 @@ def test_every_path_of_the_arm_is_given_the_perceived_wrist(trained_model, held_
         assert not controller.given_up  # the movement over: a new reach may begin
     assert [name for name, _ in given] == (["go_to_rest"] * 2 + ["carry"] * 2
                                            + ["go_to_rest"] * 2)
-    for k, perceived in enumerate((False, True, True, False, False, False)):
+    for k, perceived in enumerate((False, True, True, True, True, True)):
         assert np.array_equal(given[k][1], seen) == perceived, k
         assert np.all(np.isnan(given[k][1])) != perceived, k
 

@@ -129,9 +129,9 @@ class EmbodiedFollower:
         self._command_observers = []
         self.state = pipeline_initial_state()
         self.record: StepRecord | None = None
-        # The filtered wrist at the last accepted measurement, and its time (s, stream clock):
-        # what going back to rest and carrying keep clear of (_perceived_wrist).
-        self._seen_wrist, self._seen_t = _NAN3, math.nan
+        # The filtered wrist at the last accepted measurement: what going back to rest and
+        # carrying keep clear of (_perceived_wrist).
+        self._seen_wrist = _NAN3
         self.t = 0.0
         self.physics_steps = 0
         self._next_tick = 0.0
@@ -198,7 +198,7 @@ class EmbodiedFollower:
         self.state, self.record = pipeline_step(self.model, self.state, t, wrist_sample,
                                                 self.controller.target)
         if self.state.last_measurement_t == t:  # this sample measured the wrist
-            self._seen_wrist, self._seen_t = self.record.position.copy(), float(t)
+            self._seen_wrist = self.record.position.copy()
         for observe in self._step_observers:
             observe(self.record)
         return self.record
@@ -303,15 +303,13 @@ class EmbodiedFollower:
     def _perceived_wrist(self) -> np.ndarray:
         """For the paths that are not coupled (going back to rest, carrying the object), the
         person's wrist to keep the hand clear of, ``(3,)`` (m): the filtered wrist at the
-        pipeline's last accepted measurement, through gaps and rejected samples (an occluded
-        hand is still there; the filter's prediction over a gap drifts), for as long as the
-        filter itself keeps it (``max_gap_s``, 0.5 s, on the stream's clock and the world's
-        since); after that, or before any, NaN: no keep-out, the arm goes on. (The coupled
-        reach keeps clear of the filtered leader itself, its command zero once the
-        measurement is :data:`~intent.pipeline.COMMAND_FRESH_S` old.)"""
-        now = self.t if self.record is None else max(self.t, float(self.record.t))
-        fresh = now - self._seen_t <= self.model.kalman.max_gap_s
-        return self._seen_wrist if fresh else _NAN3
+        pipeline's last accepted measurement, however long ago (an occluded hand is still
+        there, and the filter's prediction over a gap drifts; after a lost stream or the
+        session's end it is where the person was last seen: the hand goes back to rest as
+        far as it can without passing through it); NaN before any, when the arm goes on.
+        (The coupled reach keeps clear of the filtered leader itself, its command zero once
+        the measurement is :data:`~intent.pipeline.COMMAND_FRESH_S` old.)"""
+        return self._seen_wrist
 
     def _person(self, scene: HandoverScene, monitor: TrialMonitor | None) -> None:
         """The person's side: let go once the robot has held the object long enough; put it
