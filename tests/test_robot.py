@@ -340,9 +340,7 @@ def test_the_hand_slides_along_the_clearance_never_into_it(ik, workspace, aim):
     rng = np.random.default_rng(1)
     moved = []
     for _ in range(12):
-        controller = ArmController(CONFIG, calibration, workspace, ik)
-        for _ in range(rng.integers(10, 40)):
-            controller.couple(0.3 * _unit(rng.normal(size=3)))
+        controller = _reached_at_random(calibration, workspace, ik, rng, (10, 40))
         points = _hand_points(controller, calibration)
         wrist = points[0] + rng.uniform(0.15, 0.3) * _unit(rng.normal(size=3))
         goal = wrist + rng.uniform(0.115, 0.13) * _unit(rng.normal(size=3))
@@ -369,9 +367,8 @@ def test_going_back_and_carrying_keep_clear_of_the_wrist(ik, workspace, path):
     rng = np.random.default_rng(2)
     moved = []
     for _ in range(10):
-        controller = ArmController(CONFIG, calibration, workspace, ik)
-        for _ in range(rng.integers(20, 50)):
-            controller.couple(0.3 * _unit(rng.normal(size=3) + [1.0, 0.0, 0.5]))
+        controller = _reached_at_random(calibration, workspace, ik, rng, (20, 50),
+                                        lean=[1.0, 0.0, 0.5])
         hand = _hand_points(controller, calibration)[0]
         way = controller.rest_position if path != "carry" else (
             hand + CONFIG.carry_back_m * controller._toward_robot(controller.target))
@@ -433,6 +430,15 @@ def test_a_carry_is_over_where_the_arm_gets_nearest_its_point(ik, workspace):
     assert np.linalg.norm(controller.target - controller.carry_position) > short - 2e-3
     controller.go_to_rest()
     assert not controller.carry_over
+
+
+def _reached_at_random(calibration, workspace, ik, rng, ticks, lean=(0.0, 0.0, 0.0)):
+    """An arm controller driven from rest for a random number of ticks in ``ticks`` (low,
+    high), each at 0.3 m/s in a random direction leaning toward ``lean (3,)``."""
+    controller = ArmController(CONFIG, calibration, workspace, ik)
+    for _ in range(rng.integers(*ticks)):
+        controller.couple(0.3 * _unit(rng.normal(size=3) + lean))
+    return controller
 
 
 def _unit(vector):
