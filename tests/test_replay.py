@@ -13,8 +13,8 @@ from _support import TEST_SUBJECTS
 from intent.bundle import save_handover_model
 from sim.cli import main
 from sim.data.recordings import read_dataset, split_by_subject, write_dataset
-from sim.replay.session import build_stream, replay_trials, summarise_replays
-from sim.robot.config import RobotConfig, SceneConfig
+from sim.replay.session import build_stream, placement_wrist, replay_trials, summarise_replays
+from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
 from sim.robot.embodiment import prepare_robot
 from sim.trace import paths
 
@@ -609,3 +609,65 @@ def test_a_touch_between_control_ticks_is_a_contact(trained_model, held_out, kit
         follower.advance(follower.t + 0.05, start)
         follower.end_trial()
     assert last.outcome() == "contact" and following.outcome() == "timeout"
+
+
+class _ObjectWatch:
+    """A tracer's ``tick``: who holds the object, where it is and how deep in the tower."""
+
+    def __init__(self):
+        self.rows = []
+
+    def tick(self, t, follower):
+        scene = follower.scene
+        self.rows.append((scene.holder(), scene.object_position(), scene.object_in_tower_m(),
+                          scene.object_on_support(), scene.tower_top, scene.table_top))
+
+
+def test_the_tower_stands_where_this_persons_placements_end(small_model, held_out):
+    place, handover = held_out.with_label("place")[:2], held_out.with_label("handover")[0]
+    stream = build_stream(small_model, [place[0], handover, place[1]], SceneConfig())
+    ends = np.array([stream.wrist[last - 1] for trial, _, last, _ in stream.segments
+                     if trial.label == "place"])
+    where = placement_wrist(stream)
+    np.testing.assert_allclose(where[:2], ends[:, :2].mean(axis=0))  # the median of two
+    assert where[2] == ends[:, 2].min()
+    assert placement_wrist(build_stream(small_model, [handover], SceneConfig())) is None
+
+
+def test_the_person_sets_a_placement_down_on_the_tower(trained_model, held_out, kit):
+    """The tower stood under the model's learned place point, the mean of the training
+    partners', which dyad07's and dyad08's placements miss by 6.5 cm: the person carried the
+    object into the tower's side and never set it down, in all 12 of their placements. It
+    now stands where this person's placements end, and the object is let go just above it
+    and comes to rest on it."""
+    for place in [t for t in held_out.trials if t.label == "place"][:2]:
+        watch = _ObjectWatch()
+        assert replay_trials(trained_model, [place], kit=kit, tracer=watch)["outcome"] == \
+            "stayed"
+        let_go = [k for k, row in enumerate(watch.rows) if row[0] is None]
+        assert let_go, place.trial_id
+        # 0.3 s on, at 100 control ticks a second (the person takes it back after 0.5 s).
+        holder, position, deep, on_support, top, _ = watch.rows[let_go[0] + 30]
+        assert holder is None and on_support and deep < 0.002, place.trial_id
+        base = position[2] - 0.5 * SceneConfig().object_height_m
+        assert base == pytest.approx(top, abs=0.003), place.trial_id
+
+
+def test_an_object_carried_into_the_tower_is_not_let_go_there(trained_model, dataset, kit,
+                                                              monkeypatch):
+    """Where the tower stands off this person's placements (a live session's, under the
+    model's learned place point), the object carried into its side was let go there in
+    dyad01_t05 and dyad02_t03, and thrown out of the world (it fell to z = -24 m and -9.5 m).
+    The person now lets go only of an object clear of the tower's shape and over its top;
+    nowhere does the object fall below the table."""
+    import sim.replay.session as session
+
+    monkeypatch.setattr(session, "placement_wrist", lambda stream: None)
+    for trial in (t for t in dataset.trials if t.trial_id in ("dyad01_t05", "dyad02_t03")):
+        watch = _ObjectWatch()
+        replay_trials(trained_model, [trial], kit=kit, tracer=watch)
+        table = watch.rows[0][5]
+        assert min(row[1][2] for row in watch.rows) > table, trial.trial_id
+        for before, after in zip(watch.rows[:-1], watch.rows[1:], strict=True):
+            if before[0] == "person" and after[0] is None:  # let go at this tick
+                assert before[2] <= OutcomeConfig().place_overlap_m, trial.trial_id

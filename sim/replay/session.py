@@ -54,8 +54,8 @@ from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
 from sim.robot.embodiment import ArmKit, EmbodiedFollower, prepare_robot
 from sim.robot.frames import RootToTask
 
-__all__ = ["Stream", "build_stream", "IdealFollower", "replay_trials", "replay_partner_session",
-           "summarise_replays"]
+__all__ = ["Stream", "build_stream", "placement_wrist", "IdealFollower", "replay_trials",
+           "replay_partner_session", "summarise_replays"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,6 +115,20 @@ def build_stream(model: HandoverModel, trials, scene: SceneConfig) -> Stream:
         clock = times[-1][-1]
         segments.append((trial, first, first + len(times[-1]), offset))
     return Stream(np.concatenate(times), np.vstack(raws), np.vstack(wrists), tuple(segments))
+
+
+def placement_wrist(stream: Stream) -> np.ndarray | None:
+    """Where the person of ``stream`` puts objects down, ``(3,)`` (m): where the wrist of its
+    placements comes to rest (the median across them, at the lowest one's height, so that no
+    placement ends with the object pressed into the tower); None without a placement. The
+    scene's tower goes there, as in the recorded room: each partner's placements end at their
+    own tower, which the model's learned place point (their training partners' mean) misses
+    by up to 6 cm, and an object carried into the tower's side is pushed through it."""
+    ends = np.array([stream.wrist[last - 1] for trial, _, last, _ in stream.segments
+                     if trial.label == "place"])
+    if not ends.size:
+        return None
+    return np.array([*np.median(ends[:, :2], axis=0), ends[:, 2].min()])
 
 
 def _decision(records) -> tuple[str, int | None]:
@@ -331,7 +345,8 @@ def _replay(model: HandoverModel, trials, robot_config: RobotConfig | None = Non
     segments = []
     try:
         follower = (EmbodiedFollower(model, kit, lowest, stream.wrist[0], robot_config,
-                                     scene_config, outcome_config, gui, tracer) if sim
+                                     scene_config, outcome_config, gui, tracer,
+                                     placement_wrist(stream)) if sim
                     else IdealFollower(model, model.cds.slave.attractor, tracer))
     except BaseException:
         if own_kit:

@@ -153,6 +153,10 @@ class SceneConfig:
         The table top is this far below the lowest point of the person's hand sphere.
     tower_half_extent_m : float
         Half the side of the tower's square top, under where a placed object ends.
+    tower_drop_m : float
+        The tower's top is this far below the base of an object held where the person's
+        placements end: the person lets it drop the last centimetre rather than press it into
+        the tower (held by the wrist, it is pushed through what it presses into).
     settle_s : float
         After a recording ends, the person holds still where it ended for this long (sampled
         at the recording's rate), so that the robot can finish taking the object.
@@ -169,6 +173,7 @@ class SceneConfig:
     palm_clearance_m: float = 0.02
     table_clearance_m: float = 0.01
     tower_half_extent_m: float = 0.04
+    tower_drop_m: float = 0.01
     settle_s: float = 3.0
     rest_gap_s: float = 2.0
 
@@ -194,7 +199,11 @@ class OutcomeConfig:
         An object no one holds that falls this far below where it was let go is dropped.
     place_rest_s, place_height_m : float
         The person puts a carried object down once the hand has rested ``place_rest_s`` with
-        the object's base within ``place_height_m`` above the tower's top.
+        the object's base within ``place_height_m`` above the tower's top ...
+    place_margin_m, place_overlap_m : float
+        ... its axis at least ``place_margin_m`` inside the edges of the tower's top (nearer,
+        let drop, it tips off), and no deeper than ``place_overlap_m`` in the tower's shape
+        (carried into its side, it is still held: let go there it would be thrown out).
     pick_up_after_s, pick_up_m : float
         The person takes back an object they set down on the tower once their hand has
         stayed within ``pick_up_m`` of where it held it (the object settles a few centimetres
@@ -221,6 +230,8 @@ class OutcomeConfig:
     drop_m: float = 0.05
     place_rest_s: float = 0.3
     place_height_m: float = 0.05
+    place_margin_m: float = 0.0125
+    place_overlap_m: float = 0.002
     pick_up_after_s: float = 0.5
     pick_up_m: float = 0.06
     rest_speed_m_s: float = 0.05

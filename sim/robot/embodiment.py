@@ -107,18 +107,25 @@ class EmbodiedFollower:
     tracer : object or tuple of objects, optional
         Observers with ``step(record)``, ``tick(t, follower)`` and/or ``trial_end(t,
         monitor)`` (see :mod:`sim.trace`); None costs nothing.
+    place_point : array_like (3,), optional
+        Where this person's wrist puts objects down (m): the tower goes under the object
+        there. A replay knows it from the session's placements
+        (:func:`sim.replay.session.placement_wrist`); by default (a live session, which does
+        not) the model's learned place point, the training placements' end.
     """
 
     def __init__(self, model: HandoverModel, kit: ArmKit, lowest_wrist_z: float, wrist_start,
                  robot_config: RobotConfig | None = None,
                  scene_config: SceneConfig | None = None,
-                 outcome_config: OutcomeConfig | None = None, gui: bool = False, tracer=None):
+                 outcome_config: OutcomeConfig | None = None, gui: bool = False, tracer=None,
+                 place_point=None):
         self.model = model
         self.robot_config = robot_config or RobotConfig()
         self.outcome_config = outcome_config or OutcomeConfig()
         self.scene = HandoverScene(self.robot_config, scene_config or SceneConfig(),
                                    self.outcome_config, kit.calibration, model.grip_offset,
-                                   model.place_point, lowest_wrist_z, wrist_start, gui)
+                                   model.place_point if place_point is None else place_point,
+                                   lowest_wrist_z, wrist_start, gui)
         self.controller = ArmController(self.robot_config, kit.calibration, kit.workspace,
                                         kit.ik)
         observers = () if tracer is None else (tracer if isinstance(tracer, tuple)
@@ -384,6 +391,7 @@ class EmbodiedFollower:
             return False
         base = scene.object_position() - np.array([0.0, 0.0, 0.5 * scene.config.object_height_m])
         over = np.all(np.abs(base[:2] - scene.tower_centre[:2])
-                      <= scene.config.tower_half_extent_m)
+                      <= scene.config.tower_half_extent_m - self.outcome_config.place_margin_m)
         above = 0.0 <= base[2] - scene.tower_top <= self.outcome_config.place_height_m
-        return bool(over and above)
+        return bool(over and above
+                    and scene.object_in_tower_m() <= self.outcome_config.place_overlap_m)

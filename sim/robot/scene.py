@@ -18,8 +18,9 @@ world frame is the model's task frame (z up, +y from the leader toward the robot
   ``OutcomeConfig.grasp_distance_m`` of the object's (PyBullet's closest points) and the palm
   (the hand point) within ``grasp_palm_m`` of its surface.
 - The **table** top is ``table_clearance_m`` below the lowest point the person's hand sphere
-  reaches; the **tower** stands on it under where a placed object ends (the learned place
-  point plus the holding offset), its top at the object's base.
+  reaches; the **tower** stands on it under where a placed object ends (where the person's
+  wrist puts objects down plus the holding offset), its top ``tower_drop_m`` below the
+  object's base.
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ class HandoverScene:
     grip_offset : array_like (3,)
         The model's learned grip offset ``delta`` (m).
     place_point : array_like (3,)
-        The model's learned place point (m): the tower goes under the object there.
+        Where the person's wrist puts objects down (m): the tower goes under the object
+        there.
     lowest_wrist_z : float
         The lowest height (m) the person's wrist reaches in the session (sets the table).
     wrist_start : array_like (3,)
@@ -94,7 +96,7 @@ class HandoverScene:
         self.table_top = (lowest_wrist_z + self.hand_offset[2] - scene_config.hand_radius_m
                           - scene_config.table_clearance_m)
         place = np.asarray(place_point, dtype=float) + self.object_offset
-        tower_top = place[2] - 0.5 * scene_config.object_height_m
+        tower_top = place[2] - 0.5 * scene_config.object_height_m - scene_config.tower_drop_m
         # Its edge toward the robot stops short of the robot's resting hand.
         rest_hand = self.robot.hand_position()
         front = rest_hand[1] - 0.08
@@ -253,6 +255,14 @@ class HandoverScene:
                                               physicsClientId=self.client)
                     or pybullet.getContactPoints(self.object, self.tower,
                                                  physicsClientId=self.client))
+
+    def object_in_tower_m(self) -> float:
+        """How deep (m) the object's shape is in the tower's, 0 when apart: a held object
+        carried into the tower's side is pushed into it, and let go there it would be thrown
+        out."""
+        points = pybullet.getClosestPoints(self.object, self.tower, 0.0,
+                                           physicsClientId=self.client)
+        return max((-p[8] for p in points), default=0.0)
 
     def step(self) -> None:
         """One physics step."""
