@@ -44,11 +44,14 @@ EXIT_USAGE = 2
 
 
 class _OneLineParser(argparse.ArgumentParser):
-    """An argument parser whose error stays one line: control characters in the arguments it
-    quotes (a carriage return, a newline) are written escaped (``\\r``)."""
+    """An argument parser whose error is one line, exit code 2: the message and where the
+    usage is (not argparse's usage block before it, 5-7 lines for the larger commands), with
+    control characters in the arguments it quotes (a carriage return, a newline) written
+    escaped (``\\r``). Its subcommands' parsers are of this class too."""
 
     def error(self, message):
-        super().error("".join(c if c.isprintable() else repr(c)[1:-1] for c in message))
+        message = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,24 +98,27 @@ def command_path(args) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``resonance`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    command = command_path(args)
+    prefix = "resonance"  # and the subcommand, once parsed: each error line's start
     try:
-        prepare_outputs(args)
-        with numeric_runtime(), terminate_as_interrupt():
-            return int(args.run(args) or 0)
+        with terminate_as_interrupt():
+            # Building the parser imports every command's module (a second or two): a Ctrl-C
+            # or SIGTERM then is an interrupt too, not a traceback or a silent death.
+            args = build_parser().parse_args(argv)
+            prefix = f"resonance {command_path(args)}"
+            prepare_outputs(args)
+            with numeric_runtime():
+                return int(args.run(args) or 0)
     except MotorResonanceError as error:
-        print(f"resonance {command}: error: {error}", file=sys.stderr)
+        print(f"{prefix}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
         # A file that vanished, a full disk, a permission: one line naming the file.
         where = f"{error.filename}: " if error.filename is not None else ""
-        print(f"resonance {command}: error: {where}{error.strerror or error}",
+        print(f"{prefix}: error: {where}{error.strerror or error}",
               file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"resonance {command}: interrupted", file=sys.stderr)
+        print(f"{prefix}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -27,6 +27,7 @@ import io
 import os
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -388,8 +389,11 @@ def _check(workspace, line, words=None):
     assert code in (0, 2), (argv, code, err)
     assert "Traceback" not in err, (argv, err)
     if code == 2:
+        # One line: the error last (warnings may come before it), no usage block.
         lines = err.strip().splitlines()
         assert lines and ": error: " in lines[-1], (argv, err)
+        assert sum(": error: " in text for text in lines) == 1, (argv, err)
+        assert not any(text.startswith("usage:") for text in lines), (argv, err)
     after = _snapshot(workspace)
     stray = sorted(name for name in set(before) | set(after)
                    if before.get(name) != after.get(name) and name != "out"
@@ -419,6 +423,38 @@ def test_a_duration_or_rate_that_is_not_finite_and_in_range_is_refused(workspace
 
     code, err = _run(workspace, argv)
     assert code == 2 and re.search(message, err.strip().splitlines()[-1]), err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train"], r"^resonance train: error: the following arguments are required: DATASET, "
+                r"-o/--out \(see resonance train --help\)$"),
+    (["dataset", "import", "motive", "in/x.csv", "-o", "out/x", "--leader", "L",
+      "--label", "handoff"],
+     r"^resonance dataset import motive: error: argument --label: invalid choice: 'handoff'"),
+    (["replay", "in/model.npz", "in/ds", "in/ds", "--workers", "1"],
+     r"^resonance replay: error: in/ds: give one dataset folder alone, or trial files$"),
+])
+def test_a_usage_error_is_one_line_that_says_where_the_usage_is(workspace, argv, message):
+    """argparse wrote its usage block before the error, 5-7 lines for the larger commands;
+    replay given two datasets said ``--workers`` applies to a dataset folder."""
+    import re
+
+    (workspace / "in" / "ds").mkdir(exist_ok=True)
+    code, err = _run(workspace, argv)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert re.search(message, err.strip()), err
+
+
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_an_interrupt_while_the_commands_load_is_one_line(signal_name):
+    """The commands' modules load (a second or two) before ``main`` handled an interrupt:
+    a Ctrl-C then printed a traceback, a SIGTERM killed the process without a word."""
+    loading = ("import os, signal, sys, time; import sim.cli as cli; "
+               f"cli.build_parser = lambda: os.kill(os.getpid(), signal.{signal_name}) "
+               "or time.sleep(30); sys.exit(cli.main(['train']))")
+    done = subprocess.run([sys.executable, "-c", loading], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60, check=False)
+    assert (done.returncode, done.stderr) == (130, "resonance: interrupted\n")
 
 
 def _checkout_status():

@@ -23,7 +23,7 @@ def register(subparsers) -> None:
         "replay", help="recorded trials through the pipeline and the simulated iCub")
     parser.add_argument("model", type=Path, metavar="MODEL", help="a trained model file")
     parser.add_argument("inputs", type=Path, nargs="+", metavar="TRIAL.csv | DATASET",
-                        help="trial files (one session, back to back) or a dataset folder")
+                        help="trial files (one session, back to back), or one dataset folder")
     parser.add_argument("--sim", action="store_true",
                         help="through the simulated iCub in PyBullet (otherwise the pipeline "
                              "alone, with an ideal velocity-controlled hand)")
@@ -98,8 +98,6 @@ def _trials_from_files(paths, label):
 
     trials, datasets = [], {}
     for path in paths:
-        if path.is_dir():
-            raise DataError("give a dataset folder alone, or trial files", path)
         if not path.is_file():
             raise DataError("no such trial file or dataset folder", path)
         root = path.resolve().parent.parent
@@ -184,6 +182,9 @@ def run(args) -> int:
         result = {"trials": records, "summary": summary}
     else:
         # Trial files are one session, replayed here: a dataset's options do not apply.
+        for path in args.inputs:
+            if path.is_dir():
+                raise DataError("give one dataset folder alone, or trial files", path)
         for flag, given in (("--subjects", bool(args.subjects)),
                             ("--workers", args.workers is not None)):
             if given:

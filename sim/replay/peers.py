@@ -48,7 +48,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dynamics.errors import NotFittedError
-from intent.training import harmonic_mean
 
 if TYPE_CHECKING:
     from intent.kalman import KalmanConfig
@@ -148,6 +147,8 @@ def choose_thresholds(sequences, alpha: float) -> tuple[float, float, float]:
     mean of accuracy and earliness (ties: the later, safer pair); the pair with the fewest
     placements taken for handovers when none is.
     """
+    from intent.training import harmonic_mean  # scikit-learn: not at import (resonance --help)
+
     best = None
     for upper in THRESHOLDS:
         for lower in THRESHOLDS:
