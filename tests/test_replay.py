@@ -180,6 +180,56 @@ def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_
     assert result["outcome"] == "success"
 
 
+def test_the_filters_rejections_and_every_step_signal_reach_the_trace(trained_model, dataset,
+                                                                     tmp_path):
+    """Of the filter's events only a restart was traced: a rejected sample was drawn as an
+    accepted one, and a re-initialisation made the filtered wrist jump 13 cm with nothing in
+    the event log (dyad08_t03: 7 samples rejected, then re-initialised). Neither was the
+    sample's own evidence, the unbounded total, the filter's speed and innovation, the
+    forced decision, the engagement or the reach phase."""
+    import rerun.chunk
+
+    from sim.trace.tracer import Tracer
+
+    class Steps:
+        records = []
+
+        def step(self, record):
+            self.records.append(record)
+
+    trial = next(t for t in dataset.trials if t.trial_id == "dyad08_t03")
+    with Tracer(tmp_path / "t.rrd") as tracer:
+        replay_trials(trained_model, [trial], tracer=(tracer, Steps()), sim=False)
+    records = Steps.records
+    events = Counter(r.kalman_event for r in records)
+    assert events["outlier"] >= 5 and events["reinit"] >= 1  # the case the test is about
+    texts, rows, colours = [], Counter(), []
+    for chunk in rerun.chunk.RrdReader(tmp_path / "t.rrd").stream():
+        entity, batch = str(chunk.entity_path).lstrip("/"), chunk.to_record_batch()
+        rows[entity] += chunk.num_rows
+        if entity == paths.EVENTS:
+            column = next(c for c in batch.schema.names if c.endswith("Text") or ":text" in c)
+            texts += [v[0] for v in batch.column(column).to_pylist()]
+        if entity == paths.PERSON_RAW:
+            column = next(c for c in batch.schema.names if "color" in c.lower())
+            colours += [v[0] for v in batch.column(column).to_pylist()]
+    assert sum(text.startswith("filter: sample rejected") for text in texts) == \
+        events["outlier"]
+    assert sum(text.startswith("filter: re-initialised") for text in texts) == events["reinit"]
+    assert len(set(colours)) == 2  # the rejected samples drawn apart from the accepted
+    assert Counter(colours).most_common()[-1][1] == events["outlier"]
+    for entity in (paths.EVIDENCE_TOTAL, paths.FORCED, paths.ENGAGED):
+        assert rows[entity] == len(records), entity
+    for entity, field in ((paths.INCREMENT, "llr_increment"),
+                          (paths.LOG_LIK_HANDOVER, "log_lik_handover"),
+                          (paths.LOG_LIK_PLACE, "log_lik_place"),
+                          (paths.REACH_PHASE, "reach_phase"),
+                          (paths.MAHALANOBIS2, "mahalanobis2")):
+        finite = sum(math.isfinite(getattr(r, field)) for r in records)
+        assert 0 < rows[entity] == finite, entity
+    assert rows[paths.FILTER_SPEED] == sum(np.all(np.isfinite(r.velocity)) for r in records)
+
+
 def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, capsys,
                                             monkeypatch):
     model = save_handover_model(tmp_path / "m.npz", trained_model)

@@ -1,5 +1,6 @@
-"""The layout the viewer opens on: the scene in 3-D beside the evidence, the gate and decision,
-``Psi``, the command and the joints, and the event log."""
+"""The layout the viewer opens on: the scene in 3-D beside the evidence, each sample's evidence,
+the gate and decisions, the filter, ``Psi``, the command and the joints, and the event log
+(the unbounded evidence ``L`` and the reach phase are in the trace, not in a view)."""
 
 from __future__ import annotations
 
@@ -21,8 +22,13 @@ def replay_blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.TimeSeriesView(name="evidence S and thresholds (nats)",
                                    origin="plots/evidence"),
-                rrb.TimeSeriesView(name="gate phase and decision", contents=[
-                    paths.GATE, paths.DECISION]),
+                rrb.TimeSeriesView(name="each sample's evidence (nats)",
+                                   origin=paths.SAMPLE_EVIDENCE),
+                rrb.TimeSeriesView(name="gate phase, decision, forced decision, engaged",
+                                   contents=[paths.GATE, paths.DECISION, paths.FORCED,
+                                             paths.ENGAGED]),
+                rrb.TimeSeriesView(name="filter: speed (m/s), squared Mahalanobis distance",
+                                   origin="plots/filter"),
                 rrb.TimeSeriesView(name="Psi, the coupling's inputs", origin=paths.PSI),
                 rrb.TimeSeriesView(name="follower command (m/s)", origin=paths.COMMAND),
                 rrb.TimeSeriesView(name="right-arm joints (rad)", origin=paths.JOINTS)),

@@ -3,10 +3,13 @@
 3-D, in the task frame (``world``, z up, m): the iCub's links and meshes, the person's raw and
 filtered wrist and hand, the object, the table and tower, the robot's hand point, its target and
 the coupling's desired position ``x_F^d``. Time series: the evidence ``S`` with both
-thresholds and the partner's shift of the current sample's evidence, the decision and the gate
-phase, ``Psi``, the follower command, the arm's joint angles. Events (decisions, gate changes,
-filter restarts, movements counted into the partner's statistics, grasp, transfer, contact,
-faults) go to one text log.
+thresholds and the partner's shift of the current sample's evidence, the sample's own
+evidence (the increment and the two leader DSs' log-likelihoods), the unbounded total ``L``,
+the filter's speed and innovation, the decision, the forced decision, the gate phase, the
+engagement and the reach phase, ``Psi``, the follower command, the arm's joint angles. Events
+(decisions, gate changes, the filter's rejected samples, re-initialisations, duplicates and
+restarts, movements counted into the partner's statistics, grasp, transfer, contact, faults)
+go to one text log.
 """
 
 WORLD = "world"
@@ -25,8 +28,18 @@ EVIDENCE = "plots/evidence/S"
 UPPER = "plots/evidence/upper"
 LOWER = "plots/evidence/lower"
 PARTNER_SHIFT = "plots/evidence/partner_shift"
+SAMPLE_EVIDENCE = "plots/sample_evidence"
+INCREMENT = f"{SAMPLE_EVIDENCE}/increment"
+LOG_LIK_HANDOVER = f"{SAMPLE_EVIDENCE}/log_lik_handover"
+LOG_LIK_PLACE = f"{SAMPLE_EVIDENCE}/log_lik_place"
+EVIDENCE_TOTAL = "plots/evidence_total/L"
+FILTER_SPEED = "plots/filter/speed"
+MAHALANOBIS2 = "plots/filter/mahalanobis2"
 DECISION = "plots/decision"
+FORCED = "plots/forced"
 GATE = "plots/gate"
+ENGAGED = "plots/engaged"
+REACH_PHASE = "plots/reach_phase"
 PSI = "plots/psi"
 COMMAND = "plots/command"
 JOINTS = "plots/joints"

@@ -29,6 +29,17 @@ _OBJECT_RGB = (215, 50, 40)
 _TARGET_RGB = (40, 120, 220)
 _DESIRED_RGB = (40, 190, 90)
 _HAND_RGB = (250, 200, 40)
+_RAW_RGB = (150, 150, 150)
+_REJECTED_RGB = (230, 30, 30)
+
+#: The filter's events (:data:`intent.kalman.EVENTS`) written to the event log, and how.
+_FILTER_EVENTS = {
+    "outlier": "filter: sample rejected (squared Mahalanobis distance {m2:.1f})",
+    "reinit": "filter: re-initialised on this sample, the ones before it rejected",
+    "reset": "filter: reset",
+    "duplicate": "filter: a second sample at the same time, dropped",
+    "restart": "filter restarted: the clock went back",
+}
 
 
 class Tracer:
@@ -139,8 +150,9 @@ class Tracer:
         """One pipeline step (:class:`intent.pipeline.StepRecord`)."""
         self._at(record.t)
         if np.all(np.isfinite(record.raw)):
-            self.rec.log(paths.PERSON_RAW, rr.Points3D([record.raw], radii=0.006,
-                                                       colors=[(150, 150, 150)]))
+            rejected = record.kalman_event == "outlier"
+            self.rec.log(paths.PERSON_RAW, rr.Points3D(
+                [record.raw], radii=0.006, colors=[_REJECTED_RGB if rejected else _RAW_RGB]))
         if np.all(np.isfinite(record.position)):
             self.rec.log(paths.PERSON_FILTERED, rr.Points3D([record.position], radii=0.008,
                                                             colors=[_PERSON_RGB]))
@@ -148,13 +160,24 @@ class Tracer:
             self.rec.log(paths.DESIRED, rr.Points3D([record.desired], radii=0.01,
                                                     colors=[_DESIRED_RGB]))
         self.rec.log(paths.EVIDENCE, rr.Scalars(record.llr))
+        self.rec.log(paths.EVIDENCE_TOTAL, rr.Scalars(record.llr_total))
+        for entity, value in ((paths.INCREMENT, record.llr_increment),
+                              (paths.LOG_LIK_HANDOVER, record.log_lik_handover),
+                              (paths.LOG_LIK_PLACE, record.log_lik_place),
+                              (paths.REACH_PHASE, record.reach_phase),
+                              (paths.MAHALANOBIS2, record.mahalanobis2),
+                              (paths.FILTER_SPEED, float(np.linalg.norm(record.velocity)))):
+            if np.isfinite(value):  # NaN where it does not apply (no evidence at rest, ...)
+                self.rec.log(entity, rr.Scalars(value))
         self.rec.log(paths.PARTNER_SHIFT, rr.Scalars(record.evidence_shift))
         if record.partner_movements > self._partner_movements:
             self.rec.log(paths.EVENTS, rr.TextLog(
                 f"partner: {record.partner_movements} movements learnt from"))
         self._partner_movements = record.partner_movements
         self.rec.log(paths.DECISION, rr.Scalars(DECISIONS.index(record.decision)))
+        self.rec.log(paths.FORCED, rr.Scalars(DECISIONS.index(record.forced)))
         self.rec.log(paths.GATE, rr.Scalars(PHASES.index(record.gate_phase)))
+        self.rec.log(paths.ENGAGED, rr.Scalars(float(record.engaged)))
         if np.all(np.isfinite(record.psi)):
             for name, value in zip(self._psi_names, record.psi, strict=True):
                 self.rec.log(paths.psi_series(name), rr.Scalars(value))
@@ -166,9 +189,10 @@ class Tracer:
         if record.decision != self._last_decision:
             self.rec.log(paths.EVENTS, rr.TextLog(f"decision: {record.decision}"))
             self._last_decision = record.decision
-        if record.kalman_event == "restart":
-            self.rec.log(paths.EVENTS, rr.TextLog("filter restarted: the clock went back",
-                                                  level="WARN"))
+        if record.kalman_event in _FILTER_EVENTS:
+            self.rec.log(paths.EVENTS, rr.TextLog(
+                _FILTER_EVENTS[record.kalman_event].format(m2=record.mahalanobis2),
+                level="WARN"))
 
     def thresholds(self, t: float, upper: float, lower: float) -> None:
         """The SPRT thresholds (nats), logged where the evidence is."""
