@@ -2,8 +2,10 @@
 
 - ``demonstrations.png``: as the paper's Fig. 3(a), the leader's and the follower's wrists in
   the proximity-height plane. Proximity is the horizontal distance (m) from the wrist to the
-  handover point (:func:`handover_point`), the norm of the horizontal offset the coupling
-  function Psi uses; height is z (m). Handover and place trials in distinct colours.
+  dataset's handover point (:func:`handover_point`: where the wrists meet, from the data
+  alone; a trained model's handover point, the leader's attractor that the paper's Psi is
+  taken about, is the leader's wrist there, a few centimetres short of it); height is z (m).
+  Handover and place trials in distinct colours.
 - ``speed_profiles.png``: wrist speed (m/s) against time since the leader's motion onset.
 - ``top_view.png``: the same trials seen from above (x, y), with both partners' sides.
 """
@@ -101,7 +103,8 @@ def plot_dataset(dataset: Dataset, out: Path | str, dpi: int = 120) -> list[Path
         axis.grid(alpha=0.3)
     axes[0].set_ylabel("height z (m)")
     axes[0].legend(handles=[*legend, Line2D([], [], marker="*", color="k", ls="none",
-                                            label="handover point")], loc="best")
+                                            label="handover point (wrists' midpoint)")],
+                   loc="best")
     written.append(out / "demonstrations.png")
     figure.savefig(written[-1], dpi=dpi)
     plt.close(figure)

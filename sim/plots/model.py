@@ -292,6 +292,8 @@ def _coupling_figure(model: HandoverModel, dataset: Dataset):
     phase_axis.plot(psi_path[:, 0], psi_path[:, 1], color=MEAN_COLOUR, lw=1.4, ls="-.")
     mean, cov = gmr_predict(model.cds.coupling, psi_path)
     sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    # The trials drawn are the plotted dataset's, not (or not only) those the GMM was fitted on.
+    drawn_over = f"drawn over the plotted dataset's {len(trials)} handovers"
     if model.coupling_kind == "meeting":
         phase_axis.set(title="(a) Psi: the phase of the leader's reach", xlabel=PROGRESS_LABEL,
                        ylabel="leader speed (m/s)")
@@ -299,8 +301,8 @@ def _coupling_figure(model: HandoverModel, dataset: Dataset):
                     (0, 2), 0, 0.0, PROGRESS_LABEL),
                    ("(c) E[mu | Psi]", "follower's rise above that line (per unit length)",
                     (0, 3), 1, 0.0, PROGRESS_LABEL))
-        title = (f"meeting coupling GMM (K={model.coupling_gmm.n_components}) over "
-                 f"{len(trials)} handover demonstrations, alpha = {model.cds.alpha:g}")
+        title = (f"meeting coupling GMM (K={model.coupling_gmm.n_components}, fitted in "
+                 f"training) {drawn_over}, alpha = {model.cds.alpha:g}")
     else:
         h = model.handover_point
         phase_axis.set(title="(a) Psi: the leader's hand about the handover point",
@@ -312,8 +314,8 @@ def _coupling_figure(model: HandoverModel, dataset: Dataset):
                    ("(c) height: E[z_F | Psi]",
                     "follower's height about the handover point (m)", (1, 4), 2, h[2],
                     HEIGHT_LABEL))
-        title = (f"the paper's coupling GMM (K={model.coupling_gmm.n_components}) over "
-                 f"{len(trials)} handover demonstrations, alpha = {model.cds.alpha:g}, "
+        title = (f"the paper's coupling GMM (K={model.coupling_gmm.n_components}, fitted in "
+                 f"training) {drawn_over}, alpha = {model.cds.alpha:g}, "
                  f"beta = {model.cds.beta:g}")
     for axis, (name, ylabel, dims, j, offset, xlabel) in zip(output_axes, outputs, strict=True):
         _draw_coupling_output(axis, model, demos, dims, psi_path[:, dims[0]],
