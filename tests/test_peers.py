@@ -6,6 +6,7 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from intent.kalman import KalmanConfig
+from intent.training import harmonic_mean
 from sim.data.recordings import Trial
 from sim.data.stats import segment_wrist
 from sim.replay.compare import summarise_methods
@@ -19,7 +20,6 @@ from sim.replay.peers import (
     choose_thresholds,
     fit_peers,
     forced_accuracy,
-    harmonic_mean,
     leader_series,
     threshold_decision,
 )
