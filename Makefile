@@ -19,9 +19,11 @@ demo: $(STAMP)
 
 # The suite on every core, at most four worker processes (pytest-xdist; each worker trains
 # the session's shared models once, so more workers than that mostly repeat them).
-test: $(STAMP)
-	$(BIN)/ruff check dynamics intent sim tests
+test: lint
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4
+
+lint: $(STAMP)
+	$(BIN)/ruff check dynamics intent sim tests
 
 # The robustness properties and the command-line fuzz with ten times the examples (new ones
 # every run), on every core as `test` runs, then the envelope's figures: completion under

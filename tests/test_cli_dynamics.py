@@ -61,3 +61,23 @@ def test_demo_refuses_a_dataset_it_cannot_read_before_any_work(tmp_path, capsys)
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and str(dataset) in err[0]
         assert not out.exists()
+
+
+def test_demo_on_another_dataset_names_its_held_out_subjects_before_any_work(tmp_path,
+                                                                            capsys):
+    """The demo held out dyad07 and dyad08 whatever ``--dataset`` was: another dataset ran
+    the LASA fit and the dataset figures, then stopped on "unknown test subject(s)".
+    ``--holdout`` names them, checked before any work."""
+    from _support import shipped_slice
+
+    root = shipped_slice(tmp_path / "three", ("dyad01", "dyad02", "dyad03"), 1)
+    for holdout, says in (([], "--holdout dyad07 dyad08: no such subject in the dataset "
+                                "(its subjects: dyad01, dyad02, dyad03)"),
+                          (["dyad01", "dyad02", "dyad03"], "every subject is in the test "
+                                                           "set")):
+        out = tmp_path / "out"
+        argv = ["demo", "--shape", "Line", "--dataset", str(root), "-o", str(out)]
+        assert main(argv + (["--holdout", *holdout] if holdout else [])) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0], err
+        assert not out.exists()

@@ -35,8 +35,13 @@ def register(subparsers) -> None:
     parser.add_argument("-o", "--out", type=Path, default=Path("out/demo"), metavar="DIR",
                         help="output folder (default out/demo)")
     parser.add_argument("--seed", type=seed, default=0, help="seed of the fits (default 0)")
+    parser.add_argument("--holdout", nargs="+", default=list(DEMO_HOLDOUT), metavar="SUBJECT",
+                        help="subjects held out of the handover models' training, evaluated "
+                             "and replayed (default: the shipped dataset's demo split, "
+                             f"{' '.join(DEMO_HOLDOUT)})")
     parser.add_argument("--skip-handover", action="store_true",
-                        help="only the LASA part (the two handover models take about a minute)")
+                        help="only the LASA part and the dataset figures (the two handover "
+                             "models take about a minute)")
     parser.set_defaults(run=run, outputs={"out": DIR})
 
 
@@ -61,6 +66,8 @@ def run(args) -> int:
         if not args.dataset.is_dir():
             raise DataError("no dataset folder here", args.dataset)
         dataset = read_dataset(args.dataset)
+        if not args.skip_handover:
+            _held_out(dataset, args.holdout)  # before any fit
     demos = lasa.load_lasa_shape(args.shape)
     train = [demos.positions[i] for i in lasa.TRAIN_DEMOS]
     test = [demos.positions[i] for i in lasa.TEST_DEMOS]
@@ -96,6 +103,26 @@ def run(args) -> int:
     return 0
 
 
+def _held_out(dataset, holdout):
+    """``(train, test)`` of ``dataset`` with the ``holdout`` subjects held out; a
+    :class:`~dynamics.errors.DataError` naming ``--holdout`` unless both sides hold a handover
+    and a placement (the held-out side is replayed as one of each, and a session of both)."""
+    from dynamics.errors import DataError
+    from sim.data.recordings import split_by_subject
+
+    unknown = sorted(set(holdout) - set(dataset.subjects))
+    if unknown:
+        raise DataError(f"--holdout {' '.join(unknown)}: no such subject in the dataset (its "
+                        f"subjects: {', '.join(dataset.subjects)})", dataset.root)
+    train, test = split_by_subject(dataset, list(holdout))
+    for side, part in (("training", train), ("held-out", test)):
+        for label in ("handover", "place"):
+            if not part.with_label(label):
+                raise DataError(f"--holdout {' '.join(holdout)} leaves no {label} trial on the "
+                                f"{side} side", dataset.root)
+    return train, test
+
+
 def _handover_stack(args, dataset) -> None:
     import json
 
@@ -107,18 +134,18 @@ def _handover_stack(args, dataset) -> None:
     from sim.commands.evaluate import print_summary as print_evaluation
     from sim.commands.train import print_summary as print_training
     from sim.commands.workers import available_cores, worker_pool
-    from sim.data.recordings import dataset_hash, split_by_subject
+    from sim.data.recordings import dataset_hash
     from sim.plots.model import plot_model
     from sim.replay.evaluation import evaluate_trials, summarise_evaluation
     from sim.version import package_version
 
-    train, test = split_by_subject(dataset, list(DEMO_HOLDOUT))
+    train, test = _held_out(dataset, args.holdout)
     print(f"\nhandover model: training on {len(train)} trials "
-          f"(held out: {', '.join(DEMO_HOLDOUT)})", flush=True)
+          f"(held out: {', '.join(args.holdout)})", flush=True)
     workers = available_cores()
     provenance = {"dataset": str(args.dataset.resolve()),
                   "dataset_sha256": dataset_hash(args.dataset),
-                  "holdout_subjects": list(DEMO_HOLDOUT), "seed": args.seed,
+                  "holdout_subjects": list(args.holdout), "seed": args.seed,
                   "version": package_version(), "workers": workers}
 
     def progress(label):
@@ -136,7 +163,7 @@ def _handover_stack(args, dataset) -> None:
     print(f"wrote {save_handover_model(args.out / 'handover_model.npz', model)}")
     results = evaluate_trials(model, test.trials)
     evaluation = summarise_evaluation(results)
-    print(f"\nheld-out evaluation ({len(results)} trials of {', '.join(DEMO_HOLDOUT)}):")
+    print(f"\nheld-out evaluation ({len(results)} trials of {', '.join(args.holdout)}):")
     print_evaluation(evaluation)
     report = args.out / "handover_evaluation.json"
     report.write_text(json.dumps({"trials": [r.json for r in results],
@@ -208,7 +235,7 @@ def _robot_replays(args, model, test) -> None:
             print(f"wrote {out / name}.rrd")
             if snapshot is not None and snapshot.written is not None:
                 print(f"wrote {snapshot.written}")
-    print(f"\nevery held-out trial of {', '.join(DEMO_HOLDOUT)} through the simulated iCub:",
+    print(f"\nevery held-out trial of {', '.join(args.holdout)} through the simulated iCub:",
           flush=True)
     options = SimpleNamespace(model=args.out / "handover_model.npz", workers=None,
                               seed=args.seed, sim=True)

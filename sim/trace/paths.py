@@ -1,4 +1,4 @@
-"""Every Rerun entity path the tracer writes, in one place (the README lists them).
+"""Every Rerun entity path the tracer writes, in one place (docs/simulation.md lists them).
 
 3-D, in the task frame (``world``, z up, m): the iCub's links and meshes, the person's raw and
 filtered wrist and hand, the object, the table and tower, the robot's hand point, its target and
