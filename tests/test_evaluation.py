@@ -60,7 +60,7 @@ def test_the_follower_reference_leaves_out_what_the_capture_did(rng):
 
 
 @pytest.mark.parametrize("kept", ["one sample", "first third", "last third"])
-def test_a_follower_recorded_in_part_leaves_the_coupling_figures_null(small_model, dataset,
+def test_a_follower_recorded_in_part_leaves_the_coupling_figures_null(trained_model, dataset,
                                                                        kept):
     """``evaluate`` of a handover whose recorded follower has one sample gave a coupling RMSE
     of 0.0 (the generated hand, started there, against that one sample); one recorded only
@@ -75,15 +75,33 @@ def test_a_follower_recorded_in_part_leaves_the_coupling_figures_null(small_mode
 
     _, test = split_by_subject(dataset, ("dyad07", "dyad08"))
     trial = test.with_label("handover")[0]
-    whole = evaluate_trial(small_model, trial).json
+    whole = evaluate_trial(trained_model, trial).json
+    assert whole["engaged"]  # (a handover not engaged on has no arrival to compare)
     assert whole["coupling_rmse_m"] > 0.0 and whole["arrival_time_difference_s"] is not None
     follower = np.full_like(trial.follower, np.nan)
     part = {"one sample": slice(5, 6), "first third": slice(0, trial.n_steps // 3),
             "last third": slice(2 * trial.n_steps // 3, None)}[kept]
     follower[part] = trial.follower[part]
-    cut = evaluate_trial(small_model, Trial(trial.trial_id, trial.label, trial.subject,
+    cut = evaluate_trial(trained_model, Trial(trial.trial_id, trial.label, trial.subject,
                                             trial.t, trial.leader, follower)).json
     for key in ("coupling_rmse_m", "coupling_only_rmse_m", "arrival_time_difference_s"):
         assert cut[key] is None, key
     assert cut["decision"] == whole["decision"]
     assert cut["decision_fraction"] == whole["decision_fraction"]
+
+
+def test_a_handover_never_engaged_has_no_arrival_to_compare(small_model, dataset):
+    """A generated follower that never left rest "arrived" at the trial's first sample: each
+    missed handover read as the robot arriving 1.4-1.7 s early, in the median of the table."""
+    from sim.data.recordings import Trial, split_by_subject
+    from sim.replay.evaluation import evaluate_trial
+
+    _, test = split_by_subject(dataset, ("dyad07", "dyad08"))
+    handover, place = test.with_label("handover")[0], test.with_label("place")[0]
+    n = min(handover.n_steps, place.n_steps)
+    # A placement's leader with a handover's recorded follower: the robot stays at rest.
+    missed = Trial("missed", "handover", handover.subject, place.t[:n], place.leader[:n],
+                   handover.follower[:n])
+    record = evaluate_trial(small_model, missed).json
+    assert not record["engaged"] and record["coupling_rmse_m"] is not None
+    assert record["arrival_time_difference_s"] is None

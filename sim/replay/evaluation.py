@@ -160,8 +160,9 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
         record["coupling_rmse_m"] = _rmse(run.follower, reference)
         record["coupling_only_rmse_m"] = _rmse(
             _coupling_only(model, t, positions, run.column("velocity"), start), reference)
-        record["arrival_time_difference_s"] = (arrival_time(t, run.follower)
-                                               - arrival_time(t, reference))
+        if record["engaged"]:  # a follower that never moved has no arrival to compare
+            record["arrival_time_difference_s"] = (arrival_time(t, run.follower)
+                                                   - arrival_time(t, reference))
         record["final_distance_to_leader_m"] = _final_distance(trial.leader, run.follower)
         record["recorded_final_distance_to_leader_m"] = _final_distance(trial.leader, follower)
     forced, baseline = {}, {}
