@@ -131,9 +131,16 @@ def test_cv_trains_the_papers_coupling_when_asked(tiny_dataset, tmp_path, capsys
     assert main(["cv", str(tiny_dataset), "--folds", "subject", "--components", "2",
                  "--coupling", "paper", "--peers", "--workers", "1", "--json", str(out),
                  "--out", str(models)]) == 0
-    capsys.readouterr()
-    assert json.loads(out.read_text())["settings"]["coupling"] == "paper"
+    err = capsys.readouterr().err
+    report = json.loads(out.read_text())
+    assert report["settings"]["coupling"] == "paper"
     assert {load_handover_model(path).coupling_kind for path in models.iterdir()} == {"paper"}
+    # One training subject a fold: no calibration fold, the textbook SPRT. resonance train
+    # warned of it; cv said nothing.
+    assert [fold["calibration"]["calibrated"] for fold in report["folds"]] == [False, False]
+    for subject in SUBJECTS:
+        assert (f"resonance cv: warning: the fold holding out {subject} has no calibration"
+                in err), err
 
 
 def test_cv_stopped_by_sigterm_stops_its_folds_at_once(tiny_dataset, tmp_path):

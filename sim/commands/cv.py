@@ -218,6 +218,18 @@ def _run_dask(specs, address, done):
             done(future.result())
 
 
+def _warn_uncalibrated(results) -> None:
+    """As ``resonance train`` warns: a fold whose training subjects were too few per action
+    for a calibration fold runs the textbook SPRT, overconfident for a new partner."""
+    from sim.commands.train import CALIBRATION_NEEDS, UNCALIBRATED
+
+    for fold in results:
+        if not fold["calibration"]["calibrated"]:
+            print(f"resonance cv: warning: the fold holding out {', '.join(fold['held_out'])} "
+                  f"has no calibration on held-out subjects ({CALIBRATION_NEEDS}): "
+                  f"{UNCALIBRATED}", file=sys.stderr)
+
+
 def run(args) -> int:
     from dynamics.errors import DataError
     from sim.commands.evaluate import print_summary, warn_frame
@@ -261,6 +273,7 @@ def run(args) -> int:
             raise DataError(f"cannot reach the Dask scheduler at {args.scheduler}: {error}",
                             field="scheduler") from None
     results.sort(key=lambda fold: fold["index"])
+    _warn_uncalibrated(results)
     pooled = pool_folds(results)
     print(f"\n{'held out':<26}{'trials':>7}{'correct':>9}{'false h.':>10}{'missed':>8}"
           f"{'decision q25/q50/q75':>22}{'RMSE gated/thr. m':>19}")

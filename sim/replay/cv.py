@@ -113,10 +113,13 @@ def _run_fold(spec: FoldSpec) -> dict:
             "summary": summarise_evaluation(results),
             "methods": summarise_methods(records),
             "peers": peer_summary,
-            "calibration": {k: training["calibration"][k]
-                            for k in ("tau", "evidence_scale", "upper", "lower",
-                                      "handover_min_phase", "forced_readout",
-                                      "partner_prior")},
+            "calibration": {**{k: training["calibration"][k]
+                               for k in ("tau", "evidence_scale", "upper", "lower",
+                                         "handover_min_phase", "forced_readout",
+                                         "partner_prior")},
+                            # False: too few subjects per action for a calibration fold (the
+                            # textbook SPRT, as resonance train warns).
+                            "calibrated": bool(training["calibration"]["folds"])},
             "trials": [{**record, **result.json} for record, result
                        in zip(records, results, strict=True)],
             "forced": [{str(f): d for f, d in result.forced.items()} for result in results],
