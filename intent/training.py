@@ -85,6 +85,7 @@ from .demonstrations import MIN_DEMONSTRATION_SPAN_M, track_span_m
 from .gate import GateConfig
 from .kalman import FilteredTrack, KalmanConfig, filter_track, fit_kalman_config, smooth_filtered
 from .partner import adapted_evidence, session_key
+from .provenance import training_record
 from .recognizer import (
     FORCED_READOUTS,
     MAX_EVIDENCE_NATS,
@@ -1050,7 +1051,8 @@ def train_handover_model(trials, rng: np.random.Generator,
     options : TrainingOptions, optional
     provenance : mapping, optional
         Stored in the bundle (dataset hash, seed, version, ...), with the training summary
-        under ``training_summary``.
+        under ``training_summary`` and what :func:`intent.provenance.training_record` keeps
+        of the trials (their fingerprints and sample rate).
     progress : callable, optional
         Called with a short label after each stage (the command prints it).
     executor : concurrent.futures.Executor, optional
@@ -1184,6 +1186,7 @@ def train_handover_model(trials, rng: np.random.Generator,
         cds=cds,
         coupling_gmm=coupling_gmm, recognizer=recognizer, gate=gate,
         max_command_speed=options.max_command_speed,
-        provenance={**dict(provenance or {}), "training_summary": summary},
+        provenance={**dict(provenance or {}), **training_record(trials),
+                    "training_summary": summary},
         grip_offset=None if options.coupling == "meeting" else offset)
     return model, summary

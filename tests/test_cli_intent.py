@@ -7,7 +7,7 @@ import pytest
 from _support import shipped_slice
 
 from sim.cli import main
-from sim.data.recordings import read_dataset, write_dataset
+from sim.data.recordings import Trial, read_dataset, write_dataset
 
 SUBJECTS = ("dyad01", "dyad02", "dyad03")
 
@@ -203,8 +203,11 @@ def _command(argv) -> str:
     return command_path(build_parser().parse_args(argv))
 
 
-def _one_line_error(capsys, command):
+def _one_line_error(capsys, command, warnings=False):
+    """The one error line of ``resonance command`` (``warnings``: after warning lines)."""
     err = capsys.readouterr().err.strip().splitlines()
+    if warnings:
+        err = [line for line in err if not line.startswith(f"resonance {command}: warning:")]
     assert len(err) == 1 and err[0].startswith(f"resonance {command}: error:"), err
     return err[0]
 
@@ -251,7 +254,6 @@ def test_train_refuses_a_trial_whose_leader_does_not_move(small_dataset, tmp_pat
 
 
 def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_path, capsys):
-    from sim.data.recordings import Trial
 
     dataset = read_dataset(small_dataset)
     leaders = [Trial(tr.trial_id, tr.label, tr.subject, tr.t, tr.leader) for tr in dataset.trials]
@@ -277,8 +279,10 @@ def test_evaluate_may_name_every_subject_of_the_dataset(trained, small_dataset, 
 def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small_dataset,
                                                                  tmp_path, capsys):
     """On the training dataset without --subjects: one warning (12 of the 18 trials are of
-    dyad01 and dyad02, trained on), naming the held-out subject; the held-out trials alone, or
-    a dataset of other content, get none."""
+    dyad01 and dyad02, trained on), naming the held-out subject; the held-out trials alone
+    get none. The warning once looked only at the whole dataset's content hash: a copy with
+    one trial fewer (or one key more in its dataset.json) scored the same training trials as
+    held out, without a word; each trial's fingerprint is now matched."""
     argv = ["evaluate", str(trained), str(small_dataset), "--peers"]
     assert main(argv) == 0
     warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
@@ -288,6 +292,31 @@ def test_evaluate_warns_when_it_scores_the_models_training_trials(trained, small
     assert "warning" not in capsys.readouterr().err
     other = _subset(small_dataset, tmp_path / "other", lambda tr: tr.trial_id != "dyad01_t01")
     assert main(["evaluate", str(trained), str(other), "--peers"]) == 0
+    assert "warning: 11 of the 17 trials are the model's training trials" in (
+        capsys.readouterr().err)
+
+
+def test_evaluate_and_replay_warn_of_trials_sampled_off_the_training_rate(trained,
+                                                                         small_dataset,
+                                                                         tmp_path, capsys):
+    """The evidence accumulates per sample: a model trained at 120 Hz run on 60 Hz trials
+    misses handovers, one trained at 60 Hz on 120 Hz ones takes placements for handovers.
+    Nothing said so."""
+    dataset = read_dataset(small_dataset)
+    halved = [Trial(tr.trial_id, tr.label, tr.subject, tr.t[::2], tr.leader[::2],
+                    None if tr.follower is None else tr.follower[::2])
+              for tr in dataset.trials if tr.subject == "dyad03"]
+    write_dataset(tmp_path / "60hz", halved, dataset.metadata)
+    for argv in (["evaluate", str(trained), str(tmp_path / "60hz"), "--peers"],
+                 ["replay", str(trained), str(tmp_path / "60hz" / "trials" / "dyad03_t01.csv")]):
+        assert main(argv) == 0
+        warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+        assert warnings == [f"resonance {argv[0]}: warning: the trials are sampled at 60 Hz, "
+                            "the model was trained at 120 Hz: its evidence accumulates per "
+                            "sample, so handovers may be missed; resample the trials or train "
+                            "at their rate"], warnings
+    assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "dyad03",
+                 "--peers"]) == 0
     assert "warning" not in capsys.readouterr().err
 
 
@@ -473,7 +502,6 @@ def test_an_unwritable_output_is_one_line(small_dataset, tmp_path, capsys):
 
 @pytest.mark.parametrize("command", ["evaluate", "stats", "plot"])
 def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, command):
-    from sim.data.recordings import Trial
 
     dataset = read_dataset(small_dataset)
     first = dataset.trials[0]
@@ -484,7 +512,8 @@ def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, c
             "stats": ["dataset", "stats", data],
             "plot": ["plot", "--dataset", data, "-o", str(tmp_path / "figs")]}[command]
     assert main(argv) == 2
-    err = _one_line_error(capsys, _command(argv))
+    # (evaluate warns first that the dataset holds the model's training trials)
+    err = _one_line_error(capsys, _command(argv), warnings=command == "evaluate")
     assert str(tmp_path / "data" / "trials" / "short_one.csv") in err
     assert "field 'leader'" in err and "1 valid sample" in err
 

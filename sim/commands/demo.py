@@ -188,12 +188,14 @@ def _handover_stack(args, dataset) -> None:
 
 def _compare_couplings(meeting: dict, paper: dict) -> None:
     """The two couplings' held-out figures side by side (same recognizer, same decisions)."""
+    from sim.commands.evaluate import _median
+
     print(f"\n{'coupling (held-out handovers)':<30}{'RMSE gated':>11}{'engaged':>9}"
           f"{'arrival s':>11}{'final m':>9}")
     for name, s in (("paper's (baseline)", paper), ("meeting (default)", meeting)):
         print(f"{name:<30}{s['coupling_rmse_m']['median']:>11.3f}"
               f"{s['coupling_only_rmse_m']['median']:>9.3f}"
-              f"{s['arrival_time_difference_s']['median']:>+11.2f}"
+              f"{_median(s['arrival_time_difference_s'], '+.2f'):>11}"
               f"{s['final_distance_to_leader_m']['median']:>9.3f}")
     print(f"(medians; the recorded follower ends "
           f"{meeting['recorded_final_distance_to_leader_m']['median']:.3f} m from the leader's "

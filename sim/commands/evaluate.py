@@ -66,23 +66,45 @@ def model_trials(model):
 
 
 def warn_training_trials(model, root: Path, trials) -> None:
-    """One warning line on stderr when ``trials`` include the model's own training trials:
-    ``root`` is its training dataset (the content hash its provenance names) and some trials
-    are of subjects it did not hold out; the line says how many and which subjects to give
-    ``--subjects`` for a held-out score."""
+    """One warning line on stderr when ``trials`` include the model's own training trials
+    (their fingerprints in its provenance, :mod:`intent.provenance`, wherever they are read
+    from; for a model trained before those were kept: ``root`` is its training dataset, the
+    content hash its provenance names, and some trials are of subjects it did not hold
+    out); the line says how many and which subjects to give ``--subjects`` for a held-out
+    score."""
+    from intent.provenance import training_trials_among
     from sim.data.recordings import dataset_hash
 
     provenance = model.provenance
-    if dataset_hash(root) != provenance.get("dataset_sha256"):
-        return
     holdout = list(provenance.get("holdout_subjects", []))
-    seen = sum(trial.subject not in holdout for trial in trials)
+    seen = training_trials_among(provenance, trials)
+    if seen is None:
+        if dataset_hash(root) != provenance.get("dataset_sha256"):
+            return
+        seen = sum(trial.subject not in holdout for trial in trials)
     if not seen:
         return
     advice = (f"for a held-out score give --subjects {' '.join(holdout)}" if holdout
               else "the model held no subject out")
     print(f"resonance evaluate: warning: {seen} of the {len(trials)} trials are the model's "
           f"training trials; {advice}", file=sys.stderr)
+
+
+def warn_rate(model, trials, command: str) -> None:
+    """One warning line on stderr when ``trials`` are sampled off the rate the model was
+    trained at (:func:`intent.provenance.rate_mismatch`): its evidence accumulates per
+    sample."""
+    from intent.provenance import rate_mismatch, sample_rate_hz
+
+    rate = sample_rate_hz(trials)
+    trained = rate_mismatch(model.provenance, rate)
+    if trained is not None:
+        faster = rate > trained
+        print(f"resonance {command}: warning: the trials are sampled at {rate:.0f} Hz, the "
+              f"model was trained at {trained:.0f} Hz: its evidence accumulates per sample, "
+              + ("so placements may be taken for handovers" if faster
+                 else "so handovers may be missed")
+              + "; resample the trials or train at their rate", file=sys.stderr)
 
 
 def warn_frame(dataset, command: str) -> None:
@@ -126,6 +148,12 @@ def _fmt(value, spec=".2f", none="-"):
     return none if value is None else format(value, spec)
 
 
+def _median(figure, spec=".2f") -> str:
+    """A summary figure's ``{"median"}`` formatted, ``-`` when none applies (``None``: no
+    handover engaged on has an arrival time to compare)."""
+    return _fmt(None if figure is None else figure["median"], spec)
+
+
 def print_summary(s: dict) -> None:
     """The evaluation summary as text (what ``resonance evaluate`` and the demo print)."""
     from sim.replay.evaluation import FRACTIONS
@@ -140,7 +168,8 @@ def print_summary(s: dict) -> None:
     if s["coupling_rmse_m"]:
         print(f"coupling RMSE median {s['coupling_rmse_m']['median']:.3f} m (gated), "
               f"{s['coupling_only_rmse_m']['median']:.3f} m (coupling engaged throughout); "
-              f"arrival-time difference median {s['arrival_time_difference_s']['median']:+.2f} s")
+              f"arrival-time difference median {_median(s['arrival_time_difference_s'], '+.2f')}"
+              " s")
     if s["final_distance_to_leader_m"]:
         print(f"final distance to the leader's hand median "
               f"{s['final_distance_to_leader_m']['median']:.3f} m (the recorded follower's: "
@@ -202,6 +231,7 @@ def run(args) -> int:
     if not len(dataset):
         raise DataError("no trials to evaluate", path=args.dataset)
     warn_training_trials(model, args.dataset, dataset.trials)
+    warn_rate(model, dataset.trials, "evaluate")
     warn_frame(dataset, "evaluate")
     # Every trial's motion is found first: a trial too short to score stops the command
     # before any work, naming its file.

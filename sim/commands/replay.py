@@ -146,7 +146,7 @@ def _distinct_ids(trials):
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
-    from sim.commands.evaluate import warn_frame
+    from sim.commands.evaluate import warn_frame, warn_rate
     from sim.data.recordings import read_dataset, select_subjects
     from sim.replay.session import replay_trials, summarise_replays
     from sim.robot.frames import read_calibration
@@ -174,6 +174,7 @@ def run(args) -> int:
         warn_frame(dataset, "replay")
         if args.subjects:
             dataset = select_subjects(dataset, args.subjects)
+        warn_rate(model, dataset.trials, "replay")
         records = _replay_dataset(args, dataset.trials, calibration)
         _print_segments(records)
         summary = summarise_replays(records) if args.sim else None
@@ -193,6 +194,7 @@ def run(args) -> int:
         trials, datasets = _trials_from_files(args.inputs, args.label)
         for dataset in datasets:
             warn_frame(dataset, "replay")
+        warn_rate(model, trials, "replay")
         tracer = None
         if args.trace is not None:
             from sim.trace.tracer import Tracer
