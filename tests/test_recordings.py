@@ -20,7 +20,8 @@ HEADER = "t,leader_x,leader_y,leader_z,follower_x,follower_y,follower_z"
 
 
 def make_trial(trial_id="a1", label="handover", subject="s1", n_steps=5, follower=True):
-    t = 10.0 + np.arange(n_steps) / 120.0
+    # 0.3 m in 0.1 s steps: a reach at 0.75 m/s (faster is refused as lengths in the wrong unit).
+    t = 10.0 + np.arange(n_steps) / 10.0
     leader = np.column_stack([np.linspace(0, 0.3, n_steps), np.full(n_steps, 0.1),
                               np.full(n_steps, 0.9)])
     return Trial(trial_id, label, subject, t, leader, leader + 0.5 if follower else None)
@@ -113,10 +114,10 @@ def test_hash_tracks_the_trial_files_of_any_manifest_read_dataset_reads(tmp_path
     # provenance did not.
     cells = ["a1", "handover", "s1", "trials/a1.csv"]
     row = ",".join(cells if header.startswith("trial_id") else cells[3:] + cells[:3])
-    root = write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n",
+    root = write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n1,0.1,0.2,0.9,,,\n",
                         manifest=f"{header}\n{row}\n")
     before = dataset_hash(root)
-    (root / "trials" / "a1.csv").write_text(f"{HEADER}\n0,0.1,0.2,0.8,,,\n")
+    (root / "trials" / "a1.csv").write_text(f"{HEADER}\n0,0.1,0.2,0.8,,,\n1,0.1,0.2,0.9,,,\n")
     assert read_dataset(root).trials[0].leader[0, 2] == 0.8
     assert dataset_hash(root) != before
 
@@ -130,9 +131,9 @@ def test_empty_cells_and_nan_are_missing_samples_and_extra_columns_ignored(tmp_p
 
 def test_a_walk_up_and_a_ghost_sample_are_not_centimetres(tmp_path):
     # A giver walking 8 m to the taker, and one stray sample 30 m off (a ghost marker), are
-    # metres: what is refused is a range no wrist covers.
+    # metres: what is refused is a range no wrist covers. (At 1.6 m/s: 8 m in 5 s.)
     walk = np.linspace(-8.0, 0.0, 200)
-    rows = [f"{k / 120:.4f},0.1,{y:.4f},{30.0 if k == 50 else 0.9:.4f},,,"
+    rows = [f"{k / 40:.4f},0.1,{y:.4f},{30.0 if k == 50 else 0.9:.4f},,,"
             for k, y in enumerate(walk)]
     trial = read_trial(write_layout(tmp_path, "\n".join([HEADER, *rows]) + "\n") / "trials" /
                        "a1.csv", "a1", "handover", "s1")
@@ -159,6 +160,18 @@ def test_follower_columns_absent(tmp_path):
     (f"{HEADER}\n0,0.1,0.2\n", r"line 2, field 'leader_z': 3 cells"),
     (f"{HEADER}\n0,0.1,0.2,0.9,,,\n0,0.1,0.2,0.9,,,\n",
      r"line 3, field 't': duplicate timestamp: t=0 on line 3 after t=0 on line 2"),
+    # One row (or one complete leader row) is no motion: evaluate and stats refused it, replay
+    # read it as an undecided trial.
+    (f"{HEADER}\n0,0.1,0.2,0.9,,,\n", r"line 2, field 'leader_x': one leader sample"),
+    (f"{HEADER}\n0,,,,,,\n1,0.1,0.2,0.9,,,\n2,0.1,,0.9,,,\n",
+     r"line 3, field 'leader_x': one leader sample"),
+    # A 0.6 m reach in 0.3 s written in decimetres: 6 m in 0.3 s, the wrist at ~30 m/s.
+    (f"{HEADER}\n" + "".join(f"{k / 10:.1f},{min(k, 3) * 2.0:.1f},0.1,0.9,,,\n"
+                             for k in range(8)),
+     r"line \d, field 'leader': the leader wrist moves at [\d.]+ m/s.*10 times too large"),
+    (f"{HEADER}\n" + "".join(f"{k / 10:.1f},0.1,0.1,0.9,0.1,{min(k, 3) * 2.0:.1f},0.9\n"
+                             for k in range(8)),
+     r"field 'follower': the follower wrist moves at"),
     (f"{HEADER}\n1,0.1,0.2,0.9,,,\n0.5,0.1,0.2,0.9,,,\n",
      r"line 3, field 't': decreasing timestamp"),
     (f"{HEADER}\n0,120.0,250.0,900.0,,,\n", r"line 2, field 'leader_z': position 900 looks "
@@ -197,7 +210,7 @@ def test_trial_file_errors_name_file_line_and_field(tmp_path, text, message):
      r"manifest.csv, line 2, field 'subject': subject 's\\t1' holds control characters"),
 ])
 def test_manifest_errors(tmp_path, manifest, message):
-    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", manifest=manifest)
+    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n1,0.1,0.2,0.9,,,\n", manifest=manifest)
     with pytest.raises(DataError, match=message):
         read_dataset(tmp_path)
 

@@ -40,6 +40,7 @@ __all__ = [
     "CENTIMETRE_SUSPICION_M",
     "centimetre_suspect",
     "MILLISECOND_SUSPICION_S",
+    "SPEED_SUSPICION_M_S",
     "TRIAL_COLUMNS",
     "trial_id_from",
     "Trial",
@@ -50,6 +51,7 @@ __all__ = [
     "read_csv_rows",
     "check_row_width",
     "parse_number",
+    "check_trial",
     "read_trial",
     "read_dataset",
     "write_dataset",
@@ -77,6 +79,10 @@ CENTIMETRE_SUSPICION_M = 10.0
 #: A median sample interval above this many seconds is taken as times in milliseconds (motion
 #: capture samples at 30 Hz or faster).
 MILLISECOND_SUSPICION_S = 1.0
+#: A wrist faster than this (m/s) is taken as lengths 10 times too large: the fastest wrist of
+#: the shipped recordings (synthetic and KTH) peaks at 1.6 m/s, a seated reach at 0.5-1.5 m/s,
+#: and the same reaches in decimetres (millimetres exported as centimetres) at 5-10 m/s.
+SPEED_SUSPICION_M_S = 4.0
 TRIAL_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -410,8 +416,9 @@ def _check_header(header: list[str], path: Path) -> dict[str, int]:
     return index
 
 
-def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
-                       path: Path) -> None:
+def _check_millimetres(positions: np.ndarray, columns: Sequence[str], locate) -> None:
+    """Refuse a coordinate of ``positions`` ``(n_steps, n_columns)`` beyond
+    :data:`MILLIMETRE_SUSPICION_M` (``locate`` as :func:`check_trial`'s)."""
     magnitude = np.where(np.isnan(positions), 0.0, np.abs(positions))
     if magnitude.size and magnitude.max() > MILLIMETRE_SUSPICION_M:
         row, col = np.unravel_index(np.argmax(magnitude), magnitude.shape)
@@ -420,8 +427,7 @@ def _check_millimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequen
             magnitude.max() <= 100 * MAX_CENTIMETRE_READING_M) else ("millimetres",
                                                                      "divide by 1000")
         raise DataError(f"position {positions[row, col]:g} looks like {units[0]}; the trial "
-                        f"layout is in metres ({units[1]})", path, int(lines[row]),
-                        columns[col])
+                        f"layout is in metres ({units[1]})", *locate(int(row), columns[col]))
 
 
 def centimetre_suspect(positions: np.ndarray) -> tuple[int, int, float] | None:
@@ -441,8 +447,7 @@ def centimetre_suspect(positions: np.ndarray) -> tuple[int, int, float] | None:
     return None
 
 
-def _check_centimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequence[str],
-                       path: Path) -> None:
+def _check_centimetres(positions: np.ndarray, columns: Sequence[str], locate) -> None:
     """Refuse a :func:`centimetre_suspect` wrist coordinate: ``positions`` ``(n_steps,
     n_columns)`` in the file's units, NaN where missing."""
     suspect = centimetre_suspect(positions)
@@ -450,16 +455,88 @@ def _check_centimetres(positions: np.ndarray, lines: np.ndarray, columns: Sequen
         col, row, span = suspect
         raise DataError(f"{columns[col]} ranges over {span:.3g} m within the trial: "
                         "centimetres? the trial layout is in metres (divide by 100)",
-                        path, int(lines[row]), columns[col])
+                        *locate(row, columns[col]))
 
 
-def _check_seconds(t: np.ndarray, lines: np.ndarray, path: Path) -> None:
+def _check_seconds(t: np.ndarray, locate) -> None:
     """Refuse times ``(n_steps,)`` whose median interval exceeds
-    :data:`MILLISECOND_SUSPICION_S`, naming the second sample's line."""
+    :data:`MILLISECOND_SUSPICION_S`, naming the second sample."""
     if t.size >= 2 and np.median(np.diff(t)) > MILLISECOND_SUSPICION_S:
         raise DataError(f"samples a median {np.median(np.diff(t)):g} s apart: milliseconds? "
-                        "the trial layout's t is in seconds (divide by 1000)", path,
-                        int(lines[1]), "t")
+                        "the trial layout's t is in seconds (divide by 1000)", *locate(1, "t"))
+
+
+def _check_leader_samples(leader: np.ndarray, locate) -> None:
+    """Refuse a leader ``(n_steps, 3)`` with fewer than two samples (rows without NaN): no
+    motion to segment, evaluate or train on."""
+    valid = ~np.isnan(leader).any(axis=1)
+    if not valid.any():
+        raise DataError("no leader sample: every leader cell is missing", *locate(0, "leader_x"))
+    if valid.sum() < 2:
+        raise DataError("one leader sample: a motion needs at least 2 (every command "
+                        "segments the leader's motion)", *locate(int(np.argmax(valid)),
+                                                                 "leader_x"))
+
+
+def _check_speed(trial: Trial, locate) -> None:
+    """Refuse a wrist faster than :data:`SPEED_SUSPICION_M_S` (speed of the path cleaned as
+    ``resonance dataset stats`` cleans it: gaps bridged, outliers replaced, lightly
+    smoothed), naming the sample of the peak."""
+    from sim.data.stats import clean_positions, speed
+
+    for wrist in ("leader", "follower"):
+        positions = getattr(trial, wrist)
+        if positions is None or np.count_nonzero(~np.isnan(positions).any(axis=1)) < 2:
+            continue
+        speeds = speed(trial.t, clean_positions(trial.t, positions)[0])
+        row = int(np.argmax(speeds))
+        if speeds[row] > SPEED_SUSPICION_M_S:
+            raise DataError(f"the {wrist} wrist moves at {speeds[row]:.3g} m/s, a wrist "
+                            f"handing over or placing stays under {SPEED_SUSPICION_M_S:g} m/s: "
+                            "lengths 10 times too large? (decimetres, or millimetres exported as "
+                            "centimetres; the trial layout is in metres)",
+                            *locate(row, wrist))
+
+
+def check_trial(trial: Trial, locate, time_decimals: int | None = None) -> None:
+    """Refuse a trial whose values no reader of the trial layout accepts: what
+    :func:`read_trial` checks of every trial it reads, and what the importers check of every
+    trial before writing it (so an import never writes what a reader refuses).
+
+    Parameters
+    ----------
+    trial : Trial
+        Times (s), positions (m).
+    locate : callable
+        ``locate(row, column) -> (path, line, field)``: where sample ``row`` (0-based) of
+        ``column`` (a trial column such as ``"leader_z"``, ``"t"``, or a wrist, ``"leader"``)
+        came from, for the error.
+    time_decimals : int, optional
+        The decimals the times will be written with: times that collide once rounded are
+        refused (what :func:`write_dataset` would refuse, without a file to name).
+
+    Raises
+    ------
+    DataError
+        Millimetre- or centimetre-looking positions, millisecond-looking times, fewer than
+        two leader samples, a wrist faster than :data:`SPEED_SUSPICION_M_S`, times that
+        collide at ``time_decimals``.
+    """
+    blocks = [trial.leader] if trial.follower is None else [trial.leader, trial.follower]
+    columns = TRIAL_COLUMNS[1:1 + 3 * len(blocks)]
+    positions = np.hstack(blocks)
+    _check_millimetres(positions, columns, locate)
+    _check_centimetres(positions, columns, locate)
+    _check_seconds(trial.t, locate)
+    _check_leader_samples(trial.leader, locate)
+    _check_speed(trial, locate)
+    if time_decimals is not None:
+        collide = np.flatnonzero(np.diff(np.round(trial.t, time_decimals)) <= 0)
+        if collide.size:
+            k = int(collide[0])
+            raise DataError(f"times {trial.t[k]:.9g} and {trial.t[k + 1]:.9g} s collide at "
+                            f"{time_decimals} decimals, as the trial layout keeps them",
+                            *locate(k + 1, "t"))
 
 
 def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Trial:
@@ -483,8 +560,9 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     DataError
         Naming the file, line and field: missing/unknown/duplicate columns, short rows,
         non-numeric or infinite cells, empty times, non-increasing or duplicate timestamps,
-        an empty trial, millimetre- or centimetre-looking positions, millisecond-looking
-        times.
+        an empty trial, and what :func:`check_trial` refuses (millimetre- or
+        centimetre-looking positions, millisecond-looking times, fewer than two leader
+        samples, a wrist too fast for a person's).
     """
     path = Path(path)
     rows = iter_csv_rows(path)
@@ -515,15 +593,12 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
         raise DataError("empty trial: no samples after the header", path, 2)
     data = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(wanted))
     lines = np.frombuffer(line_numbers, dtype=np.int64)
-    _check_millimetres(data[:, 1:], lines, wanted[1:], path)
-    _check_centimetres(data[:, 1:], lines, wanted[1:], path)
-    _check_seconds(data[:, 0], lines, path)
     follower = data[:, 4:7] if has_follower else None
     if follower is not None and np.all(np.isnan(follower)):
         follower = None
-    if np.all(np.isnan(data[:, 1:4])):
-        raise DataError("no leader sample: every leader cell is missing", path, 2, "leader_x")
-    return Trial(trial_id, label, subject, data[:, 0], data[:, 1:4], follower, str(path))
+    trial = Trial(trial_id, label, subject, data[:, 0], data[:, 1:4], follower, str(path))
+    check_trial(trial, lambda row, column: (path, int(lines[row]), column))
+    return trial
 
 
 def _read_metadata(path: Path) -> dict:
