@@ -241,6 +241,67 @@ def test_kth_errors(kth_source, tmp_path, edit, message):
         import_kth(folder, tmp_path / "out")
 
 
+def _scaled(path: Path, factor: float, row: int | None = None, value: str | None = None):
+    """Multiply a pose file's x, y, z by ``factor``; with ``row``, put ``value`` in its x."""
+    lines = path.read_text().splitlines()
+    for k in range(1, len(lines)):
+        cells = lines[k].split(",")
+        cells[:3] = [f"{float(cell) * factor:.6f}" for cell in cells[:3]]
+        if k == row:
+            cells[0] = value
+        lines[k] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+
+
+G, T = "giver_RHand_pose_saved.csv", "taker_RHand_pose_saved.csv"
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    # Each imported with exit 0, then refused by every reader of the dataset written (or, the
+    # empty taker, written as a trial without a follower).
+    (lambda f: _scaled(f / G, 1000.0), rf"{G}, line \d+, field 'leader_z': position 1\d{{3}}\.\d+ "
+                                       r"looks like millimetres"),
+    (lambda f: _scaled(f / T, 100.0), rf"{T}, line \d+, field 'follower_z': position "
+                                      r"1\d\d\.\d+ looks like millimetres or centimetres"),
+    (lambda f: _scaled(f / G, 1.0, 10, "1e300"), rf"{G}, line 11, field 'leader_\w': position "
+                                                 r"\S+e\+299 looks like millimetres"),
+    (lambda f: _scaled(f / G, 10.0), rf"{G}, line \d+, field 'leader': the leader wrist "
+                                     r"moves at 1\d\.\d m/s.*10 times too large"),
+    (lambda f: [(f / name).write_text("\n".join((f / name).read_text().splitlines()[:2]) + "\n")
+                for name in KTH_FILES],
+     rf"{G}, line 2, field 'leader_x': one leader sample"),
+    (lambda f: (f / G).write_text("x,y,z\n" + "0.1,0.2,1.0\n" * 801),
+     rf"{G}, line 2, field 'x': the giver's hand moves 0 mm"),
+    (lambda f: (f / T).write_text("x,y,z\n" + ",,\n" * 801),
+     rf"{T}, line 2, field 'x': no sample: every position cell is missing"),
+    (lambda f: (f / G).write_text((f / G).read_text().replace(",", ";")),
+     rf"{G}, line 1, field 'x': missing column 'x' \(header: x;y;z.*separated by semicolons"),
+])
+def test_kth_import_refuses_what_a_reader_would_naming_the_source(kth_source, tmp_path, edit,
+                                                                  message):
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    edit(folder)
+    with pytest.raises(DataError, match=message):
+        import_kth(folder, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("subject", "message"), [
+    ("", r"field 'subject': --subject '': empty"),
+    (" p1 ", r"field 'subject': --subject ' p1 ': surrounding spaces"),
+])
+def test_an_import_subject_no_manifest_keeps_is_refused_before_reading(tmp_path, subject,
+                                                                       message):
+    # '' fell back to the folder name; ' p1 ' was refused after reading, naming a trial.
+    leader, follower = motive_tracks()
+    path = motive_export(tmp_path / "take.csv", leader, follower)
+    with pytest.raises(DataError, match=message):
+        import_kth(tmp_path / "missing", tmp_path / "kth", subject=subject)
+    with pytest.raises(DataError, match=message):
+        import_motive([path], tmp_path / "motive", "LeaderWrist", "FollowerWrist", "handover",
+                      subject=subject)
+
+
 def test_kth_folders_that_make_one_trial_id_are_named(kth_source, tmp_path):
     # "h 1" and "h_1" both make the trial id h_1: once refused without saying which folders.
     for name in ("h 1", "h_1"):
@@ -359,7 +420,8 @@ def test_motive_alignment_puts_the_follower_at_positive_y(tmp_path, capsys):
         capsys.readouterr().err)
     (tmp_path / "empty").mkdir()
     assert main([*again[:3], str(tmp_path / "empty"), *again[4:]]) == 2
-    assert "empty: no Motive CSV file (*.csv) in this folder" in capsys.readouterr().err
+    assert "empty: no Motive CSV file (*.csv, any case, searched recursively) in this folder" in (
+        capsys.readouterr().err)
     assert main(again) == 2
     assert "already holds a dataset; --overwrite replaces it (--append adds to it)" in (
         capsys.readouterr().err)
@@ -436,6 +498,63 @@ def test_motive_takes_of_one_name_in_participant_folders_are_named_by_folder(tmp
                                         "trial 'P02_take1'"):
         import_motive([paths[1]], out, "LeaderWrist", "FollowerWrist", "handover",
                       append=True)
+
+
+def test_a_motive_folder_imports_every_take_at_any_depth_and_case(tmp_path, capsys):
+    # glob("*.csv") dropped take2.CSV and the takes of subfolders without a word (exit 0).
+    leader, follower = motive_tracks()
+    for k, name in enumerate(("P01/take1.csv", "P01/take2.CSV", "P01/day2/take1.csv",
+                              "P02/take1.csv")):
+        (tmp_path / "src" / name).parent.mkdir(parents=True, exist_ok=True)
+        motive_export(tmp_path / "src" / name, leader + 0.01 * k, follower)
+    (tmp_path / "src" / "notes.txt").write_text("not a take")
+    # A dataset written inside the source is not read as takes.
+    out = tmp_path / "src" / "out"
+    common = ["-o", str(out), "--leader", "LeaderWrist", "--follower", "FollowerWrist",
+              "--label", "handover"]
+    for _ in range(2):
+        assert main(["dataset", "import", "motive", str(tmp_path / "src"), *common,
+                     "--overwrite"]) == 0
+    rows = {trial.trial_id: trial.subject for trial in read_dataset(out).trials}
+    assert rows == {"P01_day2_take1": "P01", "P01_take1": "P01", "take2": "P01",
+                    "P02_take1": "P02"}
+    # A participant's folder given itself: its own name is the subject of the takes in it.
+    assert main(["dataset", "import", "motive", str(tmp_path / "src" / "P01"), *common,
+                 "--overwrite"]) == 0
+    rows = {trial.trial_id: trial.subject for trial in read_dataset(out).trials}
+    assert rows == {"day2_take1": "day2", "P01_take1": "P01", "take2": "P01"}
+
+
+def _motive_cm_from_mm(path):
+    """A millimetre export that declares centimetres: every length 10 times too large."""
+    path.write_text(path.read_text().replace("Length Units,Millimeters",
+                                             "Length Units,Centimeters"))
+    return path
+
+
+@pytest.mark.parametrize(("write", "message"), [
+    # Each imported with exit 0; the first three were then refused by every reader, the
+    # centimetre declaration passed every check (wrists 10 m high, moving 5 m/s).
+    (lambda p, leader, follower: motive_export(p, leader, follower, time_step=1 / 120 * 1000),
+     r"take.csv, line 9, field 'Time \(Seconds\)': samples a median 8.333+ s apart: milli"),
+    (lambda p, leader, follower: motive_export(p, leader[:1], follower[:1]),
+     r"take.csv, line 8, field 'LeaderWrist': one leader sample"),
+    # Times 0.4 us apart: refused by the writer naming neither the file nor the line.
+    (lambda p, leader, follower: p.write_text(motive_export(p, leader, follower).read_text()
+                                              .replace("\n1,0.008333,", "\n1,0.0000004,")),
+     r"take.csv, line 9, field 'Time \(Seconds\)': times 0 and 4e-07 s collide at 6 decimals"),
+    (lambda p, leader, follower: _motive_cm_from_mm(motive_export(p, leader, follower)),
+     r"take.csv, line \d+, field 'LeaderWrist': the leader wrist moves at [\d.]+ m/s.*10 "
+     r"times too large.*declares Length Units 'Centimeters'"),
+])
+def test_motive_import_refuses_what_a_reader_would_naming_the_export(tmp_path, write,
+                                                                     message):
+    leader, follower = motive_tracks(30)
+    path = tmp_path / "take.csv"
+    write(path, leader, follower)
+    with pytest.raises(DataError, match=message):
+        import_motive([path], tmp_path / "out", "LeaderWrist", "FollowerWrist", "handover")
+    assert not (tmp_path / "out").exists()
 
 
 def test_motive_subject_from_a_folder_name_with_spaces(tmp_path):

@@ -50,13 +50,15 @@ def register(subparsers) -> None:
     formats = importer.add_subparsers(dest="format", metavar="FORMAT", required=True)
     motive = formats.add_parser("motive", help="OptiTrack Motive CSV exports (one trial each)")
     motive.add_argument("sources", type=Path, nargs="+", metavar="SRC",
-                        help="Motive CSV files, or folders of them")
+                        help="Motive CSV files, or folders of them (searched recursively)")
     motive.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     motive.add_argument("--leader", required=True, help="rigid body or marker of the leader")
     motive.add_argument("--follower", help="rigid body or marker of the follower (optional)")
     motive.add_argument("--label", required=True, choices=("handover", "place"),
                         help="the action in every imported file")
-    motive.add_argument("--subject", help="subject name (default: each file's folder name)")
+    motive.add_argument("--subject", help="subject name (default: the folder each file lies in "
+                                          "under SRC, or SRC's name for a file directly in "
+                                          "it, or a file's own folder's name)")
     motive.add_argument("--no-align", action="store_true",
                         help="keep the export's horizontal axes (only turn its up axis into "
                              "z; with --append the dataset's frame is used)")
@@ -159,22 +161,38 @@ def _check_kept_folds(out: Path, n_dyads: int) -> None:
 def run_import_motive(args) -> int:
     from dynamics.errors import DataError
     from sim.commands.progress import Progress
-    from sim.data.importers.motive import import_motive
+    from sim.data.importers.motive import default_name, import_motive
 
-    files = []
+    files, names = [], []
     for source in args.sources:
-        found = sorted(source.glob("*.csv")) if source.is_dir() else [source]
+        found = _motive_files(source, args.out) if source.is_dir() else {
+            source: default_name(source)}
         if not found:
-            raise DataError("no Motive CSV file (*.csv) in this folder", source)
+            raise DataError("no Motive CSV file (*.csv, any case, searched recursively) in "
+                            "this folder", source)
         files += found
+        names += found.values()
     old = _replaceable(args.out, args.overwrite, args.append)
     progress = Progress(len(files), "file")
     out = import_motive(files, args.out, leader=args.leader, follower=args.follower,
                         label=args.label, subject=args.subject, align=not args.no_align,
-                        up_axis=args.up, append=args.append, on_file=progress.step)
+                        up_axis=args.up, append=args.append, on_file=progress.step,
+                        names=names)
     _remove_stale(out, old)
     print(out)
     return 0
+
+
+def _motive_files(folder: Path, out: Path) -> dict[Path, str]:
+    """The CSV files at or under ``folder`` (``.csv`` in any case; none inside ``out``), sorted,
+    each with its qualified name for :func:`sim.data.importers.motive.import_motive`: the
+    folder's own name for a file directly in it (``P01/take1.csv``), else its path under it
+    (``P01/day2/take1.csv`` under the folder given: its first folder is the subject)."""
+    inside = out.resolve()
+    found = sorted(path for path in folder.rglob("*") if path.suffix.lower() == ".csv"
+                   and path.is_file() and not path.resolve().is_relative_to(inside))
+    return {path: (f"{folder.resolve().name}/{path.name}" if path.parent == folder
+                   else path.relative_to(folder).as_posix()) for path in found}
 
 
 def run_import_kth(args) -> int:

@@ -50,6 +50,7 @@ __all__ = [
     "iter_csv_rows",
     "read_csv_rows",
     "check_row_width",
+    "delimiter_hint",
     "parse_number",
     "check_trial",
     "read_trial",
@@ -382,13 +383,13 @@ def parse_number(cell: str, path, line: int, column: str, allow_missing: bool = 
     return value
 
 
-def _delimiter_hint(columns: Sequence[str]) -> str:
+def delimiter_hint(columns: Sequence[str], what: str = "the trial layout") -> str:
     """What to say when a header is one cell holding another delimiter (a semicolon- or
     tab-separated export): the layout is comma-separated."""
     if len(columns) == 1:
         for delimiter, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars")):
             if delimiter in columns[0]:
-                return f"; the file seems separated by {name}, the trial layout uses commas"
+                return f"; the file seems separated by {name}, {what} uses commas"
     return ""
 
 
@@ -407,7 +408,7 @@ def _check_header(header: list[str], path: Path) -> dict[str, int]:
     for name in ("t", *LEADER_COLUMNS):
         if name not in index:
             raise DataError(f"missing column {name!r} (header: {','.join(columns)})"
-                            f"{_delimiter_hint(columns)}", path, 1, name)
+                            f"{delimiter_hint(columns)}", path, 1, name)
     present = [name for name in FOLLOWER_COLUMNS if name in index]
     if present and len(present) != 3:
         missing = [name for name in FOLLOWER_COLUMNS if name not in index]
@@ -528,8 +529,6 @@ def check_trial(trial: Trial, locate, time_decimals: int | None = None) -> None:
     _check_millimetres(positions, columns, locate)
     _check_centimetres(positions, columns, locate)
     _check_seconds(trial.t, locate)
-    _check_leader_samples(trial.leader, locate)
-    _check_speed(trial, locate)
     if time_decimals is not None:
         collide = np.flatnonzero(np.diff(np.round(trial.t, time_decimals)) <= 0)
         if collide.size:
@@ -537,6 +536,8 @@ def check_trial(trial: Trial, locate, time_decimals: int | None = None) -> None:
             raise DataError(f"times {trial.t[k]:.9g} and {trial.t[k + 1]:.9g} s collide at "
                             f"{time_decimals} decimals, as the trial layout keeps them",
                             *locate(k + 1, "t"))
+    _check_leader_samples(trial.leader, locate)
+    _check_speed(trial, locate)
 
 
 def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Trial:

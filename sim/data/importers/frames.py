@@ -8,7 +8,7 @@ import numpy as np
 
 from dynamics.errors import DataError
 
-__all__ = ["ALIGNED_AXES", "yaw_alignment", "yaw_deg", "frame_metadata"]
+__all__ = ["ALIGNED_AXES", "yaw_alignment", "yaw_deg", "frame_metadata", "check_subject"]
 
 
 def yaw_alignment(directions: np.ndarray, names=None) -> np.ndarray:
@@ -90,3 +90,15 @@ def frame_metadata(source2dataset: np.ndarray, source: str, estimated_from: str,
         "estimated_from": estimated_from,
         "origin": "the source's origin (positions rotated, not translated)",
     }
+
+
+def check_subject(subject: str | None) -> None:
+    """Refuse an importer's ``--subject`` (None: each trial's default) that no manifest keeps
+    as given: empty, with surrounding spaces or control characters. Checked before any file
+    is read."""
+    if subject is not None and (not subject or subject != subject.strip()
+                                or not subject.isprintable()):
+        raise DataError(f"--subject {subject!r}: "
+                        + ("empty" if not subject.strip() else "surrounding spaces or control "
+                           "characters") + ": a manifest keeps a subject as a plain name",
+                        field="subject")

@@ -49,10 +49,13 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
-from sim.data.importers.frames import ALIGNED_AXES, yaw_alignment, yaw_deg
+from intent.demonstrations import MIN_DEMONSTRATION_SPAN_M, track_span_m
+from sim.data.importers.frames import ALIGNED_AXES, check_subject, yaw_alignment, yaw_deg
 from sim.data.recordings import (
     Trial,
     check_row_width,
+    check_trial,
+    delimiter_hint,
     parse_number,
     read_csv_rows,
     trial_id_from,
@@ -90,6 +93,8 @@ class KthHandover:
     centre : ndarray, shape (3,)
         The dyad's centre (m): the midpoint between the chests if available, else between the
         hands, time-averaged.
+    giver_lines, taker_lines : ndarray, shape (n_steps,)
+        The line of each sample in the giver's and the taker's hand file (for messages).
     """
 
     folder: Path
@@ -98,6 +103,8 @@ class KthHandover:
     baton: np.ndarray | None
     direction: np.ndarray
     centre: np.ndarray
+    giver_lines: np.ndarray
+    taker_lines: np.ndarray
 
     def __post_init__(self):
         n_steps = self.giver_hand.shape[0]
@@ -119,28 +126,36 @@ def read_pose(path: Path) -> np.ndarray:
     Raises
     ------
     DataError
-        Missing file or columns, short rows, non-numeric cells, no samples.
+        Missing file or columns (with a hint for a file separated by semicolons or tabs),
+        short rows, non-numeric cells, no samples.
     """
+    return _read_pose(path)[0]
+
+
+def _read_pose(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`read_pose`'s positions ``(n_steps, 3)`` (m) and each sample's line
+    ``(n_steps,)``."""
     if not path.is_file():
         raise DataError("missing file of the handover", path)
     rows = read_csv_rows(path)
     header = [name.strip() for name in rows[0]] if rows else []
     for name in POSE_COLUMNS:
         if name not in header:
-            raise DataError(f"missing column {name!r} (header: {','.join(header)})", path, 1,
-                            name)
+            raise DataError(f"missing column {name!r} (header: {','.join(header)})"
+                            f"{delimiter_hint(header, 'the KTH dataset')}", path, 1, name)
     columns = [header.index(name) for name in POSE_COLUMNS]
-    values = []
+    values, lines = [], []
     for line, row in enumerate(rows[1:], start=2):
         if not row:
             continue
+        lines.append(line)
         check_row_width(row, header, path, line, needed=max(columns) + 1,
                         trailing_empty=True)
         values.append([parse_number(row[column], path, line, name)
                        for name, column in zip(POSE_COLUMNS, columns, strict=True)])
     if not values:
         raise DataError("no samples after the header", path, 2)
-    return np.array(values, dtype=np.float64)
+    return np.array(values, dtype=np.float64), np.array(lines)
 
 
 def find_handovers(source: Path | str) -> list[Path]:
@@ -168,11 +183,13 @@ def read_handover(folder: Path | str) -> KthHandover:
     Raises
     ------
     DataError
-        Any missing or malformed file, files of different lengths, or a giver's hand with no
-        sample.
+        Any missing or malformed file, files of different lengths, a giver's or a taker's hand
+        with no sample, a giver's hand that moves less than
+        :data:`~intent.demonstrations.MIN_DEMONSTRATION_SPAN_M`.
     """
     folder = Path(folder)
-    giver, taker = read_pose(folder / LEADER_FILE), read_pose(folder / FOLLOWER_FILE)
+    (giver, giver_lines), (taker, taker_lines) = (_read_pose(folder / name)
+                                                  for name in (LEADER_FILE, FOLLOWER_FILE))
     baton = read_pose(folder / BATON_FILE) if (folder / BATON_FILE).is_file() else None
     if taker.shape != giver.shape:
         raise DataError(f"{taker.shape[0]} samples, {LEADER_FILE} has {giver.shape[0]}",
@@ -181,6 +198,16 @@ def read_handover(folder: Path | str) -> KthHandover:
         # It would import as a trial every reader refuses (no leader sample).
         raise DataError("no sample: every position cell is missing", folder / LEADER_FILE, 2,
                         "x")
+    if np.isnan(taker).all():
+        # It would import as a trial without a follower, the taker's motion silently lost.
+        raise DataError("no sample: every position cell is missing", folder / FOLLOWER_FILE, 2,
+                        "x")
+    span = track_span_m(giver)
+    if span is not None and span < MIN_DEMONSTRATION_SPAN_M:
+        # As the Motive import refuses it: a handover is a reach of tens of centimetres.
+        raise DataError(f"the giver's hand moves {1e3 * span:.3g} mm over the whole handover, a "
+                        "reach is tens of centimetres (lengths not in metres, or not the "
+                        "moving hand)", folder / LEADER_FILE, 2, "x")
     if all((folder / name).is_file() for name in CHEST_FILES):
         giver_ref, taker_ref = (read_pose(folder / name) for name in CHEST_FILES)
         for name, ref in zip(CHEST_FILES, (giver_ref, taker_ref), strict=True):
@@ -194,7 +221,8 @@ def read_handover(folder: Path | str) -> KthHandover:
         warnings.simplefilter("ignore", RuntimeWarning)
         direction = np.nanmean(taker_ref - giver_ref, axis=0)
         centre = np.nanmean((giver_ref + taker_ref) / 2, axis=0)
-    return KthHandover(folder, giver, taker, baton, direction, centre)
+    return KthHandover(folder, giver, taker, baton, direction, centre, giver_lines,
+                       taker_lines)
 
 
 def _trial_id(folder: Path, source: Path) -> str:
@@ -214,6 +242,17 @@ def pair_of(folder: Path | str, source: Path | str) -> str | None:
         if match:
             return match.group(1)
     return None
+
+
+def _source_of(handover: KthHandover):
+    """:func:`sim.data.recordings.check_trial`'s ``locate`` for a handover's trial: the hand
+    file and line a sample came from; the field is the trial column (the horizontal axes are
+    rotated) or the wrist."""
+    def locate(row: int, column: str) -> tuple[Path, int, str]:
+        if column.startswith("follower"):
+            return handover.folder / FOLLOWER_FILE, int(handover.taker_lines[row]), column
+        return handover.folder / LEADER_FILE, int(handover.giver_lines[row]), column
+    return locate
 
 
 def _alignment(handover: KthHandover) -> tuple[np.ndarray, np.ndarray]:
@@ -251,7 +290,16 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
     -------
     Path
         ``out``. A ``LICENSE`` file found in ``source`` is copied beside the manifest.
+
+    Raises
+    ------
+    DataError
+        An invalid ``subject`` (before any file is read), any error of
+        :func:`read_handover`, a duplicate trial id, or a trial that
+        :func:`sim.data.recordings.check_trial` refuses (what every reader of the written
+        dataset would refuse), naming the source file and line.
     """
+    check_subject(subject)
     source = Path(source)
     handovers = []
     for folder in find_handovers(source):
@@ -272,9 +320,11 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
         name = (subject if subject is not None
                 else pair_of(handover.folder, source) or DEFAULT_SUBJECT)
-        trials.append(Trial(trial_id, "handover", name, t,
-                            handover.giver_hand @ rotation.T + translation,
-                            handover.taker_hand @ rotation.T + translation))
+        trial = Trial(trial_id, "handover", name, t,
+                      handover.giver_hand @ rotation.T + translation,
+                      handover.taker_hand @ rotation.T + translation)
+        check_trial(trial, _source_of(handover))
+        trials.append(trial)
     metadata = {
         "rate_hz": RATE_HZ,
         "frame": {

@@ -32,12 +32,13 @@ import numpy as np
 
 from dynamics.errors import DataError
 from intent.demonstrations import MIN_DEMONSTRATION_SPAN_M, track_span_m
-from sim.data.importers.frames import frame_metadata, yaw_alignment
+from sim.data.importers.frames import check_subject, frame_metadata, yaw_alignment
 from sim.data.recordings import (
     MILLIMETRE_SUSPICION_M,
     Trial,
     centimetre_suspect,
     check_row_width,
+    check_trial,
     frame_aligned,
     parse_number,
     read_csv_rows,
@@ -46,7 +47,7 @@ from sim.data.recordings import (
     write_dataset,
 )
 
-__all__ = ["LENGTH_UNITS", "UP_AXES", "MotiveTake", "read_motive", "import_motive"]
+__all__ = ["LENGTH_UNITS", "UP_AXES", "MotiveTake", "read_motive", "default_name", "import_motive"]
 
 #: Metres per declared ``Length Units``.
 LENGTH_UNITS = {"Meters": 1.0, "Centimeters": 0.01, "Millimeters": 0.001}
@@ -83,6 +84,8 @@ class MotiveTake:
     leader : ndarray, shape (n_steps, 3)
         Metres, NaN where occluded.
     follower : ndarray, shape (n_steps, 3) or None
+    lines : ndarray, shape (n_steps,)
+        The line of each frame in the export (for messages).
     rate_hz : float or None
         The declared ``Export Frame Rate`` (else ``Capture Frame Rate``), frames per second;
         None when the export declares neither.
@@ -93,6 +96,7 @@ class MotiveTake:
     t: np.ndarray
     leader: np.ndarray
     follower: np.ndarray | None
+    lines: np.ndarray
     rate_hz: float | None = None
 
 
@@ -249,7 +253,8 @@ def read_motive(path: Path | str, leader: str, follower: str | None = None) -> M
                             f"centimetres? the export {_declared(metadata, units)}: re-export "
                             "in metres, or fix 'Length Units'", path, lines[row],
                             f"{names[who]}:{'XYZ'[col]}")
-    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"), rate)
+    return MotiveTake(path, metadata, t, positions["leader"], positions.get("follower"),
+                      np.array(lines), rate)
 
 
 def _check_leader_moves(leader: np.ndarray, metadata: dict, units: str, path: Path,
@@ -296,19 +301,37 @@ def _trial_id(path: Path) -> str:
     return trial_id_from(path.stem, "take")
 
 
-def _trial_ids(paths: Sequence[Path], taken) -> list[str]:
-    """Each take's trial id: its file name (``take1``), or its folder's and file's
-    (``P01_take1``) where another take of the import, or a trial id in ``taken`` (the dataset
-    appended to), has that name: the folder-per-participant layout, ``P01/take1.csv`` beside
-    ``P02/take1.csv``."""
-    names = Counter(_trial_id(path) for path in paths)
+def _trial_ids(paths: Sequence[Path], names: Sequence[str], taken) -> list[str]:
+    """Each take's trial id: its file name (``take1``), or its qualified name's parts joined
+    (``P01_take1``, ``P01_day2_take1``; ``names`` as :func:`import_motive`'s) where another
+    take of the import, or a trial id in ``taken`` (the dataset appended to), has that name:
+    the folder-per-participant layout, ``P01/take1.csv`` beside ``P02/take1.csv``."""
+    counts = Counter(_trial_id(path) for path in paths)
     ids = []
-    for path in paths:
+    for path, qualified in zip(paths, names, strict=True):
         name = _trial_id(path)
-        if names[name] > 1 or name in taken:
-            name = trial_id_from(f"{path.resolve().parent.name}_{path.stem}", "take")
+        if counts[name] > 1 or name in taken:
+            name = trial_id_from(str(Path(qualified).with_suffix("")).replace("/", "_"),
+                                 "take")
         ids.append(name)
     return ids
+
+
+def default_name(path: Path | str) -> str:
+    """A take's qualified name when given on its own: its folder's name and its file's
+    (``P01/take1.csv``)."""
+    path = Path(path).resolve()
+    return f"{path.parent.name}/{path.name}"
+
+
+def _locate(take: MotiveTake, leader: str, follower: str | None):
+    """:func:`sim.data.recordings.check_trial`'s ``locate`` for a take's trial: the export
+    and the frame's line; the field is the time column or the track's name."""
+    def locate(row: int, column: str) -> tuple[Path, int, str]:
+        field = (TIME_COLUMNS[0] if column == "t" else
+                 follower if column.startswith("follower") else leader)
+        return take.path, int(take.lines[row]), field
+    return locate
 
 
 def _same_recording(take: MotiveTake, trial: Trial, source2dataset) -> bool:
@@ -322,7 +345,8 @@ def _same_recording(take: MotiveTake, trial: Trial, source2dataset) -> bool:
 def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
                   follower: str | None, label: str, subject: str | None = None,
                   align: bool = True, up_axis: str = "y", append: bool = False,
-                  on_file: Callable[[str], None] | None = None) -> Path:
+                  on_file: Callable[[str], None] | None = None,
+                  names: Sequence[str] | None = None) -> Path:
     """Convert Motive exports (one trial each, all with ``label``) into the trial layout.
 
     Parameters
@@ -335,7 +359,8 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         Names of the leader's and (optional) follower's rigid body or marker.
     label : {"handover", "place"}
     subject : str, optional
-        Subject of every trial; default each file's folder name.
+        Subject of every trial; default the first part of each file's qualified name
+        (``names``).
     align : bool
         Rotate about z so that +y points from the leader toward the follower (needs a
         follower, or an existing dataset's rotation when appending).
@@ -346,6 +371,12 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
         replacing it.
     on_file : callable, optional
         Called with each trial id once read.
+    names : sequence of str, optional
+        Each file's qualified name, ``/``-separated: the folder it was found in and its path
+        under it (``P01/take1.csv``, or ``P01/day2/take1.csv`` for a file under ``P01`` found
+        in the folder given). Its first part is the file's default subject, and its parts
+        joined are the trial id where the file's name is taken. Default
+        :func:`default_name` (the file's folder and its name).
 
     Returns
     -------
@@ -355,10 +386,15 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     Raises
     ------
     DataError
-        Any error of :func:`read_motive`, no file, an unknown up axis or label, a duplicate
-        trial id, alignment without a follower, a follower that is the leader, or appending
-        with another up axis than the dataset's (or to a dataset not imported from Motive).
+        Any error of :func:`read_motive`, an invalid ``subject`` (before any file is read),
+        no file, an unknown up axis or label, a duplicate trial id, alignment without a
+        follower, a follower that is the leader, appending with another up axis than the
+        dataset's (or to a dataset not imported from Motive), or a trial that
+        :func:`sim.data.recordings.check_trial` refuses (what every reader of the written
+        dataset would refuse, times colliding at the microseconds written included), naming
+        the export and its line.
     """
+    check_subject(subject)
     if up_axis not in UP_AXES:
         raise DataError(f"unknown up axis {up_axis!r}; expected y or z", field="up")
     if not files:
@@ -383,7 +419,9 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
                         f"{source_frame!r}: append them with the same --up",
                         out / "dataset.json", field="frame")
     trials = [] if existing is None else list(existing.trials)
-    ids = _trial_ids([Path(path) for path in files], {trial.trial_id for trial in trials})
+    names = [default_name(path) for path in files] if names is None else list(names)
+    ids = _trial_ids([Path(path) for path in files], names,
+                     {trial.trial_id for trial in trials})
     takes = []
     for path, trial_id in zip(files, ids, strict=True):
         takes.append(read_motive(path, leader, follower))
@@ -415,15 +453,24 @@ def import_motive(files: Sequence[Path | str], out: Path | str, leader: str,
     # A trial id is the file's name, or its folder's and file's: say which file, or the
     # dataset, took it first.
     taken = {trial.trial_id: "the dataset in the output folder" for trial in trials}
-    for take, trial_id in zip(takes, ids, strict=True):
+    for take, trial_id, qualified in zip(takes, ids, names, strict=True):
         if trial_id in taken:
             raise DataError(f"its trial id {trial_id!r} is already taken by {taken[trial_id]}",
                             take.path, field="trial_id")
         taken[trial_id] = str(take.path)
-        name = subject or take.path.resolve().parent.name.strip() or "subject"
-        trials.append(Trial(trial_id, label, name, take.t,
-                            take.leader @ source2dataset.T,
-                            None if take.follower is None else take.follower @ source2dataset.T))
+        name = subject if subject is not None else qualified.split("/")[0].strip() or "subject"
+        trial = Trial(trial_id, label, name, take.t, take.leader @ source2dataset.T,
+                      None if take.follower is None else take.follower @ source2dataset.T)
+        try:
+            check_trial(trial, _locate(take, leader, follower), MOTIVE_TIME_DECIMALS)
+        except DataError as error:
+            if error.field == TIME_COLUMNS[0] or "leader sample" in error.reason:
+                raise
+            # A length the reader refuses: say what the export declared.
+            units = take.metadata.get("Length Units", "Meters")
+            raise DataError(f"{error.reason} (the export {_declared(take.metadata, units)})",
+                            error.path, error.line, error.field) from None
+        trials.append(trial)
     # One rate for the dataset only when every file (and the dataset appended to) agrees.
     rates = {take.rate_hz for take in takes}
     if existing is not None:
