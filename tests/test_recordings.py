@@ -222,11 +222,23 @@ def test_manifest_errors(tmp_path, manifest, message):
     ('{"rate_hz": 0}', r"dataset.json, field 'rate_hz': rate_hz 0: expected a positive number"),
     ('{"rate_hz": -5}', r"dataset.json, field 'rate_hz': rate_hz -5"),
     ('{"rate_hz": "abc"}', r"dataset.json, field 'rate_hz': rate_hz 'abc'"),
+    # Taken as aligned (a non-empty string is true) and as no frame at all.
+    ('{"frame": {"aligned": "false"}}',
+     r"dataset.json, field 'frame.aligned': frame.aligned 'false': expected true or false"),
+    ('{"frame": "dyad"}', r"dataset.json, field 'frame': frame 'dyad': expected a JSON object"),
     ('{"rate_hz": true}', r"dataset.json, field 'rate_hz': rate_hz True"),
 ])
 def test_dataset_json_errors(tmp_path, metadata, message):
     write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", metadata=metadata)
     with pytest.raises(DataError, match=message):
+        read_dataset(tmp_path)
+
+
+def test_a_dataset_json_folder_is_refused(tmp_path):
+    # Skipped as if absent: the dataset read without its metadata, without a word.
+    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n1,0.1,0.2,0.9,,,\n")
+    (tmp_path / "dataset.json").mkdir()
+    with pytest.raises(DataError, match=r"dataset.json: not a file \(a folder\?\)"):
         read_dataset(tmp_path)
 
 

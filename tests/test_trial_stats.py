@@ -66,3 +66,28 @@ def test_stats_of_placements_by_one_subject_leave_out_the_class_mean_accuracy(tm
                                                     if tr.trial_id == "dyad02_t01"])
     assert main(["dataset", "stats", str(tmp_path / "two_placers")]) == 0
     assert "nearest_class_mean_accuracy" in json.loads(capsys.readouterr().out)
+
+
+def test_end_point_spread_is_null_not_zero_without_two_trials_of_a_subject(tmp_path):
+    """One trial per subject and label was reported as an end-point sd of [0, 0, 0] (perfect
+    repeatability); a subject's single trial no longer counts as a spread of 0."""
+    from sim.commands.demo import SHIPPED_DATASET
+    from sim.data.recordings import Dataset, read_dataset
+    from sim.data.stats import dataset_statistics
+
+    dataset = read_dataset(SHIPPED_DATASET)
+    firsts = {}
+    for trial in dataset.trials:
+        firsts.setdefault((trial.subject, trial.label), trial)
+    stats = dataset_statistics(Dataset(tuple(firsts.values()), dataset.metadata))
+    for label in ("handover", "place"):
+        assert stats["labels"][label]["end_point_sd_m"] is None
+        assert stats["labels"][label]["end_point_mean_distance_m"] is None
+    # Two trials of dyad01 beside singles: the spread is dyad01's alone, singles not diluting.
+    pair = [t for t in dataset.trials if t.subject == "dyad01" and t.label == "place"][:2]
+    mixed = Dataset(tuple(pair) + tuple(t for t in firsts.values() if t.subject != "dyad01"),
+                    dataset.metadata)
+    ends = np.array([segment_trial(t.t, t.leader)[0].end_point for t in pair])
+    expected = np.abs(ends[0] - ends[1]) / 2
+    np.testing.assert_allclose(dataset_statistics(mixed)["labels"]["place"]["end_point_sd_m"],
+                               expected, rtol=1e-9)

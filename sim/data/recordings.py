@@ -618,6 +618,15 @@ def _read_metadata(path: Path) -> dict:
                                  and math.isfinite(rate) and rate > 0):
         raise DataError(f"rate_hz {rate!r}: expected a positive number of samples per second",
                         path, field="rate_hz")
+    frame = metadata.get("frame")
+    if frame is not None and not isinstance(frame, dict):
+        raise DataError(f"frame {frame!r}: expected a JSON object (name, axes, aligned, ...)",
+                        path, field="frame")
+    # A string "false" would read as true: the frame taken for aligned, the warning lost.
+    aligned = (frame or {}).get("aligned")
+    if aligned is not None and not isinstance(aligned, bool):
+        raise DataError(f"frame.aligned {aligned!r}: expected true or false (JSON booleans)",
+                        path, field="frame.aligned")
     return metadata
 
 
@@ -640,14 +649,18 @@ def read_dataset(root: Path | str) -> Dataset:
         A missing manifest, a missing or unknown manifest column, an unknown label, an empty
         subject, a duplicate trial id, a manifest row whose file is missing or listed on an
         earlier row, an empty manifest,
-        invalid ``dataset.json``, or any error of :func:`read_trial`.
+        invalid ``dataset.json`` (a folder of that name, a ``frame`` that is not an object, a
+        ``frame.aligned`` that is not a boolean), or any error of :func:`read_trial`.
     """
     root = Path(root)
     manifest = root / "manifest.csv"
     if not manifest.is_file():
         raise DataError("no manifest.csv: not a dataset in the trial layout", root)
     metadata_path = root / "dataset.json"
-    metadata = _read_metadata(metadata_path) if metadata_path.is_file() else {}
+    if metadata_path.exists() and not metadata_path.is_file():
+        # Skipped as absent, its metadata (the frame, its warning) would be lost unseen.
+        raise DataError("not a file (a folder?): expected a JSON object", metadata_path)
+    metadata = _read_metadata(metadata_path) if metadata_path.exists() else {}
     rows = iter_csv_rows(manifest)
     first = next(rows, None)
     header = [name.strip() for name in first[1]] if first is not None else []

@@ -255,9 +255,11 @@ def dataset_statistics(dataset: Dataset) -> dict:
     """Per-label statistics of a dataset, JSON-compatible.
 
     Per label: trial count; leader motion duration (s), peak speed (m/s) as ``[mean, sd]``;
-    end-point spread (m): the per-axis sd around each subject's mean end point, pooled, and the
-    mean distance to it; follower reaction delay (follower onset minus leader onset, s) where a
-    follower moved. Overall: subjects, samples, fraction of missing samples, outlier fraction.
+    end-point spread (m): the per-axis sd around each subject's mean end point, pooled over the
+    subjects with two trials of the label or more, and the mean distance to it (None, not 0,
+    when no subject has two: a single trial shows no spread); follower reaction delay
+    (follower onset minus leader onset, s) where a follower moved. Overall: subjects, samples,
+    fraction of missing samples, outlier fraction.
 
     Returns
     -------
@@ -285,8 +287,10 @@ def dataset_statistics(dataset: Dataset) -> dict:
                 if follower.peak_speed > 0.2:
                     delays.append(follower.onset_t - leader.onset_t)
         for points in ends.values():
-            points = np.array(points)
-            residuals.extend(points - points.mean(axis=0))
+            # A subject's one trial is its own mean: a residual of 0 that is no measurement.
+            if len(points) > 1:
+                points = np.array(points)
+                residuals.extend(points - points.mean(axis=0))
         residuals = np.array(residuals)
         if not trials:
             continue
@@ -294,8 +298,9 @@ def dataset_statistics(dataset: Dataset) -> dict:
             "trials": len(trials),
             "duration_s": _mean_sd(durations),
             "peak_speed_m_s": _mean_sd(peaks),
-            "end_point_sd_m": residuals.std(axis=0).tolist(),
-            "end_point_mean_distance_m": float(np.linalg.norm(residuals, axis=1).mean()),
+            "end_point_sd_m": residuals.std(axis=0).tolist() if residuals.size else None,
+            "end_point_mean_distance_m": (float(np.linalg.norm(residuals, axis=1).mean())
+                                          if residuals.size else None),
             "reaction_delay_s": _mean_sd(delays) if delays else None,
         }
     stats["samples"] = n_samples
