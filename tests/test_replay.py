@@ -290,6 +290,12 @@ def test_replay_command_json_and_its_errors(trained_model, held_out, tmp_path, c
         assert main(["replay", str(model), str(trials[0]), *flag]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"{flag[0]} applies to a dataset folder" in err[0]
+    # A one-row trial was replayed as "undecided" (exit 0), while evaluate refused it.
+    single = tmp_path / "single.csv"
+    single.write_text("\n".join(trials[0].read_text().splitlines()[:2]) + "\n")
+    assert main(["replay", str(model), str(single), "--label", "place"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "single.csv, line 2, field 'leader_x': one leader sample" in err[0]
 
 
 @pytest.mark.parametrize("command", [["replay", "MODEL", "TRIAL", "--sim", "--gui"],
