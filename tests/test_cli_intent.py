@@ -515,7 +515,8 @@ def test_a_one_sample_trial_is_named(trained, small_dataset, tmp_path, capsys, c
     # (evaluate warns first that the dataset holds the model's training trials)
     err = _one_line_error(capsys, _command(argv), warnings=command == "evaluate")
     assert str(tmp_path / "data" / "trials" / "short_one.csv") in err
-    assert "field 'leader'" in err and "1 valid sample" in err
+    # Refused by the reader, as every command refuses it (replay took it for undecided).
+    assert "line 2, field 'leader_x': one leader sample" in err
 
 
 def test_a_model_trained_on_a_relative_path_finds_its_dataset_from_anywhere(

@@ -251,7 +251,7 @@ def test_a_one_sample_trial_and_an_empty_stream_name_are_one_line_errors(tmp_pat
     two = tmp_path / "two.csv"
     two.write_text("t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.3\n0.01,0.1,0.2,0.3\n")
     for command, says in (
-            (["human", str(one)], f"{one}: 1 sample: a trial to publish needs two"),
+            (["human", str(one)], f"{one}, line 2, field 'leader_x': one leader sample"),
             (["human", str(two), "--stream", ""], "argument --stream: a stream needs a name"),
             (["live", str(tmp_path / "m.npz"), "--stream", " "],
              "argument --stream: a stream needs a name")):

@@ -52,13 +52,10 @@ def _stream(args):
         print(f"synthetic {args.synthetic}, seed {seed}", file=sys.stderr)
         stream = synthetic_stream(args.synthetic, seed)
     else:
+        # The stream's rate is the recording's (the median step between its samples): the
+        # reader refuses a trial of fewer than two leader samples.
         trials = [read_trial(path, trial_id_from(path.stem, "trial"), "handover", "human")
                   for path in args.trials]
-        for path, trial in zip(args.trials, trials, strict=True):
-            # The stream's rate is the recording's (the median step between its samples).
-            if trial.t.size < 2:
-                raise DataError(f"{trial.t.size} sample: a trial to publish needs two, for "
-                                f"its rate", path)
         stream = trials_stream(trials)
     if args.rate is not None:
         stream = stream.resampled(args.rate)
