@@ -40,7 +40,15 @@ import numpy as np
 
 from dynamics.errors import MotorResonanceError
 
-from .lsl import StreamLayout, StreamNotFound, pylsl, resolve_named, stream_layout
+from .lsl import (
+    StreamLayout,
+    StreamNotFound,
+    TwinWatch,
+    pylsl,
+    resolve_named,
+    stream_layout,
+    twin_note,
+)
 
 __all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
 
@@ -105,9 +113,9 @@ class WristReceiver:
         self.name, self.on_sample, self.on_fault = name, on_sample, on_fault
         self.channels, self.capture2task = channels, capture2task
         self.retry_s, self.max_age_s = retry_s, max_age_s
-        info, notes = resolve_named(name, resolve_timeout_s, give_up=give_up)
-        for note in notes:
-            on_fault("duplicate stream", note)
+        info, twins = resolve_named(name, resolve_timeout_s, give_up=give_up)
+        for twin in twins:
+            on_fault("duplicate stream", twin_note(name, twin, info.source_id()))
         try:
             inlet = self._open(info)
         except (pylsl.util.LostError, pylsl.util.TimeoutError):
@@ -130,6 +138,9 @@ class WristReceiver:
         self.rate_hz = full.nominal_srate()
         self.source_id = full.source_id()
         self._uid = info.uid()
+        # A second sender that appears later, or that the resolve above did not list yet,
+        # is reported when it is seen.
+        self._twins = TwinWatch(name, [info.uid()] + [twin.uid() for twin in twins])
         self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
         self._dropping = False
@@ -225,6 +236,8 @@ class WristReceiver:
                 self.on_fault("stream lost", f"the sender of {self.name!r} vanished")
                 self._reconnect()
                 continue
+            for twin in self._twins.new_twins():
+                self.on_fault("duplicate stream", twin_note(self.name, twin, self.source_id))
             if sample is None:
                 continue
             if not self._trusted(t):
@@ -266,8 +279,9 @@ class WristReceiver:
         vanished = self._uid
         while not self._stop.is_set():
             try:
-                info, notes = resolve_named(self.name, RECONNECT_RESOLVE_S,
-                                            exclude_uid=vanished, give_up=self._stopping)
+                # No wait for a second sender: the session's watch reports one.
+                info, _ = resolve_named(self.name, RECONNECT_RESOLVE_S, exclude_uid=vanished,
+                                        give_up=self._stopping, twin_wait_s=0.0)
                 if info.uid() in refused:
                     self._stop.wait(self.retry_s)
                     continue
@@ -287,12 +301,12 @@ class WristReceiver:
                 continue
             except MotorResonanceError as error:
                 refused.add(info.uid())
+                self._twins.known.add(info.uid())
                 self.on_fault("stream refused", f"{self.name!r} is back from source "
                                                 f"{info.source_id()!r}, but {error}: not read")
                 inlet.close_stream()
                 continue
-            for note in notes:
-                self.on_fault("duplicate stream", note)
+            self._twins.known.add(info.uid())
             changed = layout != self.layout
             self.inlet, self.layout = inlet, layout
             self.rate_hz, self.source_id = full.nominal_srate(), full.source_id()

@@ -30,8 +30,8 @@ import pylsl  # noqa: E402  (after LSLAPICFG: liblsl reads it when it loads)
 
 __all__ = ["pylsl", "CONFIG_FILE", "STREAM_TYPE", "CHANNEL_TYPES", "UNIT_SCALES",
            "child_environment", "wrist_stream_info", "StreamLayout", "stream_layout",
-           "resolve_named", "StreamUnusable", "StreamNotFound", "StreamSilent",
-           "StreamRefused"]
+           "resolve_named", "TwinWatch", "twin_note", "StreamUnusable", "StreamNotFound",
+           "StreamSilent", "StreamRefused"]
 
 STREAM_TYPE = "MoCap"
 CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
@@ -42,8 +42,13 @@ DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
 #: How often (s) :func:`resolve_named` reads its resolver's results and asks its ``give_up``
 #: condition (a signal, Ctrl-C or SIGTERM, is handled between reads).
 RESOLVE_POLL_S = 0.05
-#: After the first stream of the name is found, how long (s) a second sender has to be seen.
-SECOND_SENDER_S = 0.3
+#: After the first stream of the name is found, how long (s) a second sender has to be seen:
+#: liblsl's resolver lists a second stream of a name 0.5 s after the first here (10 of 10
+#: resolves, two senders in processes of their own), one query wave later; 0.3 s, as this
+#: waited before, never saw it. A session goes on watching (:class:`TwinWatch`).
+SECOND_SENDER_S = 1.0
+#: How often (s) a session's :class:`TwinWatch` reads its resolver's results.
+TWIN_CHECK_S = 0.5
 
 
 class StreamUnusable(MotorResonanceError):
@@ -160,14 +165,51 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
 
 
+def twin_note(name: str, other: pylsl.StreamInfo, chosen_source: str) -> str:
+    """What a session says of a second stream named ``name`` (``other``), beside the one it
+    reads (of source ``chosen_source``)."""
+    return (f"another stream named {name!r} (source {other.source_id()!r} on "
+            f"{other.hostname()}) is ignored; using source {chosen_source!r}: a leftover or "
+            "second sender? Stop it")
+
+
+class TwinWatch:
+    """Watch, for a whole session, for streams named ``name`` other than those it knows (the
+    one read, those read or refused before it): one of liblsl's continuous resolvers, read at
+    most every :data:`TWIN_CHECK_S` (a read takes microseconds). A sender started after the
+    session began, or one the first resolve did not list yet, is reported then."""
+
+    def __init__(self, name: str, known=()):
+        self.name = name
+        self.known = set(known)
+        self._resolver = pylsl.ContinuousResolver(prop="name", value=name)
+        self._checked = time.monotonic()
+
+    def new_twins(self, now: float | None = None) -> list[pylsl.StreamInfo]:
+        """The streams of the name not known yet (each returned once, then known), when
+        :data:`TWIN_CHECK_S` has passed since the last read (``now``: ``time.monotonic()``);
+        else none."""
+        now = time.monotonic() if now is None else now
+        if now - self._checked < TWIN_CHECK_S:
+            return []
+        self._checked = now
+        twins = [info for info in self._resolver.results() if info.uid() not in self.known]
+        self.known.update(info.uid() for info in twins)
+        return twins
+
+
 def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
-                  give_up: Callable[[], str | None] | None = None
-                  ) -> tuple[pylsl.StreamInfo, list[str]]:
-    """The stream called ``name`` and a note for each other stream of that name (a second
-    sender is reported, not mixed in: the first found is used). ``exclude_uid``: a stream
-    known to have vanished (liblsl may still list it for a while). ``give_up``: asked every
-    :data:`RESOLVE_POLL_S` while waiting; a reason (str) ends the wait at once (a publisher
-    that exited will never send the stream); None, the default, waits out ``timeout_s``.
+                  give_up: Callable[[], str | None] | None = None,
+                  twin_wait_s: float = SECOND_SENDER_S
+                  ) -> tuple[pylsl.StreamInfo, list[pylsl.StreamInfo]]:
+    """The stream called ``name`` and every other stream of that name seen (a second sender
+    is to be reported, :func:`twin_note`, not mixed in: the first found is used).
+    ``exclude_uid``: a stream known to have vanished (liblsl may still list it for a while).
+    ``give_up``: asked every :data:`RESOLVE_POLL_S` while waiting; a reason (str) ends the
+    wait at once (a publisher that exited will never send the stream); None, the default,
+    waits out ``timeout_s``.
+    ``twin_wait_s``: how long (s) after the first stream is found the resolver is read on for
+    a second (:data:`SECOND_SENDER_S`).
 
     One continuous resolver (liblsl's, in its own thread) is read every
     :data:`RESOLVE_POLL_S` (s), so that Ctrl-C and ``give_up`` end the wait at once and a
@@ -194,11 +236,13 @@ def resolve_named(name: str, timeout_s: float, exclude_uid: str | None = None,
                                  "a sender started without the same one may not be found)")
         time.sleep(min(remaining, RESOLVE_POLL_S))
         found = [info for info in resolver.results() if info.uid() != exclude_uid]
-    # Give a second sender of the same name a moment to answer too.
-    time.sleep(SECOND_SENDER_S)
-    everyone = [info for info in resolver.results() if info.uid() != exclude_uid] or found
+    # Give a second sender of the same name time to be listed too (a query wave later), read
+    # in short sleeps so that Ctrl-C is handled at once.
     chosen = found[0]
-    notes = [f"another stream named {name!r} (source {info.source_id()!r} on "
-             f"{info.hostname()}) is ignored; using source {chosen.source_id()!r}"
-             for info in everyone if info.uid() != chosen.uid()]
-    return chosen, notes
+    everyone = {info.uid(): info for info in found}
+    waited_until = time.monotonic() + twin_wait_s
+    while len(everyone) < 2 and (remaining := waited_until - time.monotonic()) > 0.0:
+        time.sleep(min(remaining, RESOLVE_POLL_S))
+        everyone.update((info.uid(), info) for info in resolver.results()
+                        if info.uid() != exclude_uid)
+    return chosen, [info for uid, info in everyone.items() if uid != chosen.uid()]
