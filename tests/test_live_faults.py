@@ -98,3 +98,46 @@ def test_a_second_sender_that_appears_during_the_session_is_reported_once():
     # Not mixed in: every sample is the first sender's.
     assert received and all(np.allclose(p, [0.1, -0.3, 0.8], atol=1e-6) for p in received)
 
+
+def _fed_until_moving(session, follower, stream) -> None:
+    """The samples of ``stream`` stamped to end now, fed until the gate leaves idle."""
+    t0 = pylsl.local_clock() - (stream.t[-1] - stream.t[0])
+    for t, position in zip(stream.t, stream.positions, strict=True):
+        session.on_sample(t0 + t - stream.t[0],
+                          position if np.all(np.isfinite(position)) else None)
+        if follower.record.gate_phase != "idle":
+            return
+    raise AssertionError("the synthetic handover never left idle")
+
+
+def test_a_movement_ends_when_the_watchdog_resets_the_pipeline(trained_model):
+    """After ``stream lost ... gate reset`` the movement under way ended only when samples
+    next came (a 10 s pause: reset at 5.86 s, the movement 4.27-14.87 s), or never (a sender
+    that died: ``end`` null). It now ends at the reset, as the gate does."""
+    from sim.live.publisher import synthetic_stream
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    follower = IdealFollower(trained_model, trained_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    _fed_until_moving(session, follower, synthetic_stream("handover", 5))
+    stop = threading.Event()
+    runner = threading.Thread(target=session.run, args=(30.0, stop.is_set), daemon=True)
+    runner.start()
+    kinds = lambda: [f["kind"] for f in session.figures.faults]  # noqa: E731
+    try:
+        assert _wait_until(lambda: "stream lost" in kinds(), 5.0), session.figures.faults
+    finally:
+        stop.set()
+        runner.join()
+    reset = session.figures.faults[kinds().index("stream lost")]["t"]
+    assert len(session.figures.movements) == 1, session.figures.movements
+    assert session.figures.movements[0]["end"] == reset
+    # A sender back after a stream lost resets too: the movement under way ends then.
+    follower = IdealFollower(trained_model, trained_model.cds.slave.attractor)
+    session = LiveSession(follower)
+    _fed_until_moving(session, follower, synthetic_stream("handover", 6))
+    session.fault("stream lost", "the sender vanished")
+    session.fault("stream back", "from source 'again'")
+    back = session.figures.faults[-1]["t"]
+    assert [m["end"] for m in session.figures.movements] == [back]

@@ -36,7 +36,8 @@ at all while one before it ran long (``skipped_deadlines``; each listed tick's
 lists both kinds. ``world_lag_ms``: how far the simulated world's physics, which stops 2 ms
 before the next deadline and catches up at the next tick, lagged the session's clock;
 ``session_cpu``: the core the session ran on (``--cpu``), or null. A movement is one gate
-cycle, from the hand starting to move to its coming back to rest where it began; a movement
+cycle, from the hand starting to move to its coming back to rest where it began, or to the
+pipeline's reset (``stream lost``, a sender back: the fault's time); a movement
 decided ``place`` whose ``max_hand_from_rest_m`` is under 5 cm is a placement the robot stayed
 through, one decided ``handover`` is ``taken`` if the object passed to the robot during it
 (``handover_t``: when it was decided so, last; ``end``: null for a movement still under way

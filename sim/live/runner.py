@@ -415,12 +415,13 @@ class LiveSession:
                                              "read as missing")
         return None
 
-    def fault(self, kind: str, detail: str) -> None:
+    def fault(self, kind: str, detail: str) -> float:
         """Record a fault (any thread) at the session's time. A sender back after it
         vanished (``stream back``, from the receiver's thread, which does not hold the
         session's lock) resets the pipeline if the watchdog has not already: it may be
         another sender, or the same one after any time, and nothing of the movement before
-        it (its evidence, the engagement) holds for its samples."""
+        it (its evidence, the engagement) holds for its samples; the movement under way ends
+        there, as at the watchdog's reset. Returns the fault's time (s, the session's clock)."""
         t = pylsl.local_clock() - self.t0
         self.figures.faults.append({"t": t, "kind": kind, "detail": detail})
         if self.tracer is not None:
@@ -429,11 +430,22 @@ class LiveSession:
             with self.lock:
                 if not self._rested:
                     self._reset_pipeline()
+                    self._end_movement(t)
+        return t
 
     def _reset_pipeline(self) -> None:
         """The gate idle, the evidence zero, the partner forgotten (the lock held)."""
         self.follower.state = pipeline_initial_state()
         self.follower.record = None
+
+    def _end_movement(self, t: float) -> None:
+        """The movement under way, if any, ends at ``t`` (s, the session's clock): the
+        pipeline was reset (the gate idle), so the movement is over there, not when samples
+        next come (the lock held)."""
+        if self._phase != "idle" and self._movement_start is not None:
+            self.figures.movements.append(self._movement(t))
+        self._phase = "idle"
+        self._movement_start = None
 
     def _track_movement(self, record) -> None:
         if record.gate_phase == self._phase:
@@ -552,8 +564,9 @@ class LiveSession:
                 self._rested = True
                 self._reset_pipeline()
                 what = "current sample" if silent > self.watchdog.rest_s else "usable wrist"
-                self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: back to "
-                                          "rest, gate reset")
+                reset = self.fault("stream lost", f"no {what} for {self.watchdog.rest_s:g} s: "
+                                                  "back to rest, gate reset")
+                self._end_movement(reset)
             # No measured wrist (no sample, or samples without one) for longer than a
             # command is fresh: the hand holds instead of following the filter's coasting
             # prediction toward where the person's hand may be.
