@@ -214,7 +214,9 @@ def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves
                                env=child_environment(), stdout=subprocess.DEVNULL,
                                stderr=subprocess.PIPE, text=True)
     try:
-        assert _wait_until(record.exists, 30.0), "the session never set up"
+        # Its recording under a temporary name until a first sample (none comes).
+        assert _wait_until(lambda: any(tmp_path.glob(".r.csv.*.partial")), 30.0), \
+            "the session never set up"
         time.sleep(1.0)  # resolving by now
         session.send_signal(signal.SIGTERM)
         # Well under the 30 s resolve it used to wait out; loose enough for a loaded machine.
@@ -224,7 +226,7 @@ def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves
         session.wait()
     assert session.returncode == 130
     assert err.strip().splitlines() == ["resonance live: interrupted"]
-    assert not trace.exists() and not record.exists()
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["m.npz"]
 
 
 def test_human_publishes_a_trial_file_named_as_a_lab_names_its_files(tmp_path):
@@ -393,7 +395,8 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
             time.sleep(0.005)
         assert _wait_until(lambda: len(received) == 50, 5.0), f"{len(received)} of 50 arrived"
     assert receiver.layout.unit == "millimeters" and receiver.layout.indices == (3, 4, 5)
-    assert not faults
+    # Pushed every 5 ms, not at the 100 Hz declared: a rate mismatch, rightly.
+    assert set(faults) <= {"rate mismatch"}
     np.testing.assert_allclose(received[-1], [0.149, -0.25, 0.9], atol=1e-6)
 
 
@@ -444,6 +447,8 @@ def test_duplicate_samples_are_counted_and_reported_once_per_run():
         assert _wait_until(lambda: receiver.received == 50, 5.0), \
             f"{receiver.received} of 50 arrived"
     assert receiver.backward == 20
+    # Pushed every 5 ms or 120 ms, not at the 100 Hz declared: a rate mismatch, rightly.
+    faults = [(kind, detail) for kind, detail in faults if kind != "rate mismatch"]
     assert [kind for kind, _ in faults] == ["duplicate samples"] * 2, faults
     assert "as the one before it: dropped by the pipeline" in faults[0][1]
 
@@ -1279,6 +1284,7 @@ class _Received:
 
     received = lost = backward = dropped = 0
     rate_hz = 100.0
+    measured_rate_hz = None
 
     class layout:
         unit = "meters"

@@ -2,13 +2,16 @@
 name, outputs of a session that never began, the watchdog closing a movement, a sender's clock
 gone back, integer channels, a wrong nominal rate, stale samples counted once."""
 
+import json
 import os
 import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
+import pytest
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import SETTLE_S
@@ -141,3 +144,184 @@ def test_a_movement_ends_when_the_watchdog_resets_the_pipeline(trained_model):
     session.fault("stream back", "from source 'again'")
     back = session.figures.faults[-1]["t"]
     assert [m["end"] for m in session.figures.movements] == [back]
+
+
+def _previous_outputs(tmp_path):
+    """A trace and a recording of an earlier session, and their bytes."""
+    trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
+    trace.write_bytes(b"an earlier session's trace")
+    record.write_text("t,leader_x,leader_y,leader_z\n0.0,0.1,-0.3,0.8\n")
+    return trace, record, {trace: trace.read_bytes(), record: record.read_bytes()}
+
+
+@pytest.mark.parametrize("how", ["not found", "silent", "refused"])
+def test_a_session_that_never_began_leaves_earlier_outputs_as_they_were(small_model, tmp_path,
+                                                                        capsys, how):
+    """A session that did not begin (its stream not found, silent, or refused) truncated an
+    existing ``--record`` to its header and replaced an existing ``--trace`` by an empty one:
+    an earlier session's outputs at the same paths were lost. They are now written under a
+    temporary name beside their target and renamed into place at the first sample."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    trace, record, before = _previous_outputs(tmp_path)
+    name = _name("never")
+    outlet = None if how == "not found" else pylsl.StreamOutlet(
+        wrist_stream_info(name, 120.0, name))
+    argv = ["live", str(model), "--stream", name, "--timeout", "0.5", "--trace", str(trace),
+            "--record", str(record)] + (["--channels", "a", "b", "c"] if how == "refused"
+                                        else [])
+    assert main(argv) == 2
+    del outlet
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert {path: path.read_bytes() for path in before} == before
+    # Nothing else left behind: no temporary file.
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["m.npz", "r.csv", "t.rrd"]
+
+
+def test_a_session_that_began_replaces_earlier_outputs_and_leaves_no_temporary_file(
+        small_model, tmp_path):
+    """The other side of the test above: once the first sample came the outputs are the
+    session's, a recording of every sample and a trace that reads back."""
+    import rerun.chunk
+
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.live.publisher import WristStream, publish
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    trace, record, _ = _previous_outputs(tmp_path)
+    name = _name("again")
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    n = 360
+    stream = WristStream(np.arange(n) / 120.0, np.tile(wrist, (n, 1)))
+    threading.Thread(target=publish, args=(stream, name, name), kwargs={"wait_s": 10.0},
+                     daemon=True).start()
+    report = tmp_path / "s.json"
+    assert main(["live", str(model), "--stream", name, "--duration", "1.5", "--trace",
+                 str(trace), "--record", str(record), "--json", str(report)]) == 0
+    lines = record.read_text().splitlines()
+    received = json.loads(report.read_text())["samples"]["received"]
+    assert lines[0] == "t,leader_x,leader_y,leader_z" and len(lines) == received + 1 > 100
+    assert sum(1 for _ in rerun.chunk.RrdReader(trace).stream()) > 10
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["m.npz", "r.csv", "s.json",
+                                                                "t.rrd"]
+
+
+def test_an_output_no_file_can_be_made_in_is_refused_before_the_work(small_model, tmp_path,
+                                                                     capsys):
+    """``live --json /proc/x.json`` ran the whole session and failed writing its figures, and
+    ``train -o /proc/m.npz`` trained for nothing: the up-front check asked ``os.access``,
+    which passes everything for root, as these machines run. A file is now made and removed
+    in the folder first; /proc takes none, even from root."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.commands.demo import SHIPPED_DATASET
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    for argv in (["live", str(model), "--stream", _name("never"), "--timeout", "5", "--json",
+                  "/proc/x.json"], ["train", str(SHIPPED_DATASET), "-o", "/proc/m.npz"]):
+        start = time.monotonic()
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "/proc: no file can be made in the folder" in err[0], err
+        assert time.monotonic() - start < 3.0  # before the 5 s wait for the stream
+
+
+@contextmanager
+def _receiving(outlet, name: str, on_sample, on_fault, **options):
+    """A receiver of ``name`` started and connected to ``outlet``, stopped on leaving."""
+    from sim.live.consumer import WristReceiver
+
+    receiver = WristReceiver(name, on_sample, on_fault, **options).start()
+    try:
+        assert outlet.wait_for_consumers(10.0), "the receiver never connected"
+        time.sleep(SETTLE_S)
+        yield receiver
+    finally:
+        receiver.stop()
+
+
+def _push_at(outlet, stamps, skip=()) -> None:
+    """Push one wrist sample at each of ``stamps`` (LSL clock, s) when it comes, stamped so
+    (the stamp's offset from its push time: ``stamps`` minus the schedule), but for the
+    indices in ``skip`` (samples the sender lost)."""
+    start = pylsl.local_clock()
+    for k, stamp in enumerate(stamps):
+        deadline = start + 0.01 * k
+        while pylsl.local_clock() < deadline:
+            time.sleep(0.001)
+        if k not in skip:
+            outlet.push_sample([0.1, -0.3, 0.8], start + stamp)
+
+
+def test_a_clock_gone_back_less_than_the_filters_tolerance_is_reported():
+    """A sender's clock gone back by 40 ms (under the filter's 50 ms, which restarts it) was
+    counted in ``backward`` and its samples left out of the recording, with no fault at all:
+    now it is reported (``clock back``), once for the run."""
+    name = _name("back")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    faults = []
+    with _receiving(outlet, name, lambda t, p: None,
+                    lambda kind, detail: faults.append((kind, detail))) as receiver:
+        _push_at(outlet, [0.01 * k - (0.04 if k >= 15 else 0.0) for k in range(30)])
+        assert _wait_until(lambda: receiver.received == 30, 5.0), receiver.received
+    assert receiver.backward == 1
+    assert [kind for kind, _ in faults] == ["clock back"], faults
+    assert "stamped 30 ms before the one before it" in faults[0][1]
+
+
+def _integer_info(name: str, fmt, unit: str):
+    info = pylsl.StreamInfo(name, "MoCap", 3, 100.0, fmt, name)
+    channels = info.desc().append_child("channels")
+    for label, kind in zip(("x", "y", "z"), ("PositionX", "PositionY", "PositionZ"),
+                           strict=True):
+        channel = channels.append_child("channel")
+        channel.append_child_value("label", label)
+        channel.append_child_value("type", kind)
+        channel.append_child_value("unit", unit)
+    return info
+
+
+def test_integer_channels_in_metres_are_refused():
+    """An int32 stream declared in metres was read (a wrist of (0, 0, 1): whole metres cannot
+    hold one); it is now refused with one line. Integers in millimetres or centimetres read
+    as before."""
+    from sim.live.lsl import StreamRefused, stream_layout
+
+    for fmt in (pylsl.cf_int8, pylsl.cf_int16, pylsl.cf_int32, pylsl.cf_int64):
+        with pytest.raises(StreamRefused, match=r"sends integers .* in meters: whole metres"):
+            stream_layout(_integer_info(_name("int"), fmt, "meters"))
+    for unit, scale in (("millimeters", 0.001), ("cm", 0.01)):
+        assert stream_layout(_integer_info(_name("int"), pylsl.cf_int32, unit)).scale == scale
+
+
+def test_a_wrong_nominal_rate_is_reported_and_samples_are_lost_at_the_real_one():
+    """A stream declared at 1000 Hz that sends 100 Hz counted nine samples lost in every
+    interval (5985 lost of 856 received), and said nothing of the rate. The rate is measured
+    over the first intervals: a nominal rate off it is reported once, and lost samples are
+    counted at the measured rate."""
+    name = _name("rate")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 1000.0, name))
+    faults = []
+    with _receiving(outlet, name, lambda t, p: None,
+                    lambda kind, detail: faults.append((kind, detail))) as receiver:
+        _push_at(outlet, [0.01 * k for k in range(60)], skip=range(45, 50))
+        assert _wait_until(lambda: receiver.received == 55, 5.0), receiver.received
+    assert receiver.lost == 5
+    assert [kind for kind, _ in faults] == ["rate mismatch"], faults
+    assert "declares 1000 Hz, sends 100 Hz" in faults[0][1]
+
+
+def test_samples_dropped_as_stale_are_not_also_counted_lost():
+    """Samples dropped as stale (a burst delivered late) were counted twice: dropped, and
+    lost in the gap they left (76 dropped, 76 lost). Each is counted once; a gap of samples
+    never sent is still lost."""
+    name = _name("stale-lost")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    with _receiving(outlet, name, lambda t, p: None, lambda kind, detail: None) as receiver:
+        _push_at(outlet, [0.01 * k - (5.0 if 30 <= k < 40 else 0.0) for k in range(60)],
+                 skip=range(50, 53))
+        assert _wait_until(lambda: receiver.received == 57, 5.0), receiver.received
+    assert receiver.dropped == 10 and receiver.lost == 3

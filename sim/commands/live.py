@@ -3,8 +3,8 @@
 
 JSON (``--json``)::
 
-    {"samples": {"received", "lost", "backward", "dropped", "not_recorded", "rate_hz", "unit",
-                 "channels"},
+    {"samples": {"received", "lost", "backward", "dropped", "not_recorded", "rate_hz",
+                 "measured_rate_hz", "unit", "channels"},
      "latency_ms": {"p50", "p99", "max"}, "tick_period_ms": {"p50", "p99", "max"},
      "tick_start_lateness_ms": {...}, "tick_command_ms": {...}, "tick_work_ms": {...},
      "ticks", "deadline_misses", "skipped_deadlines", "overruns",
@@ -26,7 +26,11 @@ reached the pipeline, from which ``duration_s``, the session's length, and ``--d
 count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupted`` (Ctrl-C,
 SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
 back) within 3 s after the session, null without ``--sim`` or when no sample with a usable wrist
-(measured, within 3 m of the handover point) reached the pipeline. ``dropped``:
+(measured, within 3 m of the handover point) reached the pipeline. ``rate_hz``: the
+declared rate, ``measured_rate_hz`` the median of the last connection's first 20 intervals
+(null before 20); ``lost``: samples missing from the gaps between timestamps, at the declared
+rate or, when it is more than 25 % off, the measured one, less those dropped as stale.
+``dropped``:
 samples whose timestamp was not finite or more than 200 ms from this machine's clock, received
 but not used; ``not_recorded``: samples the pipeline saw that ``--record`` left out, their time
 not after the one before (duplicates, a clock gone back). A deadline miss is a tick whose
@@ -225,13 +229,12 @@ def run(args) -> int:
 def _run(args, model, stream, capture2task, root2task) -> int:
     import numpy as np
 
-    from sim.live.lsl import StreamUnusable
-
     # The trace and the recording are opened before the stream is resolved (the scene is
-    # built first, so that no sample waits for it); a session that never found its stream,
-    # got no sample of it, refused its description or was stopped before it began leaves
-    # neither behind.
-    made = [path for path in (args.trace, args.record) if path is not None and not path.exists()]
+    # built first, so that no sample waits for it), under temporary names beside their
+    # targets, renamed into place at the first sample (sim.live.runner.staged_path): a
+    # session that never found its stream, got no sample of it, refused its description or
+    # was stopped before it began leaves neither behind, and an earlier one at the same
+    # paths as it was.
     child = start_human(args.human, stream) if args.human is not None else None
     try:
         report = run_session(model, stream, sim=args.sim, channels=args.channels,
@@ -239,16 +242,16 @@ def _run(args, model, stream, capture2task, root2task) -> int:
                              duration_s=args.duration, timeout_s=_stream_timeout(args),
                              trace=args.trace, record=args.record, child=child,
                              rng=np.random.default_rng(0), cpu=args.cpu)
-    except (StreamUnusable, InterruptedBeforeStart):
-        for path in made:
-            path.unlink(missing_ok=True)
-        raise
     finally:
         stop_child(child)
     print_report(report)
-    if args.trace is not None:
+    begun = report["first_sample_s"] is not None
+    if not begun and (args.trace is not None or args.record is not None):
+        print("no sample reached the session: no trace or recording written",
+              file=sys.stderr)
+    if args.trace is not None and begun:
         report_trace(args.trace)
-    if args.record is not None:
+    if args.record is not None and begun:
         # Quoted for the shell, as the trace's line: it is there to be pasted.
         print(f"wrote {args.record} (replay it with: {_replay_line(args, root2task)})",
               file=sys.stderr)
@@ -291,16 +294,17 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
     import numpy as np
 
     from sim.live.consumer import WristReceiver
-    from sim.live.runner import LiveSession, pinned_to, realtime_scheduling
+    from sim.live.runner import LiveSession, pinned_to, realtime_scheduling, staged_path
     from sim.replay.session import IdealFollower
 
-    tracer = kit = follower = None
+    tracer = kit = follower = session = None
     begun = False
+    staged = [] if trace is None else [(staged_path(trace), Path(trace))]
     try:
         if trace is not None:
             from sim.trace.tracer import Tracer
 
-            tracer = Tracer(trace)
+            tracer = Tracer(staged[0][0])
         if sim:
             from sim.robot.config import OutcomeConfig, RobotConfig
             from sim.robot.embodiment import EmbodiedFollower, prepare_robot
@@ -319,7 +323,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                 tracer.scene(follower)
         else:
             follower = IdealFollower(model, model.cds.slave.attractor, tracer)
-        session = LiveSession(follower, tracer=tracer, record=record)
+        session = LiveSession(follower, tracer=tracer, record=record, staged=staged)
         try:
             with realtime_scheduling() as session.scheduling, \
                     pinned_to(cpu) as session.session_cpu:
@@ -352,6 +356,9 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
             kit.close()
         if tracer is not None:
             tracer.close()
+        if session is None or session.first_sample_t is None:
+            for path, _ in staged:
+                path.unlink(missing_ok=True)
 
 
 def _session_report(session, receiver, ended: str, parked, stream: str, timeout_s: float,

@@ -14,6 +14,7 @@ import json
 import os
 import shlex
 import sys
+import tempfile
 from pathlib import Path
 
 from dynamics.errors import OutputError
@@ -39,6 +40,16 @@ def _check_folder(folder: Path) -> None:
         raise OutputError(existing, "exists and is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputError(existing, "the folder is not writable")
+    # os.access passes everything for root (the machines here run as root) and knows nothing
+    # of a file system that takes no new files (/proc, one mounted read-only): a file is made
+    # and removed, as the command will make its own.
+    try:
+        handle, name = tempfile.mkstemp(dir=existing, prefix=".resonance-check-")
+    except OSError as error:
+        raise OutputError(existing, f"no file can be made in the folder "
+                                    f"({error.strerror})") from None
+    os.close(handle)
+    os.unlink(name)
 
 
 def output_file(path: Path) -> Path:
@@ -48,6 +59,12 @@ def output_file(path: Path) -> Path:
         raise OutputError(path, "is a folder; expected a file name")
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(path, "exists and is not writable")
+    if path.exists():
+        # Opened for writing, not truncated (nothing of it changes): os.access passes for root.
+        try:
+            os.close(os.open(path, os.O_WRONLY))
+        except OSError as error:
+            raise OutputError(path, f"exists and is not writable ({error.strerror})") from None
     _check_folder(path.parent)
     return path
 

@@ -66,6 +66,11 @@ RECONNECT_RESOLVE_S = 5.0
 #: lab, and a hand at rest is tens of centimetres from it at least.
 NEAR_ORIGIN_UNITS = 10.0
 UNIT_CHECK_S = 1.0
+#: The stream's rate is measured over a connection's first this many intervals (their
+#: median); a nominal rate more than :data:`RATE_TOLERANCE` off it is reported
+#: (``rate mismatch``) and lost samples are counted at the measured rate.
+RATE_CHECK_STEPS = 20
+RATE_TOLERANCE = 0.25
 
 
 class WristReceiver:
@@ -99,9 +104,13 @@ class WristReceiver:
     Attributes
     ----------
     layout : StreamLayout
+    measured_rate_hz : float or None
+        The median rate of the connection's first :data:`RATE_CHECK_STEPS` intervals (Hz).
     received, lost, backward, dropped : int
         Samples received; samples missing from the stream, estimated from the gaps between
-        timestamps at the nominal rate; samples whose timestamp did not increase; samples
+        timestamps at the nominal rate (at the rate measured over the first
+        :data:`RATE_CHECK_STEPS` intervals when the nominal one is off it), less those dropped
+        as stale; samples whose timestamp did not increase; samples
         dropped, their timestamp not finite or further than ``max_age_s`` from this machine's
         clock (counted in ``received``, not handed on).
     """
@@ -143,8 +152,9 @@ class WristReceiver:
         self._twins = TwinWatch(name, [info.uid()] + [twin.uid() for twin in twins])
         self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
+        self._new_connection()
         self._dropping = False
-        self._last_duplicate_t = -math.inf
+        self._last_duplicate_t = self._last_back_t = -math.inf
         self._near_origin_since = None
         self._unit_checked = False
         self._stop = threading.Event()
@@ -203,20 +213,70 @@ class WristReceiver:
                                           f"as {unit}? (read as a hand at rest: the robot "
                                           "stays)")
 
+    def _new_connection(self) -> None:
+        """A connection's own counting state: its rate not measured yet, no stale sample
+        dropped since its last sample counted."""
+        self.measured_rate_hz = None
+        self._early_steps = []
+        self._stale_since = 0
+
     def _count(self, t: float) -> None:
         """Count the sample stamped ``t`` (s): received, not increasing, the samples lost
-        before it; the first of each run of samples stamped as the one before is reported
-        (``duplicate samples``: the pipeline drops them; a sender pushing each twice)."""
+        before it (the gap at the stream's rate, less the samples dropped as stale in it:
+        each sample is counted once); the first of each run of samples stamped as the one
+        before is reported (``duplicate samples``: the pipeline drops them; a sender pushing
+        each twice), and of each run of samples stamped before it (``clock back``)."""
         self.received += 1
         if self._last_t is not None:
             step = t - self._last_t
             if step <= 0.0:
                 self.backward += 1
-            elif self.rate_hz > 0 and step > 1.5 / self.rate_hz:
-                self.lost += int(round(step * self.rate_hz)) - 1
+            else:
+                self._gap(step, self._stale_since)
             if step == 0.0:
                 self._duplicate(t)
+            elif step < 0.0:
+                self._went_back(t, -step)
+        self._stale_since = 0
         self._last_t = t
+
+    def _gap(self, step: float, stale: int) -> None:
+        """An interval of ``step`` (s) between samples, ``stale`` dropped within it: the
+        samples lost in it, at the rate measured over the connection's first
+        :data:`RATE_CHECK_STEPS` intervals (counted once it is, for those too)."""
+        if self.rate_hz <= 0:
+            return
+        if self.measured_rate_hz is None:
+            self._early_steps.append((step, stale))
+            if len(self._early_steps) < RATE_CHECK_STEPS:
+                return
+            measured = 1.0 / float(np.median([s for s, _ in self._early_steps]))
+            self.measured_rate_hz = measured
+            if abs(self.rate_hz / measured - 1.0) > RATE_TOLERANCE:
+                self.on_fault("rate mismatch", f"{self.name!r} declares {self.rate_hz:g} Hz, "
+                                               f"sends {measured:.0f} Hz: samples lost are "
+                                               "counted at the rate it sends")
+            early, self._early_steps = self._early_steps, []
+            for early_step, early_stale in early:
+                self._gap(early_step, early_stale)
+            return
+        rate = self.measured_rate_hz
+        if abs(self.rate_hz / rate - 1.0) <= RATE_TOLERANCE:
+            rate = self.rate_hz
+        if step > 1.5 / rate:
+            self.lost += max(0, int(round(step * rate)) - 1 - stale)
+
+    def _went_back(self, t: float, back: float) -> None:
+        """A sample stamped ``t`` (s), ``back`` (s) before the one before it: reported unless
+        another was less than :data:`DUPLICATES_QUIET_S` before it. The pipeline drops the
+        samples not after the last one it used, or restarts its filter on a clock gone back
+        by more than its tolerance (50 ms: ``clock restart``)."""
+        if t - self._last_back_t > DUPLICATES_QUIET_S:
+            self.on_fault("clock back", f"a sample stamped {1e3 * back:.0f} ms before the one "
+                                        "before it: the sender's clock went back (the "
+                                        "pipeline drops the samples not after the last it "
+                                        "used; back by more than 50 ms, it restarts)")
+        self._last_back_t = t
 
     def _duplicate(self, t: float) -> None:
         """A sample stamped ``t`` (s) as the one before it: reported unless another was less
@@ -255,6 +315,7 @@ class WristReceiver:
             return True
         self.received += 1
         self.dropped += 1
+        self._stale_since += 1
         if not self._dropping:
             self._dropping = True
             when = (f"stamped {t!r}" if not math.isfinite(t) else
@@ -312,6 +373,7 @@ class WristReceiver:
             self.rate_hz, self.source_id = full.nominal_srate(), full.source_id()
             self._uid = info.uid()
             self._last_t = None
+            self._new_connection()
             self._near_origin_since, self._unit_checked = None, False
             wrist = ", ".join(layout.labels[i] for i in layout.indices)
             self.on_fault("stream back", f"{self.name!r} from source {info.source_id()!r}"

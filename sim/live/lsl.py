@@ -39,6 +39,9 @@ CHANNEL_TYPES = ("PositionX", "PositionY", "PositionZ")
 UNIT_SCALES = {"meters": 1.0, "m": 1.0, "metres": 1.0, "centimeters": 0.01, "cm": 0.01,
                "millimeters": 0.001, "mm": 0.001, "millimetres": 0.001}
 DEFAULT_LABELS = ("wrist_x", "wrist_y", "wrist_z")
+#: Integer channel formats: a wrist in whole units needs a unit of a centimetre or less.
+_INTEGER_FORMATS = {pylsl.cf_int8: "int8", pylsl.cf_int16: "int16", pylsl.cf_int32: "int32",
+                    pylsl.cf_int64: "int64"}
 #: How often (s) :func:`resolve_named` reads its resolver's results and asks its ``give_up``
 #: condition (a signal, Ctrl-C or SIGTERM, is handled between reads).
 RESOLVE_POLL_S = 0.05
@@ -124,7 +127,8 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
         wanted twice, no label wanted of a stream of more than three channels that does not
         type three of them as positions, fewer than three channels, channels of text
         (``cf_string``: not positions; a sample that is not a number would end the
-        receiver), an unknown or mixed unit.
+        receiver), an unknown or mixed unit, integer channels in a unit coarser than
+        centimetres (whole metres cannot hold a wrist).
     """
     labels, types, units = [], [], []
     channel = info.desc().child("channels").child("channel")
@@ -162,6 +166,11 @@ def stream_layout(info: pylsl.StreamInfo, wanted=None) -> StreamLayout:
         raise StreamRefused(f"stream {info.name()!r}: unit(s) {sorted(chosen)} of the "
                             f"wrist channels; expected one of {sorted(UNIT_SCALES)}")
     unit = next(iter(chosen))
+    if info.channel_format() in _INTEGER_FORMATS and UNIT_SCALES[unit] > 0.01:
+        raise StreamRefused(f"stream {info.name()!r} sends integers (channel format "
+                            f"{_INTEGER_FORMATS[info.channel_format()]}) in {unit}: whole "
+                            "metres cannot hold a wrist; a wrist in integers needs "
+                            "millimetres or centimetres")
     return StreamLayout(indices, UNIT_SCALES[unit], tuple(labels), unit)
 
 

@@ -60,7 +60,7 @@ from intent.pipeline import COMMAND_FRESH_S, pipeline_initial_state
 from .lsl import pylsl
 
 __all__ = ["WatchdogConfig", "LiveSession", "SampleRecorder", "pinned_to", "realtime_scheduling",
-           "sleep_until", "thread_priority"]
+           "sleep_until", "staged_path", "thread_priority"]
 
 RECORD_FLUSH_S = 0.1
 #: A tick's physics stops this long (s) before the next tick's deadline (a physics step takes
@@ -83,6 +83,14 @@ PARKED_M = 0.01
 UNFINISHED_S = 3.0
 
 
+def staged_path(target) -> Path:
+    """Where a session's output ``target`` is written until the session's first sample:
+    beside it (the same file system, so that renaming it into place is atomic), hidden and
+    named by the process. A session that never begins leaves ``target`` as it was."""
+    target = Path(target)
+    return target.with_name(f".{target.name}.{os.getpid()}.partial")
+
+
 class SampleRecorder:
     """The samples as the pipeline saw them, in the trial layout (``t,leader_x,leader_y,
     leader_z``: the session's clock, s; the task frame, m; missing samples, and wrists read as
@@ -98,13 +106,19 @@ class SampleRecorder:
     out and the replay does not: a clock gone back by more than the filter's
     ``clock_back_tolerance_s`` (50 ms) restarted the live filter and reset its gate (as did
     ``max_dropped_in_row``, 10, samples in a row not after it), a reset the replay does not
-    make, so its decisions after that sample can differ from the live ones."""
+    make, so its decisions after that sample can differ from the live ones.
+
+    The file is written under :func:`staged_path` until :meth:`commit` renames it into place
+    (the session's first sample): an earlier recording at ``path`` is kept by a session that
+    never begins, whose :meth:`close` removes its own."""
 
     def __init__(self, path):
         self.path = Path(path)
+        self.staged = staged_path(self.path)
+        self.committed = False
         # As the trace's: a recording in a new folder makes it.
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._handle = self.path.open("w", encoding="utf-8", newline="\n")
+        self._handle = self.staged.open("w", encoding="utf-8", newline="\n")
         self._handle.write("t,leader_x,leader_y,leader_z\n")
         self._flushed = time.monotonic()
         self._last_t = -math.inf
@@ -123,9 +137,18 @@ class SampleRecorder:
             self._handle.flush()
             self._flushed = now
 
+    def commit(self) -> None:
+        """The recording at its path from now on (written on there, flushed as before)."""
+        if not self.committed:
+            self._handle.flush()
+            os.replace(self.staged, self.path)
+            self.committed = True
+
     def close(self) -> None:
         self._handle.flush()
         self._handle.close()
+        if not self.committed:
+            self.staged.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
@@ -331,11 +354,16 @@ class LiveSession:
         thresholds beside the evidence, as a replay's trace has them).
     record : path-like, optional
         Record every sample (:class:`SampleRecorder`); :meth:`close` closes it.
+    staged : sequence of (path, path), optional
+        Files written under a temporary name (:func:`staged_path`, the trace) renamed to
+        their target at the first sample, as the recording is: a session that never begins
+        replaces no earlier output.
     """
 
     def __init__(self, follower, watchdog: WatchdogConfig | None = None, tracer=None,
-                 record=None):
+                 record=None, staged=()):
         self.follower = follower
+        self.staged = list(staged)
         self.recorder = SampleRecorder(record) if record is not None else None
         self.watchdog = watchdog or WatchdogConfig()
         self.tracer = tracer
@@ -375,6 +403,11 @@ class LiveSession:
         t = timestamp - self.t0
         with self.lock:
             if self._last_sample_wall is None:
+                # The session has begun: its outputs replace any earlier ones now.
+                if self.recorder is not None:
+                    self.recorder.commit()
+                for path, target in self.staged:
+                    os.replace(path, target)
                 self.follower.start_clock(t)
                 self._thresholds(t)
                 self.first_sample_t = pylsl.local_clock() - self.t0
@@ -666,6 +699,7 @@ class LiveSession:
                         "backward": receiver.backward, "dropped": receiver.dropped,
                         "not_recorded": 0 if self.recorder is None else self.recorder.skipped,
                         "rate_hz": receiver.rate_hz,
+                        "measured_rate_hz": receiver.measured_rate_hz,
                         "unit": receiver.layout.unit,
                         "channels": [receiver.layout.labels[i] for i in receiver.layout.indices]},
             "latency_ms": _quantiles_ms(self.figures.latencies),
