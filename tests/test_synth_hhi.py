@@ -75,7 +75,8 @@ def test_a_count_that_is_not_one_or_more_is_named(tmp_path, capsys):
         main(["dataset", "synth", str(tmp_path / "x"), "--dyads", "0"])
     assert exited.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
-        "resonance dataset synth: error: argument --dyads: need at least 1, got 0")
+        "resonance dataset synth: error: argument --dyads: need at least 1, got 0 (see "
+        "resonance dataset synth --help)")
 
 
 def test_other_seeds_give_other_data():
