@@ -325,3 +325,52 @@ def test_samples_dropped_as_stale_are_not_also_counted_lost():
                  skip=range(50, 53))
         assert _wait_until(lambda: receiver.received == 57, 5.0), receiver.received
     assert receiver.dropped == 10 and receiver.lost == 3
+
+
+def test_a_burst_at_connection_does_not_decide_the_rate():
+    """The rate was the median of a connection's first 20 intervals: 13 samples 1 ms apart
+    (a backlog) then 100 Hz read as 1000 Hz, a false ``rate mismatch``, and every later
+    interval counted as nine samples lost. It is measured over a second at least, and lost
+    samples are never counted above the nominal rate."""
+    name = _name("burst")
+    outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
+    faults = []
+    with _receiving(outlet, name, lambda t, p: None,
+                    lambda kind, detail: faults.append(kind)) as receiver:
+        for k in range(13):
+            outlet.push_sample([0.1, -0.3, 0.8], pylsl.local_clock() - 0.02 + 0.001 * k)
+        _push_at(outlet, [0.01 * k for k in range(150)], skip=range(100, 103))
+        assert _wait_until(lambda: receiver.received == 160, 5.0), receiver.received
+    assert "rate mismatch" not in faults, faults
+    assert receiver.lost == 3
+
+
+def test_outputs_that_are_not_regular_files_are_written_in_place(tmp_path):
+    """A recording or trace was staged beside its target and renamed over it at the first
+    sample: a link was replaced by a file (its target unchanged), a FIFO or a device
+    (``--record /dev/null`` as root) by a regular file. A link is written through, the rest
+    in place; hidden files left by a process that no longer runs are removed; the output
+    check no longer waits on a FIFO for a reader."""
+    import os
+
+    from sim.commands.outputs import output_file
+    from sim.live.runner import SampleRecorder, staged_path
+
+    real = tmp_path / "real.csv"
+    real.write_text("old\n")
+    link = tmp_path / "link.csv"
+    link.symlink_to(real)
+    recorder = SampleRecorder(link)
+    recorder.write(0.0, [0.1, 0.2, 0.3])
+    recorder.commit()
+    recorder.close()
+    assert link.is_symlink() and real.read_text().startswith("t,leader_x")
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    assert staged_path(fifo) == (fifo, fifo)
+    assert output_file(fifo) == fifo  # returns at once (it waited for a reader before)
+    left = tmp_path / ".x.csv.999999999.partial"  # no such process
+    left.write_text("")
+    mine = tmp_path / f".x.csv.{os.getpid()}.partial"
+    assert staged_path(tmp_path / "x.csv") == (mine, tmp_path / "x.csv")
+    assert not left.exists()

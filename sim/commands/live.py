@@ -299,7 +299,7 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
 
     tracer = kit = follower = session = None
     begun = False
-    staged = [] if trace is None else [(staged_path(trace), Path(trace))]
+    staged = [] if trace is None else [staged_path(trace)]
     try:
         if trace is not None:
             from sim.trace.tracer import Tracer
@@ -357,8 +357,9 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
         if tracer is not None:
             tracer.close()
         if session is None or session.first_sample_t is None:
-            for path, _ in staged:
-                path.unlink(missing_ok=True)
+            for path, target in staged:
+                if path != target:
+                    path.unlink(missing_ok=True)
 
 
 def _session_report(session, receiver, ended: str, parked, stream: str, timeout_s: float,

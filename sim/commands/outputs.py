@@ -59,10 +59,11 @@ def output_file(path: Path) -> Path:
         raise OutputError(path, "is a folder; expected a file name")
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(path, "exists and is not writable")
-    if path.exists():
+    if path.is_file():
         # Opened for writing, not truncated (nothing of it changes): os.access passes for root.
+        # (Not a FIFO, which would wait for a reader, nor a device.)
         try:
-            os.close(os.open(path, os.O_WRONLY))
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
         except OSError as error:
             raise OutputError(path, f"exists and is not writable ({error.strerror})") from None
     _check_folder(path.parent)

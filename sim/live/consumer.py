@@ -66,10 +66,13 @@ RECONNECT_RESOLVE_S = 5.0
 #: lab, and a hand at rest is tens of centimetres from it at least.
 NEAR_ORIGIN_UNITS = 10.0
 UNIT_CHECK_S = 1.0
-#: The stream's rate is measured over a connection's first this many intervals (their
-#: median); a nominal rate more than :data:`RATE_TOLERANCE` off it is reported
-#: (``rate mismatch``) and lost samples are counted at the measured rate.
+#: The stream's rate is measured over a connection's first intervals (their median), at
+#: least this many and spanning at least :data:`RATE_CHECK_S` (a burst at connection does
+#: not decide it); a nominal rate more than :data:`RATE_TOLERANCE` above it is reported
+#: (``rate mismatch``) and lost samples are counted at the measured rate, never above the
+#: nominal one (a sender stamping a packet at a time reads as faster than it is).
 RATE_CHECK_STEPS = 20
+RATE_CHECK_S = 1.0
 RATE_TOLERANCE = 0.25
 
 
@@ -105,11 +108,12 @@ class WristReceiver:
     ----------
     layout : StreamLayout
     measured_rate_hz : float or None
-        The median rate of the connection's first :data:`RATE_CHECK_STEPS` intervals (Hz).
+        The rate of the connection's first intervals (Hz; :data:`RATE_CHECK_STEPS`,
+        :data:`RATE_CHECK_S`).
     received, lost, backward, dropped : int
         Samples received; samples missing from the stream, estimated from the gaps between
-        timestamps at the nominal rate (at the rate measured over the first
-        :data:`RATE_CHECK_STEPS` intervals when the nominal one is off it), less those dropped
+        timestamps at the nominal rate (at the rate measured over the first intervals when
+        the nominal one is more than :data:`RATE_TOLERANCE` above it), less those dropped
         as stale; samples whose timestamp did not increase; samples
         dropped, their timestamp not finite or further than ``max_age_s`` from this machine's
         clock (counted in ``received``, not handed on).
@@ -152,6 +156,7 @@ class WristReceiver:
         self._twins = TwinWatch(name, [info.uid()] + [twin.uid() for twin in twins])
         self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
+        self.measured_rate_hz, self._early_steps = None, []
         self._new_connection()
         self._dropping = False
         self._last_duplicate_t = self._last_back_t = -math.inf
@@ -215,7 +220,9 @@ class WristReceiver:
 
     def _new_connection(self) -> None:
         """A connection's own counting state: its rate not measured yet, no stale sample
-        dropped since its last sample counted."""
+        dropped since its last sample counted (the connection before counted to its end)."""
+        if self.measured_rate_hz is None and self.rate_hz > 0:
+            self._measure_rate()
         self.measured_rate_hz = None
         self._early_steps = []
         self._stale_since = 0
@@ -242,29 +249,39 @@ class WristReceiver:
 
     def _gap(self, step: float, stale: int) -> None:
         """An interval of ``step`` (s) between samples, ``stale`` dropped within it: the
-        samples lost in it, at the rate measured over the connection's first
-        :data:`RATE_CHECK_STEPS` intervals (counted once it is, for those too)."""
+        samples lost in it, at the rate measured over the connection's first intervals
+        (counted once it is, for those too)."""
         if self.rate_hz <= 0:
             return
         if self.measured_rate_hz is None:
             self._early_steps.append((step, stale))
-            if len(self._early_steps) < RATE_CHECK_STEPS:
-                return
-            measured = 1.0 / float(np.median([s for s, _ in self._early_steps]))
-            self.measured_rate_hz = measured
-            if abs(self.rate_hz / measured - 1.0) > RATE_TOLERANCE:
-                self.on_fault("rate mismatch", f"{self.name!r} declares {self.rate_hz:g} Hz, "
-                                               f"sends {measured:.0f} Hz: samples lost are "
-                                               "counted at the rate it sends")
-            early, self._early_steps = self._early_steps, []
-            for early_step, early_stale in early:
-                self._gap(early_step, early_stale)
+            span = sum(s for s, _ in self._early_steps)
+            if len(self._early_steps) >= RATE_CHECK_STEPS and span >= RATE_CHECK_S:
+                self._measure_rate()
             return
         rate = self.measured_rate_hz
-        if abs(self.rate_hz / rate - 1.0) <= RATE_TOLERANCE:
+        if self.rate_hz / rate - 1.0 <= RATE_TOLERANCE:
             rate = self.rate_hz
         if step > 1.5 / rate:
             self.lost += max(0, int(round(step * rate)) - 1 - stale)
+
+    def _measure_rate(self) -> None:
+        """The connection's rate from its first intervals (so far: also when it ends before
+        :data:`RATE_CHECK_S`), reported when the nominal one is above it, and the samples lost
+        in those intervals counted."""
+        early, self._early_steps = self._early_steps, []
+        if not early:
+            return
+        # The median interval's (a gap does not move it; a sender stamping a packet at a
+        # time reads as faster than it is, and is counted at its nominal rate then).
+        measured = 1.0 / float(np.median([step for step, _ in early]))
+        self.measured_rate_hz = measured
+        if self.rate_hz / measured - 1.0 > RATE_TOLERANCE:
+            self.on_fault("rate mismatch", f"{self.name!r} declares {self.rate_hz:g} Hz, "
+                                           f"sends {measured:.0f} Hz: samples lost are "
+                                           "counted at the rate it sends")
+        for step, stale in early:
+            self._gap(step, stale)
 
     def _went_back(self, t: float, back: float) -> None:
         """A sample stamped ``t`` (s), ``back`` (s) before the one before it: reported unless
@@ -304,6 +321,8 @@ class WristReceiver:
                 continue
             self._count(t)
             self.on_sample(t, self._position(t, sample))
+        if self.measured_rate_hz is None and self.rate_hz > 0:
+            self._measure_rate()  # a connection shorter than the rate's check, counted too
 
     def _trusted(self, t: float) -> bool:
         """Whether the sample stamped ``t`` (corrected LSL time, s) is current: finite and

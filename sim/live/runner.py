@@ -42,6 +42,7 @@ a handover decided less than :data:`UNFINISHED_S` before, not taken yet.
 from __future__ import annotations
 
 import gc
+import glob
 import math
 import os
 import sys
@@ -83,12 +84,34 @@ PARKED_M = 0.01
 UNFINISHED_S = 3.0
 
 
-def staged_path(target) -> Path:
-    """Where a session's output ``target`` is written until the session's first sample:
-    beside it (the same file system, so that renaming it into place is atomic), hidden and
-    named by the process. A session that never begins leaves ``target`` as it was."""
-    target = Path(target)
-    return target.with_name(f".{target.name}.{os.getpid()}.partial")
+def staged_path(target) -> tuple[Path, Path]:
+    """``(where, final)``: where a session's output ``target`` is written until the session's
+    first sample, and where it is renamed to then. ``final`` is ``target`` with its links
+    resolved (a link is written through, not replaced by a file); ``where`` is beside it (the
+    same file system, so that the rename is atomic), hidden and named by the process. A
+    target that exists and is not a regular file (``/dev/null``, a FIFO) is written in place,
+    ``where == final``: renamed over, it would be replaced by a file. Hidden files left
+    beside ``final`` by a process that no longer runs (killed before its first sample) are
+    removed. A session that never begins leaves a regular ``target`` as it was."""
+    final = Path(os.path.realpath(target))
+    if final.exists() and not final.is_file():
+        return final, final
+    for left in final.parent.glob(f".{glob.escape(final.name)}.*.partial"):
+        pid = left.name[len(final.name) + 2:-len(".partial")]
+        if pid.isdigit() and not _running(int(pid)):
+            left.unlink(missing_ok=True)
+    return final.with_name(f".{final.name}.{os.getpid()}.partial"), final
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` runs (this machine)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's
+    return True
 
 
 class SampleRecorder:
@@ -113,11 +136,10 @@ class SampleRecorder:
     never begins, whose :meth:`close` removes its own."""
 
     def __init__(self, path):
-        self.path = Path(path)
-        self.staged = staged_path(self.path)
-        self.committed = False
         # As the trace's: a recording in a new folder makes it.
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.staged, self.path = staged_path(path)
+        self.committed = False
         self._handle = self.staged.open("w", encoding="utf-8", newline="\n")
         self._handle.write("t,leader_x,leader_y,leader_z\n")
         self._flushed = time.monotonic()
@@ -141,13 +163,14 @@ class SampleRecorder:
         """The recording at its path from now on (written on there, flushed as before)."""
         if not self.committed:
             self._handle.flush()
-            os.replace(self.staged, self.path)
+            if self.staged != self.path:
+                os.replace(self.staged, self.path)
             self.committed = True
 
     def close(self) -> None:
         self._handle.flush()
         self._handle.close()
-        if not self.committed:
+        if not self.committed and self.staged != self.path:
             self.staged.unlink(missing_ok=True)
 
 
@@ -407,7 +430,8 @@ class LiveSession:
                 if self.recorder is not None:
                     self.recorder.commit()
                 for path, target in self.staged:
-                    os.replace(path, target)
+                    if path != target:
+                        os.replace(path, target)
                 self.follower.start_clock(t)
                 self._thresholds(t)
                 self.first_sample_t = pylsl.local_clock() - self.t0
