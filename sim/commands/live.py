@@ -27,9 +27,13 @@ count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupt
 SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
 back) within 3 s after the session, null without ``--sim`` or when no sample with a usable wrist
 (measured, within 3 m of the handover point) reached the pipeline. ``rate_hz``: the
-declared rate, ``measured_rate_hz`` the median of the last connection's first 20 intervals
-(null before 20); ``lost``: samples missing from the gaps between timestamps, at the declared
-rate or, when it is more than 25 % off, the measured one, less those dropped as stale.
+declared rate, ``measured_rate_hz`` the median of the last connection's first intervals (at
+least 20 over at least 1 s, or all of a shorter connection's; null before any); ``lost``:
+samples missing from the gaps between timestamps, at the declared rate or, when it is more
+than 25 % above the measured one, the measured one, less those dropped as stale.
+``transfers``: the control ticks at which the robot was seen holding the object alone, one a
+handover (the physics' own time of the first, ``transfer_time``, is up to a tick, 10 ms,
+before).
 ``dropped``:
 samples whose timestamp was not finite or more than 200 ms from this machine's clock, received
 but not used; ``not_recorded``: samples the pipeline saw that ``--record`` left out, their time
