@@ -17,25 +17,40 @@ import hashlib
 
 import numpy as np
 
-__all__ = ["trial_fingerprint", "sample_rate_hz", "training_record", "RATE_TOLERANCE",
+__all__ = ["trial_fingerprint", "trial_rate_hz", "sample_rate_hz", "training_record",
+           "RATE_TOLERANCE", "FINGERPRINT_DECIMALS",
            "rate_mismatch", "training_trials_among"]
 
 #: A stream's sample rate counts as the training rate's within this fraction of it.
 RATE_TOLERANCE = 0.2
 
 
+#: Decimals of the times (s) and positions (m) a fingerprint is taken at: those
+#: :func:`sim.data.recordings.write_dataset` writes by default, so that a copy written again
+#: (a Motive import keeps microseconds) has its trials' fingerprints.
+FINGERPRINT_DECIMALS = (4, 5)
+
+
 def trial_fingerprint(t, leader) -> str:
     """16 hex digits of the SHA-256 of a trial's times ``t (n,)`` (s) and leader samples
-    ``leader (n, 3)`` (m) as float64 (NaN where missing)."""
-    digest = hashlib.sha256(np.ascontiguousarray(t, dtype=np.float64).tobytes())
-    digest.update(np.ascontiguousarray(leader, dtype=np.float64).tobytes())
+    ``leader (n, 3)`` (m), rounded to :data:`FINGERPRINT_DECIMALS`, as float64 (NaN where
+    missing)."""
+    times, positions = FINGERPRINT_DECIMALS
+    digest = hashlib.sha256(np.round(np.asarray(t, dtype=np.float64), times).tobytes())
+    digest.update(np.round(np.ascontiguousarray(leader, dtype=np.float64), positions).tobytes())
     return digest.hexdigest()[:16]
 
 
+def trial_rate_hz(trial) -> float | None:
+    """A trial's (a record with ``t``) sample rate, ``1 / median(dt)`` (Hz); None with fewer
+    than two samples."""
+    return 1.0 / float(np.median(np.diff(trial.t))) if len(trial.t) > 1 else None
+
+
 def sample_rate_hz(trials) -> float | None:
-    """The median over ``trials`` (records with ``t``) of each one's rate, ``1 / median(dt)``
-    (Hz); None without a trial of two samples."""
-    rates = [1.0 / float(np.median(np.diff(trial.t))) for trial in trials if len(trial.t) > 1]
+    """The median over ``trials`` of each one's rate (:func:`trial_rate_hz`, Hz); None without
+    a trial of two samples."""
+    rates = [rate for rate in map(trial_rate_hz, trials) if rate is not None]
     return float(np.median(rates)) if rates else None
 
 

@@ -318,6 +318,30 @@ def test_evaluate_and_replay_warn_of_trials_sampled_off_the_training_rate(traine
     assert main(["evaluate", str(trained), str(small_dataset), "--subjects", "dyad03",
                  "--peers"]) == 0
     assert "warning" not in capsys.readouterr().err
+    # Each trial's rate counts: one median over a mixed set named a rate no trial had, or
+    # none at all where most trials were at the training rate.
+    own = [tr for tr in dataset.trials if tr.subject == "dyad03"]
+    mixed = own + [Trial(f"{tr.trial_id}_60", tr.label, tr.subject, tr.t, tr.leader,
+                         tr.follower) for tr in halved[:2]]
+    write_dataset(tmp_path / "mixed", mixed, dataset.metadata)
+    assert main(["evaluate", str(trained), str(tmp_path / "mixed"), "--peers"]) == 0
+    assert (f"warning: 2 of the {len(mixed)} trials are sampled at 60 Hz, the model was "
+            "trained at 120 Hz") in capsys.readouterr().err
+
+
+def test_a_trial_written_again_keeps_its_fingerprint():
+    """The fingerprint hashed the exact float64 bits: a Motive import's times (microseconds)
+    written again at the writer's default 0.1 ms changed every one, and the warning that
+    evaluate scores the model's training trials was lost."""
+    import numpy as np
+
+    from intent.provenance import trial_fingerprint
+
+    t = np.arange(100) / 120.0 + 3.000000123
+    leader = np.linspace([0.1, -0.3, 0.8], [0.3, 0.0, 1.0], 100)
+    assert trial_fingerprint(t, leader) == trial_fingerprint(np.round(t, 4),
+                                                             np.round(leader, 5))
+    assert trial_fingerprint(t, leader) != trial_fingerprint(t, leader + 1e-4)
 
 
 @pytest.mark.parametrize("case, subjects, keep, why", [

@@ -523,6 +523,28 @@ def test_a_motive_folder_imports_every_take_at_any_depth_and_case(tmp_path, caps
                  "--overwrite"]) == 0
     rows = {trial.trial_id: trial.subject for trial in read_dataset(out).trials}
     assert rows == {"day2_take1": "day2", "P01_take1": "P01", "take2": "P01"}
+    # ... and it says which subjects the folders under it gave (day2 may be one person's day).
+    assert ("subjects from the folders under " + str(tmp_path / "src" / "P01") + ": day2 (1 "
+            "take) (give --subject if they are one person's)") in capsys.readouterr().err
+
+
+def test_a_motive_folder_follows_links_and_leaves_hidden_files_out(tmp_path):
+    """A linked participant folder was left out without a word (rglob does not follow links
+    on Python 3.11), and a notebook's hidden checkpoint copy of a take was imported as a
+    second trial of the same recording."""
+    leader, follower = motive_tracks()
+    for name in ("src/P01/take1.csv", "src/P01/.ipynb_checkpoints/take1-checkpoint.csv",
+                 "store/P03/take1.csv"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        motive_export(tmp_path / name, leader, follower)
+    (tmp_path / "src" / "P03").symlink_to(tmp_path / "store" / "P03")
+    (tmp_path / "src" / "loop").symlink_to(tmp_path / "src")  # a loop is read once
+    out = tmp_path / "out"
+    assert main(["dataset", "import", "motive", str(tmp_path / "src"), "-o", str(out),
+                 "--leader", "LeaderWrist", "--follower", "FollowerWrist",
+                 "--label", "handover"]) == 0
+    rows = {trial.trial_id: trial.subject for trial in read_dataset(out).trials}
+    assert rows == {"P01_take1": "P01", "P03_take1": "P03"}
 
 
 def _motive_cm_from_mm(path):

@@ -140,6 +140,19 @@ def test_a_walk_up_and_a_ghost_sample_are_not_centimetres(tmp_path):
     assert trial.leader[50, 2] == 30.0 and trial.leader[0, 1] == -8.0
 
 
+def test_a_marker_swap_longer_than_the_cleaning_is_not_a_unit_error(tmp_path):
+    """The speed check refused a real take whose marker swapped for 6 frames (0.25 m off for
+    50 ms at 120 Hz: the cleaning's median replaces glitches of up to 5 samples), the whole
+    dataset then unreadable. Only a speed over the limit for 0.1 s or more is refused."""
+    t = np.arange(240) / 120.0
+    x = 0.1 + 0.3 * np.clip((t - 0.5) / 1.0, 0.0, 1.0)  # a 0.3 m reach in 1 s
+    x[100:106] += 0.25
+    rows = [f"{tk:.4f},{xk:.5f},0.2,0.9,,," for tk, xk in zip(t, x, strict=True)]
+    trial = read_trial(write_layout(tmp_path, "\n".join([HEADER, *rows]) + "\n") / "trials" /
+                       "a1.csv", "a1", "handover", "s1")
+    assert trial.leader[100, 0] == pytest.approx(x[100])
+
+
 def test_follower_columns_absent(tmp_path):
     text = "t,leader_x,leader_y,leader_z\n0,0.1,0.2,0.9\n1,0.1,0.2,0.9\n"
     assert read_dataset(write_layout(tmp_path, text)).trials[0].follower is None

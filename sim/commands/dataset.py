@@ -18,6 +18,7 @@ README, are left as they are.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -170,6 +171,8 @@ def run_import_motive(args) -> int:
         if not found:
             raise DataError("no Motive CSV file (*.csv, any case, searched recursively) in "
                             "this folder", source)
+        if source.is_dir() and args.subject is None:
+            _say_subjects(found, source)
         files += found
         names += found.values()
     old = _replaceable(args.out, args.overwrite, args.append)
@@ -184,15 +187,39 @@ def run_import_motive(args) -> int:
 
 
 def _motive_files(folder: Path, out: Path) -> dict[Path, str]:
-    """The CSV files at or under ``folder`` (``.csv`` in any case; none inside ``out``), sorted,
-    each with its qualified name for :func:`sim.data.importers.motive.import_motive`: the
-    folder's own name for a file directly in it (``P01/take1.csv``), else its path under it
-    (``P01/day2/take1.csv`` under the folder given: its first folder is the subject)."""
-    inside = out.resolve()
-    found = sorted(path for path in folder.rglob("*") if path.suffix.lower() == ".csv"
-                   and path.is_file() and not path.resolve().is_relative_to(inside))
+    """The CSV files at or under ``folder`` (``.csv`` in any case; linked folders followed,
+    each real folder once; hidden files and folders, ``.ipynb_checkpoints``, macOS's ``._``
+    files, left out; none inside ``out``), sorted, each with its qualified name for
+    :func:`sim.data.importers.motive.import_motive`: the folder's own name for a file
+    directly in it (``P01/take1.csv``), else its path under it (``P01/day2/take1.csv`` under
+    the folder given: its first folder is the subject)."""
+    inside, seen, found = out.resolve(), set(), []
+    for root, folders, files in os.walk(folder, followlinks=True):
+        real = os.stat(root)
+        if (real.st_dev, real.st_ino) in seen or Path(root).resolve().is_relative_to(inside):
+            folders[:] = []
+            continue
+        seen.add((real.st_dev, real.st_ino))
+        folders[:] = sorted(name for name in folders if not name.startswith("."))
+        found += [Path(root) / name for name in files
+                  if name.lower().endswith(".csv") and not name.startswith(".")]
     return {path: (f"{folder.resolve().name}/{path.name}" if path.parent == folder
-                   else path.relative_to(folder).as_posix()) for path in found}
+                   else path.relative_to(folder).as_posix()) for path in sorted(found)}
+
+
+def _say_subjects(found: dict[Path, str], folder: Path) -> None:
+    """One line on stderr naming the subjects that the folders under ``folder`` gave its
+    takes, when there are such folders: ``P01/day1/...`` and ``P01/day2/...`` given as
+    ``P01`` are subjects ``day1`` and ``day2`` (``--subject`` names one person's)."""
+    from collections import Counter
+
+    subjects = Counter(name.split("/")[0] for path, name in found.items()
+                       if path.parent != folder)
+    if subjects:
+        listed = ", ".join(f"{subject} ({n} take{'s' if n > 1 else ''})"
+                           for subject, n in sorted(subjects.items()))
+        print(f"resonance dataset import motive: subjects from the folders under {folder}: "
+              f"{listed} (give --subject if they are one person's)", file=sys.stderr)
 
 
 def run_import_kth(args) -> int:

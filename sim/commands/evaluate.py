@@ -91,20 +91,31 @@ def warn_training_trials(model, root: Path, trials) -> None:
 
 
 def warn_rate(model, trials, command: str) -> None:
-    """One warning line on stderr when ``trials`` are sampled off the rate the model was
-    trained at (:func:`intent.provenance.rate_mismatch`): its evidence accumulates per
-    sample."""
-    from intent.provenance import rate_mismatch, sample_rate_hz
+    """One warning line on stderr when some of ``trials`` are sampled off the rate the model
+    was trained at (each trial's, :func:`intent.provenance.rate_mismatch`): its evidence
+    accumulates per sample."""
+    from intent.provenance import rate_mismatch, trial_rate_hz
 
-    rate = sample_rate_hz(trials)
-    trained = rate_mismatch(model.provenance, rate)
-    if trained is not None:
-        faster = rate > trained
-        print(f"resonance {command}: warning: the trials are sampled at {rate:.0f} Hz, the "
-              f"model was trained at {trained:.0f} Hz: its evidence accumulates per sample, "
-              + ("so placements may be taken for handovers" if faster
-                 else "so handovers may be missed")
-              + "; resample the trials or train at their rate", file=sys.stderr)
+    trials = list(trials)
+    off = [(rate, trained) for rate in map(trial_rate_hz, trials)
+           if (trained := rate_mismatch(model.provenance, rate)) is not None]
+    if not off:
+        return
+    trained = off[0][1]
+    rates = sorted(rate for rate, _ in off)
+    which = ("the trials are" if len(off) == len(trials)
+             else f"{len(off)} of the {len(trials)} trials are")
+    at = f"{rates[0]:.0f}" if round(rates[0]) == round(rates[-1]) else \
+        f"{rates[0]:.0f}-{rates[-1]:.0f}"
+    risks = []
+    if rates[-1] > trained:
+        risks.append("placements may be taken for handovers")
+    if rates[0] < trained:
+        risks.append("handovers may be missed")
+    print(f"resonance {command}: warning: {which} sampled at {at} Hz, the model was trained "
+          f"at {trained:.0f} Hz: its evidence accumulates per sample, so "
+          f"{' and '.join(risks)}; resample the trials or train at their rate",
+          file=sys.stderr)
 
 
 def warn_frame(dataset, command: str) -> None:

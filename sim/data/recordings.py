@@ -84,6 +84,10 @@ MILLISECOND_SUSPICION_S = 1.0
 #: the shipped recordings (synthetic and KTH) peaks at 1.6 m/s, a seated reach at 0.5-1.5 m/s,
 #: and the same reaches in decimetres (millimetres exported as centimetres) at 5-10 m/s.
 SPEED_SUSPICION_M_S = 4.0
+#: ... for at least this long (s): a marker swap or a ghost marker the cleaning leaves (it
+#: replaces glitches of up to 5 samples) jumps for a sample or two, a reach 10 times too
+#: large stays above the limit for hundreds of milliseconds.
+SPEED_SUSTAINED_S = 0.1
 TRIAL_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -480,9 +484,9 @@ def _check_leader_samples(leader: np.ndarray, locate) -> None:
 
 
 def _check_speed(trial: Trial, locate) -> None:
-    """Refuse a wrist faster than :data:`SPEED_SUSPICION_M_S` (speed of the path cleaned as
-    ``resonance dataset stats`` cleans it: gaps bridged, outliers replaced, lightly
-    smoothed), naming the sample of the peak."""
+    """Refuse a wrist faster than :data:`SPEED_SUSPICION_M_S` for :data:`SPEED_SUSTAINED_S`
+    or longer (speed of the path cleaned as ``resonance dataset stats`` cleans it: gaps
+    bridged, outliers replaced, lightly smoothed), naming the sample of the peak."""
     from sim.data.stats import clean_positions, speed
 
     for wrist in ("leader", "follower"):
@@ -491,12 +495,22 @@ def _check_speed(trial: Trial, locate) -> None:
             continue
         speeds = speed(trial.t, clean_positions(trial.t, positions)[0])
         row = int(np.argmax(speeds))
-        if speeds[row] > SPEED_SUSPICION_M_S:
+        if _longest_above(trial.t, speeds, SPEED_SUSPICION_M_S) >= SPEED_SUSTAINED_S:
             raise DataError(f"the {wrist} wrist moves at {speeds[row]:.3g} m/s, a wrist "
                             f"handing over or placing stays under {SPEED_SUSPICION_M_S:g} m/s: "
                             "lengths 10 times too large? (decimetres, or millimetres exported as "
                             "centimetres; the trial layout is in metres)",
                             *locate(row, wrist))
+
+
+def _longest_above(t: np.ndarray, values: np.ndarray, limit: float) -> float:
+    """The longest time (s) over which ``values`` (one per time of ``t``) stay above
+    ``limit``: from the first sample of a run above it to the first after it."""
+    above = np.concatenate([[False], values > limit, [False]])
+    starts = np.flatnonzero(~above[:-1] & above[1:])
+    ends = np.flatnonzero(above[:-1] & ~above[1:])  # one past each run
+    return max((float(t[min(end, t.size - 1)] - t[start]) for start, end
+                in zip(starts, ends, strict=True)), default=0.0)
 
 
 def check_trial(trial: Trial, locate, time_decimals: int | None = None) -> None:
