@@ -13,7 +13,7 @@ from sim.replay.evaluation import FRACTIONS, TrialResult, follower_reference, su
 def _result(subject, label, decision):
     record = {"trial_id": f"{subject}_{label}_{decision}", "label": label, "subject": subject,
               "decision": decision, "decision_time": 1.0, "decision_fraction": 0.5,
-              "engaged": decision == "handover", "coupling_rmse_m": None,
+              "engaged": decision == "handover", "abandoned": False, "coupling_rmse_m": None,
               "coupling_only_rmse_m": None, "arrival_time_difference_s": None,
               "final_distance_to_leader_m": None, "recorded_final_distance_to_leader_m": None}
     forced = {f: decision for f in FRACTIONS}
@@ -105,3 +105,40 @@ def test_a_handover_never_engaged_has_no_arrival_to_compare(small_model, dataset
     record = evaluate_trial(small_model, missed).json
     assert not record["engaged"] and record["coupling_rmse_m"] is not None
     assert record["arrival_time_difference_s"] is None
+
+
+def test_a_trial_engaged_on_and_let_go_is_counted_apart(small_model, dataset, capsys,
+                                                          monkeypatch):
+    """A handover is what the robot did as soon as the coupling engaged, and a trial whose
+    gate let go before its end (the decision standing there a placement) read as a handover
+    taken, with nothing to tell it apart: a model trained on one subject let go of every
+    held-out handover it engaged on, and reported none missed."""
+    import dataclasses
+
+    import sim.replay.evaluation as evaluation
+    from sim.commands.evaluate import print_summary
+    from sim.data.recordings import split_by_subject
+
+    _, test = split_by_subject(dataset, ("dyad07", "dyad08"))
+    trial = test.with_label("handover")[0]
+    honest = evaluation.run_trial
+
+    def let_go(*args, **kwargs):
+        """The pipeline's run, the coupling engaged midway and let go, a placement at the end."""
+        run = honest(*args, **kwargs)
+        records = list(run.records)
+        mid = len(records) // 2
+        records[mid] = dataclasses.replace(records[mid], engaged=True, decision="handover")
+        records[-1] = dataclasses.replace(records[-1], engaged=False, decision="place")
+        return dataclasses.replace(run, records=tuple(records))
+
+    plain = evaluation.evaluate_trial(small_model, trial)
+    monkeypatch.setattr(evaluation, "run_trial", let_go)
+    dropped = evaluation.evaluate_trial(small_model, trial)
+    assert dropped.json["decision"] == "handover" and dropped.json["abandoned"]
+    assert not plain.json["abandoned"]
+    summary = evaluation.summarise_evaluation([plain, dropped])
+    assert summary["abandoned"] == 1
+    print_summary(summary)
+    assert "the coupling engaged on 1 trial(s) and let go before its end" in (
+        capsys.readouterr().out)

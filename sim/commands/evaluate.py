@@ -174,6 +174,10 @@ def print_summary(s: dict) -> None:
           f"handovers {_fmt(s['false_handover_rate'], '.3f')} (coupling engaged on "
           f"{s['engaged_on_place']} placements); missed handovers "
           f"{_fmt(s['missed_handover_rate'], '.3f')}")
+    if s.get("abandoned"):
+        print(f"the coupling engaged on {s['abandoned']} trial(s) and let go before its end "
+              "(counted as handovers: a robot there reached out and may not have taken the "
+              "object)")
     if q:
         print(f"decision at fraction of the motion: quartiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}")
     if s["coupling_rmse_m"]:

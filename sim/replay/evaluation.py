@@ -149,6 +149,8 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
               "decision": decision, "decision_time": decision_time,
               "decision_fraction": fraction, "engaged": bool(run.column("engaged").any()),
+              # Engaged on, then let go: the decision standing at the end is not a handover.
+              "abandoned": bool(run.column("engaged").any() and decisions[-1] != "handover"),
               "partner_movements": int(run.records[0].partner_movements),
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
@@ -247,6 +249,7 @@ def summarise_evaluation(results: list[TrialResult]) -> dict:
         "accuracy": overall["accuracy"],
         "false_handover_rate": overall["false_handover_rate"],
         "engaged_on_place": int(sum(r["engaged"] for r in place)),
+        "abandoned": int(sum(r["abandoned"] for r in records)),
         "missed_handover_rate": overall["missed_handover_rate"],
         "by_subject": {subject: _rates([r for r in records if r["subject"] == subject])
                        for subject in sorted({r["subject"] for r in records})},
