@@ -1,5 +1,8 @@
 """Helpers shared by the tests (plain functions; fixtures live in conftest.py)."""
 
+import os
+import time
+
 import numpy as np
 
 from intent.training import TrainingOptions
@@ -48,3 +51,18 @@ def shipped_slice(root, subjects, per_label):
             keep += [tr for tr in dataset.with_label(label) if tr.subject == subject][:per_label]
     write_dataset(root, keep, dataset.metadata)
     return root
+
+
+def stream_name(tag: str) -> str:
+    """A stream name no other test run on this machine uses at the same time."""
+    return f"test-{tag}-{os.getpid()}-{time.monotonic_ns() % 10**6}"
+
+
+def wait_until(condition, timeout_s: float) -> bool:
+    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True

@@ -16,6 +16,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+from _support import stream_name, wait_until
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import DRAIN_S, SETTLE_S, WristStream, publish, synthetic_stream
@@ -36,10 +37,6 @@ def _receiving(outlet, name: str, on_sample, on_fault, **options):
         receiver.stop()
 
 
-def _name(tag: str) -> str:
-    return f"test-{tag}-{os.getpid()}-{time.monotonic_ns() % 10**6}"
-
-
 def _publish_in_thread(stream: WristStream, name: str, **kwargs) -> threading.Thread:
     thread = threading.Thread(target=publish, args=(stream, name, name), kwargs=kwargs,
                               daemon=True)
@@ -52,23 +49,13 @@ def _still(position, seconds: float, rate: float = 120.0) -> WristStream:
     return WristStream(np.arange(n) / rate, np.tile(position, (n, 1)))
 
 
-def _wait_until(condition, timeout_s: float) -> bool:
-    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passes (False)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, capsys):
     from intent.bundle import save_handover_model
     from sim.cli import main
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
     trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
-    assert main(["live", str(model), "--stream", _name("nobody"), "--timeout", "0.5",
+    assert main(["live", str(model), "--stream", stream_name("nobody"), "--timeout", "0.5",
                  "--trace", str(trace), "--record", str(record)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no LSL stream named" in err[0] and "within 0.5 s" in err[0]
@@ -78,7 +65,7 @@ def test_no_stream_is_a_one_line_error_with_exit_code_2(small_model, tmp_path, c
     assert not trace.exists() and not record.exists()
     # A core the process may not run on, before anything is resolved.
     cores = sorted(os.sched_getaffinity(0))
-    assert main(["live", str(model), "--stream", _name("nobody"), "--cpu",
+    assert main(["live", str(model), "--stream", stream_name("nobody"), "--cpu",
                  str(cores[-1] + 1)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--cpu {cores[-1] + 1}: not a core this process may run on" in err[0]
@@ -92,7 +79,7 @@ def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp
     from sim.cli import main
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
-    name = _name("folders")
+    name = stream_name("folders")
     wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
     _publish_in_thread(_still(wrist, 4.0), name, wait_s=10.0)
     report, record = tmp_path / "new" / "r.json", tmp_path / "other" / "s.csv"
@@ -140,7 +127,7 @@ def test_live_duration_counts_from_the_first_sample(small_model, tmp_path):
     from sim.cli import main
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
-    name = _name("late")
+    name = stream_name("late")
     wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
     _late_outlet(name, wrist, delay_s=2.5, seconds=5.0)
     out = tmp_path / "r.json"
@@ -166,7 +153,7 @@ def test_a_stream_that_sends_nothing_usable_ends_live_with_one_line(small_model,
     from sim.cli import main
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
-    name = _name("silent")
+    name = stream_name("silent")
     wrist = np.asarray(small_model.handover_point)
     _late_outlet(name, wrist, delay_s=30.0 if offset_s is None else 0.3, seconds=3.0,
                  offset_s=offset_s or 0.0)
@@ -186,7 +173,7 @@ def test_a_refused_stream_leaves_no_trace_or_recording(small_model, tmp_path, ca
     from sim.cli import main
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
-    name = _name("refused")
+    name = stream_name("refused")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))
     trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
     assert main(["live", str(model), "--stream", name, "--channels", "a", "b", "c",
@@ -209,13 +196,13 @@ def test_a_session_stopped_while_waiting_for_its_stream_stops_at_once_and_leaves
     model = save_handover_model(tmp_path / "m.npz", small_model)
     trace, record = tmp_path / "t.rrd", tmp_path / "r.csv"
     session = subprocess.Popen([sys.executable, "-m", "sim.cli", "live", str(model),
-                                "--stream", _name("never"), "--timeout", "30", "--trace",
+                                "--stream", stream_name("never"), "--timeout", "30", "--trace",
                                 str(trace), "--record", str(record)],
                                env=child_environment(), stdout=subprocess.DEVNULL,
                                stderr=subprocess.PIPE, text=True)
     try:
         # Its recording under a temporary name until a first sample (none comes).
-        assert _wait_until(lambda: any(tmp_path.glob(".r.csv.*.partial")), 30.0), \
+        assert wait_until(lambda: any(tmp_path.glob(".r.csv.*.partial")), 30.0), \
             "the session never set up"
         time.sleep(1.0)  # resolving by now
         session.send_signal(signal.SIGTERM)
@@ -365,7 +352,7 @@ def test_a_stream_is_found_within_a_second_while_waits_stay_interruptible():
     its child's by luck). One continuous resolver, read every 50 ms, finds each at once."""
     from sim.live.lsl import resolve_named
 
-    names = [_name(f"find{k}") for k in range(3)]
+    names = [stream_name(f"find{k}") for k in range(3)]
     outlets = [pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name)) for name in names]
     for name in names:
         start = time.monotonic()
@@ -376,7 +363,7 @@ def test_a_stream_is_found_within_a_second_while_waits_stay_interruptible():
 
 
 def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
-    name = _name("mm")
+    name = stream_name("mm")
     info = pylsl.StreamInfo(name, "MoCap", 6, 100.0, pylsl.cf_float32, name)
     channels = info.desc().append_child("channels")
     for label, kind in zip(("head_x", "head_y", "head_z", "RWrist_x", "RWrist_y", "RWrist_z"),
@@ -393,7 +380,7 @@ def test_a_millimetre_stream_with_extra_channels_is_read_by_label_in_metres():
         for k in range(50):
             outlet.push_sample([1.0, 2.0, 3.0, 100.0 + k, -250.0, 900.0])
             time.sleep(0.005)
-        assert _wait_until(lambda: len(received) == 50, 5.0), f"{len(received)} of 50 arrived"
+        assert wait_until(lambda: len(received) == 50, 5.0), f"{len(received)} of 50 arrived"
     assert receiver.layout.unit == "millimeters" and receiver.layout.indices == (3, 4, 5)
     # Pushed every 5 ms, not at the 100 Hz declared: a rate mismatch, rightly.
     assert set(faults) <= {"rate mismatch"}
@@ -410,7 +397,7 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
     Now each is dropped before the pipeline, the first of the run reported, and the current
     samples after them used again."""
 
-    name = _name("stale")
+    name = stream_name("stale")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     received, faults = [], []
     with _receiving(outlet, name, lambda t, p: received.append(t),
@@ -420,7 +407,7 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
             stamp = now + offset_s if 10 <= k < 20 else now
             outlet.push_sample([0.1, -0.3, 0.8], stamp)
             time.sleep(0.005)
-        assert _wait_until(lambda: receiver.received == 30, 5.0), \
+        assert wait_until(lambda: receiver.received == 30, 5.0), \
             f"{receiver.received} of 30 arrived"
     assert len(received) == 20 and receiver.dropped == 10
     assert all(abs(t - pylsl.local_clock()) < 5.0 for t in received)
@@ -433,7 +420,7 @@ def test_duplicate_samples_are_counted_and_reported_once_per_run():
     """A sender pushing every sample twice (two outlets' worth, a resend) had each second
     copy dropped by the pipeline, and nothing said so but a count in the JSON."""
 
-    name = _name("twice")
+    name = stream_name("twice")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     faults = []
     with _receiving(outlet, name, lambda t, p: None,
@@ -444,7 +431,7 @@ def test_duplicate_samples_are_counted_and_reported_once_per_run():
             for _ in range(2 if k < 10 or k >= 20 else 1):
                 outlet.push_sample([0.1, -0.3, 0.8], stamp)
             time.sleep(0.12 if 10 <= k < 20 else 0.005)
-        assert _wait_until(lambda: receiver.received == 50, 5.0), \
+        assert wait_until(lambda: receiver.received == 50, 5.0), \
             f"{receiver.received} of 50 arrived"
     assert receiver.backward == 20
     # Pushed every 5 ms or 120 ms, not at the 100 Hz declared: a rate mismatch, rightly.
@@ -459,7 +446,7 @@ def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
     every time. It is passed over in the first search only, and then opened again."""
     from sim.live.consumer import RECONNECT_RESOLVE_S, WristReceiver
 
-    name = _name("hiccup")
+    name = stream_name("hiccup")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     faults, stop = [], threading.Event()
 
@@ -473,7 +460,7 @@ def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
     pusher = threading.Thread(target=push, daemon=True)
     pusher.start()
     try:
-        assert _wait_until(lambda: receiver.received > 20, 10.0)
+        assert wait_until(lambda: receiver.received > 20, 10.0)
         pull, lost = receiver.inlet.pull_sample, []
 
         def hiccup(timeout=0.0):
@@ -483,9 +470,9 @@ def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
             return pull(timeout=timeout)
 
         receiver.inlet.pull_sample = hiccup
-        assert _wait_until(lambda: "stream back" in faults, RECONNECT_RESOLVE_S + 5.0), faults
+        assert wait_until(lambda: "stream back" in faults, RECONNECT_RESOLVE_S + 5.0), faults
         before = receiver.received
-        assert _wait_until(lambda: receiver.received > before + 20, 5.0)
+        assert wait_until(lambda: receiver.received > before + 20, 5.0)
     finally:
         stop.set()
         pusher.join()
@@ -497,7 +484,7 @@ def test_an_unknown_channel_label_lists_the_streams_channels():
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver
 
-    name = _name("labels")
+    name = stream_name("labels")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
     with pytest.raises(MotorResonanceError, match=r"no channel labelled 'hand_x'; its channels: "
                                                   r"wrist_x, wrist_y, wrist_z"):
@@ -512,7 +499,7 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
     from dynamics.errors import MotorResonanceError
     from sim.live.consumer import WristReceiver
 
-    name = _name("text")
+    name = stream_name("text")
     text = pylsl.StreamOutlet(pylsl.StreamInfo(name, "Markers", 3, 100.0,  # noqa: F841
                                                pylsl.cf_string, name))
     with pytest.raises(MotorResonanceError, match=r"sends text \(channel format string\); a "
@@ -520,7 +507,7 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
         WristReceiver(name, print, print)
     # A rigid body's quaternion and position, no channel typed: the first three channels
     # (the quaternion's) were read as the wrist.
-    name = _name("body")
+    name = stream_name("body")
     info = pylsl.StreamInfo(name, "MoCap", 7, 100.0, pylsl.cf_float32, name)
     channels = info.desc().append_child("channels")
     for label in ("qx", "qy", "qz", "qw", "x", "y", "z"):
@@ -530,7 +517,7 @@ def test_a_text_stream_and_a_channel_named_twice_are_refused():
                                                   r"which are the wrist\? Give --channels X Y "
                                                   r"Z among qx, qy, qz, qw, x, y, z"):
         WristReceiver(name, print, print)
-    name = _name("twice")
+    name = stream_name("twice")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
     with pytest.raises(MotorResonanceError, match=r"wrist_x, wrist_x, wrist_z: each axis needs "
                                                   r"a channel of its own"):
@@ -560,7 +547,7 @@ def test_a_refused_stream_is_not_left_open(monkeypatch):
 
     monkeypatch.setattr(WristReceiver, "_open", staticmethod(opening))
     monkeypatch.setattr(pylsl.StreamInlet, "close_stream", closing)
-    name = _name("closed")
+    name = stream_name("closed")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
     with pytest.raises(StreamRefused, match="each axis needs a channel of its own") as refused:
         WristReceiver(name, print, print, channels=("wrist_x", "wrist_x", "wrist_z"))
@@ -588,7 +575,7 @@ def test_an_inlet_whose_sender_vanishes_while_it_opens_is_closed(monkeypatch):
 
     monkeypatch.setattr(pylsl.StreamInlet, "time_correction", timing_out)
     monkeypatch.setattr(pylsl.StreamInlet, "close_stream", closing)
-    name = _name("vanishing")
+    name = stream_name("vanishing")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 120.0, name))  # noqa: F841
     info, _ = resolve_named(name, 5.0, give_up=lambda: None)
     with pytest.raises(pylsl.util.TimeoutError):
@@ -603,7 +590,7 @@ def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
     reported and skipped, the millimetres converted."""
     from sim.live.consumer import WristReceiver
 
-    name = _name("relayout")
+    name = stream_name("relayout")
     received, faults = [], []
     kinds = lambda: [kind for kind, _ in faults]  # noqa: E731
     first = _publish_in_thread(_still([0.1, -0.3, 0.8], 0.1, rate=100.0), name, wait_s=10.0)
@@ -611,11 +598,11 @@ def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
                              lambda kind, detail: faults.append((kind, detail))).start()
     try:
         first.join()
-        assert _wait_until(lambda: "stream lost" in kinds(), 10.0), faults
+        assert wait_until(lambda: "stream lost" in kinds(), 10.0), faults
         assert len(received) == 10
         pair = pylsl.StreamOutlet(pylsl.StreamInfo(name, "MoCap", 2, 100.0, pylsl.cf_float32,
                                                    f"{name}-pair"))
-        assert _wait_until(lambda: "stream refused" in kinds(), 20.0), faults
+        assert wait_until(lambda: "stream refused" in kinds(), 20.0), faults
         del pair
         mm = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, f"{name}-mm",
                                                   unit="millimeters"))
@@ -624,7 +611,7 @@ def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
         for _ in range(10):
             mm.push_sample([100.0, -300.0, 800.0])
             time.sleep(0.005)
-        assert _wait_until(lambda: len(received) == 20, 5.0), f"{len(received)} of 20"
+        assert wait_until(lambda: len(received) == 20, 5.0), f"{len(received)} of 20"
         time.sleep(DRAIN_S)
     finally:
         receiver.stop()
@@ -640,7 +627,7 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
     from sim.live.runner import LiveSession
     from sim.replay.session import IdealFollower
 
-    name = _name("restart")
+    name = stream_name("restart")
     first = _publish_in_thread(_still([0.17, -0.3, 0.78], 1.0), name, wait_s=10.0)
     follower = IdealFollower(small_model, small_model.cds.slave.attractor)
     session = LiveSession(follower)
@@ -659,12 +646,12 @@ def test_the_watchdog_holds_rests_and_resumes_when_a_publisher_stops_and_restart
         runner = threading.Thread(target=session.run, args=(60.0, stop.is_set), daemon=True)
         runner.start()
         first.join()
-        assert _wait_until(lambda: index_of("stream lost", "no current sample") is not None,
+        assert wait_until(lambda: index_of("stream lost", "no current sample") is not None,
                            10.0), \
             "the watchdog never rested the hand"
         second = _publish_in_thread(_still([0.17, -0.3, 0.78], 2.0), name, wait_s=20.0)
         second.join()
-        assert _wait_until(lambda: index_of("stream resumed") is not None, 10.0), \
+        assert wait_until(lambda: index_of("stream resumed") is not None, 10.0), \
             "the session never resumed"
     finally:
         stop.set()
@@ -847,7 +834,7 @@ def test_a_publisher_killed_mid_handover_leaves_the_robot_at_rest(trained_model)
     from sim.robot.config import RobotConfig
     from sim.robot.embodiment import EmbodiedFollower, prepare_robot
 
-    name = _name("killed")
+    name = stream_name("killed")
     child = start_human(["--synthetic", "handover", "--seed", "5"], name)
     kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
     start = trained_model.leader_handover.onset_reference
@@ -908,7 +895,7 @@ def test_a_session_stopped_mid_reach_parks_the_robots_hand_at_rest(trained_model
     from sim.robot.config import RobotConfig
     from sim.robot.embodiment import EmbodiedFollower, prepare_robot
 
-    name = _name("park")
+    name = stream_name("park")
     child = start_human(["--synthetic", "handover", "--seed", "5"], name)
     kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
     start = trained_model.leader_handover.onset_reference
@@ -968,7 +955,7 @@ def test_a_session_stopped_while_both_hands_hold_the_object_is_not_parked_mid_tr
     from sim.robot.config import OutcomeConfig, RobotConfig
     from sim.robot.embodiment import EmbodiedFollower, prepare_robot
 
-    name = _name("joint")
+    name = stream_name("joint")
     child = start_human(["--synthetic", "handover", "--seed", "5"], name)
     kit = prepare_robot(trained_model, RobotConfig(), np.random.default_rng(0))
     start = trained_model.leader_handover.onset_reference
@@ -1038,7 +1025,7 @@ def test_a_killed_consumer_loses_at_most_the_last_100_ms_of_its_recording(small_
     from sim.data.recordings import read_trial
     from sim.live.lsl import child_environment
 
-    name = _name("record")
+    name = stream_name("record")
     model = save_handover_model(tmp_path / "m.npz", small_model)
     record = tmp_path / "live.csv"
     stamps = []
@@ -1098,7 +1085,7 @@ def test_a_live_session_stopped_or_killed_stops_its_human_child(small_model, tmp
                                stderr=subprocess.DEVNULL)
     children = f"/proc/{session.pid}/task/{session.pid}/children"
     try:
-        assert _wait_until(lambda: record.exists() and len(record.read_text().splitlines())
+        assert wait_until(lambda: record.exists() and len(record.read_text().splitlines())
                            > 20, 60.0), "the session never received samples"
         with open(children) as listed:
             child = int(listed.read().split()[0])
@@ -1108,7 +1095,7 @@ def test_a_live_session_stopped_or_killed_stops_its_human_child(small_model, tmp
         session.kill()
         session.wait()
     try:
-        assert _wait_until(lambda: not _alive(child), 10.0), "the publisher child publishes on"
+        assert wait_until(lambda: not _alive(child), 10.0), "the publisher child publishes on"
     finally:
         if _alive(child):
             os.kill(child, signal.SIGKILL)
@@ -1125,7 +1112,7 @@ def test_the_recording_replays_to_the_decisions_of_the_live_run(trained_model, t
     from sim.live.runner import LiveSession
     from sim.replay.session import IdealFollower
 
-    name = _name("same")
+    name = stream_name("same")
     stream = synthetic_stream("session", 4)
     follower = IdealFollower(trained_model, trained_model.cds.slave.attractor)
     session = LiveSession(follower, record=tmp_path / "rec.csv")
@@ -1331,7 +1318,7 @@ def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_mi
     origin; it is now missing."""
     from sim.live.consumer import UNIT_CHECK_S
 
-    name = _name("metres-as-mm")
+    name = stream_name("metres-as-mm")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name, unit="millimeters"))
     received, faults = [], []
     with _receiving(outlet, name, lambda t, p: received.append(p),
@@ -1341,7 +1328,7 @@ def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_mi
             outlet.push_sample([0.1, -0.3, 0.8])
             time.sleep(0.01)
         outlet.push_sample([0.0, 0.0, 0.0])
-        assert _wait_until(lambda: len(received) == n + 1, 5.0), f"{len(received)} of {n + 1}"
+        assert wait_until(lambda: len(received) == n + 1, 5.0), f"{len(received)} of {n + 1}"
     np.testing.assert_allclose(received[0], [1e-4, -3e-4, 8e-4], atol=1e-9)
     assert received[-1] is None
     assert [kind for kind, _ in faults] == ["unit suspect"], faults

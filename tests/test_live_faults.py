@@ -12,23 +12,10 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+from _support import stream_name, wait_until
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import SETTLE_S
-
-
-def _name(tag: str) -> str:
-    return f"test-{tag}-{os.getpid()}-{time.monotonic_ns() % 10**6}"
-
-
-def _wait_until(condition, timeout_s: float) -> bool:
-    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passes (False)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_a_second_sender_present_at_start_is_reported():
@@ -39,7 +26,7 @@ def test_a_second_sender_present_at_start_is_reported():
     from sim.live.consumer import WristReceiver
     from sim.live.lsl import child_environment
 
-    name = _name("twins")
+    name = stream_name("twins")
     script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
               "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 100.0, sys.argv[2])); "
               "print('up', flush=True); time.sleep(30)")
@@ -70,7 +57,7 @@ def test_a_second_sender_that_appears_during_the_session_is_reported_once():
     session's watch reports it once, within a second or two, and goes on reading the first."""
     from sim.live.consumer import WristReceiver
 
-    name = _name("late-twin")
+    name = stream_name("late-twin")
     first = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, "first"))
     faults, received = [], []
     receiver = WristReceiver(name, lambda t, p: received.append(p),
@@ -90,7 +77,7 @@ def test_a_second_sender_that_appears_during_the_session_is_reported_once():
 
         pusher = threading.Thread(target=push, daemon=True)
         pusher.start()
-        assert _wait_until(lambda: faults, 10.0), "the second sender was never reported"
+        assert wait_until(lambda: faults, 10.0), "the second sender was never reported"
         time.sleep(1.5)  # several reads of the watch after it: still one report
         stop.set()
         pusher.join()
@@ -129,7 +116,7 @@ def test_a_movement_ends_when_the_watchdog_resets_the_pipeline(trained_model):
     runner.start()
     kinds = lambda: [f["kind"] for f in session.figures.faults]  # noqa: E731
     try:
-        assert _wait_until(lambda: "stream lost" in kinds(), 5.0), session.figures.faults
+        assert wait_until(lambda: "stream lost" in kinds(), 5.0), session.figures.faults
     finally:
         stop.set()
         runner.join()
@@ -166,7 +153,7 @@ def test_a_session_that_never_began_leaves_earlier_outputs_as_they_were(small_mo
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
     trace, record, before = _previous_outputs(tmp_path)
-    name = _name("never")
+    name = stream_name("never")
     outlet = None if how == "not found" else pylsl.StreamOutlet(
         wrist_stream_info(name, 120.0, name))
     argv = ["live", str(model), "--stream", name, "--timeout", "0.5", "--trace", str(trace),
@@ -192,7 +179,7 @@ def test_a_session_that_began_replaces_earlier_outputs_and_leaves_no_temporary_f
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
     trace, record, _ = _previous_outputs(tmp_path)
-    name = _name("again")
+    name = stream_name("again")
     wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
     n = 360
     stream = WristStream(np.arange(n) / 120.0, np.tile(wrist, (n, 1)))
@@ -220,7 +207,7 @@ def test_an_output_no_file_can_be_made_in_is_refused_before_the_work(small_model
     from sim.commands.demo import SHIPPED_DATASET
 
     model = save_handover_model(tmp_path / "m.npz", small_model)
-    for argv in (["live", str(model), "--stream", _name("never"), "--timeout", "5", "--json",
+    for argv in (["live", str(model), "--stream", stream_name("never"), "--timeout", "5", "--json",
                   "/proc/x.json"], ["train", str(SHIPPED_DATASET), "-o", "/proc/m.npz"]):
         start = time.monotonic()
         assert main(argv) == 2
@@ -260,13 +247,13 @@ def test_a_clock_gone_back_less_than_the_filters_tolerance_is_reported():
     """A sender's clock gone back by 40 ms (under the filter's 50 ms, which restarts it) was
     counted in ``backward`` and its samples left out of the recording, with no fault at all:
     now it is reported (``clock back``), once for the run."""
-    name = _name("back")
+    name = stream_name("back")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     faults = []
     with _receiving(outlet, name, lambda t, p: None,
                     lambda kind, detail: faults.append((kind, detail))) as receiver:
         _push_at(outlet, [0.01 * k - (0.04 if k >= 15 else 0.0) for k in range(30)])
-        assert _wait_until(lambda: receiver.received == 30, 5.0), receiver.received
+        assert wait_until(lambda: receiver.received == 30, 5.0), receiver.received
     assert receiver.backward == 1
     assert [kind for kind, _ in faults] == ["clock back"], faults
     assert "stamped 30 ms before the one before it" in faults[0][1]
@@ -292,9 +279,9 @@ def test_integer_channels_in_metres_are_refused():
 
     for fmt in (pylsl.cf_int8, pylsl.cf_int16, pylsl.cf_int32, pylsl.cf_int64):
         with pytest.raises(StreamRefused, match=r"sends integers .* in meters: whole metres"):
-            stream_layout(_integer_info(_name("int"), fmt, "meters"))
+            stream_layout(_integer_info(stream_name("int"), fmt, "meters"))
     for unit, scale in (("millimeters", 0.001), ("cm", 0.01)):
-        assert stream_layout(_integer_info(_name("int"), pylsl.cf_int32, unit)).scale == scale
+        assert stream_layout(_integer_info(stream_name("int"), pylsl.cf_int32, unit)).scale == scale
 
 
 def test_a_wrong_nominal_rate_is_reported_and_samples_are_lost_at_the_real_one():
@@ -302,13 +289,13 @@ def test_a_wrong_nominal_rate_is_reported_and_samples_are_lost_at_the_real_one()
     interval (5985 lost of 856 received), and said nothing of the rate. The rate is measured
     over the first intervals: a nominal rate off it is reported once, and lost samples are
     counted at the measured rate."""
-    name = _name("rate")
+    name = stream_name("rate")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 1000.0, name))
     faults = []
     with _receiving(outlet, name, lambda t, p: None,
                     lambda kind, detail: faults.append((kind, detail))) as receiver:
         _push_at(outlet, [0.01 * k for k in range(60)], skip=range(45, 50))
-        assert _wait_until(lambda: receiver.received == 55, 5.0), receiver.received
+        assert wait_until(lambda: receiver.received == 55, 5.0), receiver.received
     assert receiver.lost == 5
     assert [kind for kind, _ in faults] == ["rate mismatch"], faults
     assert "declares 1000 Hz, sends 100 Hz" in faults[0][1]
@@ -318,12 +305,12 @@ def test_samples_dropped_as_stale_are_not_also_counted_lost():
     """Samples dropped as stale (a burst delivered late) were counted twice: dropped, and
     lost in the gap they left (76 dropped, 76 lost). Each is counted once; a gap of samples
     never sent is still lost."""
-    name = _name("stale-lost")
+    name = stream_name("stale-lost")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     with _receiving(outlet, name, lambda t, p: None, lambda kind, detail: None) as receiver:
         _push_at(outlet, [0.01 * k - (5.0 if 30 <= k < 40 else 0.0) for k in range(60)],
                  skip=range(50, 53))
-        assert _wait_until(lambda: receiver.received == 57, 5.0), receiver.received
+        assert wait_until(lambda: receiver.received == 57, 5.0), receiver.received
     assert receiver.dropped == 10 and receiver.lost == 3
 
 
@@ -332,7 +319,7 @@ def test_a_burst_at_connection_does_not_decide_the_rate():
     (a backlog) then 100 Hz read as 1000 Hz, a false ``rate mismatch``, and every later
     interval counted as nine samples lost. It is measured over a second at least, and lost
     samples are never counted above the nominal rate."""
-    name = _name("burst")
+    name = stream_name("burst")
     outlet = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, name))
     faults = []
     with _receiving(outlet, name, lambda t, p: None,
@@ -340,7 +327,7 @@ def test_a_burst_at_connection_does_not_decide_the_rate():
         for k in range(13):
             outlet.push_sample([0.1, -0.3, 0.8], pylsl.local_clock() - 0.02 + 0.001 * k)
         _push_at(outlet, [0.01 * k for k in range(150)], skip=range(100, 103))
-        assert _wait_until(lambda: receiver.received == 160, 5.0), receiver.received
+        assert wait_until(lambda: receiver.received == 160, 5.0), receiver.received
     assert "rate mismatch" not in faults, faults
     assert receiver.lost == 3
 
@@ -351,7 +338,6 @@ def test_outputs_that_are_not_regular_files_are_written_in_place(tmp_path):
     (``--record /dev/null`` as root) by a regular file. A link is written through, the rest
     in place; hidden files left by a process that no longer runs are removed; the output
     check no longer waits on a FIFO for a reader."""
-    import os
 
     from sim.commands.outputs import output_file
     from sim.live.runner import SampleRecorder, staged_path

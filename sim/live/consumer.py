@@ -156,7 +156,7 @@ class WristReceiver:
         self._twins = TwinWatch(name, [info.uid()] + [twin.uid() for twin in twins])
         self.received = self.lost = self.backward = self.dropped = 0
         self._last_t = None
-        self.measured_rate_hz, self._early_steps = None, []
+        self.measured_rate_hz, self._early_steps, self._early_span = None, [], 0.0
         self._new_connection()
         self._dropping = False
         self._last_duplicate_t = self._last_back_t = -math.inf
@@ -221,10 +221,8 @@ class WristReceiver:
     def _new_connection(self) -> None:
         """A connection's own counting state: its rate not measured yet, no stale sample
         dropped since its last sample counted (the connection before counted to its end)."""
-        if self.measured_rate_hz is None and self.rate_hz > 0:
-            self._measure_rate()
+        self._measure_rate()
         self.measured_rate_hz = None
-        self._early_steps = []
         self._stale_since = 0
 
     def _count(self, t: float) -> None:
@@ -255,8 +253,8 @@ class WristReceiver:
             return
         if self.measured_rate_hz is None:
             self._early_steps.append((step, stale))
-            span = sum(s for s, _ in self._early_steps)
-            if len(self._early_steps) >= RATE_CHECK_STEPS and span >= RATE_CHECK_S:
+            self._early_span += step
+            if len(self._early_steps) >= RATE_CHECK_STEPS and self._early_span >= RATE_CHECK_S:
                 self._measure_rate()
             return
         rate = self.measured_rate_hz
@@ -269,8 +267,8 @@ class WristReceiver:
         """The connection's rate from its first intervals (so far: also when it ends before
         :data:`RATE_CHECK_S`), reported when the nominal one is above it, and the samples lost
         in those intervals counted."""
-        early, self._early_steps = self._early_steps, []
-        if not early:
+        early, self._early_steps, self._early_span = self._early_steps, [], 0.0
+        if not early:  # measured already (or no interval yet, or no nominal rate)
             return
         # The median interval's (a gap does not move it; a sender stamping a packet at a
         # time reads as faster than it is, and is counted at its nominal rate then).
@@ -321,8 +319,7 @@ class WristReceiver:
                 continue
             self._count(t)
             self.on_sample(t, self._position(t, sample))
-        if self.measured_rate_hz is None and self.rate_hz > 0:
-            self._measure_rate()  # a connection shorter than the rate's check, counted too
+        self._measure_rate()  # a connection shorter than the rate's check, counted too
 
     def _trusted(self, t: float) -> bool:
         """Whether the sample stamped ``t`` (corrected LSL time, s) is current: finite and
