@@ -107,8 +107,8 @@ __all__ = ["TrainingOptions", "SmoothedTrack", "smooth_trials", "motion_span", "
            "new_partner_risk", "choose_stopping_rule", "backed_off_scale", "held_out_forced",
            "choose_forced_readout", "evidence_forced_accuracy", "choose_partner_prior",
            "choose_coupling_gain", "coupling_tracks", "coupling_rows",
-           "paper_coupling_rows", "true_runs", "training_trials", "train_handover_model",
-           "InlineExecutor"]
+           "paper_coupling_rows", "true_runs", "training_trials", "receding_handovers",
+           "train_handover_model", "InlineExecutor"]
 
 #: Onset/arrival threshold, as a fraction of the trial's peak speed.
 MOTION_FRACTION = 0.05
@@ -1038,6 +1038,27 @@ def training_trials(trials) -> tuple[list, list, list]:
     return handover, place, with_follower
 
 
+def receding_handovers(trials, leaders: list[SmoothedTrack], followers: list[SmoothedTrack]
+                       ) -> list[dict]:
+    """The handover ``trials`` whose leader's main motion (``leaders``' onset to arrival) ends
+    farther from the follower than it starts: a reach away from the partner, as a recording
+    that goes on after the exchange gives when the giver's retraction, faster than the reach,
+    is the main motion (what is learned as the handover point is then where the hand rests).
+
+    Returns
+    -------
+    list of dict
+        ``{"trial": id, "from_m": distance at the onset, "to_m": at the arrival}`` (m).
+    """
+    receding = []
+    for trial, leader, follower in zip(trials, leaders, followers, strict=True):
+        start, end = (float(np.linalg.norm(leader.positions[k] - follower.positions[k]))
+                      for k in (leader.onset, leader.arrival))
+        if end > start:
+            receding.append({"trial": trial.trial_id, "from_m": start, "to_m": end})
+    return receding
+
+
 def train_handover_model(trials, rng: np.random.Generator,
                          options: TrainingOptions | None = None, provenance=None,
                          progress=None, executor=None) -> tuple[HandoverModel, dict]:
@@ -1063,7 +1084,8 @@ def train_handover_model(trials, rng: np.random.Generator,
         whichever executor runs the fits.
 
     The summary holds the wall time of every stage (s) under ``stages_s``, in order, and the
-    whole training's under ``total_s``.
+    whole training's under ``total_s``; the handover trials whose leader reaches away from
+    the follower under ``receding_handovers`` (:func:`receding_handovers`).
     """
     options = options or TrainingOptions()
     if options.coupling not in COUPLING_KINDS:
@@ -1086,7 +1108,10 @@ def train_handover_model(trials, rng: np.random.Generator,
         follower_tracks = smooth_trials(kalman, with_follower, "follower")
     by_id = {tr.trial_id: s for tr, s in zip(trials, smoothed, strict=True)}
     moving_speed, onset_reference, peaks = _gate_settings(smoothed, options)
-    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {}}
+    summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {},
+               "receding_handovers": receding_handovers(
+                   with_follower, [by_id[tr.trial_id] for tr in with_follower],
+                   follower_tracks)}
     # Every draw from rng, in the order of a sequential training: each DS model's K (BIC) and
     # EM start, the coupling GMM's, the calibration folds and their refits' starts. The fits
     # themselves run on the executor as soon as they are drawn.

@@ -141,6 +141,23 @@ def test_cv_trains_the_papers_coupling_when_asked(tiny_dataset, tmp_path, capsys
     for subject in SUBJECTS:
         assert (f"resonance cv: warning: the fold holding out {subject} has no calibration"
                 in err), err
+    assert [fold["receding_handovers"] for fold in report["folds"]] == [[], []]
+    assert "farther from the follower" not in err
+
+
+def test_cv_warns_once_of_handovers_whose_leader_reaches_away(tiny_dataset, capsys):
+    # As resonance train warns (tests/test_cli_intent.py), once for the trials any fold's
+    # training found, each named once.
+    from sim.commands.cv import _warn_receding
+
+    folds = [{"receding_handovers": ["dyad02_t01"]},
+             {"receding_handovers": ["dyad01_t01", "dyad02_t01"]}]
+    _warn_receding(folds, read_dataset(tiny_dataset), tiny_dataset)
+    (line,) = capsys.readouterr().err.splitlines()
+    handovers = len(read_dataset(tiny_dataset).with_label("handover"))
+    assert line.startswith(f"resonance cv: warning: {tiny_dataset}: in 2 of {handovers} "
+                           "handover trials (dyad01_t01, dyad02_t01) the leader's main motion "
+                           "ends farther from the follower")
 
 
 def test_cv_stopped_by_sigterm_stops_its_folds_at_once(tiny_dataset, tmp_path):

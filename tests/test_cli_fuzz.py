@@ -178,6 +178,7 @@ def command_lines(draw, command):
     elif command == "dataset import kth":
         argv += [pick(["in/kth", "in/empty-dir", "in/nope", "in/random.bin"]), "-o",
                  out("dir")] + _maybe(draw, "--subject", pick(WORDS))
+        argv += _maybe(draw, "--whole")
     elif command == "export-cds":
         argv += [model(), "-o", out("dir")]
     elif command == "replay":

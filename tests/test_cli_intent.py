@@ -36,6 +36,8 @@ def test_train_writes_a_model_and_prints_a_summary(trained, capsys):
     assert summary["calibration"]["stopping_safety"] == "partner"
     # Two training partners: too few to predict a new one's risk, so the count decided.
     assert all(r["partner_risk"] is None for r in summary["calibration"]["held_out_replays"])
+    # Every leader reaches toward its follower.
+    assert summary["receding_handovers"] == []
 
 
 def test_train_no_adapt_writes_a_model_that_reads_every_movement_alone(small_dataset, tmp_path,
@@ -251,6 +253,49 @@ def test_train_refuses_a_trial_whose_leader_does_not_move(small_dataset, tmp_pat
     assert (f"{data / 'trials' / (still.trial_id + '.csv')}, field 'leader': the leader moves 0 "
             "mm over the whole trial") in err
     assert not (tmp_path / "m.npz").exists()
+
+
+def _with_retraction(trial):
+    """``trial`` going on after its end as a KTH recording does: the leader holds 0.3 s, then
+    goes back to where it started in 0.4 s (minimum jerk, about 1.9 times the mean speed),
+    faster than its reach, the follower still."""
+    import dataclasses
+
+    import numpy as np
+
+    dt = float(np.median(np.diff(trial.t)))
+    hold, back = np.arange(1, round(0.3 / dt) + 1), np.arange(1, round(0.4 / dt) + 1)
+    s = back / back.size
+    shape = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    leader = np.vstack([trial.leader, np.repeat(trial.leader[-1:], hold.size, axis=0),
+                        trial.leader[-1] + shape * (trial.leader[0] - trial.leader[-1])])
+    added = hold.size + back.size
+    follower = np.vstack([trial.follower, np.repeat(trial.follower[-1:], added, axis=0)])
+    t = np.concatenate([trial.t, trial.t[-1] + dt * np.arange(1, added + 1)])
+    return dataclasses.replace(trial, t=t, leader=leader, follower=follower)
+
+
+def test_train_warns_of_handovers_whose_leader_reaches_away_from_the_follower(
+        small_dataset, tmp_path, capsys):
+    """A recording that went on after the exchange, its leader's retraction faster than the
+    reach, was learned as a reach to the rest pose, without a word."""
+    from intent.bundle import load_handover_model
+
+    dataset = read_dataset(small_dataset)
+    receding = {tr.trial_id for tr in dataset.with_label("handover") if tr.subject == "dyad01"}
+    trials = [_with_retraction(tr) if tr.trial_id in receding else tr for tr in dataset.trials]
+    data = write_dataset(tmp_path / "data", trials, dataset.metadata)
+    assert main(["train", str(data), "-o", str(tmp_path / "m.npz"), "--components",
+                 "2"]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines()
+                if "farther from the follower" in line]
+    assert len(warnings) == 1 and warnings[0].startswith(f"resonance train: warning: {data}: "
+                                                        "in 3 of 9 handover trials (")
+    assert all(trial_id in warnings[0] for trial_id in receding)
+    summary = load_handover_model(tmp_path / "m.npz").provenance["training_summary"]
+    records = summary["receding_handovers"]
+    assert {record["trial"] for record in records} == receding
+    assert all(record["to_m"] > record["from_m"] for record in records)
 
 
 def test_train_without_follower_columns_is_a_one_line_error(small_dataset, tmp_path, capsys):

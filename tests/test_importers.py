@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The real KTH sample lives in the project's shared/ folder, beside the checkout.
 KTH_SOURCE = ROOT.parent / "shared" / "data" / "kth-handover-sample"
 SHIPPED_KTH = ROOT / "datasets" / "kth-sample"
+G, T = "giver_RHand_pose_saved.csv", "taker_RHand_pose_saved.csv"
 KTH_FILES = ("giver_RHand_pose_saved.csv", "taker_RHand_pose_saved.csv", "baton_pose_saved.csv",
              "giver_chest_pose_saved.csv", "taker_chest_pose_saved.csv")
 
@@ -48,23 +49,82 @@ def kth_dataset(kth_source, tmp_path_factory):
 def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
     _, dataset = kth_dataset
     (trial,) = dataset.trials
-    assert trial.label == "handover" and trial.subject == "kth" and trial.n_steps == 801
-    assert trial.t[-1] == pytest.approx(800 / 120, abs=1e-4)
+    # Cut at the exchange: 417 of the recording's 801 samples.
+    assert trial.label == "handover" and trial.subject == "kth" and trial.n_steps == 417
+    assert trial.t[-1] == pytest.approx(416 / 120, abs=1e-4)
     assert not np.isnan(trial.leader).any() and trial.follower is not None
     assert dataset.metadata["frame"]["yaw_deg_by_trial"] == {trial.trial_id: 86.5664}
     assert dataset.metadata["frame"]["translation_m_by_trial"] == {
         trial.trial_id: [-0.115165, -0.036707, 0.0]}
+    assert dataset.metadata["exchange_t_by_trial"] == {trial.trial_id: 3.466667}
     # +y from giver to taker, z up: the taker sits at larger y, wrists at table-top heights.
     assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
     assert 0.6 < np.median(trial.leader[:, 2]) < 1.3
     # The leader's peak speed the README gives (the segmented motion's, as `dataset stats`
-    # reports it; it said 1.9 m/s, which no reading of the track gives).
-    assert segment_wrist(trial)[0].peak_speed == pytest.approx(1.38, abs=0.01)
+    # reports it): the reach's, 0.69 m/s; the whole recording's is the retraction's, 1.38.
+    assert segment_wrist(trial)[0].peak_speed == pytest.approx(0.69, abs=0.01)
 
 
-def test_kth_hands_meet_at_the_baton_and_the_baton_travels_with_them(kth_source, kth_dataset):
-    out, dataset = kth_dataset
-    (trial,) = dataset.trials
+def test_kth_trial_ends_at_the_exchange_so_the_main_motion_is_the_reach(kth_source,
+                                                                         kth_dataset, tmp_path):
+    # The whole recording went on 3.2 s after the exchange, and its main motion, which every
+    # segmentation picks, was the giver's retraction: training learned the rest pose after
+    # it as the handover point, 0.46 m from the giver's hand at the exchange, without a word.
+    _, dataset = kth_dataset
+    (cut,) = dataset.trials
+    (whole,) = read_dataset(import_kth(kth_source, tmp_path / "whole", whole=True)).trials
+    assert whole.n_steps == 801
+    np.testing.assert_array_equal(cut.leader, whole.leader[:cut.n_steps])
+    np.testing.assert_array_equal(cut.follower, whole.follower[:cut.n_steps])
+    distance = np.linalg.norm(whole.leader - whole.follower, axis=1)
+    # The last sample kept is where the hands are closest (within 2 mm: the distance is read
+    # through a running median), about a baton's length apart.
+    assert distance[cut.n_steps - 1] < distance.min() + 2e-3 and distance.min() < 0.45
+
+    def reach(trial):
+        segment = segment_wrist(trial)[0]
+        k = [int(np.searchsorted(trial.t, time)) for time in (segment.onset_t,
+                                                               segment.arrival_t)]
+        return distance[k[0]], distance[k[1]], segment
+
+    start, end, segment = reach(cut)
+    assert end < 0.45 < 0.9 < start and segment.arrival_t <= cut.t[-1]
+    start, end, _ = reach(whole)
+    assert start < 0.45 < 0.9 < end
+    metadata = json.loads((tmp_path / "whole" / "dataset.json").read_text())
+    assert metadata["cut"] is None and metadata["exchange_t_by_trial"] == {
+        whole.trial_id: 3.466667}
+
+
+def test_kth_exchange_is_not_moved_by_a_marker_swap(kth_source, tmp_path):
+    # One frame of the giver's hand frame on the taker's, early in the reach: the closest
+    # approach of the raw distances (0 m there) would cut the trial at line 150.
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    lines = (folder / G).read_text().splitlines()
+    lines[149] = (folder / T).read_text().splitlines()[149]
+    (folder / G).write_text("\n".join(lines) + "\n")
+    (trial,) = read_dataset(import_kth(folder, tmp_path / "out")).trials
+    assert trial.n_steps == 417
+
+
+def test_kth_giver_still_before_the_exchange_is_refused(kth_source, tmp_path):
+    # Nothing of a reach is recorded before the hands meet: cut there, the trial would be a
+    # still hand, refused by training far from its source.
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    lines = (folder / G).read_text().splitlines()
+    lines[1:418] = [lines[417]] * 417
+    (folder / G).write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=rf"{G}, line \d+, field 'x': the giver's hand moves "
+                                        r"0 mm before the exchange .*give --whole"):
+        import_kth(folder, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    assert main(["dataset", "import", "kth", str(folder), "-o", str(tmp_path / "o"),
+                 "--whole"]) == 0
+
+
+def test_kth_hands_meet_at_the_baton_and_the_baton_travels_with_them(kth_source, tmp_path):
+    out = import_kth(kth_source, tmp_path / "whole", whole=True)
+    (trial,) = read_dataset(out).trials
     frame = json.loads((out / "dataset.json").read_text())["frame"]
     baton = (read_handover(kth_source).baton
              @ _rotation_about_z(frame["yaw_deg_by_trial"][trial.trial_id]).T
@@ -145,7 +205,8 @@ def test_kth_forward_and_reverse_handovers_at_one_place_share_the_dyad_frame(kth
     _copy_kth(kth_source, tmp_path / "src" / "handovers_reverse" / "h1", reverse=True)
     # The same handover 3 m and 2 m away from the origin of a capture turned by 40 degrees.
     _copy_kth(kth_source, tmp_path / "src" / "moved" / "h1", moved=(40.0, (3.0, -2.0, 0.0)))
-    dataset = read_dataset(import_kth(tmp_path / "src", tmp_path / "out"))
+    # Whole: the hands' midpoint averaged over the recording is near the chests' midpoint.
+    dataset = read_dataset(import_kth(tmp_path / "src", tmp_path / "out", whole=True))
     forward, reverse, moved = dataset.trials
     assert reverse.trial_id == "handovers_reverse_h1" and moved.trial_id == "moved_h1"
     for trial in dataset.trials:
@@ -252,8 +313,6 @@ def _scaled(path: Path, factor: float, row: int | None = None, value: str | None
         lines[k] = ",".join(cells)
     path.write_text("\n".join(lines) + "\n")
 
-
-G, T = "giver_RHand_pose_saved.csv", "taker_RHand_pose_saved.csv"
 
 
 @pytest.mark.parametrize(("edit", "message"), [

@@ -218,6 +218,17 @@ def _run_dask(specs, address, done):
             done(future.result())
 
 
+def _warn_receding(results, dataset, where) -> None:
+    """As ``resonance train`` warns, once for the dataset: the handover trials that some
+    fold's training found reaching away from the follower."""
+    from sim.commands.train import receding_warning
+
+    receding = sorted({trial for fold in results for trial in fold["receding_handovers"]})
+    if receding:
+        warning = receding_warning(receding, len(dataset.with_label("handover")))
+        print(f"resonance cv: warning: {where}: {warning}", file=sys.stderr)
+
+
 def _warn_uncalibrated(results) -> None:
     """As ``resonance train`` warns: a fold whose training subjects were too few per action
     for a calibration fold runs the textbook SPRT, overconfident for a new partner."""
@@ -273,6 +284,7 @@ def run(args) -> int:
             raise DataError(f"cannot reach the Dask scheduler at {args.scheduler}: {error}",
                             field="scheduler") from None
     results.sort(key=lambda fold: fold["index"])
+    _warn_receding(results, dataset, args.dataset)
     _warn_uncalibrated(results)
     pooled = pool_folds(results)
     print(f"\n{'held out':<26}{'trials':>7}{'correct':>9}{'false h.':>10}{'missed':>8}"

@@ -5,7 +5,7 @@
     resonance dataset import motive SRC... -o OUT --leader NAME [--follower NAME]
                                     --label handover|place [--subject NAME] [--no-align]
                                     [--up y|z] [--append | --overwrite]
-    resonance dataset import kth SRC -o OUT [--subject NAME] [--overwrite]
+    resonance dataset import kth SRC -o OUT [--subject NAME] [--whole] [--overwrite]
     resonance dataset stats DIR [--json FILE]
 
 A folder that already holds a dataset (a ``manifest.csv``) is written into only with
@@ -78,6 +78,10 @@ def register(subparsers) -> None:
     kth.add_argument("--subject", help="subject name of every trial (default: each "
                                        "handover's pair, the PairN folder it lies in, else "
                                        "'kth')")
+    kth.add_argument("--whole", action="store_true",
+                     help="keep each whole recording (default: each trial ends at its "
+                          "exchange, the hands' closest approach, before the giver's "
+                          "retraction)")
     add_overwrite_argument(kth)
     kth.set_defaults(run=run_import_kth, outputs={"out": DIR})
 
@@ -229,7 +233,8 @@ def run_import_kth(args) -> int:
     old = _replaceable(args.out, args.overwrite)
     folders = find_handovers(args.source)
     progress = Progress(len(folders), "handover")
-    out = import_kth(args.source, args.out, subject=args.subject, on_handover=progress.step)
+    out = import_kth(args.source, args.out, subject=args.subject, on_handover=progress.step,
+                     whole=args.whole)
     _remove_stale(out, old)
     print(out)
     return 0

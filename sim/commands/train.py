@@ -50,6 +50,18 @@ CALIBRATION_NEEDS = ("it needs each action from at least 2 subjects, split so th
 UNCALIBRATED = "the recognizer is the textbook SPRT, overconfident for a new partner"
 
 
+def receding_warning(receding: list[str], handovers: int) -> str:
+    """The warning for handover trials whose leader's main motion moves away from the follower
+    (:func:`intent.training.receding_handovers`' trial ids, of ``handovers`` trials)."""
+    listed = ", ".join(receding[:5]) + (f" and {len(receding) - 5} more" if len(receding) > 5
+                                        else "")
+    return (f"in {len(receding)} of {handovers} handover trials ({listed}) the leader's main "
+            f"motion ends farther from the follower than it starts: it is learned as the "
+            f"reach, so the handover point is wrong; a recording that goes on after the "
+            f"exchange (the giver's retraction) should end at it, as `resonance dataset "
+            f"import kth` cuts it without --whole")
+
+
 def _too_few_performers(dataset) -> str:
     """Which action too few of the dataset's subjects perform for a calibration fold
     (``place trials of dyad01 only``), for the warning of a model trained without one."""
@@ -190,6 +202,10 @@ def run_train(args) -> int:
                 raise
             raise DataError(error.reason, args.dataset, error.line, error.field) from None
     path = save_handover_model(args.out, model)
+    receding = [record["trial"] for record in summary["receding_handovers"]]
+    if receding:
+        warning = receding_warning(receding, summary["trials"]["handover"])
+        print(f"resonance train: warning: {args.dataset}: {warning}", file=sys.stderr)
     if not summary["calibration"]["folds"]:
         print(f"resonance train: warning: {args.dataset}: {_too_few_performers(dataset)}; no "
               f"calibration on held-out subjects ({CALIBRATION_NEEDS}): {UNCALIBRATED}",

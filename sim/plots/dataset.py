@@ -36,9 +36,9 @@ def handover_point(dataset: Dataset) -> np.ndarray:
     """Where the object changes hands (m), ``(3,)``.
 
     The mean, over handover trials with a follower, of the midpoint between the two wrists at
-    their closest approach (robust to recordings that go on after the exchange, as the KTH
-    ones do); without such trials, the mean leader end point of the handover trials (of all
-    trials if there is none), the paper's attractor.
+    their closest approach (robust to recordings that go on after the exchange, as KTH's
+    imported with ``--whole`` do); without such trials, the mean leader end point of the
+    handover trials (of all trials if there is none), the paper's attractor.
     """
     handovers = dataset.with_label("handover")
     meetings = []

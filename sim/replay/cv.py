@@ -120,6 +120,7 @@ def _run_fold(spec: FoldSpec) -> dict:
                             # False: too few subjects per action for a calibration fold (the
                             # textbook SPRT, as resonance train warns).
                             "calibrated": bool(training["calibration"]["folds"])},
+            "receding_handovers": [r["trial"] for r in training["receding_handovers"]],
             "trials": [{**record, **result.json} for record, result
                        in zip(records, results, strict=True)],
             "forced": [{str(f): d for f, d in result.forced.items()} for result in results],

@@ -33,6 +33,14 @@ folders, ``Pair13_part1`` and ``Pair13_part2``): a trial's subject is its pair, 
 ``PairN`` it lies in (the import's source or a folder under it, not one above), so that
 subject-wise splits keep both partners' handovers, in either role, on one side.
 
+Each trial ends at its exchange, the two right hands' closest approach (:func:`exchange_index`),
+as a handover demonstration does (the shipped dataset's end within a second of it): a KTH
+recording goes on for seconds after it, with the giver's retraction, faster than the reach
+(1.2 against 0.57 m/s in the sample), which every segmentation of the leader's main motion
+would otherwise pick, so that training learned the rest pose after it as the handover point.
+``whole=True`` keeps the whole recording (to study the retraction or the taker's departure).
+The dyad's frame is estimated from the whole recording either way.
+
 Note: the hand frames hold the baton by its ends, so at the exchange the two right-hand frames
 are about a baton's length (~0.4 m) apart, with the baton midway between them.
 """
@@ -63,7 +71,7 @@ from sim.data.recordings import (
 )
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
-           "pair_of", "import_kth"]
+           "exchange_index", "pair_of", "import_kth"]
 
 RATE_HZ = 120.0
 LEADER_FILE = "giver_RHand_pose_saved.csv"
@@ -73,6 +81,9 @@ CHEST_FILES = ("giver_chest_pose_saved.csv", "taker_chest_pose_saved.csv")
 POSE_COLUMNS = ("x", "y", "z")
 #: A pair's folder in the dataset's layout (``Pair7``; ``Pair13_part2`` is Pair 13's second).
 PAIR_FOLDER = re.compile(r"^(pair\d+)(?:_part\d+)?$", re.IGNORECASE)
+#: The width of the running median of the hands' distance that finds the exchange (samples,
+#: 0.11 s at 120 Hz): longer than a marker swap's few frames, shorter than the exchange.
+EXCHANGE_MEDIAN_SAMPLES = 13
 #: The subject of a handover outside any pair's folder.
 DEFAULT_SUBJECT = "kth"
 
@@ -225,6 +236,45 @@ def read_handover(folder: Path | str) -> KthHandover:
                        taker_lines)
 
 
+def exchange_index(handover: KthHandover) -> int:
+    """The sample of the exchange: the two right hands' closest approach (the hands hold the
+    baton by its ends, about 0.4 m apart then), their distance taken as the median over
+    :data:`EXCHANGE_MEDIAN_SAMPLES` samples around each (the samples where both are seen), so
+    that a marker swap of a few frames does not make one."""
+    distance = np.linalg.norm(handover.giver_hand - handover.taker_hand, axis=1)
+    if not np.isfinite(distance).any():
+        # Never both seen at once: refused by the alignment, which needs both.
+        return 0
+    half = EXCHANGE_MEDIAN_SAMPLES // 2
+    padded = np.pad(distance, half, constant_values=np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    with warnings.catch_warnings():
+        # A window with no sample of both gives NaN, never the minimum.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return int(np.nanargmin(np.nanmedian(windows, axis=1)))
+
+
+def _until_exchange(handover: KthHandover) -> int:
+    """How many samples a trial keeps: up to and including :func:`exchange_index`.
+
+    Raises
+    ------
+    DataError
+        The giver's hand does not move before the exchange (naming the exchange's line).
+    """
+    exchange = exchange_index(handover)
+    span = track_span_m(handover.giver_hand[:exchange + 1])
+    # A recording of one sample is refused as such by check_trial.
+    if (span is None and track_span_m(handover.giver_hand) is not None
+            or span is not None and span < MIN_DEMONSTRATION_SPAN_M):
+        moved = "has fewer than 2 samples" if span is None else f"moves {1e3 * span:.3g} mm"
+        raise DataError(f"the giver's hand {moved} before the exchange (the hands' closest "
+                        f"approach, this line): no reach toward the taker is recorded (give "
+                        f"--whole to import the whole recording)", handover.folder / LEADER_FILE,
+                        int(handover.giver_lines[exchange]), "x")
+    return exchange + 1
+
+
 def _trial_id(folder: Path, source: Path) -> str:
     relative = folder.relative_to(source).as_posix() if folder != source else folder.name
     return trial_id_from(relative, "handover")
@@ -270,7 +320,7 @@ def _alignment(handover: KthHandover) -> tuple[np.ndarray, np.ndarray]:
 
 
 def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
-               on_handover: Callable[[str], None] | None = None) -> Path:
+               on_handover: Callable[[str], None] | None = None, whole: bool = False) -> Path:
     """Convert one handover folder, or a folder of them, into the trial layout at ``out``.
 
     Parameters
@@ -285,6 +335,9 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         outside any pair's folder.
     on_handover : callable, optional
         Called with each trial id once read (progress reporting).
+    whole : bool
+        Keep each whole recording; by default a trial ends at its exchange
+        (:func:`exchange_index`, recorded in ``dataset.json`` either way).
 
     Returns
     -------
@@ -295,7 +348,8 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
     ------
     DataError
         An invalid ``subject`` (before any file is read), any error of
-        :func:`read_handover`, a duplicate trial id, or a trial that
+        :func:`read_handover`, a duplicate trial id, a giver's hand that does not move before
+        the exchange (without ``whole``), or a trial that
         :func:`sim.data.recordings.check_trial` refuses (what every reader of the written
         dataset would refuse), naming the source file and line.
     """
@@ -306,7 +360,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         handovers.append(read_handover(folder))
         if on_handover is not None:
             on_handover(_trial_id(folder, source))
-    trials, taken, yaws, translations = [], {}, {}, {}
+    trials, taken, yaws, translations, exchanges = [], {}, {}, {}, {}
     for handover in handovers:
         # A trial id is the folder's path made safe for a file name: two folders can make one.
         trial_id = _trial_id(handover.folder, source)
@@ -317,12 +371,14 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         rotation, translation = _alignment(handover)
         yaws[trial_id] = yaw_deg(rotation)
         translations[trial_id] = translation.tolist()
-        t = np.arange(handover.giver_hand.shape[0]) / RATE_HZ
+        exchanges[trial_id] = round(exchange_index(handover) / RATE_HZ, 6)
+        kept = handover.giver_hand.shape[0] if whole else _until_exchange(handover)
+        t = np.arange(kept) / RATE_HZ
         name = (subject if subject is not None
                 else pair_of(handover.folder, source) or DEFAULT_SUBJECT)
         trial = Trial(trial_id, "handover", name, t,
-                      handover.giver_hand @ rotation.T + translation,
-                      handover.taker_hand @ rotation.T + translation)
+                      handover.giver_hand[:kept] @ rotation.T + translation,
+                      handover.taker_hand[:kept] @ rotation.T + translation)
         check_trial(trial, _source_of(handover))
         trials.append(trial)
     metadata = {
@@ -344,6 +400,9 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         "source": f"KTH-RPL human-human handovers dataset (Khanna et al.): {source.name}",
         "licence": "MIT (see LICENSE)",
         "mapping": {"leader": LEADER_FILE, "follower": FOLLOWER_FILE, "label": "handover"},
+        "exchange_t_by_trial": exchanges,
+        "cut": None if whole else "each trial ends at its exchange_t (s), the two right hands' "
+                                  "closest approach; the recording goes on after it",
         "importer": "resonance dataset import kth",
     }
     out = write_dataset(out, trials, metadata)
