@@ -209,6 +209,12 @@ class TrainingOptions:
     rest_fraction: float = 0.06
     max_command_speed: float = 1.5
 
+    @property
+    def gain_fitted(self) -> bool:
+        """Whether the coupling's speed gain is chosen on the training handovers:
+        ``fit_gain``, or where it is None the coupling's default (the meeting coupling's)."""
+        return self.coupling == "meeting" if self.fit_gain is None else self.fit_gain
+
 
 @dataclass(frozen=True, eq=False)
 class SmoothedTrack:
@@ -1169,7 +1175,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     conditioner = gmr_conditioner(coupling_gmm, [0, 1], outputs)
     cds = (MeetingDS(phase, conditioner, follower, offset) if options.coupling == "meeting"
            else CoupledDS(leader_h, conditioner, follower, psi))
-    fit_gain = options.coupling == "meeting" if options.fit_gain is None else options.fit_gain
+    fit_gain = options.gain_fitted
     with clock.stage("coupling gain"):
         gain, gain_scores = choose_coupling_gain(cds, handover_tracks,
                                                  COUPLING_GAINS if fit_gain else (cds.alpha,))

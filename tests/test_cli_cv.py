@@ -134,6 +134,8 @@ def test_cv_trains_the_papers_coupling_when_asked(tiny_dataset, tmp_path, capsys
     err = capsys.readouterr().err
     report = json.loads(out.read_text())
     assert report["settings"]["coupling"] == "paper"
+    # The paper coupling keeps its alpha = 1 by default (the JSON said null).
+    assert report["settings"]["fit_gain"] is False
     assert {load_handover_model(path).coupling_kind for path in models.iterdir()} == {"paper"}
     # One training subject a fold: no calibration fold, the textbook SPRT. resonance train
     # warned of it; cv said nothing.

@@ -302,13 +302,16 @@ def run(args) -> int:
             path.write_bytes(fold["model"])
             print(f"wrote {path}", file=sys.stderr)
     if args.json is not None:
+        from sim.commands.train import training_options
+
         report = {"folds": [{k: v for k, v in fold.items() if k not in ("model", "forced",
                                                                          "baseline")}
                             for fold in results],
                   "pooled": pooled,
                   "settings": {"folds": how, "held_out": [list(f) for f in folds],
                                "seed": args.seed, "components": args.components,
-                               "coupling": args.coupling, "fit_gain": args.fit_gain,
+                               "coupling": args.coupling,
+                               "fit_gain": training_options(args).gain_fitted,
                                "adapt": args.adapt, "safety": args.safety,
                                "peers": list(peers)}}
         write_json_report(args.json, report)
