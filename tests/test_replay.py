@@ -171,7 +171,7 @@ def test_a_trace_reads_back_with_every_entity(trained_model, held_out, kit, tmp_
     for entity in per_tick:
         assert abs(rows[entity] - ticks) <= 2, entity
     assert rows[paths.UPPER] == rows[paths.LOWER] == 2
-    assert rows[paths.TABLE] == rows[paths.TOWER] == rows[paths.WORLD] == 1
+    assert rows[paths.TABLE] == rows[paths.TOWER] == rows[paths.FLOOR] == rows[paths.WORLD] == 1
     assert rows[paths.EVENTS] >= 5  # trial, gate changes, decisions, grasp, transfer
     # The right upper arm's two meshes, each its own (static) entity.
     for index in (0, 1):
@@ -727,3 +727,50 @@ def test_an_object_carried_into_the_tower_is_not_let_go_there(trained_model, dat
         for before, after in zip(watch.rows[:-1], watch.rows[1:], strict=True):
             if before[0] == "person" and after[0] is None:  # let go at this tick
                 assert before[2] <= OutcomeConfig().place_overlap_m, trial.trial_id
+
+
+class _LetGoAfterTransfer(_ObjectWatch):
+    """An observer that opens the robot's hand ``after_s`` (s) after the transfer (a drop),
+    once, and watches the object on the floor and how near the robot's shapes come to it."""
+
+    def __init__(self, after_s):
+        super().__init__()
+        self.after_s, self.opened, self.on_floor = after_s, False, []
+        self.robot_to_floor_m = math.inf
+
+    def tick(self, t, follower):
+        from sim.robot._bullet import pybullet
+
+        super().tick(t, follower)
+        scene, monitor = follower.scene, follower.monitor
+        # Closest points are measured whatever the collision filter lets collide.
+        nearest = pybullet.getClosestPoints(scene.robot.robot, scene.floor, 1.0,
+                                            physicsClientId=scene.client)
+        self.robot_to_floor_m = min(self.robot_to_floor_m, *(p[8] for p in nearest))
+        self.on_floor.append(scene.object_on_floor())
+        if (not self.opened and monitor is not None and not math.isnan(monitor.transfer_t)
+                and t >= monitor.transfer_t + self.after_s):
+            scene.open_hand()
+            self.opened = True
+
+
+def test_an_object_dropped_comes_to_rest_on_the_floor_and_is_a_drop(trained_model, held_out,
+                                                                     kit):
+    """The scene had no floor: an object dropped beside the table fell for ever, in the
+    physics and in the trace. Here the robot lets go of it as it carries it back, 0.3 s after
+    the transfer: it fell to z = -28 m by the trial's end; it now lands on the floor at z = 0
+    and stays there. The trial is still a drop, nothing counts as the robot touching the
+    person, and the robot, its feet included, stays well clear of the floor."""
+    handover = held_out.with_label("handover")[0]
+    watch = _LetGoAfterTransfer(0.3)
+    result = replay_trials(trained_model, [handover], kit=kit, tracer=watch)
+    assert watch.opened and result["outcome"] == "drop" and result["contact_time"] is None
+    assert summarise_replays([result])["touched_person"] == 0
+    heights = np.array([row[1][2] for row in watch.rows])
+    radius, half = SceneConfig().object_radius_m, 0.5 * SceneConfig().object_height_m
+    # Never through the floor (landing at 4 m/s it sinks 7 mm into it for a step); at the end
+    # lying on it, on its side or upright, at rest.
+    assert heights.min() > radius - 0.01
+    assert watch.on_floor[-1] and min(abs(heights[-1] - radius), abs(heights[-1] - half)) < 0.002
+    np.testing.assert_allclose(heights[-50:], heights[-1], atol=0.002)
+    assert watch.robot_to_floor_m > 0.15

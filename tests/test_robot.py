@@ -651,6 +651,70 @@ def test_scripted_release_without_a_grasp_is_a_drop(ik, workspace):
         assert scene.object_position()[2] < 0.95
 
 
+def test_an_object_let_go_beside_the_table_comes_to_rest_on_the_floor(ik, workspace):
+    """With no floor an object let go beyond the table's edge fell for ever (z = -43 m after
+    4 s, -2.97 m for one that fell on the table and rolled off it). It now lands on the floor
+    at the recordings' z = 0, lying there at rest, on no support (the table or the tower)."""
+    from sim.robot._bullet import pybullet
+
+    scene, _, _ = _scene(ik, workspace)
+    config = SceneConfig()
+    with scene:
+        assert scene.floor_z == config.floor_z_m == 0.0
+        for start in ([0.8, -0.3, 1.0], [0.0, -0.2, 1.0]):  # beside the table; onto it
+            scene.let_go()
+            scene.grab(start)
+            scene.let_go()
+            heights = []
+            for _ in range(4 * round(CONFIG.physics_hz)):
+                scene.step()
+                heights.append(scene.object_position()[2])
+            assert min(heights) > config.object_radius_m - 0.01, start
+            assert heights[-1] == pytest.approx(config.object_radius_m, abs=0.002), start
+            assert scene.object_on_floor() and not scene.object_on_support(), start
+            velocity = np.array(pybullet.getBaseVelocity(scene.object,
+                                                         physicsClientId=scene.client)[0])
+            # Not falling; at rest, or rolling on its side (only Bullet's damping slows it).
+            assert abs(velocity[2]) < 0.01 and np.linalg.norm(velocity) < 0.5, start
+
+
+def test_the_floor_is_under_the_table_and_the_robot_and_does_not_touch_the_robot(ik,
+                                                                                  workspace):
+    """The floor stands at z = 0, below the table's underside and the robot's feet, and the
+    robot does not collide with it (its base is fixed where the calibration puts it). A
+    recording whose z = 0 is not the floor (measured from the table top, say) would put the
+    table and the robot below it: the floor goes down under them."""
+    from sim.robot._bullet import pybullet
+
+    scene, controller, meet = _scene(ik, workspace)
+    with scene:
+        c = scene.client
+        assert scene.floor_z == 0.0
+        assert pybullet.getAABB(scene.table, physicsClientId=c)[0][2] > 0.6
+        monitor = TrialMonitor("handover", controller.rest_position, OutcomeConfig())
+        _drive(scene, controller, meet, 150, close=True, monitor=monitor)
+        nearest = pybullet.getClosestPoints(scene.robot.robot, scene.floor, 1.0,
+                                            physicsClientId=c)
+        assert min(p[8] for p in nearest) > 0.15
+        assert not pybullet.getContactPoints(scene.robot.robot, scene.floor,
+                                             physicsClientId=c)
+        assert math.isnan(monitor.contact_t)
+    low = RootToTask(facing_leader(), [0.17, 0.30, 0.10])
+    grip, wrist = np.array([0.0, 0.126, 0.0]), np.array([0.01, -0.04, 0.25])
+    with HandoverScene(CONFIG, SceneConfig(), OutcomeConfig(), low, grip, [0.04, -0.14, 0.12],
+                       0.03, wrist) as sunk:
+        c = sunk.client
+        lowest = min(pybullet.getAABB(body, link, physicsClientId=c)[0][2]
+                     for body, links in ((sunk.table, [-1]),
+                                         (sunk.robot.robot, range(-1, sunk.robot.n_joints)))
+                     for link in links)
+        assert lowest < 0.0 and sunk.floor_z == pytest.approx(lowest)
+        for _ in range(240):
+            sunk.step()
+        assert not pybullet.getContactPoints(sunk.robot.robot, sunk.floor, physicsClientId=c)
+        np.testing.assert_allclose(sunk.robot.arm_positions(), CONFIG.rest_pose_rad, atol=0.05)
+
+
 def test_a_rendered_frame_is_not_blank(ik, workspace):
     scene, _, _ = _scene(ik, workspace)
     with scene:

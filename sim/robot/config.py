@@ -163,6 +163,11 @@ class SceneConfig:
     rest_gap_s : float
         Between trials played back to back: the person's hand moves from one trial's end to
         the next one's start over this time (minimum jerk), at rest before and after.
+    floor_z_m : float
+        Height of the floor in the task frame (m): the recordings' z = 0 is the floor (the
+        shipped datasets' frames, Motive's ground plane). An object let go of falls onto it
+        (or the table) and stays there. The floor is lowered under the table and the robot
+        should they reach below it (a recording whose z = 0 is not the floor).
     """
 
     hand_radius_m: float = 0.04
@@ -176,6 +181,7 @@ class SceneConfig:
     tower_drop_m: float = 0.01
     settle_s: float = 3.0
     rest_gap_s: float = 2.0
+    floor_z_m: float = 0.0
 
 
 @dataclass(frozen=True)

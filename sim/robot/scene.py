@@ -21,6 +21,12 @@ world frame is the model's task frame (z up, +y from the leader toward the robot
   reaches; the **tower** stands on it under where a placed object ends (where the person's
   wrist puts objects down plus the holding offset), its top ``tower_drop_m`` below the
   object's base.
+- The **floor** is a static plane at ``SceneConfig.floor_z_m`` (the recordings' z = 0),
+  lowered under the table and the robot should they reach below it: an object dropped beside
+  the table comes to rest there instead of falling for ever. The robot does not collide with
+  it: its base is fixed where the calibration puts it, not standing on the floor (the default
+  calibration of the demo's model leaves its feet 26 cm above it; a lower handover point, a
+  seated partner's, would put them through it), and its arm does not reach down that far.
 """
 
 from __future__ import annotations
@@ -38,6 +44,11 @@ _TABLE_RGBA = (0.55, 0.42, 0.30, 1.0)
 _TOWER_RGBA = (0.35, 0.45, 0.60, 1.0)
 _HAND_RGBA = (0.90, 0.70, 0.55, 1.0)
 _OBJECT_RGBA = (0.85, 0.20, 0.15, 1.0)
+_FLOOR_RGBA = (0.80, 0.80, 0.78, 1.0)
+#: Half the side (m) of the floor's square drawn under the scene (the plane itself is
+#: unbounded), and the drawn slab's thickness (m), below the plane.
+FLOOR_DRAWN_HALF_M = 2.0
+FLOOR_DRAWN_THICKNESS_M = 0.01
 
 
 def holding_offset(grip_offset, scene: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -130,9 +141,47 @@ class HandoverScene:
                                                physicsClientId=c)
         pybullet.changeDynamics(self.object, -1, lateralFriction=1.0, physicsClientId=c)
         pybullet.setCollisionFilterPair(self.hand, self.object, -1, -1, 0, physicsClientId=c)
+        # Made last, so that every other body keeps the id it had before the floor.
+        self.floor_z = self._floor_height()
+        self.floor_centre = np.array([place[0], 0.5 * (y_low + calibration.translation[1]),
+                                      self.floor_z])
+        self.floor = self._make_floor()
         self.person_grip = None
         self.robot_grip = None
         self.grab(start)
+
+    def _floor_height(self) -> float:
+        """``floor_z_m``, or the lowest point of the table and the robot's shapes if lower
+        (m)."""
+        c, robot = self.client, self.robot.robot
+        lowest = [pybullet.getAABB(self.table, physicsClientId=c)[0][2]]
+        lowest += [pybullet.getAABB(robot, link, physicsClientId=c)[0][2]
+                   for link in range(-1, self.robot.n_joints)]
+        return float(min(self.config.floor_z_m, *lowest))
+
+    def _make_floor(self) -> int:
+        """The floor: an unbounded static plane at ``floor_z`` (an object rolling along it
+        never reaches an edge), drawn as a square slab under the scene; not colliding with
+        the robot (see the module docstring)."""
+        c = self.client
+        collision = pybullet.createCollisionShape(pybullet.GEOM_PLANE, planeNormal=[0.0, 0.0, 1.0],
+                                                  physicsClientId=c)
+        half = FLOOR_DRAWN_HALF_M, FLOOR_DRAWN_HALF_M, 0.5 * FLOOR_DRAWN_THICKNESS_M
+        visual = pybullet.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=list(half), rgbaColor=list(_FLOOR_RGBA),
+            visualFramePosition=[0.0, 0.0, -half[2]], physicsClientId=c)
+        floor = pybullet.createMultiBody(0.0, collision, visual, self.floor_centre.tolist(),
+                                         physicsClientId=c)
+        for link in range(-1, self.robot.n_joints):
+            pybullet.setCollisionFilterPair(self.robot.robot, floor, link, -1, 0,
+                                            physicsClientId=c)
+        return floor
+
+    def floor_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The floor as drawn: the centre ``(3,)`` and half sizes ``(3,)`` (m) of a slab
+        whose top is the floor's plane (for tracing)."""
+        half = np.array([FLOOR_DRAWN_HALF_M, FLOOR_DRAWN_HALF_M, 0.5 * FLOOR_DRAWN_THICKNESS_M])
+        return self.floor_centre - np.array([0.0, 0.0, half[2]]), half
 
     # Lifetime -----------------------------------------------------------------------------
     def close(self) -> None:
@@ -255,6 +304,11 @@ class HandoverScene:
                                               physicsClientId=self.client)
                     or pybullet.getContactPoints(self.object, self.tower,
                                                  physicsClientId=self.client))
+
+    def object_on_floor(self) -> bool:
+        """Whether the object lies on the floor (dropped beside the table)."""
+        return bool(pybullet.getContactPoints(self.object, self.floor,
+                                              physicsClientId=self.client))
 
     def object_in_tower_m(self) -> float:
         """How deep (m) the object's shape is in the tower's, 0 when apart: a held object

@@ -1,9 +1,9 @@
 """Every Rerun entity path the tracer writes, in one place (docs/simulation.md lists them).
 
 3-D, in the task frame (``world``, z up, m): the iCub's links and meshes, the person's raw and
-filtered wrist and hand, the object, the table and tower, the robot's hand point, its target and
-the coupling's desired position ``x_F^d``. Time series: the evidence ``S`` with both
-thresholds and the partner's shift of the current sample's evidence, the sample's own
+filtered wrist and hand, the object, the table, tower and floor, the robot's hand point, its
+target and the coupling's desired position ``x_F^d``. Time series: the evidence ``S`` with
+both thresholds and the partner's shift of the current sample's evidence, the sample's own
 evidence (the increment and the two leader DSs' log-likelihoods), the unbounded total ``L``,
 the filter's speed and innovation, the decision, the forced decision, the gate phase, the
 engagement and the reach phase, ``Psi``, the follower command, the arm's joint angles. Events
@@ -20,6 +20,7 @@ PERSON_HAND = "world/person/hand"
 OBJECT = "world/object"
 TABLE = "world/table"
 TOWER = "world/tower"
+FLOOR = "world/floor"
 HAND_POINT = "world/follower/hand"
 HAND_TARGET = "world/follower/target"
 DESIRED = "world/follower/desired"

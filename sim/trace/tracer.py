@@ -2,7 +2,7 @@
 
 It only observes what the pipeline returns and what the scene shows; nothing the robot does
 depends on it, and a session without one (``tracer=None``) pays nothing. Static geometry (the
-iCub's meshes, the table, the tower) is logged once; every log sets both timelines (the
+iCub's meshes, the table, tower and floor) is logged once; every log sets both timelines (the
 session's clock and the current trial's own clock, s). The robot is drawn from PyBullet's link
 poses: each link's visual meshes (the URDF's STL files) under the link's entity, whose transform
 is logged at every control tick for the right arm (the other joints are held still).
@@ -103,6 +103,9 @@ class Tracer:
                                                                  physicsClientId=scene.client))
             self.rec.log(entity, rr.Boxes3D(centers=[(low + high) / 2],
                                             half_sizes=[(high - low) / 2]), static=True)
+        # The floor's plane is unbounded: drawn as the square slab PyBullet draws.
+        centre, half = scene.floor_box()
+        self.rec.log(paths.FLOOR, rr.Boxes3D(centers=[centre], half_sizes=[half]), static=True)
         names = {index: name for name, index in robot.link_index.items()}
         arm_links = {pybullet.getJointInfo(robot.robot, int(j),
                                            physicsClientId=robot.client)[12].decode()
