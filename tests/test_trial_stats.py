@@ -88,6 +88,77 @@ def test_end_point_spread_is_null_not_zero_without_two_trials_of_a_subject(tmp_p
     mixed = Dataset(tuple(pair) + tuple(t for t in firsts.values() if t.subject != "dyad01"),
                     dataset.metadata)
     ends = np.array([segment_trial(t.t, t.leader)[0].end_point for t in pair])
-    expected = np.abs(ends[0] - ends[1]) / 2
-    np.testing.assert_allclose(dataset_statistics(mixed)["labels"]["place"]["end_point_sd_m"],
-                               expected, rtol=1e-9)
+    # Two points: offsets of +-d/2 from their mean, squares summed over N - S = 2 - 1.
+    expected = np.abs(ends[0] - ends[1]) / np.sqrt(2)
+    place = dataset_statistics(mixed)["labels"]["place"]
+    np.testing.assert_allclose(place["end_point_sd_m"], expected, rtol=1e-9)
+    assert place["end_point_mean_distance_m"] == pytest.approx(
+        np.linalg.norm(ends[0] - ends[1]) / np.sqrt(2), rel=1e-9)
+
+
+def _reaches_around(rng, n_subjects, trials_per_subject, sd_m):
+    """Trials of ``n_subjects`` subjects (handovers; cycling through ``trials_per_subject``
+    trials each), each a 0.6 s minimum-jerk reach from the subject's rest to the subject's
+    own end point plus an offset ~ N(0, sd_m**2) per axis (m)."""
+    from sim.data.recordings import Trial
+
+    t = np.arange(240) / 120.0
+    trials = []
+    for s in range(n_subjects):
+        rest = np.array([0.0, 0.0, 0.8]) + rng.normal(0.0, 0.05, 3)
+        centre = rest + np.array([0.05, 0.45, 0.2]) + rng.normal(0.0, 0.05, 3)
+        for k in range(trials_per_subject[s % len(trials_per_subject)]):
+            end = centre + rng.normal(0.0, sd_m, 3)
+            trials.append(Trial(f"s{s:03d}_t{k}", "handover", f"s{s:03d}", t,
+                                reach(t, rest, end, 0.5, 0.6, 0.5, 0.0, 0.0)))
+    return trials
+
+
+def test_the_within_subject_spread_is_not_biased_low_by_the_subjects_own_means(rng):
+    """The pooled end-point sd divided the squared offsets from each subject's mean by the
+    number of end points, not by that less the number of subjects whose means were taken
+    from them: with two trials a subject it came out 0.71 of the true sd (0.020 m here:
+    0.0142), as did the mean distance (the 3-D mean distance from the true mean of a normal
+    scatter of sd 0.020 m is 0.020 sqrt(8 / pi) = 0.0319 m: 0.0226). Both are now corrected:
+    over 600 subjects, with two trials each and mixed with three, the sd over the three axes
+    within 7 % of the truth (4 standard errors), each axis within 15 %, the mean distance
+    within 7 %. A single trial's sd (durations, peak speeds, delays) was 0: it is None."""
+    from sim.data.recordings import Dataset
+    from sim.data.stats import dataset_statistics, within_subject_spread
+
+    sd = 0.020
+    for counts in ((2,), (2, 3)):
+        stats = dataset_statistics(Dataset(tuple(_reaches_around(rng, 600, counts, sd))))
+        handover = stats["labels"]["handover"]
+        per_axis = np.array(handover["end_point_sd_m"])
+        assert np.sqrt(np.mean(per_axis ** 2)) == pytest.approx(sd, rel=0.07), counts
+        np.testing.assert_allclose(per_axis, sd, rtol=0.15)
+        assert handover["end_point_mean_distance_m"] == pytest.approx(sd * np.sqrt(8 / np.pi),
+                                                                       rel=0.07), counts
+        assert handover["duration_s"][1] is not None
+    # Exact on known points: offsets +-1 and (-1, 0, 1) about their means, 5 - 2 = 3 dof.
+    spread_sd, distance = within_subject_spread([[[1.0], [3.0]], [[0.0], [1.0], [2.0]],
+                                                 [[7.0]]])
+    np.testing.assert_allclose(spread_sd, [np.sqrt(4.0 / 3.0)])
+    assert distance == pytest.approx((2 * np.sqrt(2.0) + 2 * np.sqrt(1.5)) / 5)
+    assert within_subject_spread([[[1.0, 2.0]], [[3.0, 4.0]]]) is None
+    one = dataset_statistics(Dataset(tuple(_reaches_around(rng, 1, (1,), sd))))
+    assert [one["labels"]["handover"][key][1] for key in ("duration_s", "peak_speed_m_s")] \
+        == [None, None]
+
+
+def test_stats_of_a_single_trial_print_null_spreads(capsys):
+    """The shipped KTH sample, one handover: its duration, peak speed and reaction delay were
+    printed with an sd of 0.0, which reads as perfect repeatability; it is null, as its
+    end-point spread already was."""
+    import json
+    from pathlib import Path
+
+    from sim.cli import main
+
+    kth = Path(__file__).resolve().parents[1] / "datasets" / "kth-sample"
+    assert main(["dataset", "stats", str(kth)]) == 0
+    handover = json.loads(capsys.readouterr().out)["labels"]["handover"]
+    for key in ("duration_s", "peak_speed_m_s", "reaction_delay_s"):
+        assert handover[key][0] is not None and handover[key][1] is None, key
+    assert handover["end_point_sd_m"] is None and handover["end_point_mean_distance_m"] is None

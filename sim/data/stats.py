@@ -26,6 +26,7 @@ __all__ = [
     "early_window_features",
     "nearest_class_mean_accuracy",
     "leave_one_subject_out_has_both_labels",
+    "within_subject_spread",
     "dataset_statistics",
 ]
 
@@ -245,21 +246,65 @@ def nearest_class_mean_accuracy(dataset: Dataset, fraction: float, relative: boo
     return correct / len(dataset.trials)
 
 
-def _mean_sd(values) -> list[float]:
+def _mean_sd(values) -> list[float | None]:
+    """``[mean, sd]`` of ``values`` (sd with Bessel's correction); the sd is None for a single
+    value: one trial shows no spread, and 0 would read as perfect repeatability."""
     values = np.asarray(values, dtype=np.float64)
-    return [float(values.mean()), float(values.std(ddof=1))] if values.size > 1 else \
-        [float(values.mean()), 0.0]
+    return [float(values.mean()), float(values.std(ddof=1)) if values.size > 1 else None]
+
+
+def within_subject_spread(groups) -> tuple[np.ndarray, float] | None:
+    """The spread of points around their own group's mean, pooled over the groups (a
+    subject's end points of one label, say).
+
+    With ``n_s`` points in group ``s``, ``N`` in all over ``S`` groups of two points or more
+    (a group of one has no spread and is left out), and ``r_si = x_si - mean_s`` the offsets
+    from each group's mean:
+
+    - the pooled per-axis sd ``sqrt(sum_s sum_i r_si**2 / (N - S))``: each group's mean takes
+      one degree of freedom (Bessel's correction; dividing by ``N`` gives ``sqrt(1/2)`` of
+      the sd with two points a group);
+    - the mean distance from the group's true mean, ``mean_si ||r_si|| sqrt(n_s / (n_s -
+      1))``: an offset from the group's own mean has ``(n_s - 1) / n_s`` of the variance of
+      one from the true mean, so the distances to the own mean fall short by the square root
+      of that (0.71 with two points, 0.91 with six); rescaled, the mean is unbiased for
+      normally scattered points.
+
+    Parameters
+    ----------
+    groups : iterable of array_like, each shape (n_s, n_dims)
+        Points (m).
+
+    Returns
+    -------
+    (ndarray (n_dims,), float) or None
+        The pooled sd per axis and the mean distance (m); None when no group has two points.
+    """
+    sums, distances, n_points, n_groups = 0.0, [], 0, 0
+    for points in groups:
+        points = np.asarray(points, dtype=np.float64)
+        n = points.shape[0]
+        if n < 2:
+            continue
+        offsets = points - points.mean(axis=0)
+        sums = sums + np.sum(offsets ** 2, axis=0)
+        distances.append(np.linalg.norm(offsets, axis=1) * np.sqrt(n / (n - 1)))
+        n_points, n_groups = n_points + n, n_groups + 1
+    if n_groups == 0:
+        return None
+    return np.sqrt(sums / (n_points - n_groups)), float(np.concatenate(distances).mean())
 
 
 def dataset_statistics(dataset: Dataset) -> dict:
     """Per-label statistics of a dataset, JSON-compatible.
 
-    Per label: trial count; leader motion duration (s), peak speed (m/s) as ``[mean, sd]``;
-    end-point spread (m): the per-axis sd around each subject's mean end point, pooled over the
-    subjects with two trials of the label or more, and the mean distance to it (None, not 0,
-    when no subject has two: a single trial shows no spread); follower reaction delay
-    (follower onset minus leader onset, s) where a follower moved. Overall: subjects, samples,
-    fraction of missing samples, outlier fraction.
+    Per label: trial count; leader motion duration (s), peak speed (m/s) as ``[mean, sd]``
+    (the sd None, not 0, for a single trial: one shows no spread); end-point spread (m): the
+    per-axis sd around each subject's mean end point, pooled over the subjects with two trials
+    of the label or more, and the mean distance from it (:func:`within_subject_spread`: both
+    corrected for the subject's mean being estimated from the same trials; None, not 0, when
+    no subject has two); follower reaction delay (follower onset minus leader onset, s) where a
+    follower moved. Overall: subjects, samples, fraction of missing samples, outlier fraction.
 
     Returns
     -------
@@ -269,7 +314,7 @@ def dataset_statistics(dataset: Dataset) -> dict:
                    "labels": {}}
     n_samples = n_missing = n_outliers = 0
     for label in LABELS:
-        durations, peaks, delays, residuals = [], [], [], []
+        durations, peaks, delays = [], [], []
         trials = dataset.with_label(label)
         ends: dict[str, list] = {}
         for trial in trials:
@@ -286,21 +331,15 @@ def dataset_statistics(dataset: Dataset) -> dict:
                 n_outliers += outliers
                 if follower.peak_speed > 0.2:
                     delays.append(follower.onset_t - leader.onset_t)
-        for points in ends.values():
-            # A subject's one trial is its own mean: a residual of 0 that is no measurement.
-            if len(points) > 1:
-                points = np.array(points)
-                residuals.extend(points - points.mean(axis=0))
-        residuals = np.array(residuals)
         if not trials:
             continue
+        spread = within_subject_spread(ends.values())
         stats["labels"][label] = {
             "trials": len(trials),
             "duration_s": _mean_sd(durations),
             "peak_speed_m_s": _mean_sd(peaks),
-            "end_point_sd_m": residuals.std(axis=0).tolist() if residuals.size else None,
-            "end_point_mean_distance_m": (float(np.linalg.norm(residuals, axis=1).mean())
-                                          if residuals.size else None),
+            "end_point_sd_m": None if spread is None else spread[0].tolist(),
+            "end_point_mean_distance_m": None if spread is None else spread[1],
             "reaction_delay_s": _mean_sd(delays) if delays else None,
         }
     stats["samples"] = n_samples
