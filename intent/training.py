@@ -1044,12 +1044,14 @@ def training_trials(trials) -> tuple[list, list, list]:
     return handover, place, with_follower
 
 
-def receding_handovers(trials, leaders: list[SmoothedTrack], followers: list[SmoothedTrack]
-                       ) -> list[dict]:
-    """The handover ``trials`` whose leader's main motion (``leaders``' onset to arrival) ends
-    farther from the follower than it starts: a reach away from the partner, as a recording
-    that goes on after the exchange gives when the giver's retraction, faster than the reach,
-    is the main motion (what is learned as the handover point is then where the hand rests).
+def receding_handovers(trials, leaders: list[SmoothedTrack]) -> list[dict]:
+    """The handover ``trials`` whose leader's main motion (``leaders``' onset to arrival)
+    ends farther from the follower than it starts: a reach away from the partner, as a
+    recording that goes on after the exchange gives when the giver's retraction, faster than
+    the reach, is the main motion (what is learned as the handover point is then where the
+    hand rests). Judged on the recorded wrists at the motion's first and last samples where
+    both are measured (the smoothed tracks are extrapolations beyond the measurements); a
+    trial with fewer than two such samples in the motion is not judged.
 
     Returns
     -------
@@ -1057,9 +1059,14 @@ def receding_handovers(trials, leaders: list[SmoothedTrack], followers: list[Smo
         ``{"trial": id, "from_m": distance at the onset, "to_m": at the arrival}`` (m).
     """
     receding = []
-    for trial, leader, follower in zip(trials, leaders, followers, strict=True):
-        start, end = (float(np.linalg.norm(leader.positions[k] - follower.positions[k]))
-                      for k in (leader.onset, leader.arrival))
+    for trial, leader in zip(trials, leaders, strict=True):
+        span = slice(leader.onset, leader.arrival + 1)
+        both = np.flatnonzero(np.isfinite(trial.leader[span]).all(axis=1)
+                              & np.isfinite(trial.follower[span]).all(axis=1)) + leader.onset
+        if both.size < 2:
+            continue
+        start, end = (float(np.linalg.norm(trial.leader[k] - trial.follower[k]))
+                      for k in (both[0], both[-1]))
         if end > start:
             receding.append({"trial": trial.trial_id, "from_m": start, "to_m": end})
     return receding
@@ -1116,8 +1123,7 @@ def train_handover_model(trials, rng: np.random.Generator,
     moving_speed, onset_reference, peaks = _gate_settings(smoothed, options)
     summary = {"trials": {"handover": len(handover), "place": len(place)}, "models": {},
                "receding_handovers": receding_handovers(
-                   with_follower, [by_id[tr.trial_id] for tr in with_follower],
-                   follower_tracks)}
+                   with_follower, [by_id[tr.trial_id] for tr in with_follower])}
     # Every draw from rng, in the order of a sequential training: each DS model's K (BIC) and
     # EM start, the coupling GMM's, the calibration folds and their refits' starts. The fits
     # themselves run on the executor as soon as they are drawn.

@@ -53,6 +53,8 @@ def test_cv_on_a_dask_local_cluster(tiny_dataset, tmp_path, capsys, monkeypatch)
     result = json.loads(out.read_text())
     held = [fold["held_out"] for fold in result["folds"]]
     assert held == [["dyad01"], ["dyad02"]]
+    # The meeting coupling fits its gain by default (the JSON said null).
+    assert result["settings"]["fit_gain"] is True
     for fold in result["folds"]:
         assert {trial["subject"] for trial in fold["trials"]} == set(fold["held_out"])
         assert set(fold["methods"]) == {"ours", "nearest_end_point", "promp"}
@@ -158,8 +160,8 @@ def test_cv_warns_once_of_handovers_whose_leader_reaches_away(tiny_dataset, caps
     (line,) = capsys.readouterr().err.splitlines()
     handovers = len(read_dataset(tiny_dataset).with_label("handover"))
     assert line.startswith(f"resonance cv: warning: {tiny_dataset}: in 2 of {handovers} "
-                           "handover trials (dyad01_t01, dyad02_t01) the leader's main motion "
-                           "ends farther from the follower")
+                           "handover trials with follower data (dyad01_t01, dyad02_t01) the "
+                           "leader's main motion ends farther from the follower")
 
 
 def test_cv_stopped_by_sigterm_stops_its_folds_at_once(tiny_dataset, tmp_path):

@@ -289,8 +289,8 @@ def test_train_warns_of_handovers_whose_leader_reaches_away_from_the_follower(
                  "2"]) == 0
     warnings = [line for line in capsys.readouterr().err.splitlines()
                 if "farther from the follower" in line]
-    assert len(warnings) == 1 and warnings[0].startswith(f"resonance train: warning: {data}: "
-                                                        "in 3 of 9 handover trials (")
+    assert len(warnings) == 1 and warnings[0].startswith(
+        f"resonance train: warning: {data}: in 3 of 9 handover trials with follower data (")
     assert all(trial_id in warnings[0] for trial_id in receding)
     summary = load_handover_model(tmp_path / "m.npz").provenance["training_summary"]
     records = summary["receding_handovers"]

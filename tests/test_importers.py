@@ -49,14 +49,15 @@ def kth_dataset(kth_source, tmp_path_factory):
 def test_kth_sample_imports_with_the_documented_facts(kth_dataset):
     _, dataset = kth_dataset
     (trial,) = dataset.trials
-    # Cut at the exchange: 417 of the recording's 801 samples.
-    assert trial.label == "handover" and trial.subject == "kth" and trial.n_steps == 417
-    assert trial.t[-1] == pytest.approx(416 / 120, abs=1e-4)
+    # Cut at the exchange: 422 of the recording's 801 samples.
+    assert trial.label == "handover" and trial.subject == "kth" and trial.n_steps == 422
+    assert trial.t[-1] == pytest.approx(421 / 120, abs=1e-4)
     assert not np.isnan(trial.leader).any() and trial.follower is not None
     assert dataset.metadata["frame"]["yaw_deg_by_trial"] == {trial.trial_id: 86.5664}
     assert dataset.metadata["frame"]["translation_m_by_trial"] == {
         trial.trial_id: [-0.115165, -0.036707, 0.0]}
-    assert dataset.metadata["exchange_t_by_trial"] == {trial.trial_id: 3.466667}
+    assert dataset.metadata["exchange_by_trial"] == {trial.trial_id: {
+        "t_s": 3.508333, "hands_m": 0.4127, "found_in": "both hands on the baton"}}
     # +y from giver to taker, z up: the taker sits at larger y, wrists at table-top heights.
     assert np.mean(trial.follower[:, 1]) - np.mean(trial.leader[:, 1]) > 0.5
     assert 0.6 < np.median(trial.leader[:, 2]) < 1.3
@@ -77,9 +78,8 @@ def test_kth_trial_ends_at_the_exchange_so_the_main_motion_is_the_reach(kth_sour
     np.testing.assert_array_equal(cut.leader, whole.leader[:cut.n_steps])
     np.testing.assert_array_equal(cut.follower, whole.follower[:cut.n_steps])
     distance = np.linalg.norm(whole.leader - whole.follower, axis=1)
-    # The last sample kept is where the hands are closest (within 2 mm: the distance is read
-    # through a running median), about a baton's length apart.
-    assert distance[cut.n_steps - 1] < distance.min() + 2e-3 and distance.min() < 0.45
+    # The last sample kept is where the hands are closest, about a baton's length apart.
+    assert distance[cut.n_steps - 1] == distance.min() and distance.min() < 0.45
 
     def reach(trial):
         segment = segment_wrist(trial)[0]
@@ -92,19 +92,89 @@ def test_kth_trial_ends_at_the_exchange_so_the_main_motion_is_the_reach(kth_sour
     start, end, _ = reach(whole)
     assert start < 0.45 < 0.9 < end
     metadata = json.loads((tmp_path / "whole" / "dataset.json").read_text())
-    assert metadata["cut"] is None and metadata["exchange_t_by_trial"] == {
-        whole.trial_id: 3.466667}
+    assert metadata["cut"] is None and metadata["exchange_by_trial"][whole.trial_id][
+        "t_s"] == 3.508333
 
 
-def test_kth_exchange_is_not_moved_by_a_marker_swap(kth_source, tmp_path):
-    # One frame of the giver's hand frame on the taker's, early in the reach: the closest
-    # approach of the raw distances (0 m there) would cut the trial at line 150.
+def _edit_hands(folder, edit):
+    """Rewrite the giver's and the taker's hand files of ``folder`` with ``edit(g, t)`` of
+    their positions ``(801, 3)`` (m; NaN written as an empty cell), in place."""
+    hands = {}
+    for name in (G, T):
+        lines = (folder / name).read_text().splitlines()
+        rows = [line.split(",") for line in lines[1:]]
+        hands[name] = (lines[0], rows, np.array([[float(c) for c in r[:3]] for r in rows]))
+    edit(hands[G][2], hands[T][2])
+    for name, (header, rows, xyz) in hands.items():
+        for row, point in zip(rows, xyz, strict=True):
+            row[:3] = ["" if np.isnan(v) else repr(float(v)) for v in point]
+        (folder / name).write_text("\n".join([header] + [",".join(r) for r in rows]) + "\n")
+
+
+def _taker_near(g, t, rows, gap_m):
+    """Bring the taker's hand to ``gap_m`` of the giver's over ``rows``, smoothly (a bump)."""
+    u = np.linspace(-1.0, 1.0, len(rows))
+    bump = (1.0 - u**2)[:, None]
+    away = t[rows] - g[rows]
+    distance = np.linalg.norm(away, axis=1, keepdims=True)
+    t[rows] = g[rows] + away * (1.0 - bump * (1.0 - gap_m / distance))
+
+
+def _start_close(g, t):
+    # The recording begins at the previous handover's end: the taker's hand 0.35 m from
+    # the giver's, moving back to where the sample has it over 0.5 s.
+    s = np.linspace(0.0, 1.0, 60)[:, None]
+    t[:60] = (g[:60] + [0.0, 0.35, 0.0]) * (1.0 - s) + t[60] * s
+
+
+@pytest.mark.parametrize("edit", [
+    # One frame of the giver's hand frame on the taker's, early in the reach: the raw
+    # distances' least (0 m there) would cut the trial at line 150.
+    lambda g, t: g.__setitem__(149, t[149]),
+    # The same beside a gap of the taker's hand: a median over the window's few samples
+    # seen let the swapped frame be the exchange, the trial cut to 1.2 s.
+    lambda g, t: (t.__setitem__(slice(140, 153), np.nan), g.__setitem__(153, t[153])),
+    # The hands close at the recording's start: its least distance was its first sample.
+    _start_close,
+    # The hands pass 2 cm closer again after the exchange, the baton in the taker's hand: the
+    # least distance of the recording kept the retraction.
+    lambda g, t: _taker_near(g, t, np.arange(560, 640), 0.39),
+], ids=["swap", "swap beside a gap", "close at the start", "second pass after"])
+def test_kth_exchange_is_where_both_hands_hold_the_baton(kth_source, tmp_path, edit):
     folder = _copy_kth(kth_source, tmp_path / "h")
-    lines = (folder / G).read_text().splitlines()
-    lines[149] = (folder / T).read_text().splitlines()[149]
-    (folder / G).write_text("\n".join(lines) + "\n")
+    _edit_hands(folder, edit)
     (trial,) = read_dataset(import_kth(folder, tmp_path / "out")).trials
-    assert trial.n_steps == 417
+    assert trial.n_steps == 422
+
+
+def test_kth_exchange_without_the_baton_or_its_sight(kth_source, tmp_path):
+    # No baton file: the whole recording is searched, the same exchange found.
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    (folder / "baton_pose_saved.csv").unlink()
+    out = import_kth(folder, tmp_path / "out")
+    (trial,) = read_dataset(out).trials
+    assert trial.n_steps == 422
+    exchange = json.loads((out / "dataset.json").read_text())["exchange_by_trial"]["h"]
+    assert exchange["found_in"] == "the whole recording"
+    # The taker's hand hidden over the raw closest approach: the trial ends at a sample
+    # where both are seen (it ended on 65 samples of a missing follower).
+    folder = _copy_kth(kth_source, tmp_path / "hidden")
+    _edit_hands(folder, lambda g, t: t.__setitem__(slice(400, 470), np.nan))
+    (trial,) = read_dataset(import_kth(folder, tmp_path / "out2")).trials
+    assert np.isfinite(trial.follower[-1]).all() and np.isfinite(trial.leader[-1]).all()
+    assert 3.0 < trial.t[-1] < 3.9
+
+
+def test_kth_hands_that_do_not_approach_before_the_exchange_are_refused(kth_source,
+                                                                         tmp_path):
+    # Without the baton the whole recording is searched, and hands close at its start are
+    # its closest: cut there, the trial would be a handover with no approach.
+    folder = _copy_kth(kth_source, tmp_path / "h")
+    (folder / "baton_pose_saved.csv").unlink()
+    _edit_hands(folder, _start_close)
+    with pytest.raises(DataError, match=rf"{G}, line \d+, field 'x': the hands come \S+ cm "
+                                        r"closer before the exchange .*give --whole"):
+        import_kth(folder, tmp_path / "out")
 
 
 def test_kth_giver_still_before_the_exchange_is_refused(kth_source, tmp_path):

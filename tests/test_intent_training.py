@@ -9,9 +9,11 @@ import pytest
 from dynamics.errors import DataError
 from intent.training import (
     InlineExecutor,
+    SmoothedTrack,
     TrainingOptions,
     _start_calibration_fits,
     choose_coupling_gain,
+    receding_handovers,
     train_handover_model,
 )
 from sim.commands.demo import SHIPPED_DATASET
@@ -123,3 +125,26 @@ def test_a_coupling_gain_whose_rollout_diverges_is_no_candidate(monkeypatch):
     assert scores[2.0] == pytest.approx(0.02 * np.sqrt(3))
     with pytest.raises(DataError, match="diverges on the training handovers at every speed"):
         choose_coupling_gain(None, tracks, gains=(12,))
+
+
+def test_receding_handovers_judge_where_both_wrists_are_measured():
+    """A leader reaching 0.5 m away from a still follower, the follower not seen until the
+    motion's middle: the smoothed tracks' distance at the onset was NaN and ``NaN > x``
+    false, so the trial passed; a reach toward the follower is not flagged."""
+    from sim.data.recordings import Trial
+
+    t = np.arange(100) / 100.0
+    away = np.c_[np.zeros(100), -0.5 * t, np.ones(100)]
+    follower = np.tile([0.0, 0.6, 1.0], (100, 1))
+    follower[:50] = np.nan
+    track = SmoothedTrack(t, away, np.gradient(away, t, axis=0), 0, 99)
+    receding = Trial("away", "handover", "s1", t, away, follower)
+    toward = Trial("toward", "handover", "s1", t, away[::-1].copy(), follower)
+    back = SmoothedTrack(t, away[::-1].copy(), np.gradient(away[::-1], t, axis=0), 0, 99)
+    (record,) = receding_handovers([receding, toward], [track, back])
+    assert record["trial"] == "away"
+    assert record["from_m"] == pytest.approx(0.6 + 0.25)
+    assert record["to_m"] == pytest.approx(0.6 + 0.495)
+    # Never both measured in the motion: not judged.
+    unseen = Trial("unseen", "handover", "s1", t, away, np.full((100, 3), np.nan))
+    assert receding_handovers([unseen], [track]) == []

@@ -225,7 +225,7 @@ def _warn_receding(results, dataset, where) -> None:
 
     receding = sorted({trial for fold in results for trial in fold["receding_handovers"]})
     if receding:
-        warning = receding_warning(receding, len(dataset.with_label("handover")))
+        warning = receding_warning(receding, dataset.trials)
         print(f"resonance cv: warning: {where}: {warning}", file=sys.stderr)
 
 

@@ -50,16 +50,19 @@ CALIBRATION_NEEDS = ("it needs each action from at least 2 subjects, split so th
 UNCALIBRATED = "the recognizer is the textbook SPRT, overconfident for a new partner"
 
 
-def receding_warning(receding: list[str], handovers: int) -> str:
+def receding_warning(receding: list[str], trials) -> str:
     """The warning for handover trials whose leader's main motion moves away from the follower
-    (:func:`intent.training.receding_handovers`' trial ids, of ``handovers`` trials)."""
-    listed = ", ".join(receding[:5]) + (f" and {len(receding) - 5} more" if len(receding) > 5
-                                        else "")
-    return (f"in {len(receding)} of {handovers} handover trials ({listed}) the leader's main "
-            f"motion ends farther from the follower than it starts: it is learned as the "
-            f"reach, so the handover point is wrong; a recording that goes on after the "
-            f"exchange (the giver's retraction) should end at it, as `resonance dataset "
-            f"import kth` cuts it without --whole")
+    (:func:`intent.training.receding_handovers`' trial ids, among ``trials``)."""
+    with_follower = sum(1 for trial in trials
+                        if trial.label == "handover" and trial.follower is not None)
+    listed = ", ".join(receding[:5]) + (f" and {len(receding) - 5} more (all in the model's "
+                                        "training_summary.receding_handovers)"
+                                        if len(receding) > 5 else "")
+    return (f"in {len(receding)} of {with_follower} handover trials with follower data "
+            f"({listed}) the leader's main motion ends farther from the follower than it "
+            f"starts: it is learned as the reach, so the handover point is wrong; a recording "
+            f"that goes on after the exchange (the giver's retraction) should end at it, as "
+            f"`resonance dataset import kth` cuts it without --whole")
 
 
 def _too_few_performers(dataset) -> str:
@@ -204,7 +207,7 @@ def run_train(args) -> int:
     path = save_handover_model(args.out, model)
     receding = [record["trial"] for record in summary["receding_handovers"]]
     if receding:
-        warning = receding_warning(receding, summary["trials"]["handover"])
+        warning = receding_warning(receding, dataset.trials)
         print(f"resonance train: warning: {args.dataset}: {warning}", file=sys.stderr)
     if not summary["calibration"]["folds"]:
         print(f"resonance train: warning: {args.dataset}: {_too_few_performers(dataset)}; no "

@@ -33,13 +33,16 @@ folders, ``Pair13_part1`` and ``Pair13_part2``): a trial's subject is its pair, 
 ``PairN`` it lies in (the import's source or a folder under it, not one above), so that
 subject-wise splits keep both partners' handovers, in either role, on one side.
 
-Each trial ends at its exchange, the two right hands' closest approach (:func:`exchange_index`),
-as a handover demonstration does (the shipped dataset's end within a second of it): a KTH
-recording goes on for seconds after it, with the giver's retraction, faster than the reach
-(1.2 against 0.57 m/s in the sample), which every segmentation of the leader's main motion
-would otherwise pick, so that training learned the rest pose after it as the handover point.
-``whole=True`` keeps the whole recording (to study the retraction or the taker's departure).
-The dyad's frame is estimated from the whole recording either way.
+Each trial ends at its exchange (:func:`find_exchange`): the two right hands' closest
+approach while both hold the baton (each within :data:`HOLD_M` of its centre), as a handover
+demonstration does (the shipped dataset's end within a second of it): a KTH recording goes on
+for seconds after it, with the giver's retraction, faster than the reach (1.38 against 0.69
+m/s in the sample), which every segmentation of the leader's main motion would otherwise
+pick, so that training learned the rest pose after it as the handover point. The hands'
+distance is read through a running median, so that a marker swap of a few frames, or the
+hands passing each other before or after, makes no exchange. ``whole=True`` keeps the whole
+recording (to study the retraction or the taker's departure). The dyad's frame is estimated
+from the whole recording either way.
 
 Note: the hand frames hold the baton by its ends, so at the exchange the two right-hand frames
 are about a baton's length (~0.4 m) apart, with the baton midway between them.
@@ -47,6 +50,7 @@ are about a baton's length (~0.4 m) apart, with the baton midway between them.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import shutil
 import warnings
@@ -71,7 +75,7 @@ from sim.data.recordings import (
 )
 
 __all__ = ["RATE_HZ", "KthHandover", "read_pose", "find_handovers", "read_handover",
-           "exchange_index", "pair_of", "import_kth"]
+           "Exchange", "find_exchange", "pair_of", "import_kth"]
 
 RATE_HZ = 120.0
 LEADER_FILE = "giver_RHand_pose_saved.csv"
@@ -84,6 +88,15 @@ PAIR_FOLDER = re.compile(r"^(pair\d+)(?:_part\d+)?$", re.IGNORECASE)
 #: The width of the running median of the hands' distance that finds the exchange (samples,
 #: 0.11 s at 120 Hz): longer than a marker swap's few frames, shorter than the exchange.
 EXCHANGE_MEDIAN_SAMPLES = 13
+#: The fewest samples with both hands seen in a median's window for it to count (a window at
+#: the edge of a gap resting on one or two samples would let a stray frame be the exchange).
+EXCHANGE_MEDIAN_MIN_SEEN = 7
+#: A hand holds the baton when its frame is within this of the baton's centre (m): the hand
+#: frames hold it by its ends, 0.20-0.23 m from its centre in the sample.
+HOLD_M = 0.25
+#: How much closer the hands must come before the exchange than they were at their farthest
+#: before it (m): a handover is a reach of tens of centimetres toward each other.
+MIN_APPROACH_M = 0.10
 #: The subject of a handover outside any pair's folder.
 DEFAULT_SUBJECT = "kth"
 
@@ -236,43 +249,99 @@ def read_handover(folder: Path | str) -> KthHandover:
                        taker_lines)
 
 
-def exchange_index(handover: KthHandover) -> int:
-    """The sample of the exchange: the two right hands' closest approach (the hands hold the
-    baton by its ends, about 0.4 m apart then), their distance taken as the median over
-    :data:`EXCHANGE_MEDIAN_SAMPLES` samples around each (the samples where both are seen), so
-    that a marker swap of a few frames does not make one."""
-    distance = np.linalg.norm(handover.giver_hand - handover.taker_hand, axis=1)
-    if not np.isfinite(distance).any():
-        # Never both seen at once: refused by the alignment, which needs both.
-        return 0
+@dataclass(frozen=True)
+class Exchange:
+    """Where a handover's object changes hands.
+
+    Parameters
+    ----------
+    index : int
+        The sample (row of the hand files, 0 the first sample).
+    distance_m : float
+        The hands' running-median distance there (m).
+    found_in : str
+        ``"both hands on the baton"`` or, without a baton file or a sample of both hands on
+        it, ``"the whole recording"``.
+    """
+
+    index: int
+    distance_m: float
+    found_in: str
+
+
+def _running_median(values: np.ndarray) -> np.ndarray:
+    """The median ``(n,)`` over :data:`EXCHANGE_MEDIAN_SAMPLES` samples centred on each of
+    ``values (n,)``, NaN where fewer than :data:`EXCHANGE_MEDIAN_MIN_SEEN` are finite or the
+    sample itself is not."""
     half = EXCHANGE_MEDIAN_SAMPLES // 2
-    padded = np.pad(distance, half, constant_values=np.nan)
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
-    with warnings.catch_warnings():
-        # A window with no sample of both gives NaN, never the minimum.
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return int(np.nanargmin(np.nanmedian(windows, axis=1)))
+    windows = np.lib.stride_tricks.sliding_window_view(
+        np.pad(values, half, constant_values=np.nan), 2 * half + 1)
+    seen = np.isfinite(windows).sum(axis=1)
+    median = np.full(values.shape, np.nan)
+    counted = (seen >= EXCHANGE_MEDIAN_MIN_SEEN) & np.isfinite(values)
+    if counted.any():
+        median[counted] = np.nanmedian(windows[counted], axis=1)
+    return median
 
 
-def _until_exchange(handover: KthHandover) -> int:
-    """How many samples a trial keeps: up to and including :func:`exchange_index`.
+def find_exchange(handover: KthHandover) -> Exchange | None:
+    """The exchange: the sample, of those where both hands are seen, of the hands' least
+    running-median distance (:func:`_running_median`; of a tie, the least raw distance),
+    searched where both hands hold the baton (:data:`HOLD_M`), or in the whole recording
+    without a baton file or a sample of both on it. None when no sample can tell (both hands
+    never seen together long enough)."""
+    raw = np.linalg.norm(handover.giver_hand - handover.taker_hand, axis=1)
+    distance = _running_median(raw)
+    found_in = "the whole recording"
+    if handover.baton is not None:
+        with np.errstate(invalid="ignore"):
+            holding = ((np.linalg.norm(handover.baton - handover.giver_hand, axis=1) <= HOLD_M)
+                       & (np.linalg.norm(handover.baton - handover.taker_hand, axis=1)
+                          <= HOLD_M))
+        if np.isfinite(distance[holding]).any():
+            distance = np.where(holding, distance, np.nan)
+            found_in = "both hands on the baton"
+    if not np.isfinite(distance).any():
+        return None
+    tied = np.flatnonzero(distance == np.nanmin(distance))
+    index = int(tied[np.argmin(raw[tied])])
+    return Exchange(index, float(distance[index]), found_in)
+
+
+def _until_exchange(handover: KthHandover, exchange: Exchange | None) -> int:
+    """How many samples a trial keeps: up to and including the ``exchange``.
 
     Raises
     ------
     DataError
-        The giver's hand does not move before the exchange (naming the exchange's line).
+        No exchange found, the hands not coming :data:`MIN_APPROACH_M` closer before it than
+        at their farthest, or the giver's hand not moving before it (naming its line).
     """
-    exchange = exchange_index(handover)
-    span = track_span_m(handover.giver_hand[:exchange + 1])
+    where = handover.folder / LEADER_FILE
+    remedy = ("fix or move this handover out of the import, or give --whole to keep every "
+              "recording whole")
+    if exchange is None:
+        raise DataError(f"no exchange: the two hands are never seen together for "
+                        f"{EXCHANGE_MEDIAN_MIN_SEEN} samples in "
+                        f"{EXCHANGE_MEDIAN_SAMPLES} ({remedy})", where, 2, "x")
+    line = int(handover.giver_lines[exchange.index])
+    before = _running_median(np.linalg.norm(handover.giver_hand - handover.taker_hand,
+                                            axis=1))[:exchange.index + 1]
+    approach = float(np.nanmax(before)) - exchange.distance_m
+    if approach < MIN_APPROACH_M:
+        raise DataError(f"the hands come {1e2 * approach:.3g} cm closer before the exchange "
+                        f"(their closest, {exchange.distance_m:.3f} m apart, this line, in "
+                        f"{exchange.found_in}) than at their farthest, a handover's reach "
+                        f"is tens of centimetres ({remedy})", where, line, "x")
+    span = track_span_m(handover.giver_hand[:exchange.index + 1])
     # A recording of one sample is refused as such by check_trial.
     if (span is None and track_span_m(handover.giver_hand) is not None
             or span is not None and span < MIN_DEMONSTRATION_SPAN_M):
         moved = "has fewer than 2 samples" if span is None else f"moves {1e3 * span:.3g} mm"
         raise DataError(f"the giver's hand {moved} before the exchange (the hands' closest "
-                        f"approach, this line): no reach toward the taker is recorded (give "
-                        f"--whole to import the whole recording)", handover.folder / LEADER_FILE,
-                        int(handover.giver_lines[exchange]), "x")
-    return exchange + 1
+                        f"approach, this line): no reach toward the taker is recorded "
+                        f"({remedy})", where, line, "x")
+    return exchange.index + 1
 
 
 def _trial_id(folder: Path, source: Path) -> str:
@@ -337,7 +406,7 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         Called with each trial id once read (progress reporting).
     whole : bool
         Keep each whole recording; by default a trial ends at its exchange
-        (:func:`exchange_index`, recorded in ``dataset.json`` either way).
+        (:func:`find_exchange`, recorded in ``dataset.json`` either way).
 
     Returns
     -------
@@ -348,8 +417,8 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
     ------
     DataError
         An invalid ``subject`` (before any file is read), any error of
-        :func:`read_handover`, a duplicate trial id, a giver's hand that does not move before
-        the exchange (without ``whole``), or a trial that
+        :func:`read_handover`, a duplicate trial id, without ``whole`` a handover whose
+        exchange is not found or shows no reach before it, or a trial that
         :func:`sim.data.recordings.check_trial` refuses (what every reader of the written
         dataset would refuse), naming the source file and line.
     """
@@ -371,15 +440,24 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         rotation, translation = _alignment(handover)
         yaws[trial_id] = yaw_deg(rotation)
         translations[trial_id] = translation.tolist()
-        exchanges[trial_id] = round(exchange_index(handover) / RATE_HZ, 6)
-        kept = handover.giver_hand.shape[0] if whole else _until_exchange(handover)
-        t = np.arange(kept) / RATE_HZ
+        exchange = find_exchange(handover)
+        if exchange is not None:
+            exchanges[trial_id] = {"t_s": round(exchange.index / RATE_HZ, 6),
+                                   "hands_m": round(exchange.distance_m, 4),
+                                   "found_in": exchange.found_in}
         name = (subject if subject is not None
                 else pair_of(handover.folder, source) or DEFAULT_SUBJECT)
-        trial = Trial(trial_id, "handover", name, t,
-                      handover.giver_hand[:kept] @ rotation.T + translation,
-                      handover.taker_hand[:kept] @ rotation.T + translation)
+        trial = Trial(trial_id, "handover", name,
+                      np.arange(handover.giver_hand.shape[0]) / RATE_HZ,
+                      handover.giver_hand @ rotation.T + translation,
+                      handover.taker_hand @ rotation.T + translation)
+        # The whole recording is checked, cut or not: a fault after the exchange is one of
+        # the recording too.
         check_trial(trial, _source_of(handover))
+        if not whole:
+            kept = _until_exchange(handover, exchange)
+            trial = dataclasses.replace(trial, t=trial.t[:kept], leader=trial.leader[:kept],
+                                        follower=trial.follower[:kept])
         trials.append(trial)
     metadata = {
         "rate_hz": RATE_HZ,
@@ -400,9 +478,11 @@ def import_kth(source: Path | str, out: Path | str, subject: str | None = None,
         "source": f"KTH-RPL human-human handovers dataset (Khanna et al.): {source.name}",
         "licence": "MIT (see LICENSE)",
         "mapping": {"leader": LEADER_FILE, "follower": FOLLOWER_FILE, "label": "handover"},
-        "exchange_t_by_trial": exchanges,
-        "cut": None if whole else "each trial ends at its exchange_t (s), the two right hands' "
-                                  "closest approach; the recording goes on after it",
+        "exchange_by_trial": exchanges,
+        "cut": None if whole else "each trial ends at its exchange, the sample t_s (s) of "
+                                  "the two right hands' closest approach (hands_m apart, "
+                                  "running median) while both hold the baton; the recording "
+                                  "goes on after it",
         "importer": "resonance dataset import kth",
     }
     out = write_dataset(out, trials, metadata)
