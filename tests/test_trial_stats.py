@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.ndimage import uniform_filter1d
 
 from dynamics.errors import DataError
-from sim.data.stats import clean_positions, segment_trial
+from sim.data.stats import clean_positions, segment_trial, speed
 from sim.data.synthetic.motion import reach
 
 T = np.arange(240) / 120.0
@@ -33,6 +34,25 @@ def test_cleaning_bridges_gaps_and_removes_a_swap_but_keeps_the_input():
     np.testing.assert_allclose(np.delete(cleaned, [150, 151, 152], axis=0),
                                np.delete(path, [150, 151, 152], axis=0), atol=0.005)
     assert np.isnan(corrupted[60:70]).all()
+
+
+@pytest.mark.parametrize("gap_s", [0.04, 0.1, 0.3])
+def test_absent_rows_do_not_speed_up_the_motion(gap_s):
+    """Rows absent mid-reach (non-uniform times, which the trial layout allows): windows
+    counted in samples smoothed across the gap, and a 0.8 m/s reach read 2-6 m/s, refused by
+    every reader as lengths 10 times too large."""
+    path = reach(T, np.zeros(3), np.array([0.0, 0.4, 0.2]), 0.5, 1.0, 0.5, 0.0, 0.0)
+    kept = (T < 0.9) | (T >= 0.9 + gap_s)
+    whole, _, _ = segment_trial(T, path)
+    gapped, cleaned, n_outliers = segment_trial(T[kept], path[kept])
+    # Bridged linearly, the gap moves at its mean speed, at most the peak's.
+    assert 0.9 * whole.peak_speed < gapped.peak_speed < 1.02 * whole.peak_speed
+    assert n_outliers == 0 and cleaned.shape == (kept.sum(), 3)
+    assert gapped.onset_t == pytest.approx(whole.onset_t, abs=0.02)
+    assert gapped.arrival_t == pytest.approx(whole.arrival_t, abs=0.02)
+    # Uniform times: the windows in samples, as before, to the bit.
+    np.testing.assert_array_equal(speed(T, path), np.linalg.norm(np.gradient(
+        uniform_filter1d(path, 5, axis=0, mode="nearest"), T, axis=0), axis=1))
 
 
 def test_too_few_samples_to_analyse():

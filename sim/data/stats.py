@@ -39,8 +39,36 @@ MEDIAN_WINDOW = 11
 SMOOTHING_WINDOW = 5
 
 
+#: Times are uniform when every step is within this fraction of the median step; else the
+#: sample-counted windows below run on a uniform grid (a trial with absent rows: counted in
+#: samples, a 5-sample smoothing across a 0.3 s gap made a 0.85 m/s reach read 6.4 m/s).
+UNIFORM_TOLERANCE = 0.01
+#: The uniform grid has at most this many points per sample of the trial.
+GRID_POINTS_PER_SAMPLE = 4
+
+
+def _uniform_grid(t: np.ndarray) -> np.ndarray | None:
+    """A uniform grid ``(m,)`` (s) over ``t (n_steps,)``'s span at its median step (coarser
+    if that would give more than :data:`GRID_POINTS_PER_SAMPLE` points a sample), or None
+    when ``t`` is already uniform (:data:`UNIFORM_TOLERANCE`)."""
+    steps = np.diff(t)
+    if steps.size == 0:
+        return None
+    step = float(np.median(steps))
+    if np.all(np.abs(steps - step) <= UNIFORM_TOLERANCE * step):
+        return None
+    points = min(int((t[-1] - t[0]) / step) + 1, GRID_POINTS_PER_SAMPLE * t.size)
+    return np.linspace(t[0], t[-1], max(points, 2))
+
+
+def _on_grid(t: np.ndarray, grid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values (len(t), k)`` at the times ``grid``, linearly interpolated."""
+    return np.column_stack([np.interp(grid, t, values[:, k]) for k in range(values.shape[1])])
+
+
 def clean_positions(t: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, int]:
-    """Bridge NaN gaps linearly in time and replace outliers by the running median.
+    """Bridge NaN gaps linearly in time and replace outliers by the running median (of
+    :data:`MEDIAN_WINDOW` samples, on a uniform grid where the times are not uniform).
 
     Parameters
     ----------
@@ -68,14 +96,20 @@ def clean_positions(t: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, i
                         f"at least 2")
     filled = np.column_stack([np.interp(t, t[valid], positions[valid, axis])
                               for axis in range(3)])
-    median = median_filter(filled, size=(MEDIAN_WINDOW, 1), mode="nearest")
+    grid = _uniform_grid(t)
+    if grid is None:
+        median = median_filter(filled, size=(MEDIAN_WINDOW, 1), mode="nearest")
+    else:
+        median = _on_grid(grid, t, median_filter(_on_grid(t, grid, filled),
+                                                 size=(MEDIAN_WINDOW, 1), mode="nearest"))
     outliers = np.linalg.norm(filled - median, axis=1) > OUTLIER_DISTANCE_M
     filled[outliers] = median[outliers]
     return filled, int(np.count_nonzero(outliers & valid))
 
 
 def speed(t: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Speed (m/s) from finite positions: central differences of a lightly smoothed path.
+    """Speed (m/s) from finite positions: central differences of a lightly smoothed path (on
+    a uniform grid where the times are not uniform, :func:`_uniform_grid`).
 
     Parameters
     ----------
@@ -87,8 +121,14 @@ def speed(t: np.ndarray, positions: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (n_steps,)
     """
-    smoothed = uniform_filter1d(positions, SMOOTHING_WINDOW, axis=0, mode="nearest")
-    return np.linalg.norm(np.gradient(smoothed, t, axis=0), axis=1)
+    grid = _uniform_grid(t)
+    if grid is None:
+        smoothed = uniform_filter1d(positions, SMOOTHING_WINDOW, axis=0, mode="nearest")
+        return np.linalg.norm(np.gradient(smoothed, t, axis=0), axis=1)
+    smoothed = uniform_filter1d(_on_grid(t, grid, positions), SMOOTHING_WINDOW, axis=0,
+                                mode="nearest")
+    speeds = np.linalg.norm(np.gradient(smoothed, grid, axis=0), axis=1)
+    return np.interp(t, grid, speeds)
 
 
 def detect_motion(t: np.ndarray, speeds: np.ndarray) -> tuple[int, int]:
