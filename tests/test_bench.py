@@ -90,3 +90,32 @@ def test_memory_growth_counts_from_the_first_minute_on():
     assert _memory_line({"samples": [[60.0, 1.0], [70.0, 2.0]],
                          "growth_after_first_minute": 1.0, "max": 2.0}) == (
         "resident memory: max 2.0 MB, growth after the first minute +1.0 MB")
+
+
+def test_the_stall_watchers_outlive_a_ctrl_c_and_one_killed_costs_nothing_else():
+    """A Ctrl-C reaches the whole process group: each watcher died with a traceback, and the
+    benchmark with an EOFError reading its stalls (no report, exit 1)."""
+    import os
+    import signal
+    import time
+
+    from sim.bench.stalls import StallWatch
+
+    watch = StallWatch(cpus=[0, 0])
+    (first, _), (second, _) = watch._watchers
+    os.kill(first.pid, signal.SIGINT)
+    os.kill(second.pid, signal.SIGKILL)
+    time.sleep(0.2)
+    assert first.is_alive()
+    assert isinstance(watch.stop(timeout_s=5.0), list)
+    assert not first.is_alive() and not second.is_alive()
+
+
+def test_an_interrupted_live_benchmark_says_how_long_it_ran():
+    from sim.commands.bench import _length
+
+    assert _length({"ended": "duration", "duration_s": 60.0}, 60.0) == "60 s"
+    assert _length({"ended": "interrupted", "duration_s": 10.56}, 60.0) == (
+        "60 s, interrupted after 10.6 s,")
+    assert _length({"ended": "interrupted", "duration_s": None}, 60.0) == (
+        "60 s, interrupted before its first sample,")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import time
 
 __all__ = ["STALL_S", "StallWatch", "on_a_stall"]
@@ -23,15 +24,21 @@ __all__ = ["STALL_S", "StallWatch", "on_a_stall"]
 #: A start this late (s) is a stall (a bare loop's p99 lateness here is under 0.2 ms).
 STALL_S = 0.004
 PERIOD_S = 0.002
+#: How long (s) the watch waits for each watcher to start.
+READY_TIMEOUT_S = 30.0
 
 
 def _watch(cpu: int, stop, connection) -> None:
+    # A Ctrl-C reaches the whole process group: the benchmark ends its watchers itself
+    # (each printed a traceback, and the benchmark lost their stalls with its report).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     from sim.live.lsl import pylsl
     from sim.live.runner import CONTROL_PRIORITY, realtime_scheduling
 
     os.sched_setaffinity(0, {cpu})
     stalls = []
     with realtime_scheduling(CONTROL_PRIORITY + 1):
+        connection.send("watching")
         start = pylsl.local_clock()
         k = 1
         while not stop.is_set():
@@ -47,7 +54,8 @@ def _watch(cpu: int, stop, connection) -> None:
 
 class StallWatch:
     """A bare loop on each of ``cpus`` (default: every core this process may run on), each in
-    a spawned process, from construction to :meth:`stop`, which returns their stalls,
+    a spawned process, from construction (which returns once each watches) to :meth:`stop`,
+    which returns their stalls,
     ``[(core, deadline on LSL's clock, lateness), ...]`` (s), in time order."""
 
     def __init__(self, cpus=None):
@@ -61,12 +69,23 @@ class StallWatch:
             process.start()
             send.close()
             self._watchers.append((process, receive))
+        # Each watches (and ignores Ctrl-C) before the session starts (a spawned process
+        # takes about a second to import).
+        for _, receive in self._watchers:
+            try:
+                if receive.poll(READY_TIMEOUT_S):
+                    receive.recv()
+            except (EOFError, OSError):
+                pass  # died starting: stop() finds it so
 
     def stop(self, timeout_s: float = 10.0) -> list[tuple[int, float, float]]:
         self._stop.set()
         stalls = []
         for process, receive in self._watchers:
-            stalls += receive.recv() if receive.poll(timeout_s) else []
+            try:
+                stalls += receive.recv() if receive.poll(timeout_s) else []
+            except (EOFError, OSError):
+                pass  # a watcher that died (killed) sent nothing: its core's stalls unknown
             process.join(timeout=1.0)
             if process.is_alive():
                 process.kill()

@@ -182,12 +182,22 @@ def run_live(args) -> int:
 
     machine = describe_machine()
     report = run_live_benchmark(load_handover_model(args.model), args.seconds, args.rate)
-    print(f"live session on loopback LSL, {args.seconds:g} s at {args.rate:g} Hz, through the "
-          f"simulated iCub:")
+    print(f"live session on loopback LSL, {_length(report, args.seconds)} at {args.rate:g} "
+          f"Hz, through the simulated iCub:")
     print_report(report)
     _print_stalls(report)
     _report(args.json, report, machine)
     return 0
+
+
+def _length(report: dict, planned_s: float) -> str:
+    """The session's length for a benchmark's header: ``planned_s`` (s), or how long it ran
+    when it was interrupted (Ctrl-C, SIGTERM)."""
+    if report["ended"] != "interrupted":
+        return f"{planned_s:g} s"
+    ran = report["duration_s"]
+    ran = "before its first sample" if ran is None else f"after {ran:.1f} s"
+    return f"{planned_s:g} s, interrupted {ran},"
 
 
 def _print_stalls(report: dict) -> None:
@@ -214,7 +224,8 @@ def run_soak(args) -> int:
     report = run_live_benchmark(load_handover_model(args.model), 60.0 * args.minutes,
                                 args.rate, memory=True)
     memory = report["memory_mb"]
-    print(f"soak: {args.minutes:g} min at {args.rate:g} Hz through the simulated iCub")
+    print(f"soak: {_length(report, 60.0 * args.minutes)} at {args.rate:g} Hz through the "
+          f"simulated iCub")
     print_report(report)
     _print_stalls(report)
     print(_memory_line(memory))
