@@ -103,6 +103,24 @@ def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys)
     err = capsys.readouterr().err
     assert "the meeting coupling is not an EPFL coupling" in err
     assert f"removed {tmp_path / 'cds' / 'cplGMM.txt'} of an earlier export" in err
+    # A link at a file's name (frames.json to the model) overwrote the model itself; a
+    # folder at one stopped the export after masterGMM.txt, an earlier export left mixed.
+    model = tmp_path / "model.npz"
+    model.write_bytes(trained.read_bytes())
+    (tmp_path / "linked").mkdir()
+    (tmp_path / "linked" / "frames.json").symlink_to(model)
+    assert main(["export-cds", str(model), "-o", str(tmp_path / "linked")]) == 0
+    assert model.read_bytes() == trained.read_bytes()
+    assert not (tmp_path / "linked" / "frames.json").is_symlink()
+    before = (tmp_path / "cds" / "masterGMM.txt").read_text()
+    (tmp_path / "cds" / "masterGMM.txt").write_text("an earlier export\n")
+    (tmp_path / "cds" / "frames.json").unlink()
+    (tmp_path / "cds" / "frames.json").mkdir()
+    capsys.readouterr()
+    assert main(["export-cds", str(trained), "-o", str(tmp_path / "cds")]) == 2
+    assert "frames.json: is a folder" in _one_line_error(capsys, "export-cds")
+    assert (tmp_path / "cds" / "masterGMM.txt").read_text() == "an earlier export\n" != before
+    assert not list((tmp_path / "cds").glob("*.partial"))
     out = tmp_path / "bench.json"
     assert main(["bench", "pipeline", "--model", str(trained), "--dataset", str(small_dataset),
                  "--json", str(out)]) == 0

@@ -219,12 +219,26 @@ def run_train(args) -> int:
 
 
 def run_export(args) -> int:
+    from dynamics.errors import DataError
     from intent.bundle import load_handover_model
     from intent.export import COUPLING_FILES, cds_text_files, export_note
+    from sim.data.staging import StagedWrites
 
     model = load_handover_model(args.model)
     files = cds_text_files(model)
     args.out.mkdir(parents=True, exist_ok=True)
+    for name in files:
+        if (args.out / name).is_dir():
+            # Found before anything is written: the export is all or nothing.
+            raise DataError("is a folder: the export would write a file here", args.out / name)
+    # Staged and moved in together (a failed export leaves an earlier one whole, not mixed
+    # with this model's files); a link at a name is replaced, not the file it points to (a
+    # link to the model itself overwrote it).
+    with StagedWrites() as staged:
+        for name, text in files.items():
+            staged.write(args.out / name, text)
+    for name in files:
+        print(args.out / name)
     # The coupling file of an earlier export of the other coupling would be read beside this
     # model's DS by a robot stack: removed, not left next to them.
     for name in sorted(set(COUPLING_FILES) - set(files)):
@@ -232,9 +246,6 @@ def run_export(args) -> int:
             (args.out / name).unlink()
             print(f"resonance export-cds: removed {args.out / name} of an earlier export",
                   file=sys.stderr)
-    for name, text in files.items():
-        (args.out / name).write_text(text)
-        print(args.out / name)
     if export_note(model) is not None:
         print(f"resonance export-cds: {export_note(model)}", file=sys.stderr)
     return 0

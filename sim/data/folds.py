@@ -18,11 +18,11 @@ and :func:`write_dataset_folds` give a dataset its own folds (``resonance datase
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from dynamics.errors import DataError
 from sim.data.recordings import Dataset, check_row_width, read_csv_rows
+from sim.data.staging import StagedWrites
 
 __all__ = ["FOLDS_FILE", "read_dataset_folds", "leave_one_subject_out", "balanced_folds",
            "contiguous_folds", "write_dataset_folds", "subject_folds"]
@@ -161,13 +161,8 @@ def write_dataset_folds(root: Path | str, folds) -> Path:
     path = Path(root) / FOLDS_FILE
     lines = ["subject,fold", *(f"{subject},{index}" for index, members in
                                enumerate(folds, start=1) for subject in members)]
-    partial = path.with_name(path.name + ".partial")
-    try:
-        partial.write_text("\n".join(lines) + "\n", encoding="utf-8")
-        os.replace(partial, path)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with StagedWrites() as files:
+        files.write(path, "\n".join(lines) + "\n")
     return path
 
 

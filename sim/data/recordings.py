@@ -23,7 +23,6 @@ import hashlib
 import io
 import json
 import math
-import os
 import re
 import types
 from collections.abc import Iterable, Mapping, Sequence
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamics.errors import DataError
+from sim.data.staging import StagedWrites
 
 __all__ = [
     "LABELS",
@@ -771,19 +771,12 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
     # Every file is written beside its name and moved there once all are written: a write
     # that fails (a full disk, an interrupt) leaves the dataset already there as it was, not
     # its manifest over a mix of old and new trial files.
-    staged: list[tuple[Path, Path]] = []
-
-    def stage(path: Path, text: str) -> None:
-        partial = path.with_name(path.name + ".partial")
-        staged.append((partial, path))
-        partial.write_text(text, encoding="utf-8")
-
     # Through the csv module: a subject holding a comma or a quote (a folder named
     # "P01, day 2") is quoted, not written as a row with one cell too many.
     manifest = io.StringIO()
     rows = csv.writer(manifest, lineterminator="\n")
     rows.writerow(MANIFEST_COLUMNS)
-    try:
+    with StagedWrites() as files:
         for trial in dataset.trials:
             relative = f"trials/{trial.trial_id}.csv"
             columns = TRIAL_COLUMNS if trial.follower is not None else TRIAL_COLUMNS[:4]
@@ -795,17 +788,11 @@ def write_dataset(root: Path | str, trials: Iterable[Trial], metadata: Mapping |
                 cells = [_format_cell(time, time_decimals)]
                 cells += [_format_cell(value, position_decimals) for value in row]
                 lines.append(",".join(cells))
-            stage(root / relative, "\n".join(lines) + "\n")
+            files.write(root / relative, "\n".join(lines) + "\n")
             rows.writerow((trial.trial_id, trial.label, trial.subject, relative))
-        stage(root / "manifest.csv", manifest.getvalue())
+        files.write(root / "manifest.csv", manifest.getvalue())
         content = {**dict(dataset.metadata), "units": "m"}
-        stage(root / "dataset.json", json.dumps(content, indent=2, sort_keys=True) + "\n")
-    except BaseException:
-        for partial, _ in staged:
-            partial.unlink(missing_ok=True)
-        raise
-    for partial, path in staged:
-        os.replace(partial, path)
+        files.write(root / "dataset.json", json.dumps(content, indent=2, sort_keys=True) + "\n")
     return root
 
 
