@@ -360,3 +360,82 @@ def test_outputs_that_are_not_regular_files_are_written_in_place(tmp_path):
     mine = tmp_path / f".x.csv.{os.getpid()}.partial"
     assert staged_path(tmp_path / "x.csv") == (mine, tmp_path / "x.csv")
     assert not left.exists()
+
+
+def test_a_lost_stream_is_not_replaced_by_the_sender_reported_as_another():
+    """The session's sender vanished while a second sender of the name, reported as ignored
+    ("a leftover or second sender? Stop it"), went on: the search for the lost stream took
+    the first stream found, that second sender, and drove the robot with another person's
+    motions. It now waits, says so once, and takes the lost stream's source back."""
+    from sim.live.consumer import WristReceiver
+
+    name = stream_name("twin-back")
+    first = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, "first"))
+    faults, received = [], []
+    receiver = WristReceiver(name, lambda t, p: received.append(p),
+                             lambda kind, detail: faults.append((kind, detail)), retry_s=0.2)
+    assert receiver.source_id == "first"
+    receiver.start()
+    outlets = {"first": first, "second": pylsl.StreamOutlet(wrist_stream_info(name, 100.0,
+                                                                                "second"))}
+    at = {"first": [0.1, -0.3, 0.8], "second": [0.5, 0.5, 0.5]}
+    stop = threading.Event()
+
+    def push():
+        while not stop.is_set():
+            for source, outlet in list(outlets.items()):
+                outlet.push_sample(at[source])
+            time.sleep(0.01)
+
+    pusher = threading.Thread(target=push, daemon=True)
+    pusher.start()
+    kinds = lambda: [kind for kind, _ in faults]  # noqa: E731
+    try:
+        assert first.wait_for_consumers(10.0)
+        assert wait_until(lambda: "duplicate stream" in kinds(), 10.0), faults
+        del outlets["first"]
+        del first
+        assert wait_until(lambda: "stream lost" in kinds(), 10.0), faults
+        assert wait_until(lambda: kinds().count("duplicate stream") == 2, 10.0), faults
+        waiting = faults[kinds().index("duplicate stream", kinds().index("stream lost"))][1]
+        assert "source 'second'" in waiting and "not read" in waiting
+        assert "waiting for source 'first'" in waiting
+        time.sleep(1.0)  # searched again several times: said once, still not taken
+        assert kinds().count("duplicate stream") == 2 and "stream back" not in kinds()
+        count = len(received)
+        outlets["first"] = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, "first"))
+        assert wait_until(lambda: "stream back" in kinds(), 10.0), faults
+        assert "source 'first'" in faults[kinds().index("stream back")][1]
+        assert wait_until(lambda: len(received) > count + 5, 10.0)
+    finally:
+        stop.set()
+        pusher.join()
+        receiver.stop()
+    # The second sender's samples never reached the pipeline.
+    assert received and all(np.allclose(p, at["first"], atol=1e-6) for p in received)
+
+
+def test_human_warns_of_another_sender_and_is_a_source_of_its_own():
+    """Two ``resonance human`` of one name on one machine were one source (NAME@host): a
+    session could not tell them apart, and took the second for the first come back. Each
+    is now a source of its own, and one started beside another sender says so."""
+    from sim.live.lsl import child_environment
+
+    name = stream_name("human-twin")
+    leftover = pylsl.StreamOutlet(wrist_stream_info(name, 100.0, "leftover"))
+    human = subprocess.Popen([sys.executable, "-m", "sim.cli", "human", "--synthetic",
+                              "handover", "--stream", name, "--wait", "0"],
+                             env=child_environment(), stderr=subprocess.PIPE, text=True)
+    try:
+        sources = set()
+        resolver = pylsl.ContinuousResolver(prop="name", value=name)
+        assert wait_until(lambda: sources.update(i.source_id() for i in resolver.results())
+                          or len(sources) == 2, 20.0), sources
+        _, err = human.communicate(timeout=60)
+    finally:
+        human.kill()
+        del leftover
+    (ours,) = sources - {"leftover"}
+    assert ours.startswith(f"{name}@") and ours.endswith(f":{human.pid}")
+    assert (f"resonance human: warning: another stream named {name!r} is published (source "
+            "'leftover'") in err, err

@@ -77,6 +77,28 @@ def _stops_with_parent(parent: str | None) -> bool:
     return str(os.getppid()) == parent
 
 
+def _warn_of_another_sender(name: str, source: str) -> None:
+    """Say on stderr, once, if another stream of ``name`` is listed within
+    :data:`sim.live.lsl.SECOND_SENDER_S` of this one's start (a leftover sender: a session
+    would read only one of the two), watched in a thread of its own."""
+    import threading
+    import time
+
+    from sim.live.lsl import SECOND_SENDER_S, pylsl
+
+    def watch() -> None:
+        resolver = pylsl.ContinuousResolver(prop="name", value=name)
+        time.sleep(SECOND_SENDER_S)
+        others = [info for info in resolver.results() if info.source_id() != source]
+        for info in others:
+            print(f"resonance human: warning: another stream named {name!r} is published "
+                  f"(source {info.source_id()!r} on {info.hostname()}): a session reads only "
+                  "one of the two; stop it or give another --stream", file=sys.stderr,
+                  flush=True)
+
+    threading.Thread(target=watch, name="another-sender", daemon=True).start()
+
+
 def run(args) -> int:
     from sim.live.publisher import publish
 
@@ -86,7 +108,10 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     if not _stops_with_parent(os.environ.get(PARENT_PID_ENV)):
         stopping.append(True)
-    source = f"{args.stream}@{os.uname().nodename}"
+    # One source per process: two senders of one name on one machine are told apart (and a
+    # session does not take the other for this one come back).
+    source = f"{args.stream}@{os.uname().nodename}:{os.getpid()}"
+    _warn_of_another_sender(args.stream, source)
     print(f"publishing {args.stream!r} (MoCap, 3 x float32, metres): {stream.t.size} samples "
           f"at {stream.rate_hz:.1f} Hz, {stream.t[-1] - stream.t[0]:.1f} s"
           f"{', looping' if args.loop else ''}", file=sys.stderr, flush=True)

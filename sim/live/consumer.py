@@ -129,6 +129,8 @@ class WristReceiver:
         info, twins = resolve_named(name, resolve_timeout_s, give_up=give_up)
         for twin in twins:
             on_fault("duplicate stream", twin_note(name, twin, info.source_id()))
+        # The senders reported as not this session's: never taken for it come back.
+        self._reported_twins = {twin.uid() for twin in twins}
         try:
             inlet = self._open(info)
         except (pylsl.util.LostError, pylsl.util.TimeoutError):
@@ -312,6 +314,7 @@ class WristReceiver:
                 self._reconnect()
                 continue
             for twin in self._twins.new_twins():
+                self._reported_twins.add(twin.uid())
                 self.on_fault("duplicate stream", twin_note(self.name, twin, self.source_id))
             if sample is None:
                 continue
@@ -345,8 +348,20 @@ class WristReceiver:
         """``give_up()`` for a resolve in this thread: ends it when the receiver stops."""
         return "the receiver stopped" if self._stop.is_set() else None
 
+    def _back_from(self, candidates):
+        """Which of the streams found (``pylsl.StreamInfo``) a lost stream's search takes: one
+        of the lost stream's source (its sender restarted), else one never reported as
+        another sender; None when only such are there (a leftover or a second person's
+        sender is not this session's partner come back)."""
+        for info in candidates:
+            if self.source_id and info.source_id() == self.source_id:
+                return info
+        return next((info for info in candidates if info.uid() not in self._reported_twins),
+                    None)
+
     def _reconnect(self) -> None:
-        """Resolve the name again until a sender is back. Its layout is read afresh (a
+        """Resolve the name again until a sender is back (:meth:`_back_from`: a stream
+        reported as another sender is not taken). Its layout is read afresh (a
         restarted sender may send other channels or units): one the wrist cannot be read
         from is reported once and skipped, and the search goes on. The stream that was lost
         is passed over in the first search only (liblsl may still list it a while after it
@@ -354,12 +369,23 @@ class WristReceiver:
         opened again after it."""
         refused = set()
         vanished = self._uid
+        waiting_said = False
         while not self._stop.is_set():
             try:
                 # No wait for a second sender: the session's watch reports one.
-                info, _ = resolve_named(self.name, RECONNECT_RESOLVE_S, exclude_uid=vanished,
-                                        give_up=self._stopping, twin_wait_s=0.0)
-                if info.uid() in refused:
+                found, others = resolve_named(self.name, RECONNECT_RESOLVE_S,
+                                              exclude_uid=vanished, give_up=self._stopping,
+                                              twin_wait_s=0.0)
+                candidates = [c for c in (found, *others) if c.uid() not in refused]
+                info = self._back_from(candidates)
+                if info is None:
+                    if candidates and not waiting_said:
+                        waiting_said = True
+                        sources = ", ".join(repr(c.source_id()) for c in candidates)
+                        self.on_fault("duplicate stream", f"only the other sender of "
+                                      f"{self.name!r} reported before is there (source "
+                                      f"{sources}): not read; waiting for source "
+                                      f"{self.source_id!r} or a new sender")
                     self._stop.wait(self.retry_s)
                     continue
                 inlet = self._open(info)
