@@ -56,7 +56,7 @@ def _stream(args):
         # reader refuses a trial of fewer than two leader samples.
         trials = [read_trial(path, trial_id_from(path.stem, "trial"), "handover", "human")
                   for path in args.trials]
-        stream = trials_stream(trials)
+        stream = trials_stream(trials, any_rates=args.rate is not None)
     if args.rate is not None:
         stream = stream.resampled(args.rate)
     return stream

@@ -51,7 +51,8 @@ class WristStream:
         ok = np.all(np.isfinite(self.positions), axis=1)
         positions = np.column_stack([np.interp(t, self.t[ok], self.positions[ok, i])
                                      for i in range(3)])
-        nearest = np.clip(np.searchsorted(self.t, t), 0, self.t.size - 1)
+        after = np.clip(np.searchsorted(self.t, t), 1, self.t.size - 1)
+        nearest = np.where(t - self.t[after - 1] <= self.t[after] - t, after - 1, after)
         positions[~ok[nearest]] = np.nan
         return WristStream(t, positions)
 
@@ -69,18 +70,43 @@ def _join(pieces: list[np.ndarray], dt: float) -> WristStream:
     return WristStream(dt * np.arange(positions.shape[0]), positions)
 
 
-def trials_stream(trials) -> WristStream:
-    """The leader tracks of ``trials`` back to back, at the first trial's rate, with
-    :data:`GAP_TIMES_S` of rest between them."""
+#: Trials played back to back are at one rate when their median steps are within this
+#: fraction of the first's.
+SAME_RATE_TOLERANCE = 0.01
+
+
+def trials_stream(trials, any_rates: bool = False) -> WristStream:
+    """The leader tracks of ``trials`` back to back, each at its own times (a gap of absent
+    rows stays a gap, as the capture had it), with :data:`GAP_TIMES_S` of rest between them
+    at the first trial's rate; ``any_rates``: trials at different rates are joined too (for
+    a stream resampled after, :meth:`WristStream.resampled`).
+
+    Raises
+    ------
+    DataError
+        Without ``any_rates``, trials at different rates (a stream declares one: give
+        ``--rate``), naming the first that differs.
+    """
+    from dynamics.errors import DataError
+
     dt = float(np.median(np.diff(trials[0].t)))
-    pieces = []
+    times, pieces = [], []
     for k, trial in enumerate(trials):
+        step = float(np.median(np.diff(trial.t)))
+        if not any_rates and abs(step - dt) > SAME_RATE_TOLERANCE * dt:
+            raise DataError(f"recorded at {1.0 / step:.4g} Hz, the first trial at "
+                            f"{1.0 / dt:.4g} Hz: one stream has one rate (give --rate to "
+                            "resample them all)", trial.where, field="t")
         if k:
             before, move, after = (int(round(s / dt)) for s in GAP_TIMES_S)
-            pieces.append(rest_between(_last_measured(pieces[-1]),
-                                       _first_measured(trial.leader), before, move, after))
+            rest = rest_between(_last_measured(pieces[-1]), _first_measured(trial.leader),
+                                before, move, after)
+            times.append(times[-1][-1] + dt * np.arange(1, rest.shape[0] + 1))
+            pieces.append(rest)
+        start = times[-1][-1] + dt if times else 0.0
+        times.append(start + trial.t - trial.t[0])
         pieces.append(trial.leader)
-    return _join(pieces, dt)
+    return WristStream(np.concatenate(times), np.vstack(pieces))
 
 
 def synthetic_stream(kind: str, seed: int) -> WristStream:
