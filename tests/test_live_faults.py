@@ -1,9 +1,12 @@
 """sim.live's fault handling with the real liblsl on loopback: a second sender of the stream's
-name, outputs of a session that never began, the watchdog closing a movement, a sender's clock
-gone back, integer channels, a wrong nominal rate, stale samples counted once."""
+name (never taken for the lost one come back), outputs of a session that never began, the
+watchdog closing a movement, a sender's clock gone back, integer channels, a wrong nominal rate,
+stale samples counted once; `resonance human`'s own source, its warning of another sender, its
+stop."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -439,3 +442,25 @@ def test_human_warns_of_another_sender_and_is_a_source_of_its_own():
     assert ours.startswith(f"{name}@") and ours.endswith(f":{human.pid}")
     assert (f"resonance human: warning: another stream named {name!r} is published (source "
             "'leftover'") in err, err
+
+
+def test_human_stopped_by_sigterm_says_so_with_exit_code_130():
+    """Every command stopped by Ctrl-C or SIGTERM ends with exit code 130 (README): `human`
+    stopped by SIGTERM said it had pushed its samples and ended with 0, as if done."""
+    import signal
+
+    from sim.live.lsl import child_environment
+
+    name = stream_name("human-term")
+    human = subprocess.Popen([sys.executable, "-m", "sim.cli", "human", "--synthetic", "place",
+                              "--stream", name, "--loop"],
+                             env=child_environment(), stderr=subprocess.PIPE, text=True)
+    try:
+        resolver = pylsl.ContinuousResolver(prop="name", value=name)
+        assert wait_until(lambda: resolver.results(), 20.0)
+        human.send_signal(signal.SIGTERM)
+        _, err = human.communicate(timeout=30)
+    finally:
+        human.kill()
+    assert human.returncode == 130
+    assert re.search(r"pushed \d+ samples \(stopped\)", err), err

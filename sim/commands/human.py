@@ -117,5 +117,6 @@ def run(args) -> int:
           f"{', looping' if args.loop else ''}", file=sys.stderr, flush=True)
     pushed = publish(stream, args.stream, source, loop=args.loop, stop=lambda: bool(stopping),
                      wait_s=args.wait)
-    print(f"pushed {pushed} samples", file=sys.stderr)
-    return 0
+    print(f"pushed {pushed} samples{' (stopped)' if stopping else ''}", file=sys.stderr)
+    # Stopped by SIGTERM (a parent's, a supervisor's): 130, as every command stopped so.
+    return 130 if stopping else 0
