@@ -39,10 +39,12 @@ MEDIAN_WINDOW = 11
 SMOOTHING_WINDOW = 5
 
 
-#: Times are uniform when every step is within this fraction of the median step; else the
-#: sample-counted windows below run on a uniform grid (a trial with absent rows: counted in
-#: samples, a 5-sample smoothing across a 0.3 s gap made a 0.85 m/s reach read 6.4 m/s).
-UNIFORM_TOLERANCE = 0.01
+#: Times are uniform when every step is within this fraction of the median step (times
+#: written to 0.1 ms jitter by 1.2 % at 120 Hz, 12 % at 1 kHz; a row absent doubles a step);
+#: else the sample-counted windows below run on a uniform grid (a trial with absent rows:
+#: counted in samples, a 5-sample smoothing across a 0.3 s gap made a 0.85 m/s reach read
+#: 6.4 m/s).
+UNIFORM_TOLERANCE = 0.5
 #: The uniform grid has at most this many points per sample of the trial.
 GRID_POINTS_PER_SAMPLE = 4
 
