@@ -114,8 +114,10 @@ def test_the_stall_watchers_outlive_a_ctrl_c_and_one_killed_costs_nothing_else()
 def test_an_interrupted_live_benchmark_says_how_long_it_ran():
     from sim.commands.bench import _length
 
-    assert _length({"ended": "duration", "duration_s": 60.0}, 60.0) == "60 s"
-    assert _length({"ended": "interrupted", "duration_s": 10.56}, 60.0) == (
-        "60 s, interrupted after 10.6 s,")
-    assert _length({"ended": "interrupted", "duration_s": None}, 60.0) == (
-        "60 s, interrupted before its first sample,")
+    assert _length({"ended": "duration", "duration_s": 60.0, "first_sample_s": 1.0},
+                   60.0) == "60 s"
+    assert _length({"ended": "interrupted", "duration_s": 10.56, "first_sample_s": 1.0},
+                   60.0) == "60 s, interrupted after 10.6 s,"
+    # As the session's report has it without a sample (sim.commands.live).
+    assert _length({"ended": "interrupted", "duration_s": 0.0, "first_sample_s": None},
+                   60.0) == "60 s, interrupted before its first sample,"

@@ -120,7 +120,7 @@ def test_export_cds_and_bench_pipeline(trained, small_dataset, tmp_path, capsys)
     assert main(["export-cds", str(trained), "-o", str(tmp_path / "cds")]) == 2
     assert "frames.json: is a folder" in _one_line_error(capsys, "export-cds")
     assert (tmp_path / "cds" / "masterGMM.txt").read_text() == "an earlier export\n" != before
-    assert not list((tmp_path / "cds").glob("*.partial"))
+    assert not list((tmp_path / "cds").glob(".*.partial"))
     out = tmp_path / "bench.json"
     assert main(["bench", "pipeline", "--model", str(trained), "--dataset", str(small_dataset),
                  "--json", str(out)]) == 0

@@ -464,3 +464,45 @@ def test_human_stopped_by_sigterm_says_so_with_exit_code_130():
         human.kill()
     assert human.returncode == 130
     assert re.search(r"pushed \d+ samples \(stopped\)", err), err
+
+
+def test_a_connection_lost_beside_a_second_sender_is_opened_again():
+    """A connection dropped while its sender went on, beside a second sender reported as
+    ignored: the lost stream was passed over in every search while that second one was
+    found, and the session held for ever, "waiting for source 'first'" that was there."""
+    from sim.live.consumer import RECONNECT_RESOLVE_S, WristReceiver
+
+    name = stream_name("hiccup-twin")
+    outlets = [pylsl.StreamOutlet(wrist_stream_info(name, 100.0, "first"))]
+    faults, stop = [], threading.Event()
+    receiver = WristReceiver(name, lambda t, p: None,
+                             lambda kind, detail: faults.append((kind, detail)), retry_s=0.2)
+    receiver.start()
+    outlets.append(pylsl.StreamOutlet(wrist_stream_info(name, 100.0, "second")))
+
+    def push():
+        while not stop.is_set():
+            for outlet in outlets:
+                outlet.push_sample([0.1, -0.3, 0.8])
+            time.sleep(0.01)
+
+    pusher = threading.Thread(target=push, daemon=True)
+    pusher.start()
+    kinds = lambda: [kind for kind, _ in faults]  # noqa: E731
+    try:
+        assert wait_until(lambda: "duplicate stream" in kinds(), 10.0), faults
+        pull, lost = receiver.inlet.pull_sample, []
+
+        def hiccup(timeout=0.0):
+            if not lost:
+                lost.append(True)
+                raise pylsl.util.LostError("connection dropped")
+            return pull(timeout=timeout)
+
+        receiver.inlet.pull_sample = hiccup
+        assert wait_until(lambda: "stream back" in kinds(), RECONNECT_RESOLVE_S + 5.0), faults
+    finally:
+        stop.set()
+        pusher.join()
+        receiver.stop()
+    assert "source 'first'" in faults[kinds().index("stream back")][1]

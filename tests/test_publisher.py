@@ -5,7 +5,7 @@ import pytest
 
 from dynamics.errors import DataError
 from sim.data.recordings import Trial
-from sim.live.publisher import GAP_TIMES_S, WristStream, trials_stream
+from sim.live.publisher import GAP_TIMES_S, WristStream, _looped, trials_stream
 
 
 def _trial(trial_id, t, speed_m_s=0.5):
@@ -23,6 +23,10 @@ def test_recorded_times_are_kept_a_gap_stays_a_gap():
     steps = np.diff(stream.t)
     speeds = np.linalg.norm(np.diff(stream.positions, axis=0), axis=1) / steps
     assert speeds.max() == pytest.approx(0.5) and steps.max() == pytest.approx(0.1 + 1 / 120)
+    # Looped (--loop), the gap stays too, the way back after the recording.
+    looped = _looped(stream)
+    np.testing.assert_array_equal(looped.t[:stream.t.size], stream.t)
+    assert np.all(np.diff(looped.t[stream.t.size - 1:]) == pytest.approx(1 / 120))
     # Back to back: each trial at its own times after the rest between them.
     second = _trial("second", 5.0 + t)
     joined = trials_stream([gapped, second])

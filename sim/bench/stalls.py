@@ -17,6 +17,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 import time
 
 __all__ = ["STALL_S", "StallWatch", "on_a_stall"]
@@ -24,21 +25,30 @@ __all__ = ["STALL_S", "StallWatch", "on_a_stall"]
 #: A start this late (s) is a stall (a bare loop's p99 lateness here is under 0.2 ms).
 STALL_S = 0.004
 PERIOD_S = 0.002
-#: How long (s) the watch waits for each watcher to start.
+#: How long (s) the watch waits for its watchers to start, all together.
 READY_TIMEOUT_S = 30.0
+#: What a watcher sends once it watches.
+WATCHING = "watching"
 
 
 def _watch(cpu: int, stop, connection) -> None:
     # A Ctrl-C reaches the whole process group: the benchmark ends its watchers itself
-    # (each printed a traceback, and the benchmark lost their stalls with its report).
+    # (each printed a traceback, and the benchmark lost their stalls with its report). A
+    # benchmark that dies ends them too (SIGTERM when it goes, Linux's PR_SET_PDEATHSIG): a
+    # real-time loop deaf to Ctrl-C would outlive it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
     from sim.live.lsl import pylsl
     from sim.live.runner import CONTROL_PRIORITY, realtime_scheduling
 
     os.sched_setaffinity(0, {cpu})
     stalls = []
     with realtime_scheduling(CONTROL_PRIORITY + 1):
-        connection.send("watching")
+        connection.send(WATCHING)
         start = pylsl.local_clock()
         k = 1
         while not stop.is_set():
@@ -70,22 +80,27 @@ class StallWatch:
             send.close()
             self._watchers.append((process, receive))
         # Each watches (and ignores Ctrl-C) before the session starts (a spawned process
-        # takes about a second to import).
+        # takes about a second to import), all waited for until one deadline.
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        self._ready = []
         for _, receive in self._watchers:
             try:
-                if receive.poll(READY_TIMEOUT_S):
-                    receive.recv()
+                ready = receive.poll(max(deadline - time.monotonic(), 0.0))
+                self._ready.append(ready and receive.recv() == WATCHING)
             except (EOFError, OSError):
-                pass  # died starting: stop() finds it so
+                self._ready.append(False)  # died starting: it sends nothing more
 
     def stop(self, timeout_s: float = 10.0) -> list[tuple[int, float, float]]:
         self._stop.set()
         stalls = []
-        for process, receive in self._watchers:
+        for (process, receive), ready in zip(self._watchers, self._ready, strict=True):
             try:
+                if not ready and receive.poll(timeout_s):
+                    receive.recv()  # its "watching", later than the start waited for
                 stalls += receive.recv() if receive.poll(timeout_s) else []
             except (EOFError, OSError):
                 pass  # a watcher that died (killed) sent nothing: its core's stalls unknown
+            receive.close()
             process.join(timeout=1.0)
             if process.is_alive():
                 process.kill()

@@ -195,8 +195,8 @@ def _length(report: dict, planned_s: float) -> str:
     when it was interrupted (Ctrl-C, SIGTERM)."""
     if report["ended"] != "interrupted":
         return f"{planned_s:g} s"
-    ran = report["duration_s"]
-    ran = "before its first sample" if ran is None else f"after {ran:.1f} s"
+    ran = ("before its first sample" if report["first_sample_s"] is None
+           else f"after {report['duration_s']:.1f} s")
     return f"{planned_s:g} s, interrupted {ran},"
 
 

@@ -1,7 +1,9 @@
-"""Files that replace their namesakes together: each written beside its name first
-(``NAME.partial``) and all moved there once every one is written, so that a write that fails
-(a full disk, an interrupt, a bad value) leaves what was there as it was, not a mix of old
-and new files. A move replaces a link at the name, never the file it points to."""
+"""Files that replace their namesakes together: each written beside its name first (a new
+file of its own, ``.NAME.PID.N.partial``, opened exclusively: never through a link or over
+another writer's) and all moved there once every one is written, so that a write that fails
+(a full disk, an interrupt, a bad value, a folder at a name) leaves what was there as it was,
+not a mix of old and new files. A move replaces a link at the name, never the file it points
+to."""
 
 from __future__ import annotations
 
@@ -19,19 +21,38 @@ class StagedWrites:
         self._staged: list[tuple[Path, Path]] = []
 
     def write(self, path: Path | str, text: str) -> None:
+        """Stage ``text`` for ``path``.
+
+        Raises
+        ------
+        IsADirectoryError
+            A folder (or a link to one) at ``path``: refused before anything is moved.
+        """
         path = Path(path)
-        partial = path.with_name(path.name + ".partial")
+        if path.is_dir():
+            raise IsADirectoryError(f"{path}: is a folder, a file is to be written there")
+        partial = path.with_name(f".{path.name}.{os.getpid()}.{len(self._staged)}.partial")
+        descriptor = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._staged.append((partial, path))
-        partial.write_text(text, encoding="utf-8")
+        with open(descriptor, "w", encoding="utf-8") as file:
+            file.write(text)
 
     def __enter__(self) -> StagedWrites:
         return self
 
     def __exit__(self, kind, error, traceback) -> bool:
-        if kind is not None:
-            for partial, _ in self._staged:
-                partial.unlink(missing_ok=True)
+        if kind is None:
+            moved = 0
+            try:
+                for partial, path in self._staged:
+                    os.replace(partial, path)
+                    moved += 1
+            except BaseException:
+                # A move that failed (the folder changed meanwhile): no partial is left.
+                for partial, _ in self._staged[moved:]:
+                    partial.unlink(missing_ok=True)
+                raise
             return False
-        for partial, path in self._staged:
-            os.replace(partial, path)
+        for partial, _ in self._staged:
+            partial.unlink(missing_ok=True)
         return False

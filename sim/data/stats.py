@@ -39,27 +39,32 @@ MEDIAN_WINDOW = 11
 SMOOTHING_WINDOW = 5
 
 
-#: Times are uniform when every step is within this fraction of the median step (times
-#: written to 0.1 ms jitter by 1.2 % at 120 Hz, 12 % at 1 kHz; a row absent doubles a step);
-#: else the sample-counted windows below run on a uniform grid (a trial with absent rows:
-#: counted in samples, a 5-sample smoothing across a 0.3 s gap made a 0.85 m/s reach read
-#: 6.4 m/s).
-UNIFORM_TOLERANCE = 0.5
-#: The uniform grid has at most this many points per sample of the trial.
-GRID_POINTS_PER_SAMPLE = 4
+#: Times are uniform enough for windows counted in samples when no step is shorter than
+#: ``MIN_STEP_FRACTION`` or longer than ``MAX_STEP_FRACTION`` of the median step (times written
+#: to 0.1 ms jitter by 1.2 % at 120 Hz; a single dropped frame doubles a step); else they run
+#: on a uniform grid: a trial with rows absent (counted in samples, a 5-sample smoothing
+#: across a 0.3 s gap made a 0.85 m/s reach read 6.4 m/s) or a doubled frame (a 0.1 ms step
+#: read 44 m/s). A single dropped frame is left to the sample windows: the shipped dataset
+#: has 48, and the grid moved its figures (a peak by up to 20 %: dyad07_t06 0.57 against
+#: 0.47 m/s), measured so far with them.
+MIN_STEP_FRACTION = 0.5
+MAX_STEP_FRACTION = 2.5
+#: The uniform grid has at most this many points (a day at 120 Hz would be 10 million):
+#: beyond, its step is coarser than the median step.
+MAX_GRID_POINTS = 1_000_000
 
 
 def _uniform_grid(t: np.ndarray) -> np.ndarray | None:
     """A uniform grid ``(m,)`` (s) over ``t (n_steps,)``'s span at its median step (coarser
-    if that would give more than :data:`GRID_POINTS_PER_SAMPLE` points a sample), or None
-    when ``t`` is already uniform (:data:`UNIFORM_TOLERANCE`)."""
+    beyond :data:`MAX_GRID_POINTS`), or None when ``t``'s steps are uniform enough
+    (:data:`MIN_STEP_FRACTION`, :data:`MAX_STEP_FRACTION`)."""
     steps = np.diff(t)
     if steps.size == 0:
         return None
     step = float(np.median(steps))
-    if np.all(np.abs(steps - step) <= UNIFORM_TOLERANCE * step):
+    if steps.min() >= MIN_STEP_FRACTION * step and steps.max() <= MAX_STEP_FRACTION * step:
         return None
-    points = min(int((t[-1] - t[0]) / step) + 1, GRID_POINTS_PER_SAMPLE * t.size)
+    points = min(int((t[-1] - t[0]) / step) + 1, max(MAX_GRID_POINTS, t.size))
     return np.linspace(t[0], t[-1], max(points, 2))
 
 

@@ -376,6 +376,9 @@ class WristReceiver:
                 found, others = resolve_named(self.name, RECONNECT_RESOLVE_S,
                                               exclude_uid=vanished, give_up=self._stopping,
                                               twin_wait_s=0.0)
+                # The lost stream is passed over in the first search only, whatever it
+                # finds (a second sender always found kept it excluded for ever).
+                vanished = None
                 candidates = [c for c in (found, *others) if c.uid() not in refused]
                 info = self._back_from(candidates)
                 if info is None:
@@ -385,7 +388,7 @@ class WristReceiver:
                         self.on_fault("duplicate stream", f"only the other sender of "
                                       f"{self.name!r} reported before is there (source "
                                       f"{sources}): not read; waiting for source "
-                                      f"{self.source_id!r} or a new sender")
+                                      f"{self.source_id!r} or a new sender (restart it)")
                     self._stop.wait(self.retry_s)
                     continue
                 inlet = self._open(info)

@@ -6,8 +6,9 @@ of fresh synthetic motions from the project's generator; a *session* is the pape
 sequence (its Fig. 6): the person places the object, rests, picks it up again, brings it back,
 rests, and hands it over. Each sample is pushed at its deadline, ``t0 + (t_k - t_first)`` on
 LSL's clock, and stamped with it: the recording's clock offset to LSL's. ``--rate`` resamples
-(linearly; a sample next to a missing one stays missing); ``--loop`` repeats, the hand brought
-back to where it began at the end of each lap, the timestamps running on.
+(linearly, rows absent bridged; a sample whose nearest recorded one is missing stays missing);
+``--loop`` repeats, the hand brought back to where it began at the end of each lap, the
+timestamps running on.
 """
 
 from __future__ import annotations
@@ -154,8 +155,10 @@ def _looped(stream: WristStream) -> WristStream:
     before, move, after = (int(round(s / dt)) for s in GAP_TIMES_S)
     back = rest_between(_last_measured(stream.positions), _first_measured(stream.positions),
                         before, move, after)
-    positions = np.vstack([stream.positions, back])
-    return WristStream(stream.t[0] + dt * np.arange(positions.shape[0]), positions)
+    # The stream's own times kept (a gap of absent rows stays one), the way back after them.
+    return WristStream(np.concatenate([stream.t, stream.t[-1] + dt * np.arange(1, back.shape[0]
+                                                                             + 1)]),
+                       np.vstack([stream.positions, back]))
 
 
 def publish(stream: WristStream, name: str, source_id: str, loop: bool = False,
