@@ -74,20 +74,22 @@ def test_subjects_with_commas_and_quotes_round_trip(tmp_path):
 def test_a_write_that_fails_leaves_the_dataset_there_as_it_was(tmp_path, monkeypatch):
     # A full disk (or an interrupt) on the third file of an overwrite left the old manifest
     # over two new trial files and the old rest: a mix read without a word.
-    import pathlib
+    import os
 
     old = [make_trial(f"a{k}", subject="old") for k in range(4)]
     write_dataset(tmp_path, old)
     before = {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
-    write_text, calls = pathlib.Path.write_text, []
+    fdopen, calls = os.fdopen, []
 
-    def full_disk(self, *args, **kwargs):
-        calls.append(self)
+    def full_disk(descriptor, *args, **kwargs):
+        # Each staged file is opened so (sim.data.staging).
+        calls.append(descriptor)
         if len(calls) == 3:
-            raise OSError(28, "No space left on device", str(self))
-        return write_text(self, *args, **kwargs)
+            os.close(descriptor)
+            raise OSError(28, "No space left on device")
+        return fdopen(descriptor, *args, **kwargs)
 
-    monkeypatch.setattr(pathlib.Path, "write_text", full_disk)
+    monkeypatch.setattr(os, "fdopen", full_disk)
     new = [Trial(t.trial_id, t.label, "new", t.t, t.leader + 0.1, t.follower) for t in old]
     with pytest.raises(OSError, match="No space left"):
         write_dataset(tmp_path, new)

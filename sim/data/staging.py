@@ -34,7 +34,7 @@ class StagedWrites:
         partial = path.with_name(f".{path.name}.{os.getpid()}.{len(self._staged)}.partial")
         descriptor = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._staged.append((partial, path))
-        with open(descriptor, "w", encoding="utf-8") as file:
+        with os.fdopen(descriptor, "w", encoding="utf-8") as file:
             file.write(text)
 
     def __enter__(self) -> StagedWrites:
