@@ -450,7 +450,10 @@ def test_a_usage_error_is_one_line_that_says_where_the_usage_is(workspace, argv,
 def test_an_interrupt_while_the_commands_load_is_one_line(signal_name):
     """The commands' modules load (a second or two) before ``main`` handled an interrupt:
     a Ctrl-C then printed a traceback, a SIGTERM killed the process without a word."""
+    # Ctrl-C as a terminal's process has it: a test run started in the background (a CI
+    # job) hands its children SIGINT ignored, which Python then leaves ignored.
     loading = ("import os, signal, sys, time; import sim.cli as cli; "
+               "signal.signal(signal.SIGINT, signal.default_int_handler); "
                f"cli.build_parser = lambda: os.kill(os.getpid(), signal.{signal_name}) "
                "or time.sleep(30); sys.exit(cli.main(['train']))")
     done = subprocess.run([sys.executable, "-c", loading], cwd=ROOT, capture_output=True,
