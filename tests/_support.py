@@ -66,3 +66,20 @@ def wait_until(condition, timeout_s: float) -> bool:
             return False
         time.sleep(0.01)
     return True
+
+
+def on_deadlines(rate_hz: float, n_samples: int | None = None, stop=None):
+    """Yield ``k`` = 0, 1, ... each at its deadline ``t0 + k / rate_hz`` (s, this machine's
+    monotonic clock, ``t0`` when the first is asked for; a deadline passed yields at once),
+    ``n_samples`` of them or until ``stop()`` holds: a test's sender pushing at ``rate_hz``.
+    A sleep of ``1 / rate_hz`` after each push sends slower, by the push's own time and the
+    sleep's overshoot, and under load by more than the receiver's 25 % (75 Hz of a declared
+    100 Hz, a ``rate mismatch`` rightly reported)."""
+    t0 = time.monotonic()
+    k = 0
+    while (n_samples is None or k < n_samples) and (stop is None or not stop()):
+        remaining = t0 + k / rate_hz - time.monotonic()
+        if remaining > 0.0:
+            time.sleep(remaining)
+        yield k
+        k += 1

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from _support import stream_name, wait_until
+from _support import on_deadlines, stream_name, wait_until
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import DRAIN_S, SETTLE_S, WristStream, publish, synthetic_stream
@@ -85,10 +85,14 @@ def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp
     report, record = tmp_path / "new" / "r.json", tmp_path / "other" / "s.csv"
     assert main(["live", str(model), "--stream", name, "--duration", "3", "--json",
                  str(report), "--record", str(record)]) == 0
-    received = json.loads(report.read_text())["samples"]["received"]
+    samples = json.loads(report.read_text())["samples"]
     lines = record.read_text().splitlines()
-    assert received > 0 and lines[0] == "t,leader_x,leader_y,leader_z"
-    assert len(lines) == received + 1
+    # Every sample the pipeline saw is recorded. A sample dropped as stale (stamped more than
+    # 200 ms before it arrived: this test's publisher thread held up that long on a loaded
+    # machine) is counted received but never reaches the pipeline, nor the recording.
+    seen = samples["received"] - samples["dropped"] - samples["not_recorded"]
+    assert seen > 0 and lines[0] == "t,leader_x,leader_y,leader_z"
+    assert len(lines) == seen + 1
     # The recording named, with the command that replays it (the report said nothing of it).
     assert (f"wrote {record} (replay it with: resonance replay {model} {record} --label "
             "handover)") in capsys.readouterr().err
@@ -402,11 +406,10 @@ def test_samples_whose_timestamps_cannot_be_trusted_are_dropped_and_reported(off
     received, faults = [], []
     with _receiving(outlet, name, lambda t, p: received.append(t),
                     lambda kind, detail: faults.append((kind, detail))) as receiver:
-        for k in range(30):
+        for k in on_deadlines(200.0, 30):
             now = pylsl.local_clock()
             stamp = now + offset_s if 10 <= k < 20 else now
             outlet.push_sample([0.1, -0.3, 0.8], stamp)
-            time.sleep(0.005)
         assert wait_until(lambda: receiver.received == 30, 5.0), \
             f"{receiver.received} of 30 arrived"
     assert len(received) == 20 and receiver.dropped == 10
@@ -451,9 +454,10 @@ def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
     faults, stop = [], threading.Event()
 
     def push():
-        while not stop.is_set():
+        # At the 100 Hz declared (a sleep of 10 ms after each push is slower: under load, a
+        # rate mismatch beside the faults this test expects).
+        for _ in on_deadlines(100.0, stop=stop.is_set):
             outlet.push_sample([0.1, -0.3, 0.8])
-            time.sleep(0.01)
 
     receiver = WristReceiver(name, lambda t, p: None,
                              lambda kind, detail: faults.append(kind)).start()
@@ -560,6 +564,7 @@ def test_an_inlet_whose_sender_vanishes_while_it_opens_is_closed(monkeypatch):
     """An inlet whose clock offset never came (the sender gone while it was opened) was left
     open behind the error, at the first connection as at every reconnection; it is now
     closed before the error."""
+    from sim.live import consumer
     from sim.live.consumer import WristReceiver
     from sim.live.lsl import resolve_named
 
@@ -567,7 +572,10 @@ def test_an_inlet_whose_sender_vanishes_while_it_opens_is_closed(monkeypatch):
     close_stream = pylsl.StreamInlet.close_stream
 
     def timing_out(inlet, timeout):
+        time.sleep(timeout)  # as liblsl waits before it gives up
         raise pylsl.util.TimeoutError("the sender vanished")
+
+    monkeypatch.setattr(consumer, "CLOCK_SYNC_S", 0.3)
 
     def closing(inlet):
         closed.append(inlet)
@@ -608,9 +616,8 @@ def test_a_stream_that_returns_with_another_layout_is_read_afresh_or_refused():
                                                   unit="millimeters"))
         assert mm.wait_for_consumers(20.0), faults
         time.sleep(SETTLE_S)
-        for _ in range(10):
+        for _ in on_deadlines(200.0, 10):
             mm.push_sample([100.0, -300.0, 800.0])
-            time.sleep(0.005)
         assert wait_until(lambda: len(received) == 20, 5.0), f"{len(received)} of 20"
         time.sleep(DRAIN_S)
     finally:
@@ -1324,9 +1331,8 @@ def test_metres_declared_as_millimetres_are_reported_and_an_all_zero_wrist_is_mi
     with _receiving(outlet, name, lambda t, p: received.append(p),
                     lambda kind, detail: faults.append((kind, detail))):
         n = int(1.3 * UNIT_CHECK_S * 100)
-        for _ in range(n):
+        for _ in on_deadlines(100.0, n):  # at the rate declared
             outlet.push_sample([0.1, -0.3, 0.8])
-            time.sleep(0.01)
         outlet.push_sample([0.0, 0.0, 0.0])
         assert wait_until(lambda: len(received) == n + 1, 5.0), f"{len(received)} of {n + 1}"
     np.testing.assert_allclose(received[0], [1e-4, -3e-4, 8e-4], atol=1e-9)

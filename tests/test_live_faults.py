@@ -12,7 +12,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from _support import stream_name, wait_until
+from _support import on_deadlines, stream_name, wait_until
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import SETTLE_S
@@ -70,10 +70,11 @@ def test_a_second_sender_that_appears_during_the_session_is_reported_once():
         stop = threading.Event()
 
         def push():
-            while not stop.is_set():
+            # At the 100 Hz both declare (a sleep of 10 ms after each push sent 75 Hz on a
+            # loaded machine: a rate mismatch reported beside the twin).
+            for _ in on_deadlines(100.0, stop=stop.is_set):
                 outlets[0].push_sample([0.1, -0.3, 0.8])
                 outlets[1].push_sample([9.0, 9.0, 9.0])
-                time.sleep(0.01)
 
         pusher = threading.Thread(target=push, daemon=True)
         pusher.start()
@@ -87,6 +88,57 @@ def test_a_second_sender_that_appears_during_the_session_is_reported_once():
     assert "source 'second'" in faults[0][1]
     # Not mixed in: every sample is the first sender's.
     assert received and all(np.allclose(p, [0.1, -0.3, 0.8], atol=1e-6) for p in received)
+
+
+def test_a_sender_held_up_as_the_receiver_connects_is_connected_not_refused(monkeypatch):
+    """A sender held up for a second as the receiver connected (a busy machine; in the live
+    tests an outlet in the test's own process, beside a session's real-time threads, one run
+    in 12) answered too few of liblsl's first wave of clock-synchronisation probes, and the
+    next wave comes 2 s after the first: the receiver, waiting 2 s for the offset, refused the
+    stream as "vanished while connecting", though it was there. The offset is waited for over
+    three waves now. The sender in a process of its own, stopped (SIGSTOP) for 1 s from the
+    receiver's first clock probe."""
+    import signal
+
+    from sim.live.consumer import WristReceiver
+    from sim.live.lsl import child_environment
+
+    name = stream_name("held-up")
+    script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
+              "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 100.0, sys.argv[1])); "
+              "print('up', flush=True); t0 = time.monotonic(); "
+              "[(time.sleep(max(0.0, t0 + k / 100 - time.monotonic())), "
+              "o.push_sample([0.1, -0.3, 0.8])) for k in range(3000)]")
+    sender = subprocess.Popen([sys.executable, "-c", script, name], env=child_environment(),
+                              stdout=subprocess.PIPE, text=True)
+    time_correction, probed = pylsl.StreamInlet.time_correction, []
+
+    def held_up(inlet, *args, **kwargs):
+        if not probed:
+            probed.append(time.monotonic())
+            os.kill(sender.pid, signal.SIGSTOP)
+            threading.Timer(1.0, os.kill, (sender.pid, signal.SIGCONT)).start()
+        return time_correction(inlet, *args, **kwargs)
+
+    monkeypatch.setattr(pylsl.StreamInlet, "time_correction", held_up)
+    received, faults = [], []
+    try:
+        assert sender.stdout.readline().strip() == "up"
+        receiver = WristReceiver(name, lambda t, p: received.append(p),
+                                 lambda kind, detail: faults.append(kind))
+        synced_s = time.monotonic() - probed[0]
+        receiver.start()
+        try:
+            assert wait_until(lambda: len(received) > 20, 5.0), f"{len(received)} arrived"
+        finally:
+            receiver.stop()
+    finally:
+        sender.kill()
+        sender.wait()
+    # The first wave went unanswered (else this shows nothing): the offset came with a later.
+    assert synced_s > 2.0
+    assert "stream lost" not in faults, faults
+    np.testing.assert_allclose(received[-1], [0.1, -0.3, 0.8], atol=1e-6)
 
 
 def _fed_until_moving(session, follower, stream) -> None:
@@ -189,8 +241,12 @@ def test_a_session_that_began_replaces_earlier_outputs_and_leaves_no_temporary_f
     assert main(["live", str(model), "--stream", name, "--duration", "1.5", "--trace",
                  str(trace), "--record", str(record), "--json", str(report)]) == 0
     lines = record.read_text().splitlines()
-    received = json.loads(report.read_text())["samples"]["received"]
-    assert lines[0] == "t,leader_x,leader_y,leader_z" and len(lines) == received + 1 > 100
+    samples = json.loads(report.read_text())["samples"]
+    # Every sample the pipeline saw (a sample dropped as stale, stamped more than 200 ms
+    # before it arrived, is counted received but never reaches it: the test's publisher
+    # thread held up that long on a loaded machine).
+    seen = samples["received"] - samples["dropped"] - samples["not_recorded"]
+    assert lines[0] == "t,leader_x,leader_y,leader_z" and len(lines) == seen + 1 > 100
     assert sum(1 for _ in rerun.chunk.RrdReader(trace).stream()) > 10
     assert sorted(path.name for path in tmp_path.iterdir()) == ["m.npz", "r.csv", "s.json",
                                                                 "t.rrd"]

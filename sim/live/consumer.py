@@ -7,7 +7,9 @@ stream-to-command latency is the transport's and the pipeline's, not a polling p
 inlet synchronises clocks (``proc_clocksync``, LSL's timestamps corrected to this machine's
 clock) but does not smooth them (``proc_dejitter`` would distort the filter's ``dt`` and the
 measured latency); ``time_correction()`` and ``flush()`` before the loop drop the burst that
-clock synchronisation delivers first. A vanished sender (``pylsl.util.LostError``) is a fault:
+clock synchronisation delivers first. The clock offset is waited for over three of liblsl's
+measurements (:data:`CLOCK_SYNC_S`): a sender held up while the first one ran is connected
+at the next, not refused. A vanished sender (``pylsl.util.LostError``) is a fault:
 the receiver looks for the name again, with one of liblsl's continuous resolvers
 (:func:`sim.live.lsl.resolve_named`), until a sender is back (the same one or a restarted one)
 and resumes.
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -50,13 +53,24 @@ from .lsl import (
     twin_note,
 )
 
-__all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S"]
+__all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S", "CLOCK_SYNC_S", "wait_for_clock_offset"]
 
 #: A sample stamped further than this (s) before or after this machine's clock is dropped
 #: (the latency's p99 is 2 ms, its worst 46 ms on a stall of the machine; docs/live.md).
 MAX_SAMPLE_AGE_S = 0.2
 #: Samples stamped as the one before are reported once, until none has come for this long (s).
 DUPLICATES_QUIET_S = 1.0
+#: How long (s) a new connection waits for the sender's clock offset. liblsl measures it in
+#: waves of 8 probes 64 ms apart, at least 6 of them answered within 0.64 s, one wave every
+#: 2 s: a sender held up for half a second as the first wave ran (a busy machine) answers too
+#: few, and the offset comes with the next wave, 2.6 s after the first. The 2 s waited before
+#: saw one wave: such a sender, still there, was refused as "vanished while connecting" (one
+#: run of the live tests in 12 here; every time for a sender stopped for 1 s as the receiver
+#: connected). 5 s sees three.
+CLOCK_SYNC_S = 5.0
+#: The clock offset is waited for in waits of this long (s), so that Ctrl-C, and a receiver's
+#: stop during a reconnection, end the wait at once.
+CLOCK_SYNC_POLL_S = 0.1
 #: How long (s) one resolve of a lost stream's name waits (it returns as soon as a sender is
 #: seen, about 0.5 s after it appears, or at once when the receiver stops).
 RECONNECT_RESOLVE_S = 5.0
@@ -74,6 +88,29 @@ UNIT_CHECK_S = 1.0
 RATE_CHECK_STEPS = 20
 RATE_CHECK_S = 1.0
 RATE_TOLERANCE = 0.25
+
+
+def wait_for_clock_offset(inlet: pylsl.StreamInlet, timeout_s: float | None = None,
+                          stopping: Callable[[], bool] | None = None) -> float:
+    """The clock offset (s) of ``inlet``'s sender (``time_correction``), waited for up to
+    ``timeout_s`` (s; None: :data:`CLOCK_SYNC_S`) in waits of :data:`CLOCK_SYNC_POLL_S`, or
+    until ``stopping()`` holds.
+
+    Raises
+    ------
+    pylsl.util.TimeoutError
+        No offset within ``timeout_s``, or ``stopping()`` held.
+    pylsl.util.LostError
+        The sender vanished.
+    """
+    deadline = time.monotonic() + (CLOCK_SYNC_S if timeout_s is None else timeout_s)
+    while True:
+        remaining = deadline - time.monotonic()
+        try:
+            return inlet.time_correction(timeout=max(0.0, min(remaining, CLOCK_SYNC_POLL_S)))
+        except pylsl.util.TimeoutError:
+            if remaining <= CLOCK_SYNC_POLL_S or (stopping is not None and stopping()):
+                raise
 
 
 class WristReceiver:
@@ -166,13 +203,14 @@ class WristReceiver:
         self._thread = threading.Thread(target=self._run, name=f"lsl-{name}", daemon=True)
 
     @staticmethod
-    def _open(info) -> pylsl.StreamInlet:
-        """An inlet on ``info``'s stream, its clock offset measured and its backlog dropped;
-        closed again before the error if the sender vanishes meanwhile."""
+    def _open(info, stopping: Callable[[], bool] | None = None) -> pylsl.StreamInlet:
+        """An inlet on ``info``'s stream, its clock offset measured (:func:`wait_for_clock_offset`:
+        ``stopping()`` ends the wait) and its backlog dropped; closed again before the error if
+        the sender vanishes meanwhile or no offset comes."""
         inlet = pylsl.StreamInlet(info, max_buflen=10, recover=False,
                                   processing_flags=pylsl.proc_clocksync)
         try:
-            inlet.time_correction(timeout=2.0)
+            wait_for_clock_offset(inlet, stopping=stopping)
             inlet.flush()
         except BaseException:
             inlet.close_stream()
@@ -362,12 +400,12 @@ class WristReceiver:
                 if info.uid() in refused:
                     self._stop.wait(self.retry_s)
                     continue
-                inlet = self._open(info)
+                inlet = self._open(info, self._stop.is_set)
             except StreamNotFound:
                 vanished = None
                 continue
             except (pylsl.util.LostError, pylsl.util.TimeoutError):
-                # The stream found was gone by the time it was opened.
+                # The stream found was gone by the time it was opened (or the receiver stops).
                 continue
             try:
                 full = inlet.info(timeout=self.retry_s)
