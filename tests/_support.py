@@ -83,3 +83,19 @@ def on_deadlines(rate_hz: float, n_samples: int | None = None, stop=None):
             time.sleep(remaining)
         yield k
         k += 1
+
+
+def drop_connection_once(receiver) -> None:
+    """Make the next ``pull_sample`` of ``receiver``'s inlet raise ``LostError`` once, as a
+    connection dropped while its sender goes on; the pulls after it are the inlet's own."""
+    from sim.live.lsl import pylsl
+
+    pull, lost = receiver.inlet.pull_sample, []
+
+    def hiccup(timeout=0.0):
+        if not lost:
+            lost.append(True)
+            raise pylsl.util.LostError("connection dropped")
+        return pull(timeout=timeout)
+
+    receiver.inlet.pull_sample = hiccup

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from _support import on_deadlines, stream_name, wait_until
+from _support import drop_connection_once, on_deadlines, stream_name, wait_until
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import DRAIN_S, SETTLE_S, WristStream, publish, synthetic_stream
@@ -465,15 +465,7 @@ def test_a_connection_lost_to_a_sender_still_there_is_opened_again():
     pusher.start()
     try:
         assert wait_until(lambda: receiver.received > 20, 10.0)
-        pull, lost = receiver.inlet.pull_sample, []
-
-        def hiccup(timeout=0.0):
-            if not lost:
-                lost.append(True)
-                raise pylsl.util.LostError("connection dropped")
-            return pull(timeout=timeout)
-
-        receiver.inlet.pull_sample = hiccup
+        drop_connection_once(receiver)
         assert wait_until(lambda: "stream back" in faults, RECONNECT_RESOLVE_S + 5.0), faults
         before = receiver.received
         assert wait_until(lambda: receiver.received > before + 20, 5.0)

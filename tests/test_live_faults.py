@@ -15,7 +15,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from _support import on_deadlines, stream_name, wait_until
+from _support import drop_connection_once, on_deadlines, stream_name, wait_until
 
 from sim.live.lsl import pylsl, wrist_stream_info
 from sim.live.publisher import SETTLE_S
@@ -547,15 +547,7 @@ def test_a_connection_lost_beside_a_second_sender_is_opened_again():
     kinds = lambda: [kind for kind, _ in faults]  # noqa: E731
     try:
         assert wait_until(lambda: "duplicate stream" in kinds(), 10.0), faults
-        pull, lost = receiver.inlet.pull_sample, []
-
-        def hiccup(timeout=0.0):
-            if not lost:
-                lost.append(True)
-                raise pylsl.util.LostError("connection dropped")
-            return pull(timeout=timeout)
-
-        receiver.inlet.pull_sample = hiccup
+        drop_connection_once(receiver)
         assert wait_until(lambda: "stream back" in kinds(), RECONNECT_RESOLVE_S + 5.0), faults
     finally:
         stop.set()
