@@ -44,6 +44,7 @@ import numpy as np
 from dynamics.errors import MotorResonanceError
 
 from .lsl import (
+    SECOND_SENDER_S,
     StreamLayout,
     StreamNotFound,
     TwinWatch,
@@ -410,10 +411,13 @@ class WristReceiver:
         waiting_said = False
         while not self._stop.is_set():
             try:
-                # No wait for a second sender: the session's watch reports one.
-                found, others = resolve_named(self.name, RECONNECT_RESOLVE_S,
-                                              exclude_uid=vanished, give_up=self._stopping,
-                                              twin_wait_s=0.0)
+                # No wait for a second sender (the session's watch reports one), but where
+                # one was reported: the lost stream is then looked for beside it (the
+                # resolve returned as soon as either was listed, often the reported one).
+                found, others = resolve_named(
+                    self.name, RECONNECT_RESOLVE_S, exclude_uid=vanished,
+                    give_up=self._stopping,
+                    twin_wait_s=SECOND_SENDER_S if self._reported_twins else 0.0)
                 # The lost stream is passed over in the first search only, whatever it
                 # finds (a second sender always found kept it excluded for ever).
                 vanished = None
