@@ -1381,3 +1381,34 @@ def test_the_replay_line_of_a_recording_replays_it_as_the_session_ran(tmp_path):
     # A calibration of capture2task alone (the recording is in the task frame already) is
     # not one replay --frame reads: it would refuse the file for want of root2task.
     assert line(True, frame, None) == f"{base} --sim"
+
+
+def test_a_session_gives_the_interpreter_settings_it_changed_back(small_model):
+    """The loop freezes the garbage collector's objects and shortens the switch interval for
+    its ticks; both are the process's, so a notebook or a test process that runs a session
+    gets them back as they were, however the loop ends."""
+    import gc
+
+    from sim.live.runner import LiveSession
+    from sim.replay.session import IdealFollower
+
+    before = sys.getswitchinterval()
+    frozen = gc.get_freeze_count()
+    for ending in ("stopped", "raised"):
+        session = LiveSession(IdealFollower(small_model, small_model.cds.slave.attractor))
+        session.on_sample(pylsl.local_clock(), np.zeros(3))
+        ticks = []
+
+        def should_stop(ticks=ticks, ending=ending):
+            ticks.append(1)
+            if ending == "raised" and len(ticks) == 3:
+                raise KeyboardInterrupt
+            return len(ticks) >= 3
+
+        if ending == "raised":
+            with pytest.raises(KeyboardInterrupt):
+                session.run(duration_s=10.0, should_stop=should_stop)
+        else:
+            assert session.run(duration_s=10.0, should_stop=should_stop) == "stopped"
+        assert sys.getswitchinterval() == before
+        assert gc.get_freeze_count() == frozen

@@ -548,12 +548,22 @@ class LiveSession:
         period = 1.0 / self.watchdog.control_hz
         # Everything built so far (models, robot, scene) is moved out of the garbage
         # collector's reach: a full collection over it paused a tick for tens of ms.
+        # Both are the process's, not the session's: they are given back when the loop ends
+        # (a notebook or a test process runs on after it); objects the process had frozen
+        # before stay frozen (a freeze cannot be undone in part).
+        frozen_before = gc.get_freeze_count()
         gc.collect()
         gc.freeze()
         # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
+        switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(0.001)
-        with thread_priority(CONTROL_PRIORITY):
-            return self._loop(period, duration_s, should_stop, first_sample_timeout_s)
+        try:
+            with thread_priority(CONTROL_PRIORITY):
+                return self._loop(period, duration_s, should_stop, first_sample_timeout_s)
+        finally:
+            sys.setswitchinterval(switch_interval)
+            if not frozen_before:
+                gc.unfreeze()
 
     def _loop(self, period: float, duration_s, should_stop, first_sample_timeout_s) -> str:
         # The first deadline is the first one ahead (setting up and resolving the stream took
