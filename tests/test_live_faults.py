@@ -144,6 +144,45 @@ def test_a_sender_held_up_as_the_receiver_connects_is_connected_not_refused(monk
     np.testing.assert_allclose(received[-1], [0.1, -0.3, 0.8], atol=1e-6)
 
 
+def test_a_sender_that_answers_no_clock_probe_is_refused_as_such_not_as_vanished(monkeypatch):
+    """A sender found and connected to whose clock offset never came (held up, or a firewall
+    that passes its data but not liblsl's UDP time probes) was refused as "vanished while
+    connecting", though it was there. The sender in a process of its own, stopped (SIGSTOP)
+    from the receiver's first clock probe for longer than the (here shortened) wait."""
+    import signal
+
+    import sim.live.consumer as consumer
+    from sim.live.lsl import StreamNotFound, child_environment
+
+    name = stream_name("no-offset")
+    script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
+              "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 100.0, sys.argv[1])); "
+              "print('up', flush=True); time.sleep(60)")
+    sender = subprocess.Popen([sys.executable, "-c", script, name], env=child_environment(),
+                              stdout=subprocess.PIPE, text=True)
+    time_correction, probed = pylsl.StreamInlet.time_correction, []
+
+    def held_up(inlet, *args, **kwargs):
+        if not probed:
+            probed.append(time.monotonic())
+            os.kill(sender.pid, signal.SIGSTOP)
+        return time_correction(inlet, *args, **kwargs)
+
+    monkeypatch.setattr(pylsl.StreamInlet, "time_correction", held_up)
+    monkeypatch.setattr(consumer, "CLOCK_SYNC_S", 0.6)
+    try:
+        assert sender.stdout.readline().strip() == "up"
+        with pytest.raises(StreamNotFound) as refused:
+            consumer.WristReceiver(name, lambda t, p: None, lambda kind, detail: None)
+    finally:
+        os.kill(sender.pid, signal.SIGCONT)
+        sender.kill()
+        sender.wait()
+    message = str(refused.value)
+    assert "vanished" not in message
+    assert "clock-offset" in message and "0.6 s" in message and name in message
+
+
 def _fed_until_moving(session, follower, stream) -> None:
     """The samples of ``stream`` stamped to end now, fed until the gate leaves idle."""
     t0 = pylsl.local_clock() - (stream.t[-1] - stream.t[0])

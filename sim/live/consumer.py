@@ -114,6 +114,15 @@ def wait_for_clock_offset(inlet: pylsl.StreamInlet, timeout_s: float | None = No
                 raise
 
 
+def no_clock_offset(name: str, info) -> str:
+    """What to say of the stream ``name`` (``info``: its resolved info) whose sender, found
+    and connected to, gave no clock offset within :data:`CLOCK_SYNC_S`."""
+    return (f"the LSL stream {name!r} (source {info.source_id()!r} on "
+            f"{info.hostname()!r}) was connected to, but its sender answered none of "
+            f"liblsl's clock-offset measurements in {CLOCK_SYNC_S:g} s: a sender held up, "
+            "or a firewall that lets its data through but not its time probes (UDP)")
+
+
 class WristReceiver:
     """Receive a named wrist stream in a thread and hand each sample to ``on_sample``.
 
@@ -171,8 +180,10 @@ class WristReceiver:
         self._reported_twins = {twin.uid() for twin in twins}
         try:
             inlet = self._open(info)
-        except (pylsl.util.LostError, pylsl.util.TimeoutError):
+        except pylsl.util.LostError:
             raise StreamNotFound(f"the LSL stream {name!r} vanished while connecting") from None
+        except pylsl.util.TimeoutError:
+            raise StreamNotFound(no_clock_offset(name, info)) from None
         # A stream that vanished or is refused here leaves no inlet open behind the error: it
         # is closed, and let go of (the error's traceback holds this frame).
         try:
@@ -408,7 +419,7 @@ class WristReceiver:
         opened again after it."""
         refused = set()
         vanished = self._uid
-        waiting_said = False
+        waiting_said = offset_said = False
         while not self._stop.is_set():
             try:
                 # No wait for a second sender (the session's watch reports one), but where
@@ -437,8 +448,15 @@ class WristReceiver:
             except StreamNotFound:
                 vanished = None
                 continue
-            except (pylsl.util.LostError, pylsl.util.TimeoutError):
-                # The stream found was gone by the time it was opened (or the receiver stops).
+            except pylsl.util.LostError:
+                # The stream found was gone by the time it was opened.
+                continue
+            except pylsl.util.TimeoutError:
+                # No clock offset (or the receiver stops): said once, and looked for again.
+                if not self._stop.is_set() and not offset_said:
+                    offset_said = True
+                    self.on_fault("stream lost", f"{no_clock_offset(self.name, info)}: not "
+                                                 "read; looking for it again")
                 continue
             try:
                 full = inlet.info(timeout=self.retry_s)
