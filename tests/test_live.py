@@ -98,6 +98,47 @@ def test_a_live_sessions_json_and_recording_go_into_new_folders(small_model, tmp
             "handover)") in capsys.readouterr().err
 
 
+def test_a_recording_that_cannot_be_written_stops_the_session_saying_why(small_model, tmp_path,
+                                                                         capsys, monkeypatch):
+    """A recording's write that failed (a full disk) on the receiver's thread killed that
+    thread with a traceback; the session went on, read the silence as ``stream stalled`` and
+    ``stream lost``, ran its whole duration and ended with exit code 0. Now it stops on the
+    sample, says why in one line (exit code 2) and in the JSON, the arm parked."""
+    from intent.bundle import save_handover_model
+    from sim.cli import main
+    from sim.live.runner import SampleRecorder
+
+    model = save_handover_model(tmp_path / "m.npz", small_model)
+    name = stream_name("disk-full")
+    wrist = np.asarray(small_model.handover_point) + [0.0, -0.2, 0.0]
+    _publish_in_thread(_still(wrist, 8.0), name, wait_s=10.0)
+    write, written = SampleRecorder.write, []
+
+    def full_disk(recorder, t, position):
+        if len(written) == 30:
+            raise OSError(28, "No space left on device", str(recorder.path))
+        written.append(t)
+        write(recorder, t, position)
+
+    monkeypatch.setattr(SampleRecorder, "write", full_disk)
+    report, record = tmp_path / "r.json", tmp_path / "s.csv"
+    started = time.monotonic()
+    assert main(["live", str(model), "--stream", name, "--duration", "6", "--json",
+                 str(report), "--record", str(record)]) == 2
+    assert time.monotonic() - started < 5.0  # not the whole duration
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert (f"error: the session stopped on a sample it could not take, the arm parked: "
+            f"{record}: No space left on device") in err
+    figures = json.loads(report.read_text())
+    assert figures["ended"] == "failed"
+    assert figures["failure"] == f"{record}: No space left on device"
+    kinds = [fault["kind"] for fault in figures["faults"]]
+    assert "receiver failed" in kinds and "stream lost" not in kinds
+    # What was written before stays, every line of it.
+    assert len(record.read_text().splitlines()) == len(written) + 1
+
+
 def _late_outlet(name: str, wrist, delay_s: float, seconds: float, offset_s: float = 0.0,
                  rate: float = 120.0) -> threading.Thread:
     """A stream that appears at once and sends its first sample ``delay_s`` (s) after its

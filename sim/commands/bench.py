@@ -178,7 +178,7 @@ def run_ik(args) -> int:
 def run_live(args) -> int:
     from intent.bundle import load_handover_model
     from sim.bench.live import run_live_benchmark
-    from sim.commands.live import print_report
+    from sim.commands.live import print_report, raise_if_failed
 
     machine = describe_machine()
     report = run_live_benchmark(load_handover_model(args.model), args.seconds, args.rate)
@@ -187,6 +187,7 @@ def run_live(args) -> int:
     print_report(report)
     _print_stalls(report)
     _report(args.json, report, machine)
+    raise_if_failed(report)
     return 0
 
 
@@ -218,7 +219,7 @@ def _print_stalls(report: dict) -> None:
 def run_soak(args) -> int:
     from intent.bundle import load_handover_model
     from sim.bench.live import run_live_benchmark
-    from sim.commands.live import print_report
+    from sim.commands.live import print_report, raise_if_failed
 
     machine = describe_machine()
     report = run_live_benchmark(load_handover_model(args.model), 60.0 * args.minutes,
@@ -230,6 +231,7 @@ def run_soak(args) -> int:
     _print_stalls(report)
     print(_memory_line(memory))
     _report(args.json, report, machine)
+    raise_if_failed(report)
     return 0
 
 

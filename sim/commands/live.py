@@ -18,14 +18,16 @@ JSON (``--json``)::
                     "taken"}],
      "outcome", "transfer_time", "contact_time", "drop_time", "back_offs", "closest_hands_m",
      "max_hand_from_rest_m", "session_start_lsl_s", "first_sample_s", "duration_s",
-     "ended", "parked", "gate_phases"}
+     "ended", "failure", "parked", "gate_phases"}
 
 (times on the session's clock, s, whose zero is ``session_start_lsl_s`` on LSL's clock, to line
 the session up with other logs of the same machine; ``first_sample_s``: when the first sample
 reached the pipeline, from which ``duration_s``, the session's length, and ``--duration``
-count. ``ended``: ``duration``, ``publisher ended`` (``--human``) or ``interrupted`` (Ctrl-C,
-SIGTERM); ``parked``: whether the robot's hand was back at rest (or a taken object carried
-back) within 3 s after the session, null without ``--sim`` or when no sample with a usable wrist
+count. ``ended``: ``duration``, ``publisher ended`` (``--human``), ``interrupted`` (Ctrl-C,
+SIGTERM) or ``failed`` (a sample the session could not take: ``failure`` says why, e.g. the
+recording's disk full, null otherwise; the command then ends with it, exit code 2);
+``parked``: whether the robot's hand was back at rest (or a taken object carried back)
+within 3 s after the session, null without ``--sim`` or when no sample with a usable wrist
 (measured, within 3 m of the handover point) reached the pipeline. ``rate_hz``: the
 declared rate, ``measured_rate_hz`` the median of the last connection's first intervals (at
 least 20 over at least 1 s, or all of a shorter connection's; null before any); ``lost``:
@@ -68,6 +70,7 @@ import sys
 import time
 from pathlib import Path
 
+from dynamics.errors import MotorResonanceError
 from sim.commands.arguments import check_gui, seconds, stream_name
 from sim.commands.outputs import FILE, report_trace, write_json_report
 
@@ -86,6 +89,11 @@ HUMAN_START_TIMEOUT_S = 60.0
 class InterruptedBeforeStart(KeyboardInterrupt):
     """Ctrl-C or SIGTERM while a session was being set up or waiting for its stream: nothing
     of it is kept (its trace and recording are removed, as for a stream never found)."""
+
+
+class SessionFailed(MotorResonanceError):
+    """The session stopped on a sample it could not take (the JSON's ``failure``): its arm
+    parked, its report, trace and recording (up to that sample) written."""
 
 
 def register(subparsers) -> None:
@@ -263,7 +271,16 @@ def _run(args, model, stream, capture2task, root2task) -> int:
         # A new folder is made after the session, not before: a session that fails to start
         # leaves none behind.
         write_json_report(args.json, report)
+    raise_if_failed(report)
     return 0
+
+
+def raise_if_failed(report: dict) -> None:
+    """:class:`SessionFailed` for a session that stopped on a sample it could not take (its
+    report's ``failure``), once everything of it was written."""
+    if report["failure"] is not None:
+        raise SessionFailed(f"the session stopped on a sample it could not take, the arm "
+                            f"parked: {report['failure']}")
 
 
 def _replay_line(args, root2task) -> str:
@@ -338,13 +355,17 @@ def run_session(model, stream: str, sim: bool, channels=None, capture2task=None,
                 begun = True
                 receiver.start()
                 ended = "interrupted"
+                after_child = _after_child(child)
                 try:
-                    ended = session.run(duration_s, _after_child(child),
-                                        first_sample_timeout_s=timeout_s)
+                    ended = session.run(
+                        duration_s, lambda: receiver.failure is not None or after_child(),
+                        first_sample_timeout_s=timeout_s)
                 except KeyboardInterrupt:
                     print("stopped", file=sys.stderr)
                 finally:
                     receiver.stop()
+                if receiver.failure is not None:
+                    ended = "failed"
                 parked = session.park()
         finally:
             session.close()
@@ -373,6 +394,7 @@ def _session_report(session, receiver, ended: str, parked, stream: str, timeout_
     its :meth:`~sim.live.runner.LiveSession.park` did), or :class:`sim.live.lsl.StreamSilent`
     when no sample of ``stream`` reached it in ``timeout_s`` (s) or before the ``child``
     publisher exited."""
+    from sim.live.consumer import failure_text
     from sim.live.lsl import StreamSilent
 
     first = session.first_sample_t
@@ -384,6 +406,8 @@ def _session_report(session, receiver, ended: str, parked, stream: str, timeout_
     report = session.report(receiver)
     starts = session.figures.tick_starts
     report["ended"] = "publisher ended" if ended == "stopped" else ended
+    report["failure"] = (failure_text(receiver.failure) if receiver.failure is not None
+                         else None)
     report["parked"] = parked
     report["first_sample_s"] = first
     report["duration_s"] = (float(starts[-1] - session.t0 - first)

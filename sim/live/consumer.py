@@ -54,7 +54,8 @@ from .lsl import (
     twin_note,
 )
 
-__all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S", "CLOCK_SYNC_S", "wait_for_clock_offset"]
+__all__ = ["WristReceiver", "MAX_SAMPLE_AGE_S", "CLOCK_SYNC_S", "wait_for_clock_offset",
+           "failure_text"]
 
 #: A sample stamped further than this (s) before or after this machine's clock is dropped
 #: (the latency's p99 is 2 ms, its worst 46 ms on a stall of the machine; docs/live.md).
@@ -112,6 +113,13 @@ def wait_for_clock_offset(inlet: pylsl.StreamInlet, timeout_s: float | None = No
         except pylsl.util.TimeoutError:
             if remaining <= CLOCK_SYNC_POLL_S or (stopping is not None and stopping()):
                 raise
+
+
+def failure_text(error: BaseException) -> str:
+    """One line for an exception that ended a receiver: an ``OSError`` names its file."""
+    if isinstance(error, OSError) and error.filename is not None:
+        return f"{error.filename}: {error.strerror or error}"
+    return f"{type(error).__name__}: {error}"
 
 
 def no_clock_offset(name: str, info) -> str:
@@ -213,6 +221,8 @@ class WristReceiver:
         self._last_duplicate_t = self._last_back_t = -math.inf
         self._near_origin_since = None
         self._unit_checked = False
+        #: The exception a sample's ``on_sample`` raised, which ended the receiver (None).
+        self.failure: Exception | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"lsl-{name}", daemon=True)
 
@@ -371,7 +381,16 @@ class WristReceiver:
             if not self._trusted(t):
                 continue
             self._count(t)
-            self.on_sample(t, self._position(t, sample))
+            try:
+                self.on_sample(t, self._position(t, sample))
+            except Exception as error:
+                # A sample the session could not take (its recording's disk full, a fault of
+                # its own): the receiver ends on it and says why (``failure``), where its
+                # thread died with a traceback and the session read the silence as a stream
+                # stalled, then lost.
+                self.failure = error
+                self.on_fault("receiver failed", failure_text(error))
+                return
         self._measure_rate()  # a connection shorter than the rate's check, counted too
 
     def _trusted(self, t: float) -> bool:
