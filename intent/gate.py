@@ -23,6 +23,14 @@ before the next). A hand that stops at the handover point therefore
 stays engaged. A movement that is not engaged and comes to rest elsewhere (a placement, done) is
 *settled*: the evidence is frozen until the hand is back where the movement began, so that the
 person bringing the object back from the tower cannot add up to a handover.
+
+*Still* is judged on where the filtered hand goes, not on its speed: it has stayed within
+``rest_speed * rest_time_s`` of one point for ``rest_time_s`` (slower than ``rest_speed`` on
+average over that time). The filtered speed of a wrist at rest is the marker noise's (with the
+0.77 mm fitted to the shipped dataset, above ``rest_speed`` on 19 % of the samples, the longest
+run below it 0.36 s in 19 s), so a test of each sample's speed hardly ever saw a hand at rest: a
+placement was not settled, the return from it added up to a handover, and the movement did not
+end where it began, its decision and evidence carried into the next.
 """
 
 from __future__ import annotations
@@ -73,20 +81,25 @@ class GateConfig:
 @dataclass(frozen=True, eq=False)
 class GateState:
     """Attributes: ``phase``; ``origin`` (3,) where the movement began (m, NaN when idle);
-    ``still_since`` (s, NaN while moving); ``settled``: the movement has come to rest away
-    from where it began (the reach is over: no more evidence until the next movement)."""
+    ``still_since`` (s) and ``still_at`` (3,) (m): since when the hand has stayed within
+    ``rest_speed * rest_time_s`` of ``still_at`` (NaN when idle); ``settled``: the movement
+    has come to rest away from where it began (the reach is over: no more evidence until the
+    next movement)."""
 
     phase: str = "idle"
     origin: np.ndarray = None
     still_since: float = float("nan")
     settled: bool = False
+    still_at: np.ndarray = None
 
     def __post_init__(self):
         if self.phase not in PHASES:
             raise ValueError(f"unknown gate phase {self.phase!r}")
-        origin = np.full(3, np.nan) if self.origin is None else np.array(self.origin, float)
-        origin.setflags(write=False)
-        object.__setattr__(self, "origin", origin)
+        for name in ("origin", "still_at"):
+            value = getattr(self, name)
+            point = np.full(3, np.nan) if value is None else np.array(value, float)
+            point.setflags(write=False)
+            object.__setattr__(self, name, point)
 
     @property
     def engaged(self) -> bool:
@@ -110,7 +123,7 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     position : ndarray, shape (3,)
         Filtered hand position (m); may be NaN before the filter is initialised.
     speed : float
-        Filtered hand speed (m/s).
+        Filtered hand speed (m/s): above ``moving_speed``, an idle hand starts a movement.
     decision : {"undecided", "handover", "place"}
         The recognizer's current decision.
     time_since_sample : float
@@ -134,11 +147,10 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
         if speed > config.moving_speed:
             return GateState("observing", position), False
         return state, False
-    still_since = state.still_since
-    if speed < config.rest_speed:
-        still_since = t if np.isnan(still_since) else still_since
-    else:
-        still_since = float("nan")
+    still_since, still_at = state.still_since, state.still_at
+    if (np.isnan(still_since)
+            or np.linalg.norm(position - still_at) > config.rest_speed * config.rest_time_s):
+        still_since, still_at = t, position
     near_origin = np.linalg.norm(position - state.origin) < config.rest_radius_m
     rested = not np.isnan(still_since) and t - still_since >= config.rest_time_s
     if near_origin and rested:
@@ -148,4 +160,4 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     # A movement that is not a handover and has come to rest away from where it began is
     # over: what the hand does next (bringing a placed object back, say) is not more of it.
     settled = state.settled or (rested and phase != "handover")
-    return GateState(phase, state.origin, still_since, settled), False
+    return GateState(phase, state.origin, still_since, settled, still_at), False

@@ -142,3 +142,57 @@ def test_a_trial_engaged_on_and_let_go_is_counted_apart(small_model, dataset, ca
     print_summary(summary)
     assert "the coupling engaged on 1 trial(s) and let go before its end" in (
         capsys.readouterr().out)
+
+
+def test_what_the_robot_did_is_its_engagement_and_its_last_movements_decision():
+    """A placement decided ``place`` whose recording went on to the hand's return to rest was
+    scored ``undecided`` (wrong, at no decision time), the reset of its evidence there taken
+    for the decision; and a handover decision the gate never engaged on (the hand never
+    nearer the handover point) was scored a handover the robot never made (found by a
+    reviewer)."""
+    from sim.replay.evaluation import robot_decision
+
+    def decided(decisions, engaged, phases):
+        return robot_decision(np.array(decisions.split()), np.array([c == "1" for c in engaged]),
+                              np.array(phases.split()))
+
+    # Placed, settled, back at rest where it began: the gate idle, the evidence reset.
+    assert decided("undecided undecided place place undecided undecided", "000000",
+                   "idle observing place place idle idle") == ("place", 2, 3)
+    # A twitch that went back to rest, then the reach: the last movement's decision.
+    assert decided("undecided undecided undecided undecided place place", "000000",
+                   "idle observing idle observing place place") == ("place", 4, 5)
+    # Engaged, then let go: a handover, from the engagement on.
+    assert decided("undecided handover handover place undecided", "01100",
+                   "idle handover handover place idle") == ("handover", 1, 3)
+    # Decided a handover while the hand drew back: never engaged, the robot stayed.
+    assert decided("undecided handover handover", "000",
+                   "idle observing observing") == ("place", 2, 2)
+    assert decided("undecided undecided", "00", "idle idle") == ("undecided", None, None)
+    assert decided("undecided undecided", "00", "idle observing") == ("undecided", None, 1)
+
+
+def test_a_placement_recorded_on_to_its_return_to_rest_scores_as_the_placement(trained_model,
+                                                                               dataset):
+    """The same trial with its return to rest recorded: the same decision at the same time."""
+    from _support import TEST_SUBJECTS
+
+    from sim.data.recordings import Trial, split_by_subject
+    from sim.replay.evaluation import evaluate_trial
+
+    rng = np.random.default_rng(0)
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    trial = test.with_label("place")[0]
+    leader = trial.leader[np.all(np.isfinite(trial.leader), axis=1)]
+    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 120))[:, None]
+    back = leader[-1] + s * (leader[0] - leader[-1])
+    rest = leader[0] + rng.normal(0.0, trained_model.kalman.measurement_sd, (120, 3))
+    longer = np.vstack([leader, back, rest])
+    t = trial.t[0] + np.arange(len(longer)) / 120.0
+    alone = evaluate_trial(trained_model, Trial(trial.trial_id, "place", trial.subject,
+                                                t[:len(leader)], leader, None))
+    on = evaluate_trial(trained_model, Trial(trial.trial_id, "place", trial.subject, t, longer,
+                                             None), segment=None)
+    assert on.run.column("gate_phase")[-1] == "idle"
+    assert alone.json["decision"] == on.json["decision"] == "place"
+    assert on.json["decision_time"] == alone.json["decision_time"]

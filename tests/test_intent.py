@@ -95,6 +95,38 @@ def test_gate_phases_and_resets():
         GateConfig(moving_speed=0.1, rest_speed=0.2)
 
 
+def test_a_hand_is_still_by_where_it_goes_not_by_its_noisy_speed():
+    """A wrist at rest reads, through the filter, a speed the marker noise alone takes above
+    ``rest_speed`` on a fifth of the samples: tested sample by sample, the hand was never
+    still for 0.3 s, so a placement was never settled and a movement never ended. Still is
+    staying within ``rest_speed * rest_time_s`` of one point for ``rest_time_s``."""
+    config = GateConfig(moving_speed=0.2, rest_speed=0.04, rest_time_s=0.3, rest_radius_m=0.1)
+    rng = np.random.default_rng(0)
+    origin, tower = np.zeros(3), np.array([0.0, 0.25, 0.05])
+    state, _ = gate_step(config, GateState(), 0.0, origin, 0.5, "undecided", 0.0)
+    # At the tower: every other sample "faster" than rest_speed, the hand within 2 mm.
+    t = 0.0
+    for k in range(40):
+        t += 1 / 120
+        state, reset = gate_step(config, state, t, tower + rng.normal(0, 7e-4, 3),
+                                 0.06 if k % 2 else 0.02, "place", 0.01)
+    assert state.settled and not reset and state.phase == "place"
+    # Back where it began, as noisy: the movement ends.
+    for k in range(40):
+        t += 1 / 120
+        state, reset = gate_step(config, state, t, origin + rng.normal(0, 7e-4, 3),
+                                 0.06 if k % 2 else 0.02, "place", 0.01)
+        if reset:
+            break
+    assert reset and state.phase == "idle"
+    # A hand creeping at twice rest_speed is not still, however slow its samples read.
+    state, _ = gate_step(config, GateState(), 0.0, origin, 0.5, "undecided", 0.0)
+    for k in range(120):
+        state, reset = gate_step(config, state, k / 120, tower + [0.08 * k / 120, 0, 0], 0.0,
+                                 "place", 0.01)
+    assert not state.settled
+
+
 def test_motion_span():
     speeds = np.array([0.0, 0.01, 0.2, 1.0, 0.5, 0.02, 0.0])
     assert motion_span(speeds) == (2, 5)
@@ -523,6 +555,63 @@ def test_bringing_a_placed_object_back_never_engages(trained_model, dataset):
         t = trial.t[0] + dt * np.arange(back.shape[0])
         run = run_trial(trained_model, t, back)
         assert not run.column("engaged").any(), trial.trial_id
+
+
+def _still_with_marker_noise(model, point, seconds: float, rng) -> np.ndarray:
+    """``seconds`` of a wrist at rest at ``point`` (3,) (m), at 120 Hz, with the model's own
+    marker noise (its Kalman ``measurement_sd``)."""
+    n = int(round(120 * seconds))
+    return point + rng.normal(0.0, model.kalman.measurement_sd, (n, 3))
+
+
+def _back_to(start, end, seconds: float = 1.0) -> np.ndarray:
+    """A smooth 120 Hz path (n, 3) from ``end`` back to ``start`` (m) in ``seconds``."""
+    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, int(round(120 * seconds))))[:, None]
+    return end + s * (start - end)
+
+
+def _finite(points: np.ndarray) -> np.ndarray:
+    return points[np.all(np.isfinite(points), axis=1)]
+
+
+def test_bringing_a_placed_object_back_past_marker_noise_never_engages(trained_model, dataset):
+    """With the marker noise the filter is fitted for, a wrist at rest on the tower never read
+    as still (its filtered speed above ``rest_speed`` every few samples), the placement was not
+    settled, and bringing the object back to where the hand began engaged the robot in 7 of
+    the 12 placements of dyad05 and dyad06 (found by a reviewer)."""
+    rng = np.random.default_rng(0)
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    for trial in test.with_label("place"):
+        leader = _finite(trial.leader)
+        session = np.vstack([leader, _still_with_marker_noise(trained_model, leader[-1], 0.5,
+                                                              rng),
+                             _back_to(leader[0], leader[-1]),
+                             _still_with_marker_noise(trained_model, leader[0], 1.0, rng)])
+        run = run_trial(trained_model, np.arange(len(session)) / 120.0, session)
+        assert not run.column("engaged").any(), trial.trial_id
+        # Back at rest where it began: the movement is over, the gate idle again.
+        assert run.column("gate_phase")[-1] == "idle", trial.trial_id
+
+
+def test_each_movement_of_a_session_starts_afresh_past_marker_noise(trained_model, dataset):
+    """A handover, the hand back at rest where it began, then a placement: with marker noise
+    the gate never saw the hand at rest, so the placement began with the handover's decision,
+    its evidence at the threshold and the robot engaged (10 of 12 such sessions of dyad05 and
+    dyad06; found by a reviewer)."""
+    rng = np.random.default_rng(1)
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    for handover, place in zip(test.with_label("handover"), test.with_label("place"),
+                               strict=False):
+        first, second = _finite(handover.leader), _finite(place.leader)
+        second = second - second[0] + first[0]
+        before = np.vstack([first, _back_to(first[0], first[-1]),
+                            _still_with_marker_noise(trained_model, first[0], 1.5, rng)])
+        session = np.vstack([before, second])
+        run = run_trial(trained_model, np.arange(len(session)) / 120.0, session)
+        engaged, phases = run.column("engaged"), run.column("gate_phase")
+        assert engaged[:len(first)].any(), handover.trial_id
+        assert phases[len(before) - 1] == "idle", (handover.trial_id, place.trial_id)
+        assert not engaged[len(before):].any(), (handover.trial_id, place.trial_id)
 
 
 def test_an_occluded_wrist_holds_the_follower_until_it_is_measured_again(trained_model,

@@ -1,24 +1,24 @@
 """Offline evaluation of a handover model on recorded trials (``resonance evaluate``).
 
-Every trial's leader samples are streamed through :func:`intent.pipeline.run_trial` in
-timestamp order, using only the leader columns. Per trial: what the robot did (``handover`` if
-the recognizer ever reached it, i.e. the coupling engaged, else the decision standing at the
-end), when that decision was first reached, on the trial's clock and as a fraction of the
-leader's motion (onset to arrival, found by :func:`sim.data.stats.segment_wrist`), and, for
-handovers with a recorded follower reach (:func:`recorded_reach`: the follower measured from
-before the leader's onset, twice at least from it to the follower's arrival; else null), the
-follower hand generated from the recorded follower's start (integrating the pipeline's
-commands: it moves only once the gate engages) against the recorded follower: RMSE (m) and the
-difference of arrival times (s). The RMSE is over the recorded follower samples the Kalman
-filter accepts: missing samples, and samples its Mahalanobis gate rejects (marker swaps and
-ghost markers: where the capture, not the follower, moved), are left out, unless the rejections
-end in a re-initialisation (:func:`follower_reference`). The same RMSE with the coupling
-engaged from the first sample (``coupling_only_rmse_m``) isolates the coupling model from the
-recognition delay. Where the exchange ends: the distance (m) from the generated follower hand
-to the leader's recorded hand at the trial's last sample with a recorded leader
-(``final_distance_to_leader_m``), beside the same for the recorded follower
-(``recorded_final_distance_to_leader_m``, the grip: both hold the object). Either coupling of
-:mod:`dynamics.couplings` is evaluated the same way.
+Every trial's leader samples are streamed through :func:`intent.pipeline.run_trial` in timestamp
+order, using only the leader columns. Per trial: what the robot did (``handover`` if the
+coupling engaged, else the decision standing when the trial's last movement ended:
+:func:`robot_decision`), when that decision was first reached, on the trial's clock and as a
+fraction of the leader's motion (onset to arrival, found by
+:func:`sim.data.stats.segment_wrist`), and, for handovers with a recorded follower reach
+(:func:`recorded_reach`: the follower measured from before the leader's onset, twice at least
+from it to the follower's arrival; else null), the follower hand generated from the recorded
+follower's start (integrating the pipeline's commands: it moves only once the gate engages)
+against the recorded follower: RMSE (m) and the difference of arrival times (s). The RMSE is
+over the recorded follower samples the Kalman filter accepts: missing samples, and samples its
+Mahalanobis gate rejects (marker swaps and ghost markers: where the capture, not the follower,
+moved), are left out, unless the rejections end in a re-initialisation
+(:func:`follower_reference`). The same RMSE with the coupling engaged from the first sample
+(``coupling_only_rmse_m``) isolates the coupling model from the recognition delay. Where the
+exchange ends: the distance (m) from the generated follower hand to the leader's recorded hand
+at the trial's last sample with a recorded leader (``final_distance_to_leader_m``), beside the
+same for the recorded follower (``recorded_final_distance_to_leader_m``, the grip: both hold the
+object). Either coupling of :mod:`dynamics.couplings` is evaluated the same way.
 
 Forced decisions at 10 %, 20 %, ..., 100 % of the motion (the pipeline's ``forced`` readout
 there, :func:`intent.recognizer.forced_decision` as the model's ``forced_readout`` reads it;
@@ -42,7 +42,8 @@ from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
 
 __all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "evaluate_trials", "recorded_reach",
-           "session_order", "follower_reference", "summarise_evaluation", "TrialResult"]
+           "robot_decision", "session_order", "follower_reference", "summarise_evaluation",
+           "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -139,18 +140,16 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     positions = run.column("position")
     if segment is None:
         segment, _, _ = segment_wrist(trial)
-    # What the robot did: a trial is a handover as soon as the coupling engaged; otherwise the
-    # decision standing at its end. Its time is when that decision was first reached.
-    decision = "handover" if (decisions == "handover").any() else str(decisions[-1])
-    reached = np.flatnonzero(decisions == decision)
-    decision_time = float(t[reached[0]]) if decision != "undecided" else None
+    decision, first, last = robot_decision(decisions, run.column("engaged"),
+                                           run.column("gate_phase"))
+    decision_time = float(t[first]) if first is not None else None
     span = max(segment.arrival_t - segment.onset_t, 1e-9)
     fraction = None if decision_time is None else (decision_time - segment.onset_t) / span
     record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
               "decision": decision, "decision_time": decision_time,
               "decision_fraction": fraction, "engaged": bool(run.column("engaged").any()),
               # Engaged on, then let go: the decision standing at the end is not a handover.
-              "abandoned": bool(run.column("engaged").any() and decisions[-1] != "handover"),
+              "abandoned": bool(decision == "handover" and decisions[last] != "handover"),
               "partner_movements": int(run.records[0].partner_movements),
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
@@ -176,6 +175,35 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
                          < np.linalg.norm(p - model.place_point))
         baseline[f] = "handover" if near_handover else "place"
     return TrialResult(record, forced, baseline, run)
+
+
+def robot_decision(decisions, engaged, phases) -> tuple[str, int | None, int | None]:
+    """What the robot did in a trial, from its pipeline records' ``decision``, ``engaged`` and
+    ``gate_phase`` columns (each ``(n,)``): ``handover`` if the coupling ever engaged, its
+    first sample the engagement's; else the decision standing when the trial's last movement
+    ended (its last sample with the gate not idle: a movement that went back to rest where
+    it began has its evidence reset there, and that reset is no decision), its first sample
+    the first in that movement with that decision; a ``handover`` decision that never
+    engaged (the hand never nearer the handover point than where it began) is ``place``: the
+    robot stayed. Returns the decision, that first sample's index and the last movement's
+    last index (``("undecided", None, None)`` for a trial whose hand never moved)."""
+    moving = np.flatnonzero(phases != "idle")
+    if moving.size == 0:
+        return "undecided", None, None
+    last = int(moving[-1])
+    if engaged.any():
+        return "handover", int(np.flatnonzero(engaged)[0]), last
+    decision = str(decisions[last])
+    if decision == "undecided":
+        return decision, None, last
+    # The last movement: from the gate's leaving idle before ``last``.
+    idle = np.flatnonzero(phases[:last] == "idle")
+    start = int(idle[-1]) + 1 if idle.size else 0
+    # A handover decided while the hand never came nearer the handover point engaged nothing:
+    # the robot stayed, as for a placement (by its first place decision, else the end).
+    decision = "place" if decision == "handover" else decision
+    reached = np.flatnonzero(decisions[start:last + 1] == decision)
+    return decision, start + int(reached[0]) if reached.size else last, last
 
 
 def session_order(trials) -> list[int]:

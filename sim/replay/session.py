@@ -49,7 +49,7 @@ from intent.partner import PartnerState, session_key
 from intent.pipeline import COMMAND_FRESH_S, pipeline_initial_state, pipeline_step
 from sim.data.sessions import rest_between
 from sim.data.stats import segment_wrist
-from sim.replay.evaluation import arrival_time, recorded_reach
+from sim.replay.evaluation import arrival_time, recorded_reach, robot_decision
 from sim.robot.config import OutcomeConfig, RobotConfig, SceneConfig
 from sim.robot.embodiment import ArmKit, EmbodiedFollower, prepare_robot
 from sim.robot.frames import RootToTask
@@ -131,16 +131,6 @@ def placement_wrist(stream: Stream) -> np.ndarray | None:
     return np.array([*np.median(ends[:, :2], axis=0), ends[:, 2].min()])
 
 
-def _decision(records) -> tuple[str, int | None]:
-    """What the robot did (as :mod:`sim.replay.evaluation`): ``handover`` if the coupling
-    engaged, else the decision standing at the end; and the record index where it was first
-    reached (None when undecided)."""
-    decisions = np.array([r.decision for r in records])
-    decision = "handover" if (decisions == "handover").any() else str(decisions[-1])
-    reached = np.flatnonzero(decisions == decision)
-    return decision, (int(reached[0]) if decision != "undecided" else None)
-
-
 def _peak_time(t: np.ndarray, positions: np.ndarray) -> float:
     """Time (s) of the largest speed along a path ``(n, 3)`` (central differences)."""
     ok = np.all(np.isfinite(positions), axis=1)
@@ -204,7 +194,8 @@ _ROBOT_FIELDS = ("outcome", "closest_hands_m", "closest_hands_time", "transfer_t
 
 def _segment_json(model, trial, records, times, offset, monitor, rest) -> dict:
     """One trial's replay record (the module docstring; robot fields None without one)."""
-    decision, reached = _decision(records)
+    decision, reached, _ = robot_decision(*(np.array([getattr(r, name) for r in records])
+                                            for name in ("decision", "engaged", "gate_phase")))
     head = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
             "decision": decision,
             "decision_time": None if reached is None else float(times[reached] - offset),
