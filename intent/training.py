@@ -789,7 +789,8 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     partners' mean count) has one taken for a handover when each is at ``alpha``; when no
     candidate is safe so, the one of least risk (then the smallest scale, the longest wait,
     the deepest threshold) is chosen. Returns them and every candidate's replay, each with
-    its ``"partner_risk"`` (None where it is not estimated).
+    its ``"partner_risk"`` (None where it is not estimated) and whether it was ``"safe"``
+    (none is when the fallback was taken).
     """
     if safety not in ("count", "partner"):
         raise ValueError(f"safety must be 'count' or 'partner', got {safety!r}")
@@ -802,10 +803,14 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
         t["partner_risk"] = (new_partner_risk(placements, upper) if safety == "partner"
                              else None)
     feasible = [t for t in trials if t["false_handover"] <= alpha]
-    if any(t["partner_risk"] is not None for t in trials):
+    by_risk = any(t["partner_risk"] is not None for t in trials)
+    if by_risk:
         per_partner = len(peaks[0]) / len({partner for partner, _ in peaks[0]})
         allowed = 1.0 - (1.0 - alpha) ** per_partner
         feasible = [t for t in feasible if t["partner_risk"] <= allowed]
+    for t in trials:
+        t["safe"] = any(t is f for f in feasible)
+    if by_risk:
         if not feasible:
             least = min(trials, key=lambda t: (t["partner_risk"], t["scale"], -t["min_phase"],
                                                t["lower"]))
@@ -816,6 +821,14 @@ def choose_stopping_rule(evidence, tau: float, upper: float, lowers, alpha: floa
     best = min(feasible, key=lambda t: (-t["hm"], t["missed_handover"], t["median_decision"],
                                         -t["scale"], t["lower"], t["min_phase"]))
     return backed_off_scale(best["scale"], tau, backoff), best["lower"], best["min_phase"], trials
+
+
+def stopping_rule_safe(calibration: dict) -> bool:
+    """Whether a training summary's ``calibration`` chose a stopping rule that was safe on its
+    held-out training subjects (:func:`choose_stopping_rule`'s ``"safe"``); True without
+    candidates (no calibration: nothing was chosen) and for summaries from before it."""
+    replays = calibration.get("held_out_replays", [])
+    return not replays or any(r.get("safe", True) for r in replays)
 
 
 def backed_off_scale(scale: float, tau: float, backoff: int) -> float:

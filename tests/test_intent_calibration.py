@@ -36,6 +36,7 @@ from intent.training import (
     held_out_sprt,
     new_partner_risk,
     phase_calibration,
+    stopping_rule_safe,
 )
 
 points = arrays(np.float64, 3, elements=st.floats(-1.0, 1.0))
@@ -523,7 +524,17 @@ def test_partner_safety_keeps_the_worst_placement_further_below_the_threshold_th
     # No candidate safe (every placement engages at its first sample): of the least risk
     # (all certain), the smallest scale and the deepest place threshold.
     engaging = [(label, np.full(50, 100.0), phase, who) for label, _, phase, who in evidence]
-    assert choose_stopping_rule(engaging, 20.0, upper, (-0.5, wald), 0.01,
-                                safety="partner")[:3] == (0.05, wald, 0.0)
+    *chosen, unsafe = choose_stopping_rule(engaging, 20.0, upper, (-0.5, wald), 0.01,
+                                           safety="partner")
+    assert tuple(chosen) == (0.05, wald, 0.0)
+    # ... and said so: no candidate is marked safe (training's summary said "safe also by
+    # the predicted risk" of such a fallback; found by a reviewer).
+    assert not any(r["safe"] for r in unsafe)
+    assert not stopping_rule_safe({"held_out_replays": unsafe})
+    assert sum(r["safe"] for r in replays) >= 1
+    assert stopping_rule_safe({"held_out_replays": replays})
+    assert stopping_rule_safe({})  # no calibration, nothing chosen
+    *_, by_count = choose_stopping_rule(engaging, 20.0, upper, (wald,), 0.01)
+    assert not stopping_rule_safe({"held_out_replays": by_count})
     with pytest.raises(ValueError, match="safety"):
         choose_stopping_rule(evidence, 20.0, upper, (wald,), 0.01, safety="margin")

@@ -232,13 +232,16 @@ def _warn_receding(results, dataset, where) -> None:
 def _warn_uncalibrated(results) -> None:
     """As ``resonance train`` warns: a fold whose training subjects were too few per action
     for a calibration fold runs the textbook SPRT, overconfident for a new partner."""
-    from sim.commands.train import CALIBRATION_NEEDS, UNCALIBRATED
+    from sim.commands.train import CALIBRATION_NEEDS, UNCALIBRATED, UNSAFE_RULE
 
     for fold in results:
         if not fold["calibration"]["calibrated"]:
             print(f"resonance cv: warning: the fold holding out {', '.join(fold['held_out'])} "
                   f"has no calibration on held-out subjects ({CALIBRATION_NEEDS}): "
                   f"{UNCALIBRATED}", file=sys.stderr)
+        elif not fold["calibration"].get("stopping_rule_safe", True):
+            print(f"resonance cv: warning: the fold holding out {', '.join(fold['held_out'])} "
+                  f"is calibrated, {UNSAFE_RULE}", file=sys.stderr)
 
 
 def run(args) -> int:

@@ -48,6 +48,11 @@ def training_options(args):
 CALIBRATION_NEEDS = ("it needs each action from at least 2 subjects, split so that every "
                      "fold trains on both")
 UNCALIBRATED = "the recognizer is the textbook SPRT, overconfident for a new partner"
+#: What ``train`` and ``cv`` say of a stopping rule chosen with none of the candidates safe.
+UNSAFE_RULE = ("but no candidate stopping rule was safe on the held-out training subjects "
+               "(each took placements for handovers, or its predicted risk for a new partner "
+               "was above alpha's): the least risky was taken, and placements may be taken for "
+               "handovers (record more partners, or more placements of each)")
 
 
 def receding_warning(receding: list[str], trials) -> str:
@@ -79,8 +84,15 @@ def _too_few_performers(dataset) -> str:
 
 
 def _safety_note(calibration: dict) -> str:
-    """What made the chosen stopping rule safe, for the summary's calibration line."""
-    if any(r.get("partner_risk") is not None for r in calibration.get("held_out_replays", [])):
+    """What made the chosen stopping rule safe, for the summary's calibration line, or that
+    none was (every candidate took an inner placement for a handover, or a new partner's
+    predicted risk was above alpha's: the least risky was taken, a warning)."""
+    from intent.training import stopping_rule_safe
+
+    replays = calibration.get("held_out_replays", [])
+    if not stopping_rule_safe(calibration):
+        return f", {UNSAFE_RULE}"
+    if any(r.get("partner_risk") is not None for r in replays):
         return ", safe also by the predicted risk for a new partner"
     if calibration.get("stopping_safety") == "partner":
         return ", safe by the count (too few partners to predict a new one's risk)"
@@ -174,7 +186,7 @@ def run_train(args) -> int:
 
     from dynamics.errors import DataError
     from intent.bundle import save_handover_model
-    from intent.training import train_handover_model
+    from intent.training import stopping_rule_safe, train_handover_model
     from sim.commands.evaluate import warn_frame
     from sim.commands.workers import available_cores, worker_pool
     from sim.data.recordings import dataset_hash, read_dataset, split_by_subject
@@ -209,6 +221,9 @@ def run_train(args) -> int:
     if receding:
         warning = receding_warning(receding, dataset.trials)
         print(f"resonance train: warning: {args.dataset}: {warning}", file=sys.stderr)
+    if not stopping_rule_safe(summary["calibration"]):
+        print(f"resonance train: warning: {args.dataset}: calibrated, {UNSAFE_RULE}",
+              file=sys.stderr)
     if not summary["calibration"]["folds"]:
         print(f"resonance train: warning: {args.dataset}: {_too_few_performers(dataset)}; no "
               f"calibration on held-out subjects ({CALIBRATION_NEEDS}): {UNCALIBRATED}",

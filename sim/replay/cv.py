@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from intent.training import TrainingOptions
+from intent.training import TrainingOptions, stopping_rule_safe
 from sim.replay.peers import PeerOptions
 
 __all__ = ["FoldSpec", "fold_specs", "run_fold", "pool_folds"]
@@ -119,7 +119,9 @@ def _run_fold(spec: FoldSpec) -> dict:
                                          "partner_prior")},
                             # False: too few subjects per action for a calibration fold (the
                             # textbook SPRT, as resonance train warns).
-                            "calibrated": bool(training["calibration"]["folds"])},
+                            "calibrated": bool(training["calibration"]["folds"]),
+                            "stopping_rule_safe": stopping_rule_safe(
+                                training["calibration"])},
             "receding_handovers": [r["trial"] for r in training["receding_handovers"]],
             "trials": [{**record, **result.json} for record, result
                        in zip(records, results, strict=True)],
