@@ -55,6 +55,25 @@ def test_absent_rows_do_not_speed_up_the_motion(gap_s):
         uniform_filter1d(path, 5, axis=0, mode="nearest"), T, axis=0), axis=1))
 
 
+@pytest.mark.parametrize("rate", [60.0, 240.0, 360.0])
+def test_a_swap_as_long_at_another_rate_is_removed_as_at_120_hz(rate):
+    """The windows were counted in samples: a 42 ms marker swap, 5 samples at 120 Hz and
+    removed, was 10 at 240 Hz, outlived the running median and was taken for the main motion
+    (an "onset" 0.8 s early at 4.6 m/s; found by a reviewer). They span the same time now."""
+    segments = {}
+    for hz in (120.0, rate):
+        t = np.arange(int(2 * hz)) / hz
+        path = reach(t, np.zeros(3), np.array([0.0, 0.4, 0.2]), 0.5, 1.0, 0.5, 0.0, 0.0)
+        swapped = (t >= 0.2) & (t < 0.2 + 5 / 120 - 1e-9)
+        path[swapped] += [0.12, 0.0, 0.0]
+        segments[hz], _, n_outliers = segment_trial(t, path)
+        assert n_outliers == swapped.sum()
+    ours, reference = segments[rate], segments[120.0]
+    assert ours.onset_t == pytest.approx(reference.onset_t, abs=0.02)
+    assert ours.arrival_t == pytest.approx(reference.arrival_t, abs=0.02)
+    assert ours.peak_speed == pytest.approx(reference.peak_speed, rel=0.03)
+
+
 def test_too_few_samples_to_analyse():
     positions = np.full((240, 3), np.nan)
     positions[3] = 0.0

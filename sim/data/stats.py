@@ -35,8 +35,12 @@ THRESHOLD_FRACTION = 0.05
 THRESHOLD_FLOOR_M_S = 0.02
 #: A sample further than this (m) from the running median of its neighbours is an outlier.
 OUTLIER_DISTANCE_M = 0.02
-MEDIAN_WINDOW = 11
-SMOOTHING_WINDOW = 5
+#: The running median's and the speed's smoothing windows (s): 11 and 5 samples at 120 Hz,
+#: at another rate the fewest samples, odd, that span as long. Counted in
+#: samples, a 42 ms marker swap at 240 Hz (10 samples) outlived the median and was taken for
+#: the main motion (a 4.6 m/s "onset" 0.8 s before the reach; found by a reviewer).
+MEDIAN_WINDOW_S = 11 / 120
+SMOOTHING_WINDOW_S = 5 / 120
 
 
 #: Times are uniform enough for windows counted in samples when no step is shorter than
@@ -68,14 +72,24 @@ def _uniform_grid(t: np.ndarray) -> np.ndarray | None:
     return np.linspace(t[0], t[-1], max(points, 2))
 
 
+def _window(t: np.ndarray, seconds: float) -> int:
+    """The fewest samples, odd, of ``t``'s median step that span ``seconds`` (at least 1)."""
+    steps = np.diff(t)
+    if steps.size == 0 or not np.median(steps) > 0.0:
+        return 1
+    # To a tenth of a sample: 11 at 120 Hz whose times jitter, not 13.
+    half = np.ceil((seconds / float(np.median(steps)) - 1.0) / 2.0 - 0.05)
+    return int(2 * max(half, 0.0) + 1)
+
+
 def _on_grid(t: np.ndarray, grid: np.ndarray, values: np.ndarray) -> np.ndarray:
     """``values (len(t), k)`` at the times ``grid``, linearly interpolated."""
     return np.column_stack([np.interp(grid, t, values[:, k]) for k in range(values.shape[1])])
 
 
 def clean_positions(t: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, int]:
-    """Bridge NaN gaps linearly in time and replace outliers by the running median (of
-    :data:`MEDIAN_WINDOW` samples, on a uniform grid where the times are not uniform).
+    """Bridge NaN gaps linearly in time and replace outliers by the running median (over
+    :data:`MEDIAN_WINDOW_S`, on a uniform grid where the times are not uniform).
 
     Parameters
     ----------
@@ -104,19 +118,21 @@ def clean_positions(t: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, i
     filled = np.column_stack([np.interp(t, t[valid], positions[valid, axis])
                               for axis in range(3)])
     grid = _uniform_grid(t)
+    window = _window(t, MEDIAN_WINDOW_S)
     if grid is None:
-        median = median_filter(filled, size=(MEDIAN_WINDOW, 1), mode="nearest")
+        median = median_filter(filled, size=(window, 1), mode="nearest")
     else:
         median = _on_grid(grid, t, median_filter(_on_grid(t, grid, filled),
-                                                 size=(MEDIAN_WINDOW, 1), mode="nearest"))
+                                                 size=(window, 1), mode="nearest"))
     outliers = np.linalg.norm(filled - median, axis=1) > OUTLIER_DISTANCE_M
     filled[outliers] = median[outliers]
     return filled, int(np.count_nonzero(outliers & valid))
 
 
 def speed(t: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Speed (m/s) from finite positions: central differences of a lightly smoothed path (on
-    a uniform grid where the times are not uniform, :func:`_uniform_grid`).
+    """Speed (m/s) from finite positions: central differences of a path smoothed over
+    :data:`SMOOTHING_WINDOW_S` (on a uniform grid where the times are not uniform,
+    :func:`_uniform_grid`).
 
     Parameters
     ----------
@@ -129,11 +145,11 @@ def speed(t: np.ndarray, positions: np.ndarray) -> np.ndarray:
     ndarray, shape (n_steps,)
     """
     grid = _uniform_grid(t)
+    window = _window(t, SMOOTHING_WINDOW_S)
     if grid is None:
-        smoothed = uniform_filter1d(positions, SMOOTHING_WINDOW, axis=0, mode="nearest")
+        smoothed = uniform_filter1d(positions, window, axis=0, mode="nearest")
         return np.linalg.norm(np.gradient(smoothed, t, axis=0), axis=1)
-    smoothed = uniform_filter1d(_on_grid(t, grid, positions), SMOOTHING_WINDOW, axis=0,
-                                mode="nearest")
+    smoothed = uniform_filter1d(_on_grid(t, grid, positions), window, axis=0, mode="nearest")
     speeds = np.linalg.norm(np.gradient(smoothed, grid, axis=0), axis=1)
     return np.interp(t, grid, speeds)
 
