@@ -196,3 +196,21 @@ def test_a_placement_recorded_on_to_its_return_to_rest_scores_as_the_placement(t
     assert on.run.column("gate_phase")[-1] == "idle"
     assert alone.json["decision"] == on.json["decision"] == "place"
     assert on.json["decision_time"] == alone.json["decision_time"]
+
+
+def test_trials_of_another_frame_than_the_models_are_warned_of(small_model, dataset, capsys):
+    """A lab's trials 3.5 m from where the model's training movements began (its origin in a
+    room corner) read 0.58 correct through a model of the shipped frame, with no word (found
+    by a reviewer)."""
+    from sim.commands.evaluate import warn_away_from_model
+    from sim.data.recordings import Trial
+
+    trials = dataset.trials[:6]
+    warn_away_from_model(small_model, trials, "evaluate")
+    assert capsys.readouterr().err == ""
+    moved = [Trial(tr.trial_id, tr.label, tr.subject, tr.t, tr.leader + [3.0, 1.5, 0.0],
+                   tr.follower) for tr in trials]
+    warn_away_from_model(small_model, moved, "evaluate")
+    err = capsys.readouterr().err
+    assert err.startswith("resonance evaluate: warning: the trials' leader begins 3.")
+    assert "recorded in another frame?" in err and err.count("\n") == 1

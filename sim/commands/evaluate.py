@@ -118,6 +118,35 @@ def warn_rate(model, trials, command: str) -> None:
           file=sys.stderr)
 
 
+#: Trials whose leader begins further than this (m, median) from where the model's training
+#: movements began are not in the model's frame (partners of the shipped dataset begin within
+#: 0.1 m of it).
+AWAY_FROM_MODEL_M = 0.5
+
+
+def warn_away_from_model(model, trials, command: str) -> None:
+    """One warning line on stderr when ``trials``' leader begins, at the median, further than
+    :data:`AWAY_FROM_MODEL_M` from the model's onset reference (trials of another frame: a
+    lab's origin elsewhere, the model read them in its own, and a reviewer's translated trials
+    read 0.58 correct with no word)."""
+    import numpy as np
+
+    reference = model.leader_handover.onset_reference
+    if reference is None:
+        return
+    starts = [trial.leader[np.flatnonzero(np.all(np.isfinite(trial.leader), axis=1))[0]]
+              for trial in trials if np.isfinite(trial.leader).all(axis=1).any()]
+    if not starts:
+        return
+    away = float(np.median(np.linalg.norm(np.array(starts) - reference, axis=1)))
+    if away > AWAY_FROM_MODEL_M:
+        print(f"resonance {command}: warning: the trials' leader begins {away:.2f} m (median) "
+              f"from where the model's training movements began: recorded in another frame? "
+              f"(the model reads them in its own: decisions and the robot's reach are "
+              f"wrong; train in the lab's frame, or map the trials into the model's)",
+              file=sys.stderr)
+
+
 def warn_frame(dataset, command: str) -> None:
     """One warning line on stderr when ``dataset``'s frame is not aligned, +y not from the
     leader toward the follower (:func:`sim.data.recordings.frame_warning`)."""
@@ -247,6 +276,7 @@ def run(args) -> int:
         raise DataError("no trials to evaluate", path=args.dataset)
     warn_training_trials(model, args.dataset, dataset.trials)
     warn_rate(model, dataset.trials, "evaluate")
+    warn_away_from_model(model, dataset.trials, "evaluate")
     warn_frame(dataset, "evaluate")
     # Every trial's motion is found first: a trial too short to score stops the command
     # before any work, naming its file.

@@ -233,6 +233,10 @@ def run(args) -> int:
         capture2task = read_calibration(args.frame, "capture2task")
         spec = json.loads(args.frame.read_text(encoding="utf-8"))
         root2task = read_calibration(args.frame, "root2task") if "root2task" in spec else None
+    if args.sim and root2task is None:
+        from sim.robot.frames import check_default_frame
+
+        check_default_frame(model.handover_point, model.leader_handover.onset_reference)
     stream = args.stream or (f"{DEFAULT_STREAM}-{os.getpid()}" if args.human is not None
                              else DEFAULT_STREAM)
     return _run(args, model, stream, capture2task, root2task)

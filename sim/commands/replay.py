@@ -146,10 +146,10 @@ def _distinct_ids(trials):
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
-    from sim.commands.evaluate import warn_frame, warn_rate
+    from sim.commands.evaluate import warn_away_from_model, warn_frame, warn_rate
     from sim.data.recordings import read_dataset, select_subjects
     from sim.replay.session import replay_trials, summarise_replays
-    from sim.robot.frames import read_calibration
+    from sim.robot.frames import check_default_frame, read_calibration
 
     dataset_mode = len(args.inputs) == 1 and args.inputs[0].is_dir()
     if dataset_mode:
@@ -169,12 +169,16 @@ def run(args) -> int:
     check_gui(args.gui)
     model = load_handover_model(args.model)
     calibration = read_calibration(args.frame) if args.frame is not None else None
+    if args.sim and calibration is None:
+        # Before any work (a dataset's sessions are replayed in worker processes).
+        check_default_frame(model.handover_point, model.leader_handover.onset_reference)
     if dataset_mode:
         dataset = read_dataset(args.inputs[0])
         warn_frame(dataset, "replay")
         if args.subjects:
             dataset = select_subjects(dataset, args.subjects)
         warn_rate(model, dataset.trials, "replay")
+        warn_away_from_model(model, dataset.trials, "replay")
         records = _replay_dataset(args, dataset.trials, calibration)
         _print_segments(records)
         summary = summarise_replays(records) if args.sim else None
@@ -195,6 +199,7 @@ def run(args) -> int:
         for dataset in datasets:
             warn_frame(dataset, "replay")
         warn_rate(model, trials, "replay")
+        warn_away_from_model(model, trials, "replay")
         tracer = None
         if args.trace is not None:
             from sim.trace.tracer import Tracer

@@ -913,14 +913,50 @@ def frame_aligned(metadata: Mapping) -> bool:
         frame.get("estimated_from", "")).startswith("not aligned")
 
 
-def frame_warning(dataset: Dataset) -> str | None:
-    """The one-line warning for a dataset whose frame is not aligned (:func:`frame_aligned`):
-    models read +y as the direction from the leader toward the follower (the robot stands on
-    it in ``replay --sim`` and ``live``; a model trained in one frame misreads trials of
-    another). None for an aligned dataset."""
-    if frame_aligned(dataset.metadata):
+#: The recordings' leader-to-follower direction (horizontal) further than this (degrees)
+#: from +y is not the trial layout's frame (in the shipped dataset it is 28 degrees off, each
+#: partner's right hand to their right; a frame turned by 90 degrees reads 62 or 118).
+FRAME_DIRECTION_TOLERANCE_DEG = 60.0
+
+
+def leader_to_follower_deg(trials) -> float | None:
+    """The angle (degrees, in [0, 180]) from +y of the median horizontal direction from the
+    leader's wrist to the follower's at each trial's first sample where both are measured;
+    None without such a sample."""
+    directions = []
+    for trial in trials:
+        if trial.follower is None:
+            continue
+        both = np.flatnonzero(np.all(np.isfinite(trial.leader), axis=1)
+                              & np.all(np.isfinite(trial.follower), axis=1))
+        if both.size:
+            d = trial.follower[both[0], :2] - trial.leader[both[0], :2]
+            if np.linalg.norm(d) > 0.0:
+                directions.append(d / np.linalg.norm(d))
+    if not directions:
         return None
+    x, y = np.median(np.array(directions), axis=0)
+    return float(np.degrees(np.arctan2(abs(x), y)))
+
+
+def frame_warning(dataset: Dataset) -> str | None:
+    """The one-line warning for a dataset whose frame is not aligned (:func:`frame_aligned`)
+    or whose recordings say +y is not the direction from the leader toward the follower
+    (:func:`leader_to_follower_deg` beyond :data:`FRAME_DIRECTION_TOLERANCE_DEG`): models read
+    +y so (the robot stands on it in ``replay --sim`` and ``live`` without ``--frame``; a
+    model trained in one frame misreads trials of another). None otherwise."""
     where = "dataset.json" if dataset.root is None else Path(dataset.root) / "dataset.json"
-    return (f"{where}: the frame is not aligned (imported with --no-align): +y need not point "
-            "from the leader toward the follower, as a model's frame takes it (the robot "
-            "stands there in replay --sim and live; trials of another frame are misread)")
+    if not frame_aligned(dataset.metadata):
+        return (f"{where}: the frame is not aligned (imported with --no-align): +y need not "
+                "point from the leader toward the follower, as a model's frame takes it (the "
+                "robot stands there in replay --sim and live; trials of another frame are "
+                "misread)")
+    angle = leader_to_follower_deg(dataset.trials)
+    if angle is None or angle <= FRAME_DIRECTION_TOLERANCE_DEG:
+        return None
+    where = dataset.root if dataset.root is not None else "the dataset"
+    return (f"{where}: the recordings' leader-to-follower direction is {angle:.0f} degrees "
+            "from +y, where the trial layout's frame has it (z up, +y from the leader toward "
+            "the follower): a model trained on them places the simulated robot wrongly "
+            "without --frame (replay --sim and live refuse it), and misreads trials of the "
+            "layout's frame")

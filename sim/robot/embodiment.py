@@ -83,7 +83,8 @@ def prepare_robot(model: HandoverModel, config: RobotConfig, rng: np.random.Gene
     try:
         workspace = map_workspace(config, rng, ik.body)
         if calibration is None:
-            calibration, _ = default_calibration(config, workspace, model.handover_point)
+            calibration, _ = default_calibration(config, workspace, model.handover_point,
+                                                 model.leader_handover.onset_reference)
     except BaseException:
         ik.close()
         raise
