@@ -22,7 +22,9 @@ measurement has arrived for ``stream_timeout_s`` (missing samples, or a gap with
 before the next). A hand that stops at the handover point therefore
 stays engaged. A movement that is not engaged and comes to rest elsewhere (a placement, done) is
 *settled*: the evidence is frozen until the hand is back where the movement began, so that the
-person bringing the object back from the tower cannot add up to a handover.
+person bringing the object back from the tower cannot add up to a handover, or until it goes
+on, more than :data:`REACH_ON_M` further from where the movement began than where it came to
+rest: a reach paused on the way (a person who hesitates mid-reach, then hands the object over).
 
 *Still* is judged on where the filtered hand goes, not on its speed: it has stayed within
 ``rest_speed * rest_time_s`` of one point for ``rest_time_s`` (slower than ``rest_speed`` on
@@ -52,6 +54,11 @@ MAX_MOVING_SPEED_M_S = 5.0
 MAX_REST_TIME_S = 10.0
 MAX_REST_RADIUS_M = 2.0
 MAX_STREAM_TIMEOUT_S = 2.0
+#: A settled movement goes on (its evidence counts again) once the hand is this much (m)
+#: further from where the movement began than where it came to rest: a reach paused on the
+#: way, not the hand bringing a placed object back (lifted off the tower, it comes no more
+#: than a few centimetres further out).
+REACH_ON_M = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,14 +90,16 @@ class GateState:
     """Attributes: ``phase``; ``origin`` (3,) where the movement began (m, NaN when idle);
     ``still_since`` (s) and ``still_at`` (3,) (m): since when the hand has stayed within
     ``rest_speed * rest_time_s`` of ``still_at`` (NaN when idle); ``settled``: the movement
-    has come to rest away from where it began (the reach is over: no more evidence until the
-    next movement)."""
+    has come to rest away from where it began (the reach is over: no more evidence while the
+    hand comes no further from where the movement began than ``settled_reach_m`` (m, its
+    distance from there when it settled, NaN when not settled) and :data:`REACH_ON_M`)."""
 
     phase: str = "idle"
     origin: np.ndarray = None
     still_since: float = float("nan")
     settled: bool = False
     still_at: np.ndarray = None
+    settled_reach_m: float = float("nan")
 
     def __post_init__(self):
         if self.phase not in PHASES:
@@ -158,6 +167,12 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     phase = ("observing" if decision == "undecided" or (decision == "handover"
                                                         and not approaching) else decision)
     # A movement that is not a handover and has come to rest away from where it began is
-    # over: what the hand does next (bringing a placed object back, say) is not more of it.
-    settled = state.settled or (rested and phase != "handover")
-    return GateState(phase, state.origin, still_since, settled, still_at), False
+    # over: what the hand does next (bringing a placed object back, say) is not more of it,
+    # unless it goes on further from where the movement began (a reach paused on the way).
+    reach = float(np.linalg.norm(position - state.origin))
+    settled, settled_reach = state.settled, state.settled_reach_m
+    if settled and reach > settled_reach + REACH_ON_M:
+        settled, settled_reach = False, float("nan")
+    if not settled and rested and phase != "handover":
+        settled, settled_reach = True, reach
+    return GateState(phase, state.origin, still_since, settled, still_at, settled_reach), False

@@ -170,6 +170,34 @@ def test_what_the_robot_did_is_its_engagement_and_its_last_movements_decision():
                    "idle observing observing") == ("place", 2, 2)
     assert decided("undecided undecided", "00", "idle idle") == ("undecided", None, None)
     assert decided("undecided undecided", "00", "idle observing") == ("undecided", None, 1)
+    # A twitch after the placement decides nothing (a reviewer's case: it read undecided).
+    assert decided("undecided place place undecided undecided undecided", "000000",
+                   "idle place place idle observing idle") == ("place", 1, 2)
+
+
+def test_a_coupling_let_go_of_before_the_exchange_is_told_from_a_hand_drawn_back():
+    """``abandoned`` read the decision at the trial's end: a stream lost while engaged (the
+    gate idle, the decision still ``handover`` before the reset) was no longer flagged once
+    the decision became the last movement's (found by a reviewer)."""
+    from sim.replay.evaluation import let_go
+
+    far, home = np.array([0.0, 0.4, 0.2]), np.zeros(3)
+
+    def gone(phases, engaged, where):
+        positions = np.array([home] + [far] * (len(phases.split()) - 1))
+        positions[-1] = where
+        return let_go(np.array(phases.split()), np.array([c == "1" for c in engaged]),
+                      positions, 0.1)
+
+    # Lost stream while engaged: idle with the hand out there.
+    assert gone("observing handover handover idle", "0110", far)
+    # The evidence fell back to a placement.
+    assert gone("observing handover place place", "0100", far)
+    # Drawn back and at rest where it began: the movement's natural end.
+    assert not gone("observing handover observing idle", "0100", home + 0.02)
+    # Still engaged at the end, or never engaged.
+    assert not gone("observing handover handover handover", "0111", far)
+    assert not gone("observing observing place place", "0000", far)
 
 
 def test_a_placement_recorded_on_to_its_return_to_rest_scores_as_the_placement(trained_model,

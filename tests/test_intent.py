@@ -614,6 +614,28 @@ def test_each_movement_of_a_session_starts_afresh_past_marker_noise(trained_mode
         assert not engaged[len(before):].any(), (handover.trial_id, place.trial_id)
 
 
+def test_a_handover_paused_on_the_way_is_still_taken(trained_model, dataset):
+    """A hand still for 0.3 s away from where it began is settled: with stillness judged by
+    where the hand goes (item 137) a person pausing mid-reach was settled there, its later
+    evidence frozen, and the robot never engaged on the rest of the handover (10 of 12 of
+    dyad05's and dyad06's with a 0.3 s pause at half the motion; found by a reviewer). The
+    reach goes on once the hand is REACH_ON_M further from where it began."""
+    from sim.data.stats import segment_wrist
+
+    rng = np.random.default_rng(2)
+    _, test = split_by_subject(dataset, TEST_SUBJECTS)
+    for trial in test.with_label("handover"):
+        segment, _, _ = segment_wrist(trial)
+        leader = _finite(trial.leader)
+        t = trial.t[np.all(np.isfinite(trial.leader), axis=1)]
+        half = int(np.searchsorted(t, 0.5 * (segment.onset_t + segment.arrival_t)))
+        paused = np.vstack([leader[:half],
+                            _still_with_marker_noise(trained_model, leader[half], 0.6, rng),
+                            leader[half:]])
+        run = run_trial(trained_model, np.arange(len(paused)) / 120.0, paused)
+        assert run.column("engaged").any(), trial.trial_id
+
+
 def test_an_occluded_wrist_holds_the_follower_until_it_is_measured_again(trained_model,
                                                                            dataset):
     """Over an occlusion (missing samples) mid-handover the pipeline kept commanding the

@@ -1426,8 +1426,9 @@ def test_the_replay_line_of_a_recording_replays_it_as_the_session_ran(tmp_path):
 
 def test_a_session_gives_the_interpreter_settings_it_changed_back(small_model):
     """The loop freezes the garbage collector's objects and shortens the switch interval for
-    its ticks; both are the process's, so a notebook or a test process that runs a session
-    gets them back as they were, however the loop ends."""
+    its ticks, and the arm's parking after it; both are the process's, so a notebook or a
+    test process that runs a session gets them back as they were when it closes the session,
+    however the loop ended."""
     import gc
 
     from sim.live.runner import LiveSession
@@ -1446,10 +1447,15 @@ def test_a_session_gives_the_interpreter_settings_it_changed_back(small_model):
                 raise KeyboardInterrupt
             return len(ticks) >= 3
 
-        if ending == "raised":
-            with pytest.raises(KeyboardInterrupt):
-                session.run(duration_s=10.0, should_stop=should_stop)
-        else:
-            assert session.run(duration_s=10.0, should_stop=should_stop) == "stopped"
+        try:
+            if ending == "raised":
+                with pytest.raises(KeyboardInterrupt):
+                    session.run(duration_s=10.0, should_stop=should_stop)
+            else:
+                assert session.run(duration_s=10.0, should_stop=should_stop) == "stopped"
+            # Parking the arm runs on the session's settings.
+            assert sys.getswitchinterval() == 0.001
+        finally:
+            session.close()
         assert sys.getswitchinterval() == before
         assert gc.get_freeze_count() == frozen

@@ -729,15 +729,16 @@ def test_an_unknown_model_is_refused():
         ICubKinematics(replace(CONFIG, model="iCubNowhere"))
 
 
-@pytest.mark.parametrize("turn_deg, refused", [(0, False), (20, False), (90, True),
-                                               (-100, True), (180, True)])
+@pytest.mark.parametrize("turn_deg, refused", [(0, False), (30, False), (90, True),
+                                               (-90, True), (180, True)])
 def test_a_model_in_another_frame_is_refused_by_the_default_placement(small_model, dataset,
                                                                       turn_deg, refused):
-    """The default placement stands the robot on +y of the handover point facing -y, the
-    trial layout's frame. A model trained in a lab's frame turned about z was placed so
-    without a word: the robot stood beside the person or where they were (in a reviewer's
-    replays, 6 of 12 handovers contacts, 16 trials touched, at 180 degrees). The recordings
-    that train such a model are warned of."""
+    """The default placement stands the robot on +y of the handover point facing -y, the trial
+    layout's frame (the follower's hand at the exchange on +y of the leader's). A model
+    trained in a lab's frame turned about z was placed so without a word: the robot stood
+    beside the person or where they were (in a reviewer's replays, 6 of 12 handovers
+    contacts, 16 trials touched, at 180 degrees). The recordings that train such a model are
+    warned of."""
     from scipy.spatial.transform import Rotation
 
     from sim.data.recordings import Dataset, Trial, frame_warning
@@ -745,16 +746,16 @@ def test_a_model_in_another_frame_is_refused_by_the_default_placement(small_mode
 
     turn = Rotation.from_euler("z", turn_deg, degrees=True).as_matrix()
     handover = turn @ small_model.handover_point
-    start = turn @ small_model.leader_handover.onset_reference
+    follower = turn @ small_model.cds.slave.attractor
     trials = [Trial(tr.trial_id, tr.label, tr.subject, tr.t, tr.leader @ turn.T,
                     None if tr.follower is None else tr.follower @ turn.T)
               for tr in dataset.trials[:12]]
     warning = frame_warning(Dataset(trials, dataset.metadata, dataset.root))
     if refused:
-        with pytest.raises(DataError, match=r"degrees from -y of its handover point; give "
-                                            r"--frame CALIB.json"):
-            check_default_frame(handover, start)
-        assert "leader-to-follower direction is" in warning
+        with pytest.raises(DataError, match=r"its follower's hand at the exchange is \d+ "
+                                            r"degrees from \+y of the leader's; give --frame"):
+            check_default_frame(handover, follower)
+        assert "the follower's at the exchange is" in warning
     else:
-        check_default_frame(handover, start)
+        check_default_frame(handover, follower)
         assert warning is None

@@ -236,7 +236,7 @@ def run(args) -> int:
     if args.sim and root2task is None:
         from sim.robot.frames import check_default_frame
 
-        check_default_frame(model.handover_point, model.leader_handover.onset_reference)
+        check_default_frame(model.handover_point, model.cds.slave.attractor)
     stream = args.stream or (f"{DEFAULT_STREAM}-{os.getpid()}" if args.human is not None
                              else DEFAULT_STREAM)
     return _run(args, model, stream, capture2task, root2task)

@@ -171,7 +171,7 @@ def run(args) -> int:
     calibration = read_calibration(args.frame) if args.frame is not None else None
     if args.sim and calibration is None:
         # Before any work (a dataset's sessions are replayed in worker processes).
-        check_default_frame(model.handover_point, model.leader_handover.onset_reference)
+        check_default_frame(model.handover_point, model.cds.slave.attractor)
     if dataset_mode:
         dataset = read_dataset(args.inputs[0])
         warn_frame(dataset, "replay")

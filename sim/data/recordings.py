@@ -913,30 +913,35 @@ def frame_aligned(metadata: Mapping) -> bool:
         frame.get("estimated_from", "")).startswith("not aligned")
 
 
-#: The recordings' leader-to-follower direction (horizontal) further than this (degrees)
-#: from +y is not the trial layout's frame (in the shipped dataset it is 28 degrees off, each
-#: partner's right hand to their right; a frame turned by 90 degrees reads 62 or 118).
-FRAME_DIRECTION_TOLERANCE_DEG = 60.0
+#: The direction from the leader's hand to the follower's at the exchange (horizontal)
+#: further than this (degrees) from +y is not the trial layout's frame (in the shipped
+#: dataset it is 1 degree off: both hands hold the object side by side along +y; a frame
+#: turned by 90 degrees about z reads 90).
+FRAME_DIRECTION_TOLERANCE_DEG = 45.0
+
+
+def horizontal_angle_from_y(direction) -> float:
+    """The angle (degrees, in [0, 180]) of ``direction``'s horizontal part (x, y) from +y."""
+    return float(np.degrees(np.arctan2(abs(direction[0]), direction[1])))
 
 
 def leader_to_follower_deg(trials) -> float | None:
-    """The angle (degrees, in [0, 180]) from +y of the median horizontal direction from the
-    leader's wrist to the follower's at each trial's first sample where both are measured;
-    None without such a sample."""
+    """The angle from +y (:func:`horizontal_angle_from_y`) of the median horizontal direction
+    from the leader's wrist to the follower's at each handover's last sample where both are
+    measured (the exchange, in the trial layout); None without such a sample."""
     directions = []
     for trial in trials:
-        if trial.follower is None:
+        if trial.follower is None or trial.label != "handover":
             continue
         both = np.flatnonzero(np.all(np.isfinite(trial.leader), axis=1)
                               & np.all(np.isfinite(trial.follower), axis=1))
         if both.size:
-            d = trial.follower[both[0], :2] - trial.leader[both[0], :2]
+            d = trial.follower[both[-1], :2] - trial.leader[both[-1], :2]
             if np.linalg.norm(d) > 0.0:
                 directions.append(d / np.linalg.norm(d))
     if not directions:
         return None
-    x, y = np.median(np.array(directions), axis=0)
-    return float(np.degrees(np.arctan2(abs(x), y)))
+    return horizontal_angle_from_y(np.median(np.array(directions), axis=0))
 
 
 def frame_warning(dataset: Dataset) -> str | None:
@@ -955,8 +960,8 @@ def frame_warning(dataset: Dataset) -> str | None:
     if angle is None or angle <= FRAME_DIRECTION_TOLERANCE_DEG:
         return None
     where = dataset.root if dataset.root is not None else "the dataset"
-    return (f"{where}: the recordings' leader-to-follower direction is {angle:.0f} degrees "
-            "from +y, where the trial layout's frame has it (z up, +y from the leader toward "
-            "the follower): a model trained on them places the simulated robot wrongly "
-            "without --frame (replay --sim and live refuse it), and misreads trials of the "
-            "layout's frame")
+    return (f"{where}: the direction from the leader's hand to the follower's at the exchange "
+            f"is {angle:.0f} degrees from +y, where the trial layout's frame has it (z up, +y "
+            "from the leader toward the follower): a model trained on them places the "
+            "simulated robot wrongly without --frame (replay --sim and live refuse it), and "
+            "misreads trials of the layout's frame")

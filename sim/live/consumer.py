@@ -389,7 +389,10 @@ class WristReceiver:
                 # thread died with a traceback and the session read the silence as a stream
                 # stalled, then lost.
                 self.failure = error
-                self.on_fault("receiver failed", failure_text(error))
+                try:
+                    self.on_fault("receiver failed", failure_text(error))
+                except Exception:  # the trace on the same full disk: the failure stands
+                    pass
                 return
         self._measure_rate()  # a connection shorter than the rate's check, counted too
 

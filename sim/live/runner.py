@@ -413,6 +413,8 @@ class LiveSession:
         self._movement_away = 0.0
         self._taken = False
         self._commanded = None
+        #: The switch interval and freeze count :meth:`run` found (None before it ran).
+        self._interpreter = None
         if hasattr(follower, "on_command"):
             follower.on_command(self._command_sent)
 
@@ -548,22 +550,18 @@ class LiveSession:
         period = 1.0 / self.watchdog.control_hz
         # Everything built so far (models, robot, scene) is moved out of the garbage
         # collector's reach: a full collection over it paused a tick for tens of ms.
-        # Both are the process's, not the session's: they are given back when the loop ends
-        # (a notebook or a test process runs on after it); objects the process had frozen
-        # before stay frozen (a freeze cannot be undone in part).
-        frozen_before = gc.get_freeze_count()
+        # Both are the process's, not the session's: :meth:`close` gives them back, after
+        # the arm is parked, whose ticks need them as much (a notebook or a test process runs
+        # on after it); objects the process had frozen before stay frozen (a freeze cannot be
+        # undone in part).
+        if self._interpreter is None:
+            self._interpreter = (sys.getswitchinterval(), gc.get_freeze_count())
         gc.collect()
         gc.freeze()
         # The receiver's thread gets the interpreter back within 1 ms, not Python's 5 ms.
-        switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(0.001)
-        try:
-            with thread_priority(CONTROL_PRIORITY):
-                return self._loop(period, duration_s, should_stop, first_sample_timeout_s)
-        finally:
-            sys.setswitchinterval(switch_interval)
-            if not frozen_before:
-                gc.unfreeze()
+        with thread_priority(CONTROL_PRIORITY):
+            return self._loop(period, duration_s, should_stop, first_sample_timeout_s)
 
     def _loop(self, period: float, duration_s, should_stop, first_sample_timeout_s) -> str:
         # The first deadline is the first one ahead (setting up and resolving the stream took
@@ -704,6 +702,14 @@ class LiveSession:
             self.tracer.thresholds(t, recognizer.upper, recognizer.lower)
 
     def close(self) -> None:
+        """The recording closed, the thresholds traced at the end, and the interpreter's
+        switch interval and garbage collector given back as :meth:`run` found them."""
+        if self._interpreter is not None:
+            switch_interval, frozen_before = self._interpreter
+            self._interpreter = None
+            sys.setswitchinterval(switch_interval)
+            if not frozen_before:
+                gc.unfreeze()
         if self.recorder is not None:
             self.recorder.close()
         if self._last_t is not None:

@@ -42,8 +42,8 @@ from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
 
 __all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "evaluate_trials", "recorded_reach",
-           "robot_decision", "session_order", "follower_reference", "summarise_evaluation",
-           "TrialResult"]
+           "robot_decision", "movements", "let_go", "session_order", "follower_reference",
+           "summarise_evaluation", "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -140,16 +140,17 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     positions = run.column("position")
     if segment is None:
         segment, _, _ = segment_wrist(trial)
-    decision, first, last = robot_decision(decisions, run.column("engaged"),
-                                           run.column("gate_phase"))
+    decision, first, _ = robot_decision(decisions, run.column("engaged"),
+                                        run.column("gate_phase"))
     decision_time = float(t[first]) if first is not None else None
     span = max(segment.arrival_t - segment.onset_t, 1e-9)
     fraction = None if decision_time is None else (decision_time - segment.onset_t) / span
     record = {"trial_id": trial.trial_id, "label": trial.label, "subject": trial.subject,
               "decision": decision, "decision_time": decision_time,
               "decision_fraction": fraction, "engaged": bool(run.column("engaged").any()),
-              # Engaged on, then let go: the decision standing at the end is not a handover.
-              "abandoned": bool(decision == "handover" and decisions[last] != "handover"),
+              # Engaged on, then let go of before the exchange.
+              "abandoned": let_go(run.column("gate_phase"), run.column("engaged"), positions,
+                                  model.gate.rest_radius_m),
               "partner_movements": int(run.records[0].partner_movements),
               "coupling_rmse_m": None, "coupling_only_rmse_m": None,
               "arrival_time_difference_s": None, "final_distance_to_leader_m": None,
@@ -181,29 +182,56 @@ def robot_decision(decisions, engaged, phases) -> tuple[str, int | None, int | N
     """What the robot did in a trial, from its pipeline records' ``decision``, ``engaged`` and
     ``gate_phase`` columns (each ``(n,)``): ``handover`` if the coupling ever engaged, its
     first sample the engagement's; else the decision standing when the trial's last movement
-    ended (its last sample with the gate not idle: a movement that went back to rest where
-    it began has its evidence reset there, and that reset is no decision), its first sample
-    the first in that movement with that decision; a ``handover`` decision that never
-    engaged (the hand never nearer the handover point than where it began) is ``place``: the
-    robot stayed. Returns the decision, that first sample's index and the last movement's
-    last index (``("undecided", None, None)`` for a trial whose hand never moved)."""
-    moving = np.flatnonzero(phases != "idle")
-    if moving.size == 0:
+    that ended decided ended (its last sample with the gate not idle: a movement that went
+    back to rest where it began has its evidence reset there, and that reset is no decision;
+    a twitch after it decides nothing), its first sample the first in that movement with that
+    decision; a ``handover`` decision that never engaged (the hand never nearer the handover
+    point than where it began) is ``place``: the robot stayed. Returns the decision, that
+    first sample's index and that movement's last index (``("undecided", None, None)`` for a
+    trial whose hand never moved; the last movement's last index when none decided)."""
+    spans = movements(phases)
+    if not spans:
         return "undecided", None, None
-    last = int(moving[-1])
     if engaged.any():
-        return "handover", int(np.flatnonzero(engaged)[0]), last
-    decision = str(decisions[last])
-    if decision == "undecided":
-        return decision, None, last
-    # The last movement: from the gate's leaving idle before ``last``.
-    idle = np.flatnonzero(phases[:last] == "idle")
-    start = int(idle[-1]) + 1 if idle.size else 0
+        return "handover", int(np.flatnonzero(engaged)[0]), spans[-1][1]
+    # The last movement that ended decided (a twitch after a placement decides nothing).
+    decided = [(a, b) for a, b in spans if decisions[b] != "undecided"]
+    if not decided:
+        return "undecided", None, spans[-1][1]
+    start, last = decided[-1]
     # A handover decided while the hand never came nearer the handover point engaged nothing:
     # the robot stayed, as for a placement (by its first place decision, else the end).
-    decision = "place" if decision == "handover" else decision
+    decision = "place" if decisions[last] == "handover" else str(decisions[last])
     reached = np.flatnonzero(decisions[start:last + 1] == decision)
     return decision, start + int(reached[0]) if reached.size else last, last
+
+
+def movements(phases) -> list[tuple[int, int]]:
+    """The movements of a trial's ``gate_phase`` column ``(n,)``: each run of samples with the
+    gate not idle, as ``(first, last)`` indices, in order."""
+    moving = np.concatenate([[False], np.asarray(phases) != "idle", [False]])
+    edges = np.flatnonzero(np.diff(moving.astype(np.int8)))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def let_go(phases, engaged, positions, rest_radius_m: float) -> bool:
+    """Whether the coupling, engaged in a trial (its records' ``gate_phase``, ``engaged``
+    ``(n,)`` and filtered ``position`` ``(n, 3)`` columns), was let go of before the exchange:
+    after its last engaged sample the gate turned to ``place`` (the evidence fell back), or
+    went idle with the hand further than ``rest_radius_m`` (m) from where that movement began
+    (a lost stream), rather than the hand drawing back and coming to rest there."""
+    if not engaged.any():
+        return False
+    last = int(np.flatnonzero(engaged)[-1])
+    start = next(a for a, b in movements(phases) if a <= last <= b)
+    after = phases[last + 1:]
+    if (after == "place").any():
+        return True
+    idle = np.flatnonzero(after == "idle")
+    if not idle.size:
+        return False
+    where = positions[last + 1 + int(idle[0])]
+    return not bool(np.linalg.norm(where - positions[start]) < rest_radius_m)
 
 
 def session_order(trials) -> list[int]:

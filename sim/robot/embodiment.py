@@ -84,7 +84,7 @@ def prepare_robot(model: HandoverModel, config: RobotConfig, rng: np.random.Gene
         workspace = map_workspace(config, rng, ik.body)
         if calibration is None:
             calibration, _ = default_calibration(config, workspace, model.handover_point,
-                                                 model.leader_handover.onset_reference)
+                                                 model.cds.slave.attractor)
     except BaseException:
         ik.close()
         raise

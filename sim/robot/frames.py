@@ -31,7 +31,11 @@ from scipy.spatial.transform import Rotation
 
 from dynamics._checks import finite_point
 from dynamics.errors import DataError
-from sim.data.recordings import FRAME_DIRECTION_TOLERANCE_DEG, MILLIMETRE_SUSPICION_M
+from sim.data.recordings import (
+    FRAME_DIRECTION_TOLERANCE_DEG,
+    MILLIMETRE_SUSPICION_M,
+    horizontal_angle_from_y,
+)
 
 from .config import RobotConfig
 from .icub import ROOT_FORWARD
@@ -94,37 +98,37 @@ def facing_leader() -> np.ndarray:
     return Rotation.from_euler("z", angle).as_matrix()
 
 
-def check_default_frame(handover_point, leader_start) -> None:
-    """Refuse a model whose frame the default placement does not fit: ``leader_start (3,)``
-    (m, task frame: where the model's leader movements begin on average; None: not known,
-    nothing checked) further than :data:`sim.data.recordings.FRAME_DIRECTION_TOLERANCE_DEG`
-    from -y of its ``handover_point (3,)`` (in the shipped models 28 degrees). The robot would
-    stand beside the person or where they are: in a reviewer's replays of a model trained in
-    a frame turned by 180 degrees, 6 of 12 handovers were contacts.
+def check_default_frame(handover_point, follower_end) -> None:
+    """Refuse a model whose frame the default placement does not fit: its follower's hand at
+    the exchange, ``follower_end (3,)`` (m, task frame: the follower DS's attractor), further
+    than :data:`sim.data.recordings.FRAME_DIRECTION_TOLERANCE_DEG` from +y of its
+    ``handover_point (3,)`` (the leader's hand there; 1 degree in the shipped models, both
+    hands holding the object side by side along +y). The robot would stand beside the person
+    or where they are: in a reviewer's replays of a model trained in a frame turned by 180
+    degrees, 6 of 12 handovers were contacts.
 
     Raises
     ------
     DataError
         Naming the angle and the ``--frame`` that places the robot instead."""
-    if leader_start is None:
-        return
-    away = np.asarray(leader_start, dtype=float)[:2] - np.asarray(handover_point, float)[:2]
-    angle = float(np.degrees(np.arctan2(abs(away[0]), -away[1])))
-    if np.linalg.norm(away) > 0.0 and angle > FRAME_DIRECTION_TOLERANCE_DEG:
+    toward = np.asarray(follower_end, dtype=float)[:2] - np.asarray(handover_point, float)[:2]
+    angle = horizontal_angle_from_y(toward)
+    if np.linalg.norm(toward) > 0.0 and angle > FRAME_DIRECTION_TOLERANCE_DEG:
         raise DataError(
             f"the model's frame is not the one the default robot placement takes (z up, +y "
-            f"from the leader toward the follower): its leader's movements begin {angle:.0f} "
-            "degrees from -y of its handover point; give --frame CALIB.json with the robot's "
-            "root2task (see docs/simulation.md, frames)")
+            f"from the leader toward the follower): its follower's hand at the exchange is "
+            f"{angle:.0f} degrees from +y of the leader's; give --frame CALIB.json with the "
+            "robot's root2task (see docs/simulation.md, frames)")
 
 
 def default_calibration(config: RobotConfig, workspace: Workspace, handover_point,
-                        leader_start=None) -> tuple[RootToTask, np.ndarray]:
+                        follower_end=None) -> tuple[RootToTask, np.ndarray]:
     """The default ``root2task`` (see the module docstring) and the robot's handover point in
     its root frame (m); ``handover_point (3,)`` is the learned one (m, task frame), and
-    ``leader_start (3,)``, where the leader's movements begin, is checked against it
-    (:func:`check_default_frame`)."""
-    check_default_frame(handover_point, leader_start)
+    ``follower_end (3,)``, where the follower's hand meets it (None: not checked), is checked
+    against it (:func:`check_default_frame`)."""
+    if follower_end is not None:
+        check_default_frame(handover_point, follower_end)
     rotation = facing_leader()
     toward = rotation.T @ TOWARD_LEADER
     robot_point = workspace.furthest_reach(toward, config.handover_height_m,
