@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -246,6 +248,19 @@ def test_manifest_errors(tmp_path, manifest, message):
 def test_dataset_json_errors(tmp_path, metadata, message):
     write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n", metadata=metadata)
     with pytest.raises(DataError, match=message):
+        read_dataset(tmp_path)
+
+
+@pytest.mark.parametrize("units", ["m", "metres", "Meters", " metre "])
+def test_the_unit_may_be_written_out(tmp_path, units):
+    """``"units": "metres"`` was refused as "units 'metres': the trial layout is in metres"
+    (found by a reviewer acting as a lab)."""
+    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n1,0.1,0.2,0.9,,,\n",
+                 metadata=json.dumps({"units": units}))
+    assert read_dataset(tmp_path).trials[0].leader[0, 2] == 0.9
+    write_layout(tmp_path, f"{HEADER}\n0,0.1,0.2,0.9,,,\n1,0.1,0.2,0.9,,,\n",
+                 metadata=json.dumps({"units": ["m"]}))
+    with pytest.raises(DataError, match=r"field 'units': units \['m'\]"):
         read_dataset(tmp_path)
 
 

@@ -616,6 +616,11 @@ def read_trial(path: Path | str, trial_id: str, label: str, subject: str) -> Tri
     return trial
 
 
+#: How ``dataset.json`` may name the trial layout's unit (any case): a lab writing it out in
+#: full was refused, "units 'metres': the trial layout is in metres" (found by a reviewer).
+METRE_NAMES = ("m", "metre", "metres", "meter", "meters")
+
+
 def _read_metadata(path: Path) -> dict:
     try:
         metadata = json.loads(read_text(path))
@@ -624,7 +629,7 @@ def _read_metadata(path: Path) -> dict:
     if not isinstance(metadata, dict):
         raise DataError("expected a JSON object", path, 1)
     units = metadata.get("units", "m")
-    if units != "m":
+    if not (isinstance(units, str) and units.strip().lower() in METRE_NAMES):
         raise DataError(f"units {units!r}: the trial layout is in metres ('m')", path,
                         field="units")
     rate = metadata.get("rate_hz")
