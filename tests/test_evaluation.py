@@ -242,3 +242,34 @@ def test_trials_of_another_frame_than_the_models_are_warned_of(small_model, data
     err = capsys.readouterr().err
     assert err.startswith("resonance evaluate: warning: the trials' leader begins 3.")
     assert "recorded in another frame?" in err and err.count("\n") == 1
+
+
+def test_a_model_whose_training_found_no_safe_stopping_rule_is_warned_of_where_it_runs(
+        small_model, capsys):
+    """``train`` and ``cv`` warned that no candidate stopping rule was safe; ``live``,
+    ``replay`` and ``evaluate`` loaded the model file and drove the robot without a word
+    (found by a reviewer)."""
+    import dataclasses
+
+    from sim.commands.evaluate import warn_unsafe_rule
+
+    summary = dict(small_model.provenance["training_summary"])
+    replays = summary["calibration"]["held_out_replays"]
+    assert replays and all("safe" in r for r in replays)
+    warn_unsafe_rule(small_model, "live")
+    assert capsys.readouterr().err == ""  # its rule was safe
+    unsafe = {**summary, "calibration": {**summary["calibration"], "held_out_replays": [
+        {**r, "safe": False} for r in replays]}}
+    model = dataclasses.replace(small_model, provenance={
+        **small_model.provenance, "training_summary": unsafe})
+    warn_unsafe_rule(model, "live")
+    err = capsys.readouterr().err
+    assert err.startswith("resonance live: warning: the model was calibrated, but no candidate "
+                          "stopping rule was safe") and err.count("\n") == 1
+    # A model from before the flag, or without a calibration: nothing said.
+    old = {**summary, "calibration": {**summary["calibration"], "held_out_replays": [
+        {k: v for k, v in r.items() if k != "safe"} for r in replays]}}
+    warn_unsafe_rule(dataclasses.replace(small_model, provenance={"training_summary": old}),
+                     "live")
+    warn_unsafe_rule(dataclasses.replace(small_model, provenance={}), "live")
+    assert capsys.readouterr().err == ""

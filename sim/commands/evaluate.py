@@ -147,6 +147,20 @@ def warn_away_from_model(model, trials, command: str) -> None:
               file=sys.stderr)
 
 
+def warn_unsafe_rule(model, command: str) -> None:
+    """One warning line on stderr for a model whose training chose a stopping rule with no
+    candidate safe (:func:`intent.training.stopping_rule_safe` of its provenance's training
+    summary; ``train`` and ``cv`` warned of it, and a model file outlives their output)."""
+    from intent.training import stopping_rule_safe
+    from sim.commands.train import UNSAFE_RULE
+
+    summary = model.provenance.get("training_summary")
+    calibration = summary.get("calibration") if isinstance(summary, dict) else None
+    if isinstance(calibration, dict) and not stopping_rule_safe(calibration):
+        print(f"resonance {command}: warning: the model was calibrated, {UNSAFE_RULE}",
+              file=sys.stderr)
+
+
 def warn_frame(dataset, command: str) -> None:
     """One warning line on stderr when ``dataset``'s frame is not aligned, +y not from the
     leader toward the follower (:func:`sim.data.recordings.frame_warning`)."""
@@ -277,6 +291,7 @@ def run(args) -> int:
     warn_training_trials(model, args.dataset, dataset.trials)
     warn_rate(model, dataset.trials, "evaluate")
     warn_away_from_model(model, dataset.trials, "evaluate")
+    warn_unsafe_rule(model, "evaluate")
     warn_frame(dataset, "evaluate")
     # Every trial's motion is found first: a trial too short to score stops the command
     # before any work, naming its file.

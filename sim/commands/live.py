@@ -212,6 +212,7 @@ def print_report(report: dict) -> None:
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
+    from sim.commands.evaluate import warn_unsafe_rule
     from sim.commands.human import DEFAULT_STREAM
 
     if args.human is not None and {"-h", "--help"} & set(args.human):
@@ -226,6 +227,7 @@ def run(args) -> int:
         raise DataError(f"--cpu {args.cpu}: not a core this process may run on "
                         f"({', '.join(map(str, sorted(cores)))})")
     model = load_handover_model(args.model)
+    warn_unsafe_rule(model, "live")
     capture2task = root2task = None
     if args.frame is not None:
         from sim.robot.frames import read_calibration

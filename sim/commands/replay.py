@@ -146,7 +146,12 @@ def _distinct_ids(trials):
 def run(args) -> int:
     from dynamics.errors import DataError
     from intent.bundle import load_handover_model
-    from sim.commands.evaluate import warn_away_from_model, warn_frame, warn_rate
+    from sim.commands.evaluate import (
+        warn_away_from_model,
+        warn_frame,
+        warn_rate,
+        warn_unsafe_rule,
+    )
     from sim.data.recordings import read_dataset, select_subjects
     from sim.replay.session import replay_trials, summarise_replays
     from sim.robot.frames import check_default_frame, read_calibration
@@ -168,6 +173,7 @@ def run(args) -> int:
             raise DataError(f"{flag} the simulated iCub: add --sim")
     check_gui(args.gui)
     model = load_handover_model(args.model)
+    warn_unsafe_rule(model, "replay")
     calibration = read_calibration(args.frame) if args.frame is not None else None
     if args.sim and calibration is None:
         # Before any work (a dataset's sessions are replayed in worker processes).
