@@ -89,15 +89,13 @@ class GateConfig:
 class GateState:
     """Attributes: ``phase``; ``origin`` (3,) where the movement began (m, NaN when idle);
     ``still_since`` (s) and ``still_at`` (3,) (m): since when the hand has stayed within
-    ``rest_speed * rest_time_s`` of ``still_at`` (NaN when idle); ``settled``: the movement
-    has come to rest away from where it began (the reach is over: no more evidence while the
-    hand comes no further from where the movement began than ``settled_reach_m`` (m, its
-    distance from there when it settled, NaN when not settled) and :data:`REACH_ON_M`)."""
+    ``rest_speed * rest_time_s`` of ``still_at`` (NaN when idle); ``settled_reach_m`` (m): how
+    far from where the movement began the hand came to rest, away from there and not engaged
+    (NaN while the movement is not :attr:`settled`)."""
 
     phase: str = "idle"
     origin: np.ndarray = None
     still_since: float = float("nan")
-    settled: bool = False
     still_at: np.ndarray = None
     settled_reach_m: float = float("nan")
 
@@ -109,6 +107,13 @@ class GateState:
             point = np.full(3, np.nan) if value is None else np.array(value, float)
             point.setflags(write=False)
             object.__setattr__(self, name, point)
+
+    @property
+    def settled(self) -> bool:
+        """The movement has come to rest away from where it began (the reach is over: no more
+        evidence while the hand comes no further from where the movement began than
+        ``settled_reach_m`` and :data:`REACH_ON_M`)."""
+        return not np.isnan(self.settled_reach_m)
 
     @property
     def engaged(self) -> bool:
@@ -160,19 +165,18 @@ def gate_step(config: GateConfig, state: GateState, t: float, position, speed: f
     if (np.isnan(still_since)
             or np.linalg.norm(position - still_at) > config.rest_speed * config.rest_time_s):
         still_since, still_at = t, position
-    near_origin = np.linalg.norm(position - state.origin) < config.rest_radius_m
-    rested = not np.isnan(still_since) and t - still_since >= config.rest_time_s
-    if near_origin and rested:
+    reach = float(np.linalg.norm(position - state.origin))
+    rested = t - still_since >= config.rest_time_s
+    if reach < config.rest_radius_m and rested:
         return GateState(), True
     phase = ("observing" if decision == "undecided" or (decision == "handover"
                                                         and not approaching) else decision)
     # A movement that is not a handover and has come to rest away from where it began is
     # over: what the hand does next (bringing a placed object back, say) is not more of it,
     # unless it goes on further from where the movement began (a reach paused on the way).
-    reach = float(np.linalg.norm(position - state.origin))
-    settled, settled_reach = state.settled, state.settled_reach_m
-    if settled and reach > settled_reach + REACH_ON_M:
-        settled, settled_reach = False, float("nan")
-    if not settled and rested and phase != "handover":
-        settled, settled_reach = True, reach
-    return GateState(phase, state.origin, still_since, settled, still_at, settled_reach), False
+    settled_reach = state.settled_reach_m
+    if reach > settled_reach + REACH_ON_M:  # false while not settled (NaN)
+        settled_reach = float("nan")
+    if np.isnan(settled_reach) and rested and phase != "handover":
+        settled_reach = reach
+    return GateState(phase, state.origin, still_since, still_at, settled_reach), False

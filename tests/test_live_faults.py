@@ -93,25 +93,19 @@ def test_a_second_sender_that_appears_during_the_session_is_reported_once():
     assert received and all(np.allclose(p, [0.1, -0.3, 0.8], atol=1e-6) for p in received)
 
 
-def test_a_sender_held_up_as_the_receiver_connects_is_connected_not_refused(monkeypatch):
-    """A sender held up for a second as the receiver connected (a busy machine; in the live
-    tests an outlet in the test's own process, beside a session's real-time threads, one run
-    in 12) answered too few of liblsl's first wave of clock-synchronisation probes, and the
-    next wave comes 2 s after the first: the receiver, waiting 2 s for the offset, refused the
-    stream as "vanished while connecting", though it was there. The offset is waited for over
-    three waves now. The sender in a process of its own, stopped (SIGSTOP) for 1 s from the
-    receiver's first clock probe."""
+def _sender_stopped_at_first_probe(monkeypatch, name: str, then: str,
+                                   resume_after_s: float | None = None):
+    """A sender of the wrist stream ``name`` in a process of its own, which runs the Python
+    statement ``then`` (its outlet ``o``) once its stream is up, stopped (SIGSTOP) at the
+    receiver's first clock probe and, with ``resume_after_s`` (s), let go on after it.
+    Returns the sender and the list that gets the first probe's time (``time.monotonic``)."""
     import signal
 
-    from sim.live.consumer import WristReceiver
     from sim.live.lsl import child_environment
 
-    name = stream_name("held-up")
     script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
               "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 100.0, sys.argv[1])); "
-              "print('up', flush=True); t0 = time.monotonic(); "
-              "[(time.sleep(max(0.0, t0 + k / 100 - time.monotonic())), "
-              "o.push_sample([0.1, -0.3, 0.8])) for k in range(3000)]")
+              "print('up', flush=True); " + then)
     sender = subprocess.Popen([sys.executable, "-c", script, name], env=child_environment(),
                               stdout=subprocess.PIPE, text=True)
     time_correction, probed = pylsl.StreamInlet.time_correction, []
@@ -120,10 +114,29 @@ def test_a_sender_held_up_as_the_receiver_connects_is_connected_not_refused(monk
         if not probed:
             probed.append(time.monotonic())
             os.kill(sender.pid, signal.SIGSTOP)
-            threading.Timer(1.0, os.kill, (sender.pid, signal.SIGCONT)).start()
+            if resume_after_s is not None:
+                threading.Timer(resume_after_s, os.kill, (sender.pid, signal.SIGCONT)).start()
         return time_correction(inlet, *args, **kwargs)
 
     monkeypatch.setattr(pylsl.StreamInlet, "time_correction", held_up)
+    return sender, probed
+
+
+def test_a_sender_held_up_as_the_receiver_connects_is_connected_not_refused(monkeypatch):
+    """A sender held up for a second as the receiver connected (a busy machine; in the live
+    tests an outlet in the test's own process, beside a session's real-time threads, one run
+    in 12) answered too few of liblsl's first wave of clock-synchronisation probes, and the
+    next wave comes 2 s after the first: the receiver, waiting 2 s for the offset, refused the
+    stream as "vanished while connecting", though it was there. The offset is waited for over
+    three waves now. The sender in a process of its own, stopped (SIGSTOP) for 1 s from the
+    receiver's first clock probe."""
+    from sim.live.consumer import WristReceiver
+
+    name = stream_name("held-up")
+    sender, probed = _sender_stopped_at_first_probe(
+        monkeypatch, name, "t0 = time.monotonic(); "
+        "[(time.sleep(max(0.0, t0 + k / 100 - time.monotonic())), "
+        "o.push_sample([0.1, -0.3, 0.8])) for k in range(3000)]", resume_after_s=1.0)
     received, faults = [], []
     try:
         assert sender.stdout.readline().strip() == "up"
@@ -152,23 +165,10 @@ def test_a_sender_that_answers_no_clock_probe_is_refused_as_such_not_as_vanished
     import signal
 
     import sim.live.consumer as consumer
-    from sim.live.lsl import StreamNotFound, child_environment
+    from sim.live.lsl import StreamNotFound
 
     name = stream_name("no-offset")
-    script = ("import sys, time; from sim.live.lsl import pylsl, wrist_stream_info; "
-              "o = pylsl.StreamOutlet(wrist_stream_info(sys.argv[1], 100.0, sys.argv[1])); "
-              "print('up', flush=True); time.sleep(60)")
-    sender = subprocess.Popen([sys.executable, "-c", script, name], env=child_environment(),
-                              stdout=subprocess.PIPE, text=True)
-    time_correction, probed = pylsl.StreamInlet.time_correction, []
-
-    def held_up(inlet, *args, **kwargs):
-        if not probed:
-            probed.append(time.monotonic())
-            os.kill(sender.pid, signal.SIGSTOP)
-        return time_correction(inlet, *args, **kwargs)
-
-    monkeypatch.setattr(pylsl.StreamInlet, "time_correction", held_up)
+    sender, _ = _sender_stopped_at_first_probe(monkeypatch, name, "time.sleep(60)")
     monkeypatch.setattr(consumer, "CLOCK_SYNC_S", 0.6)
     try:
         assert sender.stdout.readline().strip() == "up"

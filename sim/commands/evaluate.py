@@ -131,11 +131,13 @@ def warn_away_from_model(model, trials, command: str) -> None:
     read 0.58 correct with no word)."""
     import numpy as np
 
+    from sim.replay.evaluation import first_finite
+
     reference = model.leader_handover.onset_reference
     if reference is None:
         return
-    starts = [trial.leader[np.flatnonzero(np.all(np.isfinite(trial.leader), axis=1))[0]]
-              for trial in trials if np.isfinite(trial.leader).all(axis=1).any()]
+    starts = [start for start in map(first_finite, (trial.leader for trial in trials))
+              if start is not None]
     if not starts:
         return
     away = float(np.median(np.linalg.norm(np.array(starts) - reference, axis=1)))

@@ -955,8 +955,8 @@ def frame_warning(dataset: Dataset) -> str | None:
     (:func:`leader_to_follower_deg` beyond :data:`FRAME_DIRECTION_TOLERANCE_DEG`): models read
     +y so (the robot stands on it in ``replay --sim`` and ``live`` without ``--frame``; a
     model trained in one frame misreads trials of another). None otherwise."""
-    where = "dataset.json" if dataset.root is None else Path(dataset.root) / "dataset.json"
     if not frame_aligned(dataset.metadata):
+        where = "dataset.json" if dataset.root is None else Path(dataset.root) / "dataset.json"
         return (f"{where}: the frame is not aligned (imported with --no-align): +y need not "
                 "point from the leader toward the follower, as a model's frame takes it (the "
                 "robot stands there in replay --sim and live; trials of another frame are "

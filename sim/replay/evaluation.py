@@ -42,8 +42,8 @@ from intent.training import movement_origin
 from sim.data.stats import MotionSegment, segment_wrist
 
 __all__ = ["FRACTIONS", "arrival_time", "evaluate_trial", "evaluate_trials", "recorded_reach",
-           "robot_decision", "movements", "let_go", "session_order", "follower_reference",
-           "summarise_evaluation", "TrialResult"]
+           "robot_decision", "movements", "let_go", "first_finite", "session_order",
+           "follower_reference", "summarise_evaluation", "TrialResult"]
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 #: A follower counts as arrived once within this distance (m) of where it ends.
@@ -60,7 +60,9 @@ class TrialResult:
     run: TrialRun
 
 
-def _first_finite(positions: np.ndarray):
+def first_finite(positions: np.ndarray):
+    """The first row of ``positions (n, 3)`` (m) with every coordinate finite, None when none
+    is."""
     rows = np.flatnonzero(np.all(np.isfinite(positions), axis=1))
     return positions[rows[0]] if rows.size else None
 
@@ -133,7 +135,7 @@ def evaluate_trial(model: HandoverModel, trial, segment: MotionSegment | None = 
     partner)."""
     t = trial.t
     follower = trial.follower
-    start = None if follower is None else _first_finite(follower)
+    start = None if follower is None else first_finite(follower)
     run = run_trial(model, t, trial.leader, start, partner)
     decisions = run.column("decision")
     forced_column = run.column("forced")
